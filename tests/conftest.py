@@ -1,0 +1,119 @@
+"""Shared pytest set-up.
+
+Runs before any test module, so before anything imports bpy: Blender's user folders (preferences,
+scripts, extensions) are pointed at a fresh temporary directory, removed at exit, so a test run
+never touches the home directory.  The repository root goes on sys.path so ``import skin_shading``
+uses the source checkout.
+"""
+
+from __future__ import annotations
+
+import atexit
+import os
+import re
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+OUTPUT_ROOT = REPO_ROOT / "tests" / "output"
+DEFAULT_ASSETS = REPO_ROOT.parent / "shared" / "assets" / "lee_perry_smith"
+
+# --- Blender user folders: must be set before the first `import bpy` --------------------------
+if "bpy" in sys.modules:  # pragma: no cover - only when a plugin imported bpy first
+    raise RuntimeError("bpy was imported before tests/conftest.py could isolate Blender's user folders")
+
+BLENDER_USER_DIR = Path(tempfile.mkdtemp(prefix="skin-shading-blender-user-"))
+# Registered before bpy is imported, so it runs after bpy's own exit handlers (atexit is LIFO).
+atexit.register(shutil.rmtree, BLENDER_USER_DIR, ignore_errors=True)
+# BLENDER_USER_RESOURCES alone moves everything; the others are set too so that a value inherited
+# from the calling environment cannot point one of them back at a real user folder.
+os.environ["BLENDER_USER_RESOURCES"] = str(BLENDER_USER_DIR)
+for _var, _sub in (
+    ("BLENDER_USER_CONFIG", "config"),
+    ("BLENDER_USER_SCRIPTS", "scripts"),
+    ("BLENDER_USER_EXTENSIONS", "extensions"),
+    ("BLENDER_USER_DATAFILES", "datafiles"),
+):
+    os.environ[_var] = str(BLENDER_USER_DIR / _sub)
+    (BLENDER_USER_DIR / _sub).mkdir()
+
+if str(REPO_ROOT) not in sys.path:
+    sys.path.insert(0, str(REPO_ROOT))
+
+
+def pytest_collection_modifyitems(config, items):
+    """Tests that use a bpy fixture get the `blender` marker, so `-m "not blender"` deselects them."""
+    bpy_fixtures = {"bpy_module", "fresh_scene", "blender_version"}
+    for item in items:
+        if bpy_fixtures & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.blender)
+
+
+def pytest_report_header(config):
+    return f"Blender user folders: {BLENDER_USER_DIR} (temporary)"
+
+
+# --- fixtures -------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="session")
+def blender_user_dir() -> Path:
+    """The temporary folder that replaces Blender's user resources for this test session."""
+    return BLENDER_USER_DIR
+
+
+@pytest.fixture(scope="session")
+def bpy_module():
+    """The ``bpy`` module, imported on first use; skips the test when bpy is not installed.
+
+    Under CI (``CI`` set) a missing bpy is an error instead: ./run test always installs it, so a
+    skip there would hide a broken environment.
+    """
+    try:
+        import bpy
+    except ImportError as ex:
+        message = (
+            f"bpy is not importable in {sys.executable} ({ex}); "
+            "run the suite with ./run test, which installs bpy 5.0 and 4.2"
+        )
+        if os.environ.get("CI"):
+            pytest.fail(message)
+        pytest.skip(message)
+    return bpy
+
+
+@pytest.fixture(scope="session")
+def blender_version(bpy_module) -> tuple[int, int, int]:
+    """``bpy.app.version``, e.g. (5, 0, 1)."""
+    return tuple(bpy_module.app.version)
+
+
+@pytest.fixture
+def fresh_scene(bpy_module):
+    """An empty factory-settings file; yields its scene."""
+    bpy_module.ops.wm.read_factory_settings(use_empty=True)
+    yield bpy_module.context.scene
+
+
+@pytest.fixture(scope="session")
+def shared_assets() -> Path:
+    """Folder with the scanned head (``../shared/assets/lee_perry_smith`` or ``$SKIN_SHADING_ASSETS``)."""
+    path = Path(os.environ.get("SKIN_SHADING_ASSETS") or DEFAULT_ASSETS).expanduser().resolve()
+    if not path.is_dir():
+        pytest.skip(f"scanned head not found at {path}; set SKIN_SHADING_ASSETS")
+    return path
+
+
+@pytest.fixture
+def output_dir(request) -> Path:
+    """``tests/output/<test name>``, emptied and created, for received and diff images."""
+    name = re.sub(r"[^A-Za-z0-9_.-]+", "_", request.node.name).strip("_")
+    path = OUTPUT_ROOT / name
+    if path.exists():
+        shutil.rmtree(path)
+    path.mkdir(parents=True)
+    return path

@@ -1,0 +1,192 @@
+"""The extension as users get it: manifest, built zips, install into Blender."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+import tools.build as build_tool
+
+EXTENSION_ID = "skin_shading"
+ADDON_MODULE = f"bl_ext.user_default.{EXTENSION_ID}"
+GROUP_NAME = "Skin Pre-Integrated"
+
+needs_bpy_wheel = pytest.mark.skipif(
+    importlib.util.find_spec("bpy") is None,
+    reason="bpy is not installed: blender_ext.py ships inside the bpy wheel (run ./run test)",
+)
+
+
+def _wheel_platform(wheel_name: str) -> str:
+    """Blender platform of a wheel file name, e.g. ``...-win_amd64.whl`` -> ``windows-x64``."""
+    tag = wheel_name.removesuffix(".whl").split("-")[-1].split(".")[0]
+    if tag.startswith(("manylinux", "musllinux", "linux")):
+        system = "linux"
+    elif tag.startswith("win"):
+        system = "windows"
+    elif tag.startswith("macosx"):
+        system = "macos"
+    else:
+        raise AssertionError(f"unexpected wheel platform {tag!r} in {wheel_name}")
+    machine = "arm64" if tag.endswith(("arm64", "aarch64")) else "x64"
+    return f"{system}-{machine}"
+
+
+@pytest.fixture(scope="module")
+def manifest() -> dict:
+    return build_tool.read_manifest()
+
+
+@pytest.fixture(scope="module")
+def built_zips(tmp_path_factory) -> dict[str, Path]:
+    """Build the zips once per module into a temporary folder: {platform: zip path}."""
+    if importlib.util.find_spec("bpy") is None:
+        pytest.skip("bpy is not installed: blender_ext.py ships inside the bpy wheel (run ./run test)")
+    out = tmp_path_factory.mktemp("dist")
+    try:
+        zips = build_tool.build(out, sys.executable)
+    except build_tool.BuildError as ex:
+        error = str(ex)
+    else:
+        error = None
+    if error is not None:
+        pytest.fail(f"tools/build.py failed: {error}", pytrace=False)
+    result = {}
+    for z in zips:
+        # blender_ext.py names split zips <id>-<version>-<platform with "_">.zip
+        platform = z.stem.rsplit("-", 1)[-1].replace("_", "-")
+        result[platform] = z
+    return result
+
+
+# --- (a) manifest ---------------------------------------------------------------------------
+
+
+def test_manifest_fields(manifest):
+    assert manifest["id"] == EXTENSION_ID
+    assert manifest["type"] == "add-on"
+    assert len(manifest["tagline"]) <= 64 and not manifest["tagline"].endswith(".")
+    for reason in manifest.get("permissions", {}).values():
+        assert len(reason) <= 64 and not reason.endswith(".")
+    # every listed wheel is xatlas and its platform is declared
+    for wheel in manifest["wheels"]:
+        assert Path(wheel).name.startswith("xatlas-"), wheel
+        assert _wheel_platform(Path(wheel).name) in manifest["platforms"], wheel
+    # nothing Blender ships may be bundled
+    for wheel in manifest["wheels"]:
+        assert not Path(wheel).name.lower().startswith(build_tool.FORBIDDEN_IN_ZIP), wheel
+
+
+@needs_bpy_wheel
+def test_manifest_passes_blender_validator_with_tags():
+    out = build_tool.validate_manifest(sys.executable)
+    assert "Success" in out
+
+
+@needs_bpy_wheel
+def test_validator_rejects_unknown_tag(tmp_path):
+    """Guards the check above: tags really are validated (a tag outside Blender's list fails)."""
+    text = build_tool.MANIFEST.read_text(encoding="utf-8")
+    bad = text.replace('tags = [', 'tags = ["Skin", ', 1)
+    assert bad != text
+    (tmp_path / "blender_manifest.toml").write_text(bad, encoding="utf-8")
+    with pytest.raises(build_tool.BuildError, match="Skin"):
+        build_tool.validate_manifest(sys.executable, tmp_path / "blender_manifest.toml")
+
+
+# --- (b) built zips -------------------------------------------------------------------------
+
+
+def test_one_zip_per_platform(built_zips, manifest):
+    assert sorted(built_zips) == sorted(manifest["platforms"])
+
+
+def test_zip_contents(built_zips, manifest):
+    for platform, zip_path in built_zips.items():
+        with zipfile.ZipFile(zip_path) as zf:
+            names = zf.namelist()
+        assert "__init__.py" in names, zip_path.name
+        assert "blender_manifest.toml" in names, zip_path.name
+        assert any(n.startswith("node_groups/") for n in names), zip_path.name
+        assert any(n.startswith("luts/") for n in names), zip_path.name
+        assert not any(n.startswith(("skin_shading/", "tests/", "tools/")) for n in names), zip_path.name
+
+        wheels = {n.removeprefix("wheels/") for n in names if n.startswith("wheels/")}
+        expected = {
+            Path(w).name for w in manifest["wheels"] if _wheel_platform(Path(w).name) == platform
+        }
+        assert expected, f"manifest lists no wheel for {platform}"
+        assert wheels == expected, zip_path.name
+        assert {w.split("-")[2] for w in wheels} == {"cp311", "cp313"}, zip_path.name
+
+        for n in names:
+            parts = [p.lower() for p in n.split("/")]
+            assert not any(p.startswith(("numpy", "openimageio", "pyopencolorio")) for p in parts), n
+            assert "__pycache__" not in parts and not n.endswith(".pyc"), n
+
+
+# --- (c) install into Blender ---------------------------------------------------------------
+
+
+@pytest.mark.blender
+def test_install_enable_apply_uninstall(bpy_module, built_zips, blender_user_dir):
+    bpy = bpy_module
+    import addon_utils
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    prefs = bpy.context.preferences
+    repo_index, repo = next(
+        (i, r) for i, r in enumerate(prefs.extensions.repos) if r.module == "user_default"
+    )
+    repo_dir = Path(repo.directory)
+    # the install goes into the session's temporary user folder, never the home directory
+    assert repo_dir.resolve().is_relative_to(blender_user_dir.resolve()), repo_dir
+
+    zip_path = built_zips["linux-x64"]
+    installed = False
+    try:
+        result = bpy.ops.extensions.package_install_files(
+            filepath=str(zip_path), repo="user_default", enable_on_install=True
+        )
+        assert result == {"FINISHED"}
+        installed = True
+        assert (repo_dir / EXTENSION_ID / "__init__.py").is_file()
+        assert ADDON_MODULE in prefs.addons
+
+        # hasattr alone is always true: bpy.ops resolves operator names lazily
+        assert hasattr(bpy.ops.skin_shading, "apply_material")
+        assert "apply_material" in dir(bpy.ops.skin_shading)
+
+        scene = bpy.context.scene
+        sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", type="SUN"))
+        scene.collection.objects.link(sun)
+        bpy.ops.mesh.primitive_uv_sphere_add()
+        obj = bpy.context.active_object
+        assert obj is not None and obj.type == "MESH"
+
+        result = bpy.ops.skin_shading.apply_material(model="PRE_INTEGRATED")
+        assert result == {"FINISHED"}
+
+        material = obj.active_material
+        assert material is not None and material.node_tree is not None
+        groups = [
+            node
+            for node in material.node_tree.nodes
+            if node.type == "GROUP" and node.node_tree is not None and node.node_tree.name == GROUP_NAME
+        ]
+        assert groups, f"no group node using {GROUP_NAME!r} in {material.name!r}"
+    finally:
+        if ADDON_MODULE in prefs.addons:
+            addon_utils.disable(ADDON_MODULE, default_set=True)
+        if installed:
+            bpy.ops.extensions.package_uninstall(
+                repo_directory=str(repo_dir), repo_index=repo_index, pkg_id=EXTENSION_ID
+            )
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+
+    assert ADDON_MODULE not in bpy.context.preferences.addons
+    assert not (repo_dir / EXTENSION_ID).exists()

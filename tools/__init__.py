@@ -1,0 +1,1 @@
+"""Development tools (build); importable so tests can call them."""
