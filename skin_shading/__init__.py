@@ -1,0 +1,43 @@
+"""Skin Shading: fast pre-integrated skin for EEVEE (Yang & Wang; Penner & Borshukov).
+
+Nothing happens at import time: ``register`` adds the property group, the
+operators and the panel.  Scripts call the same functions as the operators::
+
+    from skin_shading import apply_skin_material   # or bl_ext.<repo>.skin_shading
+    apply_skin_material(bpy.context.active_object, "PRE_INTEGRATED")
+"""
+
+from .errors import SkinShadingError
+
+__all__ = ["apply_skin_material", "SkinShadingError", "register", "unregister"]
+
+
+def apply_skin_material(obj, model="PRE_INTEGRATED", **options):
+    """Give ``obj`` the skin material; see ``skin_shading.blender.material.apply_skin_material``."""
+    from .blender.material import apply_skin_material as apply
+
+    return apply(obj, model, **options)
+
+
+def _classes():
+    from .ui import ops, panel, props
+
+    return (*props.CLASSES, *ops.CLASSES, *panel.CLASSES)
+
+
+def register():
+    import bpy
+
+    from .ui.props import SkinShadingSettings
+
+    for cls in _classes():
+        bpy.utils.register_class(cls)
+    bpy.types.Scene.skin_shading = bpy.props.PointerProperty(type=SkinShadingSettings)
+
+
+def unregister():
+    import bpy
+
+    del bpy.types.Scene.skin_shading
+    for cls in reversed(_classes()):
+        bpy.utils.unregister_class(cls)

@@ -1,0 +1,58 @@
+"""The LUT as a Blender image: float, Non-Color, one per (model, size, profile)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+import bpy
+
+from ..core import lut as lut_core
+from ..errors import SkinShadingError
+
+#: Custom property on the image: the LUT's parameters, to find it again and reuse it.
+LUT_KEY = "skin_shading_lut"
+
+
+def _lut_key(lut: lut_core.Lut) -> str:
+    axes = lut.axes
+    return f"{lut.model}:{axes.width}x{axes.height}:r{axes.min_radius_mm:g}:{lut.profile.name}"
+
+
+def image_from_lut(lut: lut_core.Lut, name: str | None = None) -> bpy.types.Image:
+    """Return the image holding ``lut``, creating it (float, Non-Color, packed) if needed."""
+    key = _lut_key(lut)
+    for image in bpy.data.images:
+        if image.get(LUT_KEY) == key and tuple(image.size) == (lut.axes.width, lut.axes.height):
+            return image
+    height, width, _ = lut.data.shape
+    image = bpy.data.images.new(name or f"Skin LUT {lut.model} {width}x{height}", width, height,
+                                alpha=False, float_buffer=True)
+    try:
+        image.colorspace_settings.is_data = True
+        rgba = np.ones((height, width, 4), dtype=np.float32)
+        rgba[..., :3] = lut.data  # row 0 is the bottom row in both
+        image.pixels.foreach_set(rgba.ravel())
+        image.pack()  # generated float images are packed as EXR: the .blend keeps the LUT
+        image[LUT_KEY] = key
+    except Exception:
+        bpy.data.images.remove(image)
+        raise
+    return image
+
+
+def load_lut_file(path) -> np.ndarray:
+    """Read a LUT file (EXR, PNG, TIFF) into float32 (H, W, 3), row 0 at the bottom; clear errors."""
+    from ..core import imagefile
+
+    try:
+        pixels = imagefile.read_image(path)
+    except FileNotFoundError as ex:
+        raise SkinShadingError(f"LUT file not found: {path}") from ex
+    except Exception as ex:  # OpenImageIO raises its own types for corrupt files
+        raise SkinShadingError(f"cannot read the LUT file {path}: {ex}") from ex
+    if pixels.ndim != 3 or pixels.shape[2] < 3 or min(pixels.shape[:2]) < 2:
+        raise SkinShadingError(f"{path} is not an RGB LUT (shape {pixels.shape})")
+    rgb = pixels[..., :3]
+    if not np.all(np.isfinite(rgb)) or rgb.min() < 0 or rgb.max() > 1:
+        raise SkinShadingError(f"{path} has values outside [0, 1] or NaN: not a diffusion LUT")
+    return np.ascontiguousarray(rgb, dtype=np.float32)

@@ -1,0 +1,87 @@
+"""Headless EEVEE renders that read back exactly what the nodes computed.
+
+Standard view transform, no look, 1 TAA sample by default, 32-bit float EXR:
+an Emission material then renders its node values (within a few 1e-4), so a
+node group can be checked numerically against numpy.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+
+import numpy as np
+
+import bpy
+
+
+def eevee_engine_id() -> str:
+    """'BLENDER_EEVEE' in Blender 5.0+, 'BLENDER_EEVEE_NEXT' in 4.2-4.5."""
+    return "BLENDER_EEVEE" if bpy.app.version >= (5, 0, 0) else "BLENDER_EEVEE_NEXT"
+
+
+def configure_eevee(scene, width: int, height: int, samples: int = 1, *, fast: bool = True) -> None:
+    """Exact, cheap EEVEE settings: Standard view, float EXR output, optional effects off."""
+    scene.render.engine = eevee_engine_id()
+    scene.render.resolution_x = width
+    scene.render.resolution_y = height
+    scene.render.resolution_percentage = 100
+    scene.render.film_transparent = False
+    scene.eevee.taa_render_samples = samples
+    view = scene.view_settings
+    view.view_transform = "Standard"
+    view.look = "None"
+    view.exposure = 0.0
+    view.gamma = 1.0
+    scene.display_settings.display_device = "sRGB"
+    scene.render.filter_size = 0.0 if fast else 1.5
+    if fast:
+        for prop in ("use_raytracing", "use_gtao", "use_bloom", "use_ssr", "use_volumetric_shadows"):
+            if hasattr(scene.eevee, prop):
+                setattr(scene.eevee, prop, False)
+    settings = scene.render.image_settings
+    settings.file_format = "OPEN_EXR"
+    settings.color_depth = "32"
+    settings.color_mode = "RGBA"
+
+
+def render_pixels(scene) -> np.ndarray:
+    """Render ``scene`` and return float32 RGBA pixels (H, W, 4), row 0 at the bottom."""
+    fd, path = tempfile.mkstemp(suffix=".exr", prefix="skin_render_")
+    os.close(fd)
+    try:
+        scene.render.filepath = path
+        bpy.ops.render.render(write_still=True, scene=scene.name)
+        image = bpy.data.images.load(path, check_existing=False)
+        try:
+            width, height = image.size
+            pixels = np.empty(width * height * 4, dtype=np.float32)
+            image.pixels.foreach_get(pixels)
+        finally:
+            bpy.data.images.remove(image)
+    finally:
+        os.unlink(path)
+    return pixels.reshape(height, width, 4)
+
+
+def save_png(pixels: np.ndarray, path, *, srgb: bool = True) -> None:
+    """Write RGBA float pixels (row 0 at the bottom) as an 8-bit PNG through Blender.
+
+    ``srgb`` encodes linear values for display; the byte buffer is written as is.
+    """
+    height, width = pixels.shape[:2]
+    image = bpy.data.images.new("skin_png_out", width, height, alpha=True, float_buffer=False)
+    try:
+        rgba = np.clip(np.asarray(pixels, dtype=np.float32), 0.0, 1.0)
+        if rgba.shape[2] == 3:
+            rgba = np.concatenate([rgba, np.ones(rgba.shape[:2] + (1,), dtype=np.float32)], axis=2)
+        if srgb:
+            rgb = rgba[..., :3]
+            rgba = rgba.copy()
+            rgba[..., :3] = np.where(rgb <= 0.0031308, 12.92 * rgb, 1.055 * np.power(rgb, 1 / 2.4) - 0.055)
+        image.pixels.foreach_set(rgba.ravel())
+        image.filepath_raw = str(path)
+        image.file_format = "PNG"
+        image.save()
+    finally:
+        bpy.data.images.remove(image)

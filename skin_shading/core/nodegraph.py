@@ -1,0 +1,299 @@
+"""A pure-Python description of a shader node group (no bpy).
+
+The files in ``node_groups/`` describe each group by calling a ``build(g,
+params)`` function on a :class:`Graph`.  Arithmetic on :class:`Socket` objects
+records Math / Vector Math nodes, so a definition reads like the shader it
+replaces (``wrapped = (n_dot_l + wrap) / (wrap + 1.0)``).  The recorded graph
+is plain data (``Graph.to_data()``): the add-on instantiates it with bpy, a
+test reads the built tree back and compares, and its digest is the version
+stamp that tells a stale group in a user's file from a current one.
+
+Sockets are addressed by identifier (``"Value_001"``), never by index.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import numbers
+from dataclasses import dataclass
+
+__all__ = ["Graph", "Socket", "GROUP_INPUT", "GROUP_OUTPUT"]
+
+GROUP_INPUT = "Group Input"
+GROUP_OUTPUT = "Group Output"
+
+#: Interface socket kinds and their Blender socket types.
+SOCKET_TYPES = {"FLOAT": "NodeSocketFloat", "VECTOR": "NodeSocketVector", "COLOR": "NodeSocketColor"}
+#: Input socket identifiers of the Math and Vector Math nodes.
+_MATH_INPUTS = ("Value", "Value_001", "Value_002")
+_VECTOR_INPUTS = ("Vector", "Vector_001", "Vector_002")
+#: Vector Math operations whose result is the float output "Value".
+_VECTOR_TO_FLOAT = {"DOT_PRODUCT", "LENGTH", "DISTANCE"}
+
+
+@dataclass(frozen=True)
+class Socket:
+    """An output socket of a recorded node: ``node`` name, socket ``name`` (identifier), ``kind``."""
+
+    graph: "Graph"
+    node: str
+    name: str
+    kind: str  # "FLOAT", "VECTOR" or "COLOR"
+
+    def _binary(self, other, op, reverse=False):
+        a, b = (other, self) if reverse else (self, other)
+        if _kind(a) == "FLOAT" and _kind(b) == "FLOAT":
+            return self.graph.math(op, a, b)
+        if op == "MULTIPLY" and "FLOAT" in (_kind(a), _kind(b)):
+            vector, scale = (a, b) if _kind(b) == "FLOAT" else (b, a)
+            return self.graph.vmath("SCALE", vector, scale=scale)
+        return self.graph.vmath(op, a, b)
+
+    def __add__(self, other):
+        return self._binary(other, "ADD")
+
+    def __radd__(self, other):
+        return self._binary(other, "ADD", reverse=True)
+
+    def __sub__(self, other):
+        return self._binary(other, "SUBTRACT")
+
+    def __rsub__(self, other):
+        return self._binary(other, "SUBTRACT", reverse=True)
+
+    def __mul__(self, other):
+        return self._binary(other, "MULTIPLY")
+
+    def __rmul__(self, other):
+        return self._binary(other, "MULTIPLY", reverse=True)
+
+    def __truediv__(self, other):
+        return self._binary(other, "DIVIDE")
+
+    def __rtruediv__(self, other):
+        return self._binary(other, "DIVIDE", reverse=True)
+
+    def __neg__(self):
+        return self * -1.0
+
+    def __hash__(self):
+        return hash((self.node, self.name))
+
+
+def _kind(value) -> str:
+    if isinstance(value, Socket):
+        return value.kind
+    if isinstance(value, numbers.Real):
+        return "FLOAT"
+    if isinstance(value, (tuple, list)) and len(value) in (3, 4):
+        return "VECTOR"
+    raise TypeError(f"cannot use {value!r} in a node graph")
+
+
+def _constant(value):
+    if isinstance(value, numbers.Real):
+        return float(value)
+    return [float(x) for x in value]
+
+
+class Graph:
+    """Records the nodes, links and interface of one node group."""
+
+    def __init__(self, name: str, version: int, description: str = ""):
+        self.name = name
+        self.version = int(version)
+        self.description = description
+        self.interface: list[dict] = []
+        self.nodes: dict[str, dict] = {}
+        self.links: list[tuple[str, str, str, str]] = []
+        self._outputs: dict[str, Socket] = {}
+
+    # -- interface ---------------------------------------------------------
+    def input(self, name, kind, default, *, description, min=None, max=None, hide_value=False) -> Socket:
+        """Declare a group input; returns the Group Input socket to wire from."""
+        if any(item["name"] == name and item["in_out"] == "INPUT" for item in self.interface):
+            raise ValueError(f"duplicate input {name!r}")
+        if kind not in SOCKET_TYPES:
+            raise ValueError(f"unknown socket kind {kind!r}")
+        item = {"in_out": "INPUT", "name": name, "socket_type": SOCKET_TYPES[kind], "default": _constant(default),
+                "description": description, "hide_value": bool(hide_value)}
+        if min is not None:
+            item["min"] = float(min)
+        if max is not None:
+            item["max"] = float(max)
+        self.interface.append(item)
+        return Socket(self, GROUP_INPUT, name, kind)
+
+    def output(self, name, kind, value: Socket, *, description) -> None:
+        """Declare a group output fed by ``value``."""
+        if kind not in SOCKET_TYPES:
+            raise ValueError(f"unknown socket kind {kind!r}")
+        if name in self._outputs:
+            raise ValueError(f"duplicate output {name!r}")
+        self.interface.append({"in_out": "OUTPUT", "name": name, "socket_type": SOCKET_TYPES[kind],
+                               "description": description})
+        self._outputs[name] = value
+        self._link(value, GROUP_OUTPUT, name)
+
+    # -- nodes ---------------------------------------------------------------
+    def node(self, node_type: str, label: str, props: dict | None = None, inputs: dict | None = None) -> str:
+        """Add a node; ``inputs`` maps input identifiers to sockets or constants. Returns its name."""
+        base = label or node_type
+        name, count = base, 1
+        while name in self.nodes or name in (GROUP_INPUT, GROUP_OUTPUT):
+            name = f"{base}.{count:03d}"
+            count += 1
+        self.nodes[name] = {"type": node_type, "label": label, "props": dict(props or {}), "inputs": {}}
+        for identifier, value in (inputs or {}).items():
+            if isinstance(value, Socket):
+                self._link(value, name, identifier)
+            else:
+                self.nodes[name]["inputs"][identifier] = _constant(value)
+        return name
+
+    def _link(self, socket: Socket, to_node: str, to_socket: str) -> None:
+        if socket.graph is not self:
+            raise ValueError("socket belongs to another graph")
+        self.links.append((socket.node, socket.name, to_node, to_socket))
+
+    def math(self, operation, a, b=None, c=None, *, clamp=False, label=None) -> Socket:
+        values = [a, b, c]
+        inputs = {ident: v for ident, v in zip(_MATH_INPUTS, values) if v is not None}
+        name = self.node("ShaderNodeMath", label or operation.title().replace("_", " "),
+                         {"operation": operation, "use_clamp": bool(clamp)}, inputs)
+        return Socket(self, name, "Value", "FLOAT")
+
+    def vmath(self, operation, a, b=None, *, scale=None, label=None) -> Socket:
+        inputs = {ident: v for ident, v in zip(_VECTOR_INPUTS, [a, b]) if v is not None}
+        if scale is not None:
+            inputs["Scale"] = scale
+        name = self.node("ShaderNodeVectorMath", label or operation.title().replace("_", " "),
+                         {"operation": operation}, inputs)
+        if operation in _VECTOR_TO_FLOAT:
+            return Socket(self, name, "Value", "FLOAT")
+        return Socket(self, name, "Vector", "VECTOR")
+
+    # Readable helpers used by the definitions.
+    def maximum(self, a, b, label=None):
+        return self.math("MAXIMUM", a, b, label=label)
+
+    def minimum(self, a, b, label=None):
+        return self.math("MINIMUM", a, b, label=label)
+
+    def power(self, base, exponent, label=None):
+        return self.math("POWER", base, exponent, label=label)
+
+    def saturate(self, value, label=None):
+        return self.math("ADD", value, 0.0, clamp=True, label=label or "Saturate")
+
+    def greater_than(self, value, threshold, label=None):
+        return self.math("GREATER_THAN", value, threshold, label=label)
+
+    def multiply_add(self, value, multiplier, addend, label=None):
+        return self.math("MULTIPLY_ADD", value, multiplier, addend, label=label)
+
+    def dot(self, a, b, label=None):
+        return self.vmath("DOT_PRODUCT", a, b, label=label or "Dot")
+
+    def normalize(self, a, label=None):
+        return self.vmath("NORMALIZE", a, label=label or "Normalize")
+
+    def mix(self, factor, a, b, *, kind="VECTOR", label=None) -> Socket:
+        """lerp(a, b, factor) with the Mix node (``kind`` FLOAT, VECTOR or COLOR)."""
+        suffix = {"FLOAT": "Float", "VECTOR": "Vector", "COLOR": "Color"}[kind]
+        data_type = {"FLOAT": "FLOAT", "VECTOR": "VECTOR", "COLOR": "RGBA"}[kind]
+        props = {"data_type": data_type}
+        if kind == "VECTOR":
+            props["factor_mode"] = "UNIFORM"
+        if kind == "COLOR":
+            props["blend_type"] = "MIX"
+        name = self.node("ShaderNodeMix", label or "Mix", props,
+                         {"Factor_Float": factor, f"A_{suffix}": a, f"B_{suffix}": b})
+        return Socket(self, name, f"Result_{suffix}", kind)
+
+    def smoothstep(self, edge0, edge1, x, label=None) -> Socket:
+        """Hermite smoothstep with the Map Range node; reversed edges mirror it, equal edges give 0."""
+        name = self.node("ShaderNodeMapRange", label or "Smoothstep",
+                         {"data_type": "FLOAT", "interpolation_type": "SMOOTHSTEP", "clamp": True},
+                         {"Value": x, "From Min": edge0, "From Max": edge1, "To Min": 0.0, "To Max": 1.0})
+        return Socket(self, name, "Result", "FLOAT")
+
+    def separate_color(self, color, label=None):
+        name = self.node("ShaderNodeSeparateColor", label or "Separate Color", {"mode": "RGB"}, {"Color": color})
+        return tuple(Socket(self, name, channel, "FLOAT") for channel in ("Red", "Green", "Blue"))
+
+    def combine_color(self, red, green, blue, label=None) -> Socket:
+        name = self.node("ShaderNodeCombineColor", label or "Combine Color", {"mode": "RGB"},
+                         {"Red": red, "Green": green, "Blue": blue})
+        return Socket(self, name, "Color", "COLOR")
+
+    def combine_xyz(self, x, y, z, label=None) -> Socket:
+        name = self.node("ShaderNodeCombineXYZ", label or "Combine XYZ", {}, {"X": x, "Y": y, "Z": z})
+        return Socket(self, name, "Vector", "VECTOR")
+
+    def image(self, vector, image_key: str, *, interpolation="Linear", extension="EXTEND", label=None) -> Socket:
+        """An Image Texture node; the image is bound at build time by ``image_key``."""
+        name = self.node("ShaderNodeTexImage", label or "Image",
+                         {"image": f"@{image_key}", "interpolation": interpolation, "extension": extension},
+                         {"Vector": vector})
+        return Socket(self, name, "Color", "COLOR")
+
+    # -- data ----------------------------------------------------------------
+    def to_data(self) -> dict:
+        """The graph as plain, JSON-serialisable data (stable order)."""
+        return {
+            "name": self.name,
+            "version": self.version,
+            "description": self.description,
+            # Inputs then outputs, each in declaration order (Blender lists outputs first).
+            "interface": [i for i in self.interface if i["in_out"] == "INPUT"]
+            + [i for i in self.interface if i["in_out"] == "OUTPUT"],
+            "nodes": {name: self.nodes[name] for name in sorted(self.nodes)},
+            "links": sorted(list(link) for link in self.links),
+        }
+
+    @staticmethod
+    def rounded(data, digits: int = 6):
+        """``data`` with every float rounded, to compare a built tree (float32) with its source."""
+        if isinstance(data, float):
+            return round(data, digits)
+        if isinstance(data, dict):
+            return {k: Graph.rounded(v, digits) for k, v in data.items()}
+        if isinstance(data, (list, tuple)):
+            return [Graph.rounded(v, digits) for v in data]
+        return data
+
+    def digest(self) -> str:
+        text = json.dumps(self.to_data(), sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def stamp(self) -> str:
+        """Version stamp stored on the built tree: version and content digest."""
+        return f"{self.version}:{self.digest()}"
+
+    def layout(self) -> dict[str, tuple[float, float]]:
+        """Node locations: columns by longest path from the group input."""
+        depth = {GROUP_INPUT: 0}
+        incoming: dict[str, list[str]] = {}
+        for src, _, dst, _ in self.links:
+            incoming.setdefault(dst, []).append(src)
+
+        def column(name, seen=()):
+            if name in depth:
+                return depth[name]
+            if name in seen:
+                raise ValueError(f"cycle in node graph at {name!r}")
+            depth[name] = 1 + max((column(src, seen + (name,)) for src in incoming.get(name, [])), default=0)
+            return depth[name]
+
+        for name in list(self.nodes) + [GROUP_OUTPUT]:
+            column(name)
+        rows: dict[int, int] = {}
+        where = {}
+        for name in [GROUP_INPUT] + list(self.nodes) + [GROUP_OUTPUT]:
+            col = depth[name]
+            row = rows.get(col, 0)
+            rows[col] = row + 1
+            where[name] = (col * 220.0, -row * 180.0)
+        return where

@@ -1,0 +1,1 @@
+"""User interface: property group, operators, panel. Each module exports CLASSES."""

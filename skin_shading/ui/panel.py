@@ -1,0 +1,35 @@
+"""The Skin Shading panel in the material properties."""
+
+import bpy
+
+
+class SKIN_SHADING_PT_material(bpy.types.Panel):
+    bl_label = "Skin Shading"
+    bl_idname = "SKIN_SHADING_PT_material"
+    bl_space_type = "PROPERTIES"
+    bl_region_type = "WINDOW"
+    bl_context = "material"
+
+    @classmethod
+    def poll(cls, context):
+        return context.active_object is not None and context.active_object.type == "MESH"
+
+    def draw(self, context):
+        layout = self.layout
+        settings = context.scene.skin_shading
+        layout.use_property_split = True
+        layout.prop(settings, "model")
+        layout.prop(settings, "light")
+        column = layout.column()
+        column.enabled = settings.model == "PRE_INTEGRATED"
+        column.prop(settings, "curvature_per_mm")
+        column.prop(settings, "lut_size")
+        column.prop(settings, "lut_model")
+        op = layout.operator("skin_shading.apply_material", icon="MATERIAL")
+        op.model = settings.model
+        material = context.active_object.active_material
+        if material is not None and material.get("skin_shading_model"):
+            layout.label(text=f"Skin material: {material['skin_shading_model'].replace('_', ' ').title()}", icon="CHECKMARK")
+
+
+CLASSES = (SKIN_SHADING_PT_material,)

@@ -1,0 +1,43 @@
+"""The extension's one property group, on the scene (``scene.skin_shading``)."""
+
+import bpy
+
+from ..core.lut import MAX_LUT_SIZE
+
+
+def _is_light(self, obj):
+    return obj.type == "LIGHT"
+
+
+class SkinShadingSettings(bpy.types.PropertyGroup):
+    model: bpy.props.EnumProperty(
+        name="Model",
+        items=[
+            ("PRE_INTEGRATED", "Pre-Integrated", "Pre-integrated diffusion LUT with per-channel normals (Algorithm 2)"),
+            ("WRAP", "Wrap Lighting", "Wrap lighting with a terminator tint (Algorithm 1): cheap, for distant characters"),
+        ],
+        default="PRE_INTEGRATED",
+    )
+    light: bpy.props.PointerProperty(
+        name="Key Light", type=bpy.types.Object, poll=_is_light,
+        description="Light that drives the skin shading (empty: the first visible sun)",
+    )
+    lut_size: bpy.props.IntProperty(
+        name="LUT Size", default=256, min=16, max=MAX_LUT_SIZE, soft_max=1024,
+        description="Width and height of the diffusion LUT in texels",
+    )
+    lut_model: bpy.props.EnumProperty(
+        name="LUT Geometry",
+        items=[
+            ("ring", "Ring", "Penner's ring integral (a cylinder's cross-section)"),
+            ("sphere", "Sphere", "The profile integrated over a sphere's surface (slower to generate)"),
+        ],
+        default="ring",
+    )
+    curvature_per_mm: bpy.props.FloatProperty(
+        name="Curvature", default=0.1, min=0.0, soft_max=1.0, precision=4,
+        description="Constant curvature 1/r in 1/mm used when the mesh has no baked curvature (0.1 = 10 mm radius)",
+    )
+
+
+CLASSES = (SkinShadingSettings,)

@@ -1,0 +1,126 @@
+"""The node groups, rendered by EEVEE, against numpy versions of the same algorithms.
+
+Each case renders a sweep plane (see sweeps.py) whose pixels cover N.L in [-1, 1], a range of
+view directions and (for Algorithm 2) curvatures, and compares every pixel of the group's output
+with ``skin_shading.core.shading`` evaluated at the pixel centres: max error <= 1e-3.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import sweeps
+
+SIZE = 48
+TOLERANCE = 1e-3
+LUT_SIZE = 64
+
+WRAP_CASES = {
+    "defaults": {},
+    "wrap 0, width 0": {"Wrap": 0.0, "Scatter Width": 0.0},
+    "wrap 1, width 1": {"Wrap": 1.0, "Scatter Width": 1.0},
+    "shininess 0": {"Shininess": 0.0},
+    "shininess 1e4": {"Shininess": 1.0e4},
+}
+
+PRE_CASES = {
+    "defaults": {},
+    "no softening": {"Red Softening": 0.0, "Green Softening": 0.0, "Blue Softening": 0.0},
+    "full softening, ambient 1": {"Red Softening": 1.0, "Green Softening": 1.0, "Blue Softening": 1.0,
+                                  "Ambient Amount": 1.0},
+    "specular alpha 0": {"Specular Alpha": 0.0},
+    "specular alpha 1": {"Specular Alpha": 1.0},
+}
+
+LIGHT = (0.0, 0.0, 1.0)
+ALBEDO = (0.9, 0.6, 0.5, 1.0)
+LIGHT_COLOR = (1.0, 0.9, 0.8, 1.0)
+
+
+def _check(rendered, expected, label, output_dir):
+    rgb = rendered[..., :3].astype(np.float64)
+    assert np.all(np.isfinite(rgb)), f"{label}: NaN or Inf pixels"
+    assert rgb.min() >= 0.0, f"{label}: negative pixels ({rgb.min()})"
+    error = np.abs(rgb - expected)
+    worst = np.unravel_index(np.argmax(error), error.shape)
+    if error.max() > TOLERANCE:
+        np.save(output_dir / f"{label}_received.npy", rgb)
+        np.save(output_dir / f"{label}_expected.npy", expected)
+    assert error.max() <= TOLERANCE, f"{label}: max error {error.max():.2e} at pixel {worst}"
+
+
+@pytest.fixture(scope="module")
+def lut():
+    from skin_shading.core.lut import generate
+
+    return generate(LUT_SIZE, LUT_SIZE)
+
+
+def _wrap_inputs(b, x, y):
+    return {"Normal": sweeps.angle_normal(b, x, sweeps.NORMAL_SCALE),
+            "View Direction": sweeps.angle_normal(b, y, sweeps.VIEW_SCALE)}
+
+
+@pytest.mark.parametrize("case", list(WRAP_CASES))
+def test_wrap_lighting_matches_numpy(bpy_module, case, output_dir):
+    bpy = bpy_module
+    from skin_shading.blender import nodes, render
+    from skin_shading.core import shading
+
+    scene, plane = sweeps.make_sweep_scene(bpy, SIZE)
+    group = nodes.ensure_group(nodes.record("WRAP", {}))
+    params = {"Light Direction": LIGHT, "Albedo": ALBEDO, "Light Color": LIGHT_COLOR, **WRAP_CASES[case]}
+    material, node, emission = sweeps.sweep_material(bpy, plane, group, params, _wrap_inputs)
+    x, y = sweeps.pixel_centres(SIZE, SIZE)
+    normal = np.stack([np.sin(np.pi * x), 0 * x, np.cos(np.pi * x)], axis=-1)
+    view = np.stack([np.sin(0.5 * np.pi * y), 0 * y, np.cos(0.5 * np.pi * y)], axis=-1)
+    expected = shading.wrap_lighting(
+        normal, np.broadcast_to(LIGHT, normal.shape), view, albedo=ALBEDO[:3], light_color=LIGHT_COLOR[:3],
+        wrap=params.get("Wrap", 0.5), scatter_width=params.get("Scatter Width", 0.3),
+        shininess=params.get("Shininess", 40.0))
+    outputs = ["Final Color"] + (["Diffuse", "Scatter", "Specular"] if case == "defaults" else [])
+    for output in outputs:
+        sweeps.emit(material, node, emission, output)
+        rendered = render.render_pixels(scene)
+        want = expected["final"] if output == "Final Color" else np.repeat(expected[output.lower()][..., None], 3, -1)
+        _check(rendered, want, f"wrap {case} {output}", output_dir)
+
+
+def _pre_inputs(b, x, y):
+    curvature = b.math("MULTIPLY", b.math("ADD", y, 1.0), 0.6)  # 0 ... 1.2 / mm: past the LUT's end
+    return {"Normal": sweeps.angle_normal(b, x, sweeps.NORMAL_SCALE),
+            "Smooth Normal": sweeps.angle_normal(b, x, 0.5 * sweeps.NORMAL_SCALE),
+            "Curvature": curvature}
+
+
+VIEW = (np.sin(0.3), 0.0, np.cos(0.3))
+
+
+@pytest.mark.parametrize("case", list(PRE_CASES))
+def test_pre_integrated_matches_numpy(bpy_module, case, lut, output_dir):
+    bpy = bpy_module
+    from skin_shading.blender import images, nodes, render
+    from skin_shading.core import shading
+
+    scene, plane = sweeps.make_sweep_scene(bpy, SIZE)
+    image = images.image_from_lut(lut)
+    params = {"lut_width": LUT_SIZE, "lut_height": LUT_SIZE, "min_radius_mm": 1.0}
+    group = nodes.ensure_group(nodes.record("PRE_INTEGRATED", params), {"lut": image})
+    inputs = {"Light Direction": LIGHT, "View Direction": VIEW, "Albedo": ALBEDO, "Light Color": LIGHT_COLOR,
+              **PRE_CASES[case]}
+    material, node, emission = sweeps.sweep_material(bpy, plane, group, inputs, _pre_inputs)
+    x, y = sweeps.pixel_centres(SIZE, SIZE)
+    normal = np.stack([np.sin(np.pi * x), 0 * x, np.cos(np.pi * x)], axis=-1)
+    smooth = np.stack([np.sin(0.5 * np.pi * x), 0 * x, np.cos(0.5 * np.pi * x)], axis=-1)
+    expected = shading.pre_integrated_skin(
+        lut, normal, smooth, np.broadcast_to(LIGHT, normal.shape), np.broadcast_to(VIEW, normal.shape),
+        (y + 1.0) * 0.6, albedo=ALBEDO[:3], light_color=LIGHT_COLOR[:3],
+        softening=(inputs.get("Red Softening", 1.0), inputs.get("Green Softening", 0.22),
+                   inputs.get("Blue Softening", 0.14)),
+        specular_alpha=inputs.get("Specular Alpha", 1 / 128), ambient_amount=inputs.get("Ambient Amount", 0.0))
+    outputs = ["Final Color"] + (["Diffuse", "Specular"] if case == "defaults" else [])
+    for output in outputs:
+        sweeps.emit(material, node, emission, output)
+        rendered = render.render_pixels(scene)
+        _check(rendered, expected[output.split()[0].lower()], f"pre {case} {output}", output_dir)
