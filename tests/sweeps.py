@@ -34,9 +34,9 @@ def make_sweep_scene(bpy, size):
     from skin_shading.blender.render import configure_eevee
 
     configure_eevee(scene, size, size, samples=1)
-    world = bpy.data.worlds.new("black")
-    world.color = (0, 0, 0)
-    scene.world = world
+    from skin_shading.blender.render import plain_world
+
+    plain_world(scene, (0.0, 0.0, 0.0))
     return scene, plane
 
 

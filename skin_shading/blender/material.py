@@ -266,4 +266,7 @@ def apply_skin_material(
             obj.data.materials.append(material)
         else:
             obj.material_slots[obj.active_material_index].material = material
+    # Evaluate the new drivers now: Blender 4.2's render depsgraph otherwise starts from the stored
+    # defaults (the light at +Z) until the next scene update.
+    bpy.context.view_layer.update()
     return ApplyResult(material, group, lut_image, key_light, notes)

@@ -85,3 +85,22 @@ def save_png(pixels: np.ndarray, path, *, srgb: bool = True) -> None:
         image.save()
     finally:
         bpy.data.images.remove(image)
+
+
+def plain_world(scene, color=(0.02, 0.02, 0.02), name="Skin Plain World"):
+    """Give ``scene`` a world of one constant colour (through nodes, the same in 4.2 and 5.0)."""
+    world = bpy.data.worlds.get(name) or bpy.data.worlds.new(name)
+    if bpy.app.version < (5, 0, 0):
+        world.use_nodes = True
+    tree = world.node_tree
+    background = next((n for n in tree.nodes if n.type == "BACKGROUND"), None)
+    if background is None:
+        background = tree.nodes.new("ShaderNodeBackground")
+        output = next((n for n in tree.nodes if n.type == "OUTPUT_WORLD"), None) or tree.nodes.new(
+            "ShaderNodeOutputWorld")
+        tree.links.new(background.outputs["Background"], output.inputs["Surface"])
+    background.inputs["Color"].default_value = (*color[:3], 1.0)
+    background.inputs["Strength"].default_value = 1.0
+    world.color = color[:3]
+    scene.world = world
+    return world

@@ -1,0 +1,187 @@
+"""The demo: the three looks of the paper's Figures 2-4 on one head, rendered headless.
+
+    python -m skin_shading demo [--subject auto|head|suzanne|sphere] [--out renders] [--size 512]
+
+Looks: ``texture`` (texture mapping with plain Lambert lighting, Fig. 2), ``wrap``
+(Algorithm 1, Fig. 3) and ``pre_integrated`` (Algorithm 2, Fig. 4).  The subject is the
+scanned head of ../shared/assets when present (or $SKIN_SHADING_ASSETS), else Suzanne.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import time
+from pathlib import Path
+
+import bpy
+from mathutils import Vector
+
+from ..errors import SkinShadingError
+from . import render
+from .material import apply_skin_material
+
+#: look -> (model, group input overrides)
+LOOKS = {
+    "texture": ("WRAP", {"Wrap": 0.0, "Scatter Width": 0.0}),
+    "wrap": ("WRAP", {}),
+    "pre_integrated": ("PRE_INTEGRATED", {}),
+}
+#: Direction towards the key light (front, left, above), world space.
+KEY_LIGHT_DIRECTION = Vector((-0.55, -0.65, 0.52)).normalized()
+#: A scanned head is about 150 mm wide; the shared head is 8.55 units wide.
+HEAD_MM_PER_UNIT = 150.0 / 8.55
+
+
+def assets_dir() -> Path:
+    env = os.environ.get("SKIN_SHADING_ASSETS")
+    if env:
+        return Path(env)
+    return Path(__file__).resolve().parents[2].parent / "shared" / "assets" / "lee_perry_smith"
+
+
+def _image(path: Path, data: bool):
+    image = bpy.data.images.load(str(path), check_existing=True)
+    if data:
+        image.colorspace_settings.is_data = True
+    return image
+
+
+def add_head(folder: Path):
+    """Import the scanned head and give it a Principled material with its albedo and normal map."""
+    import addon_utils
+
+    mesh_path = folder / "LeePerrySmith.glb"
+    if not mesh_path.is_file():
+        raise SkinShadingError(f"the scanned head is not at {mesh_path}; set SKIN_SHADING_ASSETS")
+    addon_utils.enable("io_scene_gltf2", default_set=False)
+    before = set(bpy.data.objects)
+    bpy.ops.import_scene.gltf(filepath=str(mesh_path))
+    imported = [ob for ob in bpy.data.objects if ob not in before]
+    head = next(ob for ob in imported if ob.type == "MESH")
+    for ob in imported:
+        if ob is not head:
+            bpy.data.objects.remove(ob)
+    material = bpy.data.materials.new("Lee Perry-Smith")
+    if bpy.app.version < (5, 0, 0):
+        material.use_nodes = True
+    tree = material.node_tree
+    bsdf = next(n for n in tree.nodes if n.type == "BSDF_PRINCIPLED")
+    albedo = tree.nodes.new("ShaderNodeTexImage")
+    albedo.image = _image(folder / "Map-COL.jpg", data=False)
+    tree.links.new(albedo.outputs["Color"], bsdf.inputs["Base Color"])
+    normal_texture = tree.nodes.new("ShaderNodeTexImage")
+    normal_texture.image = _image(folder / "Infinite-Level_02_Tangent_SmoothUV.jpg", data=True)
+    normal_map = tree.nodes.new("ShaderNodeNormalMap")
+    tree.links.new(normal_texture.outputs["Color"], normal_map.inputs["Color"])
+    tree.links.new(normal_map.outputs["Normal"], bsdf.inputs["Normal"])
+    head.data.materials.clear()
+    head.data.materials.append(material)
+    return head
+
+
+def add_subject(kind: str, location=(0.0, 0.0, 0.0)):
+    """A mesh to shade and its curvature (1/mm) for a constant-curvature material."""
+    if kind == "head":
+        head = add_head(assets_dir())
+        # A face is curved like a sphere of roughly 40 mm radius at the cheeks and forehead.
+        return head, 1.0 / 40.0
+    if kind == "suzanne":
+        bpy.ops.mesh.primitive_monkey_add(size=2.0, location=location)
+        obj = bpy.context.active_object
+    elif kind == "sphere":
+        bpy.ops.mesh.primitive_uv_sphere_add(radius=1.0, location=location, segments=64, ring_count=32)
+        obj = bpy.context.active_object
+    else:
+        raise SkinShadingError(f"unknown subject {kind!r}: use head, suzanne or sphere")
+    bpy.ops.object.shade_smooth()
+    # Read as a 1-unit-radius object at 1 unit = 20 mm: curvature 0.05 / mm.
+    return obj, 0.05
+
+
+def add_key_light(strength: float = 1.0):
+    bpy.ops.object.light_add(type="SUN")
+    sun = bpy.context.active_object
+    sun.name = "Key Light"
+    sun.rotation_euler = KEY_LIGHT_DIRECTION.to_track_quat("Z", "Y").to_euler()
+    sun.data.energy = strength
+    return sun
+
+
+def frame_camera(scene, objects, margin=1.15):
+    """An orthographic camera looking along +Y at the bounding box of ``objects``."""
+    points = [ob.matrix_world @ Vector(corner) for ob in objects for corner in ob.bound_box]
+    lo = Vector([min(p[i] for p in points) for i in range(3)])
+    hi = Vector([max(p[i] for p in points) for i in range(3)])
+    centre = (lo + hi) / 2
+    bpy.ops.object.camera_add(location=(centre.x, lo.y - 10.0, centre.z), rotation=(math.pi / 2, 0.0, 0.0))
+    camera = bpy.context.active_object
+    camera.data.type = "ORTHO"
+    aspect = scene.render.resolution_x / scene.render.resolution_y
+    camera.data.ortho_scale = margin * max(hi.x - lo.x, (hi.z - lo.z) * aspect)
+    camera.data.clip_end = 100.0
+    scene.camera = camera
+    return camera
+
+
+def build_scene(subjects, size: int, samples: int):
+    """A fresh scene with the subjects in a row, the key light and the camera."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    render.configure_eevee(scene, size, size, samples, fast=True)
+    render.plain_world(scene, (0.02, 0.02, 0.02))
+    objects = []
+    spacing = 2.6
+    for index, kind in enumerate(subjects):
+        x = (index - (len(subjects) - 1) / 2) * spacing
+        obj, curvature = add_subject(kind, location=(x, 0.0, 0.0))
+        objects.append((obj, curvature))
+    if len(objects) > 1:
+        scene.render.resolution_x = size * len(objects)
+    sun = add_key_light()
+    frame_camera(scene, [ob for ob, _ in objects])
+    return scene, objects, sun
+
+
+def apply_look(scene, objects, look: str, light):
+    model, overrides = LOOKS[look]
+    for obj, curvature in objects:
+        result = apply_skin_material(obj, model, scene=scene, light=light, curvature_per_mm=curvature)
+        group_node = result.material.node_tree.nodes["Skin Shading"]
+        for name, value in overrides.items():
+            group_node.inputs[name].default_value = value
+
+
+def render_looks(scene, objects, light, looks=tuple(LOOKS)):
+    """Render each look; returns {look: (pixels RGBA float, seconds)}."""
+    frames = {}
+    for look in looks:
+        apply_look(scene, objects, look, light)
+        start = time.perf_counter()
+        pixels = render.render_pixels(scene)
+        frames[look] = (pixels, time.perf_counter() - start)
+    return frames
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m skin_shading demo", description=__doc__.splitlines()[0])
+    parser.add_argument("--subject", default="auto", choices=["auto", "head", "suzanne", "sphere"])
+    parser.add_argument("--out", type=Path, default=Path("renders"))
+    parser.add_argument("--size", type=int, default=512, help="frame height in pixels (default 512)")
+    parser.add_argument("--samples", type=int, default=4, help="EEVEE TAA samples (default 4)")
+    args = parser.parse_args(argv)
+    subject = args.subject
+    if subject == "auto":
+        subject = "head" if (assets_dir() / "LeePerrySmith.glb").is_file() else "suzanne"
+        if subject == "suzanne":
+            print(f"scanned head not found at {assets_dir()}: rendering Suzanne (set SKIN_SHADING_ASSETS)")
+    if not (16 <= args.size <= 4096):
+        parser.error("--size must be between 16 and 4096")
+    args.out.mkdir(parents=True, exist_ok=True)
+    scene, objects, sun = build_scene([subject], args.size, args.samples)
+    for look, (pixels, seconds) in render_looks(scene, objects, sun).items():
+        path = args.out / f"{subject}_{look}.png"
+        render.save_png(pixels, path)
+        print(f"{look:15s} {seconds:6.2f} s  -> {path}")
+    return 0

@@ -1,0 +1,265 @@
+"""The add-on in headless Blender: registration, Apply Skin Material, bad input, idempotency."""
+
+from __future__ import annotations
+
+import pytest
+
+from skin_shading.core.nodegraph import Graph
+
+PARAMS = {"lut_width": 256, "lut_height": 256, "min_radius_mm": 1.0}
+
+
+@pytest.fixture
+def addon(bpy_module):
+    import skin_shading
+
+    skin_shading.register()
+    yield skin_shading
+    skin_shading.unregister()
+
+
+@pytest.fixture
+def scene(bpy_module, addon):
+    bpy = bpy_module
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    return bpy.context.scene
+
+
+def _datablocks(bpy):
+    """Names of the data-blocks a failed apply must not touch."""
+    return {kind: sorted(item.name for item in getattr(bpy.data, kind))
+            for kind in ("materials", "node_groups", "images", "objects", "meshes", "lights")}
+
+
+def _sphere_and_sun(bpy, name="Skin Test"):
+    bpy.ops.mesh.primitive_uv_sphere_add()
+    obj = bpy.context.active_object
+    obj.name = name
+    bpy.ops.object.light_add(type="SUN", rotation=(0.4, 0.2, 0.0))
+    bpy.context.view_layer.objects.active = obj
+    return obj
+
+
+def test_register_unregister_twice(bpy_module):
+    import skin_shading
+
+    bpy = bpy_module
+    for _ in range(2):
+        skin_shading.register()
+        assert "apply_material" in dir(bpy.ops.skin_shading)
+        assert hasattr(bpy.types.Scene, "skin_shading")
+        skin_shading.unregister()
+        assert not hasattr(bpy.types.Scene, "skin_shading")
+
+
+def test_import_does_no_work(bpy_module):
+    import importlib
+    import sys
+
+    bpy = bpy_module
+    for name in [m for m in sys.modules if m == "skin_shading" or m.startswith("skin_shading.")]:
+        del sys.modules[name]
+    before = _datablocks(bpy)
+    module = importlib.import_module("skin_shading")
+    assert not hasattr(bpy.types.Scene, "skin_shading")
+    assert _datablocks(bpy) == before
+    assert callable(module.register) and callable(module.apply_skin_material)
+
+
+def test_operator_declares_undo(addon, bpy_module):
+    # Headless Blender has no undo stack (ed.undo's poll fails without a window), so check the flags.
+    op = bpy_module.types.SKIN_SHADING_OT_apply_material
+    assert {"REGISTER", "UNDO"} <= set(op.bl_options)
+
+
+@pytest.mark.parametrize("model, group_name", [("PRE_INTEGRATED", "Skin Pre-Integrated"),
+                                                ("WRAP", "Skin Wrap Lighting")])
+def test_apply_operator(scene, bpy_module, model, group_name):
+    bpy = bpy_module
+    obj = _sphere_and_sun(bpy)
+    assert bpy.ops.skin_shading.apply_material(model=model) == {"FINISHED"}
+    material = obj.active_material
+    assert material["skin_shading_model"] == model
+    group = material.node_tree.nodes["Skin Shading"]
+    assert group.node_tree.name == group_name
+    if model == "PRE_INTEGRATED":
+        image = next(n.image for n in group.node_tree.nodes if n.type == "TEX_IMAGE")
+        assert image.is_float and image.colorspace_settings.is_data
+        assert {n.extension for n in group.node_tree.nodes if n.type == "TEX_IMAGE"} == {"EXTEND"}
+
+
+def test_apply_twice_duplicates_nothing(scene, bpy_module, addon):
+    bpy = bpy_module
+    obj = _sphere_and_sun(bpy)
+    addon.apply_skin_material(obj, "PRE_INTEGRATED")
+    first = _datablocks(bpy)
+    addon.apply_skin_material(obj, "PRE_INTEGRATED")
+    assert _datablocks(bpy) == first
+    addon.apply_skin_material(obj, "WRAP")
+    addon.apply_skin_material(obj, "WRAP")
+    after = _datablocks(bpy)
+    assert after["materials"] == first["materials"] and after["images"] == first["images"]
+    assert after["node_groups"] == sorted(first["node_groups"] + ["Skin Wrap Lighting"])
+
+
+def test_existing_textures_are_wired(scene, bpy_module, addon):
+    bpy = bpy_module
+    obj = _sphere_and_sun(bpy)
+    albedo = bpy.data.images.new("albedo", 4, 4)
+    normal = bpy.data.images.new("normal", 4, 4)
+    original = bpy.data.materials.new("Original")
+    if bpy.app.version < (5, 0, 0):
+        original.use_nodes = True
+    tree = original.node_tree
+    bsdf = next(n for n in tree.nodes if n.type == "BSDF_PRINCIPLED")
+    tex = tree.nodes.new("ShaderNodeTexImage")
+    tex.image = albedo
+    tree.links.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
+    ntex = tree.nodes.new("ShaderNodeTexImage")
+    ntex.image = normal
+    nmap = tree.nodes.new("ShaderNodeNormalMap")
+    tree.links.new(ntex.outputs["Color"], nmap.inputs["Color"])
+    tree.links.new(nmap.outputs["Normal"], bsdf.inputs["Normal"])
+    obj.data.materials.append(original)
+    result = addon.apply_skin_material(obj, "PRE_INTEGRATED")
+    nodes = result.material.node_tree.nodes
+    assert nodes["Skin Albedo"].image == albedo
+    assert nodes["Skin Normal Texture"].image == normal
+    assert normal.colorspace_settings.is_data
+    group = nodes["Skin Shading"]
+    assert group.inputs["Normal"].links[0].from_node.name == "Skin Normal Map"
+    assert group.inputs["Albedo"].links[0].from_node.name == "Skin Albedo"
+    assert result.material["skin_shading_original"] == "Original"
+    assert "Original" in bpy.data.materials  # kept, so the user can go back
+
+
+def test_light_direction_follows_the_sun(scene, bpy_module, addon):
+    bpy = bpy_module
+    obj = _sphere_and_sun(bpy)
+    sun = next(ob for ob in bpy.data.objects if ob.type == "LIGHT")
+    result = addon.apply_skin_material(obj, "PRE_INTEGRATED")
+    direction = result.material.node_tree.nodes["Skin Light Direction"]
+    for rotation in ((0.0, 0.0, 0.0), (1.0, 0.3, -0.7)):
+        sun.rotation_euler = rotation
+        bpy.context.view_layer.update()
+        axis = sun.matrix_world.col[2]
+        got = [direction.inputs[c].default_value for c in "XYZ"]
+        assert got == pytest.approx(list(axis[:3]), abs=1e-5)
+    sun.data.energy = 3.0
+    sun.data.color = (1.0, 0.5, 0.25)
+    bpy.context.view_layer.update()
+    color = result.material.node_tree.nodes["Skin Light Color"].outputs[0].default_value
+    assert list(color[:3]) == pytest.approx([3.0, 1.5, 0.75], abs=1e-5)
+
+
+def test_no_light_gives_a_note(scene, bpy_module, addon):
+    bpy = bpy_module
+    bpy.ops.mesh.primitive_uv_sphere_add()
+    result = addon.apply_skin_material(bpy.context.active_object, "WRAP")
+    assert result.light is None and "No light" in result.notes[0]
+
+
+@pytest.mark.parametrize("case", ["no object", "camera", "no faces", "no uvs", "bad model", "negative curvature"])
+def test_bad_input_changes_nothing(scene, bpy_module, addon, case):
+    bpy = bpy_module
+    obj = None
+    kwargs = {}
+    model = "PRE_INTEGRATED"
+    if case == "camera":
+        bpy.ops.object.camera_add()
+        obj = bpy.context.active_object
+    elif case == "no faces":
+        mesh = bpy.data.meshes.new("empty")
+        mesh.from_pydata([(0, 0, 0), (1, 0, 0)], [(0, 1)], [])
+        obj = bpy.data.objects.new("Edges", mesh)
+        scene.collection.objects.link(obj)
+    elif case in ("no uvs", "bad model", "negative curvature"):
+        bpy.ops.mesh.primitive_uv_sphere_add()
+        obj = bpy.context.active_object
+        if case == "no uvs":
+            obj.data.uv_layers.remove(obj.data.uv_layers[0])
+        elif case == "bad model":
+            model = "CYCLES_SSS"
+        else:
+            kwargs["curvature_per_mm"] = -1.0
+    before = _datablocks(bpy)
+    with pytest.raises(addon.SkinShadingError) as info:
+        addon.apply_skin_material(obj, model, **kwargs)
+    assert _datablocks(bpy) == before
+    message = str(info.value)
+    expected = {"no object": "No active object", "camera": "not a mesh", "no faces": "no faces",
+                "no uvs": "UV > Unwrap", "bad model": "unknown skin model", "negative curvature": "curvature"}[case]
+    assert expected in message
+
+
+def test_operator_reports_errors(scene, bpy_module):
+    bpy = bpy_module
+    bpy.ops.mesh.primitive_uv_sphere_add()
+    obj = bpy.context.active_object
+    obj.data.uv_layers.remove(obj.data.uv_layers[0])
+    # An operator's ERROR report becomes a RuntimeError when it is called from a script.
+    with pytest.raises(RuntimeError, match="no UV map"):
+        bpy.ops.skin_shading.apply_material(model="WRAP")
+    assert obj.active_material is None and len(bpy.data.materials) == 0
+    bpy.ops.object.camera_add()
+    with pytest.raises(RuntimeError, match="poll"):
+        bpy.ops.skin_shading.apply_material()
+
+
+@pytest.mark.parametrize("content", [None, b"", b"not an image at all", b"\x89PNG\r\n\x1a\n broken"])
+def test_missing_or_malformed_lut_file(scene, bpy_module, addon, tmp_path, content):
+    bpy = bpy_module
+    obj = _sphere_and_sun(bpy)
+    path = tmp_path / "lut.exr"
+    if content is not None:
+        path.write_bytes(content)
+    before = _datablocks(bpy)
+    with pytest.raises(addon.SkinShadingError, match="LUT"):
+        addon.apply_skin_material(obj, "PRE_INTEGRATED", lut_path=path)
+    assert _datablocks(bpy) == before
+
+
+def test_lut_file_is_used(scene, bpy_module, addon, tmp_path):
+    from skin_shading.core import imagefile
+    from skin_shading.core.lut import generate
+
+    bpy = bpy_module
+    bpy.utils.expose_bundled_modules() if hasattr(bpy.utils, "expose_bundled_modules") else None
+    obj = _sphere_and_sun(bpy)
+    lut = generate(32, 16)
+    imagefile.write_image(tmp_path / "small.exr", lut.data)
+    result = addon.apply_skin_material(obj, "PRE_INTEGRATED", lut_path=tmp_path / "small.exr")
+    assert tuple(result.lut_image.size) == (32, 16)
+
+
+@pytest.mark.parametrize("model", ["WRAP", "PRE_INTEGRATED"])
+def test_built_group_reads_back_as_its_source(scene, bpy_module, model):
+    """Build -> dump reproduces the definition in node_groups/ (nodes, properties, constants, links, interface)."""
+    from skin_shading.blender import images, nodes
+    from skin_shading.core.lut import generate
+
+    bound = {"lut": images.image_from_lut(generate(256, 256))} if model == "PRE_INTEGRATED" else {}
+    graph = nodes.record(model, PARAMS)
+    tree = nodes.ensure_group(graph, bound)
+    assert Graph.rounded(nodes.dump(tree, graph, bound)) == Graph.rounded(graph.to_data())
+
+
+def test_stale_group_is_rebuilt_in_place(scene, bpy_module, addon):
+    from skin_shading.blender import nodes
+
+    bpy = bpy_module
+    obj = _sphere_and_sun(bpy)
+    result = addon.apply_skin_material(obj, "WRAP")
+    tree = result.group
+    tree[nodes.STAMP_KEY] = "0:old"
+    for node in list(tree.nodes)[:5]:
+        tree.nodes.remove(node)
+    other = bpy.data.node_groups.new("Unrelated", "ShaderNodeTree")
+    again = addon.apply_skin_material(obj, "WRAP")
+    assert again.group == tree and again.group.name == "Skin Wrap Lighting"
+    graph = nodes.record("WRAP", {})
+    assert tree[nodes.STAMP_KEY].startswith(graph.stamp())
+    assert Graph.rounded(nodes.dump(tree, graph)) == Graph.rounded(graph.to_data())
+    assert [g.name for g in bpy.data.node_groups] == sorted(["Skin Wrap Lighting", "Unrelated"]) or \
+        sorted(g.name for g in bpy.data.node_groups) == ["Skin Wrap Lighting", "Unrelated"]
+    assert other.name == "Unrelated"
