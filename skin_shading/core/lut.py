@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -128,8 +129,10 @@ def pre_integrated(ndotl, radius_mm, profile: Profile = DEON_SKIN, model: str = 
     ``ndotl`` is the cosine between the (smooth) normal and the light, clamped
     to [-1, 1]; ``radius_mm`` the local radius of curvature in mm (``inf`` for
     flat skin, where D = saturate(N.L) exactly).  ``order`` is the number of
-    Gauss-Legendre nodes per smooth piece per Gaussian; 32 is converged to
-    about 1e-9.
+    Gauss-Legendre nodes per smooth piece per Gaussian; with 32 the ring
+    model is converged to about 1e-15 and the sphere model to about 2e-8
+    (its azimuthal mean is not smooth where the terminator crosses a circle
+    of latitude, so convergence there is algebraic, not exponential).
     """
     if model not in MODELS:
         raise ValueError(f"model must be one of {MODELS}, got {model!r}")
@@ -166,7 +169,12 @@ class LutAxes:
     min_radius_mm: float = 1.0
 
     def __post_init__(self):
-        if not (isinstance(self.width, int) and isinstance(self.height, int)) or self.width < 2 or self.height < 2:
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+                raise ValueError(f"LUT {name} must be a whole number of texels, got {value!r}")
+            object.__setattr__(self, name, int(value))  # numpy integers become plain int
+        if self.width < 2 or self.height < 2:
             raise ValueError(f"LUT size must be at least 2 x 2 texels, got {self.width} x {self.height}")
         if self.width > MAX_LUT_SIZE or self.height > MAX_LUT_SIZE:
             raise ValueError(f"LUT size is limited to {MAX_LUT_SIZE} per axis, got {self.width} x {self.height}")

@@ -1,0 +1,345 @@
+"""Reading and writing data images (LUTs, baked maps) with OpenImageIO, atomically.
+
+No bpy here.  Pixel arrays use Blender's convention: float (H, W, C) with row 0
+at the BOTTOM of the image.  Files store the top row first, so rows are flipped
+on the way out and back in.
+
+Formats, chosen by the file extension:
+
+``.exr``
+    float32 (default, lossless) or ``bit_depth="half"``; zip compression.
+``.png``
+    16-bit unsigned (default) or ``bit_depth=8``; values clamped to [0, 1] and
+    rounded to the nearest code, so the error is at most 0.5/65535.
+``.tif`` / ``.tiff``
+    16-bit unsigned (default) or ``bit_depth="float"``; zip compression.
+
+Colour space.  These files hold data, not colour: the LUT's values must reach
+the shader unchanged.  ``colorspace="Non-Color"`` (Blender's name) is written
+as ``oiio:ColorSpace = "Raw"``: that is the ``data`` role of OpenImageIO's
+built-in OCIO config (the ACES studio config OIIO 3.0 ships) and an alias of
+``Non-Color`` in Blender's own config, so both read it as "no transform".  The
+name the caller gave is also stored as the ``skin_shading:colorspace``
+attribute.  What survives on disk depends on the format: PNG keeps both
+attributes (as text chunks); OpenEXR keeps ``skin_shading:*`` attributes, but
+OIIO's EXR reader always reports ``oiio:ColorSpace`` as linear (EXR has no
+"data" flag; linear with no transform is what data needs); TIFF keeps no
+custom attributes, so there they go, as JSON, into ``ImageDescription``.
+``read_metadata`` gives the attributes back in one dict for every format.
+
+Writing never leaves a half-written file under the final name: the image is
+written to a temporary file in the same folder and moved into place with
+``os.replace`` (atomic on POSIX and on Windows within one volume); on any
+failure, interruption included, the temporary is removed and an existing file
+is left untouched.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "SUPPORTED_EXTENSIONS",
+    "ImageFileError",
+    "read_image",
+    "read_metadata",
+    "write_image",
+    "write_text",
+]
+
+#: extension -> (OIIO format name, default bit depth, allowed bit depths)
+_FORMATS = {
+    ".exr": ("openexr", "float", ("float", "half")),
+    ".png": ("png", 16, (16, 8)),
+    ".tif": ("tiff", 16, (16, 8, "float")),
+    ".tiff": ("tiff", 16, (16, 8, "float")),
+}
+SUPPORTED_EXTENSIONS = tuple(_FORMATS)
+
+#: Caller's colour-space name -> the name written as oiio:ColorSpace.
+_OIIO_COLORSPACE = {
+    "non-color": "Raw",
+    "raw": "Raw",
+    "data": "Raw",
+    "linear": "lin_rec709",
+    "linear rec.709": "lin_rec709",
+    "srgb": "sRGB",
+}
+
+_COLORSPACE_KEY = "skin_shading:colorspace"
+
+
+class ImageFileError(OSError):
+    """An image file that cannot be written or read (the message says which and why)."""
+
+
+def _oiio():
+    """The OpenImageIO module, imported on first use."""
+    try:
+        import OpenImageIO
+    except ImportError as ex:
+        raise RuntimeError(
+            f"OpenImageIO is not available: {ex}. In Blender 4.4+ call "
+            "bpy.utils.expose_bundled_modules() first; outside Blender "
+            "pip install openimageio==3.0.*"
+        ) from ex
+    return OpenImageIO
+
+
+def _format_for(path: Path):
+    ext = path.suffix.lower()
+    try:
+        return _FORMATS[ext]
+    except KeyError:
+        raise ValueError(
+            f"cannot write {path.name!r}: unknown image extension {path.suffix!r}; "
+            f"use one of {', '.join(SUPPORTED_EXTENSIONS)}"
+        ) from None
+
+
+def _normalise_bit_depth(bit_depth):
+    if bit_depth in (32, "32", "float32"):
+        return "float"
+    if bit_depth in ("16", "uint16"):
+        return 16
+    if bit_depth in ("8", "uint8"):
+        return 8
+    if bit_depth in ("float16",):
+        return "half"
+    return bit_depth
+
+
+def _check_target(path: Path, overwrite: bool) -> None:
+    folder = path.parent
+    if not folder.exists():
+        raise FileNotFoundError(
+            f"cannot write {path}: the folder {folder} does not exist (it is not created)"
+        )
+    if not folder.is_dir():
+        raise NotADirectoryError(f"cannot write {path}: {folder} is not a folder")
+    if path.is_dir():
+        raise IsADirectoryError(f"cannot write {path}: it is a folder")
+    if path.exists() and not overwrite:
+        raise FileExistsError(f"{path} already exists; pass overwrite=True (or --overwrite) to replace it")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise PermissionError(f"cannot write {path}: the folder {folder} is not writable")
+
+
+def _new_mode(path: Path) -> int:
+    """Permissions for the new file: the old file's, else 0o666 less the umask."""
+    try:
+        return path.stat().st_mode & 0o7777
+    except OSError:
+        mask = os.umask(0)
+        os.umask(mask)
+        return 0o666 & ~mask
+
+
+def _atomic_write(path: Path, overwrite: bool, write_to) -> Path:
+    """Call ``write_to(tmp_path)`` on a temporary next to ``path``, then move it into place."""
+    _check_target(path, overwrite)
+    try:
+        fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp" + path.suffix)
+    except OSError as ex:
+        raise type(ex)(ex.errno, f"cannot write into {path.parent}: {ex.strerror}", str(path.parent)) from ex
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        write_to(tmp)
+        os.chmod(tmp, _new_mode(path))
+        if overwrite:
+            os.replace(tmp, path)
+        else:
+            # Refuse, atomically, a file that appeared while we were writing.
+            try:
+                os.link(tmp, path)
+            except FileExistsError:
+                raise FileExistsError(
+                    f"{path} already exists; pass overwrite=True (or --overwrite) to replace it"
+                ) from None
+            except OSError:  # no hard links on this file system: best effort
+                if path.exists():
+                    raise FileExistsError(
+                        f"{path} already exists; pass overwrite=True (or --overwrite) to replace it"
+                    ) from None
+                os.replace(tmp, path)
+            else:
+                tmp.unlink()
+    except BaseException:
+        try:
+            tmp.unlink()
+        except FileNotFoundError:
+            pass
+        raise
+    return path
+
+
+def write_text(path, text: str, *, overwrite: bool = False) -> Path:
+    """Write a UTF-8 text file atomically, with the same rules as ``write_image``."""
+    path = Path(path)
+
+    def write_to(tmp: Path):
+        with open(tmp, "w", encoding="utf-8", newline="\n") as handle:
+            handle.write(text)
+            handle.flush()
+            os.fsync(handle.fileno())
+
+    return _atomic_write(path, overwrite, write_to)
+
+
+def write_image(
+    path, pixels, *, overwrite=False, colorspace="Non-Color", bit_depth=None, metadata=None
+) -> Path:
+    """Write float ``pixels`` (H, W, C), row 0 at the bottom, to ``path``; returns the path.
+
+    The format follows the extension (``.exr`` float32, ``.png`` 16-bit,
+    ``.tif``/``.tiff`` 16-bit or ``bit_depth="float"``).  ``metadata`` is a
+    dict written as string attributes (its keys as given).  Raises
+    ``FileExistsError`` if the file exists and ``overwrite`` is false,
+    ``FileNotFoundError`` if the folder does not exist, ``ValueError`` for NaN
+    or infinite pixels, a bad shape, an unknown extension or bit depth,
+    ``ImageFileError`` (an ``OSError``) if OpenImageIO fails.
+    """
+    path = Path(path)
+    fmt_name, default_depth, allowed = _format_for(path)
+    depth = default_depth if bit_depth is None else _normalise_bit_depth(bit_depth)
+    if depth not in allowed:
+        raise ValueError(f"{path.suffix} files can be written with bit_depth in {allowed}, not {bit_depth!r}")
+
+    data = np.asarray(pixels)
+    if data.ndim == 2:
+        data = data[..., None]
+    if data.ndim != 3 or data.shape[0] < 1 or data.shape[1] < 1 or not 1 <= data.shape[2] <= 4:
+        raise ValueError(
+            f"pixels must have shape (height, width, channels) with 1-4 channels, got {data.shape}"
+        )
+    if not np.issubdtype(data.dtype, np.number) or np.issubdtype(data.dtype, np.complexfloating):
+        raise ValueError(f"pixels must be real numbers, got dtype {data.dtype}")
+    data = data.astype(np.float64, copy=False)
+    if not np.all(np.isfinite(data)):
+        bad = int(np.count_nonzero(~np.isfinite(data)))
+        raise ValueError(f"refusing to write {path.name}: {bad} pixel values are NaN or infinite")
+    if not isinstance(colorspace, str) or not colorspace:
+        raise ValueError("colorspace must be a non-empty string, e.g. 'Non-Color'")
+
+    height, width, channels = data.shape
+    rows = data[::-1]  # files store the top row first
+    if depth == "float":
+        typedesc, out_pixels = "float", np.ascontiguousarray(rows, dtype=np.float32)
+    elif depth == "half":
+        typedesc, out_pixels = "half", np.ascontiguousarray(rows, dtype=np.float16)
+        if not np.all(np.isfinite(out_pixels)):
+            raise ValueError(f"refusing to write {path.name}: values overflow half float")
+    else:
+        top = 2**depth - 1
+        typedesc = "uint16" if depth == 16 else "uint8"
+        out_pixels = np.ascontiguousarray(
+            np.rint(np.clip(rows, 0.0, 1.0) * top), dtype=np.uint16 if depth == 16 else np.uint8
+        )
+
+    attributes = {_COLORSPACE_KEY: colorspace}
+    for key, value in (metadata or {}).items():
+        if not isinstance(key, str) or not key:
+            raise ValueError(f"metadata keys must be non-empty strings, got {key!r}")
+        attributes[key] = value if isinstance(value, str) else json.dumps(value)
+
+    oiio = _oiio()
+
+    def write_to(tmp: Path):
+        out = oiio.ImageOutput.create(fmt_name)
+        if out is None:
+            raise ImageFileError(f"OpenImageIO cannot write {fmt_name} files: {oiio.geterror()}")
+        spec = oiio.ImageSpec(width, height, channels, typedesc)
+        spec.attribute("oiio:ColorSpace", _OIIO_COLORSPACE.get(colorspace.lower(), colorspace))
+        if fmt_name in ("openexr", "tiff"):
+            spec.attribute("compression", "zip")
+        if fmt_name == "tiff":
+            spec.attribute("ImageDescription", json.dumps(attributes, sort_keys=True))
+        for key, value in attributes.items():
+            spec.attribute(key, value)
+        if not out.open(str(tmp), spec):
+            raise ImageFileError(f"cannot write {path}: {out.geterror() or oiio.geterror()}")
+        try:
+            if not out.write_image(out_pixels):
+                raise ImageFileError(f"cannot write {path}: {out.geterror() or oiio.geterror()}")
+        finally:
+            closed = out.close()
+        if not closed:
+            raise ImageFileError(f"cannot finish writing {path}: {out.geterror() or oiio.geterror()}")
+
+    return _atomic_write(path, overwrite, write_to)
+
+
+def _open_input(path: Path):
+    if not path.exists():
+        raise FileNotFoundError(f"image file not found: {path}")
+    if path.is_dir():
+        raise IsADirectoryError(f"{path} is a folder, not an image file")
+    oiio = _oiio()
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise ImageFileError(
+            f"cannot read {path}: not a readable image ({oiio.geterror() or 'unknown format'})"
+        )
+    return oiio, inp
+
+
+def read_image(path) -> np.ndarray:
+    """Read an image into float32 (H, W, C), row 0 at the bottom (Blender's convention).
+
+    Integer formats are scaled to [0, 1].  Raises ``FileNotFoundError`` for a
+    missing file and ``ImageFileError`` (an ``OSError``) for an unreadable,
+    truncated or corrupt one.
+    """
+    path = Path(path)
+    oiio, inp = _open_input(path)
+    try:
+        spec = inp.spec()
+        pixels = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
+        error = inp.geterror()
+    finally:
+        inp.close()
+    if pixels is None or error:
+        raise ImageFileError(
+            f"cannot read the pixels of {path}: {error or oiio.geterror() or 'truncated or corrupt file'}"
+        )
+    pixels = np.asarray(pixels, dtype=np.float32)
+    if pixels.ndim == 2:
+        pixels = pixels[..., None]
+    expected = (spec.height, spec.width, spec.nchannels)
+    if pixels.shape != expected:
+        pixels = pixels.reshape(expected)
+    return np.ascontiguousarray(pixels[::-1])
+
+
+def read_metadata(path) -> dict:
+    """The file's attributes as a dict (OIIO names), plus those kept in a TIFF's ``ImageDescription``."""
+    path = Path(path)
+    _, inp = _open_input(path)
+    try:
+        spec = inp.spec()
+        attrs = {
+            "width": spec.width,
+            "height": spec.height,
+            "nchannels": spec.nchannels,
+            "format": str(spec.format),
+        }
+        for attrib in spec.extra_attribs:
+            attrs[attrib.name] = spec.getattribute(attrib.name)
+    finally:
+        inp.close()
+    description = attrs.get("ImageDescription")
+    if isinstance(description, str) and description.startswith("{"):
+        try:
+            extra = json.loads(description)
+        except ValueError:
+            extra = {}
+        if isinstance(extra, dict):
+            for key, value in extra.items():
+                attrs.setdefault(key, value)
+    return attrs
