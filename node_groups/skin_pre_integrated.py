@@ -76,7 +76,7 @@ def build(g, params):
         u0 = g.multiply_add(col0, 1.0 / width, 0.5 / width, label=f"u0 {channel}")
         u1 = g.multiply_add(col0, 1.0 / width, 1.5 / width, label=f"u1 {channel}")
 
-        def fetch(u, v, name):
+        def fetch(u, v, name, index=index):
             texel = g.image(g.combine_xyz(u, v, 0.0, label=f"uv {name}"), "lut", interpolation="Closest",
                             label=f"LUT {name}")
             return g.separate_color(texel, label=f"{name} channels")[index]

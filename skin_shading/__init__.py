@@ -9,7 +9,7 @@ operators and the panel.  Scripts call the same functions as the operators::
 
 from .errors import SkinShadingError
 
-__all__ = ["apply_skin_material", "SkinShadingError", "register", "unregister"]
+__all__ = ["SkinShadingError", "apply_skin_material", "register", "unregister"]
 
 
 def apply_skin_material(obj, model="PRE_INTEGRATED", **options):

@@ -96,7 +96,7 @@ def site_packages(python: str) -> list[Path]:
     return seen
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def find_blender_tools(python: str) -> tuple[Path, Path | None]:
     """Return (blender_ext.py, tags.py or None) from the bpy wheel installed for ``python``."""
     for sp in site_packages(python):

@@ -8,8 +8,6 @@ they work with auto-run scripts disabled.
 
 from __future__ import annotations
 
-import bpy
-
 
 def pick_light(scene, preferred=None):
     """The light that drives the skin: ``preferred`` if given, else the first visible sun, else any light."""

@@ -10,9 +10,8 @@ from __future__ import annotations
 import os
 import tempfile
 
-import numpy as np
-
 import bpy
+import numpy as np
 
 
 def eevee_engine_id() -> str:

@@ -39,7 +39,7 @@ import numpy as np
 
 from .profile import DEON_SKIN, Profile
 
-__all__ = ["MODELS", "LutAxes", "Lut", "pre_integrated", "generate"]
+__all__ = ["MODELS", "Lut", "LutAxes", "generate", "pre_integrated"]
 
 MODELS = ("ring", "sphere")
 
@@ -332,7 +332,7 @@ def _ring_rows(theta, radius, profile, panels):
     fc_at, fs_at = _hermite([fc, fs], [g_knots * np.cos(knots), g_knots * np.sin(knots)], h, np.concatenate([k1, k2]))
     fc1, fc2 = fc_at[..., : theta.size], fc_at[..., theta.size :]
     fs1, fs2 = fs_at[..., : theta.size], fs_at[..., theta.size :]
-    fc_pi, fs_pi = fc[..., -1:], fs[..., -1:]  # F is constant past x_cut
+    fc_pi = fc[..., -1:]  # F is constant past x_cut
     cos_t, sin_t = np.cos(theta), np.sin(theta)
     # int cos(theta - x) g = cos(theta) dFc + sin(theta) dFs;  int cos(theta + x) g = cos dFc - sin dFs.
     lit_side = cos_t * (fc2 + fc1) + sin_t * (fs2 - fs1)  # theta <= pi/2: [0, k2] and [0, k1]

@@ -18,7 +18,7 @@ import json
 import numbers
 from dataclasses import dataclass
 
-__all__ = ["Graph", "Socket", "GROUP_INPUT", "GROUP_OUTPUT"]
+__all__ = ["GROUP_INPUT", "GROUP_OUTPUT", "Graph", "Socket"]
 
 GROUP_INPUT = "Group Input"
 GROUP_OUTPUT = "Group Output"
@@ -36,7 +36,7 @@ _VECTOR_TO_FLOAT = {"DOT_PRODUCT", "LENGTH", "DISTANCE"}
 class Socket:
     """An output socket of a recorded node: ``node`` name, socket ``name`` (identifier), ``kind``."""
 
-    graph: "Graph"
+    graph: Graph
     node: str
     name: str
     kind: str  # "FLOAT", "VECTOR" or "COLOR"

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Profile", "DEON_SKIN"]
+__all__ = ["DEON_SKIN", "Profile"]
 
 CHANNELS = ("R", "G", "B")
 
@@ -85,7 +85,7 @@ class Profile:
         return {"name": self.name, "variances_mm2": list(self.variances_mm2), "weights_rgb": [list(w) for w in self.weights]}
 
     @classmethod
-    def from_dict(cls, data: dict) -> "Profile":
+    def from_dict(cls, data: dict) -> Profile:
         try:
             return cls(
                 variances_mm2=tuple(data["variances_mm2"]),

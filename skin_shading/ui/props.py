@@ -9,6 +9,11 @@ def _is_light(self, obj):
     return obj.type == "LIGHT"
 
 
+# A PointerProperty poll callback makes the bpy 4.2 module crash at interpreter exit (seen with
+# bpy 4.2.23); there the picker lists every object and apply_skin_material rejects non-lights.
+_LIGHT_POLL = _is_light if bpy.app.version >= (4, 3, 0) else None
+
+
 class SkinShadingSettings(bpy.types.PropertyGroup):
     model: bpy.props.EnumProperty(
         name="Model",
@@ -19,7 +24,7 @@ class SkinShadingSettings(bpy.types.PropertyGroup):
         default="PRE_INTEGRATED",
     )
     light: bpy.props.PointerProperty(
-        name="Key Light", type=bpy.types.Object, poll=_is_light,
+        name="Key Light", type=bpy.types.Object, poll=_LIGHT_POLL,
         description="Light that drives the skin shading (empty: the first visible sun)",
     )
     lut_size: bpy.props.IntProperty(
