@@ -224,7 +224,6 @@ def test_lut_file_is_used(scene, bpy_module, addon, tmp_path):
     from skin_shading.core.lut import generate
 
     bpy = bpy_module
-    bpy.utils.expose_bundled_modules() if hasattr(bpy.utils, "expose_bundled_modules") else None
     obj = _sphere_and_sun(bpy)
     lut = generate(32, 16)
     imagefile.write_image(tmp_path / "small.exr", lut.data)
@@ -263,3 +262,24 @@ def test_stale_group_is_rebuilt_in_place(scene, bpy_module, addon):
     assert [g.name for g in bpy.data.node_groups] == sorted(["Skin Wrap Lighting", "Unrelated"]) or \
         sorted(g.name for g in bpy.data.node_groups) == ["Skin Wrap Lighting", "Unrelated"]
     assert other.name == "Unrelated"
+
+
+def test_moving_the_sun_moves_the_shading(scene, bpy_module, addon):
+    """Rendered, not only driven: the frame changes with the sun's rotation and is lit on the sun's side."""
+    from skin_shading.blender import render
+
+    bpy = bpy_module
+    obj = _sphere_and_sun(bpy)
+    sun = next(ob for ob in bpy.data.objects if ob.type == "LIGHT")
+    bpy.ops.object.camera_add(location=(0, -6, 0), rotation=(1.5707963, 0, 0))
+    scene.camera = bpy.context.active_object
+    render.configure_eevee(scene, 32, 32)
+    render.plain_world(scene, (0, 0, 0))
+    addon.apply_skin_material(obj, "PRE_INTEGRATED")
+    halves = []
+    for rotation in ((0.0, -1.2, 0.0), (0.0, 1.2, 0.0)):  # sun towards -X, then towards +X
+        sun.rotation_euler = rotation
+        pixels = render.render_pixels(scene)[..., :3].sum(axis=2)
+        halves.append((pixels[:, :16].sum(), pixels[:, 16:].sum()))
+    (left_a, right_a), (left_b, right_b) = halves
+    assert left_a > 2 * right_a and right_b > 2 * left_b

@@ -21,6 +21,7 @@ WRAP_CASES = {
     "wrap 1, width 1": {"Wrap": 1.0, "Scatter Width": 1.0},
     "shininess 0": {"Shininess": 0.0},
     "shininess 1e4": {"Shininess": 1.0e4},
+    "zero-length normal": {"Normal": (0.0, 0.0, 0.0)},
 }
 
 PRE_CASES = {
@@ -30,6 +31,7 @@ PRE_CASES = {
                                   "Ambient Amount": 1.0},
     "specular alpha 0": {"Specular Alpha": 0.0},
     "specular alpha 1": {"Specular Alpha": 1.0},
+    "zero-length normals": {"Normal": (0.0, 0.0, 0.0), "Smooth Normal": (0.0, 0.0, 0.0)},
 }
 
 LIGHT = (0.0, 0.0, 1.0)
@@ -47,6 +49,17 @@ def _check(rendered, expected, label, output_dir):
         np.save(output_dir / f"{label}_received.npy", rgb)
         np.save(output_dir / f"{label}_expected.npy", expected)
     assert error.max() <= TOLERANCE, f"{label}: max error {error.max():.2e} at pixel {worst}"
+
+
+def _without(wiring, constants):
+    """The sweep's per-pixel wiring minus the inputs a case sets to a constant."""
+    return lambda b, x, y: {k: v for k, v in wiring(b, x, y).items() if k not in constants}
+
+
+def _constant_or(params, name, swept):
+    if name in params:
+        return np.broadcast_to(np.asarray(params[name], dtype=np.float64), swept.shape)
+    return swept
 
 
 @pytest.fixture(scope="module")
@@ -70,9 +83,9 @@ def test_wrap_lighting_matches_numpy(bpy_module, case, output_dir):
     scene, plane = sweeps.make_sweep_scene(bpy, SIZE)
     group = nodes.ensure_group(nodes.record("WRAP", {}))
     params = {"Light Direction": LIGHT, "Albedo": ALBEDO, "Light Color": LIGHT_COLOR, **WRAP_CASES[case]}
-    material, node, emission = sweeps.sweep_material(bpy, plane, group, params, _wrap_inputs)
+    material, node, emission = sweeps.sweep_material(bpy, plane, group, params, _without(_wrap_inputs, params))
     x, y = sweeps.pixel_centres(SIZE, SIZE)
-    normal = np.stack([np.sin(np.pi * x), 0 * x, np.cos(np.pi * x)], axis=-1)
+    normal = _constant_or(params, "Normal", np.stack([np.sin(np.pi * x), 0 * x, np.cos(np.pi * x)], axis=-1))
     view = np.stack([np.sin(0.5 * np.pi * y), 0 * y, np.cos(0.5 * np.pi * y)], axis=-1)
     expected = shading.wrap_lighting(
         normal, np.broadcast_to(LIGHT, normal.shape), view, albedo=ALBEDO[:3], light_color=LIGHT_COLOR[:3],
@@ -108,10 +121,11 @@ def test_pre_integrated_matches_numpy(bpy_module, case, lut, output_dir):
     group = nodes.ensure_group(nodes.record("PRE_INTEGRATED", params), {"lut": image})
     inputs = {"Light Direction": LIGHT, "View Direction": VIEW, "Albedo": ALBEDO, "Light Color": LIGHT_COLOR,
               **PRE_CASES[case]}
-    material, node, emission = sweeps.sweep_material(bpy, plane, group, inputs, _pre_inputs)
+    material, node, emission = sweeps.sweep_material(bpy, plane, group, inputs, _without(_pre_inputs, inputs))
     x, y = sweeps.pixel_centres(SIZE, SIZE)
-    normal = np.stack([np.sin(np.pi * x), 0 * x, np.cos(np.pi * x)], axis=-1)
-    smooth = np.stack([np.sin(0.5 * np.pi * x), 0 * x, np.cos(0.5 * np.pi * x)], axis=-1)
+    normal = _constant_or(inputs, "Normal", np.stack([np.sin(np.pi * x), 0 * x, np.cos(np.pi * x)], axis=-1))
+    smooth = _constant_or(inputs, "Smooth Normal",
+                          np.stack([np.sin(0.5 * np.pi * x), 0 * x, np.cos(0.5 * np.pi * x)], axis=-1))
     expected = shading.pre_integrated_skin(
         lut, normal, smooth, np.broadcast_to(LIGHT, normal.shape), np.broadcast_to(VIEW, normal.shape),
         (y + 1.0) * 0.6, albedo=ALBEDO[:3], light_color=LIGHT_COLOR[:3],

@@ -39,10 +39,17 @@ def image_from_lut(lut: lut_core.Lut, name: str | None = None) -> bpy.types.Imag
     return image
 
 
+def expose_openimageio() -> None:
+    """Make Blender's bundled OpenImageIO importable (4.4+); 4.2 needs the PyPI wheel instead."""
+    if hasattr(bpy.utils, "expose_bundled_modules"):
+        bpy.utils.expose_bundled_modules()
+
+
 def load_lut_file(path) -> np.ndarray:
     """Read a LUT file (EXR, PNG, TIFF) into float32 (H, W, 3), row 0 at the bottom; clear errors."""
     from ..core import imagefile
 
+    expose_openimageio()
     try:
         pixels = imagefile.read_image(path)
     except FileNotFoundError as ex:
