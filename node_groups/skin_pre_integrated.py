@@ -3,7 +3,11 @@
 Loaded by the add-on, which calls ``build(g, params)`` with a recording
 ``skin_shading.core.nodegraph.Graph``; ``params`` carries the LUT's axes
 (``lut_width``, ``lut_height``, ``min_radius_mm``) so the lookup hits texel
-centres exactly (see ``skin_shading.core.lut.LutAxes``).
+centres exactly (see ``skin_shading.core.lut.LutAxes``).  With
+``params["baked_normals"]`` the per-channel normals come in as three inputs
+(the softened normal maps baked by ``skin_shading.core.normalmap``) instead of
+being blended from the detailed and smooth normals; that variant is the group
+``Skin Pre-Integrated (Baked Normals)``.
 
 The paper's lines, as interpreted in shared/notes/technique.md:
   N_c = normalize(lerp(N_high, N_low, k_c))        per channel, red softest
@@ -13,8 +17,12 @@ The paper's lines, as interpreted in shared/notes/technique.md:
 """
 
 NAME = "Skin Pre-Integrated"
-VERSION = 1
+VERSION = 2
 DESCRIPTION = "Pre-integrated skin diffusion with per-channel normals (Algorithm 2)"
+
+
+def group_name(params):
+    return f"{NAME} (Baked Normals)" if params.get("baked_normals") else NAME
 
 
 def _texel(g, coord, size, name):
@@ -31,8 +39,6 @@ def build(g, params):
     albedo = g.input("Albedo", "COLOR", (0.8, 0.8, 0.8, 1.0), description="Skin colour (the albedo texture)")
     normal = g.input("Normal", "VECTOR", (0.0, 0.0, 1.0), hide_value=True,
                      description="Detailed normal, world space (Normal Map node); used unchanged for specular")
-    smooth_normal = g.input("Smooth Normal", "VECTOR", (0.0, 0.0, 1.0), hide_value=True,
-                            description="Smooth normal, world space (Geometry > Normal, or a blurred normal map)")
     light = g.input("Light Direction", "VECTOR", (0.0, 0.0, 1.0),
                     description="Direction towards the light, world space (driven by the key light)")
     view = g.input("View Direction", "VECTOR", (0.0, 0.0, 1.0), hide_value=True,
@@ -41,14 +47,24 @@ def build(g, params):
                           description="Light colour times strength (driven by the key light)")
     curvature = g.input("Curvature", "FLOAT", 0.1, min=0.0, max=1.0e6,
                         description=f"Surface curvature 1/r in 1/mm (0 is flat; the LUT covers r >= {min_radius_mm:g} mm)")
-    soften = [
-        g.input("Red Softening", "FLOAT", 1.0, min=0.0, max=1.0,
-                description="Blend from the detailed (0) to the smooth (1) normal for red, which scatters farthest"),
-        g.input("Green Softening", "FLOAT", 0.22, min=0.0, max=1.0,
-                description="Blend from the detailed (0) to the smooth (1) normal for green"),
-        g.input("Blue Softening", "FLOAT", 0.14, min=0.0, max=1.0,
-                description="Blend from the detailed (0) to the smooth (1) normal for blue"),
-    ]
+    baked = bool(params.get("baked_normals"))
+    if baked:
+        channel_normals = [
+            g.input(f"{channel} Normal", "VECTOR", (0.0, 0.0, 1.0), hide_value=True,
+                    description=f"World-space normal from the {channel.lower()}-softened normal map")
+            for channel in ("Red", "Green", "Blue")
+        ]
+    else:
+        smooth_normal = g.input("Smooth Normal", "VECTOR", (0.0, 0.0, 1.0), hide_value=True,
+                                description="Smooth normal, world space (Geometry > Normal, or a blurred normal map)")
+        soften = [
+            g.input("Red Softening", "FLOAT", 1.0, min=0.0, max=1.0,
+                    description="Blend from the detailed (0) to the smooth (1) normal for red, which scatters farthest"),
+            g.input("Green Softening", "FLOAT", 0.22, min=0.0, max=1.0,
+                    description="Blend from the detailed (0) to the smooth (1) normal for green"),
+            g.input("Blue Softening", "FLOAT", 0.14, min=0.0, max=1.0,
+                    description="Blend from the detailed (0) to the smooth (1) normal for blue"),
+        ]
     spec_alpha = g.input("Specular Alpha", "FLOAT", 1.0 / 128.0, min=0.0, max=1.0,
                          description="Specular map alpha: shininess = 40 * 128 * alpha (1/128 gives 40)")
     spec_color = g.input("Specular Color", "COLOR", (0.094, 0.114, 0.173, 1.0),
@@ -59,7 +75,7 @@ def build(g, params):
                              description="The paper's lerpAmount: blend of the lit diffuse towards the ambient colour")
 
     n_high = g.normalize(normal, label="N High")
-    n_low = g.normalize(smooth_normal, label="N Low")
+    n_low = None if baked else g.normalize(smooth_normal, label="N Low")
     l = g.normalize(light, label="L")
     # The LUT is read with an explicit bilinear filter over Closest lookups at texel centres:
     # Linear image nodes use mipmaps in EEVEE, which would blur the LUT wherever N.L changes
@@ -69,8 +85,11 @@ def build(g, params):
     v0 = g.multiply_add(row0, 1.0 / height, 0.5 / height, label="v0")
     v1 = g.multiply_add(row0, 1.0 / height, 1.5 / height, label="v1")
     channels = []
-    for k, channel, index in zip(soften, ("Red", "Green", "Blue"), (0, 1, 2)):
-        n_c = g.normalize(g.mix(k, n_high, n_low, label=f"Soften {channel}"), label=f"N {channel}")
+    for channel, index in (("Red", 0), ("Green", 1), ("Blue", 2)):
+        if baked:
+            n_c = g.normalize(channel_normals[index], label=f"N {channel}")
+        else:
+            n_c = g.normalize(g.mix(soften[index], n_high, n_low, label=f"Soften {channel}"), label=f"N {channel}")
         t = g.multiply_add(g.dot(n_c, l, label=f"N.L {channel}"), 0.5, 0.5, label=f"LUT t {channel}")
         col0, col_frac = _texel(g, t, width, f"Column {channel}")
         u0 = g.multiply_add(col0, 1.0 / width, 0.5 / width, label=f"u0 {channel}")

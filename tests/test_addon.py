@@ -231,15 +231,16 @@ def test_lut_file_is_used(scene, bpy_module, addon, tmp_path):
     assert tuple(result.lut_image.size) == (32, 16)
 
 
-@pytest.mark.parametrize("model", ["WRAP", "PRE_INTEGRATED"])
-def test_built_group_reads_back_as_its_source(scene, bpy_module, model):
+@pytest.mark.parametrize("model, baked", [("WRAP", False), ("PRE_INTEGRATED", False), ("PRE_INTEGRATED", True)])
+def test_built_group_reads_back_as_its_source(scene, bpy_module, model, baked):
     """Build -> dump reproduces the definition in node_groups/ (nodes, properties, constants, links, interface)."""
     from skin_shading.blender import images, nodes
     from skin_shading.core.lut import generate
 
     bound = {"lut": images.image_from_lut(generate(256, 256))} if model == "PRE_INTEGRATED" else {}
-    graph = nodes.record(model, PARAMS)
+    graph = nodes.record(model, {**PARAMS, "baked_normals": baked})
     tree = nodes.ensure_group(graph, bound)
+    assert tree.name == ("Skin Pre-Integrated (Baked Normals)" if baked else graph.name)
     assert Graph.rounded(nodes.dump(tree, graph, bound)) == Graph.rounded(graph.to_data())
 
 

@@ -33,6 +33,7 @@ PRE_CASES = {
     "specular alpha 1": {"Specular Alpha": 1.0},
     "zero-length normals": {"Normal": (0.0, 0.0, 0.0), "Smooth Normal": (0.0, 0.0, 0.0)},
 }
+BAKED = "baked normals"
 
 LIGHT = (0.0, 0.0, 1.0)
 ALBEDO = (0.9, 0.6, 0.5, 1.0)
@@ -109,7 +110,16 @@ def _pre_inputs(b, x, y):
 VIEW = (np.sin(0.3), 0.0, np.cos(0.3))
 
 
-@pytest.mark.parametrize("case", list(PRE_CASES))
+def _baked_inputs(b, x, y):
+    """Three different per-channel normals, tilted by 0.5, 0.75 and 1 times the detailed angle."""
+    inputs = _pre_inputs(b, x, y)
+    del inputs["Smooth Normal"]
+    for channel, scale in (("Red", 0.5), ("Green", 0.75), ("Blue", 1.0)):
+        inputs[f"{channel} Normal"] = sweeps.angle_normal(b, x, scale * sweeps.NORMAL_SCALE)
+    return inputs
+
+
+@pytest.mark.parametrize("case", [*PRE_CASES, BAKED])
 def test_pre_integrated_matches_numpy(bpy_module, case, lut, output_dir):
     bpy = bpy_module
     from skin_shading.blender import images, nodes, render
@@ -117,11 +127,13 @@ def test_pre_integrated_matches_numpy(bpy_module, case, lut, output_dir):
 
     scene, plane = sweeps.make_sweep_scene(bpy, SIZE)
     image = images.image_from_lut(lut)
-    params = {"lut_width": LUT_SIZE, "lut_height": LUT_SIZE, "min_radius_mm": 1.0}
+    baked = case == BAKED
+    params = {"lut_width": LUT_SIZE, "lut_height": LUT_SIZE, "min_radius_mm": 1.0, "baked_normals": baked}
     group = nodes.ensure_group(nodes.record("PRE_INTEGRATED", params), {"lut": image})
     inputs = {"Light Direction": LIGHT, "View Direction": VIEW, "Albedo": ALBEDO, "Light Color": LIGHT_COLOR,
-              **PRE_CASES[case]}
-    material, node, emission = sweeps.sweep_material(bpy, plane, group, inputs, _without(_pre_inputs, inputs))
+              **PRE_CASES.get(case, {})}
+    wiring = _baked_inputs if baked else _pre_inputs
+    material, node, emission = sweeps.sweep_material(bpy, plane, group, inputs, _without(wiring, inputs))
     x, y = sweeps.pixel_centres(SIZE, SIZE)
     normal = _constant_or(inputs, "Normal", np.stack([np.sin(np.pi * x), 0 * x, np.cos(np.pi * x)], axis=-1))
     smooth = _constant_or(inputs, "Smooth Normal",
@@ -131,7 +143,9 @@ def test_pre_integrated_matches_numpy(bpy_module, case, lut, output_dir):
         (y + 1.0) * 0.6, albedo=ALBEDO[:3], light_color=LIGHT_COLOR[:3],
         softening=(inputs.get("Red Softening", 1.0), inputs.get("Green Softening", 0.22),
                    inputs.get("Blue Softening", 0.14)),
-        specular_alpha=inputs.get("Specular Alpha", 1 / 128), ambient_amount=inputs.get("Ambient Amount", 0.0))
+        specular_alpha=inputs.get("Specular Alpha", 1 / 128), ambient_amount=inputs.get("Ambient Amount", 0.0),
+        channel_normals=[np.stack([np.sin(k * np.pi * x), 0 * x, np.cos(k * np.pi * x)], axis=-1)
+                         for k in (0.5, 0.75, 1.0)] if baked else None)
     outputs = ["Final Color"] + (["Diffuse", "Specular"] if case == "defaults" else [])
     for output in outputs:
         sweeps.emit(material, node, emission, output)

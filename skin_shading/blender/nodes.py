@@ -35,7 +35,8 @@ def record(model: str, params: dict) -> Graph:
     if model not in DEFINITIONS:
         raise ValueError(f"unknown model {model!r}; expected one of {sorted(DEFINITIONS)}")
     module = runpy.run_path(str(definitions_dir() / DEFINITIONS[model]))
-    graph = Graph(module["NAME"], module["VERSION"], module.get("DESCRIPTION", ""))
+    name = module["group_name"](params) if "group_name" in module else module["NAME"]
+    graph = Graph(name, module["VERSION"], module.get("DESCRIPTION", ""))
     module["build"](graph, params)
     return graph
 

@@ -52,15 +52,22 @@ def wrap_lighting(normal, light, view, *, albedo=(0.8, 0.8, 0.8), light_color=(1
 
 def pre_integrated_skin(lut: Lut, normal, smooth_normal, light, view, curvature_per_mm, *, albedo=(0.8, 0.8, 0.8),
                         light_color=(1.0, 1.0, 1.0), softening=(1.0, 0.22, 0.14), specular_alpha=1.0 / 128.0,
-                        specular_color=SPECULAR_COLOR, ambient_color=(0.05, 0.05, 0.05), ambient_amount=0.0):
+                        specular_color=SPECULAR_COLOR, ambient_color=(0.05, 0.05, 0.05), ambient_amount=0.0,
+                        channel_normals=None):
     """Algorithm 2 (pre-integrated skin), reading ``lut`` as a GPU does (bilinear, clamp to edge).
 
+    ``channel_normals`` (three (..., 3) arrays: red, green, blue) replaces the blend of
+    ``normal`` and ``smooth_normal`` by ``softening``, as the baked-normals group does.
     Returns a dict of final (..., 3), diffuse (..., 3), specular (..., 3).
     """
-    n_high, n_low, l, v = (_normalize(x) for x in (normal, smooth_normal, light, view))
+    n_high, l, v = (_normalize(x) for x in (normal, light, view))
+    n_low = None if channel_normals is not None else _normalize(smooth_normal)
     diffuse = []
     for channel, k in enumerate(softening):
-        n_c = _normalize(n_high + (n_low - n_high) * k)
+        if channel_normals is not None:
+            n_c = _normalize(channel_normals[channel])
+        else:
+            n_c = _normalize(n_high + (n_low - n_high) * k)
         diffuse.append(lut.sample(_dot(n_c, l), curvature_per_mm)[..., channel])
     diffuse = np.stack(diffuse, axis=-1)
     h = _normalize(v + l)
