@@ -355,39 +355,41 @@ def cmd_bench_lut(args) -> int:
 
 
 # -------------------------------------------------------------------------------------- demo
-# ---- HOOK: commands implemented elsewhere --------------------------------------------------
-# ``demo`` lives in skin_shading/blender/demo.py (written with the Blender side) and is imported
-# only when the command runs.  Its ``main(argv)`` parses its own arguments: it receives the words
-# after ``demo`` (``args.demo_args``), so ``demo --help`` shows the demo's own options.
-# ``bake`` will follow the same pattern: add ``_add_bake`` / ``cmd_bake`` below and list them in
-# _COMMANDS (and in _PASSTHROUGH if it parses its own arguments).
+# ---- commands implemented with the Blender side ---------------------------------------------
+# ``demo`` (skin_shading/blender/demo.py) and ``bake`` (skin_shading/blender/bake_cli.py) import bpy,
+# so they are imported only when they run.  Their ``main(argv)`` parses its own arguments: it gets
+# the words after the command's name, so ``demo --help`` shows the demo's own options.
 
 
-def _add_demo(sub):
-    p = sub.add_parser(
-        "demo",
-        help="build the demo scene in Blender (needs bpy)",
-        description="Run skin_shading.blender.demo.main(argv) with the words after 'demo'.",
-        add_help=False,
-    )
-    p.add_argument("demo_args", nargs=argparse.REMAINDER, help="arguments for the demo")
-    p.set_defaults(func=cmd_demo)
+def _passthrough(name, module, help_text):
+    """A command whose own module parses the words after its name: ``skin_shading.blender.<module>.main``."""
+
+    def add(sub):
+        p = sub.add_parser(name, help=help_text, add_help=False,
+                           description=f"Run skin_shading.blender.{module}.main(argv) with the words after '{name}'.")
+        p.add_argument("rest", nargs=argparse.REMAINDER, help=f"arguments for {name}")
+        p.set_defaults(func=run)
+
+    def run(args) -> int:
+        import importlib
+
+        try:
+            target = importlib.import_module(f"{__package__}.blender.{module}")
+        except ModuleNotFoundError as ex:
+            if ex.name == "bpy":
+                raise CommandError(
+                    f"'{name}' needs Blender's bpy module: run it with the bpy venv (./run {name}) or inside Blender"
+                ) from ex
+            if ex.name in (f"{__package__}.blender.{module}", f"{__package__}.blender"):
+                raise CommandError(f"the {name} command is not available in this version") from ex
+            raise
+        return target.main(list(args.rest))
+
+    return add, run
 
 
-def cmd_demo(args) -> int:
-    try:
-        from .blender.demo import main as demo_main
-    except ModuleNotFoundError as ex:
-        if ex.name in (f"{__package__}.blender.demo", f"{__package__}.blender"):
-            raise CommandError(
-                "the demo command is not available in this version (skin_shading/blender/demo.py is missing)"
-            ) from ex
-        if ex.name == "bpy":
-            raise CommandError(
-                "the demo needs Blender's bpy module: run it with the bpy venv (./run demo) or inside Blender"
-            ) from ex
-        raise
-    return demo_main(list(args.demo_args))
+_add_demo, cmd_demo = _passthrough("demo", "demo", "render the three looks of the paper in Blender (needs bpy)")
+_add_bake, cmd_bake = _passthrough("bake", "bake_cli", "bake curvature and softened normal maps (needs bpy)")
 
 
 #: name -> function adding the command's parser.  Add new commands here.
@@ -395,11 +397,13 @@ _COMMANDS = {
     "lut": _add_lut,
     "bench": _add_bench,
     "demo": _add_demo,
+    "bake": _add_bake,
 }
 
 #: Commands that take the rest of the command line unparsed (``main(argv)`` of their own module).
 _PASSTHROUGH = {
     "demo": cmd_demo,
+    "bake": cmd_bake,
 }
 
 
@@ -417,7 +421,7 @@ def main(argv=None) -> int:
     parser = build_parser()
     if argv and argv[0] in _PASSTHROUGH:
         # The command parses its own arguments (argparse cannot hand options on through a subparser).
-        args = argparse.Namespace(command=argv[0], demo_args=argv[1:], func=_PASSTHROUGH[argv[0]])
+        args = argparse.Namespace(command=argv[0], rest=argv[1:], func=_PASSTHROUGH[argv[0]])
     else:
         args = parser.parse_args(argv)
     try:

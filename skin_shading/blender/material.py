@@ -24,6 +24,8 @@ MODEL_KEY = "skin_shading_model"
 ORIGINAL_KEY = "skin_shading_original"
 #: Mesh attribute read for the curvature (1/mm) when present (written by the bakes).
 CURVATURE_ATTRIBUTE = "skin_curvature"
+#: Name prefix of the material's nodes for the baked per-channel normal maps.
+SOFTENED_PREFIX = "Skin Softened "
 #: Default skin colour when the object has no albedo texture (linear RGB).
 DEFAULT_ALBEDO = (0.80, 0.56, 0.47, 1.0)
 
@@ -64,6 +66,24 @@ def _linked_image(socket, depth=3):
         if found is not None:
             return found
     return None
+
+
+def find_normal_map(obj):
+    """(normal map image, UV map name) used by ``obj``'s active material, or (None, None)."""
+    material = obj.active_material
+    if material is None or material.node_tree is None:
+        return None, None
+    # The detailed map first: the skin material's own node, not the softened per-channel ones.
+    ordered = sorted(material.node_tree.nodes, key=lambda n: n.name != "Skin Normal Map")
+    for node in ordered:
+        if node.name.startswith(SOFTENED_PREFIX):
+            continue
+        if node.type == "NORMAL_MAP" and node.space == "TANGENT":
+            image = _linked_image(node.inputs["Color"], depth=1)
+            if image is not None:
+                uv_name = node.uv_map or (obj.data.uv_layers.active.name if obj.data.uv_layers.active else None)
+                return image, uv_name
+    return None, None
 
 
 def find_textures(material):
@@ -121,7 +141,8 @@ def _new_node(tree, node_type, name, location, label=None):
     return node
 
 
-def _build_material_tree(material, model, group, obj, albedo_image, normal_image, light, curvature_per_mm):
+def _build_material_tree(material, model, group, obj, albedo_image, normal_image, light, curvature_per_mm,
+                         baked=None):
     tree = material.node_tree
     lights.remove_drivers(tree)
     tree.nodes.clear()
@@ -161,6 +182,7 @@ def _build_material_tree(material, model, group, obj, albedo_image, normal_image
         link(texture.outputs["Color"], normal_map.inputs["Color"])
         link(normal_map.outputs["Normal"], shading.inputs["Normal"])
     else:
+        normal_map = None
         link(geometry.outputs["Normal"], shading.inputs["Normal"])
     link(geometry.outputs["Incoming"], shading.inputs["View Direction"])
 
@@ -174,17 +196,47 @@ def _build_material_tree(material, model, group, obj, albedo_image, normal_image
     link(direction.outputs["Vector"], shading.inputs["Light Direction"])
     link(color.outputs[0], shading.inputs["Light Color"])
 
-    if model == "PRE_INTEGRATED":
+    if model != "PRE_INTEGRATED":
+        return
+    record = baked or {}
+    normal_images = [bpy.data.images[name] for name in record.get("normal_images") or []]
+    if normal_images:
+        normal_uv = normal_map.uv_map if normal_image is not None else uv_name
+        for index, (channel, image) in enumerate(zip(("Red", "Green", "Blue"), normal_images)):
+            y = -1100 - 250 * index
+            texture = _new_node(tree, "ShaderNodeTexImage", f"{SOFTENED_PREFIX}{channel} Texture", (-600, y))
+            texture.image = image
+            texture_uv = _new_node(tree, "ShaderNodeUVMap", f"{SOFTENED_PREFIX}{channel} UV", (-900, y))
+            texture_uv.uv_map = normal_uv
+            link(texture_uv.outputs["UV"], texture.inputs["Vector"])
+            softened = _new_node(tree, "ShaderNodeNormalMap", f"{SOFTENED_PREFIX}{channel}", (-300, y))
+            softened.space = "TANGENT"
+            softened.uv_map = normal_uv
+            link(texture.outputs["Color"], softened.inputs["Color"])
+            link(softened.outputs["Normal"], shading.inputs[f"{channel} Normal"])
+    else:
         link(geometry.outputs["Normal"], shading.inputs["Smooth Normal"])
-        if CURVATURE_ATTRIBUTE in obj.data.attributes:
+    if record.get("curvature_image"):
+        bake_uv = _new_node(tree, "ShaderNodeUVMap", "Skin Curvature UV", (-900, -900))
+        bake_uv.uv_map = record["uv_map"]
+        texture = _new_node(tree, "ShaderNodeTexImage", "Skin Curvature", (-600, -900))
+        texture.image = bpy.data.images[record["curvature_image"]]
+        link(bake_uv.outputs["UV"], texture.inputs["Vector"])
+        # The texture holds the LUT's axis s = curvature * r_min: back to 1/mm for the group.
+        to_per_mm = _new_node(tree, "ShaderNodeMath", "Skin Curvature per mm", (-300, -900))
+        to_per_mm.operation = "DIVIDE"
+        to_per_mm.inputs[1].default_value = float(record.get("min_radius_mm", 1.0))
+        link(texture.outputs["Color"], to_per_mm.inputs[0])
+        link(to_per_mm.outputs[0], shading.inputs["Curvature"])
+    elif CURVATURE_ATTRIBUTE in obj.data.attributes:
             curvature = _new_node(tree, "ShaderNodeAttribute", "Skin Curvature", (-300, -900))
             curvature.attribute_type = "GEOMETRY"
             curvature.attribute_name = CURVATURE_ATTRIBUTE
             link(curvature.outputs["Fac"], shading.inputs["Curvature"])
-        else:
-            curvature = _new_node(tree, "ShaderNodeValue", "Skin Curvature", (-300, -900), label="Curvature (1/mm)")
-            curvature.outputs[0].default_value = curvature_per_mm
-            link(curvature.outputs[0], shading.inputs["Curvature"])
+    else:
+        curvature = _new_node(tree, "ShaderNodeValue", "Skin Curvature", (-300, -900), label="Curvature (1/mm)")
+        curvature.outputs[0].default_value = curvature_per_mm
+        link(curvature.outputs[0], shading.inputs["Curvature"])
 
 
 def apply_skin_material(
@@ -218,6 +270,9 @@ def apply_skin_material(
     lut = load_lut(lut_path, lut_size, lut_model, min_radius_mm) if model == "PRE_INTEGRATED" else None
     current = obj.active_material
     albedo_image, normal_image = find_textures(current)
+    from .bake import baked_record
+
+    baked = baked_record(obj) if model == "PRE_INTEGRATED" else None
     key_light = lights.pick_light(scene, light)
 
     notes = []
@@ -237,7 +292,8 @@ def apply_skin_material(
                 created.append(lut_image)
             bound["lut"] = lut_image
             params = {"lut_width": lut.axes.width, "lut_height": lut.axes.height,
-                      "min_radius_mm": lut.axes.min_radius_mm}
+                      "min_radius_mm": lut.axes.min_radius_mm,
+                      "baked_normals": bool(baked and baked.get("normal_images"))}
         else:
             params = {}
         graph = nodes.record(model, params)
@@ -253,7 +309,8 @@ def apply_skin_material(
             if bpy.app.version < (5, 0, 0):  # node trees are always on from 5.0 (use_nodes is deprecated)
                 material.use_nodes = True
             material[ORIGINAL_KEY] = current.name if current is not None else ""
-        _build_material_tree(material, model, group, obj, albedo_image, normal_image, key_light, curvature_per_mm)
+        _build_material_tree(material, model, group, obj, albedo_image, normal_image, key_light, curvature_per_mm,
+                             baked)
         material[MODEL_KEY] = model
     except Exception:
         for datablock in reversed(created):

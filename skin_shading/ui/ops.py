@@ -59,4 +59,126 @@ class SKIN_SHADING_OT_apply_material(bpy.types.Operator):
         return {"FINISHED"}
 
 
-CLASSES = (SKIN_SHADING_OT_apply_material,)
+
+
+class SKIN_SHADING_OT_bake(bpy.types.Operator):
+    """Bake curvature and per-channel softened normal maps for the skin material (Esc cancels)"""
+
+    bl_idname = "skin_shading.bake"
+    bl_label = "Bake Skin Maps"
+    bl_options = {"REGISTER", "UNDO"}
+
+    _timer = None
+    _steps = None
+
+    @classmethod
+    def poll(cls, context):
+        obj = context.active_object
+        if obj is None or obj.type != "MESH":
+            cls.poll_message_set("Select a mesh object to bake")
+            return False
+        return True
+
+    def _settings(self, context):
+        from ..blender.bake import BakeSettings
+
+        settings = context.scene.skin_shading
+        maps = tuple(m for m, on in (("curvature", settings.bake_curvature), ("normals", settings.bake_normals)) if on)
+        return BakeSettings(size=settings.bake_size, maps=maps or ("curvature",), smoothing=settings.bake_smoothing,
+                            normal_convention=settings.normal_convention)
+
+    def execute(self, context):
+        """Run to the end without a progress bar (scripts, redo)."""
+        from ..blender.bake import bake
+
+        try:
+            result = bake(context.active_object, self._settings(context), context.scene)
+        except SkinShadingError as ex:
+            self.report({"ERROR"}, str(ex))
+            return {"CANCELLED"}
+        return self._finish(context, result)
+
+    def invoke(self, context, event):
+        from ..blender.bake import bake_steps
+
+        self._steps = bake_steps(context.active_object, self._settings(context), context.scene)
+        wm = context.window_manager
+        wm.progress_begin(0, 100)
+        self._timer = wm.event_timer_add(0.05, window=context.window)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def _stop(self, context):
+        wm = context.window_manager
+        if self._timer is not None:
+            wm.event_timer_remove(self._timer)
+            self._timer = None
+        wm.progress_end()
+
+    def modal(self, context, event):
+        if event.type == "ESC":
+            self._steps.close()  # nothing in the file has changed before the last steps
+            self._stop(context)
+            self.report({"WARNING"}, "Bake cancelled: nothing was changed")
+            return {"CANCELLED"}
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        try:
+            fraction, message = next(self._steps)
+        except StopIteration as done:
+            self._stop(context)
+            return self._finish(context, done.value)
+        except SkinShadingError as ex:
+            self._stop(context)
+            self.report({"ERROR"}, str(ex))
+            return {"CANCELLED"}
+        context.window_manager.progress_update(int(100 * fraction))
+        context.workspace.status_text_set(f"Skin bake: {message} (Esc to cancel)")
+        return {"RUNNING_MODAL"}
+
+    def _finish(self, context, result):
+        from ..blender.material import apply_skin_material
+
+        if context.workspace is not None:
+            context.workspace.status_text_set(None)
+        for note in result.notes:
+            self.report({"WARNING"}, note)
+        obj = context.active_object
+        if obj.active_material is not None and obj.active_material.get("skin_shading_model") == "PRE_INTEGRATED":
+            apply_skin_material(obj, "PRE_INTEGRATED", scene=context.scene)  # rewire the new maps
+        self.report({"INFO"}, f"Baked {', '.join(result.seconds)} for '{result.obj_name}' "
+                              f"in {result.seconds.get('total', 0):.1f} s")
+        return {"FINISHED"}
+
+
+class SKIN_SHADING_OT_set_mm_per_unit(bpy.types.Operator):
+    """Set how many millimetres one Blender unit is for the active object (scanned assets are often unitless)"""
+
+    bl_idname = "skin_shading.set_mm_per_unit"
+    bl_label = "Set Millimetres per Unit"
+    bl_options = {"REGISTER", "UNDO"}
+
+    mm_per_unit: bpy.props.FloatProperty(name="mm per Unit", default=1000.0, min=1e-6, soft_max=10000.0,
+                                         description="Millimetres of skin per Blender unit for this object")
+
+    @classmethod
+    def poll(cls, context):
+        if context.active_object is None:
+            cls.poll_message_set("No active object")
+            return False
+        return True
+
+    def invoke(self, context, event):
+        from ..blender.bake import mm_per_unit_for
+
+        self.mm_per_unit = mm_per_unit_for(context.active_object, context.scene)[0]
+        return context.window_manager.invoke_props_dialog(self)
+
+    def execute(self, context):
+        from ..blender.bake import MM_PER_UNIT_KEY
+
+        context.active_object[MM_PER_UNIT_KEY] = float(self.mm_per_unit)
+        return {"FINISHED"}
+
+
+CLASSES = (SKIN_SHADING_OT_apply_material, SKIN_SHADING_OT_bake, SKIN_SHADING_OT_set_mm_per_unit)

@@ -2,6 +2,8 @@
 
 import bpy
 
+from ..blender.bake import MM_PER_UNIT_KEY, scene_mm_per_unit
+
 
 class SKIN_SHADING_PT_material(bpy.types.Panel):
     bl_label = "Skin Shading"
@@ -27,7 +29,23 @@ class SKIN_SHADING_PT_material(bpy.types.Panel):
         column.prop(settings, "lut_model")
         op = layout.operator("skin_shading.apply_material", icon="MATERIAL")
         op.model = settings.model
-        material = context.active_object.active_material
+        obj = context.active_object
+        box = layout.box()
+        box.label(text="Bake", icon="RENDER_STILL")
+        if MM_PER_UNIT_KEY in obj:
+            box.prop(obj, f'["{MM_PER_UNIT_KEY}"]', text="mm per Unit (object)")
+        else:
+            row = box.row()
+            row.label(text=f"{scene_mm_per_unit(context.scene):g} mm per unit (scene units)", icon="INFO")
+            row.operator("skin_shading.set_mm_per_unit", text="Override")
+        box.prop(settings, "bake_size")
+        row = box.row()
+        row.prop(settings, "bake_curvature")
+        row.prop(settings, "bake_normals")
+        box.prop(settings, "bake_smoothing")
+        box.prop(settings, "normal_convention")
+        box.operator("skin_shading.bake", icon="RENDER_STILL")
+        material = obj.active_material
         if material is not None and material.get("skin_shading_model"):
             layout.label(text=f"Skin material: {material['skin_shading_model'].replace('_', ' ').title()}", icon="CHECKMARK")
 

@@ -45,4 +45,22 @@ class SkinShadingSettings(bpy.types.PropertyGroup):
     )
 
 
+    bake_size: bpy.props.IntProperty(
+        name="Bake Size", default=2048, min=16, max=8192, soft_max=4096,
+        description="Width and height of the baked curvature texture in texels",
+    )
+    bake_curvature: bpy.props.BoolProperty(name="Curvature", default=True,
+                                           description="Bake the curvature (an attribute and a texture)")
+    bake_normals: bpy.props.BoolProperty(name="Softened Normals", default=True,
+                                         description="Bake red, green and blue softened copies of the normal map")
+    bake_smoothing: bpy.props.IntProperty(name="Curvature Smoothing", default=1, min=0, max=50,
+                                          description="Iterations of 1-ring averaging of the curvature")
+    normal_convention: bpy.props.EnumProperty(
+        name="Normal Map Convention",
+        items=[("OPENGL", "OpenGL (Y+)", "Blender's and OpenGL's convention: green points up"),
+               ("DIRECTX", "DirectX (Y-)", "DirectX's convention: green points down")],
+        default="OPENGL",
+    )
+
+
 CLASSES = (SkinShadingSettings,)

@@ -1,0 +1,494 @@
+"""Bake curvature and per-channel softened normal maps; the pipeline behind the operator and the CLI.
+
+All the work is numpy on arrays read from the evaluated mesh (modifiers applied, object
+scale included).  Nothing in the file changes until every map has been computed: then the
+images are created (or updated in place), the maps are written to disk (each file atomically,
+after checking that none would be overwritten unasked), and the bake's record is stored on
+the object for ``apply_skin_material``.  Cancelling or failing before that leaves the file as
+it was.
+
+``bake_steps`` is a generator of ``(fraction, message)`` pairs, so the modal operator can show
+a progress bar and be cancelled between steps, and the CLI can print progress lines; it
+returns the ``BakeResult``.  ``bake`` runs it to the end.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+import bpy
+
+from ..core import lut as lut_core
+from ..errors import SkinShadingError
+from . import images
+
+#: Custom property on the object: millimetres per Blender unit (overrides the scene's units).
+MM_PER_UNIT_KEY = "skin_mm_per_unit"
+#: Custom property on the object: JSON record of the last bake (image names, UV map, settings).
+BAKE_KEY = "skin_shading_bake"
+#: The UV map the bakes create when the mesh has none or its UVs overlap.
+BAKE_UV_MAP = "SkinBake"
+MAPS = ("curvature", "normals", "lut")
+FORMATS = ("exr", "png", "tif")
+#: Largest bake resolution (a 16384^2 float RGBA image is 4 GiB).
+MAX_BAKE_SIZE = 8192
+#: Texels of gutter filled around UV islands.
+GUTTER_TEXELS = 8
+
+
+@dataclass
+class BakeSettings:
+    size: int = 2048
+    mm_per_unit: float | None = None
+    maps: tuple = ("curvature", "normals")
+    smoothing: int = 1
+    normal_convention: str = "OPENGL"
+    normal_map_path: str | None = None
+    out_dir: str | None = None
+    formats: tuple = ("exr",)
+    overwrite: bool = False
+    lut_size: int = 256
+    min_radius_mm: float = 1.0
+
+
+@dataclass
+class BakeResult:
+    obj_name: str
+    mm_per_unit: float
+    mm_per_unit_source: str
+    uv_map: str | None = None
+    curvature_image: str | None = None
+    normal_images: tuple = ()
+    curvature_stats: dict = field(default_factory=dict)
+    files: list = field(default_factory=list)
+    notes: list = field(default_factory=list)
+    seconds: dict = field(default_factory=dict)
+
+
+def scene_mm_per_unit(scene) -> float:
+    """Millimetres per Blender unit from the scene's unit settings.
+
+    Blender's unit scale is metres per unit whatever the display system (metric, imperial or
+    none), so 1 unit = 1 m = 1000 mm at the default scale.  Scanned assets are often unitless:
+    set the object's ``skin_mm_per_unit`` (the shared head, 8.6 units wide, is about 17.5).
+    """
+    return 1000.0 * scene.unit_settings.scale_length
+
+
+def mm_per_unit_for(obj, scene, override=None) -> tuple[float, str]:
+    """(mm per Blender unit, where it came from): an explicit value, the object's, or the scene's."""
+    if override is not None:
+        value, source = float(override), "given"
+    elif obj.get(MM_PER_UNIT_KEY):
+        value, source = float(obj[MM_PER_UNIT_KEY]), f"object property '{MM_PER_UNIT_KEY}'"
+    else:
+        value, source = scene_mm_per_unit(scene), "scene units"
+    if not (np.isfinite(value) and value > 0):
+        raise SkinShadingError(f"millimetres per unit must be positive, got {value} ({source})")
+    return value, source
+
+
+@dataclass
+class MeshArrays:
+    """Triangles of the evaluated mesh: positions in mm, per-corner UV indices into a deduplicated UV array."""
+
+    vertices_mm: np.ndarray
+    triangles: np.ndarray
+    loops: np.ndarray
+    uv_names: list
+    n_original_vertices: int
+    n_original_loops: int
+    mesh: object = None  # the evaluated mesh (to_mesh), freed by release()
+    owner: object = None
+
+    def uv(self, name):
+        """(uv (k, 2), triangle uv indices (m, 3)) for the UV map ``name``: loops deduplicated by vertex and UV."""
+        layer = self.mesh.uv_layers[name]
+        loop_uv = np.empty(len(self.mesh.loops) * 2, dtype=np.float64)
+        layer.data.foreach_get("uv", loop_uv)
+        loop_uv = loop_uv.reshape(-1, 2)
+        loop_vertex = np.empty(len(self.mesh.loops), dtype=np.int64)
+        self.mesh.loops.foreach_get("vertex_index", loop_vertex)
+        # Corners are one UV vertex when they share a mesh vertex and the same UV (as Blender's islands).
+        key = np.column_stack([loop_vertex.astype(np.float64), np.round(loop_uv, 7)])
+        unique, inverse = np.unique(key, axis=0, return_inverse=True)
+        return unique[:, 1:], inverse.reshape(-1)[self.loops]
+
+    def release(self):
+        if self.owner is not None and self.mesh is not None:
+            self.owner.to_mesh_clear()
+        self.mesh = self.owner = None
+
+
+def mesh_arrays(obj, depsgraph, mm_per_unit) -> MeshArrays:
+    """Read the evaluated mesh of ``obj`` (modifiers applied) in world-scaled millimetres."""
+    if obj is None or obj.type != "MESH":
+        raise SkinShadingError("select a mesh object to bake")
+    evaluated = obj.evaluated_get(depsgraph)
+    mesh = evaluated.to_mesh()
+    try:
+        mesh.calc_loop_triangles()
+        n_tris = len(mesh.loop_triangles)
+        if n_tris == 0:
+            raise SkinShadingError(f"'{obj.name}' has no faces to bake")
+        co = np.empty(len(mesh.vertices) * 3, dtype=np.float64)
+        mesh.vertices.foreach_get("co", co)
+        co = co.reshape(-1, 3)
+        matrix = np.array(obj.matrix_world, dtype=np.float64)
+        world = co @ matrix[:3, :3].T + matrix[:3, 3]
+        triangles = np.empty(n_tris * 3, dtype=np.int64)
+        mesh.loop_triangles.foreach_get("vertices", triangles)
+        loops = np.empty(n_tris * 3, dtype=np.int64)
+        mesh.loop_triangles.foreach_get("loops", loops)
+    except Exception:
+        evaluated.to_mesh_clear()
+        raise
+    return MeshArrays(
+        vertices_mm=world * mm_per_unit,
+        triangles=triangles.reshape(-1, 3),
+        loops=loops.reshape(-1, 3),
+        uv_names=[layer.name for layer in mesh.uv_layers],
+        n_original_vertices=len(obj.data.vertices),
+        n_original_loops=len(obj.data.loops),
+        mesh=mesh,
+        owner=evaluated,
+    )
+
+
+def _xatlas_uvs(arrays: MeshArrays, size: int):
+    """A new non-overlapping layout with xatlas: per-loop UVs (n_loops, 2) of the evaluated mesh."""
+    try:
+        import xatlas
+    except ImportError as ex:
+        raise SkinShadingError("xatlas is not installed (it ships in the extension's wheels): cannot unwrap") from ex
+    atlas = xatlas.Atlas()
+    atlas.add_mesh(arrays.vertices_mm.astype(np.float32), arrays.triangles.astype(np.uint32))
+    pack = xatlas.PackOptions()
+    pack.resolution = int(size)
+    pack.padding = max(2, GUTTER_TEXELS // 2)
+    pack.bilinear = True
+    atlas.generate(xatlas.ChartOptions(), pack)
+    vmapping, indices, uvs = atlas[0]
+    loop_uv = np.zeros((len(arrays.mesh.loops), 2), dtype=np.float64)
+    loop_uv[arrays.loops.reshape(-1)] = uvs[indices.reshape(-1)]
+    return loop_uv
+
+
+def _choose_uv_map(obj, arrays: MeshArrays, size: int, notes: list):
+    """The UV map to bake the curvature through, unwrapping with xatlas when needed.
+
+    Returns (name, loop UVs to write into a new map or None)."""
+    from ..core import uvraster
+
+    active = obj.data.uv_layers.active
+    candidates = [layer.name for layer in obj.data.uv_layers]
+    if BAKE_UV_MAP in candidates:
+        name = BAKE_UV_MAP
+    elif active is not None:
+        name = active.name
+    else:
+        name = None
+    if name is not None and name in arrays.uv_names:
+        uv, tri_uv = arrays.uv(name)
+        overlap = uvraster.overlap_fraction(uv, tri_uv, (min(size, 1024), min(size, 1024)))
+        if overlap <= 0.001:
+            return name, None
+        notes.append(f"UV map '{name}' overlaps on {overlap:.1%} of its texels: unwrapping '{BAKE_UV_MAP}' with xatlas")
+    else:
+        notes.append(f"'{obj.name}' has no UV map: unwrapping '{BAKE_UV_MAP}' with xatlas")
+    if len(arrays.mesh.loops) != arrays.n_original_loops:
+        raise SkinShadingError(
+            f"'{obj.name}' needs a new UV map, but its modifiers change its topology: apply them "
+            "or add a non-overlapping UV map, then bake again")
+    return BAKE_UV_MAP, _xatlas_uvs(arrays, size)
+
+
+def _store_image(name, pixels, *, alpha=False):
+    """Create or update a float, Non-Color, packed image from (H, W, C) pixels, row 0 at the bottom."""
+    height, width, channels = pixels.shape
+    image = bpy.data.images.get(name)
+    if image is not None and (tuple(image.size) != (width, height) or not image.is_float):
+        bpy.data.images.remove(image)
+        image = None
+    if image is None:
+        image = bpy.data.images.new(name, width, height, alpha=alpha, float_buffer=True)
+    image.colorspace_settings.is_data = True
+    rgba = np.ones((height, width, 4), dtype=np.float32)
+    rgba[..., :channels] = pixels
+    if channels == 1:
+        rgba[..., 1:3] = pixels
+    image.pixels.foreach_set(rgba.ravel())
+    image.update()
+    image.pack()
+    return image
+
+
+def _normal_source(obj, settings):
+    """(pixels float (H, W, 3) in [0,1], UV map name, label) of the detailed normal map."""
+    from ..core import imagefile
+    from .material import find_normal_map
+
+    if settings.normal_map_path:
+        images.expose_openimageio()
+        try:
+            pixels = imagefile.read_image(settings.normal_map_path)
+        except Exception as ex:
+            raise SkinShadingError(f"cannot read the normal map {settings.normal_map_path}: {ex}") from ex
+        uv_name = obj.data.uv_layers.active.name if obj.data.uv_layers.active else None
+        return pixels, uv_name, str(settings.normal_map_path)
+    image, uv_name = find_normal_map(obj)
+    if image is None:
+        raise SkinShadingError(
+            f"'{obj.name}' has no normal map to soften: connect an Image Texture through a Normal Map node "
+            "to its material (or pass a normal map file), or bake only the curvature")
+    width, height = image.size
+    if width == 0 or height == 0:
+        raise SkinShadingError(f"the normal map image '{image.name}' has no pixels (missing file?)")
+    pixels = np.empty(width * height * 4, dtype=np.float32)
+    image.pixels.foreach_get(pixels)
+    return pixels.reshape(height, width, 4)[..., :3], uv_name, image.name
+
+
+def _check_outputs(settings, names):
+    """Paths the bake will write; refuses existing files (unless overwrite) before anything is written."""
+    if settings.out_dir is None:
+        return []
+    folder = Path(settings.out_dir)
+    if not folder.is_dir():
+        raise SkinShadingError(f"output folder {folder} does not exist")
+    paths = [folder / f"{stem}.{fmt}" for stem in names for fmt in settings.formats]
+    existing = [str(p) for p in paths if p.exists()]
+    if existing and not settings.overwrite:
+        raise SkinShadingError(f"would overwrite {', '.join(existing)}: pass overwrite to replace them")
+    return paths
+
+
+def _file_stem(obj_name, what):
+    safe = "".join(c if c.isalnum() or c in "-_" else "_" for c in obj_name)
+    return f"{safe}_{what}"
+
+
+def bake_steps(obj, settings: BakeSettings, scene=None, depsgraph=None):
+    """Generator of (fraction, message); returns a BakeResult (see the module docstring)."""
+    import time
+
+    from ..core import curvature as curvature_core
+    from ..core import normalmap, uvraster
+
+    scene = scene or bpy.context.scene
+    unknown = set(settings.maps) - set(MAPS)
+    if unknown or not settings.maps:
+        raise SkinShadingError(f"unknown maps {sorted(unknown)}: choose from {', '.join(MAPS)}")
+    if not (16 <= int(settings.size) <= MAX_BAKE_SIZE):
+        raise SkinShadingError(f"bake size must be between 16 and {MAX_BAKE_SIZE} texels, got {settings.size}")
+    bad_formats = set(settings.formats) - set(FORMATS)
+    if bad_formats:
+        raise SkinShadingError(f"unknown formats {sorted(bad_formats)}: choose from {', '.join(FORMATS)}")
+    if obj is None or obj.type != "MESH":
+        raise SkinShadingError("select a mesh object to bake")
+    mm_per_unit, source = mm_per_unit_for(obj, scene, settings.mm_per_unit)
+    result = BakeResult(obj.name, mm_per_unit, source)
+    stems = {"curvature": _file_stem(obj.name, "curvature"),
+             **{f"normal_{c}": _file_stem(obj.name, f"normal_{c}") for c in "RGB"}}
+    names = [stems["curvature"]] if "curvature" in settings.maps else []
+    if "normals" in settings.maps:
+        names += [stems[f"normal_{c}"] for c in "RGB"]
+    paths = _check_outputs(settings, names)
+    lut_stem = f"skin_lut_ring_{settings.lut_size}x{settings.lut_size}"
+    if "lut" in settings.maps and settings.out_dir is not None:
+        lut_paths = [Path(settings.out_dir) / f"{lut_stem}.{ext}" for ext in ("exr", "png", "json", "txt")]
+        existing = [str(p) for p in lut_paths if p.exists()]
+        if existing and not settings.overwrite:
+            raise SkinShadingError(f"would overwrite {', '.join(existing)}: pass overwrite to replace them")
+
+    depsgraph = depsgraph or bpy.context.evaluated_depsgraph_get()
+    clock = time.perf_counter()
+    yield 0.02, f"reading '{obj.name}' ({mm_per_unit:g} mm per unit, from {source})"
+    arrays = mesh_arrays(obj, depsgraph, mm_per_unit)
+    computed = {}
+    new_uv = None
+    try:
+        if "normals" in settings.maps:
+            normal_pixels, normal_uv_name, normal_label = _normal_source(obj, settings)
+        if "curvature" in settings.maps:
+            yield 0.10, "curvature"
+            start = time.perf_counter()
+            kappa = curvature_core.vertex_curvature(arrays.vertices_mm, arrays.triangles,
+                                                     smoothing=settings.smoothing)
+            result.curvature_stats = curvature_core.curvature_stats(kappa)
+            result.seconds["curvature"] = time.perf_counter() - start
+            if len(kappa) == arrays.n_original_vertices:
+                computed["attribute"] = kappa
+            else:
+                result.notes.append("modifiers change the vertex count: no curvature attribute, texture only")
+            yield 0.30, "UV layout"
+            uv_name, new_uv = _choose_uv_map(obj, arrays, settings.size, result.notes)
+            if new_uv is not None:
+                tri_uv_coords = new_uv[arrays.loops]  # (m, 3, 2)
+                uv = tri_uv_coords.reshape(-1, 2)
+                tri_uv = np.arange(uv.shape[0]).reshape(-1, 3)
+            else:
+                uv, tri_uv = arrays.uv(uv_name)
+            result.uv_map = uv_name
+            yield 0.40, f"curvature texture {settings.size}x{settings.size} through '{uv_name}'"
+            start = time.perf_counter()
+            size = (int(settings.size), int(settings.size))
+            raster = uvraster.rasterize(uv, tri_uv, size)
+            # Each UV vertex belongs to one mesh vertex, so per-vertex values carry over.
+            axis = np.zeros(len(uv))
+            axis[tri_uv.ravel()] = np.clip(kappa * settings.min_radius_mm, 0.0, 1.0)[arrays.triangles.ravel()]
+            texture = np.where(raster.mask, raster.sample(axis).reshape(raster.mask.shape), 0.0)
+            texture = uvraster.dilate(texture[..., None].astype(np.float32), raster.mask, GUTTER_TEXELS)
+            computed["curvature"] = texture
+            result.seconds["curvature_texture"] = time.perf_counter() - start
+        if "normals" in settings.maps:
+            yield 0.55, f"softening the normal map {normal_label} per channel"
+            start = time.perf_counter()
+            if normal_uv_name not in arrays.uv_names:
+                raise SkinShadingError(f"the normal map's UV map '{normal_uv_name}' is not on the evaluated mesh")
+            nuv, ntri = arrays.uv(normal_uv_name)
+            height, width = normal_pixels.shape[:2]
+            density = uvraster.texel_density_mm(arrays.vertices_mm, nuv, arrays.triangles, ntri, (width, height))
+            islands, _ = uvraster.uv_islands(ntri, len(nuv))
+            raster = uvraster.rasterize(nuv, ntri, (width, height))
+            island_map = np.where(raster.mask, islands[np.maximum(raster.face, 0)], -1)
+            softened = normalmap.soften(normal_pixels, island_map, density,
+                                        convention=settings.normal_convention, mask=raster.mask)
+            computed["normals"] = softened
+            result.seconds["normals"] = time.perf_counter() - start
+        if "lut" in settings.maps:
+            yield 0.85, "LUT"
+            computed["lut"] = lut_core.generate(settings.lut_size, settings.lut_size,
+                                                min_radius_mm=settings.min_radius_mm)
+    finally:
+        mesh_uv_count = len(arrays.mesh.loops) if arrays.mesh is not None else 0
+        arrays.release()
+
+    # Everything is computed: only now does the file change.
+    yield 0.90, "storing images"
+    created = []
+    try:
+        if new_uv is not None:
+            layer = obj.data.uv_layers.get(BAKE_UV_MAP)
+            if layer is None:
+                layer = obj.data.uv_layers.new(name=BAKE_UV_MAP, do_init=False)
+                if layer is None:
+                    raise SkinShadingError(f"'{obj.name}' has the maximum number of UV maps: remove one to bake")
+                created.append(("uv", layer.name))
+            layer.data.foreach_set("uv", new_uv[:mesh_uv_count].astype(np.float32).ravel())
+        if "attribute" in computed:
+            attribute = obj.data.attributes.get("skin_curvature")
+            if attribute is not None and (attribute.domain != "POINT" or attribute.data_type != "FLOAT"):
+                obj.data.attributes.remove(attribute)
+                attribute = None
+            attribute = attribute or obj.data.attributes.new("skin_curvature", "FLOAT", "POINT")
+            attribute.data.foreach_set("value", computed["attribute"].astype(np.float32))
+        if "curvature" in computed:
+            result.curvature_image = _store_image(f"{obj.name} Curvature", computed["curvature"]).name
+        if "normals" in computed:
+            result.normal_images = tuple(
+                _store_image(f"{obj.name} Normal {c}", computed["normals"][c]).name for c in "RGB")
+        record = {"uv_map": result.uv_map, "curvature_image": result.curvature_image,
+                  "normal_images": list(result.normal_images), "mm_per_unit": mm_per_unit,
+                  "min_radius_mm": settings.min_radius_mm, "normal_convention": settings.normal_convention}
+        obj[BAKE_KEY] = json.dumps(record)
+    except Exception:
+        for kind, name in created:
+            if kind == "uv" and obj.data.uv_layers.get(name) is not None:
+                obj.data.uv_layers.remove(obj.data.uv_layers[name])
+        raise
+
+    if settings.out_dir is not None:
+        yield 0.95, f"writing files to {settings.out_dir}"
+        result.files = export(computed, stems, settings, lut_stem)
+    result.seconds["total"] = time.perf_counter() - clock
+    yield 1.0, "done"
+    return result
+
+
+def export(computed, stems, settings, lut_stem):
+    """Write the computed maps with OpenImageIO (atomic per file); returns the paths written."""
+    from ..core import imagefile
+
+    images.expose_openimageio()
+    folder = Path(settings.out_dir)
+    written = []
+    meta = {"skin_shading:map": ""}
+
+    def write(stem, pixels, what):
+        for fmt in settings.formats:
+            path = folder / f"{stem}.{fmt}"
+            imagefile.write_image(path, pixels, overwrite=settings.overwrite, colorspace="Non-Color",
+                                  metadata={**meta, "skin_shading:map": what})
+            written.append(str(path))
+
+    if "curvature" in computed:
+        write(stems["curvature"], np.repeat(computed["curvature"], 3, axis=2),
+              f"curvature LUT axis s = clamp(curvature_per_mm * {settings.min_radius_mm:g}, 0, 1)")
+    if "normals" in computed:
+        for c in "RGB":
+            write(stems[f"normal_{c}"], computed["normals"][c],
+                  f"tangent-space normal softened for {c}, {settings.normal_convention} convention")
+    if "lut" in computed:
+        lut = computed["lut"]
+        for ext in ("exr", "png"):
+            path = folder / f"{lut_stem}.{ext}"
+            imagefile.write_image(path, lut.data, overwrite=settings.overwrite, colorspace="Non-Color",
+                                  metadata={"skin_shading:map": "pre-integrated diffuse LUT"})
+            written.append(str(path))
+        for ext, text in (("json", lut.sidecar_json()), ("txt", lut_readme(lut, lut_stem))):
+            path = folder / f"{lut_stem}.{ext}"
+            imagefile.write_text(path, text, overwrite=settings.overwrite)
+            written.append(str(path))
+    return written
+
+
+def lut_readme(lut, stem) -> str:
+    """The short text for game engines that travels with an exported LUT."""
+    axes = lut.axes
+    return f"""{stem}: pre-integrated skin diffusion LUT ({lut.model} model, profile {lut.profile.name})
+
+Size: {axes.width} x {axes.height} texels, RGB, linear values in [0, 1].
+Colour space: data (Non-Color / raw / linear). Do not apply an sRGB transfer; import as a linear texture.
+Files: {stem}.exr (float32, lossless), {stem}.png (16-bit; row 0 of the data is the BOTTOM row of the image).
+
+Axes:
+  t = N.L * 0.5 + 0.5                      (N.L of the per-channel normal and the light)
+  s = clamp(curvature_per_mm * {axes.min_radius_mm:g}, 0, 1)   (curvature = 1/radius in 1/mm; s = 0 is flat)
+Sampling (bilinear, clamp to edge, no mipmaps):
+  u = (0.5 + t * ({axes.width} - 1)) / {axes.width}
+  v = (0.5 + s * ({axes.height} - 1)) / {axes.height}       (v = 0 at the bottom row; flip for top-left origins)
+Shading: diffuse_c = LUT(u_c, v).c for c in R, G, B, each with its own normal.
+At s = 0 the LUT equals saturate(N.L) exactly.
+"""
+
+
+def bake(obj, settings: BakeSettings, scene=None, progress=None) -> BakeResult:
+    """Run ``bake_steps`` to the end, reporting ``progress(fraction, message)`` if given."""
+    steps = bake_steps(obj, settings, scene)
+    while True:
+        try:
+            fraction, message = next(steps)
+        except StopIteration as done:
+            return done.value
+        if progress is not None:
+            progress(fraction, message)
+
+
+def baked_record(obj) -> dict | None:
+    """The last bake's record on ``obj`` if all its images still exist, else None."""
+    text = obj.get(BAKE_KEY)
+    if not text:
+        return None
+    try:
+        record = json.loads(text)
+    except (TypeError, ValueError):
+        return None
+    names = [record.get("curvature_image")] + list(record.get("normal_images") or [])
+    if any(name is not None and name not in bpy.data.images for name in names):
+        return None
+    return record

@@ -1,0 +1,129 @@
+"""``python -m skin_shading bake``: scripted bakes, also from ``blender --background``.
+
+    python -m skin_shading bake INPUT --object NAME --out DIR [--size 2048] [--mm-per-unit X]
+                                [--maps curvature,normals,lut] [--formats exr,png,tif] ...
+    blender --background FILE.blend --python tools/blender_bake.py -- --object NAME --out DIR ...
+
+INPUT is a .blend, .glb/.gltf, .fbx or .obj file (with ``blender --python`` the open file is used
+and INPUT may be left out).  Progress goes to stdout; bad input exits with status 2 and a message.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import bpy
+
+from ..errors import SkinShadingError
+from .bake import FORMATS, MAPS, MAX_BAKE_SIZE, BakeSettings, bake
+
+IMPORTERS = {".glb": "gltf", ".gltf": "gltf", ".fbx": "fbx", ".obj": "obj"}
+
+
+def load_input(path: Path) -> None:
+    """Open a .blend, or import a mesh file into an empty scene."""
+    if not path.is_file():
+        raise SkinShadingError(f"input file not found: {path}")
+    suffix = path.suffix.lower()
+    if suffix == ".blend":
+        bpy.ops.wm.open_mainfile(filepath=str(path))
+        return
+    kind = IMPORTERS.get(suffix)
+    if kind is None:
+        raise SkinShadingError(f"unsupported input {path.name}: use .blend, .glb, .gltf, .fbx or .obj")
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    import addon_utils
+
+    try:
+        if kind == "gltf":
+            addon_utils.enable("io_scene_gltf2", default_set=False)
+            bpy.ops.import_scene.gltf(filepath=str(path))
+        elif kind == "fbx":
+            addon_utils.enable("io_scene_fbx", default_set=False)
+            bpy.ops.import_scene.fbx(filepath=str(path))
+        else:
+            bpy.ops.wm.obj_import(filepath=str(path))
+    except RuntimeError as ex:
+        raise SkinShadingError(f"cannot import {path.name}: {ex}") from ex
+
+
+def find_object(name: str | None):
+    meshes = [ob for ob in bpy.data.objects if ob.type == "MESH"]
+    if name is None:
+        if len(meshes) == 1:
+            return meshes[0]
+        names = ", ".join(sorted(ob.name for ob in meshes)) or "none"
+        raise SkinShadingError(f"choose the object to bake with --object (meshes: {names})")
+    obj = bpy.data.objects.get(name)
+    if obj is None:
+        names = ", ".join(sorted(ob.name for ob in meshes)) or "none"
+        raise SkinShadingError(f"no object named '{name}' (meshes: {names})")
+    return obj
+
+
+def _csv(choices):
+    def parse(text):
+        items = tuple(x.strip() for x in text.split(",") if x.strip())
+        bad = [x for x in items if x not in choices]
+        if bad or not items:
+            raise argparse.ArgumentTypeError(f"choose from {', '.join(choices)} (got {text!r})")
+        return items
+    return parse
+
+
+def build_parser():
+    parser = argparse.ArgumentParser(prog="python -m skin_shading bake", description=__doc__.splitlines()[0])
+    parser.add_argument("input", nargs="?", type=Path, help=".blend, .glb/.gltf, .fbx or .obj (default: the open file)")
+    parser.add_argument("--object", help="mesh object to bake (default: the only mesh)")
+    parser.add_argument("--out", type=Path, required=True, help="folder for the baked files (must exist)")
+    parser.add_argument("--size", type=int, default=2048, help="curvature texture size in texels (default 2048)")
+    parser.add_argument("--mm-per-unit", type=float, help="millimetres per Blender unit (default: the object's "
+                        "skin_mm_per_unit, else the scene's units)")
+    parser.add_argument("--maps", type=_csv(MAPS), default=("curvature", "normals", "lut"),
+                        help="maps to bake, comma-separated (default curvature,normals,lut)")
+    parser.add_argument("--formats", type=_csv(FORMATS), default=("exr",), help="exr, png (16-bit), tif")
+    parser.add_argument("--normal-map", help="detailed tangent-space normal map file (default: the material's)")
+    parser.add_argument("--convention", choices=("opengl", "directx"), default="opengl",
+                        help="normal map green-channel convention (default opengl)")
+    parser.add_argument("--smoothing", type=int, default=1, help="curvature smoothing iterations (default 1)")
+    parser.add_argument("--overwrite", action="store_true", help="replace existing files")
+    parser.add_argument("--save", type=Path, help="also save the .blend with the baked images and material")
+    parser.add_argument("--apply", action="store_true", help="apply the pre-integrated skin material after baking")
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    if not (16 <= args.size <= MAX_BAKE_SIZE):
+        parser.error(f"--size must be between 16 and {MAX_BAKE_SIZE}")
+    try:
+        if args.input is not None:
+            load_input(args.input)
+        obj = find_object(args.object)
+        settings = BakeSettings(size=args.size, mm_per_unit=args.mm_per_unit, maps=args.maps,
+                                smoothing=args.smoothing, normal_convention=args.convention.upper(),
+                                normal_map_path=args.normal_map, out_dir=str(args.out), formats=args.formats,
+                                overwrite=args.overwrite)
+        result = bake(obj, settings, bpy.context.scene,
+                      progress=lambda f, m: print(f"[{100 * f:5.1f} %] {m}", flush=True))
+        if args.apply:
+            from .material import apply_skin_material
+
+            apply_skin_material(obj, "PRE_INTEGRATED", scene=bpy.context.scene)
+        if args.save is not None:
+            if args.save.exists() and not args.overwrite:
+                raise SkinShadingError(f"would overwrite {args.save}: pass --overwrite")
+            bpy.ops.wm.save_as_mainfile(filepath=str(args.save), copy=True)
+    except SkinShadingError as ex:
+        print(f"error: {ex}", file=sys.stderr)
+        return 2
+    for note in result.notes:
+        print(f"note: {note}")
+    for path in result.files:
+        print(f"wrote {path}")
+    timing = ", ".join(f"{k} {v:.2f} s" for k, v in result.seconds.items())
+    print(f"baked '{result.obj_name}' ({result.mm_per_unit:g} mm per unit, {result.mm_per_unit_source}): {timing}")
+    return 0
