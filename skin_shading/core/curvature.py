@@ -36,7 +36,9 @@ Known failure modes, and what the code does about each:
   measures the rim's in-plane bend).  Boundary vertices, and vertices on non-manifold edges
   (3+ faces), take the mean of their neighbours' estimates, filled inwards-out from interior
   vertices for up to 32 passes; those with none within reach get 0 (a warning says how many).
-  A plane with a border gives 0, an open hemisphere about 1/r up to its rim.
+  A plane with a border gives 0, an open hemisphere about 1/r up to its rim.  Boundaries are
+  ordinary in real meshes (neck, eye and mouth holes), so filling them is not reported; only the
+  vertices left at 0 are.
 - Degenerate triangles: faces of (relative) zero area, with a zero-length edge or a repeated
   index, or touching a NaN/Inf vertex are ignored (a warning counts them); the vertices around the
   hole they leave are boundary vertices.  Near-degenerate (sliver) faces are kept: their weights
@@ -44,8 +46,9 @@ Known failure modes, and what the code does about each:
 - Noise: the estimate is a second derivative, so vertex jitter of size e on edges of length h
   adds errors of order e / h^2.  ``smoothing`` averages the signed field over 1-rings (area
   weighted) that many times, which damps it; the mean over the surface is kept.
-- Sign: it comes from the normal, so it needs consistently wound faces; a vertex whose incident
-  faces cancel (zero normal) is treated like a boundary vertex.
+- Sign: it comes from the normal, so it needs consistently wound faces (inconsistent winding is
+  not repaired: it tilts or shrinks the normal, and with it the projection); a vertex whose
+  incident faces cancel (zero normal) is treated like a boundary vertex.
 
 Other input repairs (each counted in one :class:`CurvatureWarning`): vertices in no face and
 vertices with NaN/Inf coordinates get 0; boundary vertices at exactly the same position as another
@@ -67,10 +70,10 @@ import warnings
 
 import numpy as np
 
-__all__ = ["CurvatureWarning", "vertex_curvature", "curvature_stats", "bench"]
+__all__ = ["CurvatureWarning", "bench", "curvature_stats", "vertex_curvature"]
 
 # A face is ignored when |(b - a) x (c - a)| <= _ZERO_AREA * (its longest edge)^2, i.e. when its
-# smallest angle is below ~1e-12 rad: relative, so the test does not depend on the mesh's scale.
+# smallest angle is below roughly 1e-12 rad: relative, so the test does not depend on the mesh's scale.
 _ZERO_AREA = 1e-12
 # Boundary/non-manifold vertices are filled from their neighbours for at most this many passes.
 _FILL_PASSES = 32
@@ -105,20 +108,25 @@ def _validate(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
     return v, f.astype(np.int64, copy=False)
 
 
-def _normalise(v: np.ndarray, finite: np.ndarray) -> tuple[np.ndarray, float]:
-    """Centre the finite vertices on their bounding box and divide by a power of two near its size
-    (exact in binary, so scaling a mesh by 2^k scales the result by exactly 2^-k)."""
+def _normalise(v: np.ndarray, finite: np.ndarray) -> tuple[np.ndarray, int]:
+    """Centre the finite vertices on their bounding box and divide by 2**e, the power of two just
+    above its half-size (exact in binary, so scaling a mesh by 2^k scales the result by exactly
+    2^-k); returns the coordinates and e.  Vertices that still are not finite (overflow) are
+    cleared from ``finite`` and set to 0."""
     fv = v if finite.all() else v[finite]
     if len(fv) == 0:
-        return np.zeros_like(v), 1.0
+        return np.zeros_like(v), 0
     lo, hi = fv.min(axis=0), fv.max(axis=0)
     centre = lo * 0.5 + hi * 0.5
     extent = float((hi * 0.5 - lo * 0.5).max())
-    scale = 1.0 if not (extent > 0.0 and math.isfinite(extent)) else math.ldexp(1.0, math.frexp(extent)[1])
-    x = (v - centre) * (1.0 / scale)
-    if not finite.all():
+    e = math.frexp(extent)[1] if extent > 0.0 and math.isfinite(extent) else 0
+    with np.errstate(over="ignore", invalid="ignore"):
+        x = np.ldexp(v - centre, -e)
+    ok = np.isfinite(x).all(axis=1)
+    if not ok.all():
+        finite &= ok
         x[~finite] = 0.0
-    return x, scale
+    return x, e
 
 
 def _split_quads(x: np.ndarray, f: np.ndarray) -> np.ndarray:
@@ -188,7 +196,7 @@ def vertex_curvature(vertices, faces, smoothing: int = 0, *, signed: bool = Fals
         return out
     repairs: list[str] = []
     finite = np.isfinite(v).all(axis=1)
-    x, scale = _normalise(v, finite)
+    x, exponent = _normalise(v, finite)
     f = _split_quads(x, f)
 
     # --- faces: drop those that cannot carry a cotangent estimate ------------------------------
@@ -205,8 +213,9 @@ def vertex_curvature(vertices, faces, smoothing: int = 0, *, signed: bool = Fals
     keep &= ~repeated
     p0, p1, p2 = x[f[:, 0]], x[f[:, 1]], x[f[:, 2]]
     e0, e1, e2 = p2 - p1, p0 - p2, p1 - p0  # e_k is the edge opposite corner k
+    del p0, p1, p2
     l0, l1, l2 = (e0 * e0).sum(1), (e1 * e1).sum(1), (e2 * e2).sum(1)
-    cr = np.cross(e2, -e1)  # (p1 - p0) x (p2 - p0): twice the area, along the face normal
+    cr = np.cross(e1, e2)  # = (p1 - p0) x (p2 - p0): twice the area, along the face normal
     dbl = np.sqrt((cr * cr).sum(1))
     lmax = np.maximum(np.maximum(l0, l1), l2)
     zero_area = keep & ~(dbl > _ZERO_AREA * lmax)
@@ -221,7 +230,7 @@ def vertex_curvature(vertices, faces, smoothing: int = 0, *, signed: bool = Fals
         extra = f" ({n_zero_edge} with a zero-length edge)" if n_zero_edge else ""
         repairs.append(f"{n_zero_area} zero-area faces{extra} ignored")
     if not keep.all():
-        f, p0, p1, p2, e0, e1, e2 = (a[keep] for a in (f, p0, p1, p2, e0, e1, e2))
+        f, e0, e1, e2 = (a[keep] for a in (f, e0, e1, e2))
         l0, l1, l2, cr, dbl = (a[keep] for a in (l0, l1, l2, cr, dbl))
 
     # --- topology: boundary / non-manifold edges, seams ----------------------------------------
@@ -244,7 +253,7 @@ def vertex_curvature(vertices, faces, smoothing: int = 0, *, signed: bool = Fals
         if dup.any():
             repairs.append(f"{int(dup.sum())} duplicate faces (same three vertices) ignored")
             k = ~dup
-            f, p0, p1, p2, e0, e1, e2 = (a[k] for a in (f, p0, p1, p2, e0, e1, e2))
+            f, e0, e1, e2 = (a[k] for a in (f, e0, e1, e2))
             l0, l1, l2, cr, dbl = (a[k] for a in (l0, l1, l2, cr, dbl))
             keys, counts = _edges(f, n)
     unreliable = np.zeros(n, dtype=bool)
@@ -267,16 +276,19 @@ def vertex_curvature(vertices, faces, smoothing: int = 0, *, signed: bool = Fals
     c2 = -(e1 * e0).sum(1) / dbl
     idx = f.T.ravel()  # corner 0 of every face, then corner 1, then corner 2
     # K contributions per corner: c_opposite * (x_i - x_j) for its two edges.
-    k0 = c2[:, None] * (p0 - p1) + c1[:, None] * (p0 - p2)
-    k1 = c0[:, None] * (p1 - p2) + c2[:, None] * (p1 - p0)
-    k2 = c1[:, None] * (p2 - p0) + c0[:, None] * (p2 - p1)
+    # (p0 - p1 = -e2, p0 - p2 = e1, p1 - p2 = -e0)
+    k0 = c1[:, None] * e1 - c2[:, None] * e2
+    k1 = c2[:, None] * e2 - c0[:, None] * e0
+    k2 = c0[:, None] * e0 - c1[:, None] * e1
     kk = np.concatenate([k0, k1, k2])
     K = np.stack([np.bincount(idx, kk[:, c], n) for c in range(3)], axis=1)
     N = np.stack([np.bincount(idx, np.tile(cr[:, c], 3), n) for c in range(3)], axis=1)
     vor = np.concatenate([(c1 * l1 + c2 * l2), (c2 * l2 + c0 * l0), (c0 * l0 + c1 * l1)]) * 0.125
     area = 0.5 * dbl
     obtuse = np.stack([c0 < 0, c1 < 0, c2 < 0])  # cot < 0 <=> angle > 90 degrees
-    mixed = np.where(obtuse.any(axis=0), np.where(obtuse, 0.5 * area, 0.25 * area), vor.reshape(3, -1)).ravel()
+    mixed = np.where(
+        obtuse.any(axis=0), np.where(obtuse, 0.5 * area, 0.25 * area), vor.reshape(3, -1)
+    ).ravel()
     a_vor = np.bincount(idx, vor, n)
     a_mix = np.bincount(idx, mixed, n)
     has_face = a_mix > 0.0
@@ -284,7 +296,9 @@ def vertex_curvature(vertices, faces, smoothing: int = 0, *, signed: bool = Fals
     n_len = np.sqrt((N * N).sum(1))
     zero_normal = has_face & ~(n_len > 1e-9 * a_mix)
     if zero_normal.any():
-        repairs.append(f"{int(zero_normal.sum())} vertices whose faces' normals cancel take their neighbours' mean")
+        repairs.append(
+            f"{int(zero_normal.sum())} vertices whose faces' normals cancel take their neighbours' mean"
+        )
         unreliable |= zero_normal
     with np.errstate(divide="ignore", invalid="ignore"):
         h = (K * N).sum(1) / (n_len * 4.0 * a_use)
@@ -310,7 +324,8 @@ def vertex_curvature(vertices, faces, smoothing: int = 0, *, signed: bool = Fals
         left = todo & ~known
         if left.any():
             repairs.append(
-                f"{int(left.sum())} boundary/non-manifold vertices with no interior vertex within reach set to 0"
+                f"{int(left.sum())} boundary/non-manifold vertices with no interior vertex "
+                "within reach set to 0"
             )
 
     # --- smoothing: area-weighted 1-ring averages of the signed field --------------------------
@@ -336,7 +351,8 @@ def vertex_curvature(vertices, faces, smoothing: int = 0, *, signed: bool = Fals
     if orphan.any():
         repairs.append(f"{int(orphan.sum())} vertices only in ignored faces set to 0")
 
-    h = h / scale
+    with np.errstate(over="ignore"):
+        h = np.ldexp(h, -exponent)
     if remap is not None:
         h = h[remap]
     if not signed:
@@ -347,7 +363,9 @@ def vertex_curvature(vertices, faces, smoothing: int = 0, *, signed: bool = Fals
         h[bad] = 0.0
     out[:] = h
     if repairs:
-        warnings.warn(CurvatureWarning("vertex_curvature repaired its input: " + "; ".join(repairs)), stacklevel=2)
+        warnings.warn(
+            CurvatureWarning("vertex_curvature repaired its input: " + "; ".join(repairs)), stacklevel=2
+        )
     return out
 
 
@@ -359,7 +377,15 @@ def curvature_stats(values) -> dict:
     a = np.asarray(values, dtype=np.float64).ravel()
     a = a[np.isfinite(a)]
     if len(a) == 0:
-        return {"min": 0.0, "max": 0.0, "p1": 0.0, "p50": 0.0, "p99": 0.0, "count": 0, "nearly_constant": True}
+        return {
+            "min": 0.0,
+            "max": 0.0,
+            "p1": 0.0,
+            "p50": 0.0,
+            "p99": 0.0,
+            "count": 0,
+            "nearly_constant": True,
+        }
     p1, p50, p99 = (float(p) for p in np.percentile(a, [1.0, 50.0, 99.0]))
     tiny = np.finfo(np.float64).tiny
     return {
@@ -368,7 +394,7 @@ def curvature_stats(values) -> dict:
         "p1": p1,
         "p50": p50,
         "p99": p99,
-        "count": int(len(a)),
+        "count": len(a),
         "nearly_constant": bool((p99 - p1) <= 0.1 * max(abs(p50), tiny)),
     }
 
@@ -387,8 +413,8 @@ def bench(n_triangles: int = 1_000_000, smoothing: int = 0, radius: float = 1.0)
         h = vertex_curvature(v, f, smoothing)
         times.append(time.perf_counter() - t)
     return {
-        "triangles": int(len(f)),
-        "vertices": int(len(v)),
+        "triangles": len(f),
+        "vertices": len(v),
         "seconds": float(sorted(times)[1]),
         "max_rel_error": float(np.abs(h * radius - 1.0).max()),
     }
