@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import math
 import statistics
 import sys
@@ -170,6 +171,14 @@ def _add_bench(sub):
     b.add_argument("--naive-samples", default="201,2000,20000", help="samples over +-pi for the naive loop")
     b.add_argument("--naive-size", type=int, default=256, help="LUT size the naive loop is timed for")
     b.set_defaults(func=cmd_bench_lut)
+    b = bsub.add_parser("bake", help="bakes: curvature of 1M triangles, softened normals, the scanned head",
+                        description="Time the bake stages against the targets (curvature of a 1M-triangle "
+                        "mesh <= 2 s, three softened maps from a 2048^2 normal map <= 3 s, the whole bake of "
+                        "the scanned head at 1024^2 <= 10 s; the head needs bpy and ../shared/assets).")
+    b.add_argument("--triangles", type=int, default=1_000_000, help="triangles for the curvature benchmark")
+    b.add_argument("--normal-size", type=int, default=2048, help="normal map size for the softening benchmark")
+    b.add_argument("--repeats", type=int, default=3, help="runs per measurement (median; default 3)")
+    b.set_defaults(func=cmd_bench_bake)
 
 
 def _timed(fn, repeats: int, budget_s: float = 2.0):
@@ -213,6 +222,47 @@ def _naive_subset_rows(height: int) -> list[int]:
     smallest radius, and a spread in between."""
     picks = {1, 2, 3, 5, 8, height // 8, height // 4, height // 2, 3 * height // 4, height - 1}
     return sorted(i for i in picks if 1 <= i < height)
+
+
+def cmd_bench_bake(args) -> int:
+    from .core import curvature, normalmap
+
+    rows = []
+    ok = True
+    times = []
+    for _ in range(max(1, args.repeats)):
+        result = curvature.bench(args.triangles)
+        times.append(result["seconds"])
+    seconds = statistics.median(times)
+    ok &= seconds <= 2.0
+    rows.append((f"curvature, {result['triangles']:,} triangles", seconds, 2.0,
+                 f"max rel. error {result['max_rel_error']:.1e} (UV sphere)"))
+    times = []
+    for _ in range(max(1, args.repeats)):
+        result = normalmap.bench(args.normal_size)
+        times.append(result["seconds"])
+    seconds = statistics.median(times)
+    ok &= seconds <= 3.0
+    rows.append((f"3 softened normal maps, {args.normal_size}^2", seconds, 3.0,
+                 f"{result.get('islands', '?')} islands"))
+    try:
+        from .blender import bench_bake
+    except ImportError as ex:
+        rows.append(("scanned head, whole bake", None, 10.0, f"skipped: {ex}"))
+    else:
+        head = bench_bake.head_bake(max(1, args.repeats))
+        if head is None:
+            rows.append(("scanned head, whole bake", None, 10.0, "skipped: ../shared/assets not found"))
+        else:
+            ok &= head["seconds"] <= 10.0
+            rows.append(("scanned head, whole bake at 1024^2", head["seconds"], 10.0, head["detail"]))
+    print(f"{'stage':44s} {'seconds':>8s} {'target':>7s}  note")
+    for name, sec, target, note in rows:
+        shown = f"{sec:8.2f}" if sec is not None else f"{'-':>8s}"
+        verdict = "" if sec is None else (" PASS" if sec <= target else " FAIL")
+        print(f"{name:44s} {shown} {target:7.1f}{verdict}  {note}")
+    print(f"medians of {max(1, args.repeats)} runs, this machine ({os.cpu_count()} cores)")
+    return 0 if ok else 1
 
 
 def cmd_bench_lut(args) -> int:

@@ -15,6 +15,7 @@ returns the ``BakeResult``.  ``bake`` runs it to the end.
 from __future__ import annotations
 
 import json
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -317,8 +318,11 @@ def bake_steps(obj, settings: BakeSettings, scene=None, depsgraph=None):
         if "curvature" in settings.maps:
             yield 0.10, "curvature"
             start = time.perf_counter()
-            kappa = curvature_core.vertex_curvature(arrays.vertices_mm, arrays.triangles,
-                                                     smoothing=settings.smoothing)
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always", curvature_core.CurvatureWarning)
+                kappa = curvature_core.vertex_curvature(arrays.vertices_mm, arrays.triangles,
+                                                         smoothing=settings.smoothing)
+            result.notes.extend(str(w.message) for w in caught if issubclass(w.category, curvature_core.CurvatureWarning))
             result.curvature_stats = curvature_core.curvature_stats(kappa)
             result.seconds["curvature"] = time.perf_counter() - start
             if len(kappa) == arrays.n_original_vertices:
