@@ -17,12 +17,20 @@ The paper's lines, as interpreted in shared/notes/technique.md:
 """
 
 NAME = "Skin Pre-Integrated"
-VERSION = 2
+VERSION = 3
 DESCRIPTION = "Pre-integrated skin diffusion with per-channel normals (Algorithm 2)"
 
 
+def _normals(params):
+    """'blend' (detailed and smooth normals mixed per channel), 'baked' or 'single' (one normal, one lookup)."""
+    mode = params.get("normals") or ("baked" if params.get("baked_normals") else "blend")
+    if mode not in ("blend", "baked", "single"):
+        raise ValueError(f"unknown normals mode {mode!r}")
+    return mode
+
+
 def group_name(params):
-    return f"{NAME} (Baked Normals)" if params.get("baked_normals") else NAME
+    return {"blend": NAME, "baked": f"{NAME} (Baked Normals)", "single": f"{NAME} (Single Normal)"}[_normals(params)]
 
 
 def _texel(g, coord, size, name):
@@ -47,8 +55,11 @@ def build(g, params):
                           description="Light colour times strength (driven by the key light)")
     curvature = g.input("Curvature", "FLOAT", 0.1, min=0.0, max=1.0e6,
                         description=f"Surface curvature 1/r in 1/mm (0 is flat; the LUT covers r >= {min_radius_mm:g} mm)")
-    baked = bool(params.get("baked_normals"))
-    if baked:
+    mode = _normals(params)
+    baked = mode == "baked"
+    if mode == "single":
+        pass
+    elif baked:
         channel_normals = [
             g.input(f"{channel} Normal", "VECTOR", (0.0, 0.0, 1.0), hide_value=True,
                     description=f"World-space normal from the {channel.lower()}-softened normal map")
@@ -75,7 +86,7 @@ def build(g, params):
                              description="The paper's lerpAmount: blend of the lit diffuse towards the ambient colour")
 
     n_high = g.normalize(normal, label="N High")
-    n_low = None if baked else g.normalize(smooth_normal, label="N Low")
+    n_low = g.normalize(smooth_normal, label="N Low") if mode == "blend" else None
     l = g.normalize(light, label="L")
     # The LUT is read with an explicit bilinear filter over Closest lookups at texel centres:
     # Linear image nodes use mipmaps in EEVEE, which would blur the LUT wherever N.L changes
@@ -84,28 +95,42 @@ def build(g, params):
     row0, row_frac = _texel(g, s, height, "Row")
     v0 = g.multiply_add(row0, 1.0 / height, 0.5 / height, label="v0")
     v1 = g.multiply_add(row0, 1.0 / height, 1.5 / height, label="v1")
-    channels = []
-    for channel, index in (("Red", 0), ("Green", 1), ("Blue", 2)):
-        if baked:
-            n_c = g.normalize(channel_normals[index], label=f"N {channel}")
-        else:
-            n_c = g.normalize(g.mix(soften[index], n_high, n_low, label=f"Soften {channel}"), label=f"N {channel}")
-        t = g.multiply_add(g.dot(n_c, l, label=f"N.L {channel}"), 0.5, 0.5, label=f"LUT t {channel}")
-        col0, col_frac = _texel(g, t, width, f"Column {channel}")
-        u0 = g.multiply_add(col0, 1.0 / width, 0.5 / width, label=f"u0 {channel}")
-        u1 = g.multiply_add(col0, 1.0 / width, 1.5 / width, label=f"u1 {channel}")
+    if mode == "single":
+        # One normal for every channel: one bilinear lookup reads all three.
+        t = g.multiply_add(g.dot(n_high, l, label="N.L"), 0.5, 0.5, label="LUT t")
+        col0, col_frac = _texel(g, t, width, "Column")
+        u0 = g.multiply_add(col0, 1.0 / width, 0.5 / width, label="u0")
+        u1 = g.multiply_add(col0, 1.0 / width, 1.5 / width, label="u1")
+        taps = {}
+        for name, u, v in (("00", u0, v0), ("10", u1, v0), ("01", u0, v1), ("11", u1, v1)):
+            taps[name] = g.image(g.combine_xyz(u, v, 0.0, label=f"uv {name}"), "lut", interpolation="Closest",
+                                 label=f"LUT {name}")
+        bottom = g.mix(col_frac, taps["00"], taps["10"], kind="COLOR", label="Bottom")
+        top = g.mix(col_frac, taps["01"], taps["11"], kind="COLOR", label="Top")
+        diffuse = g.mix(row_frac, bottom, top, kind="COLOR", label="Diffuse")
+    else:
+        channels = []
+        for channel, index in (("Red", 0), ("Green", 1), ("Blue", 2)):
+            if baked:
+                n_c = g.normalize(channel_normals[index], label=f"N {channel}")
+            else:
+                n_c = g.normalize(g.mix(soften[index], n_high, n_low, label=f"Soften {channel}"), label=f"N {channel}")
+            t = g.multiply_add(g.dot(n_c, l, label=f"N.L {channel}"), 0.5, 0.5, label=f"LUT t {channel}")
+            col0, col_frac = _texel(g, t, width, f"Column {channel}")
+            u0 = g.multiply_add(col0, 1.0 / width, 0.5 / width, label=f"u0 {channel}")
+            u1 = g.multiply_add(col0, 1.0 / width, 1.5 / width, label=f"u1 {channel}")
 
-        def fetch(u, v, name, index=index):
-            texel = g.image(g.combine_xyz(u, v, 0.0, label=f"uv {name}"), "lut", interpolation="Closest",
-                            label=f"LUT {name}")
-            return g.separate_color(texel, label=f"{name} channels")[index]
+            def fetch(u, v, name, index=index):
+                texel = g.image(g.combine_xyz(u, v, 0.0, label=f"uv {name}"), "lut", interpolation="Closest",
+                                label=f"LUT {name}")
+                return g.separate_color(texel, label=f"{name} channels")[index]
 
-        bottom = g.mix(col_frac, fetch(u0, v0, f"{channel} 00"), fetch(u1, v0, f"{channel} 10"), kind="FLOAT",
-                       label=f"Bottom {channel}")
-        top = g.mix(col_frac, fetch(u0, v1, f"{channel} 01"), fetch(u1, v1, f"{channel} 11"), kind="FLOAT",
-                    label=f"Top {channel}")
-        channels.append(g.mix(row_frac, bottom, top, kind="FLOAT", label=f"LUT {channel}"))
-    diffuse = g.combine_color(*channels, label="Diffuse")
+            bottom = g.mix(col_frac, fetch(u0, v0, f"{channel} 00"), fetch(u1, v0, f"{channel} 10"), kind="FLOAT",
+                           label=f"Bottom {channel}")
+            top = g.mix(col_frac, fetch(u0, v1, f"{channel} 01"), fetch(u1, v1, f"{channel} 11"), kind="FLOAT",
+                        label=f"Top {channel}")
+            channels.append(g.mix(row_frac, bottom, top, kind="FLOAT", label=f"LUT {channel}"))
+        diffuse = g.combine_color(*channels, label="Diffuse")
 
     h = g.normalize(g.normalize(view, label="V") + l, label="H")
     shininess = spec_alpha * (40.0 * 128.0)

@@ -10,7 +10,7 @@ Deviations from the paper's listing, each for stability:
 """
 
 NAME = "Skin Wrap Lighting"
-VERSION = 1
+VERSION = 2
 DESCRIPTION = "Wrap lighting with a terminator tint (Algorithm 1): the cheap, level-of-detail skin look"
 
 
@@ -45,10 +45,14 @@ def build(g, params):
     h = g.normalize(g.normalize(view, label="V") + l, label="H")
     n_dot_h = g.maximum(g.dot(n, h, label="N.H"), 0.0, label="N.H >= 0")
     specular = g.power(n_dot_h, shininess, label="Specular") * g.greater_than(wrapped, 0.0, label="Lit")
-    tinted = (diffuse + scatter * scatter_color) * albedo
-    final = (tinted + specular * spec_color) * light_color
+    diffuse_color = diffuse + scatter * scatter_color
+    specular_color = specular * spec_color
+    final = (diffuse_color * albedo + specular_color) * light_color
 
     g.output("Final Color", "COLOR", final, description="(diffuse + scatter * scatter colour) * albedo + specular, times the light")
     g.output("Diffuse", "FLOAT", diffuse, description="max((N.L + wrap) / (1 + wrap), 0)")
     g.output("Scatter", "FLOAT", scatter, description="Terminator tint weight (multiply by Scatter Color)")
     g.output("Specular", "FLOAT", specular, description="pow(max(N.H, 0), shininess), 0 where the wrapped N.L <= 0")
+    g.output("Diffuse Color", "COLOR", diffuse_color,
+             description="diffuse + scatter * scatter colour, per unit light, before the albedo")
+    g.output("Specular Color", "COLOR", specular_color, description="specular * specular colour, per unit light")

@@ -34,6 +34,7 @@ PRE_CASES = {
     "zero-length normals": {"Normal": (0.0, 0.0, 0.0), "Smooth Normal": (0.0, 0.0, 0.0)},
 }
 BAKED = "baked normals"
+SINGLE = "single normal"
 
 LIGHT = (0.0, 0.0, 1.0)
 ALBEDO = (0.9, 0.6, 0.5, 1.0)
@@ -119,7 +120,13 @@ def _baked_inputs(b, x, y):
     return inputs
 
 
-@pytest.mark.parametrize("case", [*PRE_CASES, BAKED])
+def _single_inputs(b, x, y):
+    inputs = _pre_inputs(b, x, y)
+    del inputs["Smooth Normal"]
+    return inputs
+
+
+@pytest.mark.parametrize("case", [*PRE_CASES, BAKED, SINGLE])
 def test_pre_integrated_matches_numpy(bpy_module, case, lut, output_dir):
     bpy = bpy_module
     from skin_shading.blender import images, nodes, render
@@ -128,11 +135,12 @@ def test_pre_integrated_matches_numpy(bpy_module, case, lut, output_dir):
     scene, plane = sweeps.make_sweep_scene(bpy, SIZE)
     image = images.image_from_lut(lut)
     baked = case == BAKED
-    params = {"lut_width": LUT_SIZE, "lut_height": LUT_SIZE, "min_radius_mm": 1.0, "baked_normals": baked}
+    mode = {BAKED: "baked", SINGLE: "single"}.get(case, "blend")
+    params = {"lut_width": LUT_SIZE, "lut_height": LUT_SIZE, "min_radius_mm": 1.0, "normals": mode}
     group = nodes.ensure_group(nodes.record("PRE_INTEGRATED", params), {"lut": image})
     inputs = {"Light Direction": LIGHT, "View Direction": VIEW, "Albedo": ALBEDO, "Light Color": LIGHT_COLOR,
               **PRE_CASES.get(case, {})}
-    wiring = _baked_inputs if baked else _pre_inputs
+    wiring = {"baked": _baked_inputs, "single": _single_inputs}.get(mode, _pre_inputs)
     material, node, emission = sweeps.sweep_material(bpy, plane, group, inputs, _without(wiring, inputs))
     x, y = sweeps.pixel_centres(SIZE, SIZE)
     normal = _constant_or(inputs, "Normal", np.stack([np.sin(np.pi * x), 0 * x, np.cos(np.pi * x)], axis=-1))
@@ -141,8 +149,8 @@ def test_pre_integrated_matches_numpy(bpy_module, case, lut, output_dir):
     expected = shading.pre_integrated_skin(
         lut, normal, smooth, np.broadcast_to(LIGHT, normal.shape), np.broadcast_to(VIEW, normal.shape),
         (y + 1.0) * 0.6, albedo=ALBEDO[:3], light_color=LIGHT_COLOR[:3],
-        softening=(inputs.get("Red Softening", 1.0), inputs.get("Green Softening", 0.22),
-                   inputs.get("Blue Softening", 0.14)),
+        softening=(0.0, 0.0, 0.0) if mode == "single" else (
+            inputs.get("Red Softening", 1.0), inputs.get("Green Softening", 0.22), inputs.get("Blue Softening", 0.14)),
         specular_alpha=inputs.get("Specular Alpha", 1 / 128), ambient_amount=inputs.get("Ambient Amount", 0.0),
         channel_normals=[np.stack([np.sin(k * np.pi * x), 0 * x, np.cos(k * np.pi * x)], axis=-1)
                          for k in (0.5, 0.75, 1.0)] if baked else None)

@@ -18,7 +18,12 @@ from ..core.nodegraph import GROUP_INPUT, GROUP_OUTPUT, Graph
 STAMP_KEY = "skin_shading_stamp"
 
 #: Definition files, by model.
-DEFINITIONS = {"WRAP": "skin_wrap_lighting.py", "PRE_INTEGRATED": "skin_pre_integrated.py"}
+DEFINITIONS = {
+    "WRAP": "skin_wrap_lighting.py",
+    "PRE_INTEGRATED": "skin_pre_integrated.py",
+    "LIGHT": "skin_light.py",
+    "LIGHT_MIX": "skin_light_mix.py",
+}
 
 
 def definitions_dir() -> Path:

@@ -1,0 +1,132 @@
+"""The effects plan: which parts of the skin model a scene calls for, and why (no bpy).
+
+``plan_effects`` maps a description of the object and its scene to the effects to simulate.
+The material builder then generates only those effects' nodes.  Every decision carries its
+reason, shown in the material panel and printed by the command line, and every effect can be
+forced on or off (``overrides``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+#: Below this many pixels on screen (the object's projected diameter) the wrap-lighting look is
+#: used: the paper's suggestion for crowds and level of detail.
+DEFAULT_LOD_PIXELS = 96.0
+#: Curvature is taken as constant when its 1st-99th percentile spread is within this fraction.
+CONSTANT_CURVATURE_SPREAD = 0.1
+
+EFFECTS = ("pre_integrated", "channel_normals", "curvature_texture", "shadows", "world_light", "specular_map")
+
+
+@dataclass(frozen=True)
+class LightDescription:
+    name: str
+    type: str  # SUN, POINT, SPOT, AREA
+    casts_shadow: bool = True
+
+
+@dataclass(frozen=True)
+class SceneDescription:
+    """What the plan looks at. Sizes in pixels, curvature in 1/mm."""
+
+    lights: tuple = ()
+    shadows_enabled: bool = True  # the render engine's shadows (EEVEE: scene.eevee.use_shadows)
+    has_normal_map: bool = False
+    has_baked_normals: bool = False
+    has_specular_map: bool = False
+    has_curvature_map: bool = False
+    curvature_stats: dict | None = None  # skin_shading.core.curvature.curvature_stats of the bake
+    constant_curvature_per_mm: float = 0.1
+    world_light: bool = False
+    projected_pixels: float | None = None  # None: no camera
+    lod_pixels: float = DEFAULT_LOD_PIXELS
+
+
+@dataclass(frozen=True)
+class Effect:
+    name: str
+    enabled: bool
+    reason: str
+    forced: bool = False
+
+
+@dataclass(frozen=True)
+class Plan:
+    effects: dict = field(default_factory=dict)
+    curvature_per_mm: float = 0.1
+
+    def __getitem__(self, name) -> bool:
+        return self.effects[name].enabled
+
+    def signature(self) -> str:
+        """A short string that changes whenever the generated nodes would."""
+        return ",".join(f"{n}={int(e.enabled)}" for n, e in sorted(self.effects.items()))
+
+    def lines(self) -> list[str]:
+        out = []
+        for name in EFFECTS:
+            effect = self.effects[name]
+            state = "on " if effect.enabled else "off"
+            forced = " (forced)" if effect.forced else ""
+            out.append(f"{state} {name.replace('_', ' ')}{forced}: {effect.reason}")
+        return out
+
+
+def plan_effects(scene: SceneDescription, overrides: dict | None = None) -> Plan:
+    """The effects to simulate for ``scene``, each with its reason; ``overrides`` forces effects on or off."""
+    overrides = dict(overrides or {})
+    unknown = set(overrides) - set(EFFECTS)
+    if unknown:
+        raise ValueError(f"unknown effects {sorted(unknown)}; known: {', '.join(EFFECTS)}")
+    effects = {}
+
+    def decide(name, enabled, reason):
+        if name in overrides and overrides[name] is not None:
+            forced = bool(overrides[name])
+            effects[name] = Effect(name, forced, f"forced {'on' if forced else 'off'} (would be {'on' if enabled else 'off'}: {reason})", True)
+        else:
+            effects[name] = Effect(name, bool(enabled), reason)
+
+    px = scene.projected_pixels
+    if px is None:
+        decide("pre_integrated", True, "no active camera: full pre-integrated look")
+    elif px < scene.lod_pixels:
+        decide("pre_integrated", False,
+               f"{px:.0f} px on screen < {scene.lod_pixels:.0f} px: wrap lighting is the level-of-detail look")
+    else:
+        decide("pre_integrated", True, f"{px:.0f} px on screen >= {scene.lod_pixels:.0f} px: pre-integrated look")
+
+    if scene.has_baked_normals:
+        decide("channel_normals", True, "baked red/green/blue softened normal maps")
+    elif scene.has_normal_map:
+        decide("channel_normals", True, "normal map: per-channel blend of detailed and smooth normals")
+    else:
+        decide("channel_normals", False, "no normal map: the smooth normal serves every channel (one LUT lookup)")
+
+    stats = scene.curvature_stats
+    curvature = scene.constant_curvature_per_mm
+    if not scene.has_curvature_map:
+        decide("curvature_texture", False, f"no baked curvature: constant {curvature:g} /mm")
+    elif stats and stats.get("nearly_constant"):
+        curvature = float(stats.get("p50", curvature))
+        decide("curvature_texture", False, f"curvature nearly constant (p1-p99 within 10 %): constant {curvature:.4g} /mm")
+    else:
+        spread = f" ({stats['p1']:.3g}-{stats['p99']:.3g} /mm)" if stats else ""
+        decide("curvature_texture", True, f"baked curvature varies{spread}")
+
+    casting = [light.name for light in scene.lights if light.casts_shadow]
+    if not scene.lights:
+        decide("shadows", False, "no light reaches the object")
+    elif not scene.shadows_enabled:
+        decide("shadows", False, "the render engine's shadows are off")
+    elif not casting:
+        decide("shadows", False, "no light that reaches the object casts shadows")
+    else:
+        decide("shadows", True, f"shadow-casting lights: {', '.join(casting)}")
+
+    decide("world_light", scene.world_light,
+           "the world lights the scene" if scene.world_light else "the world is black: no ambient light")
+    decide("specular_map", scene.has_specular_map,
+           "a specular map sets the shininess" if scene.has_specular_map else "no specular map: constant shininess")
+    return Plan(effects, curvature)
