@@ -30,14 +30,20 @@ def register():
 
     from .ui.props import SkinShadingSettings
 
+    from .blender import sync
+
     for cls in _classes():
         bpy.utils.register_class(cls)
     bpy.types.Scene.skin_shading = bpy.props.PointerProperty(type=SkinShadingSettings)
+    sync.register_handler()
 
 
 def unregister():
     import bpy
 
+    from .blender import sync
+
+    sync.unregister_handler()
     del bpy.types.Scene.skin_shading
     for cls in reversed(_classes()):
         bpy.utils.unregister_class(cls)

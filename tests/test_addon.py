@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from skin_shading.core.nodegraph import Graph
@@ -80,8 +82,9 @@ def test_apply_operator(scene, bpy_module, model, group_name):
     assert bpy.ops.skin_shading.apply_material(model=model) == {"FINISHED"}
     material = obj.active_material
     assert material["skin_shading_model"] == model
-    group = material.node_tree.nodes["Skin Shading"]
-    assert group.node_tree.name == group_name
+    sun = next(ob for ob in bpy.data.objects if ob.type == "LIGHT")
+    group = material.node_tree.nodes[f"Skin Shading {sun.name}"]
+    assert group.node_tree.name.startswith(group_name)
     if model == "PRE_INTEGRATED":
         image = next(n.image for n in group.node_tree.nodes if n.type == "TEX_IMAGE")
         assert image.is_float and image.colorspace_settings.is_data
@@ -126,30 +129,36 @@ def test_existing_textures_are_wired(scene, bpy_module, addon):
     assert nodes["Skin Albedo"].image == albedo
     assert nodes["Skin Normal Texture"].image == normal
     assert normal.colorspace_settings.is_data
-    group = nodes["Skin Shading"]
+    sun = next(ob for ob in bpy.data.objects if ob.type == "LIGHT")
+    group = nodes[f"Skin Shading {sun.name}"]
     assert group.inputs["Normal"].links[0].from_node.name == "Skin Normal Map"
-    assert group.inputs["Albedo"].links[0].from_node.name == "Skin Albedo"
+    albedo_input = nodes["Skin Albedo x Light"].inputs[1]
+    assert albedo_input.links[0].from_node.name == "Skin Albedo"
     assert result.material["skin_shading_original"] == "Original"
     assert "Original" in bpy.data.materials  # kept, so the user can go back
 
 
-def test_light_direction_follows_the_sun(scene, bpy_module, addon):
+def test_light_inputs_follow_the_sun(scene, bpy_module, addon):
     bpy = bpy_module
     obj = _sphere_and_sun(bpy)
     sun = next(ob for ob in bpy.data.objects if ob.type == "LIGHT")
     result = addon.apply_skin_material(obj, "PRE_INTEGRATED")
-    direction = result.material.node_tree.nodes["Skin Light Direction"]
+    light_node = result.material.node_tree.nodes[f"Skin Light {sun.name}"]
+    assert light_node.node_tree.name == "Skin Light (Sun)"
     for rotation in ((0.0, 0.0, 0.0), (1.0, 0.3, -0.7)):
         sun.rotation_euler = rotation
         bpy.context.view_layer.update()
         axis = sun.matrix_world.col[2]
-        got = [direction.inputs[c].default_value for c in "XYZ"]
-        assert got == pytest.approx(list(axis[:3]), abs=1e-5)
+        assert list(light_node.inputs["Light Axis"].default_value) == pytest.approx(list(axis[:3]), abs=1e-5)
     sun.data.energy = 3.0
     sun.data.color = (1.0, 0.5, 0.25)
     bpy.context.view_layer.update()
-    color = result.material.node_tree.nodes["Skin Light Color"].outputs[0].default_value
-    assert list(color[:3]) == pytest.approx([3.0, 1.5, 0.75], abs=1e-5)
+    color = light_node.inputs["Light Color"].default_value
+    # Sun strength S reflects S / pi from a white Lambertian surface (Blender's convention).
+    assert list(color[:3]) == pytest.approx([3.0 / math.pi, 1.5 / math.pi, 0.75 / math.pi], abs=1e-5)
+    sun.hide_render = True
+    bpy.context.view_layer.update()
+    assert list(light_node.inputs["Light Color"].default_value[:3]) == pytest.approx([0, 0, 0], abs=1e-7)
 
 
 def test_no_light_gives_a_note(scene, bpy_module, addon):
@@ -157,6 +166,7 @@ def test_no_light_gives_a_note(scene, bpy_module, addon):
     bpy.ops.mesh.primitive_uv_sphere_add()
     result = addon.apply_skin_material(bpy.context.active_object, "WRAP")
     assert result.light is None and "No light" in result.notes[0]
+    assert not any(n.name.startswith("Skin Light ") for n in result.material.node_tree.nodes)
 
 
 @pytest.mark.parametrize("case", ["no object", "camera", "no faces", "no uvs", "bad model", "negative curvature"])
@@ -260,9 +270,9 @@ def test_stale_group_is_rebuilt_in_place(scene, bpy_module, addon):
     graph = nodes.record("WRAP", {})
     assert tree[nodes.STAMP_KEY].startswith(graph.stamp())
     assert Graph.rounded(nodes.dump(tree, graph)) == Graph.rounded(graph.to_data())
-    assert [g.name for g in bpy.data.node_groups] == sorted(["Skin Wrap Lighting", "Unrelated"]) or \
-        sorted(g.name for g in bpy.data.node_groups) == ["Skin Wrap Lighting", "Unrelated"]
-    assert other.name == "Unrelated"
+    names = sorted(g.name for g in bpy.data.node_groups)
+    assert names.count("Skin Wrap Lighting") == 1 and not any(n.endswith(".001") for n in names)
+    assert other.name == "Unrelated" and "Unrelated" in names
 
 
 def test_moving_the_sun_moves_the_shading(scene, bpy_module, addon):

@@ -114,16 +114,19 @@ def test_rebake_and_apply_duplicate_nothing(scene, bpy_module):
 
     bpy = bpy_module
     obj = _sphere_with_normal_map(bpy)
+    bpy.ops.object.light_add(type="SUN")
+    bpy.context.view_layer.objects.active = obj
+    # A sphere's curvature is constant: the plan would use a constant, so force the texture.
     bake.bake(obj, _settings(), scene)
-    result = skin_shading.apply_skin_material(obj, "PRE_INTEGRATED")
+    result = skin_shading.apply_skin_material(obj, "PRE_INTEGRATED", overrides={"curvature_texture": True})
     assert result.group.name == "Skin Pre-Integrated (Baked Normals)"
     nodes = result.material.node_tree.nodes
     assert nodes["Skin Curvature"].image.name == "Sphere Curvature"
     assert nodes["Skin Softened Red Texture"].image.name == "Sphere Normal R"
-    assert nodes["Skin Shading"].inputs["Red Normal"].links[0].from_node.name == "Skin Softened Red"
+    assert nodes["Skin Shading Sun"].inputs["Red Normal"].links[0].from_node.name == "Skin Softened Red"
     before = _datablocks(bpy)
     bake.bake(obj, _settings(), scene)
-    skin_shading.apply_skin_material(obj, "PRE_INTEGRATED")
+    skin_shading.apply_skin_material(obj, "PRE_INTEGRATED", overrides={"curvature_texture": True})
     assert _datablocks(bpy) == before
     # The softened maps come from the original detailed map, not from a previous bake.
     source, _ = __import__("skin_shading.blender.material", fromlist=["x"]).find_normal_map(obj)
@@ -351,8 +354,7 @@ def test_bake_operator(scene, bpy_module):
         skin_shading.apply_skin_material(obj, "PRE_INTEGRATED")
         assert bpy.ops.skin_shading.bake() == {"FINISHED"}
         # The operator rewires the skin material to the new maps.
-        group = obj.active_material.node_tree.nodes["Skin Shading"].node_tree
-        assert group.name == "Skin Pre-Integrated (Baked Normals)"
+        assert obj.active_material.node_tree.nodes.get("Skin Softened Red Texture") is not None
         assert {"REGISTER", "UNDO"} <= set(bpy.types.SKIN_SHADING_OT_bake.bl_options)
         bpy.ops.object.camera_add()
         with pytest.raises(RuntimeError, match="poll"):

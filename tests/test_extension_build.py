@@ -176,7 +176,7 @@ def test_install_enable_apply_uninstall(bpy_module, built_zips, blender_user_dir
         groups = [
             node
             for node in material.node_tree.nodes
-            if node.type == "GROUP" and node.node_tree is not None and node.node_tree.name == GROUP_NAME
+            if node.type == "GROUP" and node.node_tree is not None and node.node_tree.name.startswith(GROUP_NAME)
         ]
         assert groups, f"no group node using {GROUP_NAME!r} in {material.name!r}"
     finally:

@@ -6,7 +6,8 @@ Tolerance as Blender's render tests: a pixel fails when a channel differs by mor
 and the frame fails when more than 1 % of its pixels fail.  On failure the received frame and a
 diff image are written to tests/output/<test>/.
 
-Refresh the golden files after an intended change (both Blender versions, then look at them):
+Each Blender version has its own frames in tests/golden/<major.minor>/ (EEVEE's shadows differ
+between versions).  Refresh them after an intended change (both versions, then look at them):
 
     SKIN_UPDATE_GOLDEN=1 ./run test tests/test_reference_frames.py
 """
@@ -66,6 +67,8 @@ def test_reference_frame(bpy_module, frames, look, output_dir):
     received = _to_srgb8(pixels)
     golden = _golden_path(bpy, look)
     if os.environ.get("SKIN_UPDATE_GOLDEN"):
+        # EEVEE's shadows differ between Blender versions: each version keeps its own frames.
+        golden = GOLDEN_DIR / f"{bpy.app.version[0]}.{bpy.app.version[1]}" / golden.name
         golden.parent.mkdir(parents=True, exist_ok=True)
         render.save_png(pixels, golden)
         pytest.skip(f"golden frame written: {golden}")
@@ -86,16 +89,19 @@ def test_reference_frame(bpy_module, frames, look, output_dir):
 
 
 def test_looks_differ_where_skin_scatters(frames):
-    """Independent of the golden files: wrap and pre-integrated light the terminator, Lambert does not."""
+    """Independent of the golden files: wrap and pre-integrated light past the terminator, red first."""
     texture, wrap, pre = (frames[k][..., :3].astype(np.float64) for k in ("texture", "wrap", "pre_integrated"))
-    lit = texture.sum(axis=2) > 0.02
-    assert lit.mean() > 0.05
-    # Wrap lighting reaches past the terminator: more pixels lit than with Lambert.
-    assert (wrap.sum(axis=2) > 0.02).sum() > lit.sum()
-    # Pre-integration scatters red past the terminator more than green or blue.
-    shadow_side = (texture.sum(axis=2) < 0.01) & (pre.sum(axis=2) > 0.003)
-    assert shadow_side.any()
-    red_share = pre[shadow_side, 0] / pre[shadow_side].sum(axis=1)
+    background = texture[0, 0]
+    on_object = np.abs(texture - background).max(axis=2) > 0.005
+    assert on_object.mean() > 0.05
+    # Wrap lighting reaches past the terminator: more of the objects brighter than the world alone.
+    lit = lambda look: ((look - background).sum(axis=2) > 0.02) & on_object  # noqa: E731
+    assert lit(wrap).sum() > lit(texture).sum()
+    # Pre-integration adds light past Lambert's terminator, mostly red (red scatters farthest).
+    added = pre - texture
+    scattered = on_object & (added.sum(axis=2) > 0.005) & ((texture - background).sum(axis=2) < 0.05)
+    assert scattered.sum() > 20
+    red_share = added[scattered, 0] / added[scattered].sum(axis=1)
     assert np.median(red_share) > 0.5
 
 

@@ -398,7 +398,8 @@ def bake_steps(obj, settings: BakeSettings, scene=None, depsgraph=None):
                 _store_image(f"{obj.name} Normal {c}", computed["normals"][c]).name for c in "RGB")
         record = {"uv_map": result.uv_map, "curvature_image": result.curvature_image,
                   "normal_images": list(result.normal_images), "mm_per_unit": mm_per_unit,
-                  "min_radius_mm": settings.min_radius_mm, "normal_convention": settings.normal_convention}
+                  "min_radius_mm": settings.min_radius_mm, "normal_convention": settings.normal_convention,
+                  "curvature_stats": result.curvature_stats or None}
         obj[BAKE_KEY] = json.dumps(record)
     except Exception:
         for kind, name in created:

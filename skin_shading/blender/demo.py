@@ -100,7 +100,7 @@ def add_subject(kind: str, location=(0.0, 0.0, 0.0)):
     return obj, 0.05
 
 
-def add_key_light(strength: float = 1.0):
+def add_key_light(strength: float = 3.0):
     bpy.ops.object.light_add(type="SUN")
     sun = bpy.context.active_object
     sun.name = "Key Light"
@@ -148,9 +148,10 @@ def apply_look(scene, objects, look: str, light):
     model, overrides = LOOKS[look]
     for obj, curvature in objects:
         result = apply_skin_material(obj, model, scene=scene, light=light, curvature_per_mm=curvature)
-        group_node = result.material.node_tree.nodes["Skin Shading"]
-        for name, value in overrides.items():
-            group_node.inputs[name].default_value = value
+        for node in result.material.node_tree.nodes:
+            if node.type == "GROUP" and node.node_tree == result.group:
+                for name, value in overrides.items():
+                    node.inputs[name].default_value = value
 
 
 def render_looks(scene, objects, light, looks=tuple(LOOKS)):

@@ -9,6 +9,7 @@ groups or images.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -18,10 +19,17 @@ from ..core import lut as lut_core
 from ..errors import SkinShadingError
 from . import images, lights, nodes
 
-MODELS = ("WRAP", "PRE_INTEGRATED")
+MODELS = ("WRAP", "PRE_INTEGRATED", "AUTO")
 #: Custom properties on the skin material.
 MODEL_KEY = "skin_shading_model"
 ORIGINAL_KEY = "skin_shading_original"
+REQUEST_KEY = "skin_shading_request"  # the model asked for: WRAP, PRE_INTEGRATED or AUTO
+PLAN_KEY = "skin_shading_plan"  # JSON list of the plan's lines: what is simulated and why
+OVERRIDES_KEY = "skin_shading_overrides"
+SIGNATURE_KEY = "skin_shading_signature"
+OPTIONS_KEY = "skin_shading_options"  # JSON of the apply options, so a sync can re-apply the same
+#: The green channel's blend towards the smooth normal; its normal is the one EEVEE lights.
+GREEN_SOFTENING = 0.22
 #: Mesh attribute read for the curvature (1/mm) when present (written by the bakes).
 CURVATURE_ATTRIBUTE = "skin_curvature"
 #: Name prefix of the material's nodes for the baked per-channel normal maps.
@@ -33,10 +41,12 @@ DEFAULT_ALBEDO = (0.80, 0.56, 0.47, 1.0)
 @dataclass
 class ApplyResult:
     material: bpy.types.Material
-    group: bpy.types.ShaderNodeTree
+    group: bpy.types.ShaderNodeTree  # the shading group (Algorithm 1 or 2) instanced per light
     lut_image: bpy.types.Image | None
-    light: bpy.types.Object | None
+    light: bpy.types.Object | None  # the first light, if any
     notes: list[str] = field(default_factory=list)
+    plan: object = None
+    lights: list = field(default_factory=list)
 
 
 def _check_object(obj):
@@ -141,102 +151,349 @@ def _new_node(tree, node_type, name, location, label=None):
     return node
 
 
-def _build_material_tree(material, model, group, obj, albedo_image, normal_image, light, curvature_per_mm,
-                         baked=None):
+class _Tree:
+    """Small helpers for building the material's node tree (sockets by name)."""
+
+    def __init__(self, tree):
+        self.tree = tree
+        self.link = tree.links.new
+
+    def node(self, node_type, name, location, label=None, **props):
+        node = _new_node(self.tree, node_type, name, location, label)
+        for key, value in props.items():
+            setattr(node, key, value)
+        return node
+
+    def vmath(self, operation, a, b, name, location):
+        node = self.node("ShaderNodeVectorMath", name, location, operation=operation)
+        for socket, value in zip(node.inputs, (a, b)):
+            if value is None:
+                continue
+            if isinstance(value, (tuple, list)):
+                socket.default_value = value
+            else:
+                self.link(value, socket)
+        return node.outputs["Value" if operation == "DOT_PRODUCT" else "Vector"]
+
+    def math(self, operation, a, b, name, location, clamp=False):
+        node = self.node("ShaderNodeMath", name, location, operation=operation, use_clamp=clamp)
+        for socket, value in zip(node.inputs, (a, b)):
+            if isinstance(value, (int, float)):
+                socket.default_value = value
+            else:
+                self.link(value, socket)
+        return node.outputs["Value"]
+
+    def total(self, sockets, name, location):
+        """Sum of vector sockets (a zero vector when empty)."""
+        if not sockets:
+            node = self.node("ShaderNodeCombineXYZ", name, location)
+            return node.outputs["Vector"]
+        result = sockets[0]
+        for index, socket in enumerate(sockets[1:]):
+            result = self.vmath("ADD", result, socket, f"{name} {index + 1}", (location[0] + 160 * index, location[1]))
+        return result
+
+    def lit_by_eevee(self, normal, name, location):
+        """EEVEE's diffuse lighting of a white surface with ``normal``: all lights, shadows and the world."""
+        diffuse = self.node("ShaderNodeBsdfDiffuse", name, location)
+        diffuse.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+        self.link(normal, diffuse.inputs["Normal"])
+        to_rgb = self.node("ShaderNodeShaderToRGB", f"{name} RGB", (location[0] + 180, location[1]))
+        self.link(diffuse.outputs["BSDF"], to_rgb.inputs["Shader"])
+        return to_rgb.outputs["Color"]
+
+
+def _surface_inputs(t, obj, textures, plan, baked, curvature_per_mm):
+    """Albedo, normals, curvature and specular alpha sockets shared by every light."""
+    albedo_image, normal_image, specular_image, albedo_color = textures
+    link = t.link
+    uv_name = obj.data.uv_layers.active.name if obj.data.uv_layers.active else obj.data.uv_layers[0].name
+    uv = t.node("ShaderNodeUVMap", "Skin UV", (-1500, 0), uv_map=uv_name)
+    geometry = t.node("ShaderNodeNewGeometry", "Skin Geometry", (-1500, -400))
+    out = {"geometry": geometry, "position": geometry.outputs["Position"], "smooth": geometry.outputs["Normal"],
+           "view": geometry.outputs["Incoming"]}
+    if albedo_image is not None:
+        albedo = t.node("ShaderNodeTexImage", "Skin Albedo", (-1200, 300), image=albedo_image)
+        link(uv.outputs["UV"], albedo.inputs["Vector"])
+        out["albedo"] = albedo.outputs["Color"]
+    else:
+        albedo = t.node("ShaderNodeRGB", "Skin Albedo", (-1200, 300))
+        albedo.outputs[0].default_value = albedo_color or DEFAULT_ALBEDO
+        out["albedo"] = albedo.outputs[0]
+    out["normal"] = geometry.outputs["Normal"]
+    normal_uv = uv_name
+    if normal_image is not None and plan["channel_normals"]:
+        texture = t.node("ShaderNodeTexImage", "Skin Normal Texture", (-1200, 0), image=normal_image)
+        normal_image.colorspace_settings.is_data = True
+        link(uv.outputs["UV"], texture.inputs["Vector"])
+        normal_map = t.node("ShaderNodeNormalMap", "Skin Normal Map", (-900, 0), space="TANGENT", uv_map=uv_name)
+        link(texture.outputs["Color"], normal_map.inputs["Color"])
+        out["normal"] = normal_map.outputs["Normal"]
+    out["channel"] = None
+    normal_images = [bpy.data.images[n] for n in (baked or {}).get("normal_images") or []]
+    if plan["channel_normals"] and normal_images:
+        out["channel"] = []
+        for index, (channel, image) in enumerate(zip(("Red", "Green", "Blue"), normal_images)):
+            y = -800 - 250 * index
+            texture = t.node("ShaderNodeTexImage", f"{SOFTENED_PREFIX}{channel} Texture", (-1200, y), image=image)
+            texture_uv = t.node("ShaderNodeUVMap", f"{SOFTENED_PREFIX}{channel} UV", (-1500, y), uv_map=normal_uv)
+            link(texture_uv.outputs["UV"], texture.inputs["Vector"])
+            softened = t.node("ShaderNodeNormalMap", f"{SOFTENED_PREFIX}{channel}", (-900, y), space="TANGENT",
+                              uv_map=normal_uv)
+            link(texture.outputs["Color"], softened.inputs["Color"])
+            out["channel"].append(softened.outputs["Normal"])
+    # The Lambert normal EEVEE lights: the green channel's (moderately softened) normal.
+    if out["channel"]:
+        out["lambert"] = out["channel"][1]
+    elif plan["channel_normals"]:
+        mix = t.node("ShaderNodeMix", "Skin Lambert Normal Blend", (-600, -300), data_type="VECTOR")
+        nodes.socket(mix.inputs, "Factor_Float").default_value = GREEN_SOFTENING
+        link(out["normal"], nodes.socket(mix.inputs, "A_Vector"))
+        link(out["smooth"], nodes.socket(mix.inputs, "B_Vector"))
+        out["lambert"] = t.vmath("NORMALIZE", nodes.socket(mix.outputs, "Result_Vector"), None, "Skin Lambert Normal",
+                                 (-400, -300))
+    else:
+        out["lambert"] = out["smooth"]
+    record = baked or {}
+    if plan["curvature_texture"] and record.get("curvature_image"):
+        bake_uv = t.node("ShaderNodeUVMap", "Skin Curvature UV", (-1500, -1600), uv_map=record["uv_map"])
+        texture = t.node("ShaderNodeTexImage", "Skin Curvature", (-1200, -1600),
+                         image=bpy.data.images[record["curvature_image"]])
+        link(bake_uv.outputs["UV"], texture.inputs["Vector"])
+        # The texture holds the LUT's axis s = curvature * r_min: back to 1/mm for the group.
+        out["curvature"] = t.math("DIVIDE", texture.outputs["Color"], float(record.get("min_radius_mm", 1.0)),
+                                  "Skin Curvature per mm", (-900, -1600))
+    elif plan["curvature_texture"] and CURVATURE_ATTRIBUTE in obj.data.attributes:
+        attribute = t.node("ShaderNodeAttribute", "Skin Curvature", (-900, -1600), attribute_type="GEOMETRY",
+                           attribute_name=CURVATURE_ATTRIBUTE)
+        out["curvature"] = attribute.outputs["Fac"]
+    else:
+        value = t.node("ShaderNodeValue", "Skin Curvature", (-900, -1600), label="Curvature (1/mm)")
+        value.outputs[0].default_value = plan.curvature_per_mm if record else curvature_per_mm
+        out["curvature"] = value.outputs[0]
+    out["specular_alpha"] = None
+    if plan["specular_map"] and specular_image is not None:
+        texture = t.node("ShaderNodeTexImage", "Skin Specular Map", (-1200, -1850), image=specular_image)
+        link(uv.outputs["UV"], texture.inputs["Vector"])
+        out["specular_alpha"] = texture.outputs["Alpha"]
+    return out
+
+
+def _shading_group_inputs(t, node, surface, light_dir, mode):
+    link = t.link
+    link(surface["normal"], node.inputs["Normal"])
+    link(light_dir, node.inputs["Light Direction"])
+    link(surface["view"], node.inputs["View Direction"])
+    if "Curvature" in node.inputs:
+        link(surface["curvature"], node.inputs["Curvature"])
+    if "Smooth Normal" in node.inputs:
+        link(surface["smooth"], node.inputs["Smooth Normal"])
+    if mode == "baked":
+        for channel, socket in zip(("Red", "Green", "Blue"), surface["channel"]):
+            link(socket, node.inputs[f"{channel} Normal"])
+    if surface["specular_alpha"] is not None and "Specular Alpha" in node.inputs:
+        link(surface["specular_alpha"], node.inputs["Specular Alpha"])
+
+
+def _build_material_tree(material, obj, plan, scene_lights, groups, textures, baked, curvature_per_mm):
+    """The plan's material: per light, its Skin Light, shading and mix groups, on EEVEE's own lighting."""
     tree = material.node_tree
     lights.remove_drivers(tree)
     tree.nodes.clear()
-    link = tree.links.new
-    uv_name = obj.data.uv_layers.active.name if obj.data.uv_layers.active else obj.data.uv_layers[0].name
+    t = _Tree(tree)
+    surface = _surface_inputs(t, obj, textures, plan, baked, curvature_per_mm)
+    shadows = plan["shadows"]
+    eevee_lambert = shadows or plan["world_light"]
+    mode = groups["mode"]
+    light_nodes = []
+    for index, light_object in enumerate(scene_lights):
+        y = 600 - 700 * index
+        name = light_object.name
+        light_node = t.node("ShaderNodeGroup", f"Skin Light {name}", (-300, y), label=f"Light: {name}")
+        light_node.node_tree = groups["light"][light_object.data.type]
+        t.link(surface["position"], light_node.inputs["Position"])
+        lights.drive_light_group(light_node, light_object)
+        shading = t.node("ShaderNodeGroup", f"Skin Shading {name}", (0, y), label=groups["shading"].name)
+        shading.node_tree = groups["shading"]
+        shading.width = 220
+        _shading_group_inputs(t, shading, surface, light_node.outputs["Direction"], mode)
+        light_nodes.append((light_object, light_node, shading))
 
-    shading = _new_node(tree, "ShaderNodeGroup", "Skin Shading", (300, 0), label=group.name)
-    shading.node_tree = group
-    shading.width = 240
-    emission = _new_node(tree, "ShaderNodeEmission", "Skin Emission", (620, 0))
-    output = _new_node(tree, "ShaderNodeOutputMaterial", "Skin Output", (820, 0))
-    link(shading.outputs["Final Color"], emission.inputs["Color"])
-    link(emission.outputs["Emission"], output.inputs["Surface"])
+    scatter, specular = [], []
+    for index, (light_object, light_node, shading) in enumerate(light_nodes):
+        y = 600 - 700 * index
+        name = light_object.name
+        mix = t.node("ShaderNodeGroup", f"Skin Mix {name}", (300, y), label=f"Mix: {name}")
+        # Forced on, every light gets a visibility probe, even one that casts no shadow (V is then 1).
+        shadowed = shadows and (lights.casts_shadow(light_object) or plan.effects["shadows"].forced)
+        mix.node_tree = groups["mix_shadowed"] if shadowed else groups["mix"]
+        diffuse_out = "Diffuse" if plan["pre_integrated"] else "Diffuse Color"
+        specular_out = "Specular" if plan["pre_integrated"] else "Specular Color"
+        t.link(shading.outputs[diffuse_out], mix.inputs["Diffuse"])
+        t.link(shading.outputs[specular_out], mix.inputs["Specular"])
+        t.link(light_node.outputs["Radiance"], mix.inputs["Radiance"])
+        t.link(light_node.outputs["Direction"], mix.inputs["Light Direction"])
+        if "Lambert Normal" in mix.inputs:
+            t.link(surface["lambert"], mix.inputs["Lambert Normal"])
+        if shadowed:
+            t.link(surface["smooth"], mix.inputs["Geometry Normal"])
+            t.link(_visibility(t, light_nodes, index, (0, y - 350)), mix.inputs["Visibility"])
+        scatter.append(mix.outputs["Scatter"])
+        specular.append(mix.outputs["Specular"])
 
-    uv = _new_node(tree, "ShaderNodeUVMap", "Skin UV", (-900, 0))
-    uv.uv_map = uv_name
-    geometry = _new_node(tree, "ShaderNodeNewGeometry", "Skin Geometry", (-300, -250))
+    diffuse_light = t.total(scatter, "Skin Scatter Sum", (600, 200))
+    if eevee_lambert:
+        lambert = t.lit_by_eevee(surface["lambert"], "Skin EEVEE Diffuse", (300, 900))
+        diffuse_light = t.vmath("ADD", lambert, diffuse_light, "Skin Diffuse Light", (900, 400))
+    reflected = t.vmath("MULTIPLY", diffuse_light, surface["albedo"], "Skin Albedo x Light", (1100, 300))
+    final = t.vmath("ADD", reflected, t.total(specular, "Skin Specular Sum", (600, -200)), "Skin Final", (1300, 200))
+    final = t.vmath("MAXIMUM", final, (0.0, 0.0, 0.0), "Skin Final >= 0", (1500, 200))
+    emission = t.node("ShaderNodeEmission", "Skin Emission", (1700, 200))
+    t.link(final, emission.inputs["Color"])
+    output = t.node("ShaderNodeOutputMaterial", "Skin Output", (1900, 200))
+    t.link(emission.outputs["Emission"], output.inputs["Surface"])
 
-    if albedo_image is not None:
-        albedo = _new_node(tree, "ShaderNodeTexImage", "Skin Albedo", (-600, 300))
-        albedo.image = albedo_image
-        link(uv.outputs["UV"], albedo.inputs["Vector"])
-        link(albedo.outputs["Color"], shading.inputs["Albedo"])
-    else:
-        albedo = _new_node(tree, "ShaderNodeRGB", "Skin Albedo", (-300, 300))
-        albedo.outputs[0].default_value = DEFAULT_ALBEDO
-        link(albedo.outputs[0], shading.inputs["Albedo"])
 
-    if normal_image is not None:
-        texture = _new_node(tree, "ShaderNodeTexImage", "Skin Normal Texture", (-600, 0))
-        texture.image = normal_image
-        normal_image.colorspace_settings.is_data = True
-        link(uv.outputs["UV"], texture.inputs["Vector"])
-        normal_map = _new_node(tree, "ShaderNodeNormalMap", "Skin Normal Map", (-300, 0))
-        normal_map.space = "TANGENT"
-        normal_map.uv_map = uv_name
-        link(texture.outputs["Color"], normal_map.inputs["Color"])
-        link(normal_map.outputs["Normal"], shading.inputs["Normal"])
-    else:
-        normal_map = None
-        link(geometry.outputs["Normal"], shading.inputs["Normal"])
-    link(geometry.outputs["Incoming"], shading.inputs["View Direction"])
+def _visibility(t, light_nodes, index, location):
+    """EEVEE's visibility of light ``index``: a Diffuse BSDF whose normal points at the light, divided by what
+    all the lights would give it unshadowed (sum of R_j saturate(L_i.L_j)); clamped to [0, 1]."""
+    light_object, light_node, _ = light_nodes[index]
+    x, y = location
+    direction = light_node.outputs["Direction"]
+    measured = t.lit_by_eevee(direction, f"Skin Shadow Probe {light_object.name}", (x, y))
+    third = (1.0 / 3.0,) * 3
+    measured = t.vmath("DOT_PRODUCT", measured, third, f"Skin Probe Mean {light_object.name}", (x + 360, y))
+    expected = None
+    for j, (other, other_node, _) in enumerate(light_nodes):
+        mean = t.vmath("DOT_PRODUCT", other_node.outputs["Radiance"], third,
+                       f"Skin Radiance Mean {light_object.name} {other.name}", (x + 200, y - 200 - 60 * j))
+        if j == index:
+            term = mean
+        else:
+            cosine = t.vmath("DOT_PRODUCT", direction, other_node.outputs["Direction"],
+                             f"Skin Cos {light_object.name} {other.name}", (x + 200, y - 230 - 60 * j))
+            cosine = t.math("MAXIMUM", cosine, 0.0, f"Skin Cos+ {light_object.name} {other.name}", (x + 360, y - 230))
+            term = t.math("MULTIPLY", mean, cosine, f"Skin Term {light_object.name} {other.name}", (x + 520, y - 230))
+        expected = term if expected is None else t.math("ADD", expected, term,
+                                                        f"Skin Expected {light_object.name} {j}", (x + 680, y - 200))
+    ratio = t.math("DIVIDE", measured, expected, f"Skin Visibility {light_object.name}", (x + 860, y), clamp=True)
+    return ratio
 
-    direction = _new_node(tree, "ShaderNodeCombineXYZ", "Skin Light Direction", (-300, -500))
-    color = _new_node(tree, "ShaderNodeRGB", "Skin Light Color", (-300, -700))
-    color.outputs[0].default_value = (1.0, 1.0, 1.0, 1.0)
-    direction.inputs["Z"].default_value = 1.0
-    if light is not None:
-        lights.drive_direction_inputs(direction, light)
-        lights.drive_color(color.outputs[0], light)
-    link(direction.outputs["Vector"], shading.inputs["Light Direction"])
-    link(color.outputs[0], shading.inputs["Light Color"])
 
-    if model != "PRE_INTEGRATED":
-        return
+def find_albedo_color(material):
+    """The constant base colour of ``material``'s Principled BSDF (or the skin material's), else None."""
+    if material is None or material.node_tree is None:
+        return None
+    if material.get(MODEL_KEY):
+        node = material.node_tree.nodes.get("Skin Albedo")
+        return tuple(node.outputs[0].default_value) if node is not None and node.type == "RGB" else None
+    for node in material.node_tree.nodes:
+        if node.type == "BSDF_PRINCIPLED" and not node.inputs["Base Color"].is_linked:
+            return tuple(node.inputs["Base Color"].default_value)
+    return None
+
+
+def find_specular_map(material):
+    """An image feeding the Principled BSDF's specular level (its alpha is the paper's specular map)."""
+    if material is None or material.node_tree is None:
+        return None
+    for node in material.node_tree.nodes:
+        if node.type == "BSDF_PRINCIPLED":
+            for name in ("Specular IOR Level", "Specular"):
+                if name in node.inputs:
+                    found = _linked_image(node.inputs[name], depth=2)
+                    if found is not None:
+                        return found
+    if material.get(MODEL_KEY):
+        node = material.node_tree.nodes.get("Skin Specular Map")
+        return node.image if node is not None else None
+    return None
+
+
+def world_lights_the_scene(scene) -> bool:
+    """Whether the world adds light: a non-black, non-zero Background (or any texture feeding it)."""
+    world = scene.world
+    if world is None:
+        return False
+    tree = world.node_tree if (bpy.app.version >= (5, 0, 0) or world.use_nodes) else None
+    if tree is None:
+        return max(world.color) > 0
+    for node in tree.nodes:
+        if node.type == "BACKGROUND":
+            color, strength = node.inputs["Color"], node.inputs["Strength"]
+            if strength.is_linked or color.is_linked:
+                return True
+            if strength.default_value > 0 and max(color.default_value[:3]) > 0:
+                return True
+    return False
+
+
+def projected_pixels(obj, scene):
+    """The object's diameter on screen in pixels from the active camera (None without a camera)."""
+    camera = scene.camera
+    if camera is None or camera.type != "CAMERA":
+        return None
+    from mathutils import Vector
+
+    corners = [obj.matrix_world @ Vector(c) for c in obj.bound_box]
+    centre = sum(corners, Vector()) / 8.0
+    radius = max((c - centre).length for c in corners)
+    render = scene.render
+    width = render.resolution_x * render.resolution_percentage / 100.0
+    height = render.resolution_y * render.resolution_percentage / 100.0
+    data = camera.data
+    if data.type == "ORTHO":
+        return 2.0 * radius / max(data.ortho_scale, 1e-9) * max(width, height)
+    to_object = camera.matrix_world.inverted() @ centre
+    depth = -to_object.z  # cameras look along -Z
+    if depth <= radius:
+        return float(max(width, height))  # the camera is inside or right at the object: full detail
+    fov = max(data.angle_x, data.angle_y) if hasattr(data, "angle_y") else data.angle
+    return 2.0 * radius / (2.0 * depth * math.tan(fov / 2.0)) * max(width, height)
+
+
+def describe_scene(obj, scene, scene_lights, textures, baked, curvature_per_mm, lod_pixels):
+    from ..core.effects import LightDescription, SceneDescription
+
+    albedo_image, normal_image, specular_image = textures[:3]
+    shadows_enabled = bool(getattr(scene.eevee, "use_shadows", True))
     record = baked or {}
-    normal_images = [bpy.data.images[name] for name in record.get("normal_images") or []]
-    if normal_images:
-        normal_uv = normal_map.uv_map if normal_image is not None else uv_name
-        for index, (channel, image) in enumerate(zip(("Red", "Green", "Blue"), normal_images)):
-            y = -1100 - 250 * index
-            texture = _new_node(tree, "ShaderNodeTexImage", f"{SOFTENED_PREFIX}{channel} Texture", (-600, y))
-            texture.image = image
-            texture_uv = _new_node(tree, "ShaderNodeUVMap", f"{SOFTENED_PREFIX}{channel} UV", (-900, y))
-            texture_uv.uv_map = normal_uv
-            link(texture_uv.outputs["UV"], texture.inputs["Vector"])
-            softened = _new_node(tree, "ShaderNodeNormalMap", f"{SOFTENED_PREFIX}{channel}", (-300, y))
-            softened.space = "TANGENT"
-            softened.uv_map = normal_uv
-            link(texture.outputs["Color"], softened.inputs["Color"])
-            link(softened.outputs["Normal"], shading.inputs[f"{channel} Normal"])
-    else:
-        link(geometry.outputs["Normal"], shading.inputs["Smooth Normal"])
-    if record.get("curvature_image"):
-        bake_uv = _new_node(tree, "ShaderNodeUVMap", "Skin Curvature UV", (-900, -900))
-        bake_uv.uv_map = record["uv_map"]
-        texture = _new_node(tree, "ShaderNodeTexImage", "Skin Curvature", (-600, -900))
-        texture.image = bpy.data.images[record["curvature_image"]]
-        link(bake_uv.outputs["UV"], texture.inputs["Vector"])
-        # The texture holds the LUT's axis s = curvature * r_min: back to 1/mm for the group.
-        to_per_mm = _new_node(tree, "ShaderNodeMath", "Skin Curvature per mm", (-300, -900))
-        to_per_mm.operation = "DIVIDE"
-        to_per_mm.inputs[1].default_value = float(record.get("min_radius_mm", 1.0))
-        link(texture.outputs["Color"], to_per_mm.inputs[0])
-        link(to_per_mm.outputs[0], shading.inputs["Curvature"])
-    elif CURVATURE_ATTRIBUTE in obj.data.attributes:
-            curvature = _new_node(tree, "ShaderNodeAttribute", "Skin Curvature", (-300, -900))
-            curvature.attribute_type = "GEOMETRY"
-            curvature.attribute_name = CURVATURE_ATTRIBUTE
-            link(curvature.outputs["Fac"], shading.inputs["Curvature"])
-    else:
-        curvature = _new_node(tree, "ShaderNodeValue", "Skin Curvature", (-300, -900), label="Curvature (1/mm)")
-        curvature.outputs[0].default_value = curvature_per_mm
-        link(curvature.outputs[0], shading.inputs["Curvature"])
+    return SceneDescription(
+        lights=tuple(LightDescription(ob.name, ob.data.type, lights.casts_shadow(ob)) for ob in scene_lights),
+        shadows_enabled=shadows_enabled,
+        has_normal_map=normal_image is not None,
+        has_baked_normals=bool(record.get("normal_images")),
+        has_specular_map=specular_image is not None,
+        has_curvature_map=bool(record.get("curvature_image")) or CURVATURE_ATTRIBUTE in obj.data.attributes,
+        curvature_stats=record.get("curvature_stats"),
+        constant_curvature_per_mm=curvature_per_mm,
+        world_light=world_lights_the_scene(scene),
+        projected_pixels=projected_pixels(obj, scene),
+        lod_pixels=lod_pixels,
+    )
+
+
+def plan_for(obj, scene, model="PRE_INTEGRATED", light=None, curvature_per_mm=0.1, lod_pixels=None, overrides=None):
+    """(plan, lights, textures, baked record) for ``obj`` in ``scene``: what apply_skin_material would build."""
+    from ..core.effects import DEFAULT_LOD_PIXELS, plan_effects
+    from .bake import baked_record
+
+    overrides = dict(overrides or {})
+    if model != "AUTO":
+        overrides["pre_integrated"] = model == "PRE_INTEGRATED"
+    current = obj.active_material
+    albedo_image, normal_image = find_textures(current)
+    textures = (albedo_image, normal_image, find_specular_map(current), find_albedo_color(current))
+    baked = baked_record(obj)
+    scene_lights = [light] if light is not None else lights.lights_reaching(scene, obj)
+    description = describe_scene(obj, scene, scene_lights, textures, baked, curvature_per_mm,
+                                 DEFAULT_LOD_PIXELS if lod_pixels is None else lod_pixels)
+    try:
+        plan = plan_effects(description, overrides)
+    except ValueError as ex:
+        raise SkinShadingError(str(ex)) from ex
+    return plan, scene_lights, textures, baked
 
 
 def apply_skin_material(
@@ -250,14 +507,17 @@ def apply_skin_material(
     lut_model: str = "ring",
     min_radius_mm: float = 1.0,
     curvature_per_mm: float = 0.1,
+    overrides: dict | None = None,
+    lod_pixels: float | None = None,
 ) -> ApplyResult:
-    """Give ``obj`` the skin material of ``model`` ('WRAP' or 'PRE_INTEGRATED').
+    """Give ``obj`` the skin material: 'PRE_INTEGRATED', 'WRAP', or 'AUTO' (the plan picks by screen size).
 
-    Reuses the albedo and normal-map textures of the object's current material,
-    drives the light direction and colour from ``light`` (default: the first
-    visible sun of ``scene``), and uses ``curvature_per_mm`` (1/mm) unless the
-    mesh has a ``skin_curvature`` attribute.  Raises ``SkinShadingError`` with
-    a message for bad input, having changed nothing.
+    Every visible light that reaches the object (light linking respected) drives the material, or only
+    ``light`` when given; EEVEE's shadows and the world come in through a Diffuse BSDF (see
+    node_groups/skin_light_mix.py).  The effects plan (``skin_shading.core.effects``) decides what is
+    simulated; ``overrides`` ({effect: True/False}) forces effects.  Reuses the albedo, normal and
+    specular textures of the object's current material and the maps of the last bake.  Raises
+    ``SkinShadingError`` with a message for bad input, having changed nothing.
     """
     if model not in MODELS:
         raise SkinShadingError(f"unknown skin model {model!r}: use one of {', '.join(MODELS)}")
@@ -267,40 +527,53 @@ def apply_skin_material(
     scene = scene or bpy.context.scene
     if light is not None and light.type != "LIGHT":
         raise SkinShadingError(f"'{light.name}' is not a light")
-    lut = load_lut(lut_path, lut_size, lut_model, min_radius_mm) if model == "PRE_INTEGRATED" else None
+    overrides = dict(overrides or {})
     current = obj.active_material
-    albedo_image, normal_image = find_textures(current)
-    from .bake import baked_record
-
-    baked = baked_record(obj) if model == "PRE_INTEGRATED" else None
-    key_light = lights.pick_light(scene, light)
-
+    plan, scene_lights, textures, baked = plan_for(obj, scene, model, light, curvature_per_mm, lod_pixels, overrides)
+    albedo_image, normal_image = textures[:2]
+    lut = load_lut(lut_path, lut_size, lut_model, min_radius_mm) if plan["pre_integrated"] else None
     notes = []
-    if key_light is None:
-        notes.append("No light in the scene: the skin is lit from +Z; add a sun and apply again")
-    elif key_light.data.type != "SUN":
-        notes.append(f"'{key_light.name}' is a {key_light.data.type.lower()} light: only its direction is used, as a sun")
+    if not scene_lights:
+        notes.append("No light reaches the object: only the world lights it; add a light and apply again")
 
     created = []
+
+    def ensure(kind, params, bound=None):
+        graph = nodes.record(kind, params)
+        had = bpy.data.node_groups.get(graph.name) is not None
+        tree = nodes.ensure_group(graph, bound or {})
+        if not had:
+            created.append(tree)
+        return tree
+
     try:
         lut_image = None
-        bound = {}
-        if lut is not None:
+        if plan["pre_integrated"]:
             known = set(bpy.data.images)
             lut_image = images.image_from_lut(lut)
             if lut_image not in known:
                 created.append(lut_image)
-            bound["lut"] = lut_image
-            params = {"lut_width": lut.axes.width, "lut_height": lut.axes.height,
-                      "min_radius_mm": lut.axes.min_radius_mm,
-                      "baked_normals": bool(baked and baked.get("normal_images"))}
+            if plan["channel_normals"] and baked and baked.get("normal_images"):
+                mode = "baked"
+            elif plan["channel_normals"]:
+                mode = "blend"  # the detailed normal is the geometry's when there is no normal map
+            else:
+                mode = "single"
+            shading = ensure("PRE_INTEGRATED", {"lut_width": lut.axes.width, "lut_height": lut.axes.height,
+                                                "min_radius_mm": lut.axes.min_radius_mm, "normals": mode},
+                             {"lut": lut_image})
         else:
-            params = {}
-        graph = nodes.record(model, params)
-        had_group = bpy.data.node_groups.get(graph.name) is not None
-        group = nodes.ensure_group(graph, bound)
-        if not had_group:
-            created.append(group)
+            mode = "wrap"
+            shading = ensure("WRAP", {})
+        eevee_lambert = plan["shadows"] or plan["world_light"]
+        groups = {
+            "mode": mode,
+            "shading": shading,
+            "light": {t: ensure("LIGHT", {"light_type": t}) for t in sorted({ob.data.type for ob in scene_lights})},
+            "mix": ensure("LIGHT_MIX", {"shadows": False, "eevee_lambert": eevee_lambert}),
+        }
+        if plan["shadows"]:
+            groups["mix_shadowed"] = ensure("LIGHT_MIX", {"shadows": True, "eevee_lambert": True})
         if current is not None and current.get(MODEL_KEY):
             material = current
         else:
@@ -309,9 +582,16 @@ def apply_skin_material(
             if bpy.app.version < (5, 0, 0):  # node trees are always on from 5.0 (use_nodes is deprecated)
                 material.use_nodes = True
             material[ORIGINAL_KEY] = current.name if current is not None else ""
-        _build_material_tree(material, model, group, obj, albedo_image, normal_image, key_light, curvature_per_mm,
-                             baked)
-        material[MODEL_KEY] = model
+        _build_material_tree(material, obj, plan, scene_lights, groups, textures, baked, curvature_per_mm)
+        material[MODEL_KEY] = "PRE_INTEGRATED" if plan["pre_integrated"] else "WRAP"
+        material[REQUEST_KEY] = model
+        material[PLAN_KEY] = json.dumps(plan.lines())
+        material[OVERRIDES_KEY] = json.dumps({k: v for k, v in overrides.items() if k != "pre_integrated"})
+        material[SIGNATURE_KEY] = scene_signature(plan, scene_lights)
+        material[OPTIONS_KEY] = json.dumps({
+            "model": model, "lut_size": lut_size, "lut_model": lut_model, "min_radius_mm": min_radius_mm,
+            "curvature_per_mm": curvature_per_mm, "lod_pixels": lod_pixels, "overrides": overrides,
+            "light": light.name if light is not None else None})
     except Exception:
         for datablock in reversed(created):
             collection = {bpy.types.Image: bpy.data.images, bpy.types.Material: bpy.data.materials}.get(
@@ -324,6 +604,13 @@ def apply_skin_material(
         else:
             obj.material_slots[obj.active_material_index].material = material
     # Evaluate the new drivers now: Blender 4.2's render depsgraph otherwise starts from the stored
-    # defaults (the light at +Z) until the next scene update.
+    # defaults until the next scene update.
     bpy.context.view_layer.update()
-    return ApplyResult(material, group, lut_image, key_light, notes)
+    return ApplyResult(material, shading, lut_image, scene_lights[0] if scene_lights else None, notes,
+                       plan=plan, lights=list(scene_lights))
+
+
+def scene_signature(plan, scene_lights) -> str:
+    """Changes whenever the material's nodes would: the plan and the lights (name, type, shadow)."""
+    light_part = ";".join(f"{ob.name}:{ob.data.type}:{int(lights.casts_shadow(ob))}" for ob in scene_lights)
+    return f"{plan.signature()}|{light_part}"

@@ -46,10 +46,11 @@ def record(model: str, params: dict) -> Graph:
     return graph
 
 
-def _socket(sockets, identifier):
-    for socket in sockets:
-        if socket.identifier == identifier:
-            return socket
+def socket(sockets, identifier):
+    """The socket with ``identifier`` (names repeat on Math, Vector Math and Mix nodes)."""
+    for item in sockets:
+        if item.identifier == identifier:
+            return item
     raise KeyError(f"no socket with identifier {identifier!r} (have {[s.identifier for s in sockets]})")
 
 
@@ -59,18 +60,18 @@ def _interface_sockets(tree, in_out):
 
 def _build_interface(tree, graph: Graph) -> None:
     for item in graph.interface:
-        socket = tree.interface.new_socket(item["name"], in_out=item["in_out"], socket_type=item["socket_type"])
-        socket.description = item["description"]
+        item_socket = tree.interface.new_socket(item["name"], in_out=item["in_out"], socket_type=item["socket_type"])
+        item_socket.description = item["description"]
         if item["in_out"] == "INPUT":
             default = item["default"]
             if item["socket_type"] == "NodeSocketColor" and len(default) == 3:
                 default = [*default, 1.0]
-            socket.default_value = default
-            socket.hide_value = item["hide_value"]
+            item_socket.default_value = default
+            item_socket.hide_value = item["hide_value"]
             if "min" in item:
-                socket.min_value = item["min"]
+                item_socket.min_value = item["min"]
             if "max" in item:
-                socket.max_value = item["max"]
+                item_socket.max_value = item["max"]
 
 
 def _fill(tree, graph: Graph, images: dict) -> None:
@@ -94,14 +95,14 @@ def _fill(tree, graph: Graph, images: dict) -> None:
                 value = images[key]
             setattr(node, prop, value)
         for identifier, value in spec["inputs"].items():
-            _socket(node.inputs, identifier).default_value = value
+            socket(node.inputs, identifier).default_value = value
     inputs = _interface_sockets(tree, "INPUT")
     outputs = _interface_sockets(tree, "OUTPUT")
     for src, src_socket, dst, dst_socket in graph.links:
         from_node, to_node = tree.nodes[src], tree.nodes[dst]
         from_id = inputs[src_socket].identifier if src == GROUP_INPUT else src_socket
         to_id = outputs[dst_socket].identifier if dst == GROUP_OUTPUT else dst_socket
-        tree.links.new(_socket(from_node.outputs, from_id), _socket(to_node.inputs, to_id))
+        tree.links.new(socket(from_node.outputs, from_id), socket(to_node.inputs, to_id))
 
 
 def _stamp(graph: Graph, images: dict) -> str:
@@ -173,7 +174,7 @@ def dump(tree, graph: Graph, images: dict | None = None) -> dict:
             if isinstance(value, bpy.types.Image):
                 value = f"@{by_image.get(value.name, value.name)}"
             props[prop] = _plain(value)
-        constants = {ident: _plain(_socket(node.inputs, ident).default_value) for ident in recorded["inputs"]}
+        constants = {ident: _plain(socket(node.inputs, ident).default_value) for ident in recorded["inputs"]}
         nodes[node.name] = {"type": node.bl_idname, "label": node.label, "props": props, "inputs": constants}
     links = []
     for link in tree.links:

@@ -127,6 +127,10 @@ def plan_effects(scene: SceneDescription, overrides: dict | None = None) -> Plan
 
     decide("world_light", scene.world_light,
            "the world lights the scene" if scene.world_light else "the world is black: no ambient light")
+    if effects["shadows"].enabled and not effects["world_light"].enabled and scene.world_light:
+        # EEVEE's diffuse lighting, which carries the shadows, carries the world too.
+        effects["world_light"] = Effect("world_light", True, "on with the shadows: EEVEE's lighting carries both",
+                                        effects["world_light"].forced)
     decide("specular_map", scene.has_specular_map,
            "a specular map sets the shininess" if scene.has_specular_map else "no specular map: constant shininess")
     return Plan(effects, curvature)

@@ -17,6 +17,7 @@ class SKIN_SHADING_OT_apply_material(bpy.types.Operator):
         items=[
             ("PRE_INTEGRATED", "Pre-Integrated", "Pre-integrated diffusion LUT (Algorithm 2)"),
             ("WRAP", "Wrap Lighting", "Wrap lighting (Algorithm 1)"),
+            ("AUTO", "Automatic", "Pre-integrated, or wrap lighting when small on screen"),
         ],
         default="PRE_INTEGRATED",
     )
@@ -49,6 +50,8 @@ class SKIN_SHADING_OT_apply_material(bpy.types.Operator):
                 lut_size=settings.lut_size,
                 lut_model=settings.lut_model,
                 curvature_per_mm=settings.curvature_per_mm,
+                overrides=settings.overrides(),
+                lod_pixels=settings.lod_pixels,
             )
         except SkinShadingError as ex:
             self.report({"ERROR"}, str(ex))
@@ -181,4 +184,20 @@ class SKIN_SHADING_OT_set_mm_per_unit(bpy.types.Operator):
         return {"FINISHED"}
 
 
-CLASSES = (SKIN_SHADING_OT_apply_material, SKIN_SHADING_OT_bake, SKIN_SHADING_OT_set_mm_per_unit)
+class SKIN_SHADING_OT_sync_lights(bpy.types.Operator):
+    """Rebuild the skin materials whose lights or effects plan changed (lights added, removed, hidden, re-linked)"""
+
+    bl_idname = "skin_shading.sync_lights"
+    bl_label = "Sync Lights"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        from ..blender.sync import sync_scene
+
+        rebuilt = sync_scene(context.scene)
+        self.report({"INFO"}, f"Rebuilt {', '.join(rebuilt)}" if rebuilt else "Skin materials are up to date")
+        return {"FINISHED"}
+
+
+CLASSES = (SKIN_SHADING_OT_apply_material, SKIN_SHADING_OT_bake, SKIN_SHADING_OT_set_mm_per_unit,
+           SKIN_SHADING_OT_sync_lights)

@@ -1,8 +1,11 @@
 """The Skin Shading panel in the material properties."""
 
+import json
+
 import bpy
 
 from ..blender.bake import MM_PER_UNIT_KEY, scene_mm_per_unit
+from .props import FORCEABLE
 
 
 class SKIN_SHADING_PT_material(bpy.types.Panel):
@@ -21,6 +24,8 @@ class SKIN_SHADING_PT_material(bpy.types.Panel):
         settings = context.scene.skin_shading
         layout.use_property_split = True
         layout.prop(settings, "model")
+        if settings.model == "AUTO":
+            layout.prop(settings, "lod_pixels")
         layout.prop(settings, "light")
         column = layout.column()
         column.enabled = settings.model == "PRE_INTEGRATED"
@@ -46,8 +51,18 @@ class SKIN_SHADING_PT_material(bpy.types.Panel):
         box.prop(settings, "normal_convention")
         box.operator("skin_shading.bake", icon="RENDER_STILL")
         material = obj.active_material
+        forced = layout.box()
+        forced.label(text="Effects", icon="MODIFIER")
+        for name in FORCEABLE:
+            forced.prop(settings, f"force_{name}")
         if material is not None and material.get("skin_shading_model"):
-            layout.label(text=f"Skin material: {material['skin_shading_model'].replace('_', ' ').title()}", icon="CHECKMARK")
+            box = layout.box()
+            box.label(text=f"Skin material: {material['skin_shading_model'].replace('_', ' ').title()}",
+                      icon="CHECKMARK")
+            box.label(text="What is simulated and why:")
+            for line in json.loads(material.get("skin_shading_plan", "[]")):
+                box.label(text=line, icon="CHECKBOX_HLT" if line.startswith("on") else "CHECKBOX_DEHLT")
+            box.operator("skin_shading.sync_lights", icon="LIGHT")
 
 
 CLASSES = (SKIN_SHADING_PT_material,)

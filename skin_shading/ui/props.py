@@ -14,19 +14,39 @@ def _is_light(self, obj):
 _LIGHT_POLL = _is_light if bpy.app.version >= (4, 3, 0) else None
 
 
+_FORCE = [("AUTO", "Auto", "As the effects plan decides"), ("ON", "On", "Always simulate"),
+          ("OFF", "Off", "Never simulate")]
+FORCEABLE = ("channel_normals", "curvature_texture", "shadows", "world_light", "specular_map")
+
+
 class SkinShadingSettings(bpy.types.PropertyGroup):
     model: bpy.props.EnumProperty(
         name="Model",
         items=[
+            ("AUTO", "Automatic", "Pre-integrated, or wrap lighting when the object is small on screen (level of detail)"),
             ("PRE_INTEGRATED", "Pre-Integrated", "Pre-integrated diffusion LUT with per-channel normals (Algorithm 2)"),
             ("WRAP", "Wrap Lighting", "Wrap lighting with a terminator tint (Algorithm 1): cheap, for distant characters"),
         ],
-        default="PRE_INTEGRATED",
+        default="AUTO",
+    )
+    lod_pixels: bpy.props.FloatProperty(
+        name="Level of Detail", default=96.0, min=0.0, soft_max=1000.0, subtype="PIXEL",
+        description="Below this size on screen (diameter in pixels) Automatic uses wrap lighting",
     )
     light: bpy.props.PointerProperty(
-        name="Key Light", type=bpy.types.Object, poll=_LIGHT_POLL,
-        description="Light that drives the skin shading (empty: the first visible sun)",
+        name="Only Light", type=bpy.types.Object, poll=_LIGHT_POLL,
+        description="Light the skin uses on its own (empty: every light that reaches the object)",
     )
+    force_channel_normals: bpy.props.EnumProperty(name="Per-Channel Normals", items=_FORCE, default="AUTO",
+                                         description="Red, green and blue normals (needs a normal map to matter)")
+    force_curvature_texture: bpy.props.EnumProperty(name="Curvature Texture", items=_FORCE, default="AUTO",
+                                         description="Baked curvature instead of a constant")
+    force_shadows: bpy.props.EnumProperty(name="Shadows", items=_FORCE, default="AUTO",
+                                         description="EEVEE's shadows of the lights (a visibility probe per shadow-casting light)")
+    force_world_light: bpy.props.EnumProperty(name="World Light", items=_FORCE, default="AUTO",
+                                         description="The world's light through EEVEE's diffuse lighting")
+    force_specular_map: bpy.props.EnumProperty(name="Specular Map", items=_FORCE, default="AUTO",
+                                         description="Shininess from the specular map's alpha")
     lut_size: bpy.props.IntProperty(
         name="LUT Size", default=256, min=16, max=MAX_LUT_SIZE, soft_max=1024,
         description="Width and height of the diffusion LUT in texels",
@@ -61,6 +81,16 @@ class SkinShadingSettings(bpy.types.PropertyGroup):
                ("DIRECTX", "DirectX (Y-)", "DirectX's convention: green points down")],
         default="OPENGL",
     )
+
+
+    def overrides(self) -> dict:
+        """{effect: True/False} for the effects forced on or off in the panel."""
+        out = {}
+        for name in FORCEABLE:
+            value = getattr(self, f"force_{name}")
+            if value != "AUTO":
+                out[name] = value == "ON"
+        return out
 
 
 CLASSES = (SkinShadingSettings,)
