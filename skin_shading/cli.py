@@ -102,6 +102,8 @@ def cmd_lut(args) -> int:
 
     width, height = args.size
     out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise CommandError(f"output folder {out} is not a folder")
     if not out.is_dir():
         raise CommandError(f"output folder {out} does not exist (create it first)")
     names = lut_file_names(args.model, width, height)
@@ -136,8 +138,12 @@ def cmd_lut(args) -> int:
                 overwrite=args.overwrite,
             )
         )
-    except FileExistsError as ex:
-        raise CommandError(str(ex)) from ex
+    except (OSError, ValueError) as ex:  # unwritable folder, full disk, a file that appeared meanwhile
+        # Leave no partial set: remove what this run created (files it replaced cannot come back).
+        for path in written:
+            if str(path) not in existing:
+                path.unlink(missing_ok=True)
+        raise CommandError(f"cannot write the LUT files: {ex}") from ex
     print(
         f"generated {lut.model} LUT {width}x{height} (min radius {lut.axes.min_radius_mm:g} mm, "
         f"profile {lut.profile.name}) in {elapsed * 1e3:.0f} ms"
@@ -224,9 +230,22 @@ def _naive_subset_rows(height: int) -> list[int]:
     return sorted(i for i in picks if 1 <= i < height)
 
 
+#: Largest sample count of the naive loop in ``bench lut`` (20000 takes minutes at 256^2 already).
+MAX_NAIVE_SAMPLES = 200_000
+#: Largest mesh of ``bench bake`` (memory grows ~1 KB per triangle).
+MAX_BENCH_TRIANGLES = 10_000_000
+#: Largest normal map of ``bench bake``: the bakes' own limit, ``skin_shading.blender.bake.MAX_BAKE_SIZE``
+#: (not imported: this module must work without bpy).
+MAX_BENCH_NORMAL_SIZE = 8192
+
+
 def cmd_bench_bake(args) -> int:
     from .core import curvature, normalmap
 
+    if not 8 <= args.triangles <= MAX_BENCH_TRIANGLES:
+        raise CommandError(f"--triangles must be between 8 and {MAX_BENCH_TRIANGLES:,}")
+    if not 16 <= args.normal_size <= MAX_BENCH_NORMAL_SIZE:
+        raise CommandError(f"--normal-size must be between 16 and {MAX_BENCH_NORMAL_SIZE}")
     rows = []
     ok = True
     times = []
@@ -274,8 +293,14 @@ def cmd_bench_lut(args) -> int:
         naive_samples = [int(s) for s in args.naive_samples.split(",") if s.strip()]
     except ValueError:
         raise CommandError("--sizes and --naive-samples take comma-separated integers") from None
-    if not sizes or min(sizes) < 2:
-        raise CommandError("--sizes must list LUT sizes >= 2")
+    from .core.lut import MAX_LUT_SIZE
+
+    if not sizes or min(sizes) < 2 or max(sizes) > MAX_LUT_SIZE:
+        raise CommandError(f"--sizes must list LUT sizes between 2 and {MAX_LUT_SIZE}")
+    if not 2 <= args.naive_size <= MAX_LUT_SIZE:
+        raise CommandError(f"--naive-size must be between 2 and {MAX_LUT_SIZE}")
+    if not naive_samples or min(naive_samples) < 2 or max(naive_samples) > MAX_NAIVE_SAMPLES:
+        raise CommandError(f"--naive-samples must list sample counts between 2 and {MAX_NAIVE_SAMPLES}")
     rows_out = []  # (method, size, samples, runs, ms, err, note)
     refs = {}
 

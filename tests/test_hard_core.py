@@ -1,6 +1,6 @@
 """Hard cases for the numerical core (no bpy): hypothesis property tests.
 
-Every test here is deterministic (``derandomize=True``) and small (``max_examples`` of 15-40), so the
+Every test here is deterministic (``derandomize=True``) and small (``max_examples`` of 20-50), so the
 file runs in a few seconds and a failure reproduces on every machine.
 
 What is checked, per module:
@@ -34,9 +34,9 @@ from hypothesis.extra import numpy as hnp  # noqa: E402
 from skin_shading.core import curvature, lut, meshgen, normalmap, uvraster  # noqa: E402
 from skin_shading.core.profile import DEON_SKIN, Profile  # noqa: E402
 
-SETTINGS = settings(max_examples=30, deadline=None, derandomize=True, print_blob=True,
+SETTINGS = settings(max_examples=50, deadline=None, derandomize=True, print_blob=True,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
-FEW = settings(SETTINGS, max_examples=15)
+FEW = settings(SETTINGS, max_examples=20)
 
 # --- strategies ---------------------------------------------------------------------------------
 
@@ -348,9 +348,9 @@ def test_curvature_is_finite_on_degenerate_meshes(mesh, smoothing, signed):
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
 def test_curvature_of_tiny_and_huge_spheres(scale, dtype):
     v, f = meshgen.uv_sphere(1.0, 16, 8)
+    if dtype == np.float32 and not 1e-30 <= scale <= 1e30:
+        pytest.skip("not representable in float32")
     vs = (v * scale).astype(dtype)
-    if not np.all(np.isfinite(vs)) or (dtype == np.float32 and (scale < 1e-30 or scale > 1e30)):
-        pytest.skip("not representable in this dtype")
     h = curvature.vertex_curvature(vs, f)
     assert np.all(np.isfinite(h))
     assert np.median(h) * scale == pytest.approx(1.0, rel=2e-3)

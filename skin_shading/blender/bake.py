@@ -15,6 +15,7 @@ returns the ``BakeResult``.  ``bake`` runs it to the end.
 from __future__ import annotations
 
 import json
+import os
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -208,15 +209,25 @@ def _choose_uv_map(obj, arrays: MeshArrays, size: int, notes: list):
     return BAKE_UV_MAP, _xatlas_uvs(arrays, size)
 
 
+#: Custom property marking the images the bakes made (only those are ever replaced).
+BAKED_IMAGE_KEY = "skin_shading_baked"
+
+
 def _store_image(name, pixels, *, alpha=False):
-    """Create or update a float, Non-Color, packed image from (H, W, C) pixels, row 0 at the bottom."""
+    """Create or update a float, Non-Color, packed image from (H, W, C) pixels, row 0 at the bottom.
+
+    Only an image this extension baked is updated or replaced; a user's image that happens to
+    have the name is left alone (the new image gets Blender's ``.001`` suffix)."""
     height, width, channels = pixels.shape
     image = bpy.data.images.get(name)
+    if image is not None and not image.get(BAKED_IMAGE_KEY):
+        image = None
     if image is not None and (tuple(image.size) != (width, height) or not image.is_float):
         bpy.data.images.remove(image)
         image = None
     if image is None:
         image = bpy.data.images.new(name, width, height, alpha=alpha, float_buffer=True)
+        image[BAKED_IMAGE_KEY] = True
     image.colorspace_settings.is_data = True
     rgba = np.ones((height, width, 4), dtype=np.float32)
     rgba[..., :channels] = pixels
@@ -260,7 +271,10 @@ def _check_outputs(settings, names):
         return []
     folder = Path(settings.out_dir)
     if not folder.is_dir():
-        raise SkinShadingError(f"output folder {folder} does not exist")
+        raise SkinShadingError(f"output folder {folder} does not exist" if not folder.exists()
+                               else f"output path {folder} is not a folder")
+    if not os.access(folder, os.W_OK):
+        raise SkinShadingError(f"output folder {folder} is not writable")
     paths = [folder / f"{stem}.{fmt}" for stem in names for fmt in settings.formats]
     existing = [str(p) for p in paths if p.exists()]
     if existing and not settings.overwrite:
@@ -291,6 +305,8 @@ def bake_steps(obj, settings: BakeSettings, scene=None, depsgraph=None):
         raise SkinShadingError(f"unknown formats {sorted(bad_formats)}: choose from {', '.join(FORMATS)}")
     if obj is None or obj.type != "MESH":
         raise SkinShadingError("select a mesh object to bake")
+    if not isinstance(settings.smoothing, int) or isinstance(settings.smoothing, bool) or settings.smoothing < 0:
+        raise SkinShadingError(f"curvature smoothing must be a whole number >= 0, got {settings.smoothing!r}")
     mm_per_unit, source = mm_per_unit_for(obj, scene, settings.mm_per_unit)
     result = BakeResult(obj.name, mm_per_unit, source)
     stems = {"curvature": _file_stem(obj.name, "curvature"),
@@ -368,12 +384,18 @@ def bake_steps(obj, settings: BakeSettings, scene=None, depsgraph=None):
             yield 0.85, "LUT"
             computed["lut"] = lut_core.generate(settings.lut_size, settings.lut_size,
                                                 min_radius_mm=settings.min_radius_mm)
+    except ValueError as ex:  # bad data met by the numerical cores reaches the user as a message
+        raise SkinShadingError(f"cannot bake '{obj.name}': {ex}") from ex
     finally:
         mesh_uv_count = len(arrays.mesh.loops) if arrays.mesh is not None else 0
         arrays.release()
 
-    # Everything is computed: only now does the file change.
-    yield 0.90, "storing images"
+    # Everything is computed.  Files first: if writing fails, the .blend has not changed.
+    if settings.out_dir is not None:
+        yield 0.90, f"writing files to {settings.out_dir}"
+        result.files = export(computed, stems, settings, lut_stem)
+    # Only now does the .blend change.
+    yield 0.95, "storing images"
     created = []
     try:
         if new_uv is not None:
@@ -407,9 +429,6 @@ def bake_steps(obj, settings: BakeSettings, scene=None, depsgraph=None):
                 obj.data.uv_layers.remove(obj.data.uv_layers[name])
         raise
 
-    if settings.out_dir is not None:
-        yield 0.95, f"writing files to {settings.out_dir}"
-        result.files = export(computed, stems, settings, lut_stem)
     result.seconds["total"] = time.perf_counter() - clock
     yield 1.0, "done"
     return result
@@ -422,6 +441,16 @@ def export(computed, stems, settings, lut_stem):
     images.expose_openimageio()
     folder = Path(settings.out_dir)
     written = []
+    try:
+        _write_all(computed, stems, settings, lut_stem, folder, written, imagefile)
+    except (OSError, ValueError, RuntimeError) as ex:
+        for path in written:
+            Path(path).unlink(missing_ok=True)  # files this run created or replaced
+        raise SkinShadingError(f"cannot write the baked files to {folder}: {ex}") from ex
+    return written
+
+
+def _write_all(computed, stems, settings, lut_stem, folder, written, imagefile):
     meta = {"skin_shading:map": ""}
 
     def write(stem, pixels, what):
@@ -449,7 +478,6 @@ def export(computed, stems, settings, lut_stem):
             path = folder / f"{lut_stem}.{ext}"
             imagefile.write_text(path, text, overwrite=settings.overwrite)
             written.append(str(path))
-    return written
 
 
 def lut_readme(lut, stem) -> str:

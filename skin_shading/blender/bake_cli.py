@@ -28,7 +28,10 @@ def load_input(path: Path) -> None:
         raise SkinShadingError(f"input file not found: {path}")
     suffix = path.suffix.lower()
     if suffix == ".blend":
-        bpy.ops.wm.open_mainfile(filepath=str(path))
+        try:
+            bpy.ops.wm.open_mainfile(filepath=str(path))
+        except RuntimeError as ex:
+            raise SkinShadingError(f"cannot open {path.name}: {ex}") from ex
         return
     kind = IMPORTERS.get(suffix)
     if kind is None:
@@ -99,7 +102,11 @@ def main(argv=None) -> int:
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     if not (16 <= args.size <= MAX_BAKE_SIZE):
         parser.error(f"--size must be between 16 and {MAX_BAKE_SIZE}")
+    if args.smoothing < 0:
+        parser.error("--smoothing must be >= 0")
     try:
+        if args.save is not None and args.save.exists() and not args.overwrite:
+            raise SkinShadingError(f"would overwrite {args.save}: pass --overwrite")
         if args.input is not None:
             load_input(args.input)
         obj = find_object(args.object)
@@ -114,8 +121,6 @@ def main(argv=None) -> int:
 
             apply_skin_material(obj, "PRE_INTEGRATED", scene=bpy.context.scene)
         if args.save is not None:
-            if args.save.exists() and not args.overwrite:
-                raise SkinShadingError(f"would overwrite {args.save}: pass --overwrite")
             bpy.ops.wm.save_as_mainfile(filepath=str(args.save), copy=True)
     except SkinShadingError as ex:
         print(f"error: {ex}", file=sys.stderr)

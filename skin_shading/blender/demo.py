@@ -179,7 +179,12 @@ def main(argv=None) -> int:
             print(f"scanned head not found at {assets_dir()}: rendering Suzanne (set SKIN_SHADING_ASSETS)")
     if not (16 <= args.size <= 4096):
         parser.error("--size must be between 16 and 4096")
-    args.out.mkdir(parents=True, exist_ok=True)
+    if not (1 <= args.samples <= 4096):
+        parser.error("--samples must be between 1 and 4096")
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+    except OSError as ex:
+        parser.error(f"cannot create the output folder {args.out}: {ex}")
     scene, objects, sun = build_scene([subject], args.size, args.samples)
     for look, (pixels, seconds) in render_looks(scene, objects, sun).items():
         path = args.out / f"{subject}_{look}.png"

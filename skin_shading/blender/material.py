@@ -570,9 +570,12 @@ def apply_skin_material(
             "mode": mode,
             "shading": shading,
             "light": {t: ensure("LIGHT", {"light_type": t}) for t in sorted({ob.data.type for ob in scene_lights})},
-            "mix": ensure("LIGHT_MIX", {"shadows": False, "eevee_lambert": eevee_lambert}),
         }
-        if plan["shadows"]:
+        shadowed = [ob for ob in scene_lights if plan["shadows"]
+                    and (lights.casts_shadow(ob) or plan.effects["shadows"].forced)]
+        if len(shadowed) < len(scene_lights):  # only build the groups some light uses
+            groups["mix"] = ensure("LIGHT_MIX", {"shadows": False, "eevee_lambert": eevee_lambert})
+        if shadowed:
             groups["mix_shadowed"] = ensure("LIGHT_MIX", {"shadows": True, "eevee_lambert": True})
         if current is not None and current.get(MODEL_KEY):
             material = current

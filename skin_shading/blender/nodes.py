@@ -14,6 +14,7 @@ from pathlib import Path
 import bpy
 
 from ..core.nodegraph import GROUP_INPUT, GROUP_OUTPUT, Graph
+from ..errors import SkinShadingError
 
 STAMP_KEY = "skin_shading_stamp"
 
@@ -115,8 +116,10 @@ def ensure_group(graph: Graph, images: dict | None = None) -> bpy.types.ShaderNo
     images = images or {}
     stamp = _stamp(graph, images)
     tree = bpy.data.node_groups.get(graph.name)
-    if tree is not None and tree.bl_idname != "ShaderNodeTree":
-        raise ValueError(f"a node group named {graph.name!r} exists but is not a shader node group")
+    if tree is not None and (tree.bl_idname != "ShaderNodeTree" or STAMP_KEY not in tree):
+        # Never rebuild a group the user made: only ours carry a stamp.
+        raise SkinShadingError(
+            f"a node group named '{graph.name}' exists and was not made by Skin Shading: rename it and apply again")
     if tree is not None and tree.get(STAMP_KEY) == stamp:
         return tree
     if tree is None:

@@ -166,8 +166,9 @@ class SKIN_SHADING_OT_set_mm_per_unit(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        if context.active_object is None:
-            cls.poll_message_set("No active object")
+        obj = context.active_object
+        if obj is None or obj.type != "MESH":
+            cls.poll_message_set("Select a mesh object")
             return False
         return True
 
@@ -178,9 +179,15 @@ class SKIN_SHADING_OT_set_mm_per_unit(bpy.types.Operator):
         return context.window_manager.invoke_props_dialog(self)
 
     def execute(self, context):
+        import math
+
         from ..blender.bake import MM_PER_UNIT_KEY
 
-        context.active_object[MM_PER_UNIT_KEY] = float(self.mm_per_unit)
+        value = float(self.mm_per_unit)
+        if not (math.isfinite(value) and value > 0):
+            self.report({"ERROR"}, f"millimetres per unit must be positive and finite, got {value}")
+            return {"CANCELLED"}
+        context.active_object[MM_PER_UNIT_KEY] = value
         return {"FINISHED"}
 
 
