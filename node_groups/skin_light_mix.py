@@ -3,8 +3,8 @@
 EEVEE lights the material through a Diffuse BSDF (Shader to RGB) with the Lambert normal:
 that brings every light's falloff, EEVEE's shadows and the world.  Each light then adds
 ``Radiance x (V' x Diffuse - V x saturate(N_s.L))``: its skin diffuse (the LUT, or wrap
-lighting) in place of the Lambert term EEVEE already counted.  ``V`` is the light's
-visibility measured by a Diffuse BSDF whose normal points at the light; ``V'`` ignores
+lighting) in place of the Lambert term EEVEE already counted.  ``V`` is the visibility the
+material reads off EEVEE's Lambert lighting (lit / unshadowed, clamped); ``V'`` ignores
 shadows near and past the terminator (``max(V, 1 - smoothstep(0, w, N.L))``), where a
 convex surface shadows itself and light scattered from the lit side must still show:
 no dark rims, and nothing is divided by N.L.

@@ -185,6 +185,17 @@ def _add_bench(sub):
     b.add_argument("--normal-size", type=int, default=2048, help="normal map size for the softening benchmark")
     b.add_argument("--repeats", type=int, default=3, help="runs per measurement (median; default 3)")
     b.set_defaults(func=cmd_bench_bake)
+    b = bsub.add_parser("render", help="EEVEE frame time of the skin material vs Principled BSDFs (needs bpy)",
+                        description="Median EEVEE frame times of the skin material (full plan and level of detail) "
+                        "and of Principled BSDFs with and without subsurface, as ratios.")
+    b.add_argument("--size", type=int, default=1024, help="frame size in pixels (default 1024)")
+    b.add_argument("--samples", type=int, default=4, help="EEVEE samples (default 4)")
+    b.add_argument("--repeats", type=int, default=5, help="timed renders per material (default 5)")
+    b.set_defaults(func=cmd_bench_render)
+    b = bsub.add_parser("report", help="error vs time of every look: docs/report.md and PNG figures (needs bpy)",
+                        add_help=False, description="Run skin_shading.blender.report.main with the remaining words.")
+    b.add_argument("rest", nargs=argparse.REMAINDER)
+    b.set_defaults(func=cmd_bench_report)
 
 
 def _timed(fn, repeats: int, budget_s: float = 2.0):
@@ -237,6 +248,28 @@ MAX_BENCH_TRIANGLES = 10_000_000
 #: Largest normal map of ``bench bake``: the bakes' own limit, ``skin_shading.blender.bake.MAX_BAKE_SIZE``
 #: (not imported: this module must work without bpy).
 MAX_BENCH_NORMAL_SIZE = 8192
+
+
+def cmd_bench_report(args) -> int:
+    try:
+        from .blender import report
+    except ModuleNotFoundError as ex:
+        if ex.name == "bpy":
+            raise CommandError("bench report needs Blender's bpy module (./run setup, or inside Blender)") from ex
+        raise
+    return report.main(list(args.rest))
+
+
+def cmd_bench_render(args) -> int:
+    if not (16 <= args.size <= 4096) or not (1 <= args.samples <= 1024) or not (1 <= args.repeats <= 100):
+        raise CommandError("--size must be 16-4096, --samples 1-1024, --repeats 1-100")
+    try:
+        from .blender import bench_render
+    except ModuleNotFoundError as ex:
+        if ex.name == "bpy":
+            raise CommandError("bench render needs Blender's bpy module (./run setup, or inside Blender)") from ex
+        raise
+    return bench_render.main(["--size", str(args.size), "--samples", str(args.samples), "--repeats", str(args.repeats)])
 
 
 def cmd_bench_bake(args) -> int:
@@ -494,7 +527,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
-    if argv and argv[0] in _PASSTHROUGH:
+    if argv[:2] == ["bench", "report"]:  # parses its own options (argparse cannot pass them through)
+        args = argparse.Namespace(command="bench", rest=argv[2:], func=cmd_bench_report)
+    elif argv and argv[0] in _PASSTHROUGH:
         # The command parses its own arguments (argparse cannot hand options on through a subparser).
         args = argparse.Namespace(command=argv[0], rest=argv[1:], func=_PASSTHROUGH[argv[0]])
     else:

@@ -119,7 +119,10 @@ def main(argv=None) -> int:
         if args.apply:
             from .material import apply_skin_material
 
-            apply_skin_material(obj, "PRE_INTEGRATED", scene=bpy.context.scene)
+            applied = apply_skin_material(obj, "AUTO", scene=bpy.context.scene)
+            print("effects plan (what is simulated and why):")
+            for line in applied.plan.lines():
+                print(f"  {line}")
         if args.save is not None:
             bpy.ops.wm.save_as_mainfile(filepath=str(args.save), copy=True)
     except SkinShadingError as ex:

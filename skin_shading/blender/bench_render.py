@@ -73,14 +73,23 @@ def build_scene(size: int, samples: int):
     return scene, sphere
 
 
-def time_renders(scene, repeats: int) -> float:
-    render.render_pixels(scene)  # compile the shaders
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
+def _timed_render(scene) -> float:
+    start = time.perf_counter()
+    render.render_pixels(scene)
+    return time.perf_counter() - start
+
+
+def time_materials(scene, sphere, materials, repeats: int) -> list[float]:
+    """Median frame time per material, renders interleaved round by round (so drift hits all alike)."""
+    for material in materials:  # warm-up: compile every shader once
+        sphere.material_slots[0].material = material
         render.render_pixels(scene)
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
+    times = [[] for _ in materials]
+    for _ in range(repeats):
+        for index, material in enumerate(materials):
+            sphere.material_slots[0].material = material
+            times[index].append(_timed_render(scene))
+    return [statistics.median(t) for t in times]
 
 
 def main(argv=None) -> int:
@@ -94,19 +103,20 @@ def main(argv=None) -> int:
     principled = _principled(False, normal_image)
     subsurface = _principled(True, normal_image)
     sphere.data.materials.append(principled)
-    rows = [("Principled BSDF (no subsurface)", time_renders(scene, args.repeats))]
-    sphere.material_slots[0].material = subsurface
-    rows.append(("Principled BSDF, Subsurface Weight 1", time_renders(scene, args.repeats)))
-    sphere.material_slots[0].material = principled
     bake.bake(sphere, bake.BakeSettings(size=512, mm_per_unit=20.0, maps=("curvature", "normals")), scene)
-    result = apply_skin_material(sphere, "PRE_INTEGRATED", scene=scene, overrides={"curvature_texture": True})
-    plan = result.plan
-    rows.append((f"skin, full plan ({result.group.name})", time_renders(scene, args.repeats)))
+    full = apply_skin_material(sphere, "PRE_INTEGRATED", scene=scene, overrides={"curvature_texture": True})
+    skin = full.material
+    skin_full = skin.copy()  # keep the full plan while the level-of-detail one is built
+    sphere.material_slots[0].material = principled
     lean = apply_skin_material(sphere, "WRAP", scene=scene)
-    rows.append((f"skin, level of detail ({lean.group.name})", time_renders(scene, args.repeats)))
+    plan = full.plan
+    materials = [principled, subsurface, skin_full, lean.material]
+    seconds = time_materials(scene, sphere, materials, args.repeats)
+    rows = list(zip(["Principled BSDF (no subsurface)", "Principled BSDF, Subsurface Weight 1",
+                     f"skin, full plan ({full.group.name})", f"skin, level of detail ({lean.group.name})"], seconds))
     base = rows[0][1]
     print(f"EEVEE ({render.eevee_engine_id()}), {args.size}x{args.size}, {args.samples} samples, "
-          f"median of {args.repeats} renders after a warm-up, Blender {bpy.app.version_string}")
+          f"median of {args.repeats} interleaved renders after a warm-up, Blender {bpy.app.version_string}")
     print("skin plan: " + "; ".join(plan.lines()))
     print(f"{'material':58s} {'seconds':>8s} {'ratio':>6s}")
     for name, seconds in rows:

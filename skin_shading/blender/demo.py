@@ -186,7 +186,14 @@ def main(argv=None) -> int:
     except OSError as ex:
         parser.error(f"cannot create the output folder {args.out}: {ex}")
     scene, objects, sun = build_scene([subject], args.size, args.samples)
-    for look, (pixels, seconds) in render_looks(scene, objects, sun).items():
+    frames = render_looks(scene, objects, sun)
+    from .material import plan_for
+
+    plan = plan_for(objects[0][0], scene, "PRE_INTEGRATED", sun, objects[0][1])[0]
+    print("effects plan of the pre-integrated look (what is simulated and why):")
+    for line in plan.lines():
+        print(f"  {line}")
+    for look, (pixels, seconds) in frames.items():
         path = args.out / f"{subject}_{look}.png"
         render.save_png(pixels, path)
         print(f"{look:15s} {seconds:6.2f} s  -> {path}")

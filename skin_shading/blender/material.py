@@ -320,6 +320,10 @@ def _build_material_tree(material, obj, plan, scene_lights, groups, textures, ba
         _shading_group_inputs(t, shading, surface, light_node.outputs["Direction"], mode)
         light_nodes.append((light_object, light_node, shading))
 
+    lambert = t.lit_by_eevee(surface["lambert"], "Skin EEVEE Diffuse", (300, 900)) if eevee_lambert else None
+    visibility = None
+    if shadows and light_nodes:
+        visibility = _visibility(t, lambert, light_nodes, surface["lambert"], (0, 1300))
     scatter, specular = [], []
     for index, (light_object, light_node, shading) in enumerate(light_nodes):
         y = 600 - 700 * index
@@ -338,13 +342,12 @@ def _build_material_tree(material, obj, plan, scene_lights, groups, textures, ba
             t.link(surface["lambert"], mix.inputs["Lambert Normal"])
         if shadowed:
             t.link(surface["smooth"], mix.inputs["Geometry Normal"])
-            t.link(_visibility(t, light_nodes, index, (0, y - 350)), mix.inputs["Visibility"])
+            t.link(visibility, mix.inputs["Visibility"])
         scatter.append(mix.outputs["Scatter"])
         specular.append(mix.outputs["Specular"])
 
     diffuse_light = t.total(scatter, "Skin Scatter Sum", (600, 200))
     if eevee_lambert:
-        lambert = t.lit_by_eevee(surface["lambert"], "Skin EEVEE Diffuse", (300, 900))
         diffuse_light = t.vmath("ADD", lambert, diffuse_light, "Skin Diffuse Light", (900, 400))
     reflected = t.vmath("MULTIPLY", diffuse_light, surface["albedo"], "Skin Albedo x Light", (1100, 300))
     final = t.vmath("ADD", reflected, t.total(specular, "Skin Specular Sum", (600, -200)), "Skin Final", (1300, 200))
@@ -355,30 +358,29 @@ def _build_material_tree(material, obj, plan, scene_lights, groups, textures, ba
     t.link(emission.outputs["Emission"], output.inputs["Surface"])
 
 
-def _visibility(t, light_nodes, index, location):
-    """EEVEE's visibility of light ``index``: a Diffuse BSDF whose normal points at the light, divided by what
-    all the lights would give it unshadowed (sum of R_j saturate(L_i.L_j)); clamped to [0, 1]."""
-    light_object, light_node, _ = light_nodes[index]
+def _visibility(t, lambert, light_nodes, lambert_normal, location):
+    """EEVEE's shadowing at the point: the Lambert lighting EEVEE computed (all lights, shadows), divided by
+    what the lights would give unshadowed (sum of R_j saturate(N_s.L_j)); clamped to [0, 1].
+
+    One estimate serves every light (a point in one light's shadow and not another's gets their blend),
+    and world light makes it read high.  Where N_s.L is small the ratio is ill-conditioned; the mix group
+    ignores shadows there anyway (see node_groups/skin_light_mix.py), so nothing blows up: Blender's
+    Math Divide returns 0 for 0/0 and the result is clamped."""
     x, y = location
-    direction = light_node.outputs["Direction"]
-    measured = t.lit_by_eevee(direction, f"Skin Shadow Probe {light_object.name}", (x, y))
     third = (1.0 / 3.0,) * 3
-    measured = t.vmath("DOT_PRODUCT", measured, third, f"Skin Probe Mean {light_object.name}", (x + 360, y))
+    measured = t.vmath("DOT_PRODUCT", lambert, third, "Skin Lambert Mean", (x, y))
     expected = None
-    for j, (other, other_node, _) in enumerate(light_nodes):
-        mean = t.vmath("DOT_PRODUCT", other_node.outputs["Radiance"], third,
-                       f"Skin Radiance Mean {light_object.name} {other.name}", (x + 200, y - 200 - 60 * j))
-        if j == index:
-            term = mean
-        else:
-            cosine = t.vmath("DOT_PRODUCT", direction, other_node.outputs["Direction"],
-                             f"Skin Cos {light_object.name} {other.name}", (x + 200, y - 230 - 60 * j))
-            cosine = t.math("MAXIMUM", cosine, 0.0, f"Skin Cos+ {light_object.name} {other.name}", (x + 360, y - 230))
-            term = t.math("MULTIPLY", mean, cosine, f"Skin Term {light_object.name} {other.name}", (x + 520, y - 230))
-        expected = term if expected is None else t.math("ADD", expected, term,
-                                                        f"Skin Expected {light_object.name} {j}", (x + 680, y - 200))
-    ratio = t.math("DIVIDE", measured, expected, f"Skin Visibility {light_object.name}", (x + 860, y), clamp=True)
-    return ratio
+    for j, (light_object, light_node, _) in enumerate(light_nodes):
+        name = light_object.name
+        mean = t.vmath("DOT_PRODUCT", light_node.outputs["Radiance"], third, f"Skin Radiance Mean {name}",
+                       (x, y - 150 - 120 * j))
+        cosine = t.vmath("DOT_PRODUCT", lambert_normal, light_node.outputs["Direction"], f"Skin N_s.L {name}",
+                         (x, y - 210 - 120 * j))
+        cosine = t.math("MAXIMUM", cosine, 0.0, f"Skin N_s.L+ {name}", (x + 180, y - 210 - 120 * j))
+        term = t.math("MULTIPLY", mean, cosine, f"Skin Unshadowed {name}", (x + 360, y - 180 - 120 * j))
+        expected = term if expected is None else t.math("ADD", expected, term, f"Skin Unshadowed Sum {j}",
+                                                        (x + 540, y - 180 - 120 * j))
+    return t.math("DIVIDE", measured, expected, "Skin Visibility", (x + 720, y), clamp=True)
 
 
 def find_albedo_color(material):

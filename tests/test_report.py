@@ -1,0 +1,26 @@
+"""The accuracy report on reduced settings, so that it cannot rot (its figures are not asserted)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_bench_report_quick(bpy_module, tmp_path):
+    out = tmp_path / "docs"
+    proc = subprocess.run([sys.executable, "-m", "skin_shading", "bench", "report", "--quick", "--out", str(out)],
+                          cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(REPO)}, capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    report = (out / "report.md").read_text()
+    assert "| look | frame time / Lambert |" in report and "pre integrated ring" in report
+    for name in ("error_vs_time.png", "frame_ground_truth.png", "frame_wrap.png", "diff_pre_integrated_ring.png",
+                 "lut_ring.png", "lut_sphere.png"):
+        assert (out / name).stat().st_size > 100, name
+    # The numbers in the table are finite.
+    rows = [line for line in report.splitlines() if line.startswith("| pre integrated ring |")]
+    assert rows and "nan" not in rows[0]
