@@ -10,18 +10,32 @@ convex surface shadows itself and light scattered from the lit side must still s
 no dark rims, and nothing is divided by N.L.
 
 Variants (``params``): ``eevee_lambert`` (subtract the Lambert term EEVEE adds; off when the
-material is fully analytic: no shadows, no world) and ``shadows`` (use the visibility).
+material is fully analytic: no shadows, no world), ``shadows`` (use the visibility) and
+``shadow_scatter`` (Penner's penumbra scattering: the visibility is looked up, per channel, in
+the shadow LUT of ``skin_shading.core.lut.generate_shadow_lut`` for the penumbra width, and the
+light's Lambert term uses that softer, redder visibility; ``params`` then carries the LUT's axes).
 """
+
+import math
 
 NAME = "Skin Light Mix"
 VERSION = 1
 DESCRIPTION = "One light's skin diffuse and specular, combined with EEVEE's shadows"
 
 
+def _texel(g, coord, size, name):
+    """(first texel index, blend weight) of a bilinear lookup at grid coordinate ``coord`` in [0, 1]."""
+    position = coord * float(size - 1)
+    first = g.math("FLOOR", g.minimum(position, float(size - 2), label=f"{name} Clamp"), label=f"{name} Index")
+    return first, position - first
+
+
 def group_name(params):
     parts = []
     if params.get("shadows"):
         parts.append("Shadowed")
+    if params.get("shadows") and params.get("shadow_scatter"):
+        parts.append("Penumbra Scattering")
     if not params.get("eevee_lambert"):
         parts.append("Analytic")
     return f"{NAME} ({', '.join(parts)})" if parts else NAME
@@ -51,6 +65,28 @@ def build(g, params):
                                                 label="N_geo.L"), label="Facing")
         scatter_visibility = g.maximum(visibility, 1.0 - facing, label="V'")
         scatter = radiance * (scatter_visibility * diffuse - visibility * lambert)
+        if params.get("shadow_scatter"):
+            penumbra = g.input("Penumbra Width", "FLOAT", 20.0, min=0.001, max=10000.0,
+                               description="Width of the shadow's penumbra on the skin, mm (FaceWorks uses 8-100)")
+            width, height = params["shadow_lut_width"], params["shadow_lut_height"]
+            w_min, w_max = params["shadow_min_mm"], params["shadow_max_mm"]
+            # Row: log(w / w_min) / log(w_max / w_min), clamped; column: the visibility.  Explicit bilinear.
+            clamped = g.math("MINIMUM", g.maximum(penumbra, w_min, label="w >= min"), w_max, label="w <= max")
+            row_coord = g.math("LOGARITHM", clamped / w_min, 2.718281828459045, label="ln(w / min)") * (
+                1.0 / math.log(w_max / w_min))
+            row0, row_frac = _texel(g, g.saturate(row_coord, label="Row t"), height, "Row")
+            col0, col_frac = _texel(g, visibility, width, "Column")
+            taps = {}
+            for name, col_offset, row_offset in (("00", 0.5, 0.5), ("10", 1.5, 0.5), ("01", 0.5, 1.5), ("11", 1.5, 1.5)):
+                u = g.multiply_add(col0, 1.0 / width, col_offset / width, label=f"u {name}")
+                v = g.multiply_add(row0, 1.0 / height, row_offset / height, label=f"v {name}")
+                taps[name] = g.image(g.combine_xyz(u, v, 0.0, label=f"uv {name}"), "shadow_lut",
+                                     interpolation="Closest", label=f"Shadow LUT {name}")
+            bottom = g.mix(col_frac, taps["00"], taps["10"], kind="COLOR", label="Bottom")
+            top = g.mix(col_frac, taps["01"], taps["11"], kind="COLOR", label="Top")
+            scattered = g.mix(row_frac, bottom, top, kind="COLOR", label="Scattered Visibility")
+            # EEVEE counted V x Lambert; the skin's Lambert term sees the scattered visibility instead.
+            scatter = scatter + radiance * ((scattered - visibility) * lambert)
         specular_out = radiance * (visibility * specular)
     else:
         scatter = radiance * (diffuse - lambert) if eevee_lambert else radiance * diffuse

@@ -30,7 +30,10 @@ def _normals(params):
 
 
 def group_name(params):
-    return {"blend": NAME, "baked": f"{NAME} (Baked Normals)", "single": f"{NAME} (Single Normal)"}[_normals(params)]
+    """One group per normals mode and LUT: a group's texel constants and image belong to one LUT."""
+    name = {"blend": NAME, "baked": f"{NAME} (Baked Normals)", "single": f"{NAME} (Single Normal)"}[_normals(params)]
+    tag = params.get("lut_tag")
+    return f"{name} [{tag}]" if tag else name
 
 
 def _texel(g, coord, size, name):

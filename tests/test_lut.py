@@ -470,3 +470,34 @@ def test_lut_sidecar(ring_lut):
     )
     assert Profile.from_dict(side["profile"]) == DEON_SKIN
     assert isinstance(ring_lut, Lut)
+
+
+def test_shadow_scatter_matches_quadrature():
+    """Penner's penumbra scattering against an independent scipy quadrature of the same integral."""
+    from scipy import integrate
+
+    from skin_shading.core import lut
+
+    profile = lut.DEON_SKIN
+    for s, w in [(0.0, 2.0), (0.5, 2.0), (0.2, 10.0), (0.9, 50.0), (1.0, 1.0)]:
+        got = lut.shadow_scatter(s, w)
+        t0 = 0.5 - np.sin(np.arcsin(1 - 2 * s) / 3)  # inverse smoothstep, written out again
+        assert 3 * t0**2 - 2 * t0**3 == pytest.approx(s, abs=1e-12)
+        u0 = (t0 - 0.5) * w
+        for c in range(3):
+            def f(x):
+                t = np.clip((u0 + x) / w + 0.5, 0, 1)
+                g = sum(profile.weight_array[i, c] * np.exp(-x * x / (2 * v)) / np.sqrt(2 * np.pi * v)
+                        for i, v in enumerate(profile.variance_array))
+                return t * t * (3 - 2 * t) * g
+            ref = integrate.quad(f, -60, 60, points=[-u0 - w / 2, -u0 + w / 2, 0.0], limit=400)[0]
+            assert got[c] == pytest.approx(ref, abs=1e-5)
+    table = lut.generate_shadow_lut()
+    assert np.all(np.isfinite(table)) and table.min() >= 0 and table.max() <= 1
+    # Red scatters farthest: in full shadow next to a narrow penumbra it is lit most.
+    assert table[0, 0, 0] > table[0, 0, 1] > table[0, 0, 2]
+    # Non-decreasing in the shadow value; wide penumbras scatter less (S -> s).
+    assert np.all(np.diff(table, axis=1) >= -1e-6)
+    assert abs(table[-1, 10, 0] - 10 / 63) < abs(table[0, 10, 0] - 10 / 63)
+    with pytest.raises(ValueError):
+        lut.shadow_scatter(0.5, -1.0)

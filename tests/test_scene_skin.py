@@ -353,3 +353,35 @@ def test_plan_is_pure_and_explains_itself():
     assert forced["shadows"] and forced.effects["shadows"].forced
     with pytest.raises(ValueError, match="unknown effects"):
         plan_effects(SceneDescription(), {"subsurface": True})
+
+
+def test_shadow_edges_turn_red_with_penumbra_scattering(scene, bpy_module):
+    import skin_shading
+    from skin_shading.blender import render
+
+    bpy = bpy_module
+    render.configure_eevee(scene, 64, 64, 4)
+    _camera(bpy, scene, scale=4.0)
+    bpy.ops.mesh.primitive_plane_add(size=4.0)
+    plane = bpy.context.active_object
+    bpy.ops.mesh.primitive_cube_add(size=0.8, location=(-0.9, 0.0, 0.9))
+    bpy.context.active_object.visible_camera = False
+    bpy.ops.object.light_add(type="SUN")
+    sun = bpy.context.active_object
+    sun.data.energy = 3.0
+    sun.data.angle = 0.5  # a soft shadow: a penumbra several pixels wide
+    bpy.context.view_layer.objects.active = plane
+    on = skin_shading.apply_skin_material(plane, "PRE_INTEGRATED")
+    assert on.plan["shadow_scatter"]
+    for node in on.material.node_tree.nodes:
+        if "Penumbra Width" in node.inputs:
+            node.inputs["Penumbra Width"].default_value = 2.0
+    scattered = render.render_pixels(scene)[..., :3]
+    off = skin_shading.apply_skin_material(plane, "PRE_INTEGRATED", overrides={"shadow_scatter": False})
+    assert not off.plan["shadow_scatter"]
+    plain = render.render_pixels(scene)[..., :3]
+    assert np.all(np.isfinite(scattered)) and scattered.min() >= 0.0
+    penumbra = (plain[..., 0] > 0.02) & (plain[..., 0] < 0.6)
+    assert penumbra.sum() > 20
+    red_green = lambda img: np.mean(img[penumbra, 0] / np.maximum(img[penumbra, 1], 1e-6))  # noqa: E731
+    assert red_green(scattered) > red_green(plain) + 0.05

@@ -39,6 +39,36 @@ def image_from_lut(lut: lut_core.Lut, name: str | None = None) -> bpy.types.Imag
     return image
 
 
+def image_from_pixels(name: str, key: str, rgb) -> bpy.types.Image:
+    """The float, Non-Color, packed image tagged ``key`` (reused when it exists) holding ``rgb`` (H, W, 3)."""
+    for image in bpy.data.images:
+        if image.get(LUT_KEY) == key:
+            return image
+    height, width, _ = rgb.shape
+    image = bpy.data.images.new(name, width, height, alpha=False, float_buffer=True)
+    try:
+        image.colorspace_settings.is_data = True
+        rgba = np.ones((height, width, 4), dtype=np.float32)
+        rgba[..., :3] = rgb
+        image.pixels.foreach_set(rgba.ravel())
+        image.pack()
+        image[LUT_KEY] = key
+    except Exception:
+        bpy.data.images.remove(image)
+        raise
+    return image
+
+
+def shadow_lut_image(axes=None) -> bpy.types.Image:
+    """The penumbra scattering LUT (``skin_shading.core.lut.generate_shadow_lut``) as an image."""
+    axes = axes or lut_core.ShadowLutAxes()
+    key = f"shadow:{axes.width}x{axes.height}:{axes.min_width_mm:g}-{axes.max_width_mm:g}"
+    for image in bpy.data.images:
+        if image.get(LUT_KEY) == key:
+            return image
+    return image_from_pixels(f"Skin Shadow LUT {axes.width}x{axes.height}", key, lut_core.generate_shadow_lut(axes))
+
+
 def expose_openimageio() -> None:
     """Make Blender's bundled OpenImageIO importable (4.4+); 4.2 needs the PyPI wheel instead."""
     if hasattr(bpy.utils, "expose_bundled_modules"):

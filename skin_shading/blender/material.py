@@ -561,8 +561,14 @@ def apply_skin_material(
                 mode = "blend"  # the detailed normal is the geometry's when there is no normal map
             else:
                 mode = "single"
-            shading = ensure("PRE_INTEGRATED", {"lut_width": lut.axes.width, "lut_height": lut.axes.height,
-                                                "min_radius_mm": lut.axes.min_radius_mm, "normals": mode},
+            axes = lut.axes
+            default_lut = (lut.model, axes.width, axes.height, axes.min_radius_mm) == ("ring", 256, 256, 1.0)
+            tag = None if default_lut else f"{lut.model} {axes.width}x{axes.height} r{axes.min_radius_mm:g}"
+            if "source" in lut.meta:  # a LUT from a file: its own group
+                tag = Path(lut.meta["source"]).stem
+            shading = ensure("PRE_INTEGRATED", {"lut_width": axes.width, "lut_height": axes.height,
+                                                "min_radius_mm": axes.min_radius_mm, "normals": mode,
+                                                "lut_tag": tag},
                              {"lut": lut_image})
         else:
             mode = "wrap"
@@ -578,7 +584,21 @@ def apply_skin_material(
         if len(shadowed) < len(scene_lights):  # only build the groups some light uses
             groups["mix"] = ensure("LIGHT_MIX", {"shadows": False, "eevee_lambert": eevee_lambert})
         if shadowed:
-            groups["mix_shadowed"] = ensure("LIGHT_MIX", {"shadows": True, "eevee_lambert": True})
+            mix_params = {"shadows": True, "eevee_lambert": True}
+            bound = {}
+            if plan["shadow_scatter"]:
+                from ..core.lut import ShadowLutAxes
+
+                shadow_axes = ShadowLutAxes()
+                known = set(bpy.data.images)
+                shadow_image = images.shadow_lut_image(shadow_axes)
+                if shadow_image not in known:
+                    created.append(shadow_image)
+                bound["shadow_lut"] = shadow_image
+                mix_params.update(shadow_scatter=True, shadow_lut_width=shadow_axes.width,
+                                  shadow_lut_height=shadow_axes.height, shadow_min_mm=shadow_axes.min_width_mm,
+                                  shadow_max_mm=shadow_axes.max_width_mm)
+            groups["mix_shadowed"] = ensure("LIGHT_MIX", mix_params, bound)
         if current is not None and current.get(MODEL_KEY):
             material = current
         else:

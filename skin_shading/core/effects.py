@@ -16,7 +16,8 @@ DEFAULT_LOD_PIXELS = 96.0
 #: Curvature is taken as constant when its 1st-99th percentile spread is within this fraction.
 CONSTANT_CURVATURE_SPREAD = 0.1
 
-EFFECTS = ("pre_integrated", "channel_normals", "curvature_texture", "shadows", "world_light", "specular_map")
+EFFECTS = ("pre_integrated", "channel_normals", "curvature_texture", "shadows", "shadow_scatter", "world_light",
+           "specular_map")
 
 
 @dataclass(frozen=True)
@@ -125,6 +126,12 @@ def plan_effects(scene: SceneDescription, overrides: dict | None = None) -> Plan
     else:
         decide("shadows", True, f"shadow-casting lights: {', '.join(casting)}")
 
+    if effects["shadows"].enabled:
+        decide("shadow_scatter", True, "shadow edges scatter light, reddest first (Penner's penumbra LUT)")
+    else:
+        decide("shadow_scatter", False, "no shadows: no shadow edges to scatter across")
+    if effects["shadow_scatter"].enabled and not effects["shadows"].enabled:
+        effects["shadow_scatter"] = Effect("shadow_scatter", False, "needs the shadows, which are off", True)
     decide("world_light", scene.world_light,
            "the world lights the scene" if scene.world_light else "the world is black: no ambient light")
     if effects["shadows"].enabled and not effects["world_light"].enabled and scene.world_light:

@@ -377,3 +377,88 @@ def generate(
         data[rows] = pre_integrated(nl, rr, profile, model)
     np.clip(data, 0.0, 1.0, out=data)
     return Lut(data=data.astype(np.float32), axes=axes, profile=profile, model=model)
+
+
+@dataclass(frozen=True)
+class ShadowLutAxes:
+    """Axes of the penumbra (shadow-edge) scattering LUT.
+
+    x: the filtered shadow value s in [0, 1] (0 in full shadow); column j holds s = j / (width - 1).
+    y: the penumbra width w in mm on a log scale from ``min_width_mm`` to ``max_width_mm``:
+       row i holds w = min * (max / min) ** (i / (height - 1)).
+    """
+
+    width: int = 64
+    height: int = 32
+    min_width_mm: float = 1.0
+    max_width_mm: float = 100.0
+
+    def __post_init__(self):
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not 2 <= value <= MAX_LUT_SIZE:
+                raise ValueError(f"shadow LUT {name} must be a whole number in [2, {MAX_LUT_SIZE}], got {value!r}")
+        if not (0 < self.min_width_mm < self.max_width_mm < math.inf):
+            raise ValueError("penumbra widths must satisfy 0 < min < max < inf (mm)")
+
+    def shadow_at(self) -> np.ndarray:
+        return np.linspace(0.0, 1.0, self.width)
+
+    def width_at(self) -> np.ndarray:
+        return self.min_width_mm * (self.max_width_mm / self.min_width_mm) ** np.linspace(0.0, 1.0, self.height)
+
+    def row_coord(self, width_mm):
+        """Continuous row coordinate in [0, 1] for a penumbra width (mm), clamped to the table."""
+        w = np.clip(np.asarray(width_mm, dtype=np.float64), self.min_width_mm, self.max_width_mm)
+        return np.log(w / self.min_width_mm) / math.log(self.max_width_mm / self.min_width_mm)
+
+
+def _inverse_smoothstep(s):
+    """t in [0, 1] with 3t^2 - 2t^3 = s (the penumbra's inverse), closed form."""
+    s = np.clip(s, 0.0, 1.0)
+    return 0.5 - np.sin(np.arcsin(1.0 - 2.0 * s) / 3.0)
+
+
+_erf = np.frompyfunc(math.erf, 1, 1)
+
+
+def shadow_scatter(shadow, penumbra_mm, profile: Profile = DEON_SKIN, order: int = 32):
+    """Penner's penumbra scattering: the shadow value after the profile has spread light across the edge.
+
+    A shadow edge is modelled as a smoothstep penumbra of width ``penumbra_mm`` (mm): the shadow
+    value along a line across the edge is p(u) = smoothstep(-w/2, w/2, u).  A point whose filtered
+    shadow is s sits at u0 = p^-1(s); the light it receives after diffusion is
+    S(s, w) = int p(u0 + x) R1(x) dx / int R1(x) dx, per channel, with R1 the profile's 1-D
+    Gaussians (the profile integrated along the edge).  Past the penumbra p is 0 or 1, which
+    integrates in closed form (erf); across it, Gauss-Legendre.  Returns (..., 3) in [0, 1]; S -> s
+    for wide penumbras, and red, which scatters farthest, brightens the shadow side most.
+    """
+    s = np.clip(np.asarray(shadow, dtype=np.float64), 0.0, 1.0)
+    w = np.asarray(penumbra_mm, dtype=np.float64)
+    if np.isnan(w).any() or (w <= 0).any():
+        raise ValueError("penumbra width must be positive (mm)")
+    s, w = np.broadcast_arrays(s, w)
+    u0 = (_inverse_smoothstep(s) - 0.5) * w  # position across the edge, mm
+    sigma = profile.sigma_mm  # (G,)
+    lo = (-0.5 * w - u0)[..., None]  # the penumbra in the Gaussian's variable x, (..., 1)
+    hi = (0.5 * w - u0)[..., None]
+    lit = 0.5 * (1.0 - _erf(hi / (sigma * math.sqrt(2.0))).astype(np.float64))  # x > hi: p = 1
+    nodes, weights = np.polynomial.legendre.leggauss(order)
+    # Across the penumbra, only where each Gaussian matters (|x| < 8 sigma): narrow ones stay resolved.
+    reach = _CUT_SIGMAS * sigma
+    a = np.clip(lo, -reach, reach)  # (..., G)
+    b = np.clip(hi, -reach, reach)
+    half = 0.5 * (b - a)
+    x = a[..., None] + half[..., None] * (nodes + 1.0)  # (..., G, n)
+    t = np.clip((u0[..., None, None] + x) / w[..., None, None] + 0.5, 0.0, 1.0)
+    p = t * t * (3.0 - 2.0 * t)
+    g = np.exp(-(x * x) / (2.0 * sigma[:, None] ** 2)) / (np.sqrt(2.0 * np.pi) * sigma[:, None])
+    ramp = np.sum(p * g * weights, axis=-1) * half  # (..., G)
+    return np.clip((lit + ramp) @ profile.weight_array, 0.0, 1.0)
+
+
+def generate_shadow_lut(axes: ShadowLutAxes | None = None, profile: Profile = DEON_SKIN) -> np.ndarray:
+    """The penumbra scattering LUT on ``axes``: float32 (height, width, 3), row 0 = the narrowest penumbra."""
+    axes = axes or ShadowLutAxes()
+    s, w = np.meshgrid(axes.shadow_at(), axes.width_at())
+    return shadow_scatter(s, w, profile).astype(np.float32)

@@ -16,7 +16,7 @@ _LIGHT_POLL = _is_light if bpy.app.version >= (4, 3, 0) else None
 
 _FORCE = [("AUTO", "Auto", "As the effects plan decides"), ("ON", "On", "Always simulate"),
           ("OFF", "Off", "Never simulate")]
-FORCEABLE = ("channel_normals", "curvature_texture", "shadows", "world_light", "specular_map")
+FORCEABLE = ("channel_normals", "curvature_texture", "shadows", "shadow_scatter", "world_light", "specular_map")
 
 
 class SkinShadingSettings(bpy.types.PropertyGroup):
@@ -43,6 +43,8 @@ class SkinShadingSettings(bpy.types.PropertyGroup):
                                          description="Baked curvature instead of a constant")
     force_shadows: bpy.props.EnumProperty(name="Shadows", items=_FORCE, default="AUTO",
                                          description="EEVEE's shadows of the lights (a visibility probe per shadow-casting light)")
+    force_shadow_scatter: bpy.props.EnumProperty(name="Shadow-Edge Scattering", items=_FORCE, default="AUTO",
+                                                 description="Penner's penumbra scattering: shadow edges turn softly red")
     force_world_light: bpy.props.EnumProperty(name="World Light", items=_FORCE, default="AUTO",
                                          description="The world's light through EEVEE's diffuse lighting")
     force_specular_map: bpy.props.EnumProperty(name="Specular Map", items=_FORCE, default="AUTO",
