@@ -47,7 +47,7 @@ class BakeSettings:
     size: int = 2048
     mm_per_unit: float | None = None
     maps: tuple = ("curvature", "normals")
-    smoothing: int = 1
+    smoothing: int = 8  # best near 16 on a noisy torus (core.accuracy.curvature_smoothing_sweep); 8 keeps detail
     normal_convention: str = "OPENGL"
     normal_map_path: str | None = None
     out_dir: str | None = None

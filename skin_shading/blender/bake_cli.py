@@ -90,7 +90,7 @@ def build_parser():
     parser.add_argument("--normal-map", help="detailed tangent-space normal map file (default: the material's)")
     parser.add_argument("--convention", choices=("opengl", "directx"), default="opengl",
                         help="normal map green-channel convention (default opengl)")
-    parser.add_argument("--smoothing", type=int, default=1, help="curvature smoothing iterations (default 1)")
+    parser.add_argument("--smoothing", type=int, default=8, help="curvature smoothing iterations (default 8)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing files")
     parser.add_argument("--save", type=Path, help="also save the .blend with the baked images and material")
     parser.add_argument("--apply", action="store_true", help="apply the pre-integrated skin material after baking")

@@ -140,7 +140,8 @@ def main(argv=None) -> int:
     sweep = accuracy.radius_sweep(radii)
     per_look = {}
     for row in sweep:
-        per_look.setdefault(row["look"], []).append(row)
+        if row["look"] != "ground_truth":
+            per_look.setdefault(row["look"], []).append(row)
 
     # 2. Frame times in EEVEE.
     scene, sphere, sun = _sphere_scene(args.size, args.samples, args.frame_radius_mm)

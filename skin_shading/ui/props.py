@@ -75,7 +75,7 @@ class SkinShadingSettings(bpy.types.PropertyGroup):
                                            description="Bake the curvature (an attribute and a texture)")
     bake_normals: bpy.props.BoolProperty(name="Softened Normals", default=True,
                                          description="Bake red, green and blue softened copies of the normal map")
-    bake_smoothing: bpy.props.IntProperty(name="Curvature Smoothing", default=1, min=0, max=50,
+    bake_smoothing: bpy.props.IntProperty(name="Curvature Smoothing", default=8, min=0, max=50,
                                           description="Iterations of 1-ring averaging of the curvature")
     normal_convention: bpy.props.EnumProperty(
         name="Normal Map Convention",
