@@ -35,9 +35,13 @@ def configure_eevee(scene, width: int, height: int, samples: int = 1, *, fast: b
     scene.display_settings.display_device = "sRGB"
     scene.render.filter_size = 0.0 if fast else 1.5
     if fast:
-        for prop in ("use_raytracing", "use_gtao", "use_bloom", "use_ssr", "use_volumetric_shadows"):
+        # Only EEVEE Next's own switches: in 4.2 the legacy use_bloom / use_ssr share their flag bits
+        # with use_shadows, so setting them turns the shadows off.
+        for prop in ("use_raytracing", "use_gtao"):
             if hasattr(scene.eevee, prop):
                 setattr(scene.eevee, prop, False)
+    if hasattr(scene.eevee, "use_shadows"):
+        scene.eevee.use_shadows = True
     settings = scene.render.image_settings
     settings.file_format = "OPEN_EXR"
     settings.color_depth = "32"
