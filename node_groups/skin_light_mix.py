@@ -23,13 +23,6 @@ VERSION = 1
 DESCRIPTION = "One light's skin diffuse and specular, combined with EEVEE's shadows"
 
 
-def _texel(g, coord, size, name):
-    """(first texel index, blend weight) of a bilinear lookup at grid coordinate ``coord`` in [0, 1]."""
-    position = coord * float(size - 1)
-    first = g.math("FLOOR", g.minimum(position, float(size - 2), label=f"{name} Clamp"), label=f"{name} Index")
-    return first, position - first
-
-
 def group_name(params):
     parts = []
     if params.get("shadows"):
@@ -74,8 +67,8 @@ def build(g, params):
             clamped = g.math("MINIMUM", g.maximum(penumbra, w_min, label="w >= min"), w_max, label="w <= max")
             row_coord = g.math("LOGARITHM", clamped / w_min, 2.718281828459045, label="ln(w / min)") * (
                 1.0 / math.log(w_max / w_min))
-            row0, row_frac = _texel(g, g.saturate(row_coord, label="Row t"), height, "Row")
-            col0, col_frac = _texel(g, visibility, width, "Column")
+            row0, row_frac = g.texel(g.saturate(row_coord, label="Row t"), height, "Row")
+            col0, col_frac = g.texel(visibility, width, "Column")
             taps = {}
             for name, col_offset, row_offset in (("00", 0.5, 0.5), ("10", 1.5, 0.5), ("01", 0.5, 1.5), ("11", 1.5, 1.5)):
                 u = g.multiply_add(col0, 1.0 / width, col_offset / width, label=f"u {name}")

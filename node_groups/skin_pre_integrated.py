@@ -36,13 +36,6 @@ def group_name(params):
     return f"{name} [{tag}]" if tag else name
 
 
-def _texel(g, coord, size, name):
-    """(first texel index, blend weight) of a bilinear lookup at grid coordinate ``coord`` in [0, 1]."""
-    position = coord * float(size - 1)
-    first = g.math("FLOOR", g.minimum(position, float(size - 2), label=f"{name} Clamp"), label=f"{name} Index")
-    return first, position - first
-
-
 def build(g, params):
     width, height = params["lut_width"], params["lut_height"]
     min_radius_mm = params["min_radius_mm"]
@@ -95,13 +88,13 @@ def build(g, params):
     # Linear image nodes use mipmaps in EEVEE, which would blur the LUT wherever N.L changes
     # fast on screen.  Grid coordinates: column t (W - 1), row s (H - 1); see LutAxes.
     s = g.saturate(curvature * float(min_radius_mm), label="Curvature Axis")
-    row0, row_frac = _texel(g, s, height, "Row")
+    row0, row_frac = g.texel(s, height, "Row")
     v0 = g.multiply_add(row0, 1.0 / height, 0.5 / height, label="v0")
     v1 = g.multiply_add(row0, 1.0 / height, 1.5 / height, label="v1")
     if mode == "single":
         # One normal for every channel: one bilinear lookup reads all three.
         t = g.multiply_add(g.dot(n_high, l, label="N.L"), 0.5, 0.5, label="LUT t")
-        col0, col_frac = _texel(g, t, width, "Column")
+        col0, col_frac = g.texel(t, width, "Column")
         u0 = g.multiply_add(col0, 1.0 / width, 0.5 / width, label="u0")
         u1 = g.multiply_add(col0, 1.0 / width, 1.5 / width, label="u1")
         taps = {}
@@ -119,7 +112,7 @@ def build(g, params):
             else:
                 n_c = g.normalize(g.mix(soften[index], n_high, n_low, label=f"Soften {channel}"), label=f"N {channel}")
             t = g.multiply_add(g.dot(n_c, l, label=f"N.L {channel}"), 0.5, 0.5, label=f"LUT t {channel}")
-            col0, col_frac = _texel(g, t, width, f"Column {channel}")
+            col0, col_frac = g.texel(t, width, f"Column {channel}")
             u0 = g.multiply_add(col0, 1.0 / width, 0.5 / width, label=f"u0 {channel}")
             u1 = g.multiply_add(col0, 1.0 / width, 1.5 / width, label=f"u1 {channel}")
 

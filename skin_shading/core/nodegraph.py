@@ -193,6 +193,13 @@ class Graph:
     def multiply_add(self, value, multiplier, addend, label=None):
         return self.math("MULTIPLY_ADD", value, multiplier, addend, label=label)
 
+    def texel(self, coord, size: int, name: str):
+        """(first texel index, blend weight) of an explicit bilinear lookup at grid coordinate ``coord``
+        in [0, 1] over ``size`` texel centres (the last pair of texels serves coord = 1)."""
+        position = coord * float(size - 1)
+        first = self.math("FLOOR", self.minimum(position, float(size - 2), label=f"{name} Clamp"), label=f"{name} Index")
+        return first, position - first
+
     def dot(self, a, b, label=None):
         return self.vmath("DOT_PRODUCT", a, b, label=label or "Dot")
 
