@@ -95,6 +95,14 @@ def _truth_frame(size, radius_mm, sun, scale=2.2):
     return frame, inside
 
 
+def memory_rows(lut_size):
+    """(texture, width, height, count) of what the skin material adds to a scene."""
+    shadow = lut_core.ShadowLutAxes()
+    return [("diffusion LUT", lut_size, lut_size, 1), ("shadow-edge LUT", shadow.width, shadow.height, 1),
+            ("curvature bake (default size)", 2048, 2048, 1),
+            ("softened normal maps (for a 2048^2 normal map)", 2048, 2048, 3)]
+
+
 def _plot_error_vs_time(rows, path):
     import matplotlib
 
@@ -222,6 +230,11 @@ def main(argv=None) -> int:
     lines.append("| ![](frame_ground_truth.png) | " + " | ".join(f"![](frame_{look}.png)" for look in RENDER_LOOKS) + " |")
     lines.append("| | " + " | ".join(f"![](diff_{look}.png)" for look in RENDER_LOOKS) + " |")
     lines += ["", "LUTs (sRGB-encoded for viewing): ring ![](lut_ring.png) sphere ![](lut_sphere.png)", ""]
+    lines += ["Memory of the extra textures (Blender keeps float images as 32-bit RGBA: 16 bytes a texel):", "",
+              "| texture | size | MiB |", "| --- | --- | --- |"]
+    for name, w, h, count in memory_rows(args.lut_size):
+        lines.append(f"| {name} | {w}x{h}{f' x {count}' if count > 1 else ''} | {16 * w * h * count / 2**20:.2f} |")
+    lines.append("")
     (args.out / "report.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines[:8 + len(rows) + 1]))
     print(f"wrote {args.out / 'report.md'} and figures")
