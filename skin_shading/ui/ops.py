@@ -39,6 +39,7 @@ class SKIN_SHADING_OT_apply_material(bpy.types.Operator):
 
     def execute(self, context):
         from ..blender.material import apply_skin_material
+        from .props import overrides_from
 
         settings = context.scene.skin_shading
         try:
@@ -50,7 +51,7 @@ class SKIN_SHADING_OT_apply_material(bpy.types.Operator):
                 lut_size=settings.lut_size,
                 lut_model=settings.lut_model,
                 curvature_per_mm=settings.curvature_per_mm,
-                overrides=settings.overrides(),
+                overrides=overrides_from(settings),
                 lod_pixels=settings.lod_pixels,
             )
         except SkinShadingError as ex:

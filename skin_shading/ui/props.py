@@ -85,14 +85,18 @@ class SkinShadingSettings(bpy.types.PropertyGroup):
     )
 
 
-    def overrides(self) -> dict:
-        """{effect: True/False} for the effects forced on or off in the panel."""
-        out = {}
-        for name in FORCEABLE:
-            value = getattr(self, f"force_{name}")
-            if value != "AUTO":
-                out[name] = value == "ON"
-        return out
+
+
+def overrides_from(settings) -> dict:
+    """{effect: True/False} for the effects forced on or off in the panel.
+
+    A function, not a method: a PropertyGroup with methods crashes the bpy 4.2 module at exit."""
+    out = {}
+    for name in FORCEABLE:
+        value = getattr(settings, f"force_{name}")
+        if value != "AUTO":
+            out[name] = value == "ON"
+    return out
 
 
 CLASSES = (SkinShadingSettings,)
