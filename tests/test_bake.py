@@ -308,15 +308,19 @@ def test_cli_bad_input(bpy_module, tmp_path, case):
 
 def test_glb_input(bpy_module, tmp_path):
     """A .glb exported from Blender bakes from the CLI (importer path)."""
-    import addon_utils
-
-    bpy = bpy_module
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    bpy.ops.mesh.primitive_uv_sphere_add(segments=16, ring_count=8)
-    bpy.context.active_object.name = "Ball"
-    addon_utils.enable("io_scene_gltf2", default_set=False)
     glb = tmp_path / "ball.glb"
-    bpy.ops.export_scene.gltf(filepath=str(glb), export_format="GLB")
+    # Exported in its own process: after the glTF exporter has run, the bpy 4.2 module crashes at
+    # interpreter exit.
+    export = (
+        "import bpy, addon_utils\n"
+        "bpy.ops.wm.read_factory_settings(use_empty=True)\n"
+        "bpy.ops.mesh.primitive_uv_sphere_add(segments=16, ring_count=8)\n"
+        "bpy.context.active_object.name = 'Ball'\n"
+        "addon_utils.enable('io_scene_gltf2', default_set=False)\n"
+        f"bpy.ops.export_scene.gltf(filepath={str(glb)!r}, export_format='GLB')\n"
+        "import os; os._exit(0)\n"  # skip the interpreter teardown that crashes after the exporter ran
+    )
+    subprocess.run([sys.executable, "-c", export], check=True, capture_output=True, timeout=300)
     out = tmp_path / "out"
     out.mkdir()
     proc = _run_cli(["bake", str(glb), "--object", "Ball", "--out", str(out), "--size", "32", "--maps", "curvature",

@@ -314,7 +314,7 @@ def bake_steps(obj, settings: BakeSettings, scene=None, depsgraph=None):
     names = [stems["curvature"]] if "curvature" in settings.maps else []
     if "normals" in settings.maps:
         names += [stems[f"normal_{c}"] for c in "RGB"]
-    paths = _check_outputs(settings, names)
+    _check_outputs(settings, names)  # refuses before anything is computed
     lut_stem = f"skin_lut_ring_{settings.lut_size}x{settings.lut_size}"
     if "lut" in settings.maps and settings.out_dir is not None:
         lut_paths = [Path(settings.out_dir) / f"{lut_stem}.{ext}" for ext in ("exr", "png", "json", "txt")]
