@@ -117,3 +117,26 @@ def output_dir(request) -> Path:
         shutil.rmtree(path)
     path.mkdir(parents=True)
     return path
+
+
+# --- bpy 4.2 teardown crash --------------------------------------------------------------------
+# The bpy 4.2.23 module can segfault while the interpreter tears down after a test session
+# (after add-ons such as the glTF exporter ran; every test has passed or failed by then).  On 4.2
+# only, end the process with pytest's own exit status once the report is written, after the
+# clean-up atexit would have done.  5.0 exits normally.
+_EXIT_STATUS = {}
+
+
+def pytest_sessionfinish(session, exitstatus):
+    _EXIT_STATUS["status"] = int(exitstatus)
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_unconfigure(config):
+    bpy = sys.modules.get("bpy")
+    if bpy is None or bpy.app.version >= (4, 3, 0) or "status" not in _EXIT_STATUS:
+        return
+    sys.stdout.flush()
+    sys.stderr.flush()
+    shutil.rmtree(BLENDER_USER_DIR, ignore_errors=True)
+    os._exit(_EXIT_STATUS["status"])
