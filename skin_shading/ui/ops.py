@@ -3,6 +3,7 @@
 import bpy
 
 from ..errors import SkinShadingError
+from .props import MODEL_ITEMS
 
 
 class SKIN_SHADING_OT_apply_material(bpy.types.Operator):
@@ -14,11 +15,7 @@ class SKIN_SHADING_OT_apply_material(bpy.types.Operator):
 
     model: bpy.props.EnumProperty(
         name="Model",
-        items=[
-            ("PRE_INTEGRATED", "Pre-Integrated", "Pre-integrated diffusion LUT (Algorithm 2)"),
-            ("WRAP", "Wrap Lighting", "Wrap lighting (Algorithm 1)"),
-            ("AUTO", "Automatic", "Pre-integrated, or wrap lighting when small on screen"),
-        ],
+        items=MODEL_ITEMS,
         default="PRE_INTEGRATED",
     )
 

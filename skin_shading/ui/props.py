@@ -19,14 +19,18 @@ _FORCE = [("AUTO", "Auto", "As the effects plan decides"), ("ON", "On", "Always 
 FORCEABLE = ("channel_normals", "curvature_texture", "shadows", "shadow_scatter", "world_light", "specular_map")
 
 
+#: The skin models, shared by the settings and the Apply operator.
+MODEL_ITEMS = [
+    ("AUTO", "Automatic", "Pre-integrated, or wrap lighting when the object is small on screen (level of detail)"),
+    ("PRE_INTEGRATED", "Pre-Integrated", "Pre-integrated diffusion LUT with per-channel normals (Algorithm 2)"),
+    ("WRAP", "Wrap Lighting", "Wrap lighting with a terminator tint (Algorithm 1): cheap, for distant characters"),
+]
+
+
 class SkinShadingSettings(bpy.types.PropertyGroup):
     model: bpy.props.EnumProperty(
         name="Model",
-        items=[
-            ("AUTO", "Automatic", "Pre-integrated, or wrap lighting when the object is small on screen (level of detail)"),
-            ("PRE_INTEGRATED", "Pre-Integrated", "Pre-integrated diffusion LUT with per-channel normals (Algorithm 2)"),
-            ("WRAP", "Wrap Lighting", "Wrap lighting with a terminator tint (Algorithm 1): cheap, for distant characters"),
-        ],
+        items=MODEL_ITEMS,
         default="AUTO",
     )
     lod_pixels: bpy.props.FloatProperty(
