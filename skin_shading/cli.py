@@ -187,7 +187,8 @@ def _add_bench(sub):
     b.set_defaults(func=cmd_bench_bake)
     b = bsub.add_parser("render", help="EEVEE frame time of the skin material vs Principled BSDFs (needs bpy)",
                         description="Median EEVEE frame times of the skin material (full plan and level of detail) "
-                        "and of Principled BSDFs with and without subsurface, as ratios.")
+                        "and of Principled BSDFs with and without subsurface, as ratios of frame time and of shading "
+                        "time (frame time minus an Emission material's).")
     b.add_argument("--size", type=int, default=1024, help="frame size in pixels (default 1024)")
     b.add_argument("--samples", type=int, default=4, help="EEVEE samples (default 4)")
     b.add_argument("--repeats", type=int, default=5, help="timed renders per material (default 5)")

@@ -373,3 +373,16 @@ def test_bench_bake_runs(bpy_module, tmp_path):
                     {"PYTHONPATH": str(REPO)})
     assert proc.returncode in (0, 1), proc.stderr
     assert "curvature, " in proc.stdout and "softened normal maps" in proc.stdout and "scanned head" in proc.stdout
+
+
+def test_bench_render_runs(bpy_module, tmp_path, blender_user_dir):
+    """``bench render`` on a tiny frame, so that it cannot rot (no timing asserted): every row and both
+    ratio columns are printed, and the full plan really renders the fast method with shadows."""
+    proc = _run_cli(["bench", "render", "--size", "32", "--samples", "1", "--repeats", "1"], tmp_path,
+                    {"PYTHONPATH": str(REPO)})
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    out = proc.stdout
+    for row in ("Emission (EEVEE's fixed cost)", "Principled BSDF (no subsurface)", "skin, full plan",
+                "skin, level of detail", "shading ratio", "skin / Principled subsurface"):
+        assert row in out, out
+    assert "on  shadows" in out and "on  shadow scatter" in out and "render method: BLENDED" in out

@@ -385,3 +385,34 @@ def test_shadow_edges_turn_red_with_penumbra_scattering(scene, bpy_module):
     assert penumbra.sum() > 20
     red_green = lambda img: np.mean(img[penumbra, 0] / np.maximum(img[penumbra, 1], 1e-6))  # noqa: E731
     assert red_green(scattered) > red_green(plain) + 0.05
+
+
+def test_blended_render_method_changes_no_pixel(scene, bpy_module):
+    """Blended without overlap (the fast method) shades only the front-most surface, as Dithered does:
+    same pixels on a self-occluding mesh with an opaque object in front and one behind."""
+    import skin_shading
+    from skin_shading.blender import render
+
+    bpy = bpy_module
+    _camera(bpy, scene, scale=2.6)
+    bpy.ops.mesh.primitive_monkey_add(rotation=(math.radians(60), 0.0, math.radians(20)))
+    monkey = bpy.context.active_object
+    bpy.ops.object.shade_smooth()
+    bpy.ops.mesh.primitive_plane_add(size=0.7, location=(0.5, 0.3, 2.0))  # in front: Principled, deferred
+    bpy.ops.mesh.primitive_plane_add(size=6.0, location=(0.0, 0.0, -2.0))  # behind
+    bpy.ops.object.light_add(type="SUN", rotation=(math.radians(30), math.radians(20), 0.0))
+    bpy.context.active_object.data.energy = 3.0
+    bpy.context.view_layer.objects.active = monkey
+    fast = skin_shading.apply_skin_material(monkey, "PRE_INTEGRATED")
+    assert fast.plan["shadows"]
+    assert fast.material.surface_render_method == "BLENDED" and not fast.material.use_transparency_overlap
+    blended = render.render_pixels(scene)
+    kept = skin_shading.apply_skin_material(monkey, "PRE_INTEGRATED", keep_render_passes=True)
+    assert kept.material == fast.material and kept.material.surface_render_method == "DITHERED"
+    dithered = render.render_pixels(scene)
+    assert np.all(np.isfinite(blended))
+    assert np.abs(blended - dithered).max() < 1e-4
+    # A fully analytic material (no Shader to RGB) stays in the deferred pipeline.
+    analytic = skin_shading.apply_skin_material(monkey, "PRE_INTEGRATED",
+                                                overrides={"shadows": False, "world_light": False})
+    assert analytic.material.surface_render_method == "DITHERED"

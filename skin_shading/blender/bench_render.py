@@ -3,8 +3,11 @@
 One process, one scene: a sphere that fills a square frame, lit by a shadow-casting sun and a grey
 world, rendered with each material in turn (median of N renders after a warm-up render that
 compiles the shaders).  Ray tracing, ambient occlusion and bloom are off and the sample count is
-small, so fixed per-frame passes are small next to shading.  The skin material runs its full plan:
-per-channel normals from a normal map, baked curvature texture, shadows, world light.
+small.  What EEVEE spends on any material (shadow maps, pre-pass, film: on llvmpipe most of the
+frame) is measured with a constant Emission material, and each material's shading time is its frame
+time minus that floor: the second column of ratios measures shading alone.  The skin material runs
+its full plan: per-channel normals from a normal map, baked curvature texture, shadows, shadow-edge
+scattering, world light.
 """
 
 from __future__ import annotations
@@ -51,6 +54,20 @@ def _principled(subsurface: bool, normal_image):
         bsdf.inputs["Subsurface Weight"].default_value = 1.0
         bsdf.inputs["Subsurface Radius"].default_value = (1.0, 0.2, 0.1)
         bsdf.inputs["Subsurface Scale"].default_value = 0.05
+    return material
+
+
+def _emission():
+    """The floor: a constant Emission material, shaded for free, so its frame is EEVEE's fixed cost."""
+    material = bpy.data.materials.new("Emission (fixed cost)")
+    if bpy.app.version < (5, 0, 0):
+        material.use_nodes = True
+    tree = material.node_tree
+    tree.nodes.clear()
+    emission = tree.nodes.new("ShaderNodeEmission")
+    emission.inputs["Color"].default_value = (0.5, 0.4, 0.3, 1.0)
+    output = tree.nodes.new("ShaderNodeOutputMaterial")
+    tree.links.new(emission.outputs["Emission"], output.inputs["Surface"])
     return material
 
 
@@ -110,18 +127,23 @@ def main(argv=None) -> int:
     sphere.material_slots[0].material = principled
     lean = apply_skin_material(sphere, "WRAP", scene=scene)
     plan = full.plan
-    materials = [principled, subsurface, skin_full, lean.material]
+    materials = [_emission(), principled, subsurface, skin_full, lean.material]
     seconds = time_materials(scene, sphere, materials, args.repeats)
-    rows = list(zip(["Principled BSDF (no subsurface)", "Principled BSDF, Subsurface Weight 1",
-                     f"skin, full plan ({full.group.name})", f"skin, level of detail ({lean.group.name})"], seconds))
-    base = rows[0][1]
+    names = ["Emission (EEVEE's fixed cost)", "Principled BSDF (no subsurface)", "Principled BSDF, Subsurface Weight 1",
+             f"skin, full plan ({full.group.name})", f"skin, level of detail ({lean.group.name})"]
+    floor, base = seconds[0], seconds[1]
     print(f"EEVEE ({render.eevee_engine_id()}), {args.size}x{args.size}, {args.samples} samples, "
           f"median of {args.repeats} interleaved renders after a warm-up, Blender {bpy.app.version_string}")
     print("skin plan: " + "; ".join(plan.lines()))
-    print(f"{'material':58s} {'seconds':>8s} {'ratio':>6s}")
-    for name, seconds in rows:
-        print(f"{name:58s} {seconds:8.3f} {seconds / base:6.2f}")
-    skin = rows[2][1]
-    print(f"skin / Principled = {skin / base:.2f} (target <= 1.15); "
-          f"skin / Principled subsurface = {skin / rows[1][1]:.2f} (target < 1)")
+    print(f"skin render method: {skin_full.surface_render_method} (transparency overlap "
+          f"{'on' if skin_full.use_transparency_overlap else 'off'})")
+    print(f"{'material':58s} {'seconds':>8s} {'frame ratio':>12s} {'shading ratio':>14s}")
+    for name, value in zip(names, seconds):
+        shading = (value - floor) / (base - floor) if base > floor else float("nan")
+        print(f"{name:58s} {value:8.3f} {value / base:12.2f} {shading:14.2f}")
+    skin = seconds[3]
+    print(f"skin / Principled = {skin / base:.2f} per frame (target <= 1.15), "
+          f"{(skin - floor) / (base - floor):.2f} in shading time; "
+          f"skin / Principled subsurface = {skin / seconds[2]:.2f} per frame (target < 1), "
+          f"{(skin - floor) / (seconds[2] - floor):.2f} in shading time")
     return 0

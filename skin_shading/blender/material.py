@@ -511,13 +511,15 @@ def apply_skin_material(
     curvature_per_mm: float = 0.1,
     overrides: dict | None = None,
     lod_pixels: float | None = None,
+    keep_render_passes: bool = False,
 ) -> ApplyResult:
     """Give ``obj`` the skin material: 'PRE_INTEGRATED', 'WRAP', or 'AUTO' (the plan picks by screen size).
 
     Every visible light that reaches the object (light linking respected) drives the material, or only
     ``light`` when given; EEVEE's shadows and the world come in through a Diffuse BSDF (see
     node_groups/skin_light_mix.py).  The effects plan (``skin_shading.core.effects``) decides what is
-    simulated; ``overrides`` ({effect: True/False}) forces effects.  Reuses the albedo, normal and
+    simulated; ``overrides`` ({effect: True/False}) forces effects.  ``keep_render_passes`` trades the
+    faster render method for EEVEE's data passes (see ``set_render_method``).  Reuses the albedo, normal and
     specular textures of the object's current material and the maps of the last bake.  Raises
     ``SkinShadingError`` with a message for bad input, having changed nothing.
     """
@@ -608,6 +610,7 @@ def apply_skin_material(
                 material.use_nodes = True
             material[ORIGINAL_KEY] = current.name if current is not None else ""
         _build_material_tree(material, obj, plan, scene_lights, groups, textures, baked, curvature_per_mm)
+        set_render_method(material, eevee_lambert, keep_render_passes)
         material[MODEL_KEY] = "PRE_INTEGRATED" if plan["pre_integrated"] else "WRAP"
         material[REQUEST_KEY] = model
         material[PLAN_KEY] = json.dumps(plan.lines())
@@ -616,7 +619,7 @@ def apply_skin_material(
         material[OPTIONS_KEY] = json.dumps({
             "model": model, "lut_size": lut_size, "lut_model": lut_model, "min_radius_mm": min_radius_mm,
             "curvature_per_mm": curvature_per_mm, "lod_pixels": lod_pixels, "overrides": overrides,
-            "light": light.name if light is not None else None})
+            "light": light.name if light is not None else None, "keep_render_passes": keep_render_passes})
     except Exception:
         for datablock in reversed(created):
             collection = {bpy.types.Image: bpy.data.images, bpy.types.Material: bpy.data.materials}.get(
@@ -633,6 +636,22 @@ def apply_skin_material(
     bpy.context.view_layer.update()
     return ApplyResult(material, shading, lut_image, scene_lights[0] if scene_lights else None, notes,
                        plan=plan, lights=list(scene_lights))
+
+
+def set_render_method(material, reads_eevee_lighting: bool, keep_render_passes: bool = False) -> None:
+    """EEVEE's render method for the skin material.
+
+    A material that reads EEVEE's lighting (Shader to RGB) is shaded in EEVEE's forward pipeline
+    whatever its method.  Rendered Dithered it cost 1.47x a Principled BSDF's frame on llvmpipe;
+    Blended with Transparency Overlap off (a depth pre-pass, then only the front-most surface is
+    shaded, as for an opaque surface) 1.19x, with the same pixels and depth (``python -m
+    skin_shading bench render``, tests/test_scene_skin.py).  Blended surfaces write no data passes
+    (Normal, AOVs), so ``keep_render_passes`` keeps Dithered.  A fully analytic material (no
+    Shader to RGB) stays in the deferred pipeline: Dithered.
+    """
+    blended = reads_eevee_lighting and not keep_render_passes
+    material.surface_render_method = "BLENDED" if blended else "DITHERED"
+    material.use_transparency_overlap = not blended
 
 
 def scene_signature(plan, scene_lights) -> str:

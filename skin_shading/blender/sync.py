@@ -45,8 +45,8 @@ def sync_scene(scene) -> list[str]:
             continue
         options = _options(material)
         light = bpy.data.objects.get(options["light"]) if options.get("light") else None
-        kwargs = {k: options[k] for k in ("lut_size", "lut_model", "min_radius_mm", "curvature_per_mm", "lod_pixels")
-                  if k in options}
+        kwargs = {k: options[k] for k in ("lut_size", "lut_model", "min_radius_mm", "curvature_per_mm", "lod_pixels",
+                                       "keep_render_passes") if k in options}
         model = options.get("model", material.get(material_module.REQUEST_KEY, "PRE_INTEGRATED"))
         try:
             plan, lights, _, _ = material_module.plan_for(

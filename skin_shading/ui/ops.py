@@ -50,6 +50,7 @@ class SKIN_SHADING_OT_apply_material(bpy.types.Operator):
                 curvature_per_mm=settings.curvature_per_mm,
                 overrides=overrides_from(settings),
                 lod_pixels=settings.lod_pixels,
+                keep_render_passes=settings.keep_render_passes,
             )
         except SkinShadingError as ex:
             self.report({"ERROR"}, str(ex))

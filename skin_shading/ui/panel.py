@@ -32,6 +32,7 @@ class SKIN_SHADING_PT_material(bpy.types.Panel):
         column.prop(settings, "curvature_per_mm")
         column.prop(settings, "lut_size")
         column.prop(settings, "lut_model")
+        layout.prop(settings, "keep_render_passes")
         op = layout.operator("skin_shading.apply_material", icon="MATERIAL")
         op.model = settings.model
         obj = context.active_object

@@ -69,6 +69,11 @@ class SkinShadingSettings(bpy.types.PropertyGroup):
         name="Curvature", default=0.1, min=0.0, soft_max=1.0, precision=4,
         description="Constant curvature 1/r in 1/mm used when the mesh has no baked curvature (0.1 = 10 mm radius)",
     )
+    keep_render_passes: bpy.props.BoolProperty(
+        name="Keep Render Passes", default=False,
+        description="Render the skin Dithered so that it writes EEVEE's data passes (Normal, AOVs); "
+                    "off, it renders Blended without overlap, which is faster in EEVEE's forward pipeline",
+    )
 
 
     bake_size: bpy.props.IntProperty(
