@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -274,6 +275,9 @@ def test_cli_bake_end_to_end(bpy_module, tmp_path, blender_user_dir):
                      "--mm-per-unit", "10", "--formats", "exr,tif"], tmp_path, env)
     assert proc.returncode == 0, proc.stderr
     assert "[100.0 %] done" in proc.stdout
+    # A unit sphere at 10 mm per unit: curvature 1/(1 x 10 mm) = 0.1 /mm (a coarse 32 x 16 UV sphere).
+    median = re.search(r"curvature \(1/mm\): .*median ([0-9.e-]+)", proc.stdout)
+    assert median and float(median.group(1)) == pytest.approx(0.1, rel=0.02), proc.stdout
     names = sorted(p.name for p in out.iterdir())
     for expected in ("Head_curvature.exr", "Head_curvature.tif", "Head_normal_B.exr", "skin_lut_ring_256x256.exr",
                      "skin_lut_ring_256x256.txt", "skin_lut_ring_256x256.json"):
@@ -382,7 +386,7 @@ def test_bench_render_runs(bpy_module, tmp_path, blender_user_dir):
                     {"PYTHONPATH": str(REPO)})
     assert proc.returncode == 0, proc.stderr[-2000:]
     out = proc.stdout
-    for row in ("Emission (EEVEE's fixed cost)", "Principled BSDF (no subsurface)", "skin, full plan",
+    for row in ("Emission (EEVEE's fixed cost)", "Principled BSDF (no subsurface)", "skin, full plan", "Keep Render Passes",
                 "skin, level of detail", "shading ratio", "skin / Principled subsurface"):
         assert row in out, out
     assert "on  shadows" in out and "on  shadow scatter" in out and "render method: BLENDED" in out

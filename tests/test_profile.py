@@ -119,3 +119,16 @@ def test_radial_integrates_to_one_on_a_cartesian_grid():
     rows = [DEON_SKIN.radial(np.hypot(xi, x)).sum(axis=0) for xi in x]
     total = np.sum(rows, axis=0) * h * h
     np.testing.assert_allclose(total, 1.0, atol=1e-6)
+
+
+def test_mean_distance_is_the_first_moment_of_the_radial_profile():
+    """Checked by quadrature of d * R(d) * 2 pi d, independent of the closed form."""
+    from scipy import integrate
+
+    means = DEON_SKIN.mean_distance_mm()
+    for channel in range(3):
+        value, _ = integrate.quad(lambda d: d * DEON_SKIN.radial(d)[channel] * 2 * np.pi * d, 0, 60, limit=400,
+                                  points=(0.1, 0.5, 1, 3, 10))
+        assert means[channel] == pytest.approx(value, rel=1e-8)
+    assert np.allclose(means, (1.12, 0.26, 0.17), atol=0.01)  # red scatters farthest
+    assert means[0] > means[1] > means[2] > 0

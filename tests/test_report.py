@@ -21,6 +21,16 @@ def test_bench_report_quick(bpy_module, tmp_path):
     for name in ("error_vs_time.png", "frame_ground_truth.png", "frame_wrap.png", "diff_pre_integrated_ring.png",
                  "lut_ring.png", "lut_sphere.png"):
         assert (out / name).stat().st_size > 100, name
-    # The numbers in the table are finite.
-    rows = [line for line in report.splitlines() if line.startswith("| pre integrated ring |")]
-    assert rows and "nan" not in rows[0]
+    for name in ("frame_eevee_principled_subsurface.png", "frame_cycles_random_walk_skin.png"):
+        assert (out / name).stat().st_size > 100, name
+    # Every look has a row, with finite numbers: ours, shadow scattering off, EEVEE's and Cycles' subsurface.
+    for look in ("pre integrated ring", "pre integrated no shadow scatter", "eevee principled subsurface",
+                 "cycles random walk skin"):
+        rows = [line for line in report.splitlines() if line.startswith(f"| {look} |") or
+                line.startswith(f"| {look} (")]
+        assert rows and "nan" not in rows[0], look
+    assert "RMSE, noise-free" in report  # the Cycles convergence table
+    if (REPO.parent / "shared" / "assets" / "lee_perry_smith" / "LeePerrySmith.glb").is_file():
+        assert "## Scanned head, one key light" in report and (out / "head_ground_truth.png").is_file()
+    else:
+        assert "Scanned head: not measured" in report

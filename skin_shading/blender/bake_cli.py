@@ -134,4 +134,8 @@ def main(argv=None) -> int:
         print(f"wrote {path}")
     timing = ", ".join(f"{k} {v:.2f} s" for k, v in result.seconds.items())
     print(f"baked '{result.obj_name}' ({result.mm_per_unit:g} mm per unit, {result.mm_per_unit_source}): {timing}")
+    stats = result.curvature_stats
+    if stats:
+        print(f"curvature (1/mm): 1st percentile {stats['p1']:.3g}, median {stats['p50']:.3g}, "
+              f"99th percentile {stats['p99']:.3g}")
     return 0

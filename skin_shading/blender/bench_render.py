@@ -21,7 +21,7 @@ import numpy as np
 import bpy
 
 from . import bake, render
-from .material import apply_skin_material
+from .material import apply_skin_material, set_render_method
 
 
 def _normal_map(size=512, seed=3):
@@ -127,10 +127,13 @@ def main(argv=None) -> int:
     sphere.material_slots[0].material = principled
     lean = apply_skin_material(sphere, "WRAP", scene=scene)
     plan = full.plan
-    materials = [_emission(), principled, subsurface, skin_full, lean.material]
+    with_passes = skin_full.copy()  # what Keep Render Passes costs: the same nodes, rendered Dithered
+    set_render_method(with_passes, True, keep_render_passes=True)
+    materials = [_emission(), principled, subsurface, skin_full, lean.material, with_passes]
     seconds = time_materials(scene, sphere, materials, args.repeats)
     names = ["Emission (EEVEE's fixed cost)", "Principled BSDF (no subsurface)", "Principled BSDF, Subsurface Weight 1",
-             f"skin, full plan ({full.group.name})", f"skin, level of detail ({lean.group.name})"]
+             f"skin, full plan ({full.group.name})", f"skin, level of detail ({lean.group.name})",
+             "skin, full plan with Keep Render Passes (Dithered)"]
     floor, base = seconds[0], seconds[1]
     print(f"EEVEE ({render.eevee_engine_id()}), {args.size}x{args.size}, {args.samples} samples, "
           f"median of {args.repeats} interleaved renders after a warm-up, Blender {bpy.app.version_string}")

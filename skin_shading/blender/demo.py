@@ -30,8 +30,9 @@ LOOKS = {
 }
 #: Direction towards the key light (front, left, above), world space.
 KEY_LIGHT_DIRECTION = Vector((-0.55, -0.65, 0.52)).normalized()
-#: A scanned head is about 150 mm wide; the shared head is 8.55 units wide.
-HEAD_MM_PER_UNIT = 150.0 / 8.55
+#: A head is about 195 mm long, brow to the back of the skull; the shared head's is 4.28 units
+#: (its 8.55-unit width is the shoulders').
+HEAD_MM_PER_UNIT = 195.0 / 4.28
 
 
 def assets_dir() -> Path:

@@ -1,11 +1,15 @@
 """``python -m skin_shading bench report``: what accuracy costs in time, as a Markdown table and PNG figures.
 
-Error: each look as the node groups compute it (the numpy twins in ``skin_shading.core``, which
-the render tests hold to the EEVEE output within 1e-3) against the ground truth of light diffused
-over a sphere's surface (``skin_shading.core.groundtruth.sphere_reference``), over a radius sweep.
-Time: EEVEE frames of the same look on a sphere that fills the frame, medians of interleaved
-renders in one process, as ratios to Lambert.  Frames: the looks rendered on a sphere of radius
-``--frame-radius-mm`` next to the ground truth and a heat map of their difference.
+Error, rendered: every look rendered by EEVEE on spheres over a radius sweep (each sphere 1 unit
+= its radius in mm, side-lit by a radiance-1 sun, white albedo), against the ground-truth frame of
+light diffused over the sphere's surface (``skin_shading.core.groundtruth.sphere_reference``);
+EEVEE's Principled subsurface and Cycles' Random Walk (Skin) with the profile's radius
+(``references``) are rendered the same way; Cycles at N, 2N and 4N samples, its noise-free error
+extrapolated from the three.  Error, per N.L: the numpy twins of the node groups (held to EEVEE
+within 1e-3 by the tests) over uniformly spaced N.L, per radius.  Time: EEVEE frames on a sphere
+that fills the frame, medians of interleaved renders in one process, as ratios to Lambert.  The
+scanned head (when ``../shared/assets`` has it): one key light, ground truth from the surface
+integrator on the whole mesh with ray-cast shadows, every look's frame against it.
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ import bpy
 
 from ..core import accuracy, groundtruth
 from ..core import lut as lut_core
-from . import bench_render, render
+from . import bench_render, references, render
 from .material import apply_skin_material
 
 #: look -> (model for apply_skin_material, overrides, group input values, LUT model)
@@ -33,9 +37,14 @@ RENDER_LOOKS = {
     "pre_integrated_ring": ("PRE_INTEGRATED", {}, {}, "ring"),
     "pre_integrated_sphere": ("PRE_INTEGRATED", {}, {}, "sphere"),
     "pre_integrated_channel_normals": ("PRE_INTEGRATED", {"channel_normals": True}, {}, "ring"),
+    "pre_integrated_no_shadow_scatter": ("PRE_INTEGRATED", {"shadow_scatter": False}, {}, "ring"),
 }
 ERROR_LOOK = {"lambert": "lambert", "wrap": "wrap", "pre_integrated_ring": "pre_integrated_ring",
-              "pre_integrated_sphere": "pre_integrated_sphere", "pre_integrated_channel_normals": "pre_integrated_ring"}
+              "pre_integrated_sphere": "pre_integrated_sphere", "pre_integrated_channel_normals": "pre_integrated_ring",
+              "pre_integrated_no_shadow_scatter": "pre_integrated_ring"}
+#: The peers rendered with Blender's own subsurface scattering.
+EEVEE_SSS = "eevee_principled_subsurface"
+CYCLES = "cycles_random_walk_skin"
 
 
 def _srgb(x):
@@ -62,6 +71,7 @@ def _sphere_scene(size, samples, radius_mm):
     sphere.data.materials.append(base)
     camera = scene.camera
     camera.data.ortho_scale = 2.2  # the whole sphere in view for the frames
+    bpy.context.view_layer.update()  # the sun's matrix_world, which the ground-truth frames read
     return scene, sphere, sun
 
 
@@ -93,6 +103,226 @@ def _truth_frame(size, radius_mm, sun, scale=2.2):
     frame = np.zeros((size, size, 3))
     frame[inside] = truth
     return frame, inside
+
+
+def _errors(pixels, truth, mask):
+    """RMSE, maximum and mean CIEDE2000 of ``pixels`` against ``truth`` (linear RGB) over ``mask``."""
+    a, b = pixels[mask].astype(np.float64), truth[mask].astype(np.float64)
+    return {"rmse": accuracy.rmse(a, b), "max": accuracy.max_abs(a, b),
+            "de00": float(np.mean(accuracy.ciede2000(a, b)))}
+
+
+def _heat(pixels, truth, mask):
+    """Difference heat map: red from 0 to 0.1 (linear RGB, the largest channel), yellow above."""
+    diff = np.abs(pixels - truth).max(axis=2) * mask
+    heat = np.zeros_like(pixels)
+    heat[..., 0] = np.clip(diff / 0.1, 0, 1)
+    heat[..., 1] = np.clip(diff / 0.1 - 1, 0, 1)
+    return heat
+
+
+def _cycles_frames(scene, samples_list):
+    """{samples: (pixels RGB, seconds)} of Cycles renders, each with its own seed (independent noise);
+    the scene goes back to EEVEE afterwards."""
+    eevee = (scene.render.engine, scene.eevee.taa_render_samples)
+    out = {}
+    for samples in samples_list:
+        references.configure_cycles(scene, samples, seed=samples)
+        pixels, seconds = references.render_seconds(scene)
+        out[samples] = (pixels[..., :3].astype(np.float64), seconds)
+    scene.render.engine = eevee[0]
+    scene.eevee.taa_render_samples = eevee[1]
+    return out
+
+
+def _cycles_convergence(frames, truth, mask):
+    """Cycles' error at each sample count and the noise-free part, from RMSE^2 = bias^2 + noise^2 / N.
+
+    With N and 2N samples the extrapolation is sqrt(max(2 e_2N^2 - e_N^2, 0)); the largest two
+    counts are used.  Also returns the RMSE between the two largest counts (the noise left)."""
+    counts = sorted(frames)
+    errors = {n: _errors(frames[n][0], truth, mask) for n in counts}
+    a, b = counts[-2], counts[-1]
+    bias = math.sqrt(max(2 * errors[b]["rmse"] ** 2 - errors[a]["rmse"] ** 2, 0.0))
+    return {"errors": errors, "rmse_limit": bias, "rmse_between": accuracy.rmse(frames[a][0][mask], frames[b][0][mask]),
+            "seconds": {n: frames[n][1] for n in counts}}
+
+
+def rendered_sweep(radii, size, samples, lut_size, cycles_samples):
+    """Every look, EEVEE's subsurface and Cycles rendered on spheres of ``radii`` (mm) against the truth frames.
+
+    Returns {look: [per-radius error dicts]}, {radius: Cycles convergence} and the frames of the
+    last radius."""
+    scene, sphere, sun = _sphere_scene(size, samples, radii[0])
+    scene.render.resolution_x = scene.render.resolution_y = size
+    per_look, convergence = {}, {}
+    for radius in radii:
+        truth, inside = _truth_frame(size, radius, sun)
+        x = ((np.arange(size) + 0.5) / size * 2 - 1) * 1.1
+        mask = inside & (x[None, :] ** 2 + x[:, None] ** 2 < 0.95**2)  # away from the silhouette's mixed pixels
+        for look in RENDER_LOOKS:
+            sphere.material_slots[0].material = _apply_look(sphere, scene, look, radius, lut_size)
+            pixels = render.render_pixels(scene)[..., :3].astype(np.float64)
+            per_look.setdefault(look, []).append({"radius_mm": radius, **_errors(pixels, truth, mask)})
+        sphere.material_slots[0].material = references.subsurface_material(f"report sss {radius:g}", radius)
+        pixels = render.render_pixels(scene)[..., :3].astype(np.float64)
+        per_look.setdefault(EEVEE_SSS, []).append({"radius_mm": radius, **_errors(pixels, truth, mask)})
+        frames = _cycles_frames(scene, cycles_samples)
+        convergence[radius] = _cycles_convergence(frames, truth, mask)
+        best = convergence[radius]["errors"][max(cycles_samples)]
+        per_look.setdefault(CYCLES, []).append({"radius_mm": radius, **best})
+    return per_look, convergence
+
+
+def _mean(entries, key):
+    return float(np.mean([e[key] for e in entries])) if entries else float("nan")
+
+
+def head_study(folder, size, samples, lut_size, cycles_samples, decimate=1.0, subdivide=2, out=None):
+    """The scanned head, white, lit by one key light: every look against the surface integrator's ground truth.
+
+    Returns None when the head is absent, else {"rows": {look: errors}, "cycles": convergence,
+    "vertices": n, "truth_seconds": s}.  The scan's 9,279 vertices lie about 2 mm apart, more than red
+    light's mean scattering distance (1.1 mm), so the mesh is first subdivided ``subdivide`` times
+    (Catmull-Clark; 2: about 0.5 mm apart) for the ground truth and the renders alike; ``decimate`` < 1
+    thins it instead (for quick runs).  Frames and heat maps go to ``out`` when given."""
+    import time
+
+    from mathutils import Vector
+    from mathutils.bvhtree import BVHTree
+
+    from . import bake, demo
+
+    if not (folder / "LeePerrySmith.glb").is_file():
+        return None
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    render.configure_eevee(scene, size, size, samples, fast=True)
+    render.plain_world(scene, (0.0, 0.0, 0.0))
+    head = demo.add_head(folder)
+    bpy.context.view_layer.objects.active = head
+    head.select_set(True)
+    # The scan's custom (imported) normals would shade the renders but not the ground truth's vertices.
+    if head.data.has_custom_normals:
+        bpy.ops.mesh.customdata_custom_splitnormals_clear()
+    bpy.ops.object.shade_smooth()
+    if decimate < 1.0:
+        modifier = head.modifiers.new("thin", "DECIMATE")
+        modifier.ratio = decimate
+        bpy.ops.object.modifier_apply(modifier=modifier.name)
+    elif subdivide > 0:
+        modifier = head.modifiers.new("finer", "SUBSURF")
+        modifier.levels = modifier.render_levels = subdivide
+        bpy.ops.object.modifier_apply(modifier=modifier.name)
+    white = bpy.data.materials.new("report head white")
+    if bpy.app.version < (5, 0, 0):
+        white.use_nodes = True
+    bsdf = next(n for n in white.node_tree.nodes if n.type == "BSDF_PRINCIPLED")
+    bsdf.inputs["Base Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+    head.data.materials.clear()
+    head.data.materials.append(white)
+    sun = demo.add_key_light(strength=math.pi)  # radiance 1 on a white surface facing it
+    sun.data.angle = 0.0  # hard shadows, as the ray-cast ground truth has
+    demo.frame_camera(scene, [head], margin=1.05)
+    bpy.context.view_layer.update()
+    mm = demo.HEAD_MM_PER_UNIT
+    bpy.context.view_layer.objects.active = head
+    bake.bake(head, bake.BakeSettings(size=512, mm_per_unit=mm, maps=("curvature",)), scene)
+
+    # Ground truth: saturate(N.L) x ray-cast visibility per vertex, diffused over the surface (mm).
+    mesh = head.data
+    world = head.matrix_world
+    normal_matrix = world.to_3x3().inverted().transposed()
+    light = Vector(sun.matrix_world.col[2][:3]).normalized()
+    vertices = np.array([tuple(world @ v.co) for v in mesh.vertices])
+    normals = np.array([tuple((normal_matrix @ v.normal).normalized()) for v in mesh.vertices])
+    faces = np.array([(p.vertices[0], p.vertices[i], p.vertices[i + 1]) for p in mesh.polygons
+                      for i in range(1, len(p.vertices) - 1)])  # fans: the integrator's vertex areas
+    tree = BVHTree.FromPolygons([tuple(v) for v in vertices], [tuple(p.vertices) for p in mesh.polygons])
+    ndotl = np.clip(normals @ np.array(light), 0.0, None)
+    visible = np.ones(len(vertices))
+    # Rays start 1 mm towards the light: the faceted surface near a vertex, seen at a grazing angle
+    # from its smooth normal, would otherwise shadow it (the terminator problem); the nose, brows
+    # and ears that cast the head's shadows are further away than that.
+    start_offset = 1.0 / mm
+    for index in np.nonzero(ndotl > 0)[0]:
+        origin = Vector(vertices[index]) + light * start_offset
+        visible[index] = 0.0 if tree.ray_cast(origin, light)[0] is not None else 1.0
+    start = time.perf_counter()
+    truth_vertices = groundtruth.surface_diffusion(vertices * mm, faces, ndotl * visible)
+    truth_seconds = time.perf_counter() - start
+
+    def vertex_colour_frame(name, values):
+        """EEVEE's frame of per-vertex colours ``values`` (n, 3), with the head's coverage in alpha."""
+        attribute = mesh.color_attributes.new(name, "FLOAT_COLOR", "POINT")
+        rgba = np.ones((len(vertices), 4), dtype=np.float32)
+        rgba[:, :3] = values
+        attribute.data.foreach_set("color", rgba.ravel())
+        material = bpy.data.materials.new(f"report head {name}")
+        if bpy.app.version < (5, 0, 0):
+            material.use_nodes = True
+        nodes = material.node_tree
+        nodes.nodes.clear()
+        attr = nodes.nodes.new("ShaderNodeAttribute")
+        attr.attribute_name = name
+        emission = nodes.nodes.new("ShaderNodeEmission")
+        output = nodes.nodes.new("ShaderNodeOutputMaterial")
+        nodes.links.new(attr.outputs["Color"], emission.inputs["Color"])
+        nodes.links.new(emission.outputs["Emission"], output.inputs["Surface"])
+        head.material_slots[0].material = material
+        scene.render.film_transparent = True
+        pixels = render.render_pixels(scene).astype(np.float64)
+        scene.render.film_transparent = False
+        return pixels
+
+    truth_rgba = vertex_colour_frame("report_truth", truth_vertices)
+    truth = truth_rgba[..., :3]
+    covered = truth_rgba[..., 3] > 0.999
+    # One pixel in from the silhouette: edge pixels mix the head and the background.
+    mask = covered.copy()
+    mask[1:] &= covered[:-1]
+    mask[:-1] &= covered[1:]
+    mask[:, 1:] &= covered[:, :-1]
+    mask[:, :-1] &= covered[:, 1:]
+    # The floor: the undiffused irradiance, rendered the same way, against EEVEE's Lambert frame shows
+    # what shadow maps vs ray casts and vertex interpolation alone cost.
+    irradiance = vertex_colour_frame("report_irradiance", np.repeat((ndotl * visible)[:, None], 3, axis=1))[..., :3]
+
+    looks = {"lambert": ("WRAP", {}, {"Wrap": 0.0, "Scatter Width": 0.0}),
+             "wrap": ("WRAP", {}, {}),
+             "pre_integrated_ring": ("PRE_INTEGRATED", {"curvature_texture": True}, {}),
+             "pre_integrated_no_shadow_scatter": ("PRE_INTEGRATED", {"curvature_texture": True,
+                                                                     "shadow_scatter": False}, {})}
+    rows, frames = {}, {"ground_truth": truth}
+    floor = None
+    for look, (model, overrides, inputs) in looks.items():
+        head.material_slots[0].material = white
+        result = apply_skin_material(head, model, scene=scene, light=sun, lut_size=lut_size, overrides=overrides)
+        for node in result.material.node_tree.nodes:
+            if node.type == "GROUP" and node.node_tree == result.group:
+                for name, value in {**inputs, "Specular Color": (0.0, 0.0, 0.0, 1.0)}.items():
+                    if name in node.inputs:
+                        node.inputs[name].default_value = value
+        frames[look] = render.render_pixels(scene)[..., :3].astype(np.float64)
+        rows[look] = _errors(frames[look], truth, mask)
+        if look == "lambert":
+            floor = _errors(frames[look], irradiance, mask)
+        head.material_slots[0].material = white
+        bpy.data.materials.remove(result.material)
+    head.material_slots[0].material = references.subsurface_material("report head sss", mm)
+    frames[EEVEE_SSS] = render.render_pixels(scene)[..., :3].astype(np.float64)
+    rows[EEVEE_SSS] = _errors(frames[EEVEE_SSS], truth, mask)
+    cycles = _cycles_frames(scene, cycles_samples)
+    convergence = _cycles_convergence(cycles, truth, mask)
+    frames[CYCLES] = cycles[max(cycles_samples)][0]
+    rows[CYCLES] = convergence["errors"][max(cycles_samples)]
+    if out is not None:
+        for look, pixels in frames.items():
+            _save(pixels, out / f"head_{look}.png")
+            if look != "ground_truth":
+                _save(_heat(pixels, truth, mask), out / f"head_diff_{look}.png", srgb=False)
+    return {"rows": rows, "cycles": convergence, "vertices": len(vertices), "faces": len(mesh.polygons),
+            "truth_seconds": truth_seconds, "floor": floor, "diffusion": _errors(irradiance, truth, mask)}
 
 
 def memory_rows(lut_size):
@@ -129,90 +359,126 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=Path("docs"), help="folder for report.md and figures")
     parser.add_argument("--size", type=int, default=512, help="frame size for timing (default 512)")
     parser.add_argument("--frame-size", type=int, default=256, help="size of the side-by-side frames")
+    parser.add_argument("--sweep-size", type=int, default=64, help="frame size of the rendered radius sweep")
     parser.add_argument("--samples", type=int, default=4)
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=7, help="timed renders per look (median; default 7)")
     parser.add_argument("--radii", default="1,2,3,5,10,20,50,100", help="sphere radii in mm for the error sweep")
     parser.add_argument("--frame-radius-mm", type=float, default=3.0)
     parser.add_argument("--lut-size", type=int, default=256)
+    parser.add_argument("--cycles-samples", type=int, default=64,
+                        help="Cycles samples N; the reference is rendered at N, 2N and 4N (default 64)")
+    parser.add_argument("--head-size", type=int, default=256, help="frame size of the scanned-head study")
+    parser.add_argument("--head-decimate", type=float, default=1.0, help="keep this fraction of the head's faces")
+    parser.add_argument("--head-subdivide", type=int, default=2, help="subdivision levels for the head (default 2)")
     parser.add_argument("--quick", action="store_true", help="tiny settings (for the test suite)")
     args = parser.parse_args(argv)
     if args.quick:
-        args.size, args.frame_size, args.samples, args.repeats, args.radii, args.lut_size = 48, 32, 1, 1, "2,10", 64
+        (args.size, args.frame_size, args.sweep_size, args.samples, args.repeats, args.radii, args.lut_size,
+         args.cycles_samples, args.head_size, args.head_decimate) = 48, 32, 24, 1, 1, "2,10", 64, 2, 48, 0.03
     radii = tuple(float(r) for r in args.radii.split(","))
+    cycles_samples = (args.cycles_samples, 2 * args.cycles_samples, 4 * args.cycles_samples)
     try:
         args.out.mkdir(parents=True, exist_ok=True)
     except OSError as ex:
         parser.error(f"cannot create {args.out}: {ex}")
 
-    # 1. Error of every look over the radius sweep (numpy twins against the ground truth).
+    # 1. Error per N.L of every look's numpy twin over the radius sweep.
     sweep = accuracy.radius_sweep(radii)
-    per_look = {}
+    twins = {}
     for row in sweep:
         if row["look"] != "ground_truth":
-            per_look.setdefault(row["look"], []).append(row)
+            twins.setdefault(row["look"], []).append(row)
+    # 2. Rendered error: EEVEE frames of every look, EEVEE subsurface and Cycles, over the radius sweep.
+    rendered, convergence = rendered_sweep(radii, args.sweep_size, args.samples, args.lut_size, cycles_samples)
 
-    # 2. Frame times in EEVEE.
+    # 3. Frame times in EEVEE.
     scene, sphere, sun = _sphere_scene(args.size, args.samples, args.frame_radius_mm)
     scene.camera.data.ortho_scale = 1.6  # fill the frame for timing
     materials = [_apply_look(sphere, scene, look, args.frame_radius_mm, args.lut_size) for look in RENDER_LOOKS]
-    subsurface = bench_render._principled(True, bench_render._normal_map(64))
-    seconds = bench_render.time_materials(scene, sphere, materials + [subsurface], args.repeats)
+    materials.append(references.subsurface_material("report sss timing", args.frame_radius_mm))
+    seconds = bench_render.time_materials(scene, sphere, materials, args.repeats)
     base = seconds[0]
     rows = []
-    for look, sec in zip(RENDER_LOOKS, seconds):
-        errors = per_look.get(ERROR_LOOK[look], [])
-        rows.append({"look": look, "seconds": sec, "time_ratio": sec / base,
-                     "rmse": float(np.mean([e["rmse"] for e in errors])) if errors else float("nan"),
-                     "max": float(np.max([e["max_abs"] for e in errors])) if errors else float("nan"),
-                     "de00": float(np.mean([e["de00_mean"] for e in errors])) if errors else float("nan")})
-    sss_ratio = seconds[-1] / base
+    for look, sec in zip([*RENDER_LOOKS, EEVEE_SSS], seconds):
+        errors = rendered[look]
+        rows.append({"look": look, "seconds": sec, "time_ratio": sec / base, "rmse": _mean(errors, "rmse"),
+                     "max": max(e["max"] for e in errors), "de00": _mean(errors, "de00")})
+    cycles_errors = rendered[CYCLES]
+    cycles_seconds = float(np.median([c["seconds"][cycles_samples[-1]] for c in convergence.values()]))
 
-    # 3. Frames: looks, ground truth and heat maps at the frame radius.
+    # 4. Frames: looks, ground truth and heat maps at the frame radius.
     scene.render.resolution_x = scene.render.resolution_y = args.frame_size
     scene.camera.data.ortho_scale = 2.2
     truth, inside = _truth_frame(args.frame_size, args.frame_radius_mm, sun)
     _save(truth, args.out / "frame_ground_truth.png")
-    for look, material in zip(RENDER_LOOKS, materials):
+    frame_looks = [*RENDER_LOOKS, EEVEE_SSS]
+    for look, material in zip(frame_looks, materials):
         sphere.material_slots[0].material = material
         pixels = render.render_pixels(scene)[..., :3].astype(np.float64)
         _save(pixels, args.out / f"frame_{look}.png")
-        heat = np.zeros_like(pixels)
-        diff = np.abs(pixels - truth).max(axis=2) * inside
-        heat[..., 0] = np.clip(diff / 0.1, 0, 1)
-        heat[..., 1] = np.clip(diff / 0.1 - 1, 0, 1)
-        _save(heat, args.out / f"diff_{look}.png", srgb=False)
-    # 4. LUT previews.
+        _save(_heat(pixels, truth, inside), args.out / f"diff_{look}.png", srgb=False)
+    sphere.material_slots[0].material = references.subsurface_material("report cycles frame", args.frame_radius_mm)
+    pixels = _cycles_frames(scene, cycles_samples[-1:])[cycles_samples[-1]][0]
+    _save(pixels, args.out / f"frame_{CYCLES}.png")
+    _save(_heat(pixels, truth, inside), args.out / f"diff_{CYCLES}.png", srgb=False)
+    frame_looks.append(CYCLES)
+    # 5. LUT previews and the plot.
     for model in ("ring", "sphere"):
         lut = lut_core.generate(args.lut_size, args.lut_size, model=model)
         _save(lut.data.astype(np.float64), args.out / f"lut_{model}.png")
     _plot_error_vs_time(rows, args.out / "error_vs_time.png")
+    # 6. The scanned head.
+    from .demo import HEAD_MM_PER_UNIT as demo_mm_per_unit
+    from .demo import assets_dir
 
-    # 5. The Markdown report.
+    head = head_study(assets_dir(), args.head_size, args.samples, args.lut_size, cycles_samples,
+                      decimate=args.head_decimate, subdivide=args.head_subdivide, out=args.out)
+
+    # 7. The Markdown report.
+    label = {look: look.replace("_", " ") for look in [*frame_looks, "ground_truth"]}
     lines = [
         "# What accuracy costs in time",
         "",
         f"Generated by `python -m skin_shading bench report` on {datetime.date.today()}, "
         f"{platform.machine()} ({os.cpu_count()} cores, {platform.system()}), Blender {bpy.app.version_string}, "
         f"EEVEE on this machine's OpenGL ({args.size}x{args.size}, {args.samples} samples, median of {args.repeats} "
-        "interleaved renders after a warm-up).",
+        "interleaved renders after a warm-up), Cycles on the CPU.",
         "",
-        "Error: each look as computed by its numpy twin (held to the node groups' EEVEE output within 1e-3 by the "
-        "test suite) against the profile diffused over a sphere's surface, sun-lit, white albedo, mean over "
-        f"radii {', '.join(f'{r:g}' for r in radii)} mm. Time: EEVEE frame time / Lambert's.",
+        f"Error: every look rendered on spheres of radius {', '.join(f'{r:g}' for r in radii)} mm "
+        f"({args.sweep_size}x{args.sweep_size} frames, side-lit by a radiance-1 sun, white albedo, no specular) "
+        "against the profile diffused over the sphere's surface; linear RGB, mean over the radii (max: the "
+        "largest). Time: EEVEE frame time / Lambert's on a sphere filling the frame.",
         "",
         "| look | frame time / Lambert | RMSE | max error | mean CIEDE2000 |",
         "| --- | --- | --- | --- | --- |",
     ]
     for row in rows:
-        lines.append(f"| {row['look'].replace('_', ' ')} | {row['time_ratio']:.2f} | {row['rmse']:.4f} | "
+        lines.append(f"| {label.get(row['look'], row['look'])} | {row['time_ratio']:.2f} | {row['rmse']:.4f} | "
                      f"{row['max']:.4f} | {row['de00']:.2f} |")
-    lines.append(f"| EEVEE Principled subsurface (weight 1) | {sss_ratio:.2f} | (not measured) | | |")
-    lines += ["", "Per radius (RMSE / max / mean CIEDE2000):", "",
-              "| r (mm) | " + " | ".join(k.replace("_", " ") for k in per_look) + " |",
-              "| --- |" + " --- |" * len(per_look)]
+    lines.append(f"| {label[CYCLES]} ({cycles_samples[-1]} samples) | {cycles_seconds:.2f} s a "
+                 f"{args.sweep_size}x{args.sweep_size} frame (CPU) | {_mean(cycles_errors, 'rmse'):.4f} | "
+                 f"{max(e['max'] for e in cycles_errors):.4f} | {_mean(cycles_errors, 'de00'):.2f} |")
+    lines += ["", "Cycles Random Walk (Skin) as a second reference: its RMSE against the ground truth at N, 2N and 4N "
+              "samples, the noise-free part extrapolated from RMSE^2 = bias^2 + noise^2/N, and the RMSE between "
+              "the 2N and 4N frames (the noise left). What remains is where the two references disagree: "
+              "light through thin spheres, the entry and exit at the surface.", "",
+              "| r (mm) | " + " | ".join(f"RMSE {n} spp" for n in cycles_samples) + " | RMSE, noise-free | 2N vs 4N |",
+              "| --- |" + " --- |" * (len(cycles_samples) + 2)]
+    for r in radii:
+        c = convergence[r]
+        lines.append(f"| {r:g} | " + " | ".join(f"{c['errors'][n]['rmse']:.4f}" for n in cycles_samples)
+                     + f" | {c['rmse_limit']:.4f} | {c['rmse_between']:.4f} |")
+    lines += ["", "Rendered error per radius (RMSE / max / mean CIEDE2000):", "",
+              "| r (mm) | " + " | ".join(label[k] for k in rendered) + " |", "| --- |" + " --- |" * len(rendered)]
+    for index, r in enumerate(radii):
+        cells = [f"{e[index]['rmse']:.4f} / {e[index]['max']:.3f} / {e[index]['de00']:.2f}" for e in rendered.values()]
+        lines.append(f"| {r:g} | " + " | ".join(cells) + " |")
+    lines += ["", "The numpy twins of the node groups over uniformly spaced N.L (no pixels, no EEVEE), per radius "
+              "(RMSE / max / mean CIEDE2000):", "",
+              "| r (mm) | " + " | ".join(k.replace("_", " ") for k in twins) + " |", "| --- |" + " --- |" * len(twins)]
     for r in radii:
         cells = []
-        for look, entries in per_look.items():
+        for look, entries in twins.items():
             e = next(x for x in entries if x["radius_mm"] == r)
             cells.append(f"{e['rmse']:.4f} / {e['max_abs']:.3f} / {e['de00_mean']:.2f}")
         lines.append(f"| {r:g} | " + " | ".join(cells) + " |")
@@ -225,17 +491,51 @@ def main(argv=None) -> int:
               "![error vs time](error_vs_time.png)", "",
               f"Frames (sphere of radius {args.frame_radius_mm:g} mm, side-lit): ground truth, then each look and "
               "its difference (red: 0-0.1, yellow above).", ""]
-    lines.append("| ground truth | " + " | ".join(look.replace("_", " ") for look in RENDER_LOOKS) + " |")
-    lines.append("| --- |" + " --- |" * len(RENDER_LOOKS))
-    lines.append("| ![](frame_ground_truth.png) | " + " | ".join(f"![](frame_{look}.png)" for look in RENDER_LOOKS) + " |")
-    lines.append("| | " + " | ".join(f"![](diff_{look}.png)" for look in RENDER_LOOKS) + " |")
-    lines += ["", "LUTs (sRGB-encoded for viewing): ring ![](lut_ring.png) sphere ![](lut_sphere.png)", ""]
+    lines.append("| ground truth | " + " | ".join(label[look] for look in frame_looks) + " |")
+    lines.append("| --- |" + " --- |" * len(frame_looks))
+    lines.append("| ![](frame_ground_truth.png) | " + " | ".join(f"![](frame_{look}.png)" for look in frame_looks) + " |")
+    lines.append("| | " + " | ".join(f"![](diff_{look}.png)" for look in frame_looks) + " |")
+    lines += [""]
+    if head is None:
+        lines += ["Scanned head: not measured, the asset is not at "
+                  f"`{assets_dir()}` (set SKIN_SHADING_ASSETS).", ""]
+        print(f"scanned head not found at {assets_dir()}: its study is skipped")
+    else:
+        thinned = (f", decimated to {args.head_decimate:g} of its faces" if args.head_decimate < 1
+                   else f", subdivided {args.head_subdivide} times" if args.head_subdivide else "")
+        lines += [f"## Scanned head, one key light ({head['vertices']:,} vertices{thinned})", "",
+                  "The head: \"Infinite, 3D Head Scan\" by Lee Perry-Smith (www.ir-ltd.net, based on a work at "
+                  "www.triplegangers.com), CC BY 3.0; rendered here white, without its textures.", "",
+                  f"{demo_mm_per_unit:.1f} mm per unit, white albedo, no normal map, a hard key light. Ground truth: "
+                  "saturate(N.L) x ray-cast visibility per vertex, diffused over the whole mesh in mm "
+                  f"({head['truth_seconds']:.1f} s), rendered as vertex colours; {args.head_size}x{args.head_size} "
+                  "frames, error over the head's pixels. The floor of this comparison: EEVEE's Lambert frame against "
+                  f"the undiffused irradiance rendered the same way, RMSE {head['floor']['rmse']:.4f} (max "
+                  f"{head['floor']['max']:.3f}), from shadow maps against ray casts and per-vertex interpolation. "
+                  "What diffusion itself changes: the ground truth against the undiffused irradiance, RMSE "
+                  f"{head['diffusion']['rmse']:.4f} (max {head['diffusion']['max']:.3f}).", "",
+                  "| look | RMSE | max error | mean CIEDE2000 |", "| --- | --- | --- | --- |"]
+        for look, e in head["rows"].items():
+            lines.append(f"| {label.get(look, look)} | {e['rmse']:.4f} | {e['max']:.4f} | {e['de00']:.2f} |")
+        c = head["cycles"]
+        lines += ["", "Cycles on the head: RMSE " + ", ".join(f"{c['errors'][n]['rmse']:.4f} at {n}"
+                                                            for n in cycles_samples)
+                  + f" samples; noise-free {c['rmse_limit']:.4f}; {c['seconds'][cycles_samples[-1]]:.1f} s a frame.", ""]
+        head_looks = ["ground_truth", *head["rows"]]
+        lines.append("| " + " | ".join(label.get(k, k) for k in head_looks) + " |")
+        lines.append("|" + " --- |" * len(head_looks))
+        lines.append("| " + " | ".join(f"![](head_{k}.png)" for k in head_looks) + " |")
+        lines.append("| | " + " | ".join(f"![](head_diff_{k}.png)" for k in head_looks[1:]) + " |")
+        lines += [""]
+    lines += ["LUTs (sRGB-encoded for viewing): ring ![](lut_ring.png) sphere ![](lut_sphere.png)", ""]
     lines += ["Memory of the extra textures (Blender keeps float images as 32-bit RGBA: 16 bytes a texel):", "",
               "| texture | size | MiB |", "| --- | --- | --- |"]
     for name, w, h, count in memory_rows(args.lut_size):
         lines.append(f"| {name} | {w}x{h}{f' x {count}' if count > 1 else ''} | {16 * w * h * count / 2**20:.2f} |")
     lines.append("")
     (args.out / "report.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines[:8 + len(rows) + 1]))
+    print("\n".join(lines[:9 + len(rows) + 1]))
+    if head is not None:
+        print("scanned head: " + "; ".join(f"{k} RMSE {e['rmse']:.4f}" for k, e in head["rows"].items()))
     print(f"wrote {args.out / 'report.md'} and figures")
     return 0

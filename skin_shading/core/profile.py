@@ -74,6 +74,16 @@ class Profile:
         """Per-channel spread sqrt(sum_i w_i v_i) in mm, shape (3,)."""
         return np.sqrt(self.weight_array.T @ self.variance_array)
 
+    def mean_distance_mm(self) -> np.ndarray:
+        """Per-channel mean distance (mm) at which light leaves the surface, shape (3,).
+
+        The mean of d under the 2-D profile, integral of d R(d) 2 pi d dd; a normalised Gaussian
+        of variance v contributes sqrt(pi v / 2).  This is what Blender calls a subsurface
+        "Radius" ("average distance that light scatters below the surface"), so it is the radius
+        the Principled BSDF references are given (d'Eon skin: 1.12, 0.26, 0.17 mm).
+        """
+        return self.weight_array.T @ np.sqrt(np.pi * self.variance_array / 2.0)
+
     def radial(self, d_mm) -> np.ndarray:
         """The 2-D radial profile R(d) in 1/mm^2 at distances ``d_mm``, shape (..., 3)."""
         d = np.asarray(d_mm, dtype=np.float64)[..., None]

@@ -1,0 +1,61 @@
+"""Blender's own subsurface scattering, given the skin profile: EEVEE's as a peer, Cycles' as a second reference.
+
+Both use a Principled BSDF with Subsurface Weight 1 and the profile's mean scattering distance
+per channel as its radius (``Profile.mean_distance_mm``: 1.12, 0.26, 0.17 mm for d'Eon's skin),
+white unless told otherwise, with no specular layer, so that what they render is the diffusion
+alone.  Cycles renders it with Random Walk (Skin): light walks inside the real geometry, so it is
+a reference independent of the surface-convolution ground truth of ``skin_shading.core.groundtruth``
+(it also carries light through thin parts, which the surface convolution does not).
+"""
+
+from __future__ import annotations
+
+import time
+
+import bpy
+
+from ..core.profile import DEON_SKIN, Profile
+from . import render
+
+
+def subsurface_material(name: str, mm_per_unit: float, *, method: str = "RANDOM_WALK_SKIN", albedo=(1.0, 1.0, 1.0),
+                        profile: Profile = DEON_SKIN):
+    """A Principled BSDF material scattering like ``profile`` on an object of ``mm_per_unit`` mm per Blender unit.
+
+    ``method``: the Principled BSDF's subsurface method (EEVEE ignores it: its own screen-space
+    Christensen-Burley fit of the same radius).  The radius is given in mm, the scale in units per mm.
+    """
+    if not (mm_per_unit > 0 and mm_per_unit < float("inf")):
+        raise ValueError(f"mm_per_unit must be positive and finite, got {mm_per_unit}")
+    material = bpy.data.materials.new(name)
+    if bpy.app.version < (5, 0, 0):
+        material.use_nodes = True
+    bsdf = next(n for n in material.node_tree.nodes if n.type == "BSDF_PRINCIPLED")
+    bsdf.subsurface_method = method
+    bsdf.inputs["Base Color"].default_value = (*albedo[:3], 1.0)
+    bsdf.inputs["Roughness"].default_value = 1.0
+    bsdf.inputs["Specular IOR Level"].default_value = 0.0
+    bsdf.inputs["Subsurface Weight"].default_value = 1.0
+    bsdf.inputs["Subsurface Radius"].default_value = tuple(float(r) for r in profile.mean_distance_mm())
+    bsdf.inputs["Subsurface Scale"].default_value = 1.0 / mm_per_unit
+    return material
+
+
+def configure_cycles(scene, samples: int, seed: int = 0) -> None:
+    """Cycles on the CPU, ``samples`` per pixel, no adaptive sampling or denoising, a box-sharp pixel filter."""
+    scene.render.engine = "CYCLES"
+    cycles = scene.cycles
+    cycles.device = "CPU"
+    cycles.samples = samples
+    cycles.use_adaptive_sampling = False
+    cycles.use_denoising = False
+    cycles.seed = seed
+    cycles.filter_width = 0.01  # each pixel its own centre, as the ground-truth frames sample them
+    cycles.max_bounces = 4
+
+
+def render_seconds(scene):
+    """(pixels, seconds) of one render of ``scene`` with its current engine (pixels as ``render.render_pixels``)."""
+    start = time.perf_counter()
+    pixels = render.render_pixels(scene)
+    return pixels, time.perf_counter() - start
