@@ -151,8 +151,7 @@ def _cycles_convergence(frames, truth, mask):
 def rendered_sweep(radii, size, samples, lut_size, cycles_samples):
     """Every look, EEVEE's subsurface and Cycles rendered on spheres of ``radii`` (mm) against the truth frames.
 
-    Returns {look: [per-radius error dicts]}, {radius: Cycles convergence} and the frames of the
-    last radius."""
+    Returns {look: [per-radius error dicts]} and {radius: Cycles convergence}."""
     scene, sphere, sun = _sphere_scene(size, samples, radii[0])
     scene.render.resolution_x = scene.render.resolution_y = size
     per_look, convergence = {}, {}
@@ -182,8 +181,12 @@ def head_study(folder, size, samples, lut_size, cycles_samples, decimate=1.0, su
     """The scanned head, white, lit by one key light: every look against the surface integrator's ground truth.
 
     Returns None when the head is absent, else {"rows": {look: errors}, "cycles": convergence,
-    "vertices": n, "truth_seconds": s}.  The scan's 9,279 vertices lie about 2 mm apart, more than red
-    light's mean scattering distance (1.1 mm), so the mesh is first subdivided ``subdivide`` times
+    "vertices": n, "faces": n, "truth_seconds": s, "floor": errors, "diffusion": errors,
+    "truth_convergence": errors of the truth one level coarser, or None} (the floor: EEVEE's Lambert
+    against the undiffused irradiance; diffusion: the truth against it).
+
+    The scan's 9,279 vertices lie about 2 mm apart, more than red light's mean scattering distance
+    (1.1 mm), so the mesh is first subdivided ``subdivide`` times
     (Catmull-Clark; 2: about 0.5 mm apart) for the ground truth and the renders alike; ``decimate`` < 1
     thins it instead (for quick runs).  Frames and heat maps go to ``out`` when given."""
     import time
@@ -210,10 +213,15 @@ def head_study(folder, size, samples, lut_size, cycles_samples, decimate=1.0, su
         modifier = head.modifiers.new("thin", "DECIMATE")
         modifier.ratio = decimate
         bpy.ops.object.modifier_apply(modifier=modifier.name)
-    elif subdivide > 0:
+
+    def subdivide_once():
         modifier = head.modifiers.new("finer", "SUBSURF")
-        modifier.levels = modifier.render_levels = subdivide
+        modifier.levels = modifier.render_levels = 1
         bpy.ops.object.modifier_apply(modifier=modifier.name)
+
+    if decimate >= 1.0:
+        for _ in range(subdivide - 1):
+            subdivide_once()
     white = bpy.data.materials.new("report head white")
     if bpy.app.version < (5, 0, 0):
         white.use_nodes = True
@@ -223,39 +231,45 @@ def head_study(folder, size, samples, lut_size, cycles_samples, decimate=1.0, su
     head.data.materials.append(white)
     sun = demo.add_key_light(strength=math.pi)  # radiance 1 on a white surface facing it
     sun.data.angle = 0.0  # hard shadows, as the ray-cast ground truth has
-    demo.frame_camera(scene, [head], margin=1.05)
+    camera = demo.frame_camera(scene, [head], margin=1.05)
+    # Frame the face and skull, not the shoulders: the top 45 % of the bust (about 200 mm, 0.8 mm a
+    # pixel at 256^2), so that shadow edges and small features span a few pixels.
+    z_min, z_max = (min(c[2] for c in head.bound_box), max(c[2] for c in head.bound_box))
+    z_low = z_max - 0.45 * (z_max - z_min)
+    camera.location.z = (z_low + z_max) / 2
+    camera.data.ortho_scale = 1.02 * (z_max - z_low)
     bpy.context.view_layer.update()
-    mm = demo.HEAD_MM_PER_UNIT
     bpy.context.view_layer.objects.active = head
-    bake.bake(head, bake.BakeSettings(size=512, mm_per_unit=mm, maps=("curvature",)), scene)
-
-    # Ground truth: saturate(N.L) x ray-cast visibility per vertex, diffused over the surface (mm).
-    mesh = head.data
-    world = head.matrix_world
-    normal_matrix = world.to_3x3().inverted().transposed()
+    mm = demo.HEAD_MM_PER_UNIT
     light = Vector(sun.matrix_world.col[2][:3]).normalized()
-    vertices = np.array([tuple(world @ v.co) for v in mesh.vertices])
-    normals = np.array([tuple((normal_matrix @ v.normal).normalized()) for v in mesh.vertices])
-    faces = np.array([(p.vertices[0], p.vertices[i], p.vertices[i + 1]) for p in mesh.polygons
-                      for i in range(1, len(p.vertices) - 1)])  # fans: the integrator's vertex areas
-    tree = BVHTree.FromPolygons([tuple(v) for v in vertices], [tuple(p.vertices) for p in mesh.polygons])
-    ndotl = np.clip(normals @ np.array(light), 0.0, None)
-    visible = np.ones(len(vertices))
-    # Rays start 1 mm towards the light: the faceted surface near a vertex, seen at a grazing angle
-    # from its smooth normal, would otherwise shadow it (the terminator problem); the nose, brows
-    # and ears that cast the head's shadows are further away than that.
-    start_offset = 1.0 / mm
-    for index in np.nonzero(ndotl > 0)[0]:
-        origin = Vector(vertices[index]) + light * start_offset
-        visible[index] = 0.0 if tree.ray_cast(origin, light)[0] is not None else 1.0
-    start = time.perf_counter()
-    truth_vertices = groundtruth.surface_diffusion(vertices * mm, faces, ndotl * visible)
-    truth_seconds = time.perf_counter() - start
+
+    def irradiance_and_truth():
+        """Per vertex of the current mesh: saturate(N.L) x ray-cast visibility, and its diffusion over
+        the surface (mm); (irradiance, truth (n, 3), seconds of the integrator)."""
+        mesh = head.data
+        normal_matrix = head.matrix_world.to_3x3().inverted().transposed()
+        vertices = np.array([tuple(head.matrix_world @ v.co) for v in mesh.vertices])
+        normals = np.array([tuple((normal_matrix @ v.normal).normalized()) for v in mesh.vertices])
+        faces = np.array([(p.vertices[0], p.vertices[i], p.vertices[i + 1]) for p in mesh.polygons
+                          for i in range(1, len(p.vertices) - 1)])  # fans: the integrator's vertex areas
+        tree = BVHTree.FromPolygons([tuple(v) for v in vertices], [tuple(p.vertices) for p in mesh.polygons])
+        ndotl = np.clip(normals @ np.array(light), 0.0, None)
+        visible = np.ones(len(vertices))
+        # Rays start 1 mm towards the light: the faceted surface near a vertex, seen at a grazing angle
+        # from its smooth normal, would otherwise shadow it (the terminator problem); the nose, brows
+        # and ears that cast the head's shadows are further away than that.
+        for index in np.nonzero(ndotl > 0)[0]:
+            origin = Vector(vertices[index]) + light * (1.0 / mm)
+            visible[index] = 0.0 if tree.ray_cast(origin, light)[0] is not None else 1.0
+        start = time.perf_counter()
+        truth = groundtruth.surface_diffusion(vertices * mm, faces, ndotl * visible)
+        return ndotl * visible, truth, time.perf_counter() - start
 
     def vertex_colour_frame(name, values):
-        """EEVEE's frame of per-vertex colours ``values`` (n, 3), with the head's coverage in alpha."""
+        """EEVEE's frame of per-vertex colours ``values`` (n, 3) on the current mesh, coverage in alpha."""
+        mesh = head.data
         attribute = mesh.color_attributes.new(name, "FLOAT_COLOR", "POINT")
-        rgba = np.ones((len(vertices), 4), dtype=np.float32)
+        rgba = np.ones((len(mesh.vertices), 4), dtype=np.float32)
         rgba[:, :3] = values
         attribute.data.foreach_set("color", rgba.ravel())
         material = bpy.data.materials.new(f"report head {name}")
@@ -273,8 +287,18 @@ def head_study(folder, size, samples, lut_size, cycles_samples, decimate=1.0, su
         scene.render.film_transparent = True
         pixels = render.render_pixels(scene).astype(np.float64)
         scene.render.film_transparent = False
+        head.material_slots[0].material = white
         return pixels
 
+    # Convergence of the ground truth: its frame one subdivision level coarser, against the final one.
+    coarse = None
+    if decimate >= 1.0 and subdivide > 0:
+        _, coarse_truth, _ = irradiance_and_truth()
+        coarse = vertex_colour_frame("report_truth_coarse", coarse_truth)[..., :3]
+        coarse_vertices = len(head.data.vertices)
+        subdivide_once()
+    bake.bake(head, bake.BakeSettings(size=512, mm_per_unit=mm, maps=("curvature",)), scene)
+    irradiance_vertices, truth_vertices, truth_seconds = irradiance_and_truth()
     truth_rgba = vertex_colour_frame("report_truth", truth_vertices)
     truth = truth_rgba[..., :3]
     covered = truth_rgba[..., 3] > 0.999
@@ -286,7 +310,7 @@ def head_study(folder, size, samples, lut_size, cycles_samples, decimate=1.0, su
     mask[:, :-1] &= covered[:, 1:]
     # The floor: the undiffused irradiance, rendered the same way, against EEVEE's Lambert frame shows
     # what shadow maps vs ray casts and vertex interpolation alone cost.
-    irradiance = vertex_colour_frame("report_irradiance", np.repeat((ndotl * visible)[:, None], 3, axis=1))[..., :3]
+    irradiance = vertex_colour_frame("report_irradiance", np.repeat(irradiance_vertices[:, None], 3, axis=1))[..., :3]
 
     looks = {"lambert": ("WRAP", {}, {"Wrap": 0.0, "Scatter Width": 0.0}),
              "wrap": ("WRAP", {}, {}),
@@ -321,7 +345,9 @@ def head_study(folder, size, samples, lut_size, cycles_samples, decimate=1.0, su
             _save(pixels, out / f"head_{look}.png")
             if look != "ground_truth":
                 _save(_heat(pixels, truth, mask), out / f"head_diff_{look}.png", srgb=False)
-    return {"rows": rows, "cycles": convergence, "vertices": len(vertices), "faces": len(mesh.polygons),
+    truth_convergence = None if coarse is None else {"vertices": coarse_vertices, **_errors(coarse, truth, mask)}
+    return {"rows": rows, "cycles": convergence, "vertices": len(head.data.vertices), "faces": len(head.data.polygons),
+            "truth_convergence": truth_convergence,
             "truth_seconds": truth_seconds, "floor": floor, "diffusion": _errors(irradiance, truth, mask)}
 
 
@@ -513,7 +539,11 @@ def main(argv=None) -> int:
                   f"the undiffused irradiance rendered the same way, RMSE {head['floor']['rmse']:.4f} (max "
                   f"{head['floor']['max']:.3f}), from shadow maps against ray casts and per-vertex interpolation. "
                   "What diffusion itself changes: the ground truth against the undiffused irradiance, RMSE "
-                  f"{head['diffusion']['rmse']:.4f} (max {head['diffusion']['max']:.3f}).", "",
+                  f"{head['diffusion']['rmse']:.4f} (max {head['diffusion']['max']:.3f})."
+                  + (f" Convergence of the ground truth: one subdivision level coarser "
+                     f"({head['truth_convergence']['vertices']:,} vertices) its frame differs from this one by "
+                     f"RMSE {head['truth_convergence']['rmse']:.4f} (max {head['truth_convergence']['max']:.3f})."
+                     if head["truth_convergence"] else ""), "",
                   "| look | RMSE | max error | mean CIEDE2000 |", "| --- | --- | --- | --- |"]
         for look, e in head["rows"].items():
             lines.append(f"| {label.get(look, look)} | {e['rmse']:.4f} | {e['max']:.4f} | {e['de00']:.2f} |")
