@@ -140,13 +140,16 @@ def main(argv=None) -> int:
     print("skin plan: " + "; ".join(plan.lines()))
     print(f"skin render method: {skin_full.surface_render_method} (transparency overlap "
           f"{'on' if skin_full.use_transparency_overlap else 'off'})")
+
+    def shading_ratio(a, b):  # NaN where noise leaves no shading time to compare
+        return (a - floor) / (b - floor) if b > floor else float("nan")
+
     print(f"{'material':58s} {'seconds':>8s} {'frame ratio':>12s} {'shading ratio':>14s}")
     for name, value in zip(names, seconds):
-        shading = (value - floor) / (base - floor) if base > floor else float("nan")
-        print(f"{name:58s} {value:8.3f} {value / base:12.2f} {shading:14.2f}")
+        print(f"{name:58s} {value:8.3f} {value / base:12.2f} {shading_ratio(value, base):14.2f}")
     skin = seconds[3]
     print(f"skin / Principled = {skin / base:.2f} per frame (target <= 1.15), "
-          f"{(skin - floor) / (base - floor):.2f} in shading time; "
+          f"{shading_ratio(skin, base):.2f} in shading time; "
           f"skin / Principled subsurface = {skin / seconds[2]:.2f} per frame (target < 1), "
-          f"{(skin - floor) / (seconds[2] - floor):.2f} in shading time")
+          f"{shading_ratio(skin, seconds[2]):.2f} in shading time")
     return 0
