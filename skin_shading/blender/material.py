@@ -644,9 +644,9 @@ def set_render_method(material, reads_eevee_lighting: bool, keep_render_passes: 
     A material that reads EEVEE's lighting (Shader to RGB) is shaded in EEVEE's forward pipeline
     whatever its method.  Rendered Dithered it cost 1.47x a Principled BSDF's frame on llvmpipe;
     Blended with Transparency Overlap off (a depth pre-pass, then only the front-most surface is
-    shaded, as for an opaque surface) 1.03-1.20x, with the same pixels and depth (``python -m
+    shaded, as for an opaque surface) 1.03-1.20x, with the same pixels (``python -m
     skin_shading bench render``, tests/test_scene_skin.py).  Blended surfaces write no data passes
-    (Normal, AOVs), so ``keep_render_passes`` keeps Dithered.  A fully analytic material (no
+    (such as Normal), so ``keep_render_passes`` keeps Dithered.  A fully analytic material (no
     Shader to RGB) stays in the deferred pipeline: Dithered.
     """
     blended = reads_eevee_lighting and not keep_render_passes

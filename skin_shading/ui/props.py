@@ -71,7 +71,7 @@ class SkinShadingSettings(bpy.types.PropertyGroup):
     )
     keep_render_passes: bpy.props.BoolProperty(
         name="Keep Render Passes", default=False,
-        description="Render the skin Dithered so that it writes EEVEE's data passes (Normal, AOVs); "
+        description="Render the skin Dithered so that it writes EEVEE's data passes (such as Normal); "
                     "off, it renders Blended without overlap, which is faster in EEVEE's forward pipeline",
     )
 
