@@ -251,26 +251,30 @@ MAX_BENCH_TRIANGLES = 10_000_000
 MAX_BENCH_NORMAL_SIZE = 8192
 
 
-def cmd_bench_report(args) -> int:
+def _blender_module(module: str, command: str):
+    """``skin_shading.blender.<module>``, or a CommandError saying that ``command`` needs bpy."""
+    import importlib
+
     try:
-        from .blender import report
+        return importlib.import_module(f"{__package__}.blender.{module}")
     except ModuleNotFoundError as ex:
         if ex.name == "bpy":
-            raise CommandError("bench report needs Blender's bpy module (./run setup, or inside Blender)") from ex
+            raise CommandError(f"'{command}' needs Blender's bpy module: run it with the bpy venv (./run setup) "
+                               "or inside Blender") from ex
+        if ex.name in (f"{__package__}.blender.{module}", f"{__package__}.blender"):
+            raise CommandError(f"the {command} command is not available in this version") from ex
         raise
-    return report.main(list(args.rest))
+
+
+def cmd_bench_report(args) -> int:
+    return _blender_module("report", "bench report").main(list(args.rest))
 
 
 def cmd_bench_render(args) -> int:
     if not (16 <= args.size <= 4096) or not (1 <= args.samples <= 1024) or not (1 <= args.repeats <= 100):
         raise CommandError("--size must be 16-4096, --samples 1-1024, --repeats 1-100")
-    try:
-        from .blender import bench_render
-    except ModuleNotFoundError as ex:
-        if ex.name == "bpy":
-            raise CommandError("bench render needs Blender's bpy module (./run setup, or inside Blender)") from ex
-        raise
-    return bench_render.main(["--size", str(args.size), "--samples", str(args.samples), "--repeats", str(args.repeats)])
+    return _blender_module("bench_render", "bench render").main(
+        ["--size", str(args.size), "--samples", str(args.samples), "--repeats", str(args.repeats)])
 
 
 def cmd_bench_bake(args) -> int:
@@ -480,19 +484,7 @@ def _passthrough(name, module, help_text):
         p.set_defaults(func=run)
 
     def run(args) -> int:
-        import importlib
-
-        try:
-            target = importlib.import_module(f"{__package__}.blender.{module}")
-        except ModuleNotFoundError as ex:
-            if ex.name == "bpy":
-                raise CommandError(
-                    f"'{name}' needs Blender's bpy module: run it with the bpy venv (./run {name}) or inside Blender"
-                ) from ex
-            if ex.name in (f"{__package__}.blender.{module}", f"{__package__}.blender"):
-                raise CommandError(f"the {name} command is not available in this version") from ex
-            raise
-        return target.main(list(args.rest))
+        return _blender_module(module, name).main(list(args.rest))
 
     return add, run
 

@@ -68,6 +68,20 @@ def _three_lights(bpy):
     return [sun, point, spot]
 
 
+def _plane_under_occluder(bpy, scene):
+    """A 4-unit plane in an ortho camera's view, a cube hidden from the camera casting its shadow on
+    the plane's left side, and a sun from straight above: (plane, sun)."""
+    _camera(bpy, scene, scale=4.0)
+    bpy.ops.mesh.primitive_plane_add(size=4.0)
+    plane = bpy.context.active_object
+    bpy.ops.mesh.primitive_cube_add(size=0.8, location=(-0.9, 0.0, 0.9))
+    bpy.context.active_object.visible_camera = False
+    bpy.ops.object.light_add(type="SUN")
+    sun = bpy.context.active_object
+    sun.data.energy = 3.0
+    return plane, sun
+
+
 def _sphere_pixels():
     """Per pixel of the ortho camera: position and normal on the unit sphere, and a mask."""
     x = ((np.arange(SIZE) + 0.5) / SIZE * 2 - 1) * 1.1
@@ -171,13 +185,7 @@ def test_shadows_darken_and_terminator_is_stable(scene, bpy_module):
     from skin_shading.blender import render
 
     bpy = bpy_module
-    _camera(bpy, scene, scale=4.0)
-    bpy.ops.mesh.primitive_plane_add(size=4.0)
-    plane = bpy.context.active_object
-    bpy.ops.mesh.primitive_cube_add(size=0.8, location=(-0.9, 0.0, 0.9))
-    bpy.context.active_object.visible_camera = False
-    bpy.ops.object.light_add(type="SUN", rotation=(0.0, 0.0, 0.0))
-    bpy.context.active_object.data.energy = 3.0
+    plane, _ = _plane_under_occluder(bpy, scene)
     bpy.context.view_layer.objects.active = plane
     result = skin_shading.apply_skin_material(plane, "PRE_INTEGRATED")
     assert result.plan["shadows"]
@@ -257,17 +265,11 @@ def test_effects_change_the_render_where_they_apply(scene, bpy_module, effect):
     from skin_shading.blender import render
 
     bpy = bpy_module
-    _camera(bpy, scene, scale=4.0)
-    bpy.ops.mesh.primitive_plane_add(size=4.0)
-    plane = bpy.context.active_object
-    bpy.ops.mesh.primitive_cube_add(size=0.8, location=(-0.9, 0.0, 0.9))
-    bpy.context.active_object.visible_camera = False
-    bpy.ops.object.light_add(type="SUN")
-    bpy.context.active_object.data.energy = 3.0
+    plane, sun = _plane_under_occluder(bpy, scene)
     if effect == "world_light":
         render.plain_world(scene, (0.3, 0.3, 0.3))
         # Without shadows: EEVEE's lighting that carries the shadows would carry the world as well.
-        bpy.context.active_object.data.use_shadow = False
+        sun.data.use_shadow = False
     bpy.context.view_layer.objects.active = plane
     on = skin_shading.apply_skin_material(plane, "PRE_INTEGRATED")
     assert on.plan[effect]
@@ -361,14 +363,7 @@ def test_shadow_edges_turn_red_with_penumbra_scattering(scene, bpy_module):
 
     bpy = bpy_module
     render.configure_eevee(scene, 64, 64, 4)
-    _camera(bpy, scene, scale=4.0)
-    bpy.ops.mesh.primitive_plane_add(size=4.0)
-    plane = bpy.context.active_object
-    bpy.ops.mesh.primitive_cube_add(size=0.8, location=(-0.9, 0.0, 0.9))
-    bpy.context.active_object.visible_camera = False
-    bpy.ops.object.light_add(type="SUN")
-    sun = bpy.context.active_object
-    sun.data.energy = 3.0
+    plane, sun = _plane_under_occluder(bpy, scene)
     sun.data.angle = 0.5  # a soft shadow: a penumbra several pixels wide
     bpy.context.view_layer.objects.active = plane
     on = skin_shading.apply_skin_material(plane, "PRE_INTEGRATED")

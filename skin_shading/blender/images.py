@@ -17,19 +17,26 @@ def _lut_key(lut: lut_core.Lut) -> str:
     return f"{lut.model}:{axes.width}x{axes.height}:r{axes.min_radius_mm:g}:{lut.profile.name}"
 
 
-def image_from_lut(lut: lut_core.Lut, name: str | None = None) -> bpy.types.Image:
-    """Return the image holding ``lut``, creating it (float, Non-Color, packed) if needed."""
-    key = _lut_key(lut)
+def _tagged_image(key: str, size=None):
+    """The image tagged ``key`` (and of ``size`` (width, height), when given), or None."""
     for image in bpy.data.images:
-        if image.get(LUT_KEY) == key and tuple(image.size) == (lut.axes.width, lut.axes.height):
+        if image.get(LUT_KEY) == key and (size is None or tuple(image.size) == tuple(size)):
             return image
-    height, width, _ = lut.data.shape
-    image = bpy.data.images.new(name or f"Skin LUT {lut.model} {width}x{height}", width, height,
-                                alpha=False, float_buffer=True)
+    return None
+
+
+def image_from_pixels(name: str, key: str, rgb) -> bpy.types.Image:
+    """The float, Non-Color, packed image tagged ``key`` (reused when it exists) holding ``rgb`` (H, W, 3),
+    row 0 at the bottom (as Blender stores pixels)."""
+    height, width, _ = rgb.shape
+    existing = _tagged_image(key, (width, height))
+    if existing is not None:
+        return existing
+    image = bpy.data.images.new(name, width, height, alpha=False, float_buffer=True)
     try:
         image.colorspace_settings.is_data = True
         rgba = np.ones((height, width, 4), dtype=np.float32)
-        rgba[..., :3] = lut.data  # row 0 is the bottom row in both
+        rgba[..., :3] = rgb
         image.pixels.foreach_set(rgba.ravel())
         image.pack()  # generated float images are packed as EXR: the .blend keeps the LUT
         image[LUT_KEY] = key
@@ -39,33 +46,19 @@ def image_from_lut(lut: lut_core.Lut, name: str | None = None) -> bpy.types.Imag
     return image
 
 
-def image_from_pixels(name: str, key: str, rgb) -> bpy.types.Image:
-    """The float, Non-Color, packed image tagged ``key`` (reused when it exists) holding ``rgb`` (H, W, 3)."""
-    for image in bpy.data.images:
-        if image.get(LUT_KEY) == key:
-            return image
-    height, width, _ = rgb.shape
-    image = bpy.data.images.new(name, width, height, alpha=False, float_buffer=True)
-    try:
-        image.colorspace_settings.is_data = True
-        rgba = np.ones((height, width, 4), dtype=np.float32)
-        rgba[..., :3] = rgb
-        image.pixels.foreach_set(rgba.ravel())
-        image.pack()
-        image[LUT_KEY] = key
-    except Exception:
-        bpy.data.images.remove(image)
-        raise
-    return image
+def image_from_lut(lut: lut_core.Lut, name: str | None = None) -> bpy.types.Image:
+    """Return the image holding ``lut``, creating it (float, Non-Color, packed) if needed."""
+    height, width, _ = lut.data.shape
+    return image_from_pixels(name or f"Skin LUT {lut.model} {width}x{height}", _lut_key(lut), lut.data)
 
 
 def shadow_lut_image(axes=None) -> bpy.types.Image:
     """The penumbra scattering LUT (``skin_shading.core.lut.generate_shadow_lut``) as an image."""
     axes = axes or lut_core.ShadowLutAxes()
     key = f"shadow:{axes.width}x{axes.height}:{axes.min_width_mm:g}-{axes.max_width_mm:g}"
-    for image in bpy.data.images:
-        if image.get(LUT_KEY) == key:
-            return image
+    existing = _tagged_image(key, (axes.width, axes.height))  # found before the table is computed
+    if existing is not None:
+        return existing
     return image_from_pixels(f"Skin Shadow LUT {axes.width}x{axes.height}", key, lut_core.generate_shadow_lut(axes))
 
 

@@ -75,17 +75,25 @@ def _sphere_scene(size, samples, radius_mm):
     return scene, sphere, sun
 
 
-def _apply_look(sphere, scene, look, radius_mm, lut_size):
-    model, overrides, inputs, lut_model = RENDER_LOOKS[look]
-    sphere.material_slots[0].material = bpy.data.materials["report base"]
-    result = apply_skin_material(sphere, model, scene=scene, curvature_per_mm=1.0 / radius_mm,
-                                 lut_model=lut_model or "ring", lut_size=lut_size, overrides=overrides)
+def _skin_look(obj, scene, base, model, overrides, inputs, **options):
+    """``obj`` given the skin material from its ``base`` material, the shading group's ``inputs`` set and
+    its specular off (the ground truth is diffuse only); returns the skin material."""
+    obj.material_slots[0].material = base
+    result = apply_skin_material(obj, model, scene=scene, overrides=overrides, **options)
     for node in result.material.node_tree.nodes:
         if node.type == "GROUP" and node.node_tree == result.group:
             for name, value in {**inputs, "Specular Color": (0.0, 0.0, 0.0, 1.0)}.items():
                 if name in node.inputs:
                     node.inputs[name].default_value = value
-    copy = result.material.copy()
+    return result.material
+
+
+def _apply_look(sphere, scene, look, radius_mm, lut_size):
+    """A copy of the sphere's skin material in ``look`` (RENDER_LOOKS) at a sphere of ``radius_mm``."""
+    model, overrides, inputs, lut_model = RENDER_LOOKS[look]
+    material = _skin_look(sphere, scene, bpy.data.materials["report base"], model, overrides, inputs,
+                          curvature_per_mm=1.0 / radius_mm, lut_model=lut_model or "ring", lut_size=lut_size)
+    copy = material.copy()
     copy.name = f"report {look}"
     return copy
 
@@ -320,19 +328,13 @@ def head_study(folder, size, samples, lut_size, cycles_samples, decimate=1.0, su
     rows, frames = {}, {"ground_truth": truth}
     floor = None
     for look, (model, overrides, inputs) in looks.items():
-        head.material_slots[0].material = white
-        result = apply_skin_material(head, model, scene=scene, light=sun, lut_size=lut_size, overrides=overrides)
-        for node in result.material.node_tree.nodes:
-            if node.type == "GROUP" and node.node_tree == result.group:
-                for name, value in {**inputs, "Specular Color": (0.0, 0.0, 0.0, 1.0)}.items():
-                    if name in node.inputs:
-                        node.inputs[name].default_value = value
+        material = _skin_look(head, scene, white, model, overrides, inputs, light=sun, lut_size=lut_size)
         frames[look] = render.render_pixels(scene)[..., :3].astype(np.float64)
         rows[look] = _errors(frames[look], truth, mask)
         if look == "lambert":
             floor = _errors(frames[look], irradiance, mask)
         head.material_slots[0].material = white
-        bpy.data.materials.remove(result.material)
+        bpy.data.materials.remove(material)
     head.material_slots[0].material = references.subsurface_material("report head sss", mm)
     frames[EEVEE_SSS] = render.render_pixels(scene)[..., :3].astype(np.float64)
     rows[EEVEE_SSS] = _errors(frames[EEVEE_SSS], truth, mask)

@@ -3,7 +3,7 @@
 import bpy
 
 from ..errors import SkinShadingError
-from .props import MODEL_ITEMS
+from .props import MODEL_ITEMS, overrides_from
 
 
 class SKIN_SHADING_OT_apply_material(bpy.types.Operator):
@@ -36,7 +36,6 @@ class SKIN_SHADING_OT_apply_material(bpy.types.Operator):
 
     def execute(self, context):
         from ..blender.material import apply_skin_material
-        from .props import overrides_from
 
         settings = context.scene.skin_shading
         try:
