@@ -28,13 +28,13 @@ def _classes():
 def register():
     import bpy
 
-    from .ui.props import SkinShadingSettings
-
     from .blender import sync
+    from .ui.props import SkinMaterialSettings, SkinShadingSettings
 
     for cls in _classes():
         bpy.utils.register_class(cls)
     bpy.types.Scene.skin_shading = bpy.props.PointerProperty(type=SkinShadingSettings)
+    bpy.types.Material.skin_shading = bpy.props.PointerProperty(type=SkinMaterialSettings)
     sync.register_handler()
 
 
@@ -44,6 +44,7 @@ def unregister():
     from .blender import sync
 
     sync.unregister_handler()
+    del bpy.types.Material.skin_shading
     del bpy.types.Scene.skin_shading
     for cls in reversed(_classes()):
         bpy.utils.unregister_class(cls)

@@ -2,7 +2,7 @@
 
 Commands
     lut         generate the pre-integrated LUT and write EXR, 16-bit PNG and JSON sidecar
-    bench lut   time LUT generation against a naive per-texel loop and check the targets
+    bench lut   time LUT generation against the fair baseline (GPU Pro 2 quadrature, per row) and check the targets
     demo        build the demo scene (skin_shading/blender/demo.py; needs bpy)
 
 ``lut`` and ``bench`` need only numpy (and OpenImageIO to write files); they
@@ -162,20 +162,39 @@ def _add_bench(sub):
     bsub.required = True
     b = bsub.add_parser(
         "lut",
-        help="LUT generation: fast routes vs a naive per-texel loop",
-        description="Time LUT generation (fast ring, sphere, direct quadrature, naive per-texel "
-        "loop) and report the error against a converged reference.",
+        help="LUT generation: generate vs the fair baseline (GPU Pro 2 quadrature, per row)",
+        description="Time generate (ring and sphere) and the fair baseline (GPU Pro 2's uniform "
+        "quadrature over +-pi in numpy, the profile weights once per row, a row's texels and samples "
+        "at once, every row computed) and report each one's max error against the converged "
+        "reference pre_integrated on the same grid.",
     )
-    b.add_argument("--sizes", default="64,128,256,512", help="LUT edge sizes for the fast ring route")
+    b.add_argument("--sizes", default="256,1024", help="LUT edge sizes for generate, ring model (default 256,1024)")
     b.add_argument(
         "--slow-max-size",
         type=int,
         default=256,
-        help="largest size for the sphere and direct routes (default 256)",
+        help="largest size for the sphere model and for a reference on every row; larger sizes "
+        "are checked on a subset of rows (default 256)",
     )
-    b.add_argument("--repeats", type=int, default=5, help="runs per fast measurement (median; default 5)")
-    b.add_argument("--naive-samples", default="201,2000,20000", help="samples over +-pi for the naive loop")
-    b.add_argument("--naive-size", type=int, default=256, help="LUT size the naive loop is timed for")
+    b.add_argument("--repeats", type=int, default=7, help="runs per generate measurement (default 7)")
+    b.add_argument(
+        "--slow-repeats", type=int, default=3, help="runs per baseline measurement (default 3)"
+    )
+    b.add_argument(
+        "--baseline-samples",
+        "--naive-samples",
+        dest="baseline_samples",
+        default="1000,4000",
+        help="sample counts of the baseline, uniform midpoints over +-pi (default 1000,4000)",
+    )
+    b.add_argument(
+        "--baseline-sizes",
+        "--naive-size",
+        dest="baseline_sizes",
+        default="256",
+        help="LUT edge sizes the baseline is run at, in full (default 256; 1024 takes about a minute "
+        "per run at 1000 + 4000 samples)",
+    )
     b.set_defaults(func=cmd_bench_lut)
     b = bsub.add_parser("bake", help="bakes: curvature of 1M triangles, softened normals, the scanned head",
                         description="Time the bake stages against the targets (curvature of a 1M-triangle "
@@ -199,50 +218,61 @@ def _add_bench(sub):
     b.set_defaults(func=cmd_bench_report)
 
 
-def _timed(fn, repeats: int, budget_s: float = 2.0):
-    """(result, median ms, runs): up to ``repeats`` runs, fewer if one run exceeds ``budget_s``."""
+def _timed(fn, repeats: int):
+    """(result of the last run, list of run times in ms): ``repeats`` runs (at least 1)."""
     times, result = [], None
     for _ in range(max(1, repeats)):
         start = time.perf_counter()
         result = fn()
-        times.append(time.perf_counter() - start)
-        if times[0] > budget_s:
-            break
-    return result, statistics.median(times) * 1e3, len(times)
+        times.append((time.perf_counter() - start) * 1e3)
+    return result, times
 
 
-def naive_ring_texel(theta, radius, x, variances, weights):
-    """One texel the way GPU Pro 2's listing does it, over +-pi: a uniform grid of samples in x,
-    divided by the discrete sum of the weights (1-D Gaussians, numpy over the samples)."""
-    chord = np.abs(2.0 * radius * np.sin(0.5 * x))
-    scatter = (
-        np.exp(-(chord * chord)[:, None] / (2.0 * variances)) / np.sqrt(2.0 * np.pi * variances)
-    ) @ weights
-    diffuse = np.maximum(np.cos(theta + x), 0.0)
-    return (diffuse @ scatter) / scatter.sum(axis=0)
+def baseline_rows(axes, samples: int, profile, model: str = "ring") -> np.ndarray:
+    """The fair baseline: GPU Pro 2's quadrature as a competent engineer writes it first, in numpy.
 
+    ``samples`` uniform midpoints over +-pi (sphere: over [0, pi] in the polar angle, with the
+    closed-form azimuthal mean ``lut._angular_sphere`` as the angular factor), the profile's
+    weights computed once per row, all texels of a row at once (one (W, samples) product per
+    row), divided by the discrete sum of the weights.  Every row is computed; row 0 (r = inf) is
+    saturate(N.L).  Returns float64 (H, W, 3).
+    """
+    from .core.lut import _angular_sphere
 
-def naive_rows(axes, rows, samples, profile):
-    """The naive loop over the texels of ``rows`` (finite radii only): array (len(rows), W, 3)."""
-    x = np.linspace(-np.pi, np.pi, samples)
     variances, weights = profile.variance_array, profile.weight_array
     ndotl, radius = axes.ndotl_at(), axes.radius_at()
-    out = np.empty((len(rows), axes.width, 3))
-    for k, i in enumerate(rows):
-        for j in range(axes.width):
-            theta = np.arccos(ndotl[j])
-            out[k, j] = naive_ring_texel(theta, radius[i], x, variances, weights)
+    theta = np.arccos(ndotl)[:, None]
+    if model == "ring":
+        x = -np.pi + (np.arange(samples) + 0.5) * (2.0 * np.pi / samples)
+        norm = np.sqrt(2.0 * np.pi * variances)
+    else:
+        x = (np.arange(samples) + 0.5) * (np.pi / samples)
+        norm = 2.0 * np.pi * variances
+    out = np.empty((axes.height, axes.width, 3))
+    for i, r in enumerate(radius):
+        if not np.isfinite(r):
+            out[i] = np.maximum(ndotl, 0.0)[:, None]
+            continue
+        chord = 2.0 * r * np.sin(0.5 * np.abs(x))
+        scatter = (np.exp(-(chord * chord)[:, None] / (2.0 * variances)) / norm) @ weights  # (S, 3)
+        if model == "ring":
+            angular = np.maximum(np.cos(theta + x), 0.0)  # (W, S)
+        else:
+            scatter *= np.sin(x)[:, None]
+            angular = _angular_sphere(x, theta)
+        out[i] = (angular @ scatter) / scatter.sum(axis=0)
     return out
 
 
-def _naive_subset_rows(height: int) -> list[int]:
-    """Rows the naive loop is timed on: the largest finite radii (where uniform grids fail), the
-    smallest radius, and a spread in between."""
-    picks = {1, 2, 3, 5, 8, height // 8, height // 4, height // 2, 3 * height // 4, height - 1}
-    return sorted(i for i in picks if 1 <= i < height)
+def _reference_rows(height: int, full: bool) -> np.ndarray:
+    """Rows the reference is evaluated on: all, or rows 0-8 (the largest radii, where uniform grids
+    fail), every 8th row and the last (r = r_min)."""
+    if full:
+        return np.arange(height)
+    return np.array(sorted(set(range(min(9, height))) | set(range(0, height, 8)) | {height - 1}))
 
 
-#: Largest sample count of the naive loop in ``bench lut`` (20000 takes minutes at 256^2 already).
+#: Largest sample count of the baseline in ``bench lut`` (20000 takes about 12 s at 256^2).
 MAX_NAIVE_SAMPLES = 200_000
 #: Largest mesh of ``bench bake`` (memory grows ~1 KB per triangle).
 MAX_BENCH_TRIANGLES = 10_000_000
@@ -323,147 +353,187 @@ def cmd_bench_bake(args) -> int:
 
 
 def cmd_bench_lut(args) -> int:
-    from .core.lut import LutAxes, generate, pre_integrated
+    from .core.lut import MAX_LUT_SIZE, LutAxes, generate, pre_integrated
     from .core.profile import DEON_SKIN
 
-    try:
-        sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
-        naive_samples = [int(s) for s in args.naive_samples.split(",") if s.strip()]
-    except ValueError:
-        raise CommandError("--sizes and --naive-samples take comma-separated integers") from None
-    from .core.lut import MAX_LUT_SIZE
+    def int_list(text):
+        return [int(v) for v in text.split(",") if v.strip()]
 
+    try:
+        sizes = int_list(args.sizes)
+        baseline_samples = int_list(args.baseline_samples)
+        baseline_sizes = int_list(args.baseline_sizes)
+    except ValueError:
+        raise CommandError(
+            "--sizes, --baseline-samples and --baseline-sizes take comma-separated integers"
+        ) from None
     if not sizes or min(sizes) < 2 or max(sizes) > MAX_LUT_SIZE:
         raise CommandError(f"--sizes must list LUT sizes between 2 and {MAX_LUT_SIZE}")
-    if not 2 <= args.naive_size <= MAX_LUT_SIZE:
-        raise CommandError(f"--naive-size must be between 2 and {MAX_LUT_SIZE}")
-    if not naive_samples or min(naive_samples) < 2 or max(naive_samples) > MAX_NAIVE_SAMPLES:
-        raise CommandError(f"--naive-samples must list sample counts between 2 and {MAX_NAIVE_SAMPLES}")
-    rows_out = []  # (method, size, samples, runs, ms, err, note)
-    refs = {}
+    if baseline_sizes and (min(baseline_sizes) < 2 or max(baseline_sizes) > MAX_LUT_SIZE):
+        raise CommandError(f"--baseline-sizes (--naive-size) must be between 2 and {MAX_LUT_SIZE}")
+    if not baseline_samples or min(baseline_samples) < 2 or max(baseline_samples) > MAX_NAIVE_SAMPLES:
+        raise CommandError(
+            f"--baseline-samples (--naive-samples) must list sample counts between 2 and {MAX_NAIVE_SAMPLES}"
+        )
+    profile = DEON_SKIN
+    refs = {}  # (model, n) -> (rows, values, ms)
 
-    def grid(n):
-        axes = LutAxes(n, n)
-        nl, rr = np.meshgrid(axes.ndotl_at(), axes.radius_at())
-        return axes, nl, rr
-
-    def ring_reference(n):
-        if n not in refs:
-            _, nl, rr = grid(n)
+    def reference(model, n):
+        """pre_integrated on the n x n grid (ring order 32, sphere order 64), all rows or a subset."""
+        if (model, n) not in refs:
+            axes = LutAxes(n, n)
+            rows = _reference_rows(n, n <= args.slow_max_size)
+            nl, rr = np.meshgrid(axes.ndotl_at(), axes.radius_at()[rows])
             start = time.perf_counter()
-            refs[n] = (pre_integrated(nl, rr, model="ring"), (time.perf_counter() - start) * 1e3)
-        return refs[n]
+            values = pre_integrated(nl, rr, profile, model, 32 if model == "ring" else 64)
+            refs[model, n] = (rows, values, (time.perf_counter() - start) * 1e3)
+        return refs[model, n]
+
+    def max_error(model, n, data):
+        rows, values, _ = reference(model, n)
+        d = np.asarray(data, dtype=np.float64)[rows]
+        return float(np.abs(d - values).max()) if np.all(np.isfinite(d)) else float("nan")
 
     print(
-        f"bench lut: profile {DEON_SKIN.name}, min radius 1 mm; reference = pre_integrated "
-        "(split Gauss-Legendre, order 32; ring agrees with scipy quad to ~1e-15, sphere order 64 used)",
+        f"bench lut: profile {profile.name}, min radius 1 mm, {os.cpu_count()} cores (a shared machine: "
+        "compare the ratios, measured in the same run)\n"
+        "reference: pre_integrated on the same grid (split Gauss-Legendre; ring order 32, converged to "
+        "~1e-15; sphere order 64)\n"
+        "baseline: GPU Pro 2's quadrature in numpy, N uniform midpoints over +-pi (sphere: over [0, pi] "
+        "in polar angle, azimuth in closed form), profile weights once per row, a row's texels x samples "
+        "at once, every row computed",
         flush=True,
     )
-    fast = {}
-    for n in sizes:
-        lut, ms, runs = _timed(lambda n=n: generate(n, n, model="ring"), args.repeats)
-        ref, _ = ring_reference(n)
-        err = float(np.abs(lut.data.astype(np.float64) - ref).max())
-        fast[n] = (ms, err)
-        rows_out.append(("fast ring generate", n, "32 panels/Gaussian", runs, ms, err, ""))
-    for n in [s for s in sizes if s <= args.slow_max_size]:
-        ring_reference(n)
-        _, ms, runs = _timed(lambda n=n: pre_integrated(*grid(n)[1:], model="ring"), args.repeats)
-        rows_out.append(
-            ("direct pre_integrated ring", n, "3x32 GL nodes/Gaussian", runs, ms, None, "is the reference")
-        )
-    for n in [s for s in sizes if s <= args.slow_max_size]:
-        lut, ms, runs = _timed(lambda n=n: generate(n, n, model="sphere"), args.repeats)
-        _, nl, rr = grid(n)
-        sref = pre_integrated(nl, rr, model="sphere", order=64)
-        err = float(np.abs(lut.data.astype(np.float64) - sref).max())
-        rows_out.append(("sphere generate", n, "3x32 GL nodes/Gaussian", runs, ms, err, "ref: order 64"))
+    runs = []  # dicts: method, model, n, times, err, kind
 
-    n = args.naive_size
-    axes = LutAxes(n, n)
-    subset = _naive_subset_rows(n)
-    ref, _ = ring_reference(n) if n in sizes else (pre_integrated(*grid(n)[1:], model="ring"), 0)
-    texels_total = (n - 1) * n  # row 0 (flat) is saturate(N.L), not integrated
-    naive = {}
-    for s in naive_samples:
-        start = time.perf_counter()
-        values = naive_rows(axes, subset, s, DEON_SKIN)
-        elapsed = time.perf_counter() - start
-        ms = elapsed * 1e3 * texels_total / (len(subset) * n)
-        err = float(np.abs(values - ref[subset]).max()) if np.all(np.isfinite(values)) else float("nan")
-        naive[s] = (ms, err)
-        rows_out.append(
+    def measure(method, model, n, fn, repeats, kind):
+        if kind == "fast":
+            fn()  # warm-up: first calls of numpy routines, page faults of fresh arrays
+        data, times = _timed(fn, repeats)
+        data = data.data if hasattr(data, "data") else data
+        runs.append(dict(method=method, model=model, n=n, times=times, err=max_error(model, n, data), kind=kind))
+
+    for n in sizes:
+        measure("generate", "ring", n, lambda n=n: generate(n, n, profile, "ring"), args.repeats, "fast")
+    sphere_sizes = [n for n in sizes if n <= args.slow_max_size]
+    for n in sphere_sizes:
+        measure("generate", "sphere", n, lambda n=n: generate(n, n, profile, "sphere"), args.repeats, "fast")
+    for model in ("ring", "sphere"):
+        for n in baseline_sizes:
+            if model == "sphere" and n not in sphere_sizes:
+                continue
+            for k in baseline_samples:
+                measure(
+                    f"baseline, {k} samples",
+                    model,
+                    n,
+                    lambda n=n, k=k, model=model: baseline_rows(LutAxes(n, n), k, profile, model),
+                    args.slow_repeats,
+                    "baseline",
+                )
+    for (model, n), (rows, _, ms) in refs.items():
+        part = "" if len(rows) == n else f", {len(rows)} of {n} rows"
+        runs.append(dict(method=f"pre_integrated (reference{part})", model=model, n=n, times=[ms], err=None, kind="ref"))
+
+    def fair_baseline(run):
+        """The most accurate baseline run of the same model and size that is not more accurate."""
+        same = [
+            b for b in runs
+            if b["kind"] == "baseline" and b["model"] == run["model"] and b["n"] == run["n"]
+            and not math.isnan(b["err"]) and b["err"] >= run["err"]
+        ]
+        return min(same, key=lambda b: b["err"]) if same else None
+
+    def ms_text(ms):
+        return f"{ms:.1f}" if ms < 100 else f"{ms:.0f}"
+
+    header = ("method", "model", "size", "runs", "ms median", "min-max", "max err", "x fair baseline")
+    table = [header]
+    for run in runs:
+        t = run["times"]
+        ratio = "-"
+        if run["kind"] == "fast":
+            base = fair_baseline(run)
+            if base is not None:
+                x = statistics.median(base["times"]) / statistics.median(t)
+                ratio = f"{x:.0f}x" if x >= 10 else f"{x:.1f}x"
+                ratio += f" vs {base['method'][len('baseline, '):]}"
+            elif any(b["kind"] == "baseline" and b["model"] == run["model"] and b["n"] == run["n"] for b in runs):
+                ratio = "every baseline run is more accurate"
+            else:
+                ratio = "(baseline not run at this size)"
+        err = run["err"]
+        table.append(
             (
-                "naive per-texel loop",
-                n,
-                f"{s} samples +-pi",
-                1,
-                ms,
-                err,
-                f"timed on {len(subset)} of {n} rows, x{texels_total / (len(subset) * n):.1f}",
+                run["method"],
+                run["model"],
+                f"{run['n']}x{run['n']}",
+                str(len(t)),
+                ms_text(statistics.median(t)),
+                f"{ms_text(min(t))}-{ms_text(max(t))}" if len(t) > 1 else "-",
+                "-" if err is None else ("NaN" if math.isnan(err) else f"{err:.1e}"),
+                ratio,
             )
         )
-
-    header = ("method", "size", "samples/panels", "runs", "ms", "max err", "note")
-    table = [header] + [
-        (
-            m,
-            f"{sz}x{sz}",
-            smp,
-            str(runs),
-            f"{ms:.1f}" if ms < 1e3 else f"{ms:.0f}",
-            "-" if err is None else ("NaN" if math.isnan(err) else f"{err:.1e}"),
-            note,
-        )
-        for m, sz, smp, runs, ms, err, note in rows_out
-    ]
     widths = [max(len(r[c]) for r in table) for c in range(len(header))]
-    aligns = ["<", ">", "<", ">", ">", ">", "<"]
+    aligns = ["<", "<", ">", ">", ">", ">", ">", "<"]
+    print()
     for k, r in enumerate(table):
         print("  ".join(f"{cell:{a}{w}}" for cell, a, w in zip(r, aligns, widths)).rstrip())
         if k == 0:
             print("  ".join("-" * w for w in widths))
+    subsets = [f"{n}x{n} on {len(rows)} of {n} rows" for (model, n), (rows, _, _) in refs.items() if len(rows) < n]
     print(
-        "ms: median of the runs; naive: one pass over a subset of rows, extrapolated to the full LUT "
-        "(row 0, flat, excluded: it is saturate(N.L));\nmax err: max |D - reference| over the texels computed, "
-        "all channels"
+        "max err: max |D - reference| over every texel and channel the reference covers"
+        + (f" (reference on a subset of rows, every column: {', '.join(sorted(set(subsets)))}: "
+           "rows 0-8, every 8th and the last)" if subsets else "")
+        + ";\nx fair baseline: median baseline time / median time, against the most accurate baseline run "
+        "that is not more accurate (equal or better accuracy)"
     )
 
+    # ---- targets
+    print()
     status = 0
-    if n in fast:
-        f_ms, f_err = fast[n]
-        print()
-        print(
-            f"speed-up of fast ring generate ({n}x{n}: {f_ms:.1f} ms, err {f_err:.1e}) over the naive loop:"
-        )
-        best = None
-        for s, (ms, err) in naive.items():
-            ok = not math.isnan(err) and f_err <= err
+
+    def verdict(ok):
+        nonlocal status
+        status = status if ok else 1
+        return "PASS" if ok else "FAIL"
+
+    def find(model, n):
+        return next((r for r in runs if r["kind"] == "fast" and r["model"] == model and r["n"] == n), None)
+
+    ring256, ring1024, sphere256 = find("ring", 256), find("ring", 1024), find("sphere", 256)
+    if ring256 is not None:
+        ms, err = statistics.median(ring256["times"]), ring256["err"]
+        print(f"256x256 ring within 1e-5 of the reference: max err {err:.1e} [{verdict(err <= 1e-5)}]")
+        base = fair_baseline(ring256)
+        if base is not None:
+            ratio = statistics.median(base["times"]) / ms
+            worst = min(base["times"]) / max(ring256["times"])
             print(
-                f"  naive {s:>6} samples: {ms:10.0f} ms, err {err:.1e}: {ms / f_ms:9.0f}x"
-                + ("" if ok else "  (naive more accurate: not an equal-accuracy comparison)")
+                f"256x256 ring >= 100x the fair baseline at equal or better accuracy: {ratio:.0f}x "
+                f"({ms:.1f} ms vs {statistics.median(base['times']):.0f} ms, {base['method']}, err "
+                f"{base['err']:.1e} >= {err:.1e}; slowest generate vs fastest baseline run: {worst:.0f}x) "
+                f"[{verdict(ratio >= 100)}]"
             )
-            if ok and (best is None or err < naive[best][1]):
-                best = s
-        print()
-        acc_ok = f_err <= 1e-4 and n == 256
-        time_ok = f_ms <= 100.0
-        print(
-            f"{n}x{n} ring within 1e-4 in {f_ms:.1f} ms (target <= 100 ms): max err {f_err:.1e} "
-            f"[{'PASS' if acc_ok and time_ok else 'FAIL'}]"
-        )
-        if best is not None:
-            speedup = naive[best][0] / f_ms
-            print(
-                f"speed-up vs naive at equal accuracy: {speedup:.0f}x (target >= 100x) "
-                f"[{'PASS' if speedup >= 100 else 'FAIL'}]: against the most accurate naive run "
-                f"({best} samples, err {naive[best][1]:.1e}), still less accurate than the fast route, "
-                "so the equal-accuracy speed-up is at least this"
-            )
-            status = 0 if (acc_ok and time_ok and speedup >= 100) else 1
         else:
-            print("speed-up vs naive at equal accuracy: no naive run was as inaccurate as the fast route")
-            status = 0 if (acc_ok and time_ok) else 1
+            print("256x256 ring >= 100x the fair baseline: no baseline run at 256x256 as inaccurate as "
+                  "generate to compare with [FAIL]")
+            status = 1
+        print(f"256x256 ring within 1e-4 in {ms:.1f} ms (target <= 100 ms) [{verdict(err <= 1e-4 and ms <= 100)}]")
+    if ring1024 is not None:
+        ms, err = statistics.median(ring1024["times"]), ring1024["err"]
+        print(
+            f"1024x1024 ring within 1e-5 in <= 0.3 s: {ms:.0f} ms, max err {err:.1e} "
+            f"[{verdict(err <= 1e-5 and ms <= 300)}]"
+        )
+    if sphere256 is not None:
+        ms, err = statistics.median(sphere256["times"]), sphere256["err"]
+        print(
+            f"256x256 sphere within 1e-5 in <= 0.5 s: {ms:.0f} ms, max err {err:.1e} "
+            f"[{verdict(err <= 1e-5 and ms <= 500)}]"
+        )
     return status
 
 

@@ -42,6 +42,11 @@ def _sphere_and_sun(bpy, name="Skin Test"):
     return obj
 
 
+def _inner(material):
+    """The material's own group (node_groups/skin_material.py), where the per-light nodes live."""
+    return material.node_tree.nodes["Skin Material"].node_tree
+
+
 def test_register_unregister_twice(bpy_module):
     import skin_shading
 
@@ -83,7 +88,7 @@ def test_apply_operator(scene, bpy_module, model, group_name):
     material = obj.active_material
     assert material["skin_shading_model"] == model
     sun = next(ob for ob in bpy.data.objects if ob.type == "LIGHT")
-    group = material.node_tree.nodes[f"Skin Shading {sun.name}"]
+    group = _inner(material).nodes[f"Shading {sun.name}"]
     assert group.node_tree.name.startswith(group_name)
     if model == "PRE_INTEGRATED":
         image = next(n.image for n in group.node_tree.nodes if n.type == "TEX_IMAGE")
@@ -128,12 +133,16 @@ def test_existing_textures_are_wired(scene, bpy_module, addon):
     nodes = result.material.node_tree.nodes
     assert nodes["Skin Albedo"].image == albedo
     assert nodes["Skin Normal Texture"].image == normal
-    assert normal.colorspace_settings.is_data
-    sun = next(ob for ob in bpy.data.objects if ob.type == "LIGHT")
-    group = nodes[f"Skin Shading {sun.name}"]
+    # A generated normal map read as colour is not switched to Non-Color (that reloads it, wiping its
+    # pixels): the user is told instead.
+    assert not normal.colorspace_settings.is_data and any("Non-Color" in note for note in result.notes)
+    group = nodes["Skin Material"]
     assert group.inputs["Normal"].links[0].from_node.name == "Skin Normal Map"
-    albedo_input = nodes["Skin Albedo x Light"].inputs[1]
-    assert albedo_input.links[0].from_node.name == "Skin Albedo"
+    assert group.inputs["Albedo"].links[0].from_node.name == "Skin Albedo"
+    # Cycles renders the same textures: its Principled BSDF reads what feeds the group.
+    cycles = nodes["Skin Cycles"]
+    assert cycles.inputs["Base Color"].links[0].from_node.name == "Skin Albedo"
+    assert cycles.inputs["Normal"].links[0].from_node.name == "Skin Normal Map"
     assert result.material["skin_shading_original"] == "Original"
     assert "Original" in bpy.data.materials  # kept, so the user can go back
 
@@ -143,7 +152,7 @@ def test_light_inputs_follow_the_sun(scene, bpy_module, addon):
     obj = _sphere_and_sun(bpy)
     sun = next(ob for ob in bpy.data.objects if ob.type == "LIGHT")
     result = addon.apply_skin_material(obj, "PRE_INTEGRATED")
-    light_node = result.material.node_tree.nodes[f"Skin Light {sun.name}"]
+    light_node = _inner(result.material).nodes[f"Light {sun.name}"]
     assert light_node.node_tree.name == "Skin Light (Sun)"
     for rotation in ((0.0, 0.0, 0.0), (1.0, 0.3, -0.7)):
         sun.rotation_euler = rotation
@@ -166,7 +175,7 @@ def test_no_light_gives_a_note(scene, bpy_module, addon):
     bpy.ops.mesh.primitive_uv_sphere_add()
     result = addon.apply_skin_material(bpy.context.active_object, "WRAP")
     assert result.light is None and "No light" in result.notes[0]
-    assert not any(n.name.startswith("Skin Light ") for n in result.material.node_tree.nodes)
+    assert not any(n.name.startswith("Light ") for n in _inner(result.material).nodes)
 
 
 @pytest.mark.parametrize("case", ["no object", "camera", "no faces", "no uvs", "bad model", "negative curvature"])

@@ -120,11 +120,13 @@ def test_rebake_and_apply_duplicate_nothing(scene, bpy_module):
     # A sphere's curvature is constant: the plan would use a constant, so force the texture.
     bake.bake(obj, _settings(), scene)
     result = skin_shading.apply_skin_material(obj, "PRE_INTEGRATED", overrides={"curvature_texture": True})
-    assert result.group.name == "Skin Pre-Integrated (Baked Normals)"
+    assert result.group.name == f"Skin Pre-Integrated (Baked Normals) · {result.material.name}"
     nodes = result.material.node_tree.nodes
     assert nodes["Skin Curvature"].image.name == "Sphere Curvature"
     assert nodes["Skin Softened Red Texture"].image.name == "Sphere Normal R"
-    assert nodes["Skin Shading Sun"].inputs["Red Normal"].links[0].from_node.name == "Skin Softened Red"
+    assert nodes["Skin Material"].inputs["Red Normal"].links[0].from_node.name == "Skin Softened Red"
+    inner = result.material_group
+    assert inner.nodes["Shading Sun"].node_tree == result.group
     before = _datablocks(bpy)
     bake.bake(obj, _settings(), scene)
     skin_shading.apply_skin_material(obj, "PRE_INTEGRATED", overrides={"curvature_texture": True})

@@ -49,20 +49,15 @@ def test_lut_without_bpy(tmp_path):
 
 def test_bench_lut_without_bpy_smoke():
     result = _run_without_bpy(
-        "bench", "lut", "--sizes", "16", "--repeats", "1", "--naive-samples", "21,201", "--naive-size", "16"
+        "bench", "lut", "--sizes", "16", "--repeats", "1", "--baseline-samples", "21,201", "--baseline-sizes", "16",
+        "--slow-repeats", "1",
     )
     assert result.returncode in (0, 1), result.stderr
     out = result.stdout
-    for text in (
-        "fast ring generate",
-        "sphere generate",
-        "direct pre_integrated",
-        "naive per-texel loop",
-        "extrapolated",
-        "target <= 100 ms",
-        "speed-up vs naive at equal accuracy",
-    ):
+    for text in ("generate", "baseline, 21 samples", "baseline, 201 samples", "pre_integrated (reference)",
+                 "x fair baseline", "vs 201 samples"):
         assert text in out, text
+    assert "extrapolated" not in out  # every baseline row is computed
 
 
 def test_bad_arguments_exit_2(capsys):

@@ -173,9 +173,10 @@ def test_install_enable_apply_uninstall(bpy_module, built_zips, blender_user_dir
 
         material = obj.active_material
         assert material is not None and material.node_tree is not None
+        top = material.node_tree.nodes["Skin Material"].node_tree  # the material's own group
         groups = [
             node
-            for node in material.node_tree.nodes
+            for node in top.nodes
             if node.type == "GROUP" and node.node_tree is not None and node.node_tree.name.startswith(GROUP_NAME)
         ]
         assert groups, f"no group node using {GROUP_NAME!r} in {material.name!r}"

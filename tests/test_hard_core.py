@@ -8,6 +8,8 @@ What is checked, per module:
 - ``lut.pre_integrated``: random valid profiles, N.L anywhere (also outside [-1, 1]), radii from
   1e-3 to 1e9 mm and 0, inf, float32 inputs: finite, in [0, 1], non-decreasing in N.L, exactly
   saturate(N.L) at r = inf; bad input (NaN, negative radius, bad profiles) raises ValueError.
+- ``lut.generate``: random profiles of 1-6 Gaussians, both models, any axes and minimum radius: finite
+  float32, in [0, 1], non-decreasing in N.L, row 0 exactly saturate(N.L), within 1e-5 of ``pre_integrated``.
 - ``Lut.sample`` against ``pre_integrated``: within the bilinear interpolation error, measured for the
   default 256 x 256 LUT as h/4 at the saturate kink (h = 2/(W - 1), the N.L step: 1/510 = 1.96e-3),
   asserted as h/4 * 1.01 + 1e-5; away from the kink (|N.L| >= 0.05) within 1e-4 (measured 2.8e-5).
@@ -132,17 +134,22 @@ def test_generate_random_profiles_stays_in_range():
             assert np.diff(data, axis=1).min() >= -1e-6, (variance, model)
 
 
-@FEW
-@given(profile=profiles(3), min_radius=st.floats(-3.0, 3.0), width=st.integers(2, 24), height=st.integers(2, 24))
-def test_generate_for_any_profile_and_axes(profile, min_radius, width, height):
-    table = lut.generate(width, height, profile, min_radius_mm=10.0**min_radius)
+@SETTINGS
+@given(profile=profiles(6), min_radius=st.floats(-3.0, 3.0), width=st.integers(2, 24), height=st.integers(2, 24),
+       model=st.sampled_from(["ring", "sphere"]))
+def test_generate_for_any_profile_and_axes(profile, min_radius, width, height, model):
+    table = lut.generate(width, height, profile, model=model, min_radius_mm=10.0**min_radius)
+    assert table.data.dtype == np.float32 and np.all(np.isfinite(table.data))
     data = table.data.astype(np.float64)
-    assert data.shape == (height, width, 3) and data.dtype == np.float64
-    assert np.all(np.isfinite(data)) and data.min() >= 0.0 and data.max() <= 1.0
+    assert data.shape == (height, width, 3)
+    assert data.min() >= 0.0 and data.max() <= 1.0
     assert np.diff(data, axis=1).min() >= -1e-6
-    # generate's fast ring route against the direct quadrature (documented ~1e-5 at 32 panels).
+    assert np.array_equal(table.data[0], np.repeat(np.maximum(table.axes.ndotl_at(), 0)[:, None], 3, 1).astype(
+        np.float32))
+    # generate's shared-grid route against the direct quadrature: within 1e-5 (measured <= 3e-8, float32
+    # rounding, over random profiles of 1-6 Gaussians with variances 1e-4 ... 1e3 mm^2).
     nl, rr = np.meshgrid(table.axes.ndotl_at(), table.axes.radius_at())
-    assert np.abs(data - lut.pre_integrated(nl, rr, profile)).max() < 1e-4
+    assert np.abs(data - lut.pre_integrated(nl, rr, profile, model)).max() <= 1e-5
 
 
 # --- LUT lookup against direct evaluation -------------------------------------------------------

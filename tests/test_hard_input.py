@@ -267,8 +267,8 @@ def test_settings_clamp_absurd_sizes_to_the_documented_limits(bpy_module, addon)
     settings.lut_size = -5
     settings.bake_size = 0
     assert settings.lut_size >= 2 and settings.bake_size >= 16
-    settings.curvature_per_mm = -3.0
-    assert settings.curvature_per_mm == 0.0
+    settings.lod_pixels = -3.0
+    assert settings.lod_pixels == 0.0
     from skin_shading import cli
 
     assert cli.MAX_BENCH_NORMAL_SIZE == MAX_BAKE_SIZE  # bench bake refuses what the bakes refuse

@@ -198,8 +198,7 @@ def test_sphere_matches_nested_quad_reference():
 def test_generate_ring_matches_pre_integrated_at_every_texel(ring_lut, ring_grid):
     assert ring_lut.data.shape == (256, 256, 3) and ring_lut.data.dtype == np.float32
     err = np.abs(ring_lut.data.astype(np.float64) - ring_grid).max()
-    assert err <= 1e-4, err
-    assert err <= 2e-5, err  # measured 6.4e-6 with 32 panels
+    assert err <= 1e-5, err  # measured 3.0e-8 (float32 rounding; 7e-11 before it)
 
 
 def test_generate_ring_matches_quad_at_sample_texels(ring_lut):
@@ -209,7 +208,100 @@ def test_generate_ring_matches_quad_at_sample_texels(ring_lut):
     for i in rows:
         for j in rng.choice(axes.width, 3, replace=False):
             ref = ring_reference(float(axes.ndotl_at()[j]), float(axes.radius_at()[i]))
-            np.testing.assert_allclose(ring_lut.data[i, j], ref, rtol=0, atol=2e-5)
+            np.testing.assert_allclose(ring_lut.data[i, j], ref, rtol=0, atol=1e-5)
+
+
+# Profiles other than the default: six Gaussians from 1e-4 to 1e2 mm^2, a single Gaussian, and two
+# very narrow ones (sigma 1 um and 10 um) whose rows at r >= 150 mm defeat any uniform grid.
+SIX = Profile(tuple(10.0 ** np.linspace(-4, 2, 6)), tuple((1.0, 0.5 + 0.1 * i, 1.0 / (i + 1)) for i in range(6)))
+ONE = Profile((0.3,), ((1.0, 1.0, 1.0),))
+NARROW = Profile((1e-6, 1e-4), ((1.0, 0.2, 0.5), (0.1, 1.0, 0.5)))
+
+GENERATE_CASES = [
+    # model, width, height, profile, min radius (mm)
+    ("sphere", 256, 256, DEON_SKIN, 1.0),
+    ("ring", 97, 40, SIX, 1.0),
+    ("sphere", 97, 40, SIX, 1.0),
+    ("ring", 64, 33, ONE, 0.5),
+    ("sphere", 33, 64, ONE, 0.5),
+    ("ring", 50, 21, NARROW, 150.0),
+    ("sphere", 50, 21, NARROW, 150.0),
+    ("ring", 40, 24, DEON_SKIN, 1e-3),
+    ("sphere", 24, 40, DEON_SKIN, 1e-3),
+]
+
+
+def generate_errors(lut):
+    """Max |generate - pre_integrated| over every texel and channel, and the row-0 and NaN checks."""
+    axes = lut.axes
+    nl, rr = np.meshgrid(axes.ndotl_at(), axes.radius_at())
+    ref = pre_integrated(nl, rr, lut.profile, lut.model)
+    data = lut.data.astype(np.float64)
+    return float(np.abs(data - ref).max())
+
+
+def check_generated(lut, tol=1e-5):
+    """Everything a generated LUT must satisfy; raises AssertionError naming what failed."""
+    data = lut.data
+    assert data.dtype == np.float32 and data.shape == (lut.axes.height, lut.axes.width, 3)
+    assert np.all(np.isfinite(data)), "NaN or Inf in the LUT"
+    assert data.min() >= 0.0 and data.max() <= 1.0
+    flat = np.maximum(lut.axes.ndotl_at(), 0.0).astype(np.float32)
+    assert np.array_equal(data[0], np.repeat(flat[:, None], 3, axis=1)), "row 0 is not saturate(N.L) exactly"
+    assert np.diff(data.astype(np.float64), axis=1).min() >= -1e-6, "not non-decreasing in N.L"
+    err = generate_errors(lut)
+    assert err <= tol, f"max error {err:.2e} against pre_integrated"
+    return err
+
+
+@pytest.mark.parametrize("model, width, height, profile, min_radius", GENERATE_CASES)
+def test_generate_matches_pre_integrated_at_every_texel(model, width, height, profile, min_radius):
+    """generate (both models, square and not, four profiles, r_min from 1 um to 150 mm) against the
+    converged direct quadrature at every texel: measured <= 3.0e-8 everywhere (float32 rounding)."""
+    lut = generate(width, height, profile, model=model, min_radius_mm=min_radius)
+    check_generated(lut)
+
+
+def test_generate_accuracy_check_can_fail(monkeypatch):
+    """The checks above catch a broken fast path: each mutation of ``generate``'s shared-grid route
+    (an off-by-one in the grid, in the mirrored columns, in the kernel's kink) must fail them."""
+    from skin_shading.core import lut as lut_mod
+
+    good_edges = lut_mod._grid_edges
+    good_ring = lut_mod._ring_kernel_weights
+    mutations = {
+        # The grid stops one panel short of pi: the tail of the wide Gaussians is lost.
+        "grid misses its last panel": ("_grid_edges", lambda narrowest, panels: good_edges(narrowest, panels)[:-1]),
+        # The grid's first panel starts at its second edge: the narrow Gaussians' peak is lost.
+        "grid misses its first panel": ("_grid_edges", lambda narrowest, panels: good_edges(narrowest, panels)[1:]),
+        # Kernel weights of the neighbouring column (theta one column off).
+        "kernel one column off": (
+            "_ring_kernel_weights",
+            lambda theta, edges, n: good_ring(np.roll(theta, 1), edges, n),
+        ),
+        # The kernel integrated at theta + 1 mrad: both kinks misplaced.
+        "kink misplaced": (
+            "_ring_kernel_weights",
+            lambda theta, edges, n: good_ring(np.clip(theta + 1e-3, 0, np.pi), edges, n),
+        ),
+    }
+    assert check_generated(generate(64, 33, model="ring")) <= 1e-5  # unbroken: passes
+    for name, (attr, broken) in mutations.items():
+        with monkeypatch.context() as patch:
+            patch.setattr(lut_mod, attr, broken)
+            with pytest.raises(AssertionError):
+                check_generated(generate(64, 33, model="ring"))
+                pytest.fail(f"mutation not caught: {name}")
+
+
+def test_generate_panels_sets_the_resolution():
+    """``panels`` (kept for compatibility) now sets the shared grid's resolution: coarser with
+    fewer, converged at the default; every value >= 1 works and stays finite."""
+    nl, rr = np.meshgrid(LutAxes(48, 24).ndotl_at(), LutAxes(48, 24).radius_at())
+    ref = pre_integrated(nl, rr)
+    errors = {p: float(np.abs(generate(48, 24, panels=p).data - ref).max()) for p in (1, 2, 4, 16, 32, 64)}
+    assert errors[4] > errors[16] > 1e-9 and errors[32] <= 1e-7 and errors[64] <= 1e-7, errors
+    assert all(math.isfinite(e) and e < 0.2 for e in errors.values()), errors
 
 
 def test_generate_sphere_matches_references():
@@ -365,7 +457,7 @@ def test_naive_float32_midpoints_give_nan_at_large_radii_where_we_do_not():
     for i in (1, 4, 7):
         for j in (0, 20, 31, 32, 45, 63):
             ref = ring_reference(float(lut.axes.ndotl_at()[j]), float(radius[i]))
-            np.testing.assert_allclose(lut.data[i, j], ref, rtol=0, atol=2e-5)
+            np.testing.assert_allclose(lut.data[i, j], ref, rtol=0, atol=1e-5)
 
 
 # -------------------------------------------------------------------------------- LUT axes

@@ -94,9 +94,9 @@ _GROUP_IO = ("NodeGroupInput", "NodeGroupOutput")
 
 
 def _sid(node, socket):
-    """A socket's identifier; by name on group input/output nodes, whose identifiers a rebuilt
-    interface renumbers (Socket_1 -> Socket_18)."""
-    return socket.name if node.bl_idname in _GROUP_IO else socket.identifier
+    """A socket's identifier; by name on group input/output nodes and group nodes, whose identifiers a
+    rebuilt interface renumbers (Socket_1 -> Socket_18)."""
+    return socket.name if node.bl_idname in _GROUP_IO or node.bl_idname == "ShaderNodeGroup" else socket.identifier
 
 
 def _tree(tree):

@@ -140,7 +140,7 @@ def test_three_lights_match_numpy(scene, bpy_module):
     _camera(bpy, scene)
     obj = _sphere(bpy)
     lights = _three_lights(bpy)
-    result = skin_shading.apply_skin_material(obj, "PRE_INTEGRATED", curvature_per_mm=0.05)
+    result = skin_shading.apply_skin_material(obj, "PRE_INTEGRATED", curvature_per_mm=0.05, specular="PAPER")
     assert sorted(ob.name for ob in result.lights) == sorted(ob.name for ob in lights)
     pixels = render.render_pixels(scene)[..., :3].astype(np.float64)
     assert np.all(np.isfinite(pixels)) and pixels.min() >= 0.0
@@ -170,9 +170,8 @@ def test_brightness_matches_principled_when_flat(scene, bpy_module):
     _three_lights(bpy)
     principled = render.render_pixels(scene)[..., :3]
     result = skin_shading.apply_skin_material(obj, "PRE_INTEGRATED", curvature_per_mm=0.0)
-    for node in result.material.node_tree.nodes:  # no specular, as the Principled reference
-        if node.type == "GROUP" and node.node_tree == result.group:
-            node.inputs["Specular Color"].default_value = (0, 0, 0, 1)
+    # No specular, as the Principled reference: a live control of the material's group.
+    result.material.node_tree.nodes["Skin Material"].inputs["Specular Intensity"].default_value = 0.0
     skin = render.render_pixels(scene)[..., :3]
     _, _, mask = _sphere_pixels()
     lit = mask & (principled.sum(axis=-1) > 0.05)
@@ -247,7 +246,9 @@ def test_dropped_effects_change_nothing_but_cost(scene, bpy_module, effect):
     if effect in ("shadows", "world_light"):
         sun.data.use_shadow = False  # with shadows EEVEE's lighting is used, and carries the world anyway
     bpy.context.view_layer.objects.active = obj
-    planned = skin_shading.apply_skin_material(obj, "PRE_INTEGRATED")
+    # The paper's specular: the physical lobes are EEVEE's own BSDFs, which EEVEE lights slightly differently
+    # in the Blended and Dithered methods that the effects switch between (see the Blended test below).
+    planned = skin_shading.apply_skin_material(obj, "PRE_INTEGRATED", specular="PAPER")
     assert not planned.plan[effect], planned.plan.lines()
     planned_count = _node_count(planned.material)
     lean = render.render_pixels(scene)[..., :3]
@@ -312,23 +313,26 @@ def test_sync_follows_added_hidden_and_linked_lights(scene, bpy_module):
         bpy.context.view_layer.objects.active = obj
         result = skin_shading.apply_skin_material(obj, "PRE_INTEGRATED")
         material = result.material
-        names = lambda: sorted(n.name for n in material.node_tree.nodes if n.name.startswith("Skin Light "))  # noqa: E731
-        assert names() == ["Skin Light Sun"]
+        def names():  # the per-light nodes live in the material's own group
+            inner = material.node_tree.nodes["Skin Material"].node_tree
+            return sorted(n.name for n in inner.nodes if n.name.startswith("Light "))
+
+        assert names() == ["Light Sun"]
         bpy.ops.object.light_add(type="POINT", location=(1, 1, 2))
         point = bpy.context.active_object
         bpy.context.view_layer.objects.active = obj
         assert bpy.ops.skin_shading.sync_lights() == {"FINISHED"}
-        assert names() == ["Skin Light Point", "Skin Light Sun"]
+        assert names() == ["Light Point", "Light Sun"]
         point.hide_render = True
         assert sync.sync_scene(scene) == [material.name]
-        assert names() == ["Skin Light Sun"]
+        assert names() == ["Light Sun"]
         assert sync.sync_scene(scene) == []  # nothing changed: nothing rebuilt
         point.hide_render = False
         if hasattr(point, "light_linking"):
             receivers = bpy.data.collections.new("Receivers")
             point.light_linking.receiver_collection = receivers  # the sphere is not in it
             sync.sync_scene(scene)
-            assert names() == ["Skin Light Sun"]
+            assert names() == ["Light Sun"]
     finally:
         skin_shading.unregister()
 
@@ -398,15 +402,20 @@ def test_blended_render_method_changes_no_pixel(scene, bpy_module):
     bpy.ops.object.light_add(type="SUN", rotation=(math.radians(30), math.radians(20), 0.0))
     bpy.context.active_object.data.energy = 3.0
     bpy.context.view_layer.objects.active = monkey
-    fast = skin_shading.apply_skin_material(monkey, "PRE_INTEGRATED")
-    assert fast.plan["shadows"]
-    assert fast.material.surface_render_method == "BLENDED" and not fast.material.use_transparency_overlap
-    blended = render.render_pixels(scene)
-    kept = skin_shading.apply_skin_material(monkey, "PRE_INTEGRATED", keep_render_passes=True)
-    assert kept.material == fast.material and kept.material.surface_render_method == "DITHERED"
-    dithered = render.render_pixels(scene)
-    assert np.all(np.isfinite(blended))
-    assert np.abs(blended - dithered).max() < 1e-4
+    # All of the paper's specular is the material's own; the physical lobes are EEVEE's BSDFs, which EEVEE
+    # itself lights differently in the two methods (a plain Principled BSDF: up to 0.017 here): checked
+    # with their intensity at 0, which leaves everything else the material computes.
+    for specular, intensity in (("PAPER", 1.0), ("PHYSICAL", 0.0)):
+        fast = skin_shading.apply_skin_material(monkey, "PRE_INTEGRATED", specular=specular, keep_render_passes=False)
+        fast.material.node_tree.nodes["Skin Material"].inputs["Specular Intensity"].default_value = intensity
+        assert fast.plan["shadows"]
+        assert fast.material.surface_render_method == "BLENDED" and not fast.material.use_transparency_overlap
+        blended = render.render_pixels(scene)
+        kept = skin_shading.apply_skin_material(monkey, "PRE_INTEGRATED", keep_render_passes=True)
+        assert kept.material == fast.material and kept.material.surface_render_method == "DITHERED"
+        dithered = render.render_pixels(scene)
+        assert np.all(np.isfinite(blended))
+        assert np.abs(blended - dithered).max() < 1e-4, specular
     # A fully analytic material (no Shader to RGB) stays in the deferred pipeline.
     analytic = skin_shading.apply_skin_material(monkey, "PRE_INTEGRATED",
                                                 overrides={"shadows": False, "world_light": False})

@@ -25,13 +25,19 @@ import numpy as np
 import bpy
 
 from ..core import lut as lut_core
+from ..core.profile import DEON_SKIN
 from ..errors import SkinShadingError
 from . import images
+from .surface import (  # noqa: F401  (re-exported: older scripts import them from here)
+    BAKE_KEY,
+    MM_PER_UNIT_KEY,
+    baked_record,
+    find_normal_map,
+    mm_per_unit_for,
+    scene_mm_per_unit,
+    size_note,
+)
 
-#: Custom property on the object: millimetres per Blender unit (overrides the scene's units).
-MM_PER_UNIT_KEY = "skin_mm_per_unit"
-#: Custom property on the object: JSON record of the last bake (image names, UV map, settings).
-BAKE_KEY = "skin_shading_bake"
 #: The UV map the bakes create when the mesh has none or its UVs overlap.
 BAKE_UV_MAP = "SkinBake"
 MAPS = ("curvature", "normals", "lut")
@@ -55,6 +61,8 @@ class BakeSettings:
     overwrite: bool = False
     lut_size: int = 256
     min_radius_mm: float = 1.0
+    profile: object = DEON_SKIN  # the skin's diffusion profile (core.profile.Profile): the normals' blur widths
+    scatter_scale: float = 1.0  # the material's Scatter Scale: the profile widened by this factor
 
 
 @dataclass
@@ -69,29 +77,6 @@ class BakeResult:
     files: list = field(default_factory=list)
     notes: list = field(default_factory=list)
     seconds: dict = field(default_factory=dict)
-
-
-def scene_mm_per_unit(scene) -> float:
-    """Millimetres per Blender unit from the scene's unit settings.
-
-    Blender's unit scale is metres per unit whatever the display system (metric, imperial or
-    none), so 1 unit = 1 m = 1000 mm at the default scale.  Scanned assets are often unitless:
-    set the object's ``skin_mm_per_unit`` (the shared head, 8.6 units wide, is about 17.5).
-    """
-    return 1000.0 * scene.unit_settings.scale_length
-
-
-def mm_per_unit_for(obj, scene, override=None) -> tuple[float, str]:
-    """(mm per Blender unit, where it came from): an explicit value, the object's, or the scene's."""
-    if override is not None:
-        value, source = float(override), "given"
-    elif obj.get(MM_PER_UNIT_KEY):
-        value, source = float(obj[MM_PER_UNIT_KEY]), f"object property '{MM_PER_UNIT_KEY}'"
-    else:
-        value, source = scene_mm_per_unit(scene), "scene units"
-    if not (np.isfinite(value) and value > 0):
-        raise SkinShadingError(f"millimetres per unit must be positive, got {value} ({source})")
-    return value, source
 
 
 @dataclass
@@ -242,7 +227,6 @@ def _store_image(name, pixels, *, alpha=False):
 def _normal_source(obj, settings):
     """(pixels float (H, W, 3) in [0,1], UV map name, label) of the detailed normal map."""
     from ..core import imagefile
-    from .material import find_normal_map
 
     if settings.normal_map_path:
         images.expose_openimageio()
@@ -257,6 +241,10 @@ def _normal_source(obj, settings):
         raise SkinShadingError(
             f"'{obj.name}' has no normal map to soften: connect an Image Texture through a Normal Map node "
             "to its material (or pass a normal map file), or bake only the curvature")
+    if image.source == "TILED":
+        raise SkinShadingError(
+            f"the normal map '{image.name}' is a UDIM (tiled) image: softened normals are baked from one "
+            "image; bake only the curvature, or pass the tile's file as the normal map")
     width, height = image.size
     if width == 0 or height == 0:
         raise SkinShadingError(f"the normal map image '{image.name}' has no pixels (missing file?)")
@@ -309,6 +297,14 @@ def bake_steps(obj, settings: BakeSettings, scene=None, depsgraph=None):
         raise SkinShadingError(f"curvature smoothing must be a whole number >= 0, got {settings.smoothing!r}")
     mm_per_unit, source = mm_per_unit_for(obj, scene, settings.mm_per_unit)
     result = BakeResult(obj.name, mm_per_unit, source)
+    note = size_note(obj, mm_per_unit, source)
+    if note:
+        result.notes.append(note)
+    if not (np.isfinite(settings.scatter_scale) and settings.scatter_scale > 0):
+        raise SkinShadingError(f"scatter scale must be positive and finite, got {settings.scatter_scale}")
+    from ..core.profile import scaled
+
+    blur_profile = scaled(settings.profile, settings.scatter_scale) if settings.scatter_scale != 1.0 else settings.profile
     stems = {"curvature": _file_stem(obj.name, "curvature"),
              **{f"normal_{c}": _file_stem(obj.name, f"normal_{c}") for c in "RGB"}}
     names = [stems["curvature"]] if "curvature" in settings.maps else []
@@ -376,14 +372,14 @@ def bake_steps(obj, settings: BakeSettings, scene=None, depsgraph=None):
             islands, _ = uvraster.uv_islands(ntri, len(nuv))
             raster = uvraster.rasterize(nuv, ntri, (width, height))
             island_map = np.where(raster.mask, islands[np.maximum(raster.face, 0)], -1)
-            softened = normalmap.soften(normal_pixels, island_map, density,
+            softened = normalmap.soften(normal_pixels, island_map, density, blur_profile,
                                         convention=settings.normal_convention, mask=raster.mask)
             computed["normals"] = softened
             result.seconds["normals"] = time.perf_counter() - start
         if "lut" in settings.maps:
             yield 0.85, "LUT"
             computed["lut"] = lut_core.generate(settings.lut_size, settings.lut_size,
-                                                min_radius_mm=settings.min_radius_mm)
+                                                min_radius_mm=settings.min_radius_mm, profile=settings.profile)
     except ValueError as ex:  # bad data met by the numerical cores reaches the user as a message
         raise SkinShadingError(f"cannot bake '{obj.name}': {ex}") from ex
     finally:
@@ -419,6 +415,7 @@ def bake_steps(obj, settings: BakeSettings, scene=None, depsgraph=None):
             result.normal_images = tuple(
                 _store_image(f"{obj.name} Normal {c}", computed["normals"][c]).name for c in "RGB")
         record = {"uv_map": result.uv_map, "curvature_image": result.curvature_image,
+                  "profile": settings.profile.name, "scatter_scale": float(settings.scatter_scale),
                   "normal_images": list(result.normal_images), "mm_per_unit": mm_per_unit,
                   "min_radius_mm": settings.min_radius_mm, "normal_convention": settings.normal_convention,
                   "curvature_stats": result.curvature_stats or None}
@@ -500,6 +497,23 @@ At s = 0 the LUT equals saturate(N.L) exactly.
 """
 
 
+def bake_settings_for(obj, **settings) -> BakeSettings:
+    """Bake settings for ``obj``: the softened normals are blurred with the profile and Scatter Scale of
+    its skin material, when it has one."""
+    from . import options as options_module
+    from .surface import group_node, is_skin
+
+    material = obj.active_material if obj is not None else None
+    if is_skin(material) and "profile" not in settings:
+        options = options_module.read(material)
+        if options is not None:
+            settings["profile"] = options_module.profile_for(options)
+        group = group_node(material)
+        if group is not None and "scatter_scale" not in settings:
+            settings["scatter_scale"] = float(group.inputs["Scatter Scale"].default_value)
+    return BakeSettings(**settings)
+
+
 def bake(obj, settings: BakeSettings, scene=None, progress=None) -> BakeResult:
     """Run ``bake_steps`` to the end, reporting ``progress(fraction, message)`` if given."""
     steps = bake_steps(obj, settings, scene)
@@ -510,18 +524,3 @@ def bake(obj, settings: BakeSettings, scene=None, progress=None) -> BakeResult:
             return done.value
         if progress is not None:
             progress(fraction, message)
-
-
-def baked_record(obj) -> dict | None:
-    """The last bake's record on ``obj`` if all its images still exist, else None."""
-    text = obj.get(BAKE_KEY)
-    if not text:
-        return None
-    try:
-        record = json.loads(text)
-    except (TypeError, ValueError):
-        return None
-    names = [record.get("curvature_image")] + list(record.get("normal_images") or [])
-    if any(name is not None and name not in bpy.data.images for name in names):
-        return None
-    return record

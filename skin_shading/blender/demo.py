@@ -22,7 +22,9 @@ from ..errors import SkinShadingError
 from . import render
 from .material import apply_skin_material
 
-#: look -> (model, group input overrides)
+#: The live controls a look does not set (so that one look does not inherit another's).
+LOOK_DEFAULTS = {"Wrap": 0.5, "Scatter Width": 0.3}
+#: look -> (model, values of the material group's live controls)
 LOOKS = {
     "texture": ("WRAP", {"Wrap": 0.0, "Scatter Width": 0.0}),
     "wrap": ("WRAP", {}),
@@ -146,13 +148,15 @@ def build_scene(subjects, size: int, samples: int):
 
 
 def apply_look(scene, objects, look: str, light):
-    model, overrides = LOOKS[look]
+    """The paper's look ``look``: its model, with the paper's Blinn-Phong specular, and the look's
+    live controls set on the material's group node."""
+    model, controls = LOOKS[look]
     for obj, curvature in objects:
-        result = apply_skin_material(obj, model, scene=scene, light=light, curvature_per_mm=curvature)
-        for node in result.material.node_tree.nodes:
-            if node.type == "GROUP" and node.node_tree == result.group:
-                for name, value in overrides.items():
-                    node.inputs[name].default_value = value
+        result = apply_skin_material(obj, model, scene=scene, light=light, curvature_per_mm=curvature,
+                                     specular="PAPER")
+        group = result.material.node_tree.nodes["Skin Material"]
+        for name, value in {**LOOK_DEFAULTS, **controls}.items():
+            group.inputs[name].default_value = value
 
 
 def render_looks(scene, objects, light, looks=tuple(LOOKS)):

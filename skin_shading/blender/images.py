@@ -1,4 +1,9 @@
-"""The LUT as a Blender image: float, Non-Color, one per (model, size, profile)."""
+"""LUTs as Blender images: float, Non-Color, packed into the .blend.
+
+Each skin material owns its LUT images (``Skin LUT · <material>``, ``Skin Shadow LUT · <material>``):
+what they hold is tagged on the image (``skin_shading_lut``), and a new LUT (another profile, size or
+file) is written into the same image in place, so the material's nodes do not change.
+"""
 
 from __future__ import annotations
 
@@ -50,6 +55,46 @@ def image_from_lut(lut: lut_core.Lut, name: str | None = None) -> bpy.types.Imag
     """Return the image holding ``lut``, creating it (float, Non-Color, packed) if needed."""
     height, width, _ = lut.data.shape
     return image_from_pixels(name or f"Skin LUT {lut.model} {width}x{height}", _lut_key(lut), lut.data)
+
+
+def owned_lut_image(name: str, rgb, key: str) -> bpy.types.Image:
+    """The image ``name`` holding ``rgb`` (H, W, 3), tagged ``key``: created, or rewritten in place when it
+    holds something else.  Refuses an image of the user's with that name."""
+    height, width, _ = rgb.shape
+    image = bpy.data.images.get(name)
+    if image is not None and LUT_KEY not in image:
+        raise SkinShadingError(f"an image named '{name}' exists and was not made by Skin Shading: rename it "
+                               "and apply again")
+    if image is not None and image.get(LUT_KEY) == key and tuple(image.size) == (width, height):
+        return image
+    created = image is None
+    if created:
+        image = bpy.data.images.new(name, width, height, alpha=False, float_buffer=True)
+    try:
+        if tuple(image.size) != (width, height):
+            image.scale(width, height)
+        if not image.colorspace_settings.is_data:  # set before the pixels: a colour-space change reloads
+            image.colorspace_settings.is_data = True
+        rgba = np.ones((height, width, 4), dtype=np.float32)
+        rgba[..., :3] = rgb
+        image.pixels.foreach_set(rgba.ravel())
+        image.update()
+        image.pack()  # generated float images are packed as EXR: the .blend keeps the LUT
+        image[LUT_KEY] = key
+    except Exception:
+        if created:
+            bpy.data.images.remove(image)
+        raise
+    return image
+
+
+def owned_shadow_lut_image(name: str, axes, profile, profile_key: str) -> bpy.types.Image:
+    """The penumbra scattering LUT of ``profile`` in the image ``name`` (see ``owned_lut_image``)."""
+    key = f"shadow:{axes.width}x{axes.height}:{axes.min_width_mm:g}-{axes.max_width_mm:g}:{profile_key}"
+    image = bpy.data.images.get(name)
+    if image is not None and image.get(LUT_KEY) == key and tuple(image.size) == (axes.width, axes.height):
+        return image  # found before the table is computed
+    return owned_lut_image(name, lut_core.generate_shadow_lut(axes, profile=profile), key)
 
 
 def shadow_lut_image(axes=None) -> bpy.types.Image:

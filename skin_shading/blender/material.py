@@ -1,13 +1,20 @@
-"""Apply the skin material to an object: the function behind the operator and the scripts.
+"""Apply the skin material to an object: the function behind the operator, the bakes and the scripts.
 
-Everything is checked before anything is created, and anything created is
-removed again if building fails, so bad input leaves the file as it was.
-Applying again rebuilds the same material in place: no duplicate materials,
-groups or images.
+The material is two recorded graphs (``node_groups/skin_material.py``): its own group, rebuilt in
+place whenever the plan or the lights change, and the tree around it, where the add-on keeps its
+own nodes in step and leaves the user's alone.  This module inspects the scene (which lights reach
+the object, what it has been baked with, what the effects plan wants), prepares what the graphs
+bind (LUT images, sub-groups, lights) and applies them.
+
+Everything is checked and computed before anything is created, and anything created is removed
+again if building fails, so bad input leaves the file as it was.  Applying again rebuilds the same
+material in place: no duplicate materials, groups or images, and the values the user set on the
+group's inputs, the nodes they added and their links stay.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 from dataclasses import dataclass, field
@@ -16,38 +23,55 @@ from pathlib import Path
 import bpy
 
 from ..core import lut as lut_core
+from ..core import profile as profile_core
 from ..errors import SkinShadingError
-from . import images, lights, nodes
+from . import images, lights, nodes, surface
+from . import options as options_module
+from .surface import (  # noqa: F401  (re-exported: scripts and older code import them from here)
+    GROUP_NODE,
+    MODEL_KEY,
+    SOFTENED_PREFIX,
+    find_albedo_color,
+    find_normal_map,
+    find_specular_map,
+    find_textures,
+    group_node,
+    is_skin,
+)
 
 MODELS = ("WRAP", "PRE_INTEGRATED", "AUTO")
 #: Custom properties on the skin material.
-MODEL_KEY = "skin_shading_model"
 ORIGINAL_KEY = "skin_shading_original"
 REQUEST_KEY = "skin_shading_request"  # the model asked for: WRAP, PRE_INTEGRATED or AUTO
 PLAN_KEY = "skin_shading_plan"  # JSON list of the plan's lines: what is simulated and why
-OVERRIDES_KEY = "skin_shading_overrides"
 SIGNATURE_KEY = "skin_shading_signature"
-OPTIONS_KEY = "skin_shading_options"  # JSON of the apply options, so a sync can re-apply the same
-#: The green channel's blend towards the smooth normal; its normal is the one EEVEE lights.
-GREEN_SOFTENING = 0.22
+MM_PER_UNIT_KEY = "skin_shading_mm_per_unit"  # the object's scale when applied (for the Cycles radius)
+OPTIONS_KEY = options_module.OPTIONS_KEY
 #: Mesh attribute read for the curvature (1/mm) when present (written by the bakes).
 CURVATURE_ATTRIBUTE = "skin_curvature"
-#: Name prefix of the material's nodes for the baked per-channel normal maps.
-SOFTENED_PREFIX = "Skin Softened "
 #: Default skin colour when the object has no albedo texture (linear RGB).
 DEFAULT_ALBEDO = (0.80, 0.56, 0.47, 1.0)
+#: The AOVs the material writes (View Layer > Shader AOV), for compositing.
+AOVS = ("skin_diffuse", "skin_specular")
+#: Set by ``sync``'s render handlers while an animation renders (the level of detail then holds).
+ANIMATION_RENDER = {"running": False}
 
 
 @dataclass
 class ApplyResult:
-    material: bpy.types.Material
-    group: bpy.types.ShaderNodeTree  # the shading group (Algorithm 1 or 2) instanced per light
+    material: bpy.types.Material  # the active slot's skin material (or the first one converted)
+    group: bpy.types.ShaderNodeTree  # its shading group (Algorithm 1 or 2), instanced per light
     lut_image: bpy.types.Image | None
     light: bpy.types.Object | None  # the first light, if any
     notes: list[str] = field(default_factory=list)
     plan: object = None
     lights: list = field(default_factory=list)
+    material_group: bpy.types.ShaderNodeTree | None = None  # the material's own group
+    materials: list = field(default_factory=list)  # every skin material applied, by slot
+    recorded: tuple = ()  # ((group graph, bound), (tree graph, bound)) it was built from
 
+
+# -- checks -------------------------------------------------------------------------------------------
 
 def _check_object(obj):
     if obj is None:
@@ -62,72 +86,86 @@ def _check_object(obj):
             f"'{obj.name}' has no UV map: add one (UV Editing > UV > Unwrap or Smart UV Project) "
             "and apply again; the LUT and the skin textures are read through UVs"
         )
+    for datablock, what in ((obj, "object"), (mesh, "mesh")):
+        if datablock.library is not None:
+            raise SkinShadingError(f"the {what} '{datablock.name}' is linked from {datablock.library.filepath}: "
+                                   "make it local (Object > Relations > Make Local) to give it a skin material")
 
 
-def _linked_image(socket, depth=3):
-    """The image of an Image Texture node feeding ``socket`` (through a few nodes), or None."""
-    if depth == 0 or not socket.is_linked:
-        return None
-    node = socket.links[0].from_node
-    if node.type == "TEX_IMAGE":
-        return node.image
-    for sub in node.inputs:
-        found = _linked_image(sub, depth - 1)
-        if found is not None:
-            return found
-    return None
+def _check_editable(material):
+    if material is None:
+        return
+    if material.library is not None:
+        raise SkinShadingError(
+            f"the material '{material.name}' is linked from {material.library.filepath}: make it local "
+            "(Object > Relations > Make Local > Materials) and apply again; a linked material cannot be changed")
+    if getattr(material, "override_library", None) is not None:
+        raise SkinShadingError(
+            f"the material '{material.name}' is a library override: make it local (Object > Library Override > "
+            "Make Local) and apply again; the skin material rebuilds nodes that an override cannot keep")
 
 
-def find_normal_map(obj):
-    """(normal map image, UV map name) used by ``obj``'s active material, or (None, None)."""
-    material = obj.active_material
+def _looks_like_skin(material) -> bool:
+    """A skin material already, or a Principled BSDF with subsurface scattering (how skin is usually set up)."""
     if material is None or material.node_tree is None:
-        return None, None
-    # The detailed map first: the skin material's own node, not the softened per-channel ones.
-    ordered = sorted(material.node_tree.nodes, key=lambda n: n.name != "Skin Normal Map")
-    for node in ordered:
-        if node.name.startswith(SOFTENED_PREFIX):
-            continue
-        if node.type == "NORMAL_MAP" and node.space == "TANGENT":
-            image = _linked_image(node.inputs["Color"], depth=1)
-            if image is not None:
-                uv_name = node.uv_map or (obj.data.uv_layers.active.name if obj.data.uv_layers.active else None)
-                return image, uv_name
-    return None, None
+        return False
+    if is_skin(material):
+        return True
+    for node in material.node_tree.nodes:
+        if node.type == "BSDF_PRINCIPLED":
+            weight = node.inputs.get("Subsurface Weight") or node.inputs.get("Subsurface")
+            if weight is not None and (weight.is_linked or weight.default_value > 0):
+                return True
+    return False
 
 
-def find_textures(material):
-    """(albedo image, normal map image) already used by ``material``; either may be None."""
-    if material is None or material.node_tree is None:
-        return None, None
-    tree = material.node_tree
-    if material.get(MODEL_KEY):
-        albedo = tree.nodes.get("Skin Albedo")
-        normal = tree.nodes.get("Skin Normal Texture")
-        return (albedo.image if albedo is not None and albedo.type == "TEX_IMAGE" else None,
-                normal.image if normal is not None else None)
-    albedo = normal = None
-    for node in tree.nodes:
-        if node.type != "BSDF_PRINCIPLED":
-            continue
-        albedo = albedo or _linked_image(node.inputs["Base Color"], depth=2)
-        normal_socket = node.inputs["Normal"]
-        if normal is None and normal_socket.is_linked and normal_socket.links[0].from_node.type == "NORMAL_MAP":
-            normal = _linked_image(normal_socket.links[0].from_node.inputs["Color"], depth=1)
-    return albedo, normal
+def skin_slots(obj, slots="SKIN") -> list[int]:
+    """The material slots to give the skin: "SKIN" (every slot whose material is skin-like, else the
+    active one), "ACTIVE", "ALL", or a list of slot indices."""
+    count = len(obj.material_slots)
+    if count == 0:
+        return [0]
+    if slots == "ACTIVE":
+        return [obj.active_material_index]
+    if slots == "ALL":
+        return list(range(count))
+    if slots == "SKIN":
+        found = [i for i, slot in enumerate(obj.material_slots) if _looks_like_skin(slot.material)]
+        return found or [obj.active_material_index]
+    try:
+        chosen = sorted({int(i) for i in slots})
+    except (TypeError, ValueError) as ex:
+        raise SkinShadingError(f"slots must be 'SKIN', 'ACTIVE', 'ALL' or slot indices, got {slots!r}") from ex
+    bad = [i for i in chosen if not 0 <= i < count]
+    if bad or not chosen:
+        raise SkinShadingError(f"'{obj.name}' has material slots 0-{count - 1}, not {bad or chosen}")
+    return chosen
 
 
-def load_lut(lut_path=None, size=256, model="ring", min_radius_mm=1.0) -> lut_core.Lut:
-    """The LUT from a file (with its JSON sidecar if present) or generated."""
+# -- LUT and profile ----------------------------------------------------------------------------------
+
+profile_for = options_module.profile_for
+
+
+def _digest(data) -> str:
+    return hashlib.sha256(data).hexdigest()[:16]
+
+
+def profile_digest(profile) -> str:
+    return _digest(json.dumps(profile.to_dict(), sort_keys=True).encode())
+
+
+def load_lut(lut_path=None, size=256, model="ring", min_radius_mm=1.0, profile=None) -> lut_core.Lut:
+    """The LUT from a file (with its JSON sidecar if present) or generated for ``profile``."""
+    profile = profile or profile_core.DEON_SKIN
     if lut_path is None:
         try:
-            return lut_core.generate(size, size, model=model, min_radius_mm=min_radius_mm)
+            return lut_core.generate(size, size, model=model, min_radius_mm=min_radius_mm, profile=profile)
         except ValueError as ex:
             raise SkinShadingError(str(ex)) from ex
     path = Path(lut_path)
     data = images.load_lut_file(path)
     sidecar = path.with_suffix(".json")
-    meta = {}
     if sidecar.is_file():
         try:
             meta = json.loads(sidecar.read_text())
@@ -140,278 +178,18 @@ def load_lut(lut_path=None, size=256, model="ring", min_radius_mm=1.0) -> lut_co
         axes = lut_core.LutAxes(width, height, min_radius_mm)
     except ValueError as ex:
         raise SkinShadingError(f"{path}: {ex}") from ex
-    return lut_core.Lut(data=data, axes=axes, model=model, meta={"source": str(path)})
+    return lut_core.Lut(data=data, axes=axes, model=model, meta={"source": str(path), "digest": _digest(data.tobytes())})
 
 
-def _new_node(tree, node_type, name, location, label=None):
-    node = tree.nodes.new(node_type)
-    node.name = name
-    node.label = label or name.removeprefix("Skin ")
-    node.location = location
-    return node
+def lut_key(lut: lut_core.Lut, profile) -> str:
+    """What a LUT image holds: a file's pixels (by digest) or a generated table's parameters."""
+    axes = lut.axes
+    if "source" in lut.meta:
+        return f"file:{Path(lut.meta['source']).name}:{lut.meta['digest']}:r{axes.min_radius_mm:g}"
+    return f"{lut.model}:{axes.width}x{axes.height}:r{axes.min_radius_mm:g}:{profile_digest(profile)}"
 
 
-class _Tree:
-    """Small helpers for building the material's node tree (sockets by name)."""
-
-    def __init__(self, tree):
-        self.tree = tree
-        self.link = tree.links.new
-
-    def node(self, node_type, name, location, label=None, **props):
-        node = _new_node(self.tree, node_type, name, location, label)
-        for key, value in props.items():
-            setattr(node, key, value)
-        return node
-
-    def vmath(self, operation, a, b, name, location):
-        node = self.node("ShaderNodeVectorMath", name, location, operation=operation)
-        for socket, value in zip(node.inputs, (a, b)):
-            if value is None:
-                continue
-            if isinstance(value, (tuple, list)):
-                socket.default_value = value
-            else:
-                self.link(value, socket)
-        return node.outputs["Value" if operation == "DOT_PRODUCT" else "Vector"]
-
-    def math(self, operation, a, b, name, location, clamp=False):
-        node = self.node("ShaderNodeMath", name, location, operation=operation, use_clamp=clamp)
-        for socket, value in zip(node.inputs, (a, b)):
-            if isinstance(value, (int, float)):
-                socket.default_value = value
-            else:
-                self.link(value, socket)
-        return node.outputs["Value"]
-
-    def total(self, sockets, name, location):
-        """Sum of vector sockets (a zero vector when empty)."""
-        if not sockets:
-            node = self.node("ShaderNodeCombineXYZ", name, location)
-            return node.outputs["Vector"]
-        result = sockets[0]
-        for index, socket in enumerate(sockets[1:]):
-            result = self.vmath("ADD", result, socket, f"{name} {index + 1}", (location[0] + 160 * index, location[1]))
-        return result
-
-    def lit_by_eevee(self, normal, name, location):
-        """EEVEE's diffuse lighting of a white surface with ``normal``: all lights, shadows and the world."""
-        diffuse = self.node("ShaderNodeBsdfDiffuse", name, location)
-        diffuse.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
-        self.link(normal, diffuse.inputs["Normal"])
-        to_rgb = self.node("ShaderNodeShaderToRGB", f"{name} RGB", (location[0] + 180, location[1]))
-        self.link(diffuse.outputs["BSDF"], to_rgb.inputs["Shader"])
-        return to_rgb.outputs["Color"]
-
-
-def _surface_inputs(t, obj, textures, plan, baked, curvature_per_mm):
-    """Albedo, normals, curvature and specular alpha sockets shared by every light."""
-    albedo_image, normal_image, specular_image, albedo_color = textures
-    link = t.link
-    uv_name = obj.data.uv_layers.active.name if obj.data.uv_layers.active else obj.data.uv_layers[0].name
-    uv = t.node("ShaderNodeUVMap", "Skin UV", (-1500, 0), uv_map=uv_name)
-    geometry = t.node("ShaderNodeNewGeometry", "Skin Geometry", (-1500, -400))
-    out = {"geometry": geometry, "position": geometry.outputs["Position"], "smooth": geometry.outputs["Normal"],
-           "view": geometry.outputs["Incoming"]}
-    if albedo_image is not None:
-        albedo = t.node("ShaderNodeTexImage", "Skin Albedo", (-1200, 300), image=albedo_image)
-        link(uv.outputs["UV"], albedo.inputs["Vector"])
-        out["albedo"] = albedo.outputs["Color"]
-    else:
-        albedo = t.node("ShaderNodeRGB", "Skin Albedo", (-1200, 300))
-        albedo.outputs[0].default_value = albedo_color or DEFAULT_ALBEDO
-        out["albedo"] = albedo.outputs[0]
-    out["normal"] = geometry.outputs["Normal"]
-    normal_uv = uv_name
-    if normal_image is not None and plan["channel_normals"]:
-        texture = t.node("ShaderNodeTexImage", "Skin Normal Texture", (-1200, 0), image=normal_image)
-        normal_image.colorspace_settings.is_data = True
-        link(uv.outputs["UV"], texture.inputs["Vector"])
-        normal_map = t.node("ShaderNodeNormalMap", "Skin Normal Map", (-900, 0), space="TANGENT", uv_map=uv_name)
-        link(texture.outputs["Color"], normal_map.inputs["Color"])
-        out["normal"] = normal_map.outputs["Normal"]
-    out["channel"] = None
-    normal_images = [bpy.data.images[n] for n in (baked or {}).get("normal_images") or []]
-    if plan["channel_normals"] and normal_images:
-        out["channel"] = []
-        for index, (channel, image) in enumerate(zip(("Red", "Green", "Blue"), normal_images)):
-            y = -800 - 250 * index
-            texture = t.node("ShaderNodeTexImage", f"{SOFTENED_PREFIX}{channel} Texture", (-1200, y), image=image)
-            texture_uv = t.node("ShaderNodeUVMap", f"{SOFTENED_PREFIX}{channel} UV", (-1500, y), uv_map=normal_uv)
-            link(texture_uv.outputs["UV"], texture.inputs["Vector"])
-            softened = t.node("ShaderNodeNormalMap", f"{SOFTENED_PREFIX}{channel}", (-900, y), space="TANGENT",
-                              uv_map=normal_uv)
-            link(texture.outputs["Color"], softened.inputs["Color"])
-            out["channel"].append(softened.outputs["Normal"])
-    # The Lambert normal EEVEE lights: the green channel's (moderately softened) normal.
-    if out["channel"]:
-        out["lambert"] = out["channel"][1]
-    elif plan["channel_normals"]:
-        mix = t.node("ShaderNodeMix", "Skin Lambert Normal Blend", (-600, -300), data_type="VECTOR")
-        nodes.socket(mix.inputs, "Factor_Float").default_value = GREEN_SOFTENING
-        link(out["normal"], nodes.socket(mix.inputs, "A_Vector"))
-        link(out["smooth"], nodes.socket(mix.inputs, "B_Vector"))
-        out["lambert"] = t.vmath("NORMALIZE", nodes.socket(mix.outputs, "Result_Vector"), None, "Skin Lambert Normal",
-                                 (-400, -300))
-    else:
-        out["lambert"] = out["smooth"]
-    record = baked or {}
-    if plan["curvature_texture"] and record.get("curvature_image"):
-        bake_uv = t.node("ShaderNodeUVMap", "Skin Curvature UV", (-1500, -1600), uv_map=record["uv_map"])
-        texture = t.node("ShaderNodeTexImage", "Skin Curvature", (-1200, -1600),
-                         image=bpy.data.images[record["curvature_image"]])
-        link(bake_uv.outputs["UV"], texture.inputs["Vector"])
-        # The texture holds the LUT's axis s = curvature * r_min: back to 1/mm for the group.
-        out["curvature"] = t.math("DIVIDE", texture.outputs["Color"], float(record.get("min_radius_mm", 1.0)),
-                                  "Skin Curvature per mm", (-900, -1600))
-    elif plan["curvature_texture"] and CURVATURE_ATTRIBUTE in obj.data.attributes:
-        attribute = t.node("ShaderNodeAttribute", "Skin Curvature", (-900, -1600), attribute_type="GEOMETRY",
-                           attribute_name=CURVATURE_ATTRIBUTE)
-        out["curvature"] = attribute.outputs["Fac"]
-    else:
-        value = t.node("ShaderNodeValue", "Skin Curvature", (-900, -1600), label="Curvature (1/mm)")
-        value.outputs[0].default_value = plan.curvature_per_mm if record else curvature_per_mm
-        out["curvature"] = value.outputs[0]
-    out["specular_alpha"] = None
-    if plan["specular_map"] and specular_image is not None:
-        texture = t.node("ShaderNodeTexImage", "Skin Specular Map", (-1200, -1850), image=specular_image)
-        link(uv.outputs["UV"], texture.inputs["Vector"])
-        out["specular_alpha"] = texture.outputs["Alpha"]
-    return out
-
-
-def _shading_group_inputs(t, node, surface, light_dir, mode):
-    link = t.link
-    link(surface["normal"], node.inputs["Normal"])
-    link(light_dir, node.inputs["Light Direction"])
-    link(surface["view"], node.inputs["View Direction"])
-    if "Curvature" in node.inputs:
-        link(surface["curvature"], node.inputs["Curvature"])
-    if "Smooth Normal" in node.inputs:
-        link(surface["smooth"], node.inputs["Smooth Normal"])
-    if mode == "baked":
-        for channel, socket in zip(("Red", "Green", "Blue"), surface["channel"]):
-            link(socket, node.inputs[f"{channel} Normal"])
-    if surface["specular_alpha"] is not None and "Specular Alpha" in node.inputs:
-        link(surface["specular_alpha"], node.inputs["Specular Alpha"])
-
-
-def _build_material_tree(material, obj, plan, scene_lights, groups, textures, baked, curvature_per_mm):
-    """The plan's material: per light, its Skin Light, shading and mix groups, on EEVEE's own lighting."""
-    tree = material.node_tree
-    lights.remove_drivers(tree)
-    tree.nodes.clear()
-    t = _Tree(tree)
-    surface = _surface_inputs(t, obj, textures, plan, baked, curvature_per_mm)
-    shadows = plan["shadows"]
-    eevee_lambert = shadows or plan["world_light"]
-    mode = groups["mode"]
-    light_nodes = []
-    for index, light_object in enumerate(scene_lights):
-        y = 600 - 700 * index
-        name = light_object.name
-        light_node = t.node("ShaderNodeGroup", f"Skin Light {name}", (-300, y), label=f"Light: {name}")
-        light_node.node_tree = groups["light"][light_object.data.type]
-        t.link(surface["position"], light_node.inputs["Position"])
-        lights.drive_light_group(light_node, light_object)
-        shading = t.node("ShaderNodeGroup", f"Skin Shading {name}", (0, y), label=groups["shading"].name)
-        shading.node_tree = groups["shading"]
-        shading.width = 220
-        _shading_group_inputs(t, shading, surface, light_node.outputs["Direction"], mode)
-        light_nodes.append((light_object, light_node, shading))
-
-    lambert = t.lit_by_eevee(surface["lambert"], "Skin EEVEE Diffuse", (300, 900)) if eevee_lambert else None
-    visibility = None
-    if shadows and light_nodes:
-        visibility = _visibility(t, lambert, light_nodes, surface["lambert"], (0, 1300))
-    scatter, specular = [], []
-    for index, (light_object, light_node, shading) in enumerate(light_nodes):
-        y = 600 - 700 * index
-        name = light_object.name
-        mix = t.node("ShaderNodeGroup", f"Skin Mix {name}", (300, y), label=f"Mix: {name}")
-        # Forced on, every light gets a visibility probe, even one that casts no shadow (V is then 1).
-        shadowed = shadows and (lights.casts_shadow(light_object) or plan.effects["shadows"].forced)
-        mix.node_tree = groups["mix_shadowed"] if shadowed else groups["mix"]
-        diffuse_out = "Diffuse" if plan["pre_integrated"] else "Diffuse Color"
-        specular_out = "Specular" if plan["pre_integrated"] else "Specular Color"
-        t.link(shading.outputs[diffuse_out], mix.inputs["Diffuse"])
-        t.link(shading.outputs[specular_out], mix.inputs["Specular"])
-        t.link(light_node.outputs["Radiance"], mix.inputs["Radiance"])
-        t.link(light_node.outputs["Direction"], mix.inputs["Light Direction"])
-        if "Lambert Normal" in mix.inputs:
-            t.link(surface["lambert"], mix.inputs["Lambert Normal"])
-        if shadowed:
-            t.link(surface["smooth"], mix.inputs["Geometry Normal"])
-            t.link(visibility, mix.inputs["Visibility"])
-        scatter.append(mix.outputs["Scatter"])
-        specular.append(mix.outputs["Specular"])
-
-    diffuse_light = t.total(scatter, "Skin Scatter Sum", (600, 200))
-    if eevee_lambert:
-        diffuse_light = t.vmath("ADD", lambert, diffuse_light, "Skin Diffuse Light", (900, 400))
-    reflected = t.vmath("MULTIPLY", diffuse_light, surface["albedo"], "Skin Albedo x Light", (1100, 300))
-    final = t.vmath("ADD", reflected, t.total(specular, "Skin Specular Sum", (600, -200)), "Skin Final", (1300, 200))
-    final = t.vmath("MAXIMUM", final, (0.0, 0.0, 0.0), "Skin Final >= 0", (1500, 200))
-    emission = t.node("ShaderNodeEmission", "Skin Emission", (1700, 200))
-    t.link(final, emission.inputs["Color"])
-    output = t.node("ShaderNodeOutputMaterial", "Skin Output", (1900, 200))
-    t.link(emission.outputs["Emission"], output.inputs["Surface"])
-
-
-def _visibility(t, lambert, light_nodes, lambert_normal, location):
-    """EEVEE's shadowing at the point: the Lambert lighting EEVEE computed (all lights, shadows), divided by
-    what the lights would give unshadowed (sum of R_j saturate(N_s.L_j)); clamped to [0, 1].
-
-    One estimate serves every light (a point in one light's shadow and not another's gets their blend),
-    and world light makes it read high.  Where N_s.L is small the ratio is ill-conditioned; the mix group
-    ignores shadows there anyway (see node_groups/skin_light_mix.py), so nothing blows up: Blender's
-    Math Divide returns 0 for 0/0 and the result is clamped."""
-    x, y = location
-    third = (1.0 / 3.0,) * 3
-    measured = t.vmath("DOT_PRODUCT", lambert, third, "Skin Lambert Mean", (x, y))
-    expected = None
-    for j, (light_object, light_node, _) in enumerate(light_nodes):
-        name = light_object.name
-        mean = t.vmath("DOT_PRODUCT", light_node.outputs["Radiance"], third, f"Skin Radiance Mean {name}",
-                       (x, y - 150 - 120 * j))
-        cosine = t.vmath("DOT_PRODUCT", lambert_normal, light_node.outputs["Direction"], f"Skin N_s.L {name}",
-                         (x, y - 210 - 120 * j))
-        cosine = t.math("MAXIMUM", cosine, 0.0, f"Skin N_s.L+ {name}", (x + 180, y - 210 - 120 * j))
-        term = t.math("MULTIPLY", mean, cosine, f"Skin Unshadowed {name}", (x + 360, y - 180 - 120 * j))
-        expected = term if expected is None else t.math("ADD", expected, term, f"Skin Unshadowed Sum {j}",
-                                                        (x + 540, y - 180 - 120 * j))
-    return t.math("DIVIDE", measured, expected, "Skin Visibility", (x + 720, y), clamp=True)
-
-
-def find_albedo_color(material):
-    """The constant base colour of ``material``'s Principled BSDF (or the skin material's), else None."""
-    if material is None or material.node_tree is None:
-        return None
-    if material.get(MODEL_KEY):
-        node = material.node_tree.nodes.get("Skin Albedo")
-        return tuple(node.outputs[0].default_value) if node is not None and node.type == "RGB" else None
-    for node in material.node_tree.nodes:
-        if node.type == "BSDF_PRINCIPLED" and not node.inputs["Base Color"].is_linked:
-            return tuple(node.inputs["Base Color"].default_value)
-    return None
-
-
-def find_specular_map(material):
-    """An image feeding the Principled BSDF's specular level (its alpha is the paper's specular map)."""
-    if material is None or material.node_tree is None:
-        return None
-    for node in material.node_tree.nodes:
-        if node.type == "BSDF_PRINCIPLED":
-            for name in ("Specular IOR Level", "Specular"):
-                if name in node.inputs:
-                    found = _linked_image(node.inputs[name], depth=2)
-                    if found is not None:
-                        return found
-    if material.get(MODEL_KEY):
-        node = material.node_tree.nodes.get("Skin Specular Map")
-        return node.image if node is not None else None
-    return None
-
+# -- the scene ----------------------------------------------------------------------------------------
 
 def world_lights_the_scene(scene) -> bool:
     """Whether the world adds light: a non-black, non-zero Background (or any texture feeding it)."""
@@ -455,12 +233,68 @@ def projected_pixels(obj, scene):
     return 2.0 * radius / (2.0 * depth * math.tan(fov / 2.0)) * max(width, height)
 
 
-def describe_scene(obj, scene, scene_lights, textures, baked, curvature_per_mm, lod_pixels):
+def _reflects(material) -> bool:
+    """Whether a material reflects or refracts sharply enough for EEVEE's ray tracing to show the skin in it."""
+    if material is None or material.node_tree is None or is_skin(material):
+        return False
+    for node in material.node_tree.nodes:
+        inputs = node.inputs
+        if node.type in ("BSDF_GLASS", "BSDF_REFRACTION"):
+            return True
+        if node.type in ("BSDF_GLOSSY", "BSDF_ANISOTROPIC") and "Roughness" in inputs:
+            if inputs["Roughness"].is_linked or inputs["Roughness"].default_value <= 0.3:
+                return True
+        if node.type == "BSDF_PRINCIPLED":
+            transmission = inputs.get("Transmission Weight") or inputs.get("Transmission")
+            if transmission is not None and (transmission.is_linked or transmission.default_value > 0):
+                return True
+            rough = inputs["Roughness"]
+            if rough.is_linked or rough.default_value <= 0.3:
+                return True
+    return False
+
+
+def reflective_surfaces(scene, obj) -> tuple:
+    """Names of visible objects (other than ``obj``) whose surfaces reflect or refract sharply."""
+    found = []
+    for other in scene.objects:
+        if other is obj or other.type != "MESH" or other.hide_render or not other.visible_get():
+            continue
+        if any(_reflects(slot.material) for slot in other.material_slots):
+            found.append(other.name)
+    return tuple(sorted(found))
+
+
+def requested_passes(scene) -> tuple:
+    """The render passes of the view layers that a Blended skin would not write."""
+    wanted = []
+    for layer in scene.view_layers:
+        if not layer.use:
+            continue
+        wanted += [f"the AOV {aov.name}" for aov in layer.aovs if aov.name in AOVS]
+        if getattr(layer, "use_pass_normal", False):
+            wanted.append("the Normal pass")
+    return tuple(dict.fromkeys(wanted))
+
+
+def animation_running() -> bool:
+    """Playback in the UI, or an animation render (set by ``sync``'s handlers)."""
+    screen = getattr(bpy.context, "screen", None)
+    return bool(ANIMATION_RENDER["running"] or (screen is not None and screen.is_animation_playing))
+
+
+def describe_scene(obj, scene, scene_lights, textures, baked, curvature_per_mm, lod_pixels, material=None,
+                   options=None):
     from ..core.effects import LightDescription, SceneDescription
 
     albedo_image, normal_image, specular_image = textures[:3]
     shadows_enabled = bool(getattr(scene.eevee, "use_shadows", True))
     record = baked or {}
+    current = None
+    if is_skin(material) and material.get(MODEL_KEY) in ("WRAP", "PRE_INTEGRATED"):
+        current = material[MODEL_KEY] == "PRE_INTEGRATED"
+    hold = animation_running() and not (options is not None and options.lod_during_animation)
+    raytracing = bool(getattr(scene.eevee, "use_raytracing", False))
     return SceneDescription(
         lights=tuple(LightDescription(ob.name, ob.data.type, lights.casts_shadow(ob)) for ob in scene_lights),
         shadows_enabled=shadows_enabled,
@@ -473,24 +307,56 @@ def describe_scene(obj, scene, scene_lights, textures, baked, curvature_per_mm, 
         world_light=world_lights_the_scene(scene),
         projected_pixels=projected_pixels(obj, scene),
         lod_pixels=lod_pixels,
+        current_pre_integrated=current,
+        hold_lod=hold,
+        specular_map_alpha=surface.has_meaningful_alpha(specular_image),
+        raytracing=raytracing,
+        reflective_surfaces=reflective_surfaces(scene, obj) if raytracing else (),
+        passes=requested_passes(scene),
     )
 
 
-def plan_for(obj, scene, model="PRE_INTEGRATED", light=None, curvature_per_mm=0.1, lod_pixels=None, overrides=None):
-    """(plan, lights, textures, baked record) for ``obj`` in ``scene``: what apply_skin_material would build."""
+def _slot_textures(material):
+    albedo_image, normal_image = find_textures(material)
+    return albedo_image, normal_image, find_specular_map(material), find_albedo_color(material)
+
+
+def constant_curvature(material, curvature_per_mm):
+    """The constant curvature the group uses: the value asked for, else the group's, else 0.1 /mm."""
+    if curvature_per_mm is not None:
+        return float(curvature_per_mm)
+    group = group_node(material)
+    curvature = group.inputs.get("Curvature") if group is not None else None
+    if curvature is not None and not curvature.is_linked:
+        return float(curvature.default_value)
+    stored = _stored(material).get("curvature_per_mm")  # the layout before the group kept it here
+    return float(stored) if stored is not None else 0.1
+
+
+def _stored(material) -> dict:
+    try:
+        data = json.loads(material.get(OPTIONS_KEY, "{}")) if material is not None else {}
+    except (TypeError, ValueError):
+        data = {}
+    return data if isinstance(data, dict) else {}
+
+
+def plan_for(obj, scene, model="PRE_INTEGRATED", light=None, curvature_per_mm=0.1, lod_pixels=None, overrides=None,
+             *, material=None, options=None):
+    """(plan, lights, textures, baked record) for ``obj`` (its ``material``, default the active one) in
+    ``scene``: what apply_skin_material would build."""
     from ..core.effects import DEFAULT_LOD_PIXELS, plan_effects
-    from .bake import baked_record
 
     overrides = dict(overrides or {})
-    if model != "AUTO":
+    if model not in (None, "AUTO"):
         overrides["pre_integrated"] = model == "PRE_INTEGRATED"
-    current = obj.active_material
-    albedo_image, normal_image = find_textures(current)
-    textures = (albedo_image, normal_image, find_specular_map(current), find_albedo_color(current))
-    baked = baked_record(obj)
+    current = obj.active_material if material is None else material
+    textures = _slot_textures(current)
+    baked = surface.baked_record(obj)
     scene_lights = [light] if light is not None else lights.lights_reaching(scene, obj)
-    description = describe_scene(obj, scene, scene_lights, textures, baked, curvature_per_mm,
-                                 DEFAULT_LOD_PIXELS if lod_pixels is None else lod_pixels)
+    description = describe_scene(obj, scene, scene_lights, textures, baked,
+                                 0.1 if curvature_per_mm is None else curvature_per_mm,
+                                 DEFAULT_LOD_PIXELS if lod_pixels is None else lod_pixels, current, options)
     try:
         plan = plan_effects(description, overrides)
     except ValueError as ex:
@@ -498,163 +364,390 @@ def plan_for(obj, scene, model="PRE_INTEGRATED", light=None, curvature_per_mm=0.
     return plan, scene_lights, textures, baked
 
 
+# -- options ------------------------------------------------------------------------------------------
+
+def resolve_options(material, scene, **given) -> options_module.SkinOptions:
+    """The options to build ``material`` with: what it stored (or the scene's defaults for a new skin
+    material), with every option given explicitly (not None) replacing the stored one."""
+    options = options_module.read(material) if is_skin(material) else None
+    if options is None:
+        options = options_module.from_scene(getattr(scene, "skin_shading", None))
+    keep = given.pop("keep_render_passes", None)
+    light = given.pop("light", None)
+    for name, value in given.items():
+        if value is not None:
+            setattr(options, name, dict(value) if name == "overrides" else value)
+    if light is not None:
+        options.light = light.name
+    if keep is not None:
+        options.overrides = {k: v for k, v in options.overrides.items() if k != "dithered"}
+        if keep:
+            options.overrides["dithered"] = True
+    if options.model not in MODELS:
+        raise SkinShadingError(f"unknown skin model {options.model!r}: use one of {', '.join(MODELS)}")
+    if options.specular not in options_module.SPECULAR_MODELS:
+        raise SkinShadingError(f"unknown specular {options.specular!r}: use "
+                               f"{' or '.join(options_module.SPECULAR_MODELS)}")
+    return options
+
+
+def _only_light(options):
+    if options.light is None:
+        return None
+    found = bpy.data.objects.get(options.light)
+    if found is None:
+        return None  # the light was deleted: every light again
+    if found.type != "LIGHT":
+        raise SkinShadingError(f"'{found.name}' is not a light")
+    return found
+
+
+# -- building -----------------------------------------------------------------------------------------
+
+class _Transaction:
+    """Data-blocks created while applying: removed again if the apply fails."""
+
+    def __init__(self):
+        self.created = []
+
+    def keep(self, datablock, existed):
+        if not existed and datablock is not None:
+            self.created.append(datablock)
+        return datablock
+
+    def group(self, graph, bound=None):
+        had = bpy.data.node_groups.get(graph.name) is not None
+        return self.keep(nodes.ensure_group(graph, bound or {}), had)
+
+    def rollback(self):
+        for datablock in reversed(self.created):
+            collection = {bpy.types.Image: bpy.data.images, bpy.types.Material: bpy.data.materials}.get(
+                type(datablock), bpy.data.node_groups)
+            if datablock.name in collection and collection[datablock.name] == datablock:
+                collection.remove(datablock)
+
+
+def _normal_map_colour_space(image) -> str | None:
+    """A normal map must be read as Non-Color data.  Changing an image's colour space makes Blender
+    reload it, which is safe for an unmodified file but would wipe a generated or painted one: those
+    are left as they are, with a note."""
+    if image.colorspace_settings.is_data:
+        return None
+    if image.source in ("FILE", "TILED") and not image.is_dirty and image.packed_file is None:
+        image.colorspace_settings.is_data = True
+        return f"the normal map '{image.name}' was read as colour: its Color Space is now Non-Color"
+    return (f"the normal map '{image.name}' is read as colour, not Non-Color data, so its normals are off; "
+            "set its Color Space to Non-Color (its pixels are unsaved, so it was not changed here)")
+
+
+def _normals_mode(plan, baked):
+    if plan["channel_normals"] and baked and baked.get("normal_images"):
+        return "baked"
+    return "blend" if plan["channel_normals"] else "single"
+
+
+def _build_groups(t, material, plan, scene_lights, lut, profile, mode):
+    """The sub-groups the material's group instances: shading, per-type light and mix groups."""
+    owner = material.name
+    bound, interfaces = {}, {}
+    lut_image = None
+    if plan["pre_integrated"]:
+        name = f"Skin LUT{nodes.OWNER_SEPARATOR}{owner}"
+        existed = bpy.data.images.get(name) is not None
+        lut_image = t.keep(images.owned_lut_image(name, lut.data, lut_key(lut, profile)), existed)
+        axes = lut.axes
+        graph = nodes.record("PRE_INTEGRATED", {"lut_width": axes.width, "lut_height": axes.height,
+                                                "min_radius_mm": axes.min_radius_mm, "normals": mode, "owner": owner})
+        bound["shading"] = t.group(graph, {"lut": lut_image})
+    else:
+        graph = nodes.record("WRAP", {})
+        bound["shading"] = t.group(graph)
+    interfaces["shading"] = graph
+    for kind in sorted({ob.data.type for ob in scene_lights}):
+        graph = nodes.record("LIGHT", {"light_type": kind})
+        bound[f"light_{kind}"] = t.group(graph)
+        interfaces[f"light_{kind}"] = graph
+    eevee_lambert = plan["shadows"] or plan["world_light"]
+    graph = nodes.record("LIGHT_MIX", {"shadows": False, "eevee_lambert": eevee_lambert})
+    interfaces["mix"] = graph
+    if any(not _shadowed(ob, plan) for ob in scene_lights):  # only the groups some light uses
+        bound["mix"] = t.group(graph)
+    if any(_shadowed(ob, plan) for ob in scene_lights):
+        params = {"shadows": True, "eevee_lambert": True}
+        mix_bound = {}
+        if plan["shadow_scatter"]:
+            axes = lut_core.ShadowLutAxes()
+            name = f"Skin Shadow LUT{nodes.OWNER_SEPARATOR}{owner}"
+            existed = bpy.data.images.get(name) is not None
+            mix_bound["shadow_lut"] = t.keep(images.owned_shadow_lut_image(name, axes, profile,
+                                                                          profile_digest(profile)), existed)
+            params.update(shadow_scatter=True, shadow_lut_width=axes.width, shadow_lut_height=axes.height,
+                          shadow_min_mm=axes.min_width_mm, shadow_max_mm=axes.max_width_mm, owner=owner)
+        graph = nodes.record("LIGHT_MIX", params)
+        bound["mix_shadowed"] = t.group(graph, mix_bound)
+        interfaces["mix_shadowed"] = graph
+    for ob in scene_lights:
+        bound[f"light:{ob.name}"] = ob
+        bound[f"light_data:{ob.name}"] = ob.data
+    return bound, interfaces, lut_image
+
+
+def _shadowed(light_object, plan) -> bool:
+    # Forced on, every light gets a visibility probe, even one that casts no shadow (V is then 1).
+    return plan["shadows"] and (lights.casts_shadow(light_object) or plan.effects["shadows"].forced)
+
+
+def _tree_params(material, obj, plan, textures, baked, inner_graph, values):
+    albedo_image, normal_image, specular_image, albedo_color = textures
+    uv_name = obj.data.uv_layers.active.name if obj.data.uv_layers.active else obj.data.uv_layers[0].name
+    seed = {"uv_map": uv_name, "albedo": albedo_image is not None, "normal": normal_image is not None,
+            "specular_map": specular_image is not None,
+            "specular_alpha": surface.has_meaningful_alpha(specular_image),
+            "albedo_color": None if albedo_image is not None else list(albedo_color or DEFAULT_ALBEDO)}
+    record = baked or {}
+    baked_params = {}
+    if plan["curvature_texture"] and record.get("curvature_image"):
+        baked_params.update(curvature_image=True, uv_map=record["uv_map"],
+                            min_radius_mm=float(record.get("min_radius_mm", 1.0)))
+    elif plan["curvature_texture"] and CURVATURE_ATTRIBUTE in obj.data.attributes:
+        baked_params["curvature_attribute"] = CURVATURE_ATTRIBUTE
+    elif record and record.get("curvature_stats") and not plan.effects["curvature_texture"].forced:
+        baked_params["curvature_constant"] = plan.curvature_per_mm  # the bake's nearly constant value
+    if plan["channel_normals"] and record.get("normal_images"):
+        _, normal_uv = find_normal_map(obj)
+        baked_params.update(normal_images=True, normal_uv=normal_uv or uv_name)
+    return {"seed": seed, "baked": baked_params, "interface": inner_graph, "values": values}
+
+
+def _tree_bound(material, inner_tree, textures, baked):
+    albedo_image, normal_image, specular_image, _ = textures
+    bound = {"material_group": inner_tree, "material": material}
+    for key, image in (("albedo", albedo_image), ("normal", normal_image), ("specular", specular_image)):
+        if image is not None:
+            bound[key] = image
+    record = baked or {}
+    if record.get("curvature_image"):
+        bound["curvature"] = bpy.data.images[record["curvature_image"]]
+    for channel, name in zip(("red", "green", "blue"), record.get("normal_images") or ()):
+        bound[f"softened_{channel}"] = bpy.data.images[name]
+    return bound
+
+
+def _apply_slot(t, obj, scene, slot_index, given, curvature_per_mm):
+    """Build the skin material of one slot; returns (material, result fields, notes, old material)."""
+    slot_material = obj.material_slots[slot_index].material if slot_index < len(obj.material_slots) else None
+    _check_editable(slot_material)
+    options = resolve_options(slot_material, scene, **given)
+    light = _only_light(options)
+    curvature = constant_curvature(slot_material, curvature_per_mm)
+    plan, scene_lights, textures, baked = plan_for(
+        obj, scene, options.model, light, curvature, options.lod_pixels, options.overrides, material=slot_material,
+        options=options)
+    profile = profile_for(options)
+    lut = None
+    if plan["pre_integrated"]:
+        lut = load_lut(options.lut_path, options.lut_size, options.lut_model, options.min_radius_mm, profile)
+    notes = []
+    if not scene_lights:
+        notes.append("No light reaches the object: only the world lights it; add a light and apply again")
+    mm_per_unit, source = surface.mm_per_unit_for(obj, scene)
+    size = surface.size_note(obj, mm_per_unit, source)
+    if size:
+        notes.append(size)
+
+    # Everything is checked: from here the file changes.
+    if is_skin(slot_material):
+        material = slot_material
+    else:
+        material = t.keep(bpy.data.materials.new(f"{obj.name} Skin"), False)
+        if bpy.app.version < (5, 0, 0):  # node trees are always on from 5.0 (use_nodes is deprecated)
+            material.use_nodes = True
+        material.node_tree.nodes.clear()
+        material[ORIGINAL_KEY] = slot_material.name if slot_material is not None else ""
+    first = group_node(material) is None
+    if first and is_skin(material):  # a skin material of the layout before the group: its tree was all ours
+        nodes.remove_drivers(material.node_tree)
+        material.node_tree.nodes.clear()
+    mode = _normals_mode(plan, baked) if plan["pre_integrated"] else "wrap"
+    if textures[1] is not None:
+        note = _normal_map_colour_space(textures[1])
+        if note:
+            notes.append(note)
+    bound, interfaces, lut_image = _build_groups(t, material, plan, scene_lights, lut, profile, mode)
+    radius_units = [float(r) / mm_per_unit for r in profile.mean_distance_mm()]
+    inner_graph = nodes.record("MATERIAL", {
+        "owner": material.name, "lights": [{"name": ob.name, "type": ob.data.type, "shadowed": _shadowed(ob, plan)}
+                                           for ob in scene_lights],
+        "shading": "PRE_INTEGRATED" if plan["pre_integrated"] else "WRAP", "normals": mode,
+        "eevee_lambert": plan["shadows"] or plan["world_light"], "shadows": plan["shadows"],
+        "shadow_scatter": plan["shadow_scatter"], "specular": options.specular, "radius_units": radius_units,
+        "interfaces": interfaces})
+    inner = t.group(inner_graph, bound)
+    values = {"Curvature": curvature}
+    tree_graph = nodes.record("MATERIAL", _tree_params(material, obj, plan, textures, baked, inner_graph, values),
+                              builder="build_tree")
+    tree_bound = _tree_bound(material, inner, textures, baked)
+    nodes.reconcile(material.node_tree, tree_graph, tree_bound, first=first)
+    group = group_node(material)
+    if curvature_per_mm is not None and not group.inputs["Curvature"].is_linked:
+        group.inputs["Curvature"].default_value = float(curvature_per_mm)  # asked for explicitly
+    set_render_method(material, plan["shadows"] or plan["world_light"], plan["dithered"])
+    material[MODEL_KEY] = "PRE_INTEGRATED" if plan["pre_integrated"] else "WRAP"
+    material[REQUEST_KEY] = options.model
+    material[PLAN_KEY] = json.dumps(plan.lines())
+    material[SIGNATURE_KEY] = scene_signature(plan, scene_lights, options)
+    options_module.write(material, options)
+    material[MM_PER_UNIT_KEY] = mm_per_unit
+    result = {"group": bound["shading"], "lut_image": lut_image, "plan": plan, "lights": list(scene_lights),
+              "material_group": inner, "recorded": ((inner_graph, bound), (tree_graph, tree_bound))}
+    return material, result, notes
+
+
 def apply_skin_material(
     obj,
-    model: str = "PRE_INTEGRATED",
+    model: str | None = "PRE_INTEGRATED",
     *,
     scene=None,
     light=None,
     lut_path=None,
-    lut_size: int = 256,
-    lut_model: str = "ring",
-    min_radius_mm: float = 1.0,
-    curvature_per_mm: float = 0.1,
+    lut_size: int | None = None,
+    lut_model: str | None = None,
+    min_radius_mm: float | None = None,
+    curvature_per_mm: float | None = None,
     overrides: dict | None = None,
     lod_pixels: float | None = None,
-    keep_render_passes: bool = False,
+    keep_render_passes: bool | None = None,
+    specular: str | None = None,
+    profile: str | None = None,
+    custom_radius_mm=None,
+    lod_during_animation: bool | None = None,
+    slots="SKIN",
 ) -> ApplyResult:
-    """Give ``obj`` the skin material: 'PRE_INTEGRATED', 'WRAP', or 'AUTO' (the plan picks by screen size).
+    """Give ``obj`` the skin material: 'PRE_INTEGRATED', 'WRAP', 'AUTO' (the plan picks by screen size),
+    or None (the model the material already has).
 
     Every visible light that reaches the object (light linking respected) drives the material, or only
     ``light`` when given; EEVEE's shadows and the world come in through a Diffuse BSDF (see
     node_groups/skin_light_mix.py).  The effects plan (``skin_shading.core.effects``) decides what is
-    simulated; ``overrides`` ({effect: True/False}) forces effects.  ``keep_render_passes`` trades the
-    faster render method for EEVEE's data passes (see ``set_render_method``).  Reuses the albedo, normal and
-    specular textures of the object's current material and the maps of the last bake.  Raises
+    simulated; ``overrides`` ({effect: True/False}) forces effects.  ``keep_render_passes`` forces
+    Dithered (EEVEE's data passes, see ``set_render_method``).  ``specular``: 'PHYSICAL' (two GGX lobes
+    with EEVEE's reflections) or 'PAPER' (Algorithm 2's Blinn-Phong); ``profile``: 'DEON',
+    'JENSEN_SKIN1', 'JENSEN_SKIN2' or 'CUSTOM' (``custom_radius_mm``: RGB scatter distances, mm).
+    ``slots``: which material slots get the skin (see ``skin_slots``).
+
+    Every option left None keeps what the material stored (a skin material applied again, a bake,
+    a light change) or, for a new skin material, the scene's defaults (``scene.skin_shading``).
+    ``curvature_per_mm`` sets the group's Curvature input (1/mm).  Reuses the albedo, normal and
+    specular textures of each slot's material and the maps of the last bake.  Raises
     ``SkinShadingError`` with a message for bad input, having changed nothing.
     """
-    if model not in MODELS:
+    if model is not None and model not in MODELS:
         raise SkinShadingError(f"unknown skin model {model!r}: use one of {', '.join(MODELS)}")
     _check_object(obj)
-    if not (curvature_per_mm >= 0 and curvature_per_mm < float("inf")):
+    if curvature_per_mm is not None and not (curvature_per_mm >= 0 and curvature_per_mm < float("inf")):
         raise SkinShadingError(f"curvature must be a finite value >= 0 (1/mm), got {curvature_per_mm}")
     scene = scene or bpy.context.scene
     if light is not None and light.type != "LIGHT":
         raise SkinShadingError(f"'{light.name}' is not a light")
-    overrides = dict(overrides or {})
-    current = obj.active_material
-    plan, scene_lights, textures, baked = plan_for(obj, scene, model, light, curvature_per_mm, lod_pixels, overrides)
-    albedo_image, normal_image = textures[:2]
-    lut = load_lut(lut_path, lut_size, lut_model, min_radius_mm) if plan["pre_integrated"] else None
-    notes = []
-    if not scene_lights:
-        notes.append("No light reaches the object: only the world lights it; add a light and apply again")
-
-    created = []
-
-    def ensure(kind, params, bound=None):
-        graph = nodes.record(kind, params)
-        had = bpy.data.node_groups.get(graph.name) is not None
-        tree = nodes.ensure_group(graph, bound or {})
-        if not had:
-            created.append(tree)
-        return tree
-
+    given = {"model": model, "light": light, "lut_path": None if lut_path is None else str(lut_path),
+             "lut_size": lut_size, "lut_model": lut_model, "min_radius_mm": min_radius_mm, "overrides": overrides,
+             "lod_pixels": lod_pixels, "keep_render_passes": keep_render_passes, "specular": specular,
+             "profile": profile, "lod_during_animation": lod_during_animation,
+             "custom_radius_mm": None if custom_radius_mm is None else tuple(float(x) for x in custom_radius_mm)}
+    indices = skin_slots(obj, slots)
+    for index in indices:  # refuse before building anything
+        if index < len(obj.material_slots):
+            _check_editable(obj.material_slots[index].material)
+    transaction = _Transaction()
+    built = []
     try:
-        lut_image = None
-        if plan["pre_integrated"]:
-            known = set(bpy.data.images)
-            lut_image = images.image_from_lut(lut)
-            if lut_image not in known:
-                created.append(lut_image)
-            if plan["channel_normals"] and baked and baked.get("normal_images"):
-                mode = "baked"
-            elif plan["channel_normals"]:
-                mode = "blend"  # the detailed normal is the geometry's when there is no normal map
-            else:
-                mode = "single"
-            axes = lut.axes
-            default_lut = (lut.model, axes.width, axes.height, axes.min_radius_mm) == ("ring", 256, 256, 1.0)
-            tag = None if default_lut else f"{lut.model} {axes.width}x{axes.height} r{axes.min_radius_mm:g}"
-            if "source" in lut.meta:  # a LUT from a file: its own group
-                tag = Path(lut.meta["source"]).stem
-            shading = ensure("PRE_INTEGRATED", {"lut_width": axes.width, "lut_height": axes.height,
-                                                "min_radius_mm": axes.min_radius_mm, "normals": mode,
-                                                "lut_tag": tag},
-                             {"lut": lut_image})
-        else:
-            mode = "wrap"
-            shading = ensure("WRAP", {})
-        eevee_lambert = plan["shadows"] or plan["world_light"]
-        groups = {
-            "mode": mode,
-            "shading": shading,
-            "light": {t: ensure("LIGHT", {"light_type": t}) for t in sorted({ob.data.type for ob in scene_lights})},
-        }
-        shadowed = [ob for ob in scene_lights if plan["shadows"]
-                    and (lights.casts_shadow(ob) or plan.effects["shadows"].forced)]
-        if len(shadowed) < len(scene_lights):  # only build the groups some light uses
-            groups["mix"] = ensure("LIGHT_MIX", {"shadows": False, "eevee_lambert": eevee_lambert})
-        if shadowed:
-            mix_params = {"shadows": True, "eevee_lambert": True}
-            bound = {}
-            if plan["shadow_scatter"]:
-                from ..core.lut import ShadowLutAxes
-
-                shadow_axes = ShadowLutAxes()
-                known = set(bpy.data.images)
-                shadow_image = images.shadow_lut_image(shadow_axes)
-                if shadow_image not in known:
-                    created.append(shadow_image)
-                bound["shadow_lut"] = shadow_image
-                mix_params.update(shadow_scatter=True, shadow_lut_width=shadow_axes.width,
-                                  shadow_lut_height=shadow_axes.height, shadow_min_mm=shadow_axes.min_width_mm,
-                                  shadow_max_mm=shadow_axes.max_width_mm)
-            groups["mix_shadowed"] = ensure("LIGHT_MIX", mix_params, bound)
-        if current is not None and current.get(MODEL_KEY):
-            material = current
-        else:
-            material = bpy.data.materials.new(f"{obj.name} Skin")
-            created.append(material)
-            if bpy.app.version < (5, 0, 0):  # node trees are always on from 5.0 (use_nodes is deprecated)
-                material.use_nodes = True
-            material[ORIGINAL_KEY] = current.name if current is not None else ""
-        _build_material_tree(material, obj, plan, scene_lights, groups, textures, baked, curvature_per_mm)
-        set_render_method(material, eevee_lambert, keep_render_passes)
-        material[MODEL_KEY] = "PRE_INTEGRATED" if plan["pre_integrated"] else "WRAP"
-        material[REQUEST_KEY] = model
-        material[PLAN_KEY] = json.dumps(plan.lines())
-        material[OVERRIDES_KEY] = json.dumps({k: v for k, v in overrides.items() if k != "pre_integrated"})
-        material[SIGNATURE_KEY] = scene_signature(plan, scene_lights)
-        material[OPTIONS_KEY] = json.dumps({
-            "model": model, "lut_size": lut_size, "lut_model": lut_model, "min_radius_mm": min_radius_mm,
-            "curvature_per_mm": curvature_per_mm, "lod_pixels": lod_pixels, "overrides": overrides,
-            "light": light.name if light is not None else None, "keep_render_passes": keep_render_passes})
+        for index in indices:
+            built.append((index, *_apply_slot(transaction, obj, scene, index, dict(given), curvature_per_mm)))
     except Exception:
-        for datablock in reversed(created):
-            collection = {bpy.types.Image: bpy.data.images, bpy.types.Material: bpy.data.materials}.get(
-                type(datablock), bpy.data.node_groups)
-            collection.remove(datablock)
+        transaction.rollback()
         raise
-    if material is not current:
+    for index, material, _, _ in built:
         if len(obj.material_slots) == 0:
             obj.data.materials.append(material)
-        else:
-            obj.material_slots[obj.active_material_index].material = material
+        elif obj.material_slots[index].material is not material:
+            obj.material_slots[index].material = material
     # Evaluate the new drivers now: Blender 4.2's render depsgraph otherwise starts from the stored
     # defaults until the next scene update.
     bpy.context.view_layer.update()
-    return ApplyResult(material, shading, lut_image, scene_lights[0] if scene_lights else None, notes,
-                       plan=plan, lights=list(scene_lights))
+    active = next((b for b in built if b[0] == obj.active_material_index), built[0])
+    _, material, fields, _ = active
+    notes = list(dict.fromkeys(note for b in built for note in b[3]))
+    lights_used = fields["lights"]
+    return ApplyResult(material, fields["group"], fields["lut_image"], lights_used[0] if lights_used else None, notes,
+                       plan=fields["plan"], lights=lights_used, material_group=fields["material_group"],
+                       materials=[b[1] for b in built], recorded=fields["recorded"])
 
 
-def set_render_method(material, reads_eevee_lighting: bool, keep_render_passes: bool = False) -> None:
+def set_render_method(material, reads_eevee_lighting: bool, dithered: bool = False, *,
+                      keep_render_passes: bool | None = None) -> None:
     """EEVEE's render method for the skin material.
 
     A material that reads EEVEE's lighting (Shader to RGB) is shaded in EEVEE's forward pipeline
     whatever its method.  Rendered Dithered it cost 1.47x a Principled BSDF's frame on llvmpipe;
     Blended with Transparency Overlap off (a depth pre-pass, then only the front-most surface is
     shaded, as for an opaque surface) 1.03-1.20x, with the same pixels (``python -m
-    skin_shading bench render``, tests/test_scene_skin.py).  Blended surfaces write no data passes
-    (such as Normal), so ``keep_render_passes`` keeps Dithered.  A fully analytic material (no
-    Shader to RGB) stays in the deferred pipeline: Dithered.
+    skin_shading bench render``, tests/test_scene_skin.py).  Blended surfaces write no render passes
+    and do not show in EEVEE's ray-traced reflections, so the plan asks for Dithered (``dithered``)
+    when the scene needs them.  A fully analytic material (no Shader to RGB) stays in the deferred
+    pipeline: Dithered.
     """
-    blended = reads_eevee_lighting and not keep_render_passes
+    if keep_render_passes is not None:  # the previous release's name
+        dithered = keep_render_passes
+    blended = reads_eevee_lighting and not dithered
     material.surface_render_method = "BLENDED" if blended else "DITHERED"
     material.use_transparency_overlap = not blended
 
 
-def scene_signature(plan, scene_lights) -> str:
-    """Changes whenever the material's nodes would: the plan and the lights (name, type, shadow)."""
+def scene_signature(plan, scene_lights, options=None) -> str:
+    """Changes whenever the material's nodes would: the plan, the lights (name, type, shadow), the options."""
     light_part = ";".join(f"{ob.name}:{ob.data.type}:{int(lights.casts_shadow(ob))}" for ob in scene_lights)
-    return f"{plan.signature()}|{light_part}"
+    option_part = options.to_json() if options is not None else ""
+    return f"{plan.signature()}|{light_part}|{option_part}"
+
+
+def refresh_profile(material) -> bool:
+    """After a profile change: the material's LUT images and Cycles radius updated in place (no node
+    changes, so EEVEE recompiles nothing).  Returns False when the material must be applied again
+    (its LUT comes from a file, or it has no group yet)."""
+    options = options_module.read(material)
+    group = group_node(material)
+    if options is None or group is None or group.node_tree is None:
+        return False
+    profile = profile_for(options)
+    inner = group.node_tree
+    for node in _image_nodes(inner):
+        image = node.image
+        key = image.get(images.LUT_KEY, "") if image is not None else ""
+        if key.startswith("shadow:"):
+            images.owned_shadow_lut_image(image.name, lut_core.ShadowLutAxes(), profile, profile_digest(profile))
+        elif image is not None and key and not key.startswith("file:"):
+            width, height = image.size
+            lut = load_lut(None, width, options.lut_model, options.min_radius_mm, profile)
+            if (width, height) == (lut.axes.width, lut.axes.height):
+                images.owned_lut_image(image.name, lut.data, lut_key(lut, profile))
+    radius = inner.nodes.get("Profile Radius")
+    mm_per_unit = float(material.get(MM_PER_UNIT_KEY, 1000.0))
+    if radius is not None:
+        for name, r in zip(("X", "Y", "Z"), profile.mean_distance_mm()):
+            radius.inputs[name].default_value = float(r) / mm_per_unit
+    return True
+
+
+def _image_nodes(tree, seen=None):
+    """Image Texture nodes in ``tree`` and the groups inside it."""
+    seen = seen if seen is not None else set()
+    if tree.as_pointer() in seen:
+        return []
+    seen.add(tree.as_pointer())
+    found = []
+    for node in tree.nodes:
+        if node.type == "TEX_IMAGE":
+            found.append(node)
+        elif node.type == "GROUP" and node.node_tree is not None:
+            found += _image_nodes(node.node_tree, seen)
+    return found

@@ -79,12 +79,10 @@ def _skin_look(obj, scene, base, model, overrides, inputs, **options):
     """``obj`` given the skin material from its ``base`` material, the shading group's ``inputs`` set and
     its specular off (the ground truth is diffuse only); returns the skin material."""
     obj.material_slots[0].material = base
-    result = apply_skin_material(obj, model, scene=scene, overrides=overrides, **options)
-    for node in result.material.node_tree.nodes:
-        if node.type == "GROUP" and node.node_tree == result.group:
-            for name, value in {**inputs, "Specular Color": (0.0, 0.0, 0.0, 1.0)}.items():
-                if name in node.inputs:
-                    node.inputs[name].default_value = value
+    result = apply_skin_material(obj, model, scene=scene, overrides=overrides, specular="PAPER", **options)
+    group = result.material.node_tree.nodes["Skin Material"]  # the live controls
+    for name, value in {**inputs, "Specular Intensity": 0.0}.items():
+        group.inputs[name].default_value = value
     return result.material
 
 

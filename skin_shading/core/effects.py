@@ -13,11 +13,15 @@ from dataclasses import dataclass, field
 #: Below this many pixels on screen (the object's projected diameter) the wrap-lighting look is
 #: used: the paper's suggestion for crowds and level of detail.
 DEFAULT_LOD_PIXELS = 96.0
+#: The level of detail switches only this fraction past its size: to wrap lighting below
+#: (1 - h) x the size, back above (1 + h) x, so a camera hovering at the size does not rebuild the
+#: material (and make EEVEE recompile its shader) on every move.
+LOD_HYSTERESIS = 0.2
 #: Curvature is taken as constant when its 1st-99th percentile spread is within this fraction.
 CONSTANT_CURVATURE_SPREAD = 0.1
 
 EFFECTS = ("pre_integrated", "channel_normals", "curvature_texture", "shadows", "shadow_scatter", "world_light",
-           "specular_map")
+           "specular_map", "dithered")
 
 
 @dataclass(frozen=True)
@@ -42,6 +46,12 @@ class SceneDescription:
     world_light: bool = False
     projected_pixels: float | None = None  # None: no camera
     lod_pixels: float = DEFAULT_LOD_PIXELS
+    current_pre_integrated: bool | None = None  # the look the material has now (None: a new material)
+    hold_lod: bool = False  # playback or an animation render: keep the current look
+    specular_map_alpha: bool = False  # the specular map has a meaningful alpha (the paper's shininess)
+    raytracing: bool = False  # EEVEE's ray tracing (reflections, refraction) is on
+    reflective_surfaces: tuple = ()  # names of visible surfaces that reflect or refract the skin
+    passes: tuple = ()  # render passes the view layer asks of the skin (its AOVs, data passes)
 
 
 @dataclass(frozen=True)
@@ -89,14 +99,7 @@ def plan_effects(scene: SceneDescription, overrides: dict | None = None) -> Plan
         else:
             effects[name] = Effect(name, bool(enabled), reason)
 
-    px = scene.projected_pixels
-    if px is None:
-        decide("pre_integrated", True, "no active camera: full pre-integrated look")
-    elif px < scene.lod_pixels:
-        decide("pre_integrated", False,
-               f"{px:.0f} px on screen < {scene.lod_pixels:.0f} px: wrap lighting is the level-of-detail look")
-    else:
-        decide("pre_integrated", True, f"{px:.0f} px on screen >= {scene.lod_pixels:.0f} px: pre-integrated look")
+    _decide_level_of_detail(scene, decide)
 
     if scene.has_baked_normals:
         decide("channel_normals", True, "baked red/green/blue softened normal maps")
@@ -138,6 +141,39 @@ def plan_effects(scene: SceneDescription, overrides: dict | None = None) -> Plan
         # EEVEE's diffuse lighting, which carries the shadows, carries the world too.
         effects["world_light"] = Effect("world_light", True, "on with the shadows: EEVEE's lighting carries both",
                                         effects["world_light"].forced)
-    decide("specular_map", scene.has_specular_map,
-           "a specular map sets the shininess" if scene.has_specular_map else "no specular map: constant shininess")
+    if not scene.has_specular_map:
+        decide("specular_map", False, "no specular map: constant intensity and shininess")
+    elif scene.specular_map_alpha:
+        decide("specular_map", True, "the specular map's alpha sets the shininess (the paper's map)")
+    else:
+        decide("specular_map", True, "the specular map has no alpha of its own: its value sets the intensity")
+    reads_eevee = effects["shadows"].enabled or effects["world_light"].enabled
+    if not reads_eevee:
+        decide("dithered", True, "fully analytic (no EEVEE lighting read): EEVEE's deferred pipeline, Dithered")
+    elif scene.passes:
+        decide("dithered", True, f"the view layer asks for {', '.join(scene.passes)}: Blended surfaces write no passes")
+    elif scene.raytracing and scene.reflective_surfaces:
+        shown = ", ".join(scene.reflective_surfaces[:3]) + (" ..." if len(scene.reflective_surfaces) > 3 else "")
+        decide("dithered", True, f"ray tracing is on and {shown} reflect or refract: the skin must show in them")
+    else:
+        decide("dithered", False, "Blended without overlap: the same pixels, cheaper in EEVEE's forward pipeline")
     return Plan(effects, curvature)
+
+
+def _decide_level_of_detail(scene: SceneDescription, decide) -> None:
+    """Pre-integrated or wrap lighting by the size on screen, with hysteresis around the size."""
+    px, size, current = scene.projected_pixels, scene.lod_pixels, scene.current_pre_integrated
+    if px is None:
+        decide("pre_integrated", True, "no active camera: full pre-integrated look")
+        return
+    if scene.hold_lod and current is not None:
+        decide("pre_integrated", current, f"{px:.0f} px on screen, but the look is held during playback and "
+                                          "animation renders")
+        return
+    low, high = size * (1.0 - LOD_HYSTERESIS), size * (1.0 + LOD_HYSTERESIS)
+    threshold = {True: low, False: high, None: size}[current]
+    if px < threshold:
+        decide("pre_integrated", False,
+               f"{px:.0f} px on screen < {threshold:.0f} px: wrap lighting is the level-of-detail look")
+    else:
+        decide("pre_integrated", True, f"{px:.0f} px on screen >= {threshold:.0f} px: pre-integrated look")

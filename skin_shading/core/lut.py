@@ -19,9 +19,21 @@ negligible (chord < 8 sigma), and the integral is split at the two kinks of
 sat(cos) (x = |pi/2 - theta| and pi - |pi/2 - theta|), so every piece is smooth
 and Gauss-Legendre converges fast, however narrow a Gaussian is relative to r.
 That is what keeps large radii right: a uniform grid in x misses the narrow
-Gaussians there (and in float32 returns 0/0).  ``generate`` uses a faster,
-independent route for the ring model (cumulative integrals of cos and sin
-against each Gaussian, read at the kinks by Hermite interpolation).
+Gaussians there (and in float32 returns 0/0).  That is ``pre_integrated``: the
+slow, converged reference, evaluated point by point.
+
+``generate`` fills a whole table by an independent route, for both models: one
+angular grid on [0, pi] shared by every row (panels growing geometrically from
+the narrowest Gaussian's angular width at the largest radius up to pi, 10
+Gauss-Legendre nodes each), on which each row's profile density is just its
+values at the nodes.  The angular kernel (saturate(cos) folded, or the sphere's
+azimuthal mean) is integrated exactly against the grid's piecewise Lagrange
+basis once per N.L column (product integration, split at the kinks), so the
+table is one matrix product of those (column, node) weights with the (node,
+row x channel) densities, and only the dark half of the columns is needed
+(D(pi - theta) = D(theta) + N.L' * mean(cos x)).  It agrees with
+``pre_integrated`` to about 1e-9 (float64) for any profile and radius, below
+float32 rounding.
 
 Inputs: N.L is clamped to [-1, 1]; radius in mm, 0 < r <= inf (r = 0 is taken
 as 1e-6 mm, the small-radius limit; r above 1e9 mm is flat to better than 1e-8).
@@ -30,6 +42,7 @@ NaN or negative radii raise ``ValueError``.  Outputs are float64 in [0, 1].
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import numbers
@@ -66,8 +79,12 @@ def _check_inputs(ndotl, radius_mm):
     return ndotl, radius
 
 
+@functools.lru_cache(maxsize=32)
 def _gauss_legendre(n):
+    """Gauss-Legendre nodes and weights on [-1, 1] (constants: cached, read-only)."""
     nodes, weights = np.polynomial.legendre.leggauss(n)
+    nodes.flags.writeable = False
+    weights.flags.writeable = False
     return nodes, weights
 
 
@@ -261,87 +278,179 @@ class Lut:
         return json.dumps(self.sidecar(), indent=2, sort_keys=True) + "\n"
 
 
-def _hermite(values, slopes, h, q):
-    """Cubic Hermite interpolation of tabulated functions at query points.
+#: Gauss-Legendre nodes per panel of ``generate``'s shared angular grid.
+_GRID_NODES = 10
+#: Growth factor of the shared grid's panels at ``panels=32`` (``panels`` p gives 2 ** (32 / p)).
+_GRID_RATIO = 2.0
+#: The first panel ends at the narrowest Gaussian's width but no later than this (rad): even when
+#: every Gaussian is wider than the ring, the sphere's density (sin x times a Gaussian) needs
+#: a few panels to be polynomial to 1e-9.
+_GRID_WIDEST = math.pi / 8
+#: Rows integrated per matrix product (bounds the temporaries of large LUTs).
+_ROW_BLOCK = 256
+#: Most panels in the shared grid (bounds memory for absurd ``panels`` values).
+_MAX_GRID_PANELS = 256
+#: Gauss-Legendre nodes per piece when the kernel weights are integrated (exact for
+#: cos x times a degree-9 polynomial on the pieces, which are at most pi/2 long).
+_KERNEL_NODES = 16
+#: The sphere kernel has (x - kink)^(3/2) terms at its kinks: pieces are graded towards
+#: each kink by halving from pi/2 this many times (the last piece is 2.4e-5 rad: error ~1e-12).
+_SPHERE_GRADING = 16
 
-    values, slopes: lists of arrays (..., K+1): functions and their
-    derivatives at the uniform knots k*h; h: (..., 1); q: (Q,) query points
-    >= 0, the same for every table.  Past the last knot a function is taken as
-    constant (the Gaussians are negligible there), so only the queries inside
-    each table are interpolated.  Returns a list of arrays (..., Q).
+
+def _grid_edges(narrowest, panels):
+    """Panel edges of the shared grid on [0, pi]: [0, x0], then panels growing geometrically to pi.
+
+    ``narrowest`` is the smallest angular width of any Gaussian on any row (its sigma seen from
+    the ring's centre), so the first panel resolves the narrowest Gaussian and every wider one
+    meets panels no wider than a fixed multiple of its own width: one grid serves every row.
     """
-    n_panels = values[0].shape[-1] - 1
-    lead = values[0].shape[:-1]
-    n_tables = int(np.prod(lead))
-    step = np.broadcast_to(h, lead + (1,)).reshape(n_tables)
-    which, query = np.nonzero(q[None, :] < (step * n_panels)[:, None])
-    pos = q[query] / step[which]
-    k = np.minimum(pos.astype(np.int64), n_panels - 1)
-    t = pos - k
-    panel = which * n_panels + k
-    target = which * q.size + query
-    results = []
-    for f, d in zip(values, slopes):
-        out = np.repeat(f[..., -1].reshape(n_tables, 1), q.size, axis=1).reshape(-1)
-        # The cubic c0 + c1 t + c2 t^2 + c3 t^3 of each panel, t in [0, 1].
-        f0, f1 = f[..., :-1].reshape(-1), f[..., 1:].reshape(-1)
-        d0, d1 = (d[..., :-1] * h).reshape(-1), (d[..., 1:] * h).reshape(-1)
-        c2 = 3 * (f1 - f0) - 2 * d0 - d1
-        c3 = 2 * (f0 - f1) + d0 + d1
-        out[target] = ((c3[panel] * t + c2[panel]) * t + d0[panel]) * t + f0[panel]
-        results.append(out.reshape(lead + (q.size,)))
-    return results
+    ratio = _GRID_RATIO ** (32.0 / panels)
+    x0 = min(float(narrowest), _GRID_WIDEST)
+    count = int(math.ceil(math.log(math.pi / x0) / math.log(ratio) - 1e-9))
+    count = min(max(count, 1), _MAX_GRID_PANELS - 1)
+    return np.concatenate([[0.0], x0 * (math.pi / x0) ** (np.arange(count + 1) / count)])
 
 
-def _ring_rows(theta, radius, profile, panels):
-    """Ring-model D on the grid theta (W,) x radius (R,) -> (R, W, 3), radius finite > 0.
+@functools.lru_cache(maxsize=32)
+def _lagrange_map(n):
+    """(n, n) matrix B with l_m(u) = legvander(u, n - 1) @ B[:, m]: the Lagrange basis of the
+    n Gauss-Legendre nodes on [-1, 1] (discrete Legendre transform, exact to degree n - 1)."""
+    nodes, weights = _gauss_legendre(n)
+    scale = (2.0 * np.arange(n) + 1.0) / 2.0
+    matrix = scale[:, None] * np.polynomial.legendre.legvander(nodes, n - 1).T * weights[None, :]
+    matrix.flags.writeable = False
+    return matrix
 
-    The folded integrand [sat(cos(theta + x)) + sat(cos(theta - x))] g(x) on
-    [0, pi] is a sum of cos(theta -+ x) g(x) over intervals that end at 0, pi,
-    k1 = |pi/2 - theta| and k2 = pi - k1.  So for each Gaussian we tabulate
-    Fc(t) = int_0^t cos(x) g(x) dx and Fs(t) = int_0^t sin(x) g(x) dx on
-    panels (4-point Gauss-Legendre each) and read them at k1 and k2 by Hermite
-    interpolation (their derivatives are known in closed form).
+
+def _trig_moments(lo, hi, a, b, n):
+    """int_lo^hi cos(x) l_m(x) dx and int_lo^hi sin(x) l_m(x) dx, each (..., n), for pieces
+    [lo, hi] of the panels [a, b] (arrays of one shape) and the panel's Lagrange basis l_m."""
+    nodes, weights = _gauss_legendre(_KERNEL_NODES)
+    half = 0.5 * (hi - lo)
+    x = lo[..., None] + half[..., None] * (nodes + 1.0)
+    u = (2.0 * x - (a + b)[..., None]) / (b - a)[..., None]
+    vander = np.polynomial.legendre.legvander(u, n - 1)
+    w = half[..., None] * weights
+    to_basis = _lagrange_map(n)
+    cos_m = np.einsum("...k,...kl->...l", w * np.cos(x), vander) @ to_basis
+    sin_m = np.einsum("...k,...kl->...l", w * np.sin(x), vander) @ to_basis
+    return cos_m, sin_m
+
+
+def _ring_kernel_weights(theta, edges, n):
+    """``_kernel_weights`` for the ring's kernel at dark columns (theta >= pi/2), in closed form.
+
+    There sat(cos(theta + x)) + sat(cos(theta - x)) on [0, pi] is cos(theta - x) for x > k1 =
+    theta - pi/2 plus cos(theta + x) for x > k2 = 3 pi/2 - theta, and cos(theta -+ x) =
+    cos(theta) cos(x) +- sin(theta) sin(x): a panel above a kink takes the panel's cos and sin
+    moments, the panel holding a kink the moments of its part above it.  Also returns the cos
+    moments of every node (M,), for int_0^pi cos(x) g(x) dx.
+    """
+    n_panels = edges.size - 1
+    a, b = edges[:-1], edges[1:]
+    full_cos, full_sin = _trig_moments(a, b, a, b, n)  # (P, n)
+    cos_t, sin_t = np.cos(theta)[:, None, None], np.sin(theta)[:, None, None]
+    weights = np.zeros((theta.size, n_panels, n))
+    column = np.arange(theta.size)
+    for kink, sign in ((theta - 0.5 * np.pi, 1.0), (1.5 * np.pi - theta, -1.0)):
+        kink = np.clip(kink, 0.0, np.pi)
+        panel = np.clip(np.searchsorted(edges, kink, side="right") - 1, 0, n_panels - 1)  # a <= kink < b
+        above = (np.arange(n_panels)[None, :] > panel[:, None])[..., None]  # (J, P, 1)
+        weights += above * (cos_t * full_cos + sign * sin_t * full_sin)
+        part_cos, part_sin = _trig_moments(kink, b[panel], a[panel], b[panel], n)  # (J, n)
+        weights[column, panel] += cos_t[:, 0] * part_cos + sign * sin_t[:, 0] * part_sin
+    return weights.reshape(theta.size, -1), full_cos.ravel()
+
+
+def _kernel_weights(theta, edges, n, kernel, grading):
+    """Product-integration weights A (J, M): int_0^pi kernel(x, theta_j) l_m(x) dx.
+
+    l_m is the Lagrange basis of node m of the shared grid (``n`` Gauss-Legendre nodes per panel
+    of ``edges``; zero outside its panel), so for any density g, A @ g(nodes) is the integral of
+    kernel * (g's piecewise interpolant).  Each integral is split at the panel edges and at the
+    kernel's kinks |pi/2 - theta| and pi - |pi/2 - theta| (and graded towards the kinks when
+    ``grading`` > 0), so it is exact to rounding: the kink of saturate() costs no accuracy.
+    Only the columns (N.L values) enter here, never the radius: A is shared by all rows.
+    """
+    n_panels = edges.size - 1
+    k1 = np.abs(0.5 * np.pi - theta)
+    kinks = np.stack([k1, np.pi - k1], axis=1)  # (J, 2)
+    parts = [np.broadcast_to(edges, (theta.size, edges.size)), kinks]
+    if grading:
+        offsets = 0.5 * np.pi * 0.5 ** np.arange(grading)
+        offsets = np.concatenate([offsets, -offsets])
+        parts.append((kinks[:, :, None] + offsets).reshape(theta.size, -1))
+    breaks = np.sort(np.clip(np.concatenate(parts, axis=1), 0.0, np.pi), axis=1)
+    lo, hi = breaks[:, :-1], breaks[:, 1:]  # (J, B): every piece lies inside one panel
+    panel = np.clip(np.searchsorted(edges, 0.5 * (lo + hi)) - 1, 0, n_panels - 1)
+    nodes, weights = _gauss_legendre(_KERNEL_NODES)
+    half = 0.5 * (hi - lo)
+    x = lo[..., None] + half[..., None] * (nodes + 1.0)  # (J, B, K)
+    a, b = edges[panel], edges[panel + 1]
+    u = (2.0 * x - (a + b)[..., None]) / (b - a)[..., None]  # the panel's local coordinate
+    f = kernel(x, theta[:, None, None]) * (half[..., None] * weights)
+    moments = np.einsum("jbk,jbkl->jbl", f, np.polynomial.legendre.legvander(u, n - 1))
+    local = moments @ _lagrange_map(n)  # (J, B, n)
+    index = (np.arange(theta.size)[:, None, None] * n_panels + panel[..., None]) * n + np.arange(n)
+    return np.bincount(index.ravel(), local.ravel(), minlength=theta.size * n_panels * n).reshape(theta.size, -1)
+
+
+def _grid_rows(ndotl, radius, profile, model, panels, out):
+    """D on the grid ndotl (W,) x radius (R,), clipped to [0, 1] and written to ``out`` (R, W, 3)
+    (any float dtype); finite radii > 0.
+
+    D(theta, r) = int_0^pi K(x, theta) g_r(x) dx / (c int_0^pi g_r(x) dx), with the angular
+    kernel K (the folded ring ``_angular_ring`` or the sphere's azimuthal mean
+    ``_angular_sphere``), the row's profile density g_r (ring: 1-D Gaussians of the chord; sphere:
+    2-D Gaussians times sin x) and c = 2 (ring) or 1 (sphere).  One angular grid is shared by all
+    rows (graded from the narrowest Gaussian's angular width at the largest radius up to pi), so
+    a row is just its density at the grid's nodes and the table is one matrix product (per block
+    of ``_ROW_BLOCK`` rows) of the (N.L, node) kernel weights with the (node, row x channel)
+    densities.  The row's symmetry halves it: only the dark columns (theta >= pi/2) are integrated, since K(x, pi - theta) =
+    K(x, theta) + c cos(pi - theta) cos(x) (saturate(y) - saturate(-y) = y), so
+    D(pi - theta) = D(theta) + N.L' * mean(cos x) with N.L' = cos(pi - theta) and the mean
+    taken under g_r.
     """
     variances = profile.variance_array
-    sigma = np.sqrt(variances)
-    r = radius[:, None, None]  # (R, 1, 1)
-    x_cut = 2.0 * np.arcsin(np.minimum(1.0, _CUT_SIGMAS * sigma[None, :, None] / (2.0 * r)))  # (R, G, 1)
-    h = x_cut / panels
-    v = variances[None, :, None]
+    narrowest = 2.0 * np.arcsin(min(1.0, math.sqrt(variances.min()) / (2.0 * radius.max())))
+    edges = _grid_edges(narrowest, panels)
+    n = _GRID_NODES
+    nodes, weights = _gauss_legendre(n)
+    half = 0.5 * np.diff(edges)
+    x = (edges[:-1, None] + half[:, None] * (nodes + 1.0)).ravel()  # (M,)
+    wq = (half[:, None] * weights).ravel()
 
-    def density(x):
-        extra = (1,) * (x.ndim - 3)  # x is (R, G, K, ...): give r and v its trailing axes
-        rr, vv = r.reshape(r.shape + extra), v.reshape(v.shape + extra)
-        chord = 2.0 * rr * np.sin(0.5 * x)
-        return np.exp(-(chord * chord) / (2 * vv)) / np.sqrt(2 * np.pi * vv)
-
-    nodes, weights = _gauss_legendre(4)
-    knots = h * np.arange(panels + 1)  # (R, G, K+1)
-    x = knots[..., :-1, None] + 0.5 * h[..., None] * (nodes + 1.0)  # (R, G, K, 4)
-    g = density(x)
-    w = 0.5 * h[..., None] * weights
-    zeros = np.zeros(knots.shape[:-1] + (1,))
-    fc = np.concatenate([zeros, np.cumsum(np.sum(w * g * np.cos(x), axis=-1), axis=-1)], axis=-1)
-    fs = np.concatenate([zeros, np.cumsum(np.sum(w * g * np.sin(x), axis=-1), axis=-1)], axis=-1)
-    total = 2.0 * np.sum(w * g, axis=(-2, -1))  # (R, G): int_-pi^pi g
-    g_knots = density(knots)
-
-    k1 = np.abs(0.5 * np.pi - theta)
-    k2 = np.pi - k1
-    fc_at, fs_at = _hermite([fc, fs], [g_knots * np.cos(knots), g_knots * np.sin(knots)], h, np.concatenate([k1, k2]))
-    fc1, fc2 = fc_at[..., : theta.size], fc_at[..., theta.size :]
-    fs1, fs2 = fs_at[..., : theta.size], fs_at[..., theta.size :]
-    fc_pi = fc[..., -1:]  # F is constant past x_cut
-    cos_t, sin_t = np.cos(theta), np.sin(theta)
-    # int cos(theta - x) g = cos(theta) dFc + sin(theta) dFs;  int cos(theta + x) g = cos dFc - sin dFs.
-    lit_side = cos_t * (fc2 + fc1) + sin_t * (fs2 - fs1)  # theta <= pi/2: [0, k2] and [0, k1]
-    dark_side = cos_t * (2 * fc_pi - fc1 - fc2) + sin_t * (fs2 - fs1)  # theta > pi/2: [k1, pi], [k2, pi]
-    numer = np.where(theta <= 0.5 * np.pi, lit_side, dark_side)  # (R, G, W)
-    rgb = profile.weight_array
-    numer_rgb = np.einsum("rgw,gc->rwc", numer, rgb)
-    denom_rgb = total @ rgb  # (R, 3)
-    return numer_rgb / denom_rgb[:, None, :]
+    dark = (ndotl.size + 1) // 2  # columns 0 .. dark-1 hold N.L <= 0
+    theta = np.arccos(ndotl[:dark])
+    if model == "ring":
+        norm = 2.0
+        coef = profile.weight_array / np.sqrt(2.0 * np.pi * variances)[:, None]
+        kernel, cos_moments = _ring_kernel_weights(theta, edges, n)
+    else:
+        norm = 1.0
+        coef = profile.weight_array / (2.0 * np.pi * variances)[:, None]
+        kernel = _kernel_weights(theta, edges, n, _angular_sphere, _SPHERE_GRADING)
+        cos_moments = _trig_moments(edges[:-1], edges[1:], edges[:-1], edges[1:], n)[0].ravel()
+    weights_of = np.vstack([kernel, cos_moments, wq])  # rows: D numerators, int cos x g, int g
+    half_sin = np.sin(0.5 * x)
+    sin2 = half_sin * half_sin
+    sphere_factor = np.sin(x)[None, :, None] if model == "sphere" else None
+    lit = ndotl.size // 2  # columns W-1 .. W-lit mirror columns 0 .. lit-1
+    mirrored = ndotl.size - 1 - np.arange(lit)
+    for start in range(0, radius.size, _ROW_BLOCK):  # blocks bound the temporaries
+        r = radius[start : start + _ROW_BLOCK]
+        chord2 = (4.0 * r * r)[:, None] * sin2  # (R, M)
+        density = np.exp(chord2[..., None] * (-0.5 / variances)) @ coef  # (R, M, 3)
+        if sphere_factor is not None:
+            density *= sphere_factor
+        sums = weights_of @ density.transpose(1, 0, 2).reshape(x.size, -1)  # (dark + 2, R * 3)
+        total = sums[-1]
+        block = np.empty((r.size, ndotl.size, 3))
+        block[:, :dark] = (sums[:dark] / (norm * total)).reshape(dark, r.size, 3).transpose(1, 0, 2)
+        mean_cos = (sums[-2] / total).reshape(r.size, 3)
+        block[:, mirrored] = block[:, :lit] + ndotl[mirrored][None, :, None] * mean_cos[:, None, :]
+        out[start : start + r.size] = np.clip(block, 0.0, 1.0, out=block)
 
 
 def generate(
@@ -354,29 +463,28 @@ def generate(
 ) -> Lut:
     """Generate the LUT on the grid of ``LutAxes(width, height, min_radius_mm)``.
 
-    The ring model uses tabulated cumulative integrals (``panels`` panels per
-    Gaussian; 32 is accurate to about 1e-5, 48 to 2e-6); the sphere model evaluates
-    ``pre_integrated`` at every texel.  Returns a ``Lut`` with float32 data.
+    Both models use one angular grid shared by all rows and product-integration weights for the
+    angular kernel (``_grid_rows``): one matrix product per 256 rows.  ``panels`` sets the
+    grid's resolution (its panels grow by 2 ** (32 / panels); the default 32 is accurate to about
+    1e-10 against ``pre_integrated`` for the default profile, 16 to about 1e-7, 4 to about 1e-3);
+    it no longer counts panels per Gaussian.  Row 0 (and any row with r >= 1e9 mm) is
+    saturate(N.L) exactly.  Returns a ``Lut`` with float32 data.
     """
     if model not in MODELS:
         raise ValueError(f"model must be one of {MODELS}, got {model!r}")
-    if panels < 1:
-        raise ValueError("panels must be >= 1")
+    if isinstance(panels, bool) or not isinstance(panels, numbers.Real) or not 1 <= panels < math.inf:
+        raise ValueError(f"panels must be a number >= 1, got {panels!r}")
     axes = LutAxes(width, height, float(min_radius_mm))
     ndotl = axes.ndotl_at()
     radius = axes.radius_at()
-    data = np.empty((height, width, 3), dtype=np.float64)
+    data = np.empty((height, width, 3), dtype=np.float32)
     flat = radius >= _FLAT_RADIUS_MM
     data[flat] = np.maximum(ndotl, 0.0)[None, :, None]
-    rows = np.flatnonzero(~flat)
-    if model == "ring":
-        theta = np.arccos(ndotl)
-        data[rows] = _ring_rows(theta, radius[rows], profile, panels)
-    else:
-        nl, rr = np.meshgrid(ndotl, radius[rows])
-        data[rows] = pre_integrated(nl, rr, profile, model)
-    np.clip(data, 0.0, 1.0, out=data)
-    return Lut(data=data.astype(np.float32), axes=axes, profile=profile, model=model)
+    first = int(np.count_nonzero(flat))  # the radius falls with the row: flat rows come first
+    if first < height:
+        radii = np.maximum(radius[first:], _TINY_RADIUS_MM)
+        _grid_rows(ndotl, radii, profile, model, float(panels), data[first:])
+    return Lut(data=data, axes=axes, profile=profile, model=model)
 
 
 @dataclass(frozen=True)

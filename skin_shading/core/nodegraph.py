@@ -8,7 +8,12 @@ is plain data (``Graph.to_data()``): the add-on instantiates it with bpy, a
 test reads the built tree back and compares, and its digest is the version
 stamp that tells a stale group in a user's file from a current one.
 
-Sockets are addressed by identifier (``"Value_001"``), never by index.
+Sockets are addressed by identifier (``"Value_001"``), never by index; the sockets of a group
+node, whose identifiers Blender makes up, by name.  Besides math the recorder knows group nodes
+(``group``), any other node with its output sockets (``node`` + ``socket``), and drivers
+(``driver``): everything a whole material needs, so that a material, like a group, is one recorded
+graph that the add-on builds and a test reads back.  Data-blocks (images, sub-groups, lights) are
+named by keys (``"@lut"``) and bound when the graph is built.
 """
 
 from __future__ import annotations
@@ -24,7 +29,10 @@ GROUP_INPUT = "Group Input"
 GROUP_OUTPUT = "Group Output"
 
 #: Interface socket kinds and their Blender socket types.
-SOCKET_TYPES = {"FLOAT": "NodeSocketFloat", "VECTOR": "NodeSocketVector", "COLOR": "NodeSocketColor"}
+SOCKET_TYPES = {"FLOAT": "NodeSocketFloat", "VECTOR": "NodeSocketVector", "COLOR": "NodeSocketColor",
+                "SHADER": "NodeSocketShader"}
+#: Socket kinds by Blender socket type (for a sub-group's outputs).
+SOCKET_KINDS = {value: key for key, value in SOCKET_TYPES.items()}
 #: Input socket identifiers of the Math and Vector Math nodes.
 _MATH_INPUTS = ("Value", "Value_001", "Value_002")
 _VECTOR_INPUTS = ("Vector", "Vector_001", "Vector_002")
@@ -39,7 +47,7 @@ class Socket:
     graph: Graph
     node: str
     name: str
-    kind: str  # "FLOAT", "VECTOR" or "COLOR"
+    kind: str  # "FLOAT", "VECTOR", "COLOR" or "SHADER"
 
     def _binary(self, other, op, reverse=False):
         a, b = (other, self) if reverse else (self, other)
@@ -83,12 +91,18 @@ class Socket:
 
 def _kind(value) -> str:
     if isinstance(value, Socket):
+        if value.kind == "SHADER":
+            raise TypeError(f"no arithmetic on the shader socket {value.node}.{value.name}")
         return value.kind
     if isinstance(value, numbers.Real):
         return "FLOAT"
     if isinstance(value, (tuple, list)) and len(value) in (3, 4):
         return "VECTOR"
     raise TypeError(f"cannot use {value!r} in a node graph")
+
+
+def _driver_key(driver: dict):
+    return (driver["node"], driver["input"], -1 if driver["index"] is None else driver["index"])
 
 
 def _constant(value):
@@ -107,6 +121,7 @@ class Graph:
         self.interface: list[dict] = []
         self.nodes: dict[str, dict] = {}
         self.links: list[tuple[str, str, str, str]] = []
+        self.drivers: list[dict] = []
         self._outputs: dict[str, Socket] = {}
 
     # -- interface ---------------------------------------------------------
@@ -137,14 +152,21 @@ class Graph:
         self._link(value, GROUP_OUTPUT, name)
 
     # -- nodes ---------------------------------------------------------------
-    def node(self, node_type: str, label: str, props: dict | None = None, inputs: dict | None = None) -> str:
-        """Add a node; ``inputs`` maps input identifiers to sockets or constants. Returns its name."""
+    def node(self, node_type: str, label: str, props: dict | None = None, inputs: dict | None = None, *,
+             by_name: bool = False, extra: dict | None = None) -> str:
+        """Add a node; ``inputs`` maps input identifiers (names when ``by_name``) to sockets or constants.
+        ``extra`` holds builder hints that are part of the recorded data (e.g. ``{"keep_values": True}``).
+        Returns its name."""
         base = label or node_type
         name, count = base, 1
         while name in self.nodes or name in (GROUP_INPUT, GROUP_OUTPUT):
             name = f"{base}.{count:03d}"
             count += 1
         self.nodes[name] = {"type": node_type, "label": label, "props": dict(props or {}), "inputs": {}}
+        if by_name:
+            self.nodes[name]["by_name"] = True
+        if extra:
+            self.nodes[name].update(extra)
         for identifier, value in (inputs or {}).items():
             if isinstance(value, Socket):
                 self._link(value, name, identifier)
@@ -156,6 +178,40 @@ class Graph:
         if socket.graph is not self:
             raise ValueError("socket belongs to another graph")
         self.links.append((socket.node, socket.name, to_node, to_socket))
+
+    def link(self, socket: Socket, to_node: str, to_socket: str) -> None:
+        """Link ``socket`` into an input of a recorded node (after the node was added)."""
+        if to_node not in self.nodes:
+            raise ValueError(f"no node {to_node!r}")
+        self._link(socket, to_node, to_socket)
+
+    def socket(self, node: str, name: str, kind: str) -> Socket:
+        """The output ``name`` (identifier, or name on a group node) of a recorded node."""
+        if node not in self.nodes and node != GROUP_INPUT:
+            raise ValueError(f"no node {node!r}")
+        if kind not in SOCKET_TYPES:
+            raise ValueError(f"unknown socket kind {kind!r}")
+        return Socket(self, node, name, kind)
+
+    def group(self, label: str, tree_key: str, outputs, inputs: dict | None = None, *, extra=None) -> dict:
+        """A group node whose tree is bound at build time by ``tree_key``; ``outputs`` lists the
+        sub-group's (name, kind) outputs, or is its recorded ``Graph``.  Inputs and outputs by name.
+        Returns {output name: Socket} (and the node's name under ``"_node"``)."""
+        if isinstance(outputs, Graph):
+            outputs = [(i["name"], SOCKET_KINDS[i["socket_type"]]) for i in outputs.interface if i["in_out"] == "OUTPUT"]
+        name = self.node("ShaderNodeGroup", label, {"node_tree": f"@{tree_key}"}, inputs, by_name=True, extra=extra)
+        found = {out: Socket(self, name, out, kind) for out, kind in outputs}
+        found["_node"] = name
+        return found
+
+    def driver(self, node: str, input_name: str, index, expression, variables) -> None:
+        """Drive ``node``'s input ``input_name`` (identifier, or name on a group node; component ``index``
+        or None) by ``expression`` (None: the AVERAGE of the variables, which needs no Python) over
+        ``variables``: (name, id type, "@key" of the bound data-block, RNA path) each."""
+        if node not in self.nodes:
+            raise ValueError(f"no node {node!r}")
+        self.drivers.append({"node": node, "input": input_name, "index": index, "expression": expression,
+                             "variables": [list(v) for v in variables]})
 
     def math(self, operation, a, b=None, c=None, *, clamp=False, label=None) -> Socket:
         values = [a, b, c]
@@ -258,7 +314,7 @@ class Graph:
             + [i for i in self.interface if i["in_out"] == "OUTPUT"],
             "nodes": {name: self.nodes[name] for name in sorted(self.nodes)},
             "links": sorted(list(link) for link in self.links),
-        }
+        } | ({"drivers": sorted(self.drivers, key=_driver_key)} if self.drivers else {})
 
     @staticmethod
     def rounded(data, digits: int = 6):

@@ -3,7 +3,7 @@
 import bpy
 
 from ..errors import SkinShadingError
-from .props import MODEL_ITEMS, overrides_from
+from .props import MODEL_ITEMS
 
 
 class SKIN_SHADING_OT_apply_material(bpy.types.Operator):
@@ -31,32 +31,25 @@ class SKIN_SHADING_OT_apply_material(bpy.types.Operator):
         return True
 
     def invoke(self, context, event):
-        self.model = context.scene.skin_shading.model
+        from ..blender.surface import is_skin
+
+        material = context.active_object.active_material
+        self.model = material.skin_shading.model if is_skin(material) else context.scene.skin_shading.model
         return self.execute(context)
 
     def execute(self, context):
         from ..blender.material import apply_skin_material
 
-        settings = context.scene.skin_shading
+        # Every other setting: the material's own (applied again) or the scene's defaults (a new one).
         try:
-            result = apply_skin_material(
-                context.active_object,
-                self.model,
-                scene=context.scene,
-                light=settings.light,
-                lut_size=settings.lut_size,
-                lut_model=settings.lut_model,
-                curvature_per_mm=settings.curvature_per_mm,
-                overrides=overrides_from(settings),
-                lod_pixels=settings.lod_pixels,
-                keep_render_passes=settings.keep_render_passes,
-            )
+            result = apply_skin_material(context.active_object, self.model, scene=context.scene)
         except SkinShadingError as ex:
             self.report({"ERROR"}, str(ex))
             return {"CANCELLED"}
         for note in result.notes:
             self.report({"WARNING"}, note)
-        self.report({"INFO"}, f"'{result.material.name}' uses {result.group.name}")
+        names = ", ".join(f"'{m.name}'" for m in result.materials)
+        self.report({"INFO"}, f"{names} {'uses' if len(result.materials) == 1 else 'use'} {result.group.name}")
         return {"FINISHED"}
 
 
@@ -81,12 +74,12 @@ class SKIN_SHADING_OT_bake(bpy.types.Operator):
         return True
 
     def _settings(self, context):
-        from ..blender.bake import BakeSettings
+        from ..blender.bake import bake_settings_for
 
         settings = context.scene.skin_shading
         maps = tuple(m for m, on in (("curvature", settings.bake_curvature), ("normals", settings.bake_normals)) if on)
-        return BakeSettings(size=settings.bake_size, maps=maps or ("curvature",), smoothing=settings.bake_smoothing,
-                            normal_convention=settings.normal_convention)
+        return bake_settings_for(context.active_object, size=settings.bake_size, maps=maps or ("curvature",),
+                                 smoothing=settings.bake_smoothing, normal_convention=settings.normal_convention)
 
     def execute(self, context):
         """Run to the end without a progress bar (scripts, redo)."""
@@ -145,8 +138,14 @@ class SKIN_SHADING_OT_bake(bpy.types.Operator):
         for note in result.notes:
             self.report({"WARNING"}, note)
         obj = context.active_object
-        if obj.active_material is not None and obj.active_material.get("skin_shading_model") == "PRE_INTEGRATED":
-            apply_skin_material(obj, "PRE_INTEGRATED", scene=context.scene)  # rewire the new maps
+        from ..blender.surface import is_skin
+
+        if is_skin(obj.active_material):
+            try:  # rewire the new maps, with the material's own settings
+                apply_skin_material(obj, None, scene=context.scene)
+            except SkinShadingError as ex:
+                self.report({"ERROR"}, f"baked, but applying the maps failed: {ex}")
+                return {"CANCELLED"}
         self.report({"INFO"}, f"Baked {', '.join(result.seconds)} for '{result.obj_name}' "
                               f"in {result.seconds.get('total', 0):.1f} s")
         return {"FINISHED"}
@@ -171,7 +170,7 @@ class SKIN_SHADING_OT_set_mm_per_unit(bpy.types.Operator):
         return True
 
     def invoke(self, context, event):
-        from ..blender.bake import mm_per_unit_for
+        from ..blender.surface import mm_per_unit_for
 
         self.mm_per_unit = mm_per_unit_for(context.active_object, context.scene)[0]
         return context.window_manager.invoke_props_dialog(self)
@@ -179,7 +178,7 @@ class SKIN_SHADING_OT_set_mm_per_unit(bpy.types.Operator):
     def execute(self, context):
         import math
 
-        from ..blender.bake import MM_PER_UNIT_KEY
+        from ..blender.surface import MM_PER_UNIT_KEY
 
         value = float(self.mm_per_unit)
         if not (math.isfinite(value) and value > 0):

@@ -1,11 +1,21 @@
-"""The Skin Shading panel in the material properties."""
+"""The Skin Shading panel in the material properties: the active material's skin."""
 
 import json
 
 import bpy
 
-from ..blender.bake import MM_PER_UNIT_KEY, scene_mm_per_unit
+from ..blender import surface
+from ..blender.options import read as read_options
 from .props import FORCEABLE
+
+#: The group inputs shown as live controls, by model (values only: changing one never rebuilds).
+LIVE = {
+    "PRE_INTEGRATED": ("Scatter Scale", "Curvature", "Red Softening", "Green Softening", "Blue Softening",
+                       "Penumbra Width", "Specular Intensity", "Specular Roughness", "Ambient Color",
+                       "Ambient Amount"),
+    "WRAP": ("Wrap", "Scatter Width", "Scatter Color", "Specular Intensity", "Specular Roughness",
+             "Ambient Color", "Ambient Amount"),
+}
 
 
 class SKIN_SHADING_PT_material(bpy.types.Panel):
@@ -21,49 +31,114 @@ class SKIN_SHADING_PT_material(bpy.types.Panel):
 
     def draw(self, context):
         layout = self.layout
-        settings = context.scene.skin_shading
         layout.use_property_split = True
-        layout.prop(settings, "model")
-        if settings.model == "AUTO":
-            layout.prop(settings, "lod_pixels")
-        layout.prop(settings, "light")
-        column = layout.column()
-        column.enabled = settings.model == "PRE_INTEGRATED"
-        column.prop(settings, "curvature_per_mm")
-        column.prop(settings, "lut_size")
-        column.prop(settings, "lut_model")
-        layout.prop(settings, "keep_render_passes")
-        op = layout.operator("skin_shading.apply_material", icon="MATERIAL")
-        op.model = settings.model
         obj = context.active_object
-        box = layout.box()
-        box.label(text="Bake", icon="RENDER_STILL")
-        if MM_PER_UNIT_KEY in obj:
-            box.prop(obj, f'["{MM_PER_UNIT_KEY}"]', text="mm per Unit (object)")
-        else:
-            row = box.row()
-            row.label(text=f"{scene_mm_per_unit(context.scene):g} mm per unit (scene units)", icon="INFO")
-            row.operator("skin_shading.set_mm_per_unit", text="Override")
-        box.prop(settings, "bake_size")
-        row = box.row()
-        row.prop(settings, "bake_curvature")
-        row.prop(settings, "bake_normals")
-        box.prop(settings, "bake_smoothing")
-        box.prop(settings, "normal_convention")
-        box.operator("skin_shading.bake", icon="RENDER_STILL")
         material = obj.active_material
-        forced = layout.box()
-        forced.label(text="Effects", icon="MODIFIER")
-        for name in FORCEABLE:
-            forced.prop(settings, f"force_{name}")
-        if material is not None and material.get("skin_shading_model"):
-            box = layout.box()
-            box.label(text=f"Skin material: {material['skin_shading_model'].replace('_', ' ').title()}",
-                      icon="CHECKMARK")
-            box.label(text="What is simulated and why:")
-            for line in json.loads(material.get("skin_shading_plan", "[]")):
-                box.label(text=line, icon="CHECKBOX_HLT" if line.startswith("on") else "CHECKBOX_DEHLT")
-            box.operator("skin_shading.sync_lights", icon="LIGHT")
+        if surface.is_skin(material):
+            _draw_skin(layout, context, material)
+        else:
+            _draw_new(layout, context)
+        _draw_bake(layout, context, obj, material)
+
+
+def _draw_new(layout, context):
+    """A material that is not skin yet: the scene's defaults, and Apply."""
+    settings = context.scene.skin_shading
+    layout.label(text="New skin materials start from these defaults:", icon="INFO")
+    layout.prop(settings, "model")
+    if settings.model == "AUTO":
+        layout.prop(settings, "lod_pixels")
+    layout.prop(settings, "specular")
+    layout.prop(settings, "profile")
+    if settings.profile == "CUSTOM":
+        layout.prop(settings, "custom_radius_mm")
+    if settings.model != "WRAP":
+        layout.prop(settings, "lut_size")
+        layout.prop(settings, "lut_model")
+    op = layout.operator("skin_shading.apply_material", icon="MATERIAL")
+    op.model = settings.model
+
+
+def _draw_skin(layout, context, material):
+    settings = material.skin_shading
+    model = material.get(surface.MODEL_KEY, "PRE_INTEGRATED")
+    layout.prop(settings, "model")
+    if settings.model == "AUTO":
+        layout.prop(settings, "lod_pixels")
+        layout.prop(settings, "lod_during_animation")
+    group = surface.group_node(material)
+    if group is None:
+        layout.label(text="This skin material is from an older version", icon="ERROR")
+        layout.operator("skin_shading.apply_material", text="Update Skin Material", icon="FILE_REFRESH")
+        return
+    # Live controls: values of the group node (no rebuild, no shader recompile).
+    box = layout.box()
+    box.label(text="Look", icon="SHADING_RENDERED")
+    for name in LIVE["PRE_INTEGRATED" if model == "PRE_INTEGRATED" else "WRAP"]:
+        socket = group.inputs[name]
+        row = box.row()
+        if socket.is_linked:
+            row.label(text=f"{name}: from {socket.links[0].from_node.name}")
+        else:
+            row.prop(socket, "default_value", text=name)
+    record = surface.baked_record(context.active_object) or {}
+    scale = group.inputs["Scatter Scale"].default_value
+    if record.get("normal_images") and abs(record.get("scatter_scale", 1.0) - scale) > 0.05 * scale:
+        box.label(text=f"Softened normals were baked at scale {record.get('scatter_scale', 1.0):g}: bake again",
+                  icon="ERROR")
+    box = layout.box()
+    box.label(text="Model", icon="MATERIAL")
+    box.prop(settings, "profile")
+    if settings.profile == "CUSTOM":
+        box.prop(settings, "custom_radius_mm")
+    box.prop(settings, "specular")
+    uses_lut = settings.model != "WRAP"  # Automatic uses the LUT whenever the object is large on screen
+    column = box.column()
+    column.enabled = uses_lut
+    column.prop(settings, "lut_size")
+    column.prop(settings, "lut_model")
+    box.prop_search(settings, "light", bpy.data, "objects")
+    forced = layout.box()
+    forced.label(text="Effects", icon="MODIFIER")
+    for name in FORCEABLE:
+        forced.prop(settings, f"force_{name}")
+    from ..blender.sync import ERRORS
+
+    if material.name in ERRORS:
+        layout.label(text=ERRORS[material.name], icon="ERROR")
+    box = layout.box()
+    box.label(text=f"Skin material: {model.replace('_', ' ').title()}, rendered "
+                   f"{material.surface_render_method.title()}", icon="CHECKMARK")
+    box.label(text="What is simulated and why:")
+    for line in json.loads(material.get("skin_shading_plan", "[]")):
+        box.label(text=line, icon="CHECKBOX_HLT" if line.startswith("on") else "CHECKBOX_DEHLT")
+    row = box.row()
+    row.operator("skin_shading.apply_material", text="Apply Again", icon="FILE_REFRESH").model = settings.model
+    row.operator("skin_shading.sync_lights", icon="LIGHT")
+    options = read_options(material)
+    if options is not None and options.lut_path:
+        box.label(text=f"LUT file: {options.lut_path}", icon="IMAGE_DATA")
+
+
+def _draw_bake(layout, context, obj, material):
+    from ..blender.surface import MM_PER_UNIT_KEY, scene_mm_per_unit
+
+    settings = context.scene.skin_shading
+    box = layout.box()
+    box.label(text="Bake", icon="RENDER_STILL")
+    if MM_PER_UNIT_KEY in obj:
+        box.prop(obj, f'["{MM_PER_UNIT_KEY}"]', text="mm per Unit (object)")
+    else:
+        row = box.row()
+        row.label(text=f"{scene_mm_per_unit(context.scene):g} mm per unit (scene units)", icon="INFO")
+        row.operator("skin_shading.set_mm_per_unit", text="Override")
+    box.prop(settings, "bake_size")
+    row = box.row()
+    row.prop(settings, "bake_curvature")
+    row.prop(settings, "bake_normals")
+    box.prop(settings, "bake_smoothing")
+    box.prop(settings, "normal_convention")
+    box.operator("skin_shading.bake", icon="RENDER_STILL")
 
 
 CLASSES = (SKIN_SHADING_PT_material,)

@@ -1,23 +1,33 @@
-"""The extension's one property group, on the scene (``scene.skin_shading``)."""
+"""The extension's property groups.
+
+``material.skin_shading`` (``SkinMaterialSettings``): a skin material's own settings.  Its properties
+read and write the material's options record (``blender/options.py``), so scripts that never
+register the add-on and the panel see the same values; changing one rebuilds that material (or, for
+the profile, rewrites its LUTs in place).  ``scene.skin_shading`` (``SkinShadingSettings``): the
+defaults a new skin material starts from, and the bake settings.
+
+A PropertyGroup with methods, or a PointerProperty with a poll callback, crashes the bpy 4.2 module
+at exit: everything here is module functions.
+"""
 
 import bpy
 
+from ..blender import options as options_module
 from ..core.lut import MAX_LUT_SIZE
 
-
-def _is_light(self, obj):
-    return obj.type == "LIGHT"
-
-
-# A PointerProperty poll callback makes the bpy 4.2 module crash at interpreter exit (seen with
-# bpy 4.2.23); there the picker lists every object and apply_skin_material rejects non-lights.
-_LIGHT_POLL = _is_light if bpy.app.version >= (4, 3, 0) else None
-
-
-_FORCE = [("AUTO", "Auto", "As the effects plan decides"), ("ON", "On", "Always simulate"),
-          ("OFF", "Off", "Never simulate")]
-FORCEABLE = ("channel_normals", "curvature_texture", "shadows", "shadow_scatter", "world_light", "specular_map")
-
+_FORCE = [("AUTO", "Auto", "As the effects plan decides"), ("ON", "On", "Always"), ("OFF", "Off", "Never")]
+FORCEABLE = ("channel_normals", "curvature_texture", "shadows", "shadow_scatter", "world_light", "specular_map",
+             "dithered")
+FORCE_LABELS = {
+    "channel_normals": ("Per-Channel Normals", "Red, green and blue normals (needs a normal map to matter)"),
+    "curvature_texture": ("Curvature Texture", "Baked curvature instead of a constant"),
+    "shadows": ("Shadows", "EEVEE's shadows of the lights (a visibility estimate)"),
+    "shadow_scatter": ("Shadow-Edge Scattering", "Penner's penumbra scattering: shadow edges turn softly red"),
+    "world_light": ("World Light", "The world's light through EEVEE's diffuse lighting"),
+    "specular_map": ("Specular Map", "Intensity (or, with a meaningful alpha, shininess) from the specular map"),
+    "dithered": ("Dithered", "Render Dithered: EEVEE's render passes and ray-traced reflections of the skin "
+                             "(Blended without overlap is the same pixels, cheaper)"),
+}
 
 #: The skin models, shared by the settings and the Apply operator.
 MODEL_ITEMS = [
@@ -25,56 +35,171 @@ MODEL_ITEMS = [
     ("PRE_INTEGRATED", "Pre-Integrated", "Pre-integrated diffusion LUT with per-channel normals (Algorithm 2)"),
     ("WRAP", "Wrap Lighting", "Wrap lighting with a terminator tint (Algorithm 1): cheap, for distant characters"),
 ]
+SPECULAR_ITEMS = [
+    ("PHYSICAL", "Physical", "Two GGX lobes with skin's Fresnel (IOR 1.4): EEVEE's shadows and the world's reflections"),
+    ("PAPER", "Blinn-Phong (Paper)", "Algorithm 2's Blinn-Phong from the lights only (no world reflections)"),
+]
+LUT_MODEL_ITEMS = [
+    ("ring", "Ring", "Penner's ring integral (a cylinder's cross-section)"),
+    ("sphere", "Sphere", "The profile integrated over a sphere's surface (slower to generate)"),
+]
+PROFILE_ITEMS = [
+    ("DEON", "d'Eon & Luebke", "Three-layer skin as six Gaussians (GPU Gems 3, ch. 14): the default"),
+    ("JENSEN_SKIN1", "Jensen Skin 1", "Jensen et al. 2001's measured skin 1, fitted by six Gaussians"),
+    ("JENSEN_SKIN2", "Jensen Skin 2", "Jensen et al. 2001's measured skin 2, fitted by six Gaussians"),
+    ("CUSTOM", "Custom Radius", "RGB scatter distances (mm) as the Principled BSDF's Radius, Christensen-Burley "
+                                "shape, fitted by Gaussians"),
+]
 
+
+# -- material settings: accessors of the material's options record -------------------------------------
+
+def _options(self):
+    return options_module.read(self.id_data) or options_module.SkinOptions()
+
+
+def _store(self, name, value):
+    options = _options(self)
+    setattr(options, name, value)
+    options_module.write(self.id_data, options)
+
+
+def _enum(name, items):
+    keys = [item[0] for item in items]
+
+    def get(self):
+        value = getattr(_options(self), name)
+        return keys.index(value) if value in keys else 0
+
+    def set_(self, index):
+        _store(self, name, keys[index])
+
+    return get, set_
+
+
+def _plain(name, cast):
+    def get(self):
+        return cast(getattr(_options(self), name))
+
+    def set_(self, value):
+        _store(self, name, cast(value))
+
+    return get, set_
+
+
+def _light_name():
+    def get(self):
+        return _options(self).light or ""
+
+    def set_(self, value):
+        _store(self, "light", value or None)
+
+    return get, set_
+
+
+def _radius():
+    def get(self):
+        return tuple(_options(self).custom_radius_mm)
+
+    def set_(self, value):
+        _store(self, "custom_radius_mm", tuple(float(x) for x in value))
+
+    return get, set_
+
+
+def _force(name):
+    def get(self):
+        value = _options(self).overrides.get(name)
+        return 0 if value is None else (1 if value else 2)
+
+    def set_(self, index):
+        options = _options(self)
+        if index == 0:
+            options.overrides.pop(name, None)
+        else:
+            options.overrides[name] = index == 1
+        options_module.write(self.id_data, options)
+
+    return get, set_
+
+
+def _rebuild(self, context):
+    """After a setting changed: rebuild the material on an object that uses it."""
+    from ..blender import sync
+
+    sync.rebuild_material(self.id_data, getattr(context, "scene", None), getattr(context, "object", None))
+
+
+def _profile_changed(self, context):
+    from ..blender import sync
+
+    sync.profile_changed(self.id_data, getattr(context, "scene", None), getattr(context, "object", None))
+
+
+def _material_annotations():
+    get, set_ = _enum("model", MODEL_ITEMS)
+    out = {"model": bpy.props.EnumProperty(name="Model", items=MODEL_ITEMS, get=get, set=set_, update=_rebuild)}
+    get, set_ = _plain("lod_pixels", float)
+    out["lod_pixels"] = bpy.props.FloatProperty(
+        name="Level of Detail", min=0.0, soft_max=1000.0, subtype="PIXEL", get=get, set=set_, update=_rebuild,
+        description="Below this size on screen (diameter in pixels, 20 % hysteresis) Automatic uses wrap lighting")
+    get, set_ = _plain("lod_during_animation", bool)
+    out["lod_during_animation"] = bpy.props.BoolProperty(
+        name="Switch During Animation", get=get, set=set_,
+        description="Let the level of detail switch looks during playback and animation renders (off: it holds, "
+                    "so a shot never recompiles the shader mid-way)")
+    get, set_ = _light_name()
+    out["light"] = bpy.props.StringProperty(
+        name="Only Light", get=get, set=set_, update=_rebuild,
+        description="Light the skin's scattering uses on its own (empty: every light that reaches the object)")
+    for name in FORCEABLE:
+        label, description = FORCE_LABELS[name]
+        get, set_ = _force(name)
+        out[f"force_{name}"] = bpy.props.EnumProperty(name=label, items=_FORCE, description=description, get=get,
+                                                      set=set_, update=_rebuild)
+    get, set_ = _plain("lut_size", int)
+    out["lut_size"] = bpy.props.IntProperty(name="LUT Size", min=16, max=MAX_LUT_SIZE, soft_max=1024, get=get,
+                                            set=set_, update=_rebuild,
+                                            description="Width and height of the diffusion LUT in texels")
+    get, set_ = _enum("lut_model", LUT_MODEL_ITEMS)
+    out["lut_model"] = bpy.props.EnumProperty(name="LUT Geometry", items=LUT_MODEL_ITEMS, get=get, set=set_,
+                                              update=_rebuild)
+    get, set_ = _enum("specular", SPECULAR_ITEMS)
+    out["specular"] = bpy.props.EnumProperty(name="Specular", items=SPECULAR_ITEMS, get=get, set=set_,
+                                             update=_rebuild)
+    get, set_ = _enum("profile", PROFILE_ITEMS)
+    out["profile"] = bpy.props.EnumProperty(name="Profile", items=PROFILE_ITEMS, get=get, set=set_,
+                                            update=_profile_changed)
+    get, set_ = _radius()
+    out["custom_radius_mm"] = bpy.props.FloatVectorProperty(
+        name="Scatter Radius", size=3, min=1e-4, soft_max=10.0, precision=3,
+        get=get, set=set_, update=_profile_changed,
+        description="Custom profile: red, green and blue scatter distances in mm (as the Principled BSDF's Radius)")
+    return out
+
+
+SkinMaterialSettings = type("SkinMaterialSettings", (bpy.types.PropertyGroup,),
+                            {"__annotations__": _material_annotations(), "__doc__": "A skin material's settings"})
+
+
+# -- scene settings: defaults for new skin materials, and the bakes ------------------------------------
 
 class SkinShadingSettings(bpy.types.PropertyGroup):
-    model: bpy.props.EnumProperty(
-        name="Model",
-        items=MODEL_ITEMS,
-        default="AUTO",
-    )
+    """Scene-wide defaults for new skin materials, and the bake settings"""
+
+    model: bpy.props.EnumProperty(name="Model", items=MODEL_ITEMS, default="AUTO",
+                                  description="Model of new skin materials")
     lod_pixels: bpy.props.FloatProperty(
         name="Level of Detail", default=96.0, min=0.0, soft_max=1000.0, subtype="PIXEL",
-        description="Below this size on screen (diameter in pixels) Automatic uses wrap lighting",
+        description="New skin materials: below this size on screen Automatic uses wrap lighting",
     )
-    light: bpy.props.PointerProperty(
-        name="Only Light", type=bpy.types.Object, poll=_LIGHT_POLL,
-        description="Light the skin uses on its own (empty: every light that reaches the object)",
-    )
-    force_channel_normals: bpy.props.EnumProperty(name="Per-Channel Normals", items=_FORCE, default="AUTO",
-                                         description="Red, green and blue normals (needs a normal map to matter)")
-    force_curvature_texture: bpy.props.EnumProperty(name="Curvature Texture", items=_FORCE, default="AUTO",
-                                         description="Baked curvature instead of a constant")
-    force_shadows: bpy.props.EnumProperty(name="Shadows", items=_FORCE, default="AUTO",
-                                         description="EEVEE's shadows of the lights (a visibility probe per shadow-casting light)")
-    force_shadow_scatter: bpy.props.EnumProperty(name="Shadow-Edge Scattering", items=_FORCE, default="AUTO",
-                                                 description="Penner's penumbra scattering: shadow edges turn softly red")
-    force_world_light: bpy.props.EnumProperty(name="World Light", items=_FORCE, default="AUTO",
-                                         description="The world's light through EEVEE's diffuse lighting")
-    force_specular_map: bpy.props.EnumProperty(name="Specular Map", items=_FORCE, default="AUTO",
-                                         description="Shininess from the specular map's alpha")
-    lut_size: bpy.props.IntProperty(
-        name="LUT Size", default=256, min=16, max=MAX_LUT_SIZE, soft_max=1024,
-        description="Width and height of the diffusion LUT in texels",
-    )
-    lut_model: bpy.props.EnumProperty(
-        name="LUT Geometry",
-        items=[
-            ("ring", "Ring", "Penner's ring integral (a cylinder's cross-section)"),
-            ("sphere", "Sphere", "The profile integrated over a sphere's surface (slower to generate)"),
-        ],
-        default="ring",
-    )
-    curvature_per_mm: bpy.props.FloatProperty(
-        name="Curvature", default=0.1, min=0.0, soft_max=1.0, precision=4,
-        description="Constant curvature 1/r in 1/mm used when the mesh has no baked curvature (0.1 = 10 mm radius)",
-    )
-    keep_render_passes: bpy.props.BoolProperty(
-        name="Keep Render Passes", default=False,
-        description="Render the skin Dithered so that it writes EEVEE's data passes (such as Normal); "
-                    "off, it renders Blended without overlap, which is faster in EEVEE's forward pipeline",
-    )
-
+    lut_size: bpy.props.IntProperty(name="LUT Size", default=256, min=16, max=MAX_LUT_SIZE, soft_max=1024,
+                                    description="New skin materials: LUT width and height in texels")
+    lut_model: bpy.props.EnumProperty(name="LUT Geometry", items=LUT_MODEL_ITEMS, default="ring")
+    specular: bpy.props.EnumProperty(name="Specular", items=SPECULAR_ITEMS, default="PHYSICAL")
+    profile: bpy.props.EnumProperty(name="Profile", items=PROFILE_ITEMS, default="DEON")
+    custom_radius_mm: bpy.props.FloatVectorProperty(name="Scatter Radius", size=3, default=(1.12, 0.26, 0.17),
+                                                    min=1e-4, soft_max=10.0, precision=3)
 
     bake_size: bpy.props.IntProperty(
         name="Bake Size", default=2048, min=16, max=8192, soft_max=4096,
@@ -94,18 +219,14 @@ class SkinShadingSettings(bpy.types.PropertyGroup):
     )
 
 
-
-
 def overrides_from(settings) -> dict:
-    """{effect: True/False} for the effects forced on or off in the panel.
-
-    A function, not a method: a PropertyGroup with methods crashes the bpy 4.2 module at exit."""
+    """{effect: True/False} for the effects forced on or off (a material's settings)."""
     out = {}
     for name in FORCEABLE:
-        value = getattr(settings, f"force_{name}")
+        value = getattr(settings, f"force_{name}", "AUTO")
         if value != "AUTO":
             out[name] = value == "ON"
     return out
 
 
-CLASSES = (SkinShadingSettings,)
+CLASSES = (SkinMaterialSettings, SkinShadingSettings)

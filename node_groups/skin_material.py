@@ -1,0 +1,373 @@
+"""Skin Material: the whole skin material, as two recorded graphs.
+
+``build(g, params)`` records the material's own group, ``Skin Material · <material>``: everything
+the skin computes, for the lights the effects plan chose.  ``build_tree(g, params)`` records the
+material's top-level tree around it: the user's textures feeding the group, an EEVEE output, a
+Principled BSDF (Random Walk (Skin)) for Cycles and glTF, and AOV outputs for compositing.
+
+The group's inputs are the skin's **live controls**: changing one changes a value, not the
+tree, so EEVEE does not recompile and a file opened without the extension renders the same.
+They are:
+  Scatter Scale     the profile's width k (1 = the profile as measured).  The LUT is a function of
+                    r / sigma, so widening the profile by k is exactly looking the LUT up at k x the
+                    curvature; the penumbra LUT at width / k; Cycles' radius x k.  The baked softened
+                    normals were blurred at the bake's width: re-bake after a large change.
+  Curvature         1/mm, used when no baked curvature is linked.
+  Red/Green/Blue Softening   blend of the detailed towards the smooth normal per channel
+                    (without baked softened normals).
+  Penumbra Width    mm, the shadow-edge scattering's penumbra.
+  Specular Intensity, Specular Roughness   both speculars (the roughness drives the physical lobes
+                    and Cycles; the paper's Blinn-Phong keeps its exponent, 40 or the shininess map).
+  Ambient Color / Ambient Amount   the paper's lerp(diffuse, ambient, lerpAmount).
+  Wrap, Scatter Width, Scatter Color   Algorithm 1 (the level-of-detail look).
+
+What the group renders (``skin_shading.core.shading.skin_material`` is its numpy twin):
+
+    diffuse  = lerp(S + sum_i R_i (V'_i D_i - V_i saturate(N_s.L_i)), ambient, amount) x albedo
+    specular = sum_i R_i V_i spec_i                       (the paper's Blinn-Phong)
+    EEVEE    = Emission(max(diffuse + specular, 0))        (+ two GGX lobes when physical)
+
+S is EEVEE's own diffuse lighting of a white surface with the Lambert normal (Shader to RGB), used
+only when the plan needs shadows or world light; see node_groups/skin_light_mix.py.
+
+``params``: ``lights`` [{name, type, shadowed}], ``shading`` (PRE_INTEGRATED or WRAP),
+``normals`` (baked, blend or single), ``eevee_lambert``, ``shadows``, ``shadow_scatter``,
+``specular`` (PAPER or PHYSICAL), ``radius_units`` (the profile's mean scattering distance per
+channel in Blender units), ``interfaces`` (the sub-groups' outputs, by key); bound data-blocks:
+``@shading``, ``@light_<TYPE>``, ``@mix``, ``@mix_shadowed``, ``@light:<name>`` and
+``@light_data:<name>``.
+"""
+
+import math
+
+NAME = "Skin Material"
+VERSION = 1
+DESCRIPTION = "The skin material's shading: every light, EEVEE's shadows and world, scattering and specular"
+
+#: Skin's reflectance at normal incidence (IOR 1.4).
+SKIN_F0 = ((1.4 - 1.0) / (1.4 + 1.0)) ** 2
+#: Unreal's dual-lobe skin specular: roughness x 0.75 and x 1.3, 85 % of the energy in the first.
+LOBES = ((0.75, 0.85), (1.3, 0.15))
+#: The paper's specular colour (Algorithm 2).
+PAPER_SPECULAR = (0.094, 0.114, 0.173)
+#: Per light type, the constant that turns colour x power into the radiance a white Lambertian
+#: surface facing the light reflects (measured against EEVEE, see node_groups/skin_light.py).
+RADIANCE_CONSTANT = {"SUN": 1.0 / math.pi, "POINT": 1.0 / (4.0 * math.pi**2), "SPOT": 1.0 / (4.0 * math.pi**2),
+                     "AREA": 1.0 / math.pi**2}
+DEFAULT_ALBEDO = (0.80, 0.56, 0.47, 1.0)
+
+#: The live controls: (name, kind, default, min, max, description).  Shared with the panel.
+CONTROLS = (
+    ("Scatter Scale", "FLOAT", 1.0, 0.05, 20.0,
+     "Width of the skin's diffusion profile: above 1 softer (light travels farther), below 1 harder"),
+    ("Curvature", "FLOAT", 0.1, 0.0, 1.0e6,
+     "Curvature 1/r in 1/mm where no baked curvature is linked (0.1 is a 10 mm radius, 0 is flat)"),
+    ("Red Softening", "FLOAT", 1.0, 0.0, 1.0,
+     "Red's blend from the detailed (0) to the smooth (1) normal, without baked softened normals"),
+    ("Green Softening", "FLOAT", 0.22, 0.0, 1.0, "Green's blend from the detailed to the smooth normal"),
+    ("Blue Softening", "FLOAT", 0.14, 0.0, 1.0, "Blue's blend from the detailed to the smooth normal"),
+    ("Penumbra Width", "FLOAT", 20.0, 0.001, 10000.0,
+     "Width of shadow edges on the skin, mm: light scatters across them (FaceWorks uses 8-100)"),
+    ("Specular Intensity", "FLOAT", 1.0, 0.0, 10.0,
+     "Strength of the specular (1 is skin's F0 of 0.028, or the paper's specular colour)"),
+    ("Specular Roughness", "FLOAT", 0.45, 0.0, 1.0,
+     "Roughness of the physical specular and of Cycles' (the paper's Blinn-Phong keeps exponent 40)"),
+    ("Ambient Color", "COLOR", (0.05, 0.05, 0.05, 1.0), None, None, "The paper's ambient colour"),
+    ("Ambient Amount", "FLOAT", 0.0, 0.0, 1.0, "The paper's lerpAmount: blend of the lit diffuse towards the ambient"),
+    ("Wrap", "FLOAT", 0.5, 0.0, 1.0, "Wrap lighting (level of detail): how far light wraps past the terminator"),
+    ("Scatter Width", "FLOAT", 0.3, 0.0, 1.0, "Wrap lighting: width of the reddish band at the terminator"),
+    ("Scatter Color", "COLOR", (0.15, 0.0, 0.0, 1.0), None, None, "Wrap lighting: colour of the terminator band"),
+)
+
+
+def _inputs(g):
+    """The group's inputs: the textures the material feeds in, then the live controls."""
+    sockets = {
+        "albedo": g.input("Albedo", "COLOR", DEFAULT_ALBEDO, description="Skin colour (the albedo texture)"),
+        "normal": g.input("Normal", "VECTOR", (0.0, 0.0, 0.0), hide_value=True,
+                          description="Detailed normal (a Normal Map node); unlinked: the smooth normal"),
+    }
+    for channel in ("Red", "Green", "Blue"):
+        sockets[channel] = g.input(f"{channel} Normal", "VECTOR", (0.0, 0.0, 0.0), hide_value=True,
+                                   description=f"The {channel.lower()}-softened normal map (baked); unlinked: the detailed normal")
+    sockets["shininess_map"] = g.input(
+        "Shininess Map", "FLOAT", 1.0 / 128.0, min=0.0, max=1.0,
+        description="The paper's specular map alpha: exponent 40 x 128 x alpha (1/128 gives 40)")
+    sockets["specular_map"] = g.input("Specular Map", "FLOAT", 1.0, min=0.0, max=1.0,
+                                      description="Specular intensity map (1: the full intensity)")
+    for name, kind, default, low, high, description in CONTROLS:
+        sockets[name] = g.input(name, kind, default, min=low, max=high, description=description)
+    return sockets
+
+
+def _normal_or(g, vector, fallback, label):
+    """``vector`` where it is linked (non-zero), else ``fallback``: unlinked group inputs read (0, 0, 0)."""
+    linked = g.greater_than(g.vmath("LENGTH", vector, label=f"|{label}|"), 0.5, label=f"{label} Linked")
+    return g.mix(linked, fallback, vector, label=label)
+
+
+def _light_drivers(g, node, light):
+    """Drivers of a Skin Light group node from its light (AVERAGE drivers and simple expressions)."""
+    name, kind = light["name"], light["type"]
+    k = RADIANCE_CONSTANT[kind]
+    obj, data = f"@light:{name}", f"@light_data:{name}"
+    for i in range(3):
+        g.driver(node, "Light Color", i, f"color * energy * {k!r} * (1 - hide)",
+                 [("color", "LIGHT", data, f"color[{i}]"), ("energy", "LIGHT", data, "energy"),
+                  ("hide", "OBJECT", obj, "hide_render")])
+        if kind != "POINT":
+            g.driver(node, "Light Axis", i, None, [("axis", "OBJECT", obj, f"matrix_world[2][{i}]")])
+        if kind != "SUN":
+            g.driver(node, "Light Location", i, None, [("location", "OBJECT", obj, f"matrix_world[3][{i}]")])
+    if kind == "SPOT":
+        g.driver(node, "Spot Cos Half Angle", None, "cos(size / 2)", [("size", "LIGHT", data, "spot_size")])
+        g.driver(node, "Spot Blend Width", None, "(1 - cos(size / 2)) * blend",
+                 [("size", "LIGHT", data, "spot_size"), ("blend", "LIGHT", data, "spot_blend")])
+
+
+def build(g, params):
+    inputs = _inputs(g)
+    interfaces = params["interfaces"]
+    pre_integrated = params["shading"] == "PRE_INTEGRATED"
+    normals = params.get("normals", "single") if pre_integrated else "wrap"
+    physical = params.get("specular", "PAPER") == "PHYSICAL"
+    eevee_lambert = bool(params.get("eevee_lambert")) or bool(params.get("shadows"))
+
+    geometry = g.node("ShaderNodeNewGeometry", "Geometry")
+    position = g.socket(geometry, "Position", "VECTOR")
+    smooth = g.socket(geometry, "Normal", "VECTOR")
+    view = g.socket(geometry, "Incoming", "VECTOR")
+    detailed = _normal_or(g, inputs["normal"], smooth, "Detailed Normal")
+    scale = g.maximum(inputs["Scatter Scale"], 1e-3, label="Scale > 0")
+    curvature = g.math("MULTIPLY", inputs["Curvature"], scale, label="Curvature x Scale")
+    penumbra = g.math("DIVIDE", inputs["Penumbra Width"], scale, label="Penumbra / Scale")
+    intensity = g.math("MULTIPLY", inputs["Specular Intensity"], inputs["specular_map"], label="Specular Level")
+    paper_specular = (0.0, 0.0, 0.0) if physical else g.vmath(
+        "SCALE", PAPER_SPECULAR, scale=intensity, label="Specular Color")
+
+    channel = {}
+    if normals == "baked":
+        for name in ("Red", "Green", "Blue"):
+            channel[name] = _normal_or(g, inputs[name], detailed, f"{name} Normal")
+        lambert_normal = channel["Green"]
+    elif normals == "blend":
+        lambert_normal = g.normalize(g.mix(inputs["Green Softening"], detailed, smooth, label="Lambert Blend"),
+                                     label="Lambert Normal")
+    else:
+        lambert_normal = smooth
+
+    per_light = []
+    for light in params["lights"]:
+        name = light["name"]
+        light_node = g.group(f"Light {name}", f"light_{light['type']}", interfaces[f"light_{light['type']}"],
+                             {"Position": position})
+        _light_drivers(g, light_node["_node"], light)
+        direction = light_node["Direction"]
+        shade_inputs = {"Normal": detailed, "Light Direction": direction, "View Direction": view}
+        if pre_integrated:
+            shade_inputs.update({"Curvature": curvature, "Specular Alpha": inputs["shininess_map"],
+                                 "Specular Color": paper_specular})
+            if normals == "baked":
+                shade_inputs.update({f"{c} Normal": channel[c] for c in ("Red", "Green", "Blue")})
+            elif normals == "blend":
+                shade_inputs["Smooth Normal"] = smooth
+                shade_inputs.update({f"{c} Softening": inputs[f"{c} Softening"] for c in ("Red", "Green", "Blue")})
+        else:
+            shade_inputs.update({"Wrap": inputs["Wrap"], "Scatter Width": inputs["Scatter Width"],
+                                 "Scatter Color": inputs["Scatter Color"], "Specular Color": paper_specular})
+        shading = g.group(f"Shading {name}", "shading", interfaces["shading"], shade_inputs)
+        per_light.append((light, light_node, shading))
+
+    lit = None
+    if eevee_lambert:
+        diffuse_bsdf = g.node("ShaderNodeBsdfDiffuse", "EEVEE Diffuse", inputs={"Color": (1.0, 1.0, 1.0, 1.0)})
+        g.link(lambert_normal, diffuse_bsdf, "Normal")
+        to_rgb = g.node("ShaderNodeShaderToRGB", "EEVEE Lighting")
+        g.link(g.socket(diffuse_bsdf, "BSDF", "SHADER"), to_rgb, "Shader")
+        lit = g.socket(to_rgb, "Color", "COLOR")
+    visibility = None
+    if params.get("shadows") and per_light:
+        visibility = _visibility(g, lit, per_light, lambert_normal)
+
+    scatter, specular = [], []
+    for light, light_node, shading in per_light:
+        shadowed = bool(params.get("shadows")) and light.get("shadowed", True)
+        mix_inputs = {"Diffuse": shading["Diffuse" if pre_integrated else "Diffuse Color"],
+                      "Specular": shading["Specular" if pre_integrated else "Specular Color"],
+                      "Radiance": light_node["Radiance"], "Light Direction": light_node["Direction"]}
+        if eevee_lambert:
+            mix_inputs["Lambert Normal"] = lambert_normal
+        if shadowed:
+            mix_inputs.update({"Geometry Normal": smooth, "Visibility": visibility})
+            if params.get("shadow_scatter"):
+                mix_inputs["Penumbra Width"] = penumbra
+        key = "mix_shadowed" if shadowed else "mix"
+        mix = g.group(f"Mix {light['name']}", key, interfaces[key], mix_inputs)
+        scatter.append(mix["Scatter"])
+        specular.append(mix["Specular"])
+
+    diffuse_light = _total(g, scatter, "Scatter Sum")
+    if lit is not None:
+        diffuse_light = g.vmath("ADD", lit, diffuse_light, label="Diffuse Light")
+    diffuse_light = g.mix(inputs["Ambient Amount"], diffuse_light, inputs["Ambient Color"], kind="COLOR",
+                          label="Ambient Blend")
+    diffuse = g.vmath("MULTIPLY", diffuse_light, inputs["albedo"], label="Albedo x Light")
+    if physical:
+        # The lobes reflect F(N.V) of the light, which the diffuse then lacks: Schlick at skin's F0,
+        # scaled by the intensity (0 reflects nothing, as the Principled BSDF at IOR Level 0).
+        cosine = g.saturate(g.dot(detailed, view, label="N.V"), label="N.V+")
+        schlick = g.multiply_add(g.power(1.0 - cosine, 5.0, label="(1 - N.V)^5"), 1.0 - SKIN_F0, SKIN_F0,
+                                 label="Schlick")
+        fresnel = g.math("MULTIPLY", schlick, intensity, clamp=True, label="Fresnel")
+        diffuse = g.vmath("SCALE", diffuse, scale=1.0 - fresnel, label="Diffuse x (1 - F)")
+    analytic = _total(g, specular, "Specular Sum") if not physical else None
+    final = g.vmath("ADD", diffuse, analytic, label="Final") if analytic is not None else diffuse
+    final = g.vmath("MAXIMUM", final, (0.0, 0.0, 0.0), label="Final >= 0")
+    emission = g.node("ShaderNodeEmission", "Emission", inputs={"Strength": 1.0})
+    g.link(final, emission, "Color")
+    shader = g.socket(emission, "Emission", "SHADER")
+    if physical:
+        shader = _add(g, shader, _specular_lobes(g, inputs, detailed, intensity), "Emission + Specular")
+    g.output("EEVEE", "SHADER", shader, description="The skin for EEVEE (plug into a Material Output for EEVEE)")
+    g.output("Diffuse", "COLOR", diffuse, description="The skin's diffuse: albedo x light, scattering included (AOV)")
+    g.output("Specular", "COLOR", analytic if analytic is not None else g.combine_color(0.0, 0.0, 0.0, label="No Analytic Specular"),
+             description="The paper's Blinn-Phong specular (AOV); the physical lobes go to EEVEE's glossy passes")
+    radius = g.combine_xyz(*params["radius_units"], label="Profile Radius")
+    g.output("Subsurface Radius", "VECTOR", g.vmath("SCALE", radius, scale=scale, label="Radius x Scale"),
+             description="The profile's mean scattering distance x Scatter Scale, Blender units (for Cycles)")
+    g.output("Roughness", "FLOAT", inputs["Specular Roughness"], description="Specular Roughness (for Cycles)")
+    g.output("Specular IOR Level", "FLOAT", g.math("MULTIPLY", intensity, 0.5, label="IOR Level"),
+             description="0.5 x the specular intensity: skin's F0 at intensity 1 (for Cycles)")
+
+
+def _total(g, sockets, label):
+    result = None
+    for index, socket in enumerate(sockets):
+        result = socket if result is None else g.vmath("ADD", result, socket, label=f"{label} {index}")
+    return result if result is not None else g.combine_xyz(0.0, 0.0, 0.0, label=f"{label} (no light)")
+
+
+def _add(g, a, b, label):
+    node = g.node("ShaderNodeAddShader", label)
+    g.link(a, node, "Shader")
+    g.link(b, node, "Shader_001")
+    return g.socket(node, "Shader", "SHADER")
+
+
+def _specular_lobes(g, inputs, normal, intensity):
+    """Two GGX lobes (Unreal's skin: 0.75 and 1.3 x the roughness, mixed 0.85) with skin's Fresnel
+    (IOR 1.4), as black Principled BSDFs: EEVEE lights them with its shadows and world reflections."""
+    lobes = []
+    for scale, _ in LOBES:
+        roughness = g.math("MINIMUM", g.math("MULTIPLY", inputs["Specular Roughness"], scale,
+                                             label=f"Roughness x {scale:g}"), 1.0, label=f"Roughness {scale:g} <= 1")
+        bsdf = g.node("ShaderNodeBsdfPrincipled", f"Specular Lobe {scale:g}",
+                      inputs={"Base Color": (0.0, 0.0, 0.0, 1.0), "IOR": 1.4, "Subsurface Weight": 0.0},
+                      by_name=True)
+        g.link(roughness, bsdf, "Roughness")
+        g.link(normal, bsdf, "Normal")
+        g.link(g.math("MULTIPLY", intensity, 0.5, label=f"IOR Level {scale:g}"), bsdf, "Specular IOR Level")
+        lobes.append(g.socket(bsdf, "BSDF", "SHADER"))
+    mix = g.node("ShaderNodeMixShader", "Specular Lobes", inputs={"Fac": LOBES[1][1]})
+    g.link(lobes[0], mix, "Shader")
+    g.link(lobes[1], mix, "Shader_001")
+    return g.socket(mix, "Shader", "SHADER")
+
+
+def _visibility(g, lit, per_light, lambert_normal):
+    """EEVEE's shadowing at the point: its Lambert lighting (all lights, shadows) over what the lights
+    would give unshadowed, sum_j R_j saturate(N_s.L_j); clamped to [0, 1].  One estimate for all lights;
+    world light makes it read high.  Math Divide gives 0 for 0/0, and the mix groups ignore shadows
+    near the terminator, where the ratio is ill-conditioned."""
+    third = (1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0)
+    measured = g.dot(lit, third, label="Lambert Mean")
+    expected = None
+    for light, light_node, _ in per_light:
+        name = light["name"]
+        mean = g.dot(light_node["Radiance"], third, label=f"Radiance Mean {name}")
+        cosine = g.maximum(g.dot(lambert_normal, light_node["Direction"], label=f"N_s.L {name}"), 0.0,
+                           label=f"N_s.L+ {name}")
+        term = g.math("MULTIPLY", mean, cosine, label=f"Unshadowed {name}")
+        expected = term if expected is None else g.math("ADD", expected, term, label=f"Unshadowed Sum {name}")
+    return g.math("DIVIDE", measured, expected, clamp=True, label="Visibility")
+
+
+# -- the material's top-level tree -------------------------------------------------------------------
+
+def build_tree_name(params):
+    return "Skin Material Tree"
+
+
+#: The names the add-on gives the nodes around the group (the user's textures keep theirs).
+GROUP_NODE = "Skin Material"
+
+
+def build_tree(g, params):
+    """The material's tree.  Nodes marked ``seeded`` (the textures taken over from the original
+    material) are made once and then belong to the user; the others the add-on keeps in step."""
+    seed = params.get("seed", {})
+    seeded = {"seeded": True}
+    group_values = dict(params.get("values") or {})
+    uv = None
+    if seed.get("albedo") or seed.get("normal") or seed.get("specular_map"):
+        uv = g.socket(g.node("ShaderNodeUVMap", "Skin UV", {"uv_map": seed["uv_map"]}, extra=seeded), "UV", "VECTOR")
+    group_inputs = {}
+    albedo = None
+    if seed.get("albedo"):
+        albedo = g.image(uv, "albedo", label="Skin Albedo", extension="REPEAT")
+        g.nodes[albedo.node].update(seeded)
+        group_inputs["Albedo"] = albedo
+    elif seed.get("albedo_color") is not None:
+        group_values["Albedo"] = list(seed["albedo_color"])
+    normal = None
+    if seed.get("normal"):
+        texture = g.image(uv, "normal", label="Skin Normal Texture", extension="REPEAT")
+        g.nodes[texture.node].update(seeded)
+        normal_map = g.node("ShaderNodeNormalMap", "Skin Normal Map", {"space": "TANGENT", "uv_map": seed["uv_map"]},
+                            {"Color": texture}, extra=seeded)
+        normal = g.socket(normal_map, "Normal", "VECTOR")
+        group_inputs["Normal"] = normal
+    if seed.get("specular_map"):
+        texture = g.node("ShaderNodeTexImage", "Skin Specular Map", {"image": "@specular"}, {"Vector": uv},
+                         extra=seeded)
+        group_inputs["Shininess Map" if seed.get("specular_alpha") else "Specular Map"] = g.socket(
+            texture, "Alpha" if seed.get("specular_alpha") else "Color", "FLOAT" if seed.get("specular_alpha") else "COLOR")
+    baked = params.get("baked", {})
+    if baked.get("curvature_image"):
+        bake_uv = g.node("ShaderNodeUVMap", "Skin Curvature UV", {"uv_map": baked["uv_map"]})
+        texture = g.image(g.socket(bake_uv, "UV", "VECTOR"), "curvature", label="Skin Curvature")
+        # The texture holds the LUT's axis s = curvature x r_min: back to 1/mm for the group.
+        group_inputs["Curvature"] = g.math("DIVIDE", texture, float(baked["min_radius_mm"]),
+                                           label="Skin Curvature per mm")
+    elif baked.get("curvature_attribute"):
+        attribute = g.node("ShaderNodeAttribute", "Skin Curvature", {"attribute_type": "GEOMETRY",
+                                                                    "attribute_name": baked["curvature_attribute"]})
+        group_inputs["Curvature"] = g.socket(attribute, "Fac", "FLOAT")
+    elif baked.get("curvature_constant") is not None:
+        value = g.node("ShaderNodeValue", "Skin Curvature",
+                       extra={"output_values": {"Value": float(baked["curvature_constant"])}})
+        group_inputs["Curvature"] = g.socket(value, "Value", "FLOAT")
+    for name in ("Red", "Green", "Blue") if baked.get("normal_images") else ():
+        texture_uv = g.node("ShaderNodeUVMap", f"Skin Softened {name} UV", {"uv_map": baked["normal_uv"]})
+        texture = g.image(g.socket(texture_uv, "UV", "VECTOR"), f"softened_{name.lower()}",
+                          label=f"Skin Softened {name} Texture", extension="REPEAT")
+        softened = g.node("ShaderNodeNormalMap", f"Skin Softened {name}", {"space": "TANGENT", "uv_map": baked["normal_uv"]},
+                          {"Color": texture})
+        group_inputs[f"{name} Normal"] = g.socket(softened, "Normal", "VECTOR")
+    material = g.group(GROUP_NODE, "material_group", params["interface"], group_inputs,
+                       extra={"keep_values": True, "values": group_values})
+    eevee = g.node("ShaderNodeOutputMaterial", "Skin Output EEVEE", {"target": "EEVEE"})
+    g.link(material["EEVEE"], eevee, "Surface")
+    cycles = g.node("ShaderNodeBsdfPrincipled", "Skin Cycles", {"subsurface_method": "RANDOM_WALK_SKIN"},
+                    {"Subsurface Weight": 1.0, "Subsurface Scale": 1.0, "IOR": 1.4}, by_name=True,
+                    extra={"keep_values": True, "mirror": {"Base Color": [GROUP_NODE, "Albedo"],
+                                                           "Normal": [GROUP_NODE, "Normal"]}})
+    # Cycles (and glTF, which follows group outputs back to the group's input values) read the
+    # same controls: links, not drivers (a driver reading its own tree is a dependency cycle).
+    for name in ("Subsurface Radius", "Roughness", "Specular IOR Level"):
+        g.link(material[name], cycles, name)
+    output = g.node("ShaderNodeOutputMaterial", "Skin Output Cycles", {"target": "CYCLES", "is_active_output": True})
+    g.link(g.socket(cycles, "BSDF", "SHADER"), output, "Surface")
+    for name in ("Diffuse", "Specular"):
+        aov = g.node("ShaderNodeOutputAOV", f"Skin AOV {name}", {"aov_name": f"skin_{name.lower()}"})
+        g.link(material[name], aov, "Color")
