@@ -19,6 +19,16 @@ def apply_skin_material(obj, model="PRE_INTEGRATED", **options):
     return apply(obj, model, **options)
 
 
+def __getattr__(name):
+    # Blender's glTF exporter asks each enabled add-on for ``glTF2ExportUserExtension`` (File >
+    # Export > glTF 2.0): the skin material's hook, imported only then (see blender/gltf.py).
+    if name == "glTF2ExportUserExtension":
+        from .blender.gltf import SkinGltfExtension
+
+        return SkinGltfExtension
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 def _classes():
     from .ui import ops, panel, props
 

@@ -277,6 +277,19 @@ def requested_passes(scene) -> tuple:
     return tuple(dict.fromkeys(wanted))
 
 
+def add_aovs(view_layer) -> list[str]:
+    """Add the skin's Shader AOVs (``AOVS``) to ``view_layer`` (View Layer > Shader AOV); returns those
+    added.  With them, the plan renders the skin Dithered, since Blended surfaces write no passes."""
+    added = []
+    for name in AOVS:
+        if name not in [aov.name for aov in view_layer.aovs]:
+            aov = view_layer.aovs.add()
+            aov.name = name
+            aov.type = "COLOR"
+            added.append(name)
+    return added
+
+
 def animation_running() -> bool:
     """Playback in the UI, or an animation render (set by ``sync``'s handlers)."""
     screen = getattr(bpy.context, "screen", None)

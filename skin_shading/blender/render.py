@@ -107,3 +107,42 @@ def plain_world(scene, color=(0.02, 0.02, 0.02), name="Skin Plain World"):
     world.color = color[:3]
     scene.world = world
     return world
+
+
+def render_passes(scene, names) -> dict:
+    """Render ``scene`` to a multilayer EXR and return {pass name: float32 (H, W, C)}, row 0 at the bottom
+    (as ``render_pixels``): "Combined" and the view layer's AOVs by name."""
+    from .images import expose_openimageio
+
+    expose_openimageio()
+    import OpenImageIO as oiio
+
+    settings = scene.render.image_settings
+    old = settings.file_format
+    old_media = getattr(settings, "media_type", None)
+    fd, path = tempfile.mkstemp(suffix=".exr", prefix="skin_passes_")
+    os.close(fd)
+    try:
+        if old_media is not None:  # 5.0: the multilayer format is a media type
+            settings.media_type = "MULTI_LAYER_IMAGE"
+        settings.file_format = "OPEN_EXR_MULTILAYER"
+        scene.render.filepath = path
+        bpy.ops.render.render(write_still=True, scene=scene.name)
+        source = oiio.ImageInput.open(path)
+        try:
+            spec = source.spec()
+            pixels = source.read_image(0, 0, 0, spec.nchannels, "float")
+        finally:
+            source.close()
+    finally:
+        if old_media is not None:
+            settings.media_type = old_media
+        settings.file_format = old
+        os.unlink(path)
+    channels = list(spec.channelnames)
+    out = {}
+    for name in names:
+        picked = [i for i, channel in enumerate(channels) if channel.split(".")[-2:-1] == [name]]
+        if picked:
+            out[name] = np.ascontiguousarray(pixels[::-1, :, picked])
+    return out

@@ -203,5 +203,30 @@ class SKIN_SHADING_OT_sync_lights(bpy.types.Operator):
         return {"FINISHED"}
 
 
-CLASSES = (SKIN_SHADING_OT_apply_material, SKIN_SHADING_OT_bake, SKIN_SHADING_OT_set_mm_per_unit,
+class SKIN_SHADING_OT_add_aovs(bpy.types.Operator):
+    """Add the skin's Shader AOVs (skin_diffuse, skin_specular) to the view layer for compositing; skin
+    materials then render Dithered, which writes them"""
+
+    bl_idname = "skin_shading.add_aovs"
+    bl_label = "Add Skin AOVs"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        if context.view_layer is None:
+            cls.poll_message_set("No view layer")
+            return False
+        return True
+
+    def execute(self, context):
+        from ..blender.material import add_aovs
+        from ..blender.sync import sync_scene
+
+        added = add_aovs(context.view_layer)
+        sync_scene(context.scene)
+        self.report({"INFO"}, f"Added {', '.join(added)}" if added else "The skin AOVs are already there")
+        return {"FINISHED"}
+
+
+CLASSES = (SKIN_SHADING_OT_apply_material, SKIN_SHADING_OT_add_aovs, SKIN_SHADING_OT_bake, SKIN_SHADING_OT_set_mm_per_unit,
            SKIN_SHADING_OT_sync_lights)

@@ -115,6 +115,7 @@ def _draw_skin(layout, context, material):
     row = box.row()
     row.operator("skin_shading.apply_material", text="Apply Again", icon="FILE_REFRESH").model = settings.model
     row.operator("skin_shading.sync_lights", icon="LIGHT")
+    box.operator("skin_shading.add_aovs", icon="RENDERLAYERS")
     options = read_options(material)
     if options is not None and options.lut_path:
         box.label(text=f"LUT file: {options.lut_path}", icon="IMAGE_DATA")

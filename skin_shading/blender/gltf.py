@@ -1,0 +1,676 @@
+"""glTF export of the skin material: a standard PBR material, with the skin's own maps beside it.
+
+Blender's glTF exporter (``io_scene_gltf2``) asks every enabled add-on for a
+``glTF2ExportUserExtension`` class (``skin_shading/__init__.py`` exposes ``SkinGltfExtension`` under
+that name, imported on first use).  So with the extension enabled, File > Export > glTF 2.0 and
+``bpy.ops.export_scene.gltf`` write every skin material as described here; ``export_gltf`` is the
+same export as one call for scripts and pipelines.
+
+What the exporter writes by itself, and what this hook changes
+---------------------------------------------------------------
+The exporter reads the Principled BSDF behind the material's *active* Material Output.  The skin
+material's active output is "Skin Output Cycles" (a Principled BSDF, Random Walk (Skin), fed by the
+user's albedo and normal map and by the group's Roughness and Specular IOR Level): the exporter gets
+the base colour texture and the normal texture right, but it cannot follow the group's outputs back
+to the group node's unlinked input values, so it leaves ``roughnessFactor`` out (glTF's default 1.0,
+where the skin has 0.45) and writes no specular or IOR.  When the user has clicked "Skin Output
+EEVEE" (which makes it the active output), the exporter follows the EEVEE shader into the group and
+writes a black base colour, a softened normal map as the emissive texture and emissive factor 1.
+
+For every skin material (``material["skin_shading_model"]``) the hook:
+
+* makes "Skin Output Cycles" the active output for the length of the export (the first hook the
+  exporter calls switches it, the last switches back; an export that raises half-way leaves the
+  Cycles output active, which is how the add-on builds the material and changes no render: EEVEE
+  uses the output targeted at EEVEE whichever is active);
+* fixes the PBR part: ``baseColorTexture`` the albedo (from the exporter) or ``baseColorFactor``
+  the group's constant Albedo, ``normalTexture`` the user's normal map (from the exporter),
+  ``metallicFactor`` 0, ``roughnessFactor`` the group's Specular Roughness (when unlinked),
+  ``KHR_materials_specular`` (``specularFactor`` = Specular Intensity, above 1 carried by
+  ``specularColorFactor`` as the exporter does for Blender's IOR Level) and ``KHR_materials_ior``
+  (the Cycles BSDF's IOR, 1.4: skin's F0 of 0.028); no emissive texture, factor or strength;
+* replaces the material's internal custom properties (``skin_shading_plan``, ``_options``,
+  ``_signature`` ...: Blender-side JSON strings, exported as extras when "Custom Properties" is on)
+  by one documented ``extras["skin_shading"]`` object, below; the user's own custom properties stay;
+* writes the skin's maps as sidecar files beside the .glb / .gltf and names them in the extras.
+
+``extras["skin_shading"]`` (schema version 1)
+---------------------------------------------
+Written for every skin material, whatever the exporter's "Custom Properties" option says (the maps
+are what this extension exports).  Keys whose map the material lacks are left out::
+
+    {
+      "version": 1,
+      "model": "PRE_INTEGRATED" | "WRAP",          # material["skin_shading_model"]
+      "specular_model": "PHYSICAL" | "PAPER",
+      "scatter_scale": 1.0,                         # the group's Scatter Scale (profile width factor k)
+      "profile": {"preset": "DEON", "name": ..., "variances_mm2": [...], "weights_rgb": [[r, g, b], ...],
+                  "mean_distance_mm": [r, g, b]},   # the sum-of-Gaussians diffusion profile
+      "controls": {"Specular Roughness": 0.45, ...},   # every unlinked value of the group's inputs
+      "files": {"format": "png16" | "exr", "colorspace": ..., "row_order": ...},
+      "curvature": {
+        "uri": "<stem>_<material>_curvature.png",   # single channel
+        "encoding": "s = clamp(curvature_per_mm * r_min, 0, 1)",
+        "decode": "curvature_per_mm = s / r_min",
+        "min_radius_mm": 1.0,                       # r_min
+        "texCoord": 0, "uv_map": "UVMap",           # TEXCOORD_<n> of the mesh (the exporter writes every
+                                                    # UV map, in order)
+        "material_uses": "texture" | "constant" | "attribute",
+        "constant_per_mm": 0.05                     # what the material uses when not the texture
+      },
+      "softened_normals": {
+        "red": uri, "green": uri, "blue": uri,      # the normal map softened per colour channel (RGB)
+        "space": "tangent", "convention": "OPENGL", # +Y up, as glTF's normalTexture
+        "encoding": "rgb = n * 0.5 + 0.5", "texCoord": 0, "uv_map": "UVMap"
+      },
+      "lut": {
+        "uri": "<stem>_<material>_lut.png",         # RGB: D(N.L, curvature) per colour channel
+        "model": "ring", "axes": {...},             # skin_shading.core.lut.LutAxes.to_dict(), as the
+                                                    # `lut` command's JSON sidecar
+        "lookup": "...",                            # with the Scatter Scale
+        "row_order": "..."
+      },
+      "shadow_lut": {"uri": ..., "axes": {...}}     # Penner's penumbra LUT, when shadows scatter
+    }
+
+The pixel files are 16-bit PNG (value = code / 65535) by default, or float32 EXR
+(``export_gltf(..., maps_format="exr")``), linear Non-Color data (no sRGB transfer), the top row
+first as any image file: sampled with the glTF texture coordinates exactly as the material's own
+textures.  The LUTs are tables, not textures: their row 0 (s = 0, flat) is the file's *bottom* row.
+
+Sidecar files and overwriting
+-----------------------------
+Each map is ``<gltf stem>_<material>_<map>.<png|exr>`` beside the exported file (material names
+reduced to letters, digits, ``-`` and ``_``), written atomically (a temporary file moved into place;
+``skin_shading.core.imagefile``) after the whole glTF has been gathered.  Each file carries a mark
+(the ``skin_shading:gltf_sidecar`` attribute: the glTF file name, the material, the map).
+Re-exporting the same .glb replaces the sidecars that export wrote (the mark names the same glTF
+file), as the exporter replaces the .glb.  A file of that name the mark does not claim (the user's,
+or another export's) is never replaced: the map goes to the next free name (``..._curvature-1.png``),
+the extras name that file, and the export's log says so.  ``export_gltf(..., overwrite_maps=True)``
+replaces whatever has the name.  If a sidecar cannot be written, the files this export created are
+removed, the material keeps no ``skin_shading`` extras (so the glTF never names a missing file), the
+exporter's log gets an error and ``export_gltf`` raises ``SkinShadingError``.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+import bpy
+
+from ..core import lut as lut_core
+from ..errors import SkinShadingError
+from . import images, surface
+from . import options as options_module
+
+#: The key of the material's extras.
+EXTRAS_KEY = "skin_shading"
+SCHEMA_VERSION = 1
+#: File attribute marking a sidecar this module wrote (JSON: gltf, material, map).
+SIDECAR_MARK = "skin_shading:gltf_sidecar"
+MAPS_FORMATS = {"png": (".png", "png16"), "exr": (".exr", "exr")}
+#: The material's internal custom properties (dropped from the exported extras).
+INTERNAL_PREFIX = "skin_shading_"
+CYCLES_OUTPUT = "Skin Output Cycles"
+CYCLES_BSDF = "Skin Cycles"
+SKIN_IOR = 1.4
+CURVATURE_ENCODING = "s = clamp(curvature_per_mm * r_min, 0, 1)"
+COLORSPACE = "Non-Color data: linear values, no sRGB transfer"
+FILE_ROWS = ("image files store the top row first; the maps are sampled with the glTF texture coordinates "
+             "like the material's textures")
+LUT_ROWS = ("row 0 of the table (v = 0; for the LUT s = 0, flat) is the file's bottom row: with a top-left "
+            "texture origin sample at (u, 1 - v)")
+
+
+@dataclass
+class ExportRequest:
+    """What ``export_gltf`` asks of the hook (File > Export uses the defaults)."""
+
+    maps_format: str = "png"
+    overwrite_maps: bool = False
+    write_maps: bool = True
+
+
+@dataclass
+class ExportReport:
+    """What the hook did in one export (``export_gltf`` returns it; ``LAST_REPORT`` keeps the last)."""
+
+    filepath: str = ""
+    materials: list = field(default_factory=list)  # skin materials written
+    files: list = field(default_factory=list)  # sidecar paths written
+    kept: list = field(default_factory=list)  # existing files left alone (another name was used)
+    warnings: list = field(default_factory=list)
+    errors: list = field(default_factory=list)
+
+
+_REQUESTS = [ExportRequest()]
+LAST_REPORT = [None]
+
+
+# -- reading the skin material -------------------------------------------------------------------
+
+def _safe(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_" else "_" for c in name) or "material"
+
+
+def _tree_images(tree, seen=None):
+    """Images of the Image Texture nodes in ``tree`` and its groups."""
+    seen = set() if seen is None else seen
+    if tree is None or tree.as_pointer() in seen:
+        return []
+    seen.add(tree.as_pointer())
+    found = []
+    for node in tree.nodes:
+        if node.type == "TEX_IMAGE" and node.image is not None:
+            found.append(node.image)
+        elif node.type == "GROUP":
+            found += _tree_images(node.node_tree, seen)
+    return found
+
+
+def _pixels(image, channels):
+    """(H, W, channels) float32, row 0 at the bottom, or None when the image has no pixels."""
+    width, height = image.size
+    if width == 0 or height == 0:
+        return None
+    data = np.empty(width * height * 4, dtype=np.float32)
+    image.pixels.foreach_get(data)
+    return data.reshape(height, width, 4)[..., :channels].copy()
+
+
+def _users(material):
+    return [ob for ob in bpy.data.objects
+            if ob.type == "MESH" and any(slot.material == material for slot in ob.material_slots)]
+
+
+def _uv_index(material, uv_name):
+    for ob in _users(material):
+        index = ob.data.uv_layers.find(uv_name) if uv_name else -1
+        if index >= 0:
+            return index
+    return 0 if not uv_name else None
+
+
+def _number(value) -> float:
+    """A float32 socket value as the shortest decimal that reads back as the same float32 (0.45, not
+    0.44999998807907104)."""
+    return float(str(np.float32(value)))
+
+
+def _value(socket):
+    value = socket.default_value
+    try:
+        return [_number(v) for v in value]
+    except TypeError:
+        return _number(value)
+
+
+def _linked_node(socket):
+    return socket.links[0].from_node if socket is not None and socket.is_linked else None
+
+
+def _key_radius(key: str):
+    """The LUT's r_min from its image's tag (``ring:256x256:r1:<digest>``, ``file:<name>:<digest>:r1``)."""
+    found = re.findall(r":r([0-9.eE+-]+)(?=:|$)", key)
+    try:
+        return float(found[-1]) if found else None
+    except ValueError:
+        return None
+
+
+@dataclass
+class SkinMaterialInfo:
+    """What a skin material exports: the PBR values and the maps (images, not yet files)."""
+
+    roughness: float | None
+    specular_intensity: float | None
+    ior: float
+    albedo: list | None  # RGBA when the albedo is a constant
+    extras: dict
+    maps: list  # (map, image, channels, section of the extras, key in the section)
+
+
+def describe(material) -> SkinMaterialInfo | None:
+    """The glTF description of a skin material (None for any other material)."""
+    if not surface.is_skin(material):
+        return None
+    group = surface.group_node(material)
+    tree = material.node_tree
+    options = options_module.read(material) or options_module.SkinOptions()
+    inputs = group.inputs if group is not None else {}
+
+    def unlinked(name):
+        socket = inputs.get(name) if group is not None else None
+        return _value(socket) if socket is not None and not socket.is_linked else None
+
+    controls = {}
+    for socket in (group.inputs if group is not None else ()):
+        if not socket.is_linked and socket.type in ("VALUE", "RGBA", "INT"):
+            controls[socket.name] = _value(socket)
+    extras = {"version": SCHEMA_VERSION, "model": material.get(surface.MODEL_KEY),
+              "specular_model": options.specular}
+    if unlinked("Scatter Scale") is not None:
+        extras["scatter_scale"] = unlinked("Scatter Scale")
+    try:
+        profile = options_module.profile_for(options)
+    except SkinShadingError:
+        profile = None
+    if profile is not None:
+        extras["profile"] = {"preset": options.profile, **profile.to_dict(),
+                             "mean_distance_mm": [float(x) for x in profile.mean_distance_mm()]}
+    extras["controls"] = controls
+
+    cycles = tree.nodes.get(CYCLES_BSDF)
+    ior_socket = cycles.inputs.get("IOR") if cycles is not None and cycles.type == "BSDF_PRINCIPLED" else None
+    ior = SKIN_IOR
+    if ior_socket is not None and not ior_socket.is_linked:
+        ior = _number(ior_socket.default_value)
+    albedo = unlinked("Albedo")
+
+    maps = []
+    _, record = _bake_record(material)
+    # Curvature: what feeds the group's Curvature input, and the bake's map in any case.
+    curvature_node = tree.nodes.get("Skin Curvature")
+    curvature = {"encoding": CURVATURE_ENCODING, "decode": "curvature_per_mm = s / r_min"}
+    curvature_image, uv_name = None, None
+    source = _linked_node(inputs.get("Curvature")) if group is not None else None
+    if curvature_node is not None and curvature_node.type == "TEX_IMAGE" and source is not None:
+        curvature["material_uses"] = "texture"
+        curvature_image = curvature_node.image
+        uv_node = tree.nodes.get("Skin Curvature UV")
+        uv_name = uv_node.uv_map if uv_node is not None and uv_node.type == "UVMAP" else None
+    elif source is not None and source.type == "ATTRIBUTE":
+        curvature.update(material_uses="attribute", attribute=source.attribute_name)
+    elif source is not None and source.type == "VALUE":
+        curvature.update(material_uses="constant", constant_per_mm=_number(source.outputs[0].default_value))
+    elif unlinked("Curvature") is not None:
+        curvature.update(material_uses="constant", constant_per_mm=unlinked("Curvature"))
+    if record is not None:
+        if curvature_image is None and record.get("curvature_image"):
+            curvature_image = bpy.data.images.get(record["curvature_image"])
+            uv_name = record.get("uv_map")
+        curvature["min_radius_mm"] = float(record.get("min_radius_mm", 1.0))
+    else:
+        divide = tree.nodes.get("Skin Curvature per mm")
+        curvature["min_radius_mm"] = (float(divide.inputs[1].default_value) if divide is not None
+                                      and divide.type == "MATH" else float(options.min_radius_mm))
+    if curvature_image is not None:
+        curvature.update(uv_map=uv_name, texCoord=_uv_index(material, uv_name), channels="R")
+        maps.append(("curvature", curvature_image, 1, "curvature", "uri"))
+    extras["curvature"] = curvature
+
+    softened = {}
+    uv_name = None
+    for channel in ("Red", "Green", "Blue"):
+        node = tree.nodes.get(f"{surface.SOFTENED_PREFIX}{channel} Texture")
+        if node is not None and node.type == "TEX_IMAGE" and node.image is not None:
+            softened[channel.lower()] = node.image
+            uv_node = tree.nodes.get(f"{surface.SOFTENED_PREFIX}{channel} UV")
+            uv_name = uv_node.uv_map if uv_node is not None and uv_node.type == "UVMAP" else uv_name
+    if len(softened) == 3:
+        convention = (record or {}).get("normal_convention") or "OPENGL"
+        entry = {"space": "tangent", "convention": convention, "encoding": "rgb = n * 0.5 + 0.5",
+                 "uv_map": uv_name, "texCoord": _uv_index(material, uv_name)}
+        for channel, image in softened.items():
+            maps.append((f"normal_{channel}", image, 3, "softened_normals", channel))
+        extras["softened_normals"] = entry
+
+    for image in dict.fromkeys(_tree_images(group.node_tree if group is not None else None)):
+        key = str(image.get(images.LUT_KEY, ""))
+        if not key:
+            continue
+        if key.startswith("shadow:"):
+            match = re.match(r"shadow:(\d+)x(\d+):([0-9.eE+-]+)-([0-9.eE+-]+)", key)
+            axes = lut_core.ShadowLutAxes()
+            if match:
+                axes = lut_core.ShadowLutAxes(int(match.group(1)), int(match.group(2)),
+                                              float(match.group(3)), float(match.group(4)))
+            entry = {"axes": {"width": axes.width, "height": axes.height, "min_width_mm": axes.min_width_mm,
+                              "max_width_mm": axes.max_width_mm,
+                              "x": "the filtered shadow value in [0, 1] (0 in full shadow); "
+                                   "column j holds j/(width-1)",
+                              "y": "penumbra width w (mm) / Scatter Scale, log scale: row i holds "
+                                   "min_width_mm * (max_width_mm/min_width_mm)^(i/(height-1))",
+                              "texcoords": "u = (0.5 + x*(width-1))/width, v = (0.5 + y*(height-1))/height, "
+                                           "bilinear, clamp to edge"},
+                     "channels": "RGB: the shadow after the profile scattered light across its edge",
+                     "row_order": LUT_ROWS}
+            extras["shadow_lut"] = entry
+            maps.append(("shadow_lut", image, 3, "shadow_lut", "uri"))
+        elif "lut" not in extras:
+            width, height = image.size
+            radius = _key_radius(key) or float(options.min_radius_mm)
+            axes = lut_core.LutAxes(int(width), int(height), radius)
+            model = "file" if key.startswith("file:") else key.split(":")[0]
+            entry = {"model": model, "axes": axes.to_dict(),
+                     "channels": "RGB: D(N.L, curvature) per colour channel, each channel with its own "
+                                 "softened normal",
+                     "lookup": "s = clamp(curvature_per_mm * scatter_scale * min_radius_mm, 0, 1) "
+                               "(the Scatter Scale widens the profile: the LUT at k x the curvature)",
+                     "row_order": LUT_ROWS}
+            extras["lut"] = entry
+            maps.append(("lut", image, 3, "lut", "uri"))
+    return SkinMaterialInfo(roughness=unlinked("Specular Roughness"),
+                            specular_intensity=unlinked("Specular Intensity"),
+                            ior=ior, albedo=albedo, extras=extras, maps=maps)
+
+
+def _bake_record(material):
+    """(object, record) of the bake behind ``material``'s maps, else the first user's, else (None, None)."""
+    names = {image.name for image in _tree_images(material.node_tree)}
+    fallback = (None, None)
+    for ob in _users(material):
+        record = surface.baked_record(ob)
+        if record is None:
+            continue
+        if names & set([record.get("curvature_image")] + list(record.get("normal_images") or [])):
+            return ob, record
+        fallback = fallback if fallback[0] is not None else (ob, record)
+    return fallback
+
+
+# -- the exporter's hook -------------------------------------------------------------------------
+
+def _extension(name, data):
+    from io_scene_gltf2.io.com.gltf2_io_extensions import Extension
+
+    return Extension(name, data, False)
+
+
+class SkinGltfExtension:
+    """The glTF exporter's user extension (one instance per export; see the module docstring)."""
+
+    def __init__(self):
+        request = _REQUESTS[-1]
+        self.request = ExportRequest(request.maps_format, request.overwrite_maps, request.write_maps)
+        self.report = ExportReport()
+        LAST_REPORT[0] = self.report
+        self._switched = []  # (output node, node that was active)
+        self._began = False
+        self._finished = False
+        self._planned = []  # dicts: path, pixels, mode, mark, gltf_material, section
+        self._names = set()
+
+    # The first hook the exporter calls: 5.0 calls pre_export_hook; 4.2 has none, gather_asset_hook
+    # comes first there (the asset is gathered before any material).
+    def pre_export_hook(self, export_settings):
+        self._begin(export_settings)
+
+    def gather_asset_hook(self, asset, export_settings):
+        self._begin(export_settings)
+
+    def _begin(self, export_settings):
+        if self._began:
+            return
+        self._began = True
+        self.report.filepath = str(export_settings.get("gltf_filepath", ""))
+        for material in bpy.data.materials:
+            if not surface.is_skin(material) or material.node_tree is None:
+                continue
+            target = material.node_tree.nodes.get(CYCLES_OUTPUT)
+            if target is None or target.type != "OUTPUT_MATERIAL" or target.is_active_output:
+                continue
+            active = next((n for n in material.node_tree.nodes
+                           if n.type == "OUTPUT_MATERIAL" and n.is_active_output), None)
+            target.is_active_output = True
+            self._switched.append((target, active))
+
+    def _restore(self):
+        for target, active in reversed(self._switched):
+            try:
+                if active is not None:
+                    active.is_active_output = True
+                else:
+                    target.is_active_output = False
+            except ReferenceError:  # the material went away during the export
+                pass
+        self._switched = []
+
+    def gather_material_hook(self, gltf_material, blender_material, export_settings):
+        self._begin(export_settings)
+        info = describe(blender_material)
+        if info is None:
+            return
+        self.report.materials.append(blender_material.name)
+        self._fix_pbr(gltf_material, info, blender_material, export_settings)
+        extras = gltf_material.extras if isinstance(gltf_material.extras, dict) else {}
+        extras = {k: v for k, v in extras.items() if not k.startswith(INTERNAL_PREFIX)}
+        block = json.loads(json.dumps(info.extras))  # a copy: the maps' entries are filled in below
+        extras[EXTRAS_KEY] = block
+        gltf_material.extras = extras
+        if self.request.write_maps:
+            self._plan_maps(gltf_material, block, info, blender_material, export_settings)
+        else:
+            for section in ("softened_normals", "lut", "shadow_lut"):
+                block.pop(section, None)
+            for key in ("uv_map", "texCoord", "channels"):
+                block["curvature"].pop(key, None)
+
+    def _fix_pbr(self, gltf_material, info, blender_material, export_settings):
+        from io_scene_gltf2.io.com import gltf2_io
+
+        pbr = gltf_material.pbr_metallic_roughness
+        if pbr is None:
+            pbr = gltf_material.pbr_metallic_roughness = gltf2_io.MaterialPBRMetallicRoughness(
+                base_color_factor=None, base_color_texture=None, extensions=None, extras=None,
+                metallic_factor=None, metallic_roughness_texture=None, roughness_factor=None)
+        if info.albedo is not None:
+            rgba = [min(max(float(c), 0.0), 1.0) for c in info.albedo[:3]] + [1.0]
+            pbr.base_color_factor = None if rgba == [1.0, 1.0, 1.0, 1.0] else rgba
+        elif pbr.base_color_texture is None:
+            self._warn(export_settings, f"'{blender_material.name}': the exporter found no albedo texture")
+        if pbr.metallic_roughness_texture is None:
+            pbr.metallic_factor = 0.0
+        if info.roughness is not None:
+            pbr.roughness_factor = float(info.roughness)
+        group = surface.group_node(blender_material)
+        normal = group.inputs.get("Normal") if group is not None else None
+        if normal is not None and normal.is_linked and gltf_material.normal_texture is None:
+            self._warn(export_settings, f"'{blender_material.name}': the exporter found no normal texture")
+        gltf_material.emissive_texture = None
+        gltf_material.emissive_factor = None
+        extensions = gltf_material.extensions if isinstance(gltf_material.extensions, dict) else {}
+        extensions.pop("KHR_materials_emissive_strength", None)
+        if info.specular_intensity is not None:
+            old = extensions.get("KHR_materials_specular")
+            data = getattr(old, "extension", None)
+            data = dict(data) if isinstance(data, dict) else {}
+            intensity = max(float(info.specular_intensity), 0.0)
+            data["specularFactor"] = min(intensity, 1.0)
+            if intensity > 1.0:
+                data["specularColorFactor"] = [intensity] * 3
+            else:
+                data.pop("specularColorFactor", None)
+            extensions["KHR_materials_specular"] = _extension("KHR_materials_specular", data)
+            extensions["KHR_materials_ior"] = _extension("KHR_materials_ior", {"ior": float(info.ior)})
+        gltf_material.extensions = extensions or None
+
+    def _warn(self, export_settings, message):
+        self.report.warnings.append(message)
+        log = export_settings.get("log")
+        if log is not None:
+            log.warning(f"Skin Shading: {message}")
+
+    def _error(self, export_settings, message):
+        self.report.errors.append(message)
+        log = export_settings.get("log")
+        if log is not None:
+            log.error(f"Skin Shading: {message}")
+
+    # -- sidecar files -------------------------------------------------------------------------
+
+    def _plan_maps(self, gltf_material, block, info, blender_material, export_settings):
+        gltf_path = Path(export_settings["gltf_filepath"])
+        folder = Path(export_settings.get("gltf_filedirectory") or gltf_path.parent)
+        ext, label = MAPS_FORMATS[self.request.maps_format]
+        block["files"] = {"format": label, "colorspace": COLORSPACE, "row_order": FILE_ROWS}
+        for kind, image, channels, section, key in info.maps:
+            entry = block.get(section)
+            if entry is None:  # dropped: another of its maps had no pixels
+                continue
+            pixels = _pixels(image, channels)
+            if pixels is None or not np.all(np.isfinite(pixels)):
+                self._warn(export_settings, f"'{blender_material.name}': the image '{image.name}' has no "
+                                            f"usable pixels: its {section} map is not exported")
+                if section == "curvature":
+                    for name in ("uri", "uv_map", "texCoord", "channels"):
+                        entry.pop(name, None)
+                else:
+                    block.pop(section)
+                self._planned = [p for p in self._planned
+                                 if not (p["gltf_material"] is gltf_material and p["section"] == section)]
+                continue
+            mark = {"gltf": gltf_path.name, "material": blender_material.name, "map": kind}
+            base = f"{gltf_path.stem}_{_safe(blender_material.name)}_{kind}"
+            path, mode = self._choose_path(folder, base, ext, gltf_path.name, export_settings)
+            entry[key] = path.name
+            self._planned.append({"path": path, "pixels": pixels, "mode": mode, "mark": mark,
+                                  "gltf_material": gltf_material, "section": section})
+
+    def _choose_path(self, folder, base, ext, gltf_name, export_settings):
+        index = 0
+        while True:
+            path = folder / f"{base}{'' if index == 0 else f'-{index}'}{ext}"
+            index += 1
+            if path.name in self._names:
+                continue
+            if not path.exists() and not path.is_symlink():
+                mode = "new"
+            elif path.is_file() and (self.request.overwrite_maps or _is_own_sidecar(path, gltf_name)):
+                mode = "replace"
+            else:
+                self.report.kept.append(str(path))
+                self._warn(export_settings, f"kept {path} (not a sidecar of {gltf_name}): the map goes to "
+                                            f"the next free name")
+                continue
+            self._names.add(path.name)
+            return path, mode
+
+    def gather_gltf_extensions_hook(self, gltf, export_settings):
+        self._finish(export_settings)
+
+    def post_export_hook(self, export_settings):  # 5.0; 4.2 ends with gather_gltf_extensions_hook
+        self._finish(export_settings)
+
+    def _finish(self, export_settings):
+        if self._finished:
+            return
+        self._finished = True
+        try:
+            self._write(export_settings)
+        finally:
+            self._restore()
+
+    def _write(self, export_settings):
+        if not self._planned:
+            return
+        from ..core import imagefile
+
+        images.expose_openimageio()
+        created = []
+        try:
+            for item in self._planned:
+                path = item["path"]
+                replace = item["mode"] == "replace"
+                gltf_name = item["mark"]["gltf"]
+                if replace and not self.request.overwrite_maps and not _is_own_sidecar(path, gltf_name):
+                    raise FileExistsError(f"{path} changed during the export and is no longer a sidecar of "
+                                          f"{gltf_name}: not replaced")
+                imagefile.write_image(path, item["pixels"], overwrite=replace, colorspace="Non-Color",
+                                      metadata={SIDECAR_MARK: json.dumps(item["mark"], sort_keys=True),
+                                                "skin_shading:map": item["mark"]["map"]})
+                if not replace:
+                    created.append(path)
+                self.report.files.append(str(path))
+        except Exception as ex:  # OSError, ValueError, OIIO's errors: the glTF must not name the files
+            for path in created:
+                path.unlink(missing_ok=True)
+            self.report.files = []
+            for gltf_material in {id(p["gltf_material"]): p["gltf_material"] for p in self._planned}.values():
+                extras = gltf_material.extras if isinstance(gltf_material.extras, dict) else {}
+                extras.pop(EXTRAS_KEY, None)
+                gltf_material.extras = extras or None
+            where = export_settings.get("gltf_filepath")
+            self._error(export_settings, f"cannot write the skin maps beside {where}: {ex}; the materials "
+                                         "were exported without them")
+
+
+def _is_own_sidecar(path: Path, gltf_name: str) -> bool:
+    """Whether ``path`` carries this module's mark for the glTF file ``gltf_name``."""
+    from ..core import imagefile
+
+    try:
+        images.expose_openimageio()
+        mark = imagefile.read_metadata(path).get(SIDECAR_MARK)
+        return isinstance(mark, str) and json.loads(mark).get("gltf") == gltf_name
+    except Exception:  # unreadable, not an image, no OpenImageIO: not ours
+        return False
+
+
+# -- one call for scripts -------------------------------------------------------------------------
+
+def export_gltf(path, objects=None, *, maps_format="png", overwrite_maps=False, write_maps=True,
+                **exporter_options) -> ExportReport:
+    """Export ``objects`` (default: the whole scene) to ``path`` (.glb binary, .gltf with separate
+    files) with the skin materials as the module docstring describes; returns the hook's report.
+
+    ``exporter_options`` go to ``bpy.ops.export_scene.gltf`` (``export_extras`` and ``export_tangents``
+    default to True: the normal map and the softened normals are tangent-space maps, and with the
+    mesh's own tangents an engine need not regenerate them);
+    ``maps_format`` 'png' (16-bit) or 'exr'; ``overwrite_maps`` replaces any file with a sidecar's
+    name.  The glTF add-on is enabled if needed, and the hook is used even when this package was
+    imported as a plain module rather than enabled as an add-on.  Raises ``SkinShadingError`` when
+    the export or a sidecar fails.
+    """
+    import addon_utils
+
+    if maps_format not in MAPS_FORMATS:
+        raise SkinShadingError(f"maps_format must be one of {', '.join(MAPS_FORMATS)}, got {maps_format!r}")
+    path = Path(path)
+    if path.suffix.lower() not in (".glb", ".gltf"):
+        raise SkinShadingError(f"{path}: export to a .glb or a .gltf file")
+    if not path.parent.is_dir():
+        raise SkinShadingError(f"cannot export {path}: the folder {path.parent} does not exist")
+    options = {"export_format": "GLB" if path.suffix.lower() == ".glb" else "GLTF_SEPARATE",
+               "export_extras": True, "export_tangents": True, **exporter_options, "filepath": str(path)}
+    prefs = bpy.context.preferences
+    if "io_scene_gltf2" not in prefs.addons:
+        addon_utils.enable("io_scene_gltf2", default_set=False)
+    package = __package__.rsplit(".", 1)[0]  # skin_shading, or bl_ext.<repo>.skin_shading
+    added = None
+    if not any(name == package for name in prefs.addons.keys()):
+        added = prefs.addons.new()
+        added.module = package
+    view_layer = bpy.context.view_layer
+    selection = None
+    if objects is not None:
+        objects = list(objects)
+        selection = [(ob, ob.select_get()) for ob in view_layer.objects]
+        for ob in view_layer.objects:
+            ob.select_set(ob in objects)
+        options["use_selection"] = True
+    _REQUESTS.append(ExportRequest(maps_format, bool(overwrite_maps), bool(write_maps)))
+    LAST_REPORT[0] = None
+    try:
+        result = bpy.ops.export_scene.gltf(**options)
+    except RuntimeError as ex:
+        raise SkinShadingError(f"the glTF export of {path} failed: {ex}") from ex
+    finally:
+        _REQUESTS.pop()
+        if added is not None:
+            prefs.addons.remove(added)
+        if selection is not None:
+            for ob, selected in selection:
+                ob.select_set(selected)
+    report = LAST_REPORT[0] or ExportReport(filepath=str(path))
+    if result != {"FINISHED"}:
+        raise SkinShadingError(f"the glTF export of {path} did not finish ({', '.join(result)})")
+    if report.errors:
+        raise SkinShadingError("; ".join(report.errors))
+    return report

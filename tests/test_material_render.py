@@ -1,0 +1,427 @@
+"""The skin material in renders: Cycles, compositing passes, ray-traced reflections, the physical
+specular's world reflections, a .blend rendered where the extension is not installed, and the whole
+composition against its numpy twin (skin_shading.core.shading.skin_material)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SIZE = 32
+
+
+@pytest.fixture
+def addon(bpy_module):
+    import skin_shading
+
+    bpy_module.ops.wm.read_factory_settings(use_empty=True)
+    skin_shading.register()
+    yield skin_shading
+    skin_shading.unregister()
+
+
+@pytest.fixture
+def scene(bpy_module, addon):
+    from skin_shading.blender import render
+
+    scene = bpy_module.context.scene
+    render.configure_eevee(scene, SIZE, SIZE, 1)
+    render.plain_world(scene, (0.0, 0.0, 0.0))
+    return scene
+
+
+def _camera(bpy, scene, scale=2.4, location=(0, 0, 10), rotation=(0, 0, 0)):
+    bpy.ops.object.camera_add(location=location, rotation=rotation)
+    camera = bpy.context.active_object
+    camera.data.type = "ORTHO"
+    camera.data.ortho_scale = scale
+    camera.data.clip_end = 100.0
+    scene.camera = camera
+    return camera
+
+
+def _sphere(bpy, location=(0, 0, 0), radius=1.0, albedo=(0.8, 0.6, 0.5, 1.0), roughness=0.5):
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=radius, segments=48, ring_count=24, location=location)
+    obj = bpy.context.active_object
+    bpy.ops.object.shade_smooth()
+    material = bpy.data.materials.new("Source")
+    if bpy.app.version < (5, 0, 0):
+        material.use_nodes = True
+    bsdf = next(n for n in material.node_tree.nodes if n.type == "BSDF_PRINCIPLED")
+    bsdf.inputs["Base Color"].default_value = albedo
+    bsdf.inputs["Roughness"].default_value = roughness
+    obj.data.materials.append(material)
+    return obj
+
+
+def _sun(bpy, rotation=(0.0, math.radians(35), 0.0), energy=3.0):
+    bpy.ops.object.light_add(type="SUN", rotation=rotation)
+    sun = bpy.context.active_object
+    sun.data.energy = energy
+    return sun
+
+
+def _render(scene):
+    from skin_shading.blender import render
+
+    return render.render_pixels(scene)[..., :3].astype(np.float64)
+
+
+def _disc(size, scale=2.4, radius=1.0, margin=0.9):
+    x = ((np.arange(size) + 0.5) / size * 2 - 1) * scale / 2
+    xx, yy = np.meshgrid(x, x)
+    return xx**2 + yy**2 < (radius * margin) ** 2
+
+
+# --- Cycles -------------------------------------------------------------------------------------------
+
+
+def test_cycles_renders_the_skin_as_bright_as_eevee(bpy_module, scene, addon):
+    """A lit sphere at low curvature (1 unit = 1 m): Cycles' Random Walk (Skin) output and the EEVEE output
+    agree on mean brightness within 10 %, and neither is black (the previous release rendered black in
+    Cycles whenever it read EEVEE's lighting)."""
+    bpy = bpy_module
+    _camera(bpy, scene)
+    obj = _sphere(bpy)
+    _sun(bpy)
+    result = addon.apply_skin_material(obj, "PRE_INTEGRATED", scene=scene)
+    assert result.plan["shadows"]  # the plan reads EEVEE's lighting (Shader to RGB)
+    eevee = _render(scene)
+    scene.render.engine = "CYCLES"
+    scene.cycles.samples = 32
+    scene.cycles.seed = 1
+    cycles = _render(scene)
+    disc = _disc(SIZE)
+    for frame in (eevee, cycles):
+        assert frame[disc].mean() > 0.1
+    ratio = cycles[disc].mean() / eevee[disc].mean()
+    assert ratio == pytest.approx(1.0, abs=0.10), ratio
+    principled = result.material.node_tree.nodes["Skin Cycles"]
+    assert principled.subsurface_method == "RANDOM_WALK_SKIN"
+
+
+# --- passes -------------------------------------------------------------------------------------------
+
+
+def test_aovs_hold_the_skins_diffuse_and_specular(bpy_module, scene, addon):
+    """The group's Diffuse and Specular outputs (what the AOV Output nodes write) make up the frame; with
+    the AOVs in the view layer the plan renders Dithered, and the AOV passes hold them."""
+    from skin_shading.blender import material as material_module
+    from skin_shading.blender import render
+
+    bpy = bpy_module
+    _camera(bpy, scene)
+    obj = _sphere(bpy)
+    _sun(bpy)
+    result = addon.apply_skin_material(obj, "PRE_INTEGRATED", scene=scene, specular="PAPER")
+    material = result.material
+    assert material.surface_render_method == "BLENDED"
+    combined = _render(scene)
+    tree = material.node_tree
+    aovs = {node.aov_name: node for node in tree.nodes if node.type == "OUTPUT_AOV"}
+    assert sorted(aovs) == sorted(material_module.AOVS)
+    parts = {}
+    for name, node in aovs.items():  # what each AOV node receives, rendered through an Emission
+        probe = tree.nodes.new("ShaderNodeEmission")
+        tree.links.new(node.inputs["Color"].links[0].from_socket, probe.inputs["Color"])
+        output = tree.nodes["Skin Output EEVEE"]
+        kept = output.inputs["Surface"].links[0].from_socket
+        tree.links.new(probe.outputs[0], output.inputs["Surface"])
+        parts[name] = _render(scene)
+        tree.links.new(kept, output.inputs["Surface"])
+        tree.nodes.remove(probe)
+    disc = _disc(SIZE)
+    assert parts["skin_diffuse"][disc].mean() > 0.1 and parts["skin_specular"][disc].max() > 0.01
+    assert np.abs(parts["skin_diffuse"] + parts["skin_specular"] - combined)[disc].max() < 2e-3
+    assert bpy.ops.skin_shading.add_aovs() == {"FINISHED"}
+    assert [a.name for a in bpy.context.view_layer.aovs] == list(material_module.AOVS)
+    # Blended surfaces write no passes: with the AOVs asked for, the plan renders Dithered, and says so.
+    assert material.surface_render_method == "DITHERED"
+    reason = material["skin_shading_plan"]
+    assert "AOV skin_diffuse" in reason and "write no passes" in reason
+    passes = render.render_passes(scene, ["Combined", *material_module.AOVS])
+    if "skin_diffuse" not in passes:
+        pytest.skip(f"bpy {bpy.app.version_string} writes only Combined to a still's multilayer EXR here; "
+                    "the passes themselves are checked on 4.2")
+    for name in material_module.AOVS:
+        assert np.abs(passes[name][..., :3] - parts[name])[disc].max() < 2e-3, name
+
+
+# --- ray-traced reflections ---------------------------------------------------------------------------
+
+
+def _mirror_scene(bpy, scene):
+    """A sphere over a mirror floor under a grey world, seen from above at a low angle: the bottom of the
+    frame is the floor, where the sphere's reflection darkens the world's."""
+    from skin_shading.blender import render
+
+    render.configure_eevee(scene, 64, 64, 1, fast=False)
+    render.plain_world(scene, (0.1, 0.1, 0.1))
+    scene.eevee.use_raytracing = True
+    _camera(bpy, scene, scale=6.0, location=(0, -8, 4), rotation=(math.radians(65), 0, 0))
+    bpy.ops.mesh.primitive_plane_add(size=20.0, location=(0, 0, -1.0))
+    floor = bpy.context.active_object
+    floor.name = "Mirror"
+    mirror = bpy.data.materials.new("Mirror")
+    if bpy.app.version < (5, 0, 0):
+        mirror.use_nodes = True
+    bsdf = next(n for n in mirror.node_tree.nodes if n.type == "BSDF_PRINCIPLED")
+    bsdf.inputs["Base Color"].default_value = (0.9, 0.9, 0.9, 1.0)  # a metal's colour is its reflectance
+    bsdf.inputs["Metallic"].default_value = 1.0
+    bsdf.inputs["Roughness"].default_value = 0.02
+    floor.data.materials.append(mirror)
+    obj = _sphere(bpy, location=(0, 0, 0.2))
+    _sun(bpy, rotation=(math.radians(80), 0, 0))  # from the camera's side, low: the underside is lit
+    bpy.context.view_layer.objects.active = obj
+    return obj
+
+
+def test_skin_shows_in_ray_traced_reflections(bpy_module, scene, addon):
+    """With ray tracing on and a mirror in view the plan renders Dithered (a Blended surface is missing
+    from EEVEE's reflections, as the previous release's was): the mirror shows the skin where it shows a
+    Principled sphere; forced Blended, the floor there reads as bare floor."""
+    bpy = bpy_module
+    obj = _mirror_scene(bpy, scene)
+    principled = _render(scene)
+    obj.hide_render = True
+    bare = _render(scene)
+    obj.hide_render = False
+    reflection = np.zeros(principled.shape[:2], dtype=bool)
+    reflection[:12] = np.abs(principled - bare)[:12].sum(axis=-1) > 0.02  # the floor, at the bottom
+    assert reflection.sum() > 20
+    result = addon.apply_skin_material(obj, "PRE_INTEGRATED", scene=scene)
+    assert result.plan["dithered"] and "Mirror" in result.plan.effects["dithered"].reason
+    assert result.material.surface_render_method == "DITHERED"
+    skin = _render(scene)
+    change = lambda frame: np.abs(frame - bare)[reflection].sum(axis=-1).mean()  # noqa: E731
+    assert change(skin) > 0.7 * change(principled)
+    addon.apply_skin_material(obj, None, scene=scene, overrides={"dithered": False})
+    assert obj.active_material.surface_render_method == "BLENDED"
+    assert change(_render(scene)) < 0.2 * change(principled)
+    scene.eevee.use_raytracing = False  # no ray tracing: the fast method again
+    assert not addon.apply_skin_material(obj, None, scene=scene, overrides={}).plan["dithered"]
+
+
+# --- specular -----------------------------------------------------------------------------------------
+
+
+def test_physical_specular_reflects_the_world_and_the_papers_does_not(bpy_module, scene, addon):
+    """No lamp, a bright world, black albedo: what shows is the specular alone.  The paper's Blinn-Phong
+    comes from the lights only (black); the physical lobes reflect the world, brightest at grazing
+    angles (Fresnel)."""
+    from skin_shading.blender import render
+
+    bpy = bpy_module
+    render.plain_world(scene, (1.0, 1.0, 1.0))
+    _camera(bpy, scene)
+    obj = _sphere(bpy, albedo=(0.0, 0.0, 0.0, 1.0))
+    disc = _disc(SIZE)
+    centre = _disc(SIZE, margin=0.3)
+    rim = disc & ~_disc(SIZE, margin=0.75)
+    paper = addon.apply_skin_material(obj, "PRE_INTEGRATED", scene=scene, specular="PAPER")
+    assert paper.plan["world_light"]
+    black = _render(scene)
+    assert black[disc].max() < 2e-3
+    addon.apply_skin_material(obj, None, scene=scene, specular="PHYSICAL")
+    shiny = _render(scene)
+    assert 0.01 < shiny[centre].mean() < 0.08  # about skin's F0 of 0.028 of a white world
+    assert shiny[rim].mean() > 1.5 * shiny[centre].mean()
+
+
+# --- a file without the extension --------------------------------------------------------------------
+
+
+_FARM = textwrap.dedent('''
+    import math, os, sys
+    import bpy
+    import numpy as np
+    assert "skin_shading" not in sys.modules
+    bpy.ops.wm.open_mainfile(filepath=sys.argv[1])
+    scene = bpy.context.scene
+    assert not hasattr(bpy.types.Material, "skin_shading")  # the extension is not there
+    def frame(path):
+        scene.render.filepath = path
+        bpy.ops.render.render(write_still=True)
+        image = bpy.data.images.load(path, check_existing=False)
+        pixels = np.empty(image.size[0] * image.size[1] * 4, dtype=np.float32)
+        image.pixels.foreach_get(pixels)
+        return pixels
+    np.save(sys.argv[2], frame(sys.argv[2] + ".exr"))
+    sun = bpy.data.objects["Sun"]
+    sun.rotation_euler = (0.0, math.radians(-60), 0.0)
+    bpy.context.view_layer.update()
+    np.save(sys.argv[3], frame(sys.argv[3] + ".exr"))
+    os._exit(0)
+''')
+
+
+def test_a_blend_renders_the_same_without_the_extension(bpy_module, scene, addon, tmp_path):
+    """Render farms often lack add-ons: the saved file renders the same pixels in a Blender that never
+    loaded the extension, and the lights still drive the shading (drivers without Python)."""
+    bpy = bpy_module
+    _camera(bpy, scene)
+    obj = _sphere(bpy)
+    sun = _sun(bpy)
+    sun.name = "Sun"
+    result = addon.apply_skin_material(obj, "PRE_INTEGRATED", scene=scene)
+    _group = result.material.node_tree.nodes["Skin Material"]
+    _group.inputs["Scatter Scale"].default_value = 2.0  # a live control: saved as a value
+    here = _render(scene).astype(np.float32)
+    path = tmp_path / "farm.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path), copy=True)
+    script = tmp_path / "farm.py"
+    script.write_text(_FARM)
+    env = {k: v for k, v in os.environ.items() if not k.startswith("BLENDER_USER")}
+    env["BLENDER_USER_RESOURCES"] = str(tmp_path / "user")
+    env["PYTHONPATH"] = ""  # the checkout is not importable there
+    proc = subprocess.run([sys.executable, str(script), str(path), str(tmp_path / "a.npy"), str(tmp_path / "b.npy")],
+                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    there = np.load(tmp_path / "a.npy").reshape(SIZE, SIZE, 4)[..., :3]
+    moved = np.load(tmp_path / "b.npy").reshape(SIZE, SIZE, 4)[..., :3]
+    assert np.abs(there - here).max() < 1e-3
+    assert np.abs(moved - there).max() > 0.1
+
+
+# --- the whole composition against numpy -------------------------------------------------------------
+
+
+def _emit(bpy, obj, build):
+    """Give ``obj`` an Emission material whose colour ``build(tree)`` makes; returns it."""
+    material = bpy.data.materials.new("probe")
+    if bpy.app.version < (5, 0, 0):
+        material.use_nodes = True
+    tree = material.node_tree
+    tree.nodes.clear()
+    emission = tree.nodes.new("ShaderNodeEmission")
+    output = tree.nodes.new("ShaderNodeOutputMaterial")
+    tree.links.new(emission.outputs["Emission"], output.inputs["Surface"])
+    tree.links.new(build(tree), emission.inputs["Color"])
+    obj.material_slots[0].material = material
+    return material
+
+
+def _geometry(bpy, scene, obj, output):
+    """EEVEE's own per-pixel position or normal.  The film holds half floats (relative precision 2^-11),
+    so each sign is rendered on its own, as a non-negative value: max(v, 0) and max(-v, 0)."""
+    parts = []
+    for sign in (1.0, -1.0):
+        def build(tree, sign=sign):
+            geometry = tree.nodes.new("ShaderNodeNewGeometry")
+            scale = tree.nodes.new("ShaderNodeVectorMath")
+            scale.operation = "SCALE"
+            tree.links.new(geometry.outputs[output], scale.inputs[0])
+            scale.inputs["Scale"].default_value = sign
+            positive = tree.nodes.new("ShaderNodeVectorMath")
+            positive.operation = "MAXIMUM"
+            tree.links.new(scale.outputs["Vector"], positive.inputs[0])
+            positive.inputs[1].default_value = (0.0, 0.0, 0.0)
+            return positive.outputs["Vector"]
+
+        _emit(bpy, obj, build)
+        parts.append(_render(scene))
+    return parts[0] - parts[1]
+
+
+def _lambert(bpy, scene, obj):
+    """S: EEVEE's lighting of a white Diffuse BSDF (the material's Lambert normal is the smooth one here)."""
+    material = bpy.data.materials.new("white diffuse")
+    if bpy.app.version < (5, 0, 0):
+        material.use_nodes = True
+    tree = material.node_tree
+    tree.nodes.clear()
+    diffuse = tree.nodes.new("ShaderNodeBsdfDiffuse")
+    diffuse.inputs["Color"].default_value = (1, 1, 1, 1)
+    to_rgb = tree.nodes.new("ShaderNodeShaderToRGB")
+    emission = tree.nodes.new("ShaderNodeEmission")
+    output = tree.nodes.new("ShaderNodeOutputMaterial")
+    tree.links.new(diffuse.outputs[0], to_rgb.inputs[0])
+    tree.links.new(to_rgb.outputs["Color"], emission.inputs["Color"])
+    tree.links.new(emission.outputs[0], output.inputs["Surface"])
+    material.surface_render_method = "BLENDED"
+    material.use_transparency_overlap = False
+    obj.material_slots[0].material = material
+    return _render(scene)
+
+
+def _lights_at(lights, position):
+    from skin_shading.blender.lights import RADIANCE_CONSTANT
+
+    out = []
+    for ob in lights:
+        data = ob.data
+        color = np.array(data.color) * data.energy * RADIANCE_CONSTANT[data.type]
+        if data.type == "SUN":
+            axis = np.array(ob.matrix_world.col[2][:3])
+            out.append((np.broadcast_to(axis, position.shape), np.broadcast_to(color, position.shape), True))
+        else:
+            to_light = np.array(ob.matrix_world.col[3][:3]) - position
+            d2 = np.sum(to_light**2, axis=-1, keepdims=True)
+            out.append((to_light / np.sqrt(d2), color / d2, bool(data.use_shadow)))
+    return out
+
+
+@pytest.mark.parametrize("break_it", [None, "lut", "shadow_lut"])
+def test_the_whole_composition_matches_numpy(bpy_module, scene, addon, break_it):
+    """A sphere under a shadow-casting sun and an unshadowed point light, an occluder's shadow on it and a
+    grey world: the material's EEVEE output against ``shading.skin_material`` fed with EEVEE's own
+    geometry and Lambert lighting, at <= 1e-3 per pixel.  The same comparison with the LUT replaced by
+    saturate(N.L), or the shadow LUT by the plain visibility, must fail (checked by doing it)."""
+    from skin_shading.blender import render
+    from skin_shading.core import lut as lut_core
+    from skin_shading.core import shading
+
+    bpy = bpy_module
+    render.configure_eevee(scene, 48, 48, 1)
+    render.plain_world(scene, (0.05, 0.05, 0.05))
+    _camera(bpy, scene)
+    obj = _sphere(bpy, albedo=(0.8, 0.6, 0.5, 1.0))
+    # Lights that keep the frame below 0.5, where the half-float film rounds to 1.2e-4 or better.
+    sun = _sun(bpy, rotation=(math.radians(-20), math.radians(55), 0.0), energy=1.2)
+    sun.data.angle = math.radians(8)
+    bpy.ops.object.light_add(type="POINT", location=(-2.0, 1.0, 2.0))
+    point = bpy.context.active_object
+    point.data.energy = 70.0
+    point.data.use_shadow = False
+    point.data.shadow_soft_size = 0.0
+    bpy.ops.mesh.primitive_cube_add(size=0.5, location=(1.4, 0.0, 1.6))  # casts a shadow on the sphere
+    bpy.context.active_object.visible_camera = False
+    bpy.context.view_layer.objects.active = obj
+    bpy.context.view_layer.update()
+    result = addon.apply_skin_material(obj, "PRE_INTEGRATED", scene=scene, specular="PAPER", curvature_per_mm=0.4)
+    skin_material = result.material
+    assert result.plan["shadows"] and result.plan["shadow_scatter"] and result.plan["world_light"]
+    group = skin_material.node_tree.nodes["Skin Material"]
+    group.inputs["Penumbra Width"].default_value = 4.0
+    skin = _render(scene)
+    position = _geometry(bpy, scene, obj, "Position")
+    normal = _geometry(bpy, scene, obj, "Normal")
+    view = np.broadcast_to((0.0, 0.0, 1.0), normal.shape)  # orthographic, looking down -Z
+    lambert = _lambert(bpy, scene, obj)
+    lut = lut_core.Lut(lut_core.generate(256, 256).data, lut_core.LutAxes(256, 256, 1.0))
+    shadow_axes = lut_core.ShadowLutAxes()
+    shadow_table = lut_core.generate_shadow_lut(shadow_axes)
+    if break_it == "lut":  # no pre-integration: saturate(N.L) in every row
+        flat = np.broadcast_to(lut.data[0], lut.data.shape).copy()
+        lut = lut_core.Lut(flat, lut.axes)
+    if break_it == "shadow_lut":  # no shadow-edge scattering: S(s, w) = s
+        shadow_table = np.broadcast_to(np.linspace(0, 1, shadow_axes.width)[None, :, None], shadow_table.shape)
+    expected = shading.skin_material(
+        _lights_at([sun, point], position), albedo=(0.8, 0.6, 0.5), normal=normal, smooth_normal=normal, view=view,
+        lut=lut, curvature_per_mm=0.4, eevee_lighting=lambert, shadows=True, shadow_lut=(shadow_table, shadow_axes),
+        penumbra_mm=4.0, specular="PAPER")["final"]
+    inside = _disc(48, margin=0.97)
+    error = np.abs(skin - expected)[inside]
+    if break_it is None:
+        assert error.max() <= 1e-3, (error.max(), np.percentile(error, 99))
+    else:
+        assert error.max() > 1e-2, error.max()
