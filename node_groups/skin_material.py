@@ -46,7 +46,8 @@ DESCRIPTION = "The skin material's shading: every light, EEVEE's shadows and wor
 
 #: Skin's reflectance at normal incidence (IOR 1.4).
 SKIN_F0 = ((1.4 - 1.0) / (1.4 + 1.0)) ** 2
-#: Unreal's dual-lobe skin specular: roughness x 0.75 and x 1.3, 85 % of the energy in the first.
+#: Unreal's dual-lobe skin specular: roughness x 0.75 and x 1.3, 85 % of the energy in the first.  The
+#: Lobe Split control blends from one lobe at the roughness (0) to these (1).
 LOBES = ((0.75, 0.85), (1.3, 0.15))
 #: The paper's specular colour (Algorithm 2).
 PAPER_SPECULAR = (0.094, 0.114, 0.173)
@@ -72,6 +73,9 @@ CONTROLS = (
      "Strength of the specular (1 is skin's F0 of 0.028, or the paper's specular colour)"),
     ("Specular Roughness", "FLOAT", 0.45, 0.0, 1.0,
      "Roughness of the physical specular and of Cycles' (the paper's Blinn-Phong keeps exponent 40)"),
+    ("Lobe Split", "FLOAT", 0.0, 0.0, 1.0,
+     "Physical specular: 0 is one GGX lobe at the roughness (as Cycles' Principled BSDF), 1 is Unreal's "
+     "skin (lobes at 0.75 and 1.3 x the roughness, mixed 85/15)"),
     ("Ambient Color", "COLOR", (0.05, 0.05, 0.05, 1.0), None, None, "The paper's ambient colour"),
     ("Ambient Amount", "FLOAT", 0.0, 0.0, 1.0, "The paper's lerpAmount: blend of the lit diffuse towards the ambient"),
     ("Wrap", "FLOAT", 0.5, 0.0, 1.0, "Wrap lighting (level of detail): how far light wraps past the terminator"),
@@ -130,7 +134,9 @@ def build(g, params):
     interfaces = params["interfaces"]
     pre_integrated = params["shading"] == "PRE_INTEGRATED"
     normals = params.get("normals", "single") if pre_integrated else "wrap"
-    physical = params.get("specular", "PAPER") == "PHYSICAL"
+    # The level-of-detail look (wrap lighting) keeps its own analytic specular: a BSDF lobe would cost it
+    # most of what it saves.
+    physical = params.get("specular", "PAPER") == "PHYSICAL" and pre_integrated
     eevee_lambert = bool(params.get("eevee_lambert")) or bool(params.get("shadows"))
 
     geometry = g.node("ShaderNodeNewGeometry", "Geometry")
@@ -255,11 +261,14 @@ def _add(g, a, b, label):
 
 
 def _specular_lobes(g, inputs, normal, intensity):
-    """Two GGX lobes (Unreal's skin: 0.75 and 1.3 x the roughness, mixed 0.85) with skin's Fresnel
-    (IOR 1.4), as black Principled BSDFs: EEVEE lights them with its shadows and world reflections."""
+    """Two GGX lobes with skin's Fresnel (IOR 1.4), as black Principled BSDFs: EEVEE lights them with its
+    shadows and world reflections.  Lobe Split t: roughness x (1 + (k - 1) t) for Unreal's k = 0.75 and
+    1.3, the second lobe weighted 0.15 t (t = 0: one lobe, Cycles' Principled specular)."""
+    split = inputs["Lobe Split"]
     lobes = []
     for scale, _ in LOBES:
-        roughness = g.math("MINIMUM", g.math("MULTIPLY", inputs["Specular Roughness"], scale,
+        factor = g.multiply_add(split, scale - 1.0, 1.0, label=f"Lobe Scale {scale:g}")
+        roughness = g.math("MINIMUM", g.math("MULTIPLY", inputs["Specular Roughness"], factor,
                                              label=f"Roughness x {scale:g}"), 1.0, label=f"Roughness {scale:g} <= 1")
         bsdf = g.node("ShaderNodeBsdfPrincipled", f"Specular Lobe {scale:g}",
                       inputs={"Base Color": (0.0, 0.0, 0.0, 1.0), "IOR": 1.4, "Subsurface Weight": 0.0},
@@ -268,7 +277,8 @@ def _specular_lobes(g, inputs, normal, intensity):
         g.link(normal, bsdf, "Normal")
         g.link(g.math("MULTIPLY", intensity, 0.5, label=f"IOR Level {scale:g}"), bsdf, "Specular IOR Level")
         lobes.append(g.socket(bsdf, "BSDF", "SHADER"))
-    mix = g.node("ShaderNodeMixShader", "Specular Lobes", inputs={"Fac": LOBES[1][1]})
+    mix = g.node("ShaderNodeMixShader", "Specular Lobes")
+    g.link(g.math("MULTIPLY", split, LOBES[1][1], label="Second Lobe Weight"), mix, "Fac")
     g.link(lobes[0], mix, "Shader")
     g.link(lobes[1], mix, "Shader_001")
     return g.socket(mix, "Shader", "SHADER")

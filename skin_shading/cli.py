@@ -216,6 +216,11 @@ def _add_bench(sub):
                         add_help=False, description="Run skin_shading.blender.report.main with the remaining words.")
     b.add_argument("rest", nargs=argparse.REMAINDER)
     b.set_defaults(func=cmd_bench_report)
+    b = bsub.add_parser("material", help="the skin material: apply, live controls, profile changes; its specular "
+                        "against Cycles (needs bpy)", add_help=False,
+                        description="Run skin_shading.blender.bench_material.main with the remaining words.")
+    b.add_argument("rest", nargs=argparse.REMAINDER)
+    b.set_defaults(func=cmd_bench_material)
 
 
 def _timed(fn, repeats: int):
@@ -298,6 +303,10 @@ def _blender_module(module: str, command: str):
 
 def cmd_bench_report(args) -> int:
     return _blender_module("report", "bench report").main(list(args.rest))
+
+
+def cmd_bench_material(args) -> int:
+    return _blender_module("bench_material", "bench material").main(list(args.rest))
 
 
 def cmd_bench_render(args) -> int:
@@ -590,8 +599,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
-    if argv[:2] == ["bench", "report"]:  # parses its own options (argparse cannot pass them through)
-        args = argparse.Namespace(command="bench", rest=argv[2:], func=cmd_bench_report)
+    if argv[:2] in (["bench", "report"], ["bench", "material"]):  # parse their own options
+        func = cmd_bench_report if argv[1] == "report" else cmd_bench_material
+        args = argparse.Namespace(command="bench", rest=argv[2:], func=func)
     elif argv and argv[0] in _PASSTHROUGH:
         # The command parses its own arguments (argparse cannot hand options on through a subparser).
         args = argparse.Namespace(command=argv[0], rest=argv[1:], func=_PASSTHROUGH[argv[0]])

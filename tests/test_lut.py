@@ -285,12 +285,14 @@ def test_generate_accuracy_check_can_fail(monkeypatch):
             lambda theta, edges, n: good_ring(np.clip(theta + 1e-3, 0, np.pi), edges, n),
         ),
     }
-    assert check_generated(generate(64, 33, model="ring")) <= 1e-5  # unbroken: passes
+    # lut_mod.generate, not this file's import: another test may have re-imported the package, and the
+    # patches must reach the module that generate runs in.
+    assert check_generated(lut_mod.generate(64, 33, model="ring")) <= 1e-5  # unbroken: passes
     for name, (attr, broken) in mutations.items():
         with monkeypatch.context() as patch:
             patch.setattr(lut_mod, attr, broken)
             with pytest.raises(AssertionError):
-                check_generated(generate(64, 33, model="ring"))
+                check_generated(lut_mod.generate(64, 33, model="ring"))
                 pytest.fail(f"mutation not caught: {name}")
 
 

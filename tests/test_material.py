@@ -140,6 +140,9 @@ def test_two_objects_have_their_own_skin(bpy_module, scene, addon):
     a.skin_shading.specular = "PAPER"
     assert a["skin_shading_model"] == "WRAP" and b["skin_shading_model"] == "PRE_INTEGRATED"
     assert json.loads(a["skin_shading_options"])["specular"] == "PAPER"
+    # The physical lobes are EEVEE BSDFs, lit cheaper Dithered; the analytic specular renders Blended.
+    assert b.surface_render_method == "DITHERED" and "physical specular" in b["skin_shading_plan"]
+    assert a.surface_render_method == "BLENDED"
     assert b.skin_shading.specular == "PHYSICAL" and scene.skin_shading.specular == "PHYSICAL"
     _group(b).inputs["Scatter Scale"].default_value = 3.0
     assert _group(a).inputs["Scatter Scale"].default_value == 1.0
@@ -220,7 +223,7 @@ def _bumpy_scene(bpy, scene, addon, **options):
 
 @pytest.mark.parametrize("control, value", [
     ("Scatter Scale", 3.0), ("Curvature", 0.9), ("Red Softening", 0.0), ("Green Softening", 1.0),
-    ("Specular Intensity", 4.0), ("Specular Roughness", 0.1), ("Ambient Amount", 0.5)])
+    ("Specular Intensity", 4.0), ("Specular Roughness", 0.1), ("Lobe Split", 1.0), ("Ambient Amount", 0.5)])
 def test_live_controls_change_the_render_not_the_tree(bpy_module, scene, addon, control, value):
     bpy = bpy_module
     obj, result = _bumpy_scene(bpy, scene, addon)

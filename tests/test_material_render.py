@@ -198,7 +198,8 @@ def test_skin_shows_in_ray_traced_reflections(bpy_module, scene, addon):
     reflection = np.zeros(principled.shape[:2], dtype=bool)
     reflection[:12] = np.abs(principled - bare)[:12].sum(axis=-1) > 0.02  # the floor, at the bottom
     assert reflection.sum() > 20
-    result = addon.apply_skin_material(obj, "PRE_INTEGRATED", scene=scene)
+    # The paper's specular, which alone would render Blended (the physical lobes render Dithered anyway).
+    result = addon.apply_skin_material(obj, "PRE_INTEGRATED", scene=scene, specular="PAPER")
     assert result.plan["dithered"] and "Mirror" in result.plan.effects["dithered"].reason
     assert result.material.surface_render_method == "DITHERED"
     skin = _render(scene)

@@ -312,3 +312,57 @@ def test_current_file_is_left_alone(bpy_module, addon, tmp_path):
     addon.apply_skin_material(bpy.data.objects["Ball"], "PRE_INTEGRATED", lut_size=32)
     after = snapshot(bpy)
     assert after == before, diff(before, after)
+
+
+def test_a_skin_material_of_the_previous_layout_upgrades(bpy_module, addon, tmp_path):
+    """The previous release built one flat tree (its own nodes only) and kept its options, the constant
+    curvature and "keep render passes" among them, in a JSON property; the scene held the settings.
+    Such a file opens, and the next sync rebuilds the material in this layout with what it stored."""
+    import json
+
+    from skin_shading.blender import sync
+
+    bpy = bpy_module
+    bpy.ops.object.light_add(type="SUN")
+    obj = _sphere(bpy, "Old Ball", (0, 0, 0))
+    albedo = bpy.data.images.new("old albedo", 4, 4)
+    albedo.pixels.foreach_set(np.full(64, 0.6, dtype=np.float32))
+    albedo.pack()
+    material = bpy.data.materials.new("Old Ball Skin")
+    if bpy.app.version < (5, 0, 0):
+        material.use_nodes = True
+    tree = material.node_tree
+    tree.nodes.clear()
+    node = tree.nodes.new("ShaderNodeTexImage")
+    node.name = "Skin Albedo"
+    node.image = albedo
+    emission = tree.nodes.new("ShaderNodeEmission")
+    emission.name = "Skin Emission"
+    output = tree.nodes.new("ShaderNodeOutputMaterial")
+    output.name = "Skin Output"
+    tree.links.new(node.outputs["Color"], emission.inputs["Color"])
+    tree.links.new(emission.outputs["Emission"], output.inputs["Surface"])
+    material["skin_shading_model"] = "PRE_INTEGRATED"
+    material["skin_shading_request"] = "PRE_INTEGRATED"
+    material["skin_shading_signature"] = "old"
+    material["skin_shading_options"] = json.dumps({
+        "model": "PRE_INTEGRATED", "lut_size": 64, "lut_model": "ring", "min_radius_mm": 1.0,
+        "curvature_per_mm": 0.25, "lod_pixels": None, "overrides": {"shadow_scatter": False}, "light": None,
+        "keep_render_passes": True})
+    obj.data.materials.append(material)
+    scene = bpy.context.scene
+    path = tmp_path / "previous.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    scene = bpy.context.scene
+    material = bpy.data.materials["Old Ball Skin"]
+    assert material.skin_shading.lut_size == 64 and material.skin_shading.force_dithered == "ON"
+    assert sync.sync_scene(scene) == ["Old Ball Skin"]
+    group = material.node_tree.nodes["Skin Material"]
+    assert group.inputs["Albedo"].links[0].from_node.image.name == "old albedo"  # the texture kept
+    assert group.inputs["Curvature"].default_value == pytest.approx(0.25)
+    options = json.loads(material["skin_shading_options"])
+    assert options["overrides"] == {"shadow_scatter": False, "dithered": True} and options["lut_size"] == 64
+    assert material.surface_render_method == "DITHERED"
+    assert "Skin Emission" not in material.node_tree.nodes  # the old flat tree is gone
+    assert sync.sync_scene(scene) == []  # and it is current now

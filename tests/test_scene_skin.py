@@ -406,7 +406,9 @@ def test_blended_render_method_changes_no_pixel(scene, bpy_module):
     # itself lights differently in the two methods (a plain Principled BSDF: up to 0.017 here): checked
     # with their intensity at 0, which leaves everything else the material computes.
     for specular, intensity in (("PAPER", 1.0), ("PHYSICAL", 0.0)):
-        fast = skin_shading.apply_skin_material(monkey, "PRE_INTEGRATED", specular=specular, keep_render_passes=False)
+        # (the plan renders the physical lobes Dithered, which lights a BSDF cheaper: forced Blended here)
+        fast = skin_shading.apply_skin_material(monkey, "PRE_INTEGRATED", specular=specular,
+                                                overrides={"dithered": False})
         fast.material.node_tree.nodes["Skin Material"].inputs["Specular Intensity"].default_value = intensity
         assert fast.plan["shadows"]
         assert fast.material.surface_render_method == "BLENDED" and not fast.material.use_transparency_overlap
@@ -417,6 +419,6 @@ def test_blended_render_method_changes_no_pixel(scene, bpy_module):
         assert np.all(np.isfinite(blended))
         assert np.abs(blended - dithered).max() < 1e-4, specular
     # A fully analytic material (no Shader to RGB) stays in the deferred pipeline.
-    analytic = skin_shading.apply_skin_material(monkey, "PRE_INTEGRATED",
+    analytic = skin_shading.apply_skin_material(monkey, "PRE_INTEGRATED", specular="PAPER",
                                                 overrides={"shadows": False, "world_light": False})
     assert analytic.material.surface_render_method == "DITHERED"

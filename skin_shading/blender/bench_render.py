@@ -126,14 +126,19 @@ def main(argv=None) -> int:
     skin_full = skin.copy()  # keep the full plan while the level-of-detail one is built
     sphere.material_slots[0].material = principled
     lean = apply_skin_material(sphere, "WRAP", scene=scene)
+    sphere.material_slots[0].material = principled  # each look its own material (and groups)
+    paper = apply_skin_material(sphere, "PRE_INTEGRATED", scene=scene, overrides={"curvature_texture": True},
+                                specular="PAPER")
     plan = full.plan
-    with_passes = skin_full.copy()  # what Keep Render Passes costs: the same nodes, rendered Dithered
-    set_render_method(with_passes, True, keep_render_passes=True)
-    materials = [_emission(), principled, subsurface, skin_full, lean.material, with_passes]
+    blended = skin_full.copy()  # the physical lobes in the forward pipeline: the same nodes, rendered Blended
+    set_render_method(blended, True, dithered=False)
+    materials = [_emission(), principled, subsurface, skin_full, blended, paper.material, lean.material]
     seconds = time_materials(scene, sphere, materials, args.repeats)
     names = ["Emission (EEVEE's fixed cost)", "Principled BSDF (no subsurface)", "Principled BSDF, Subsurface Weight 1",
-             f"skin, full plan ({full.group.name})", f"skin, level of detail ({lean.group.name})",
-             "skin, full plan with Keep Render Passes (Dithered)"]
+             f"skin, full plan, physical specular ({skin_full.surface_render_method.title()}: the default)",
+             "skin, full plan, physical specular, forced Blended",
+             f"skin, full plan, the paper's Blinn-Phong ({paper.material.surface_render_method.title()})",
+             f"skin, level of detail (wrap lighting, {lean.material.surface_render_method.title()})"]
     floor, base = seconds[0], seconds[1]
     print(f"EEVEE ({render.eevee_engine_id()}), {args.size}x{args.size}, {args.samples} samples, "
           f"median of {args.repeats} interleaved renders after a warm-up, Blender {bpy.app.version_string}")
@@ -144,10 +149,12 @@ def main(argv=None) -> int:
     def shading_ratio(a, b):  # NaN where noise leaves no shading time to compare
         return (a - floor) / (b - floor) if b > floor else float("nan")
 
-    print(f"{'material':58s} {'seconds':>8s} {'frame ratio':>12s} {'shading ratio':>14s}")
+    print(f"{'material':66s} {'seconds':>8s} {'frame ratio':>12s} {'shading ratio':>14s}")
     for name, value in zip(names, seconds):
-        print(f"{name:58s} {value:8.3f} {value / base:12.2f} {shading_ratio(value, base):14.2f}")
+        print(f"{name:66s} {value:8.3f} {value / base:12.2f} {shading_ratio(value, base):14.2f}")
     skin = seconds[3]
+    print(f"level of detail / full plan = {seconds[6] / skin:.2f} per frame (what the LOD saves: "
+          f"{1 - seconds[6] / skin:.0%}); paper specular / physical = {seconds[5] / skin:.2f}")
     print(f"skin / Principled = {skin / base:.2f} per frame (target <= 1.15), "
           f"{shading_ratio(skin, base):.2f} in shading time; "
           f"skin / Principled subsurface = {skin / seconds[2]:.2f} per frame (target < 1), "

@@ -326,6 +326,7 @@ def describe_scene(obj, scene, scene_lights, textures, baked, curvature_per_mm, 
         raytracing=raytracing,
         reflective_surfaces=reflective_surfaces(scene, obj) if raytracing else (),
         passes=requested_passes(scene),
+        bsdf_specular=options is not None and options.specular == "PHYSICAL",
     )
 
 

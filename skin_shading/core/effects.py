@@ -52,6 +52,7 @@ class SceneDescription:
     raytracing: bool = False  # EEVEE's ray tracing (reflections, refraction) is on
     reflective_surfaces: tuple = ()  # names of visible surfaces that reflect or refract the skin
     passes: tuple = ()  # render passes the view layer asks of the skin (its AOVs, data passes)
+    bsdf_specular: bool = False  # the specular is an EEVEE BSDF (the physical lobes), not analytic
 
 
 @dataclass(frozen=True)
@@ -155,6 +156,9 @@ def plan_effects(scene: SceneDescription, overrides: dict | None = None) -> Plan
     elif scene.raytracing and scene.reflective_surfaces:
         shown = ", ".join(scene.reflective_surfaces[:3]) + (" ..." if len(scene.reflective_surfaces) > 3 else "")
         decide("dithered", True, f"ray tracing is on and {shown} reflect or refract: the skin must show in them")
+    elif scene.bsdf_specular and effects["pre_integrated"].enabled:
+        decide("dithered", True, "the physical specular is an EEVEE BSDF, which the deferred pipeline (Dithered) "
+                                 "lights cheaper than Blended's forward one")
     else:
         decide("dithered", False, "Blended without overlap: the same pixels, cheaper in EEVEE's forward pipeline")
     return Plan(effects, curvature)

@@ -119,7 +119,8 @@ def skin_material(lights, *, albedo, normal, smooth_normal, view, lut=None, curv
     smooth = _normalize(smooth_normal)
     v = _normalize(view)
     intensity = float(specular_intensity)
-    spec_color = np.zeros(3) if specular == "PHYSICAL" else np.asarray(SPECULAR_COLOR) * intensity
+    physical = specular == "PHYSICAL" and model == "PRE_INTEGRATED"  # wrap lighting keeps its own specular
+    spec_color = np.zeros(3) if physical else np.asarray(SPECULAR_COLOR) * intensity
     if normals == "baked":
         lambert_normal = _normalize(channel_normals[1])
     elif normals == "blend":
@@ -176,7 +177,7 @@ def skin_material(lights, *, albedo, normal, smooth_normal, view, lut=None, curv
     amount = float(ambient_amount)
     diffuse_light = diffuse_light + (np.asarray(ambient_color) - diffuse_light) * amount
     diffuse = diffuse_light * np.asarray(albedo)
-    if specular == "PHYSICAL":
+    if physical:
         f0 = ((1.4 - 1.0) / (1.4 + 1.0)) ** 2
         schlick = f0 + (1.0 - f0) * (1.0 - np.clip(_dot(n_high, v), 0.0, 1.0)) ** 5
         diffuse = diffuse * (1.0 - np.clip(schlick * intensity, 0.0, 1.0))[..., None]

@@ -11,9 +11,9 @@ from .props import FORCEABLE
 #: The group inputs shown as live controls, by model (values only: changing one never rebuilds).
 LIVE = {
     "PRE_INTEGRATED": ("Scatter Scale", "Curvature", "Red Softening", "Green Softening", "Blue Softening",
-                       "Penumbra Width", "Specular Intensity", "Specular Roughness", "Ambient Color",
+                       "Penumbra Width", "Specular Intensity", "Specular Roughness", "Lobe Split", "Ambient Color",
                        "Ambient Amount"),
-    "WRAP": ("Wrap", "Scatter Width", "Scatter Color", "Specular Intensity", "Specular Roughness",
+    "WRAP": ("Wrap", "Scatter Width", "Scatter Color", "Specular Intensity", "Specular Roughness", "Lobe Split",
              "Ambient Color", "Ambient Amount"),
 }
 
