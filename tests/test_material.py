@@ -564,3 +564,20 @@ def test_camera_moves_inside_the_band_rebuild_nothing(bpy_module, scene, addon):
     camera.data.ortho_scale = 6.19  # 56 px: inside the band, wrap stays
     bpy.context.view_layer.update()
     assert sync.sync_scene(scene) == []
+
+
+def test_long_material_names_keep_their_own_groups(bpy_module, scene, addon):
+    """Blender 4.2 cuts names at 63 bytes: a material's groups and LUTs are named to fit, with a digest of
+    the whole name, so applying again finds them (no duplicates) and two long names never share them."""
+    bpy = bpy_module
+    _sun(bpy)
+    long = "Character_Head_Skin_Material_From_The_Scan_Version_"
+    first = _sphere(bpy, name=long + "A")
+    second = _sphere(bpy, (3, 0, 0), name=long + "B")
+    a = addon.apply_skin_material(first, "PRE_INTEGRATED", scene=scene)
+    before = sorted(g.name for g in bpy.data.node_groups), sorted(i.name for i in bpy.data.images)
+    assert addon.apply_skin_material(first, None, scene=scene).material_group == a.material_group
+    assert (sorted(g.name for g in bpy.data.node_groups), sorted(i.name for i in bpy.data.images)) == before
+    b = addon.apply_skin_material(second, "PRE_INTEGRATED", scene=scene)
+    assert b.material_group != a.material_group and b.lut_image != a.lut_image and b.group != a.group
+    assert all(len(g.name.encode()) <= 63 for g in bpy.data.node_groups)

@@ -466,7 +466,7 @@ def _build_groups(t, material, plan, scene_lights, lut, profile, mode):
     bound, interfaces = {}, {}
     lut_image = None
     if plan["pre_integrated"]:
-        name = f"Skin LUT{nodes.OWNER_SEPARATOR}{owner}"
+        name = nodes.owned_name("Skin LUT", owner)
         existed = bpy.data.images.get(name) is not None
         lut_image = t.keep(images.owned_lut_image(name, lut.data, lut_key(lut, profile)), existed)
         axes = lut.axes
@@ -491,7 +491,7 @@ def _build_groups(t, material, plan, scene_lights, lut, profile, mode):
         mix_bound = {}
         if plan["shadow_scatter"]:
             axes = lut_core.ShadowLutAxes()
-            name = f"Skin Shadow LUT{nodes.OWNER_SEPARATOR}{owner}"
+            name = nodes.owned_name("Skin Shadow LUT", owner)
             existed = bpy.data.images.get(name) is not None
             mix_bound["shadow_lut"] = t.keep(images.owned_shadow_lut_image(name, axes, profile,
                                                                           profile_digest(profile)), existed)
@@ -548,7 +548,7 @@ def _tree_bound(material, inner_tree, textures, baked):
 
 
 def _apply_slot(t, obj, scene, slot_index, given, curvature_per_mm):
-    """Build the skin material of one slot; returns (material, result fields, notes, old material)."""
+    """Build the skin material of one slot; returns (material, result fields, notes)."""
     slot_material = obj.material_slots[slot_index].material if slot_index < len(obj.material_slots) else None
     _check_editable(slot_material)
     options = resolve_options(slot_material, scene, **given)

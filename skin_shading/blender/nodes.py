@@ -29,6 +29,24 @@ DEFINITIONS = {
 }
 #: Separates a per-material group's name from its material's ("Skin LUT · Head Skin").
 OWNER_SEPARATOR = " · "
+#: Longest data-block name every supported Blender keeps whole (4.2 cuts at 63 bytes; 5.0 at 255).
+MAX_NAME_BYTES = 63
+
+
+def owned_name(base: str, owner: str) -> str:
+    """``base · owner``, shortened to fit ``MAX_NAME_BYTES`` with a digest of the whole owner's name (so
+    that two long material names never share a data-block, and the same one always finds its own)."""
+    import hashlib
+
+    name = f"{base}{OWNER_SEPARATOR}{owner}"
+    if len(name.encode()) <= MAX_NAME_BYTES:
+        return name
+    tag = "~" + hashlib.sha1(owner.encode()).hexdigest()[:6]
+    room = MAX_NAME_BYTES - len(f"{base}{OWNER_SEPARATOR}".encode()) - len(tag)
+    short = owner
+    while short and len(short.encode()) > room:
+        short = short[:-1]
+    return f"{base}{OWNER_SEPARATOR}{short}{tag}"
 
 
 def definitions_dir() -> Path:
@@ -62,7 +80,7 @@ def record(model: str, params: dict, builder: str = "build") -> Graph:
     if builder != "build":
         name = module[f"{builder}_name"](params)
     if params.get("owner"):
-        name = f"{name}{OWNER_SEPARATOR}{params['owner']}"
+        name = owned_name(name, params["owner"])
     graph = Graph(name, module["VERSION"], module.get("DESCRIPTION", ""))
     module[builder](graph, params)
     return graph
