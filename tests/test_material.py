@@ -221,19 +221,26 @@ def _bumpy_scene(bpy, scene, addon, **options):
     return obj, addon.apply_skin_material(obj, "PRE_INTEGRATED", scene=scene, curvature_per_mm=0.3, **options)
 
 
-@pytest.mark.parametrize("control, value", [
-    ("Scatter Scale", 3.0), ("Curvature", 0.9), ("Red Softening", 0.0), ("Green Softening", 1.0),
-    ("Specular Intensity", 4.0), ("Specular Roughness", 0.1), ("Lobe Split", 1.0), ("Ambient Amount", 0.5)])
-def test_live_controls_change_the_render_not_the_tree(bpy_module, scene, addon, control, value):
+#: Each live control and a value that must change the bumpy sphere's render.
+CONTROLS = [("Scatter Scale", 3.0), ("Curvature", 0.9), ("Red Softening", 0.0), ("Green Softening", 1.0),
+            ("Specular Intensity", 4.0), ("Specular Roughness", 0.1), ("Lobe Split", 1.0), ("Ambient Amount", 0.5)]
+
+
+def test_live_controls_change_the_render_not_the_tree(bpy_module, scene, addon):
+    """One render per control (each set, then put back): the frame changes, the tree does not."""
     bpy = bpy_module
     obj, result = _bumpy_scene(bpy, scene, addon)
     assert result.plan["channel_normals"]
+    group = _group(result.material)
     before = _render(scene)
     structure = _structure(result.material)
-    _group(result.material).inputs[control].default_value = value
-    after = _render(scene)
-    assert _structure(result.material) == structure  # a value, not a topology, changed
-    assert np.abs(after - before).max() > 0.01, control
+    for control, value in CONTROLS:
+        kept = group.inputs[control].default_value
+        group.inputs[control].default_value = value
+        after = _render(scene)
+        group.inputs[control].default_value = kept
+        assert _structure(result.material) == structure, control  # a value, not a topology, changed
+        assert np.abs(after - before).max() > 0.01, control
 
 
 def test_scatter_scale_is_exactly_a_curvature_scale(bpy_module, scene, addon):
@@ -581,3 +588,30 @@ def test_long_material_names_keep_their_own_groups(bpy_module, scene, addon):
     b = addon.apply_skin_material(second, "PRE_INTEGRATED", scene=scene)
     assert b.material_group != a.material_group and b.lut_image != a.lut_image and b.group != a.group
     assert all(len(g.name.encode()) <= 63 for g in bpy.data.node_groups)
+
+
+def test_level_of_detail_holds_during_an_animation_render(bpy_module, scene, addon):
+    """While a render runs (an animation's frames), the look holds: no rebuild, no recompile mid-shot;
+    the material's Switch During Animation lets it switch."""
+    from skin_shading.blender import material as material_module
+    from skin_shading.blender import sync
+
+    bpy = bpy_module
+    camera = _camera(bpy, scene, scale=2.0)
+    scene.render.resolution_x = scene.render.resolution_y = 100
+    obj = _sphere(bpy, material=_principled(bpy))
+    _sun(bpy)
+    result = addon.apply_skin_material(obj, "AUTO", scene=scene, lod_pixels=50.0)
+    assert result.plan["pre_integrated"]
+    camera.data.ortho_scale = 40.0  # 9 px on screen: far below the level of detail
+    bpy.context.view_layer.update()
+    sync.on_render_init(scene)  # what Blender calls when a render starts
+    try:
+        assert material_module.animation_running()
+        assert sync.sync_scene(scene) == [] and result.material["skin_shading_model"] == "PRE_INTEGRATED"
+        result.material.skin_shading.lod_during_animation = True
+        assert sync.sync_scene(scene) == [result.material.name]
+        assert result.material["skin_shading_model"] == "WRAP"
+    finally:
+        sync.on_render_end(scene)
+    assert not material_module.animation_running()

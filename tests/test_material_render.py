@@ -371,8 +371,7 @@ def _lights_at(lights, position):
     return out
 
 
-@pytest.mark.parametrize("break_it", [None, "lut", "shadow_lut"])
-def test_the_whole_composition_matches_numpy(bpy_module, scene, addon, break_it):
+def test_the_whole_composition_matches_numpy(bpy_module, scene, addon):
     """A sphere under a shadow-casting sun and an unshadowed point light, an occluder's shadow on it and a
     grey world: the material's EEVEE output against ``shading.skin_material`` fed with EEVEE's own
     geometry and Lambert lighting, at <= 1e-3 per pixel.  The same comparison with the LUT replaced by
@@ -411,18 +410,17 @@ def test_the_whole_composition_matches_numpy(bpy_module, scene, addon, break_it)
     lut = lut_core.Lut(lut_core.generate(256, 256).data, lut_core.LutAxes(256, 256, 1.0))
     shadow_axes = lut_core.ShadowLutAxes()
     shadow_table = lut_core.generate_shadow_lut(shadow_axes)
-    if break_it == "lut":  # no pre-integration: saturate(N.L) in every row
-        flat = np.broadcast_to(lut.data[0], lut.data.shape).copy()
-        lut = lut_core.Lut(flat, lut.axes)
-    if break_it == "shadow_lut":  # no shadow-edge scattering: S(s, w) = s
-        shadow_table = np.broadcast_to(np.linspace(0, 1, shadow_axes.width)[None, :, None], shadow_table.shape)
-    expected = shading.skin_material(
-        _lights_at([sun, point], position), albedo=(0.8, 0.6, 0.5), normal=normal, smooth_normal=normal, view=view,
-        lut=lut, curvature_per_mm=0.4, eevee_lighting=lambert, shadows=True, shadow_lut=(shadow_table, shadow_axes),
-        penumbra_mm=4.0, specular="PAPER")["final"]
+    flat = lut_core.Lut(np.broadcast_to(lut.data[0], lut.data.shape).copy(), lut.axes)  # saturate(N.L) in every row
+    plain = np.broadcast_to(np.linspace(0, 1, shadow_axes.width)[None, :, None], shadow_table.shape)  # S(s, w) = s
     inside = _disc(48, margin=0.97)
-    error = np.abs(skin - expected)[inside]
-    if break_it is None:
-        assert error.max() <= 1e-3, (error.max(), np.percentile(error, 99))
-    else:
-        assert error.max() > 1e-2, error.max()
+    errors = {}
+    for name, table, shadows in (("intact", lut, shadow_table), ("no pre-integration", flat, shadow_table),
+                                 ("no shadow-edge scattering", lut, plain)):
+        expected = shading.skin_material(
+            _lights_at([sun, point], position), albedo=(0.8, 0.6, 0.5), normal=normal, smooth_normal=normal,
+            view=view, lut=table, curvature_per_mm=0.4, eevee_lighting=lambert, shadows=True,
+            shadow_lut=(shadows, shadow_axes), penumbra_mm=4.0, specular="PAPER")["final"]
+        errors[name] = np.abs(skin - expected)[inside].max()
+    print("composition max errors:", errors)
+    assert errors["intact"] <= 1e-3, errors
+    assert errors["no pre-integration"] > 1e-2 and errors["no shadow-edge scattering"] > 1e-2, errors

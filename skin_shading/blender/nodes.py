@@ -61,7 +61,7 @@ def definitions_dir() -> Path:
 _MODULES: dict = {}
 
 
-def _definition(model: str) -> dict:
+def definition(model: str) -> dict:
     """The namespace of a definition file, run once per process."""
     if model not in DEFINITIONS:
         raise ValueError(f"unknown model {model!r}; expected one of {sorted(DEFINITIONS)}")
@@ -75,7 +75,7 @@ def _definition(model: str) -> dict:
 def record(model: str, params: dict, builder: str = "build") -> Graph:
     """Run the definition of ``model`` (its function ``builder``) and return the recorded graph (no bpy
     needed).  ``params["owner"]``, when set, names the material a per-material group belongs to."""
-    module = _definition(model)
+    module = definition(model)
     name = module["group_name"](params) if "group_name" in module else module["NAME"]
     if builder != "build":
         name = module[f"{builder}_name"](params)
