@@ -615,3 +615,28 @@ def test_level_of_detail_holds_during_an_animation_render(bpy_module, scene, add
     finally:
         sync.on_render_end(scene)
     assert not material_module.animation_running()
+
+
+@pytest.mark.parametrize("varying_alpha", [False, True])
+def test_a_specular_maps_alpha_is_read_only_when_it_means_something(bpy_module, scene, addon, varying_alpha):
+    """An opaque specular map (alpha 1 everywhere) would give the paper's exponent 40 x 128 = 5120 and no
+    highlight: its value then sets the intensity; an alpha of its own sets the shininess."""
+    bpy = bpy_module
+    obj = _sphere(bpy)
+    _sun(bpy)
+    image = bpy.data.images.new("spec", 8, 8, alpha=True, float_buffer=True)
+    rgba = np.full((8, 8, 4), 0.7, dtype=np.float32)
+    rgba[..., 3] = np.linspace(0.0, 0.02, 64).reshape(8, 8) if varying_alpha else 1.0
+    image.pixels.foreach_set(rgba.ravel())
+    material = _principled(bpy)
+    texture = material.node_tree.nodes.new("ShaderNodeTexImage")
+    texture.image = image
+    bsdf = next(n for n in material.node_tree.nodes if n.type == "BSDF_PRINCIPLED")
+    material.node_tree.links.new(texture.outputs["Color"], bsdf.inputs["Specular IOR Level"])
+    obj.data.materials.append(material)
+    result = addon.apply_skin_material(obj, "PRE_INTEGRATED", scene=scene, specular="PAPER")
+    group = _group(result.material)
+    used, unused = ("Shininess Map", "Specular Map") if varying_alpha else ("Specular Map", "Shininess Map")
+    assert group.inputs[used].is_linked and not group.inputs[unused].is_linked
+    reason = result.plan.effects["specular_map"].reason
+    assert ("alpha sets the shininess" in reason) == varying_alpha and result.plan["specular_map"]

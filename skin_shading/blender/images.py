@@ -17,44 +17,14 @@ from ..errors import SkinShadingError
 LUT_KEY = "skin_shading_lut"
 
 
-def _lut_key(lut: lut_core.Lut) -> str:
-    axes = lut.axes
-    return f"{lut.model}:{axes.width}x{axes.height}:r{axes.min_radius_mm:g}:{lut.profile.name}"
+def image_from_lut(lut: lut_core.Lut) -> bpy.types.Image:
+    """An image of its own holding ``lut`` (named by its size and a digest of its pixels, reused when the
+    same table is asked for again): for a group used by hand, outside a skin material."""
+    import hashlib
 
-
-def _tagged_image(key: str, size=None):
-    """The image tagged ``key`` (and of ``size`` (width, height), when given), or None."""
-    for image in bpy.data.images:
-        if image.get(LUT_KEY) == key and (size is None or tuple(image.size) == tuple(size)):
-            return image
-    return None
-
-
-def image_from_pixels(name: str, key: str, rgb) -> bpy.types.Image:
-    """The float, Non-Color, packed image tagged ``key`` (reused when it exists) holding ``rgb`` (H, W, 3),
-    row 0 at the bottom (as Blender stores pixels)."""
-    height, width, _ = rgb.shape
-    existing = _tagged_image(key, (width, height))
-    if existing is not None:
-        return existing
-    image = bpy.data.images.new(name, width, height, alpha=False, float_buffer=True)
-    try:
-        image.colorspace_settings.is_data = True
-        rgba = np.ones((height, width, 4), dtype=np.float32)
-        rgba[..., :3] = rgb
-        image.pixels.foreach_set(rgba.ravel())
-        image.pack()  # generated float images are packed as EXR: the .blend keeps the LUT
-        image[LUT_KEY] = key
-    except Exception:
-        bpy.data.images.remove(image)
-        raise
-    return image
-
-
-def image_from_lut(lut: lut_core.Lut, name: str | None = None) -> bpy.types.Image:
-    """Return the image holding ``lut``, creating it (float, Non-Color, packed) if needed."""
     height, width, _ = lut.data.shape
-    return image_from_pixels(name or f"Skin LUT {lut.model} {width}x{height}", _lut_key(lut), lut.data)
+    digest = hashlib.sha256(np.ascontiguousarray(lut.data, dtype=np.float32).tobytes()).hexdigest()[:12]
+    return owned_lut_image(f"Skin LUT {lut.model} {width}x{height} {digest[:8]}", lut.data, f"table:{digest}")
 
 
 def owned_lut_image(name: str, rgb, key: str) -> bpy.types.Image:
@@ -95,16 +65,6 @@ def owned_shadow_lut_image(name: str, axes, profile, profile_key: str) -> bpy.ty
     if image is not None and image.get(LUT_KEY) == key and tuple(image.size) == (axes.width, axes.height):
         return image  # found before the table is computed
     return owned_lut_image(name, lut_core.generate_shadow_lut(axes, profile=profile), key)
-
-
-def shadow_lut_image(axes=None) -> bpy.types.Image:
-    """The penumbra scattering LUT (``skin_shading.core.lut.generate_shadow_lut``) as an image."""
-    axes = axes or lut_core.ShadowLutAxes()
-    key = f"shadow:{axes.width}x{axes.height}:{axes.min_width_mm:g}-{axes.max_width_mm:g}"
-    existing = _tagged_image(key, (axes.width, axes.height))  # found before the table is computed
-    if existing is not None:
-        return existing
-    return image_from_pixels(f"Skin Shadow LUT {axes.width}x{axes.height}", key, lut_core.generate_shadow_lut(axes))
 
 
 def expose_openimageio() -> None:

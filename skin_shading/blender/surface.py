@@ -208,15 +208,25 @@ def find_specular_map(material):
     return None
 
 
+#: image pointer -> (what the answer was computed from, the answer): every sync plans every skin
+#: material, and reading a 4K map's pixels each time would stall the UI.
+_ALPHA_CACHE: dict = {}
+
+
 def has_meaningful_alpha(image) -> bool:
     """Whether ``image`` carries an alpha channel that is not constant 1 (the paper's specular map
     keeps its shininess there; an opaque texture's alpha is 1 and would give exponent 5120)."""
-    if image is None or image.channels < 4 or not image.has_data and image.size[0] == 0:
+    if image is None or image.channels < 4:
         return False
     width, height = image.size
     if width == 0 or height == 0:
         return False
+    state = (image.name, width, height, image.filepath_raw, image.packed_file is not None, image.is_dirty)
+    cached = _ALPHA_CACHE.get(image.as_pointer())
+    if cached is not None and cached[0] == state and not image.is_dirty:
+        return cached[1]
     pixels = np.empty(width * height * 4, dtype=np.float32)
     image.pixels.foreach_get(pixels)
-    alpha = pixels[3::4]
-    return bool(np.any(alpha < 0.999))
+    answer = bool(np.any(pixels[3::4] < 0.999))
+    _ALPHA_CACHE[image.as_pointer()] = (state, answer)
+    return answer

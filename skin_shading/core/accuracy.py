@@ -90,7 +90,9 @@ def linear_rgb_to_lab(rgb, white_y: float = 1.0) -> np.ndarray:
     """CIELAB (..., 3) of linear Rec.709 RGB (..., 3); the reference white is RGB (1, 1, 1) x
     ``white_y`` (D65, Y = ``white_y``).  Negative values are allowed (the cube root is odd)."""
     rgb = np.asarray(rgb, dtype=np.float64)
-    xyz = rgb @ RGB_TO_XYZ.T
+    # Spelled out, not a BLAS product: BLAS rounds by memory alignment, so equal colours in two arrays
+    # could come out a bit apart (and a CIEDE2000 of a frame with itself not exactly 0).
+    xyz = sum(rgb[..., k, None] * RGB_TO_XYZ[:, k] for k in range(3))
     white = RGB_TO_XYZ.sum(axis=1) * float(white_y)
     t = xyz / white
     eps = (6.0 / 29.0) ** 3
