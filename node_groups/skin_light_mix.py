@@ -13,13 +13,15 @@ Variants (``params``): ``eevee_lambert`` (subtract the Lambert term EEVEE adds; 
 material is fully analytic: no shadows, no world), ``shadows`` (use the visibility) and
 ``shadow_scatter`` (Penner's penumbra scattering: the visibility is looked up, per channel, in
 the shadow LUT of ``skin_shading.core.lut.generate_shadow_lut`` for the penumbra width, and the
-light's Lambert term uses that softer, redder visibility; ``params`` then carries the LUT's axes).
+skin diffuse is multiplied by that softer, redder visibility S instead: V' = max(S, 1 - facing),
+as Penner composes it; S(0) = 0 and S(1) = 1, so lit skin and the umbra are as without it;
+``params`` then carries the LUT's axes).
 """
 
 import math
 
 NAME = "Skin Light Mix"
-VERSION = 1
+VERSION = 2
 DESCRIPTION = "One light's skin diffuse and specular, combined with EEVEE's shadows"
 
 
@@ -56,8 +58,7 @@ def build(g, params):
                         description="N.L below which shadows are taken as self-shadowing and ignored")
         facing = g.smoothstep(0.0, width, g.dot(g.normalize(geometry_normal, label="N_geo"), light,
                                                 label="N_geo.L"), label="Facing")
-        scatter_visibility = g.maximum(visibility, 1.0 - facing, label="V'")
-        scatter = radiance * (scatter_visibility * diffuse - visibility * lambert)
+        shadow = visibility
         if params.get("shadow_scatter"):
             penumbra = g.input("Penumbra Width", "FLOAT", 20.0, min=0.001, max=10000.0,
                                description="Width of the shadow's penumbra on the skin, mm (FaceWorks uses 8-100)")
@@ -77,9 +78,14 @@ def build(g, params):
                                      interpolation="Closest", label=f"Shadow LUT {name}")
             bottom = g.mix(col_frac, taps["00"], taps["10"], kind="COLOR", label="Bottom")
             top = g.mix(col_frac, taps["01"], taps["11"], kind="COLOR", label="Top")
-            scattered = g.mix(row_frac, bottom, top, kind="COLOR", label="Scattered Visibility")
-            # EEVEE counted V x Lambert; the skin's Lambert term sees the scattered visibility instead.
-            scatter = scatter + radiance * ((scattered - visibility) * lambert)
+            shadow = g.mix(row_frac, bottom, top, kind="COLOR", label="Scattered Visibility")
+        # Penner's composition: the skin diffuse times the (scattered, per channel) shadow, which is
+        # ignored past the terminator; EEVEE already counted V x Lambert.
+        if shadow is visibility:
+            scatter_visibility = g.maximum(shadow, 1.0 - facing, label="V'")
+        else:  # per channel
+            scatter_visibility = g.vmath("MAXIMUM", shadow, 1.0 - facing, label="V'")
+        scatter = radiance * (scatter_visibility * diffuse - visibility * lambert)
         specular_out = radiance * (visibility * specular)
     else:
         scatter = radiance * (diffuse - lambert) if eevee_lambert else radiance * diffuse

@@ -23,14 +23,18 @@ They are:
 
 What the group renders (``skin_shading.core.shading.skin_material`` is its numpy twin):
 
-    diffuse  = lerp(S + sum_i R_i (V'_i D_i - V_i saturate(N_s.L_i)), ambient, amount) x albedo
-    specular = sum_i R_i V_i spec_i                       (the paper's Blinn-Phong)
+    diffuse  = lerp(S + sum_i f_i R_i (V'_i D_i - V_i saturate(N_s.L_i)), ambient, amount) x albedo
+    specular = sum_i g_i R_i V_i spec_i                   (the paper's Blinn-Phong)
+
+over the scattered lights i (f, g: the light's diffuse and specular factors); every light EEVEE
+renders enters the visibility V (``_visibility``), scattered or not (``lights`` entries with
+``scatter`` False get a Skin Light group and drivers, no shading).
     EEVEE    = Emission(max(diffuse + specular, 0))        (+ two GGX lobes when physical)
 
 S is EEVEE's own diffuse lighting of a white surface with the Lambert normal (Shader to RGB), used
 only when the plan needs shadows or world light; see node_groups/skin_light_mix.py.
 
-``params``: ``lights`` [{name, type, shadowed}], ``shading`` (PRE_INTEGRATED or WRAP),
+``params``: ``lights`` [{name, type, shadowed, scatter}], ``shading`` (PRE_INTEGRATED or WRAP),
 ``normals`` (baked, blend or single), ``eevee_lambert``, ``shadows``, ``shadow_scatter``,
 ``specular`` (PAPER or PHYSICAL), ``radius_units`` (the profile's mean scattering distance per
 channel in Blender units), ``interfaces`` (the sub-groups' outputs, by key); bound data-blocks:
@@ -41,7 +45,7 @@ channel in Blender units), ``interfaces`` (the sub-groups' outputs, by key); bou
 import math
 
 NAME = "Skin Material"
-VERSION = 1
+VERSION = 2
 DESCRIPTION = "The skin material's shading: every light, EEVEE's shadows and world, scattering and specular"
 
 #: Skin's reflectance at normal incidence (IOR 1.4).
@@ -129,6 +133,17 @@ def _light_drivers(g, node, light):
                  [("size", "LIGHT", data, "spot_size"), ("blend", "LIGHT", data, "spot_blend")])
 
 
+def _light_factors(g, light):
+    """The light's Diffuse and Specular factors (Light > Influence), driven: (diffuse, specular) sockets."""
+    data = f"@light_data:{light['name']}"
+    out = []
+    for label, prop in (("Diffuse", "diffuse_factor"), ("Specular", "specular_factor")):
+        factor = g.math("MULTIPLY", 1.0, 1.0, label=f"{label} Factor {light['name']}")
+        g.driver(factor.node, "Value", None, None, [("factor", "LIGHT", data, prop)])
+        out.append(factor)
+    return tuple(out)
+
+
 def build(g, params):
     inputs = _inputs(g)
     interfaces = params["interfaces"]
@@ -162,12 +177,16 @@ def build(g, params):
     else:
         lambert_normal = smooth
 
-    per_light = []
+    per_light, lambert_only = [], []
     for light in params["lights"]:
         name = light["name"]
         light_node = g.group(f"Light {name}", f"light_{light['type']}", interfaces[f"light_{light['type']}"],
                              {"Position": position})
         _light_drivers(g, light_node["_node"], light)
+        factors = _light_factors(g, light)
+        if not light.get("scatter", True):  # lit by EEVEE's Lambert only: it enters the visibility
+            lambert_only.append((light, light_node, None, factors))
+            continue
         direction = light_node["Direction"]
         shade_inputs = {"Normal": detailed, "Light Direction": direction, "View Direction": view}
         if pre_integrated:
@@ -182,7 +201,7 @@ def build(g, params):
             shade_inputs.update({"Wrap": inputs["Wrap"], "Scatter Width": inputs["Scatter Width"],
                                  "Scatter Color": inputs["Scatter Color"], "Specular Color": paper_specular})
         shading = g.group(f"Shading {name}", "shading", interfaces["shading"], shade_inputs)
-        per_light.append((light, light_node, shading))
+        per_light.append((light, light_node, shading, factors))
 
     lit = None
     if eevee_lambert:
@@ -193,10 +212,10 @@ def build(g, params):
         lit = g.socket(to_rgb, "Color", "COLOR")
     visibility = None
     if params.get("shadows") and per_light:
-        visibility = _visibility(g, lit, per_light, lambert_normal)
+        visibility = _visibility(g, lit, per_light + lambert_only, lambert_normal)
 
     scatter, specular = [], []
-    for light, light_node, shading in per_light:
+    for light, light_node, shading, (diffuse_factor, specular_factor) in per_light:
         shadowed = bool(params.get("shadows")) and light.get("shadowed", True)
         mix_inputs = {"Diffuse": shading["Diffuse" if pre_integrated else "Diffuse Color"],
                       "Specular": shading["Specular" if pre_integrated else "Specular Color"],
@@ -209,8 +228,10 @@ def build(g, params):
                 mix_inputs["Penumbra Width"] = penumbra
         key = "mix_shadowed" if shadowed else "mix"
         mix = g.group(f"Mix {light['name']}", key, interfaces[key], mix_inputs)
-        scatter.append(mix["Scatter"])
-        specular.append(mix["Specular"])
+        # EEVEE scales the light's diffuse and specular by its factors (S included).
+        scatter.append(g.vmath("SCALE", mix["Scatter"], scale=diffuse_factor, label=f"Scatter x Factor {light['name']}"))
+        specular.append(g.vmath("SCALE", mix["Specular"], scale=specular_factor,
+                                label=f"Specular x Factor {light['name']}"))
 
     diffuse_light = _total(g, scatter, "Scatter Sum")
     if lit is not None:
@@ -284,22 +305,31 @@ def _specular_lobes(g, inputs, normal, intensity):
     return g.socket(mix, "Shader", "SHADER")
 
 
-def _visibility(g, lit, per_light, lambert_normal):
-    """EEVEE's shadowing at the point: its Lambert lighting (all lights, shadows) over what the lights
-    would give unshadowed, sum_j R_j saturate(N_s.L_j); clamped to [0, 1].  One estimate for all lights;
-    world light makes it read high.  Math Divide gives 0 for 0/0, and the mix groups ignore shadows
-    near the terminator, where the ratio is ill-conditioned."""
+def _visibility(g, lit, lights, lambert_normal):
+    """EEVEE's shadowing at the point, V in [0, 1]: its Lambert lighting S (every light it renders, the
+    world) less what the lights that cast no shadow give, over what the shadowed lights would give
+    unshadowed: (S - sum_u f_u R_u N_s.L_u+) / sum_s f_s R_s N_s.L_s+ (f the light's diffuse factor).
+    ``lights`` holds every light EEVEE renders, scattered or not, so S and the sums describe the same
+    set.  One estimate serves every shadowed light (EEVEE gives no light's own); world light makes it
+    read high.  Math Divide gives 0 for 0/0, and the mix groups ignore shadows near the terminator,
+    where the ratio is ill-conditioned."""
     third = (1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0)
     measured = g.dot(lit, third, label="Lambert Mean")
-    expected = None
-    for light, light_node, _ in per_light:
+    sums = {True: None, False: None}
+    for light, light_node, _, (diffuse_factor, _) in lights:
         name = light["name"]
         mean = g.dot(light_node["Radiance"], third, label=f"Radiance Mean {name}")
         cosine = g.maximum(g.dot(lambert_normal, light_node["Direction"], label=f"N_s.L {name}"), 0.0,
                            label=f"N_s.L+ {name}")
-        term = g.math("MULTIPLY", mean, cosine, label=f"Unshadowed {name}")
-        expected = term if expected is None else g.math("ADD", expected, term, label=f"Unshadowed Sum {name}")
-    return g.math("DIVIDE", measured, expected, clamp=True, label="Visibility")
+        term = g.math("MULTIPLY", g.math("MULTIPLY", mean, diffuse_factor, label=f"Radiance x Factor {name}"),
+                      cosine, label=f"Unshadowed {name}")
+        key = bool(light.get("shadowed", True))
+        sums[key] = term if sums[key] is None else g.math("ADD", sums[key], term, label=f"Unshadowed Sum {name}")
+    if sums[False] is not None:
+        measured = g.math("SUBTRACT", measured, sums[False], label="Shadowed Lights' Lambert")
+    if sums[True] is None:
+        return g.math("ADD", 1.0, 0.0, label="Visibility")  # no shadowed light: nothing is shadowed
+    return g.math("DIVIDE", measured, sums[True], clamp=True, label="Visibility")
 
 
 # -- the material's top-level tree -------------------------------------------------------------------

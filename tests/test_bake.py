@@ -394,4 +394,4 @@ def test_bench_render_runs(bpy_module, tmp_path, blender_user_dir):
                 "the paper's Blinn-Phong (Blended)", "skin, level of detail (wrap lighting, Blended)", "shading ratio",
                 "skin / Principled subsurface", "what the LOD saves"):
         assert row in out, out
-    assert "on  shadows" in out and "on  shadow scatter" in out and "render method: DITHERED" in out
+    assert "on  shadows" in out and "on  shadow scatter (forced)" in out and "render method: DITHERED" in out

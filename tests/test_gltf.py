@@ -39,6 +39,7 @@ import bpy, addon_utils
 
 bpy.ops.wm.read_factory_settings(use_empty=True)
 scene = bpy.context.scene
+scene.eevee.shadow_ray_count = 4  # shadow edges scatter: the penumbra LUT travels too
 rng = np.random.default_rng(7)
 
 def image(name, size, rgb, data):

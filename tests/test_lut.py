@@ -566,32 +566,74 @@ def test_lut_sidecar(ring_lut):
     assert isinstance(ring_lut, Lut)
 
 
-def test_shadow_scatter_matches_quadrature():
-    """Penner's penumbra scattering against an independent scipy quadrature of the same integral."""
+def _scipy_diffused_penumbra(u0, w, profile, c):
+    """int smoothstep(-w/2, w/2, u0 + x) R1(x) dx for channel c, by scipy (written out again)."""
     from scipy import integrate
 
+    def f(x):
+        t = np.clip((u0 + x) / w + 0.5, 0, 1)
+        g = sum(profile.weight_array[i, c] * np.exp(-x * x / (2 * v)) / np.sqrt(2 * np.pi * v)
+                for i, v in enumerate(profile.variance_array))
+        return t * t * (3 - 2 * t) * g
+
+    return integrate.quad(f, -60, 60, points=[-u0 - w / 2, -u0 + w / 2, 0.0], limit=400)[0]
+
+
+def test_shadow_scatter_matches_quadrature():
+    """Penner's penumbra scattering, renormalised to the penumbra's ends, against an independent scipy
+    quadrature of the same integral."""
     from skin_shading.core import lut
 
     profile = lut.DEON_SKIN
-    for s, w in [(0.0, 2.0), (0.5, 2.0), (0.2, 10.0), (0.9, 50.0), (1.0, 1.0)]:
+    for s, w in [(0.03, 1.0), (0.5, 2.0), (0.2, 10.0), (0.9, 50.0), (0.1, 4.0)]:
         got = lut.shadow_scatter(s, w)
         t0 = 0.5 - np.sin(np.arcsin(1 - 2 * s) / 3)  # inverse smoothstep, written out again
         assert 3 * t0**2 - 2 * t0**3 == pytest.approx(s, abs=1e-12)
-        u0 = (t0 - 0.5) * w
         for c in range(3):
-            def f(x):
-                t = np.clip((u0 + x) / w + 0.5, 0, 1)
-                g = sum(profile.weight_array[i, c] * np.exp(-x * x / (2 * v)) / np.sqrt(2 * np.pi * v)
-                        for i, v in enumerate(profile.variance_array))
-                return t * t * (3 - 2 * t) * g
-            ref = integrate.quad(f, -60, 60, points=[-u0 - w / 2, -u0 + w / 2, 0.0], limit=400)[0]
+            lo = _scipy_diffused_penumbra(-w / 2, w, profile, c)
+            hi = _scipy_diffused_penumbra(w / 2, w, profile, c)
+            ref = (_scipy_diffused_penumbra((t0 - 0.5) * w, w, profile, c) - lo) / (hi - lo)
             assert got[c] == pytest.approx(ref, abs=1e-5)
+
+
+@pytest.mark.parametrize("width", [1e-4, 0.05, 1.0, 2.0, 20.0, 100.0, 1e4])
+def test_shadow_scatter_keeps_lit_skin_lit_and_the_umbra_dark(width):
+    """S(1, w) = 1 and S(0, w) = 0 exactly at every width (before: 0.78 and 0.16 in red at 1 mm), and
+    S is non-decreasing in s and stays in [0, 1]."""
+    from skin_shading.core import lut
+
+    s = np.linspace(0.0, 1.0, 201)
+    got = lut.shadow_scatter(s, width)
+    assert np.all(got[-1] == 1.0) and np.all(got[0] == 0.0)
+    assert np.all(np.isfinite(got)) and got.min() >= 0.0 and got.max() <= 1.0
+    assert np.all(np.diff(got, axis=0) >= -1e-12)
+
+
+def test_shadow_scatter_reddens_the_dark_half_where_the_penumbra_is_as_wide_as_the_profile():
+    """At w ~ sigma the dark half of the penumbra brightens, red most; wide penumbras tend to s;
+    penumbras far narrower than every Gaussian tend to the colourless ramp p^-1(s)."""
+    from skin_shading.core import lut
+
+    s = 0.1
+    near = lut.shadow_scatter(s, 2.0)
+    assert near[0] > near[1] > near[2] > s
+    assert near[0] - s > 0.02
+    assert np.all(np.abs(lut.shadow_scatter(s, 1e4) - s) < 1e-3)
+    t0 = 0.5 - np.sin(np.arcsin(1 - 2 * s) / 3)
+    assert np.all(np.abs(lut.shadow_scatter(s, 1e-4) - t0) < 1e-3)
+
+
+def test_shadow_lut_table():
+    from skin_shading.core import lut
+
     table = lut.generate_shadow_lut()
     assert np.all(np.isfinite(table)) and table.min() >= 0 and table.max() <= 1
-    # Red scatters farthest: in full shadow next to a narrow penumbra it is lit most.
-    assert table[0, 0, 0] > table[0, 0, 1] > table[0, 0, 2]
+    # The table's ends are exact; red scatters farthest: in the dark half of a narrow penumbra it is lit most.
+    assert np.all(table[:, 0] == 0.0) and np.all(table[:, -1] == 1.0)
+    assert table[0, 6, 0] > table[0, 6, 1] > table[0, 6, 2]
     # Non-decreasing in the shadow value; wide penumbras scatter less (S -> s).
     assert np.all(np.diff(table, axis=1) >= -1e-6)
     assert abs(table[-1, 10, 0] - 10 / 63) < abs(table[0, 10, 0] - 10 / 63)
-    with pytest.raises(ValueError):
-        lut.shadow_scatter(0.5, -1.0)
+    for bad in (-1.0, 0.0, np.nan, np.inf):
+        with pytest.raises(ValueError):
+            lut.shadow_scatter(0.5, bad)

@@ -215,6 +215,7 @@ def test_panel_enables_what_the_model_uses(bpy_module, scene, addon):
 
 def _bumpy_scene(bpy, scene, addon, **options):
     _camera(bpy, scene)
+    scene.eevee.shadow_ray_count = 4  # fractional shadows in each sample: the penumbra LUT acts
     obj = _sphere(bpy, material=_principled(bpy, normal=_normal_image(bpy)))
     _sun(bpy)
     bpy.context.view_layer.objects.active = obj
@@ -417,7 +418,8 @@ def test_material_graphs_read_back_as_their_source(bpy_module, scene, addon, spe
     (inner_graph, inner_bound), (tree_graph, tree_bound) = result.recorded
     assert Graph.rounded(nodes.dump(result.material_group, inner_graph, inner_bound)) == Graph.rounded(
         inner_graph.to_data())
-    assert {d["node"] for d in inner_graph.drivers} == {"Light Sun", "Light Spot"}
+    assert {d["node"] for d in inner_graph.drivers} == {f"{kind} {name}" for name in ("Sun", "Spot")
+                                                        for kind in ("Light", "Diffuse Factor", "Specular Factor")}
     top = nodes.dump(result.material.node_tree, tree_graph, tree_bound)
     recorded = tree_graph.to_data()
     assert Graph.rounded(top["nodes"]) == Graph.rounded(recorded["nodes"])

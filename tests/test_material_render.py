@@ -388,6 +388,7 @@ def test_the_whole_composition_matches_numpy(bpy_module, scene, addon):
     # Lights that keep the frame below 0.5, where the half-float film rounds to 1.2e-4 or better.
     sun = _sun(bpy, rotation=(math.radians(-20), math.radians(55), 0.0), energy=1.2)
     sun.data.angle = math.radians(8)
+    scene.eevee.shadow_ray_count = 4  # fractional shadows in each sample: the penumbra LUT acts
     bpy.ops.object.light_add(type="POINT", location=(-2.0, 1.0, 2.0))
     point = bpy.context.active_object
     point.data.energy = 70.0
@@ -423,4 +424,187 @@ def test_the_whole_composition_matches_numpy(bpy_module, scene, addon):
         errors[name] = np.abs(skin - expected)[inside].max()
     print("composition max errors:", errors)
     assert errors["intact"] <= 1e-3, errors
-    assert errors["no pre-integration"] > 1e-2 and errors["no shadow-edge scattering"] > 1e-2, errors
+    # Each break must show beyond twice the tolerance the intact material passes at.
+    assert errors["no pre-integration"] > 2e-3 and errors["no shadow-edge scattering"] > 2e-3, errors
+
+
+def _light(bpy, kind, location=(0.0, 0.0, 0.0), rotation=(0.0, 0.0, 0.0), energy=1.0, shadow=True):
+    bpy.ops.object.light_add(type=kind, location=location, rotation=rotation)
+    ob = bpy.context.active_object
+    ob.data.energy = energy
+    ob.data.use_shadow = shadow
+    if kind != "SUN":
+        ob.data.shadow_soft_size = 0.0
+    else:
+        ob.data.angle = math.radians(1)
+    return ob
+
+
+def _influence(lights, entries, scattered):
+    """The twin's per-light extras: the lights' diffuse and specular factors, and which scatter."""
+    return [(*entry, {"diffuse_factor": ob.data.diffuse_factor, "specular_factor": ob.data.specular_factor,
+                      "scatter": ob.name in scattered})
+            for ob, entry in zip(lights, entries)]
+
+
+def test_visibility_holds_every_light_eevee_renders(bpy_module, scene, addon):
+    """Three lights: a shadowed sun (Scatter Only: the one that scatters, with Influence factors), an
+    unshadowed point light at half diffuse and a shadowed spot, both lit by EEVEE's diffuse only; an
+    occluder shadows the sun.  The material matches its numpy twin at <= 1e-3; the twin fails when the
+    visibility leaves out the lights that do not scatter (the previous release: S held them, the sum did
+    not) or ignores the diffuse factor."""
+    from skin_shading.blender import render
+    from skin_shading.core import lut as lut_core
+    from skin_shading.core import shading
+
+    bpy = bpy_module
+    render.configure_eevee(scene, 48, 48, 1)
+    render.plain_world(scene, (0.0, 0.0, 0.0))
+    _camera(bpy, scene)
+    obj = _sphere(bpy, albedo=(0.8, 0.6, 0.5, 1.0))
+    sun = _light(bpy, "SUN", rotation=(math.radians(-20), math.radians(50), 0.0), energy=1.0)
+    sun.data.diffuse_factor, sun.data.specular_factor = 0.8, 1.5
+    point = _light(bpy, "POINT", location=(-2.0, 1.0, 2.0), energy=40.0, shadow=False)
+    point.data.diffuse_factor = 0.5
+    spot = _light(bpy, "SPOT", location=(0.5, -2.5, 2.5), energy=60.0)
+    spot.rotation_euler = (math.radians(45), 0.0, 0.0)
+    spot.data.spot_size = math.radians(120)
+    bpy.ops.mesh.primitive_cube_add(size=0.5, location=(1.4, 0.0, 1.6))  # shadows the sun on the sphere
+    bpy.context.active_object.visible_camera = False
+    bpy.context.view_layer.objects.active = obj
+    bpy.context.view_layer.update()
+    result = addon.apply_skin_material(obj, "PRE_INTEGRATED", scene=scene, specular="PAPER", curvature_per_mm=0.4,
+                                       light=sun)
+    assert result.plan["shadows"] and not result.plan["world_light"]
+    assert {ob.name for ob in result.lights} == {sun.name, point.name, spot.name}
+    skin = _render(scene)
+    position = _geometry(bpy, scene, obj, "Position")
+    normal = _geometry(bpy, scene, obj, "Normal")
+    view = np.broadcast_to((0.0, 0.0, 1.0), normal.shape)
+    lambert = _lambert(bpy, scene, obj)
+    lut = lut_core.Lut(lut_core.generate(256, 256).data, lut_core.LutAxes(256, 256, 1.0))
+    lights = [sun, point, spot]
+    entries = _lights_at(lights, position)
+    inside = _disc(48, margin=0.97)
+
+    def twin(light_entries):
+        return shading.skin_material(light_entries, albedo=(0.8, 0.6, 0.5), normal=normal, smooth_normal=normal,
+                                     view=view, lut=lut, curvature_per_mm=0.4, eevee_lighting=lambert, shadows=True,
+                                     specular="PAPER")["final"]
+
+    errors = {
+        "intact": np.abs(skin - twin(_influence(lights, entries, {sun.name}))).max(where=inside[..., None],
+                                                                                 initial=0.0),
+        "sum of the scattered lights only": np.abs(skin - twin(_influence(lights[:1], entries[:1], {sun.name})))
+        .max(where=inside[..., None], initial=0.0),
+        "no diffuse factor": np.abs(skin - twin([(*e[:3], {**e[3], "diffuse_factor": 1.0})
+                                                  for e in _influence(lights, entries, {sun.name})]))
+        .max(where=inside[..., None], initial=0.0),
+    }
+    print("three-light visibility errors:", errors)
+    assert errors["intact"] <= 1e-3, errors
+    assert errors["sum of the scattered lights only"] > 2e-3 and errors["no diffuse factor"] > 2e-3, errors
+
+
+def test_one_visibility_for_two_lights_stays_within_the_scattering_it_corrects(bpy_module, scene, addon):
+    """Two suns, one occluded over part of the sphere and one not.  EEVEE gives no light's own visibility,
+    so one estimate serves both; the ideal uses each light's own (from a render with that light alone).
+    Measured: the material's error against that ideal, in the occluded sun's shadow, is smaller than what
+    the skin's scattering adds there (the ideal against EEVEE's Lambert lighting): S is exact, and only the
+    scattering's correction uses the shared estimate."""
+    from skin_shading.blender import render
+    from skin_shading.core import lut as lut_core
+    from skin_shading.core import shading
+
+    bpy = bpy_module
+    render.configure_eevee(scene, 48, 48, 1)
+    render.plain_world(scene, (0.0, 0.0, 0.0))
+    _camera(bpy, scene)
+    obj = _sphere(bpy, albedo=(0.8, 0.6, 0.5, 1.0))
+    occluded = _light(bpy, "SUN", rotation=(math.radians(-20), math.radians(50), 0.0), energy=1.0)
+    free = _light(bpy, "SUN", rotation=(math.radians(30), math.radians(-40), 0.0), energy=0.8)
+    bpy.ops.mesh.primitive_cube_add(size=0.5, location=(1.4, 0.0, 1.6))
+    bpy.context.active_object.visible_camera = False
+    bpy.context.view_layer.objects.active = obj
+    bpy.context.view_layer.update()
+    result = addon.apply_skin_material(obj, "PRE_INTEGRATED", scene=scene, specular="PAPER", curvature_per_mm=0.4)
+    assert result.plan["shadows"]
+    skin = _render(scene)
+    normal = _geometry(bpy, scene, obj, "Normal")
+    view = np.broadcast_to((0.0, 0.0, 1.0), normal.shape)
+    lambert = _lambert(bpy, scene, obj)
+    alone = {}
+    for ob, other in ((occluded, free), (free, occluded)):
+        other.hide_render = True
+        alone[ob.name] = _render(scene)
+        other.hide_render = False
+    lut = lut_core.Lut(lut_core.generate(256, 256).data, lut_core.LutAxes(256, 256, 1.0))
+    entries = dict(zip((occluded.name, free.name), _lights_at([occluded, free], normal)))
+    kwargs = dict(albedo=(0.8, 0.6, 0.5), normal=normal, smooth_normal=normal, view=view, lut=lut,
+                  curvature_per_mm=0.4, shadows=True, specular="PAPER")
+    shared = shading.skin_material(list(entries.values()), eevee_lighting=lambert, **kwargs)["final"]
+    ideal = sum(shading.skin_material([entries[name]], eevee_lighting=alone[name], **kwargs)["final"]
+                for name in entries)
+    inside = _disc(48, margin=0.97)
+    cos_occluded = np.sum(normal * np.asarray(occluded.matrix_world.col[2][:3]), axis=-1)
+    lit_fraction = np.mean(alone[occluded.name], axis=-1) / np.maximum(
+        np.mean(entries[occluded.name][1], axis=-1) * np.maximum(cos_occluded, 0.0), 1e-9)
+    shadow = inside & (cos_occluded > 0.3) & (lit_fraction < 0.05)  # the occluded sun's cast shadow
+    assert shadow.sum() > 30
+    assert np.abs(skin - shared)[inside].max() <= 1e-3
+    albedo = np.asarray((0.8, 0.6, 0.5))
+    error = np.abs(skin - ideal)[shadow]
+    scattering = np.abs(ideal - lambert * albedo)[shadow]
+    print(f"two lights, one occluded: shared visibility vs per-light ideal in its shadow: max {error.max():.4f}, "
+          f"mean {error.mean():.4f}; what the scattering adds there: max {scattering.max():.4f}, "
+          f"mean {scattering.mean():.4f}")
+    assert error.mean() < scattering.mean()
+
+
+def test_the_lights_are_those_a_render_holds(bpy_module, scene, addon):
+    """The material counts the lights a final render shows: one hidden in the viewport (eye or monitor
+    icon) still renders and is counted, with a note, and the frame is the same as with it shown; lights
+    disabled in renders, in a collection disabled in renders or excluded from the view layer are not;
+    a light linked away counts only where EEVEE honours light linking (4.3+)."""
+    from skin_shading.blender import lights as lights_module
+    from skin_shading.blender import render
+
+    bpy = bpy_module
+    render.configure_eevee(scene, 32, 32, 1)
+    render.plain_world(scene, (0.0, 0.0, 0.0))
+    _camera(bpy, scene)
+    obj = _sphere(bpy)
+    key = _light(bpy, "SUN", rotation=(0.0, math.radians(35), 0.0), energy=1.0)
+    fill = _light(bpy, "SUN", rotation=(0.0, math.radians(-50), 0.0), energy=0.6)
+    off = _light(bpy, "POINT", location=(0, 0, 3), energy=50.0)
+    off.hide_render = True
+    hidden_collection = bpy.data.collections.new("Hidden in renders")
+    scene.collection.children.link(hidden_collection)
+    hidden_collection.hide_render = True
+    in_hidden = _light(bpy, "POINT", location=(0, 2, 3), energy=50.0)
+    excluded_collection = bpy.data.collections.new("Excluded")
+    scene.collection.children.link(excluded_collection)
+    in_excluded = _light(bpy, "POINT", location=(0, -2, 3), energy=50.0)
+    for ob, collection in ((in_hidden, hidden_collection), (in_excluded, excluded_collection)):
+        for c in list(ob.users_collection):
+            c.objects.unlink(ob)
+        collection.objects.link(ob)
+    bpy.context.view_layer.layer_collection.children[excluded_collection.name].exclude = True
+    linked = _light(bpy, "SUN", rotation=(math.radians(40), 0.0, 0.0), energy=0.5)
+    receivers = bpy.data.collections.new("Receivers")
+    receivers.objects.link(key)  # any object but the sphere: the sphere receives nothing from it
+    linked.light_linking.receiver_collection = receivers
+    bpy.context.view_layer.objects.active = obj
+    bpy.context.view_layer.update()
+
+    counted = {ob.name for ob in lights_module.lights_reaching(scene, obj)}
+    expected = {key.name, fill.name} | (set() if lights_module.eevee_links_lights() else {linked.name})
+    assert counted == expected
+    result = addon.apply_skin_material(obj, "PRE_INTEGRATED", scene=scene, specular="PAPER", curvature_per_mm=0.4)
+    shown = _render(scene)
+    fill.hide_set(True)
+    key.hide_viewport = True
+    result = addon.apply_skin_material(obj, "PRE_INTEGRATED", scene=scene, specular="PAPER", curvature_per_mm=0.4)
+    assert {ob.name for ob in result.lights} == expected
+    assert any("hidden in the viewport" in note and fill.name in note and key.name in note for note in result.notes)
+    assert np.abs(_render(scene) - shown).max() <= 1e-4

@@ -159,3 +159,76 @@ def test_pre_integrated_matches_numpy(bpy_module, case, lut, output_dir):
         sweeps.emit(material, node, emission, output)
         rendered = render.render_pixels(scene)
         _check(rendered, expected[output.split()[0].lower()], f"pre {case} {output}", output_dir)
+        if baked and output == "Final Color":
+            # The same comparison with the red channel's normal replaced by the detailed one must fail.
+            detailed_red = shading.pre_integrated_skin(
+                lut, normal, smooth, np.broadcast_to(LIGHT, normal.shape), np.broadcast_to(VIEW, normal.shape),
+                (y + 1.0) * 0.6, albedo=ALBEDO[:3], light_color=LIGHT_COLOR[:3],
+                channel_normals=[normal] + [np.stack([np.sin(k * np.pi * x), 0 * x, np.cos(k * np.pi * x)], axis=-1)
+                                            for k in (0.75, 1.0)])["final"]
+            assert np.abs(rendered[..., :3] - detailed_red).max() > 2 * TOLERANCE
+
+
+MIX_CASES = {
+    "analytic": {},
+    "eevee lambert": {"eevee_lambert": True},
+    "shadowed": {"shadows": True},
+    "shadowed, penumbra scattering": {"shadows": True, "shadow_scatter": True},
+}
+MIX_CONSTANTS = {"Diffuse": (1.3, 1.4, 1.5, 1.0), "Specular": (0.3, 0.4, 0.5, 1.0), "Radiance": (0.3, 0.25, 0.2, 1.0),
+                 "Light Direction": (0.0, 0.0, 1.0), "Terminator Width": 0.15}
+
+
+def _mix_inputs(b, x, y):
+    """Visibility 0 ... 1 along x, the geometric N.L from -0.31 to 1 along y (the terminator band), the
+    Lambert normal tilted along x, the penumbra from 0.3 to 330 mm along y (past the LUT's both ends)."""
+    return {"Visibility": b.math("MULTIPLY", b.math("ADD", x, 1.0), 0.5),
+            "Geometry Normal": sweeps.angle_normal(b, y, 0.6 * np.pi),
+            "Lambert Normal": sweeps.angle_normal(b, x, 0.5 * np.pi),
+            "Penumbra Width": b.math("MULTIPLY", b.math("EXPONENT", b.math("MULTIPLY", y, 3.5)), 10.0)}
+
+
+@pytest.mark.parametrize("case", list(MIX_CASES))
+def test_light_mix_matches_numpy(bpy_module, case, output_dir):
+    """Skin Light Mix, every variant, against ``shading.light_mix``; in the scattering variant the same
+    comparison with the shadow LUT bypassed (S = V) must fail."""
+    bpy = bpy_module
+    from skin_shading.blender import images, nodes, render
+    from skin_shading.core import lut as lut_core
+    from skin_shading.core import shading
+
+    scene, plane = sweeps.make_sweep_scene(bpy, SIZE)
+    params = dict(MIX_CASES[case])
+    axes = lut_core.ShadowLutAxes()
+    bound = {}
+    if params.get("shadow_scatter"):
+        params.update(shadow_lut_width=axes.width, shadow_lut_height=axes.height, shadow_min_mm=axes.min_width_mm,
+                      shadow_max_mm=axes.max_width_mm, owner="sweep")
+        bound["shadow_lut"] = images.owned_shadow_lut_image("sweep shadow LUT", axes, lut_core.DEON_SKIN, "sweep")
+    group = nodes.ensure_group(nodes.record("LIGHT_MIX", params), bound)
+    sockets = {socket.name for socket in group.interface.items_tree if getattr(socket, "in_out", "") == "INPUT"}
+    wiring = lambda b, x, y: {k: v for k, v in _mix_inputs(b, x, y).items() if k in sockets}  # noqa: E731
+    material, node, emission = sweeps.sweep_material(
+        bpy, plane, group, {k: v for k, v in MIX_CONSTANTS.items() if k in sockets}, wiring)
+    x, y = sweeps.pixel_centres(SIZE, SIZE)
+    angle = lambda coord, scale: np.stack([np.sin(scale * coord), 0 * coord, np.cos(scale * coord)], axis=-1)  # noqa: E731
+    shape = x.shape + (3,)
+    shadows = bool(params.get("shadows"))
+    table = lut_core.generate_shadow_lut(axes) if params.get("shadow_scatter") else None
+
+    def expected(shadow_lut):
+        return shading.light_mix(
+            np.broadcast_to(MIX_CONSTANTS["Diffuse"][:3], shape), np.broadcast_to(MIX_CONSTANTS["Specular"][:3], shape),
+            np.broadcast_to(MIX_CONSTANTS["Radiance"][:3], shape), np.broadcast_to((0.0, 0.0, 1.0), shape),
+            lambert_normal=angle(x, 0.5 * np.pi) if (shadows or params.get("eevee_lambert")) else None,
+            geometry_normal=angle(y, 0.6 * np.pi), visibility=(x + 1.0) * 0.5 if shadows else None,
+            shadow_lut=shadow_lut, penumbra_mm=np.exp(3.5 * y) * 10.0)
+
+    want = dict(zip(("Scatter", "Specular"), expected((table, axes) if table is not None else None)))
+    for output in ("Scatter", "Specular"):
+        sweeps.emit(material, node, emission, output)
+        rendered = render.render_pixels(scene)
+        _check(rendered, want[output], f"mix {case} {output}", output_dir)
+        if output == "Scatter" and table is not None:
+            bypassed = expected(None)[0]
+            assert np.abs(rendered[..., :3] - bypassed).max() > 2 * TOLERANCE

@@ -350,6 +350,10 @@ def test_plan_is_pure_and_explains_itself():
     assert not crowd["pre_integrated"] and "40 px" in crowd.effects["pre_integrated"].reason
     nothing = plan_effects(SceneDescription())
     assert not nothing["shadows"] and "no light" in nothing.effects["shadows"].reason
+    # Shadow-edge scattering needs fractional shadows in a sample: more than one shadow ray.
+    assert not plan["shadow_scatter"] and "1 shadow ray" in plan.effects["shadow_scatter"].reason
+    rays = plan_effects(SceneDescription(lights=scene.lights, projected_pixels=500, shadow_rays=4))
+    assert rays["shadow_scatter"] and "4 shadow rays" in rays.effects["shadow_scatter"].reason
     unlit = plan_effects(SceneDescription(lights=(LightDescription("Fill", "POINT", False),)))
     assert not unlit["shadows"] and "casts shadows" in unlit.effects["shadows"].reason
     constant = plan_effects(SceneDescription(has_curvature_map=True, curvature_stats={
@@ -370,8 +374,19 @@ def test_shadow_edges_turn_red_with_penumbra_scattering(scene, bpy_module):
     plane, sun = _plane_under_occluder(bpy, scene)
     sun.data.angle = 0.5  # a soft shadow: a penumbra several pixels wide
     bpy.context.view_layer.objects.active = plane
-    on = skin_shading.apply_skin_material(plane, "PRE_INTEGRATED")
-    assert on.plan["shadow_scatter"]
+    # One shadow ray a sample: each sample's shadow is 0 or 1, which the LUT maps to itself, so the plan
+    # leaves the scattering out (forced on, it would change nothing: checked below).
+    assert scene.eevee.shadow_ray_count == 1
+    single = skin_shading.apply_skin_material(plane, "PRE_INTEGRATED")
+    assert single.plan["shadows"] and not single.plan["shadow_scatter"]
+    assert "1 shadow ray" in single.plan.effects["shadow_scatter"].reason
+    plain_single = render.render_pixels(scene)[..., :3]
+    forced = skin_shading.apply_skin_material(plane, "PRE_INTEGRATED", overrides={"shadow_scatter": True})
+    forced.material.node_tree.nodes["Skin Material"].inputs["Penumbra Width"].default_value = 2.0
+    assert np.abs(render.render_pixels(scene)[..., :3] - plain_single).max() <= 1e-3
+    scene.eevee.shadow_ray_count = 4  # fractional shadows in each sample
+    on = skin_shading.apply_skin_material(plane, "PRE_INTEGRATED", overrides={"shadow_scatter": None})
+    assert on.plan["shadow_scatter"] and not on.plan.effects["shadow_scatter"].forced
     for node in on.material.node_tree.nodes:
         if "Penumbra Width" in node.inputs:
             node.inputs["Penumbra Width"].default_value = 2.0
@@ -382,8 +397,17 @@ def test_shadow_edges_turn_red_with_penumbra_scattering(scene, bpy_module):
     assert np.all(np.isfinite(scattered)) and scattered.min() >= 0.0
     penumbra = (plain[..., 0] > 0.02) & (plain[..., 0] < 0.6)
     assert penumbra.sum() > 20
-    red_green = lambda img: np.mean(img[penumbra, 0] / np.maximum(img[penumbra, 1], 1e-6))  # noqa: E731
-    assert red_green(scattered) > red_green(plain) + 0.05
+    # The dark half of the penumbra brightens, red (which scatters farthest) most, blue least.
+    dark = penumbra & (plain[..., 0] < 0.5 * plain[..., 0].max())
+    gain = np.mean((scattered[dark] - plain[dark]) / np.maximum(plain[dark], 1e-6), axis=0)
+    assert gain[0] > gain[1] > gain[2] > 0.0 and gain[0] > 0.05, gain
+    # Fully lit skin renders as without the scattering, and the umbra stays as dark (S(1) = 1, S(0) = 0:
+    # before, a 2 mm penumbra took 14 % of the red from every lit pixel).
+    lit = plain[..., 0] > 0.98 * plain[..., 0].max()
+    umbra = plain[..., 0] < 1e-3
+    assert lit.sum() > 100 and umbra.sum() > 20
+    assert np.abs(scattered[lit] - plain[lit]).max() <= 2e-3 * plain[lit].max()
+    assert np.abs(scattered[umbra] - plain[umbra]).max() <= 1e-3
 
 
 def test_blended_render_method_changes_no_pixel(scene, bpy_module):

@@ -121,14 +121,16 @@ def main(argv=None) -> int:
     subsurface = _principled(True, normal_image)
     sphere.data.materials.append(principled)
     bake.bake(sphere, bake.BakeSettings(size=512, mm_per_unit=20.0, maps=("curvature", "normals")), scene)
-    full = apply_skin_material(sphere, "PRE_INTEGRATED", scene=scene, overrides={"curvature_texture": True})
+    # The most expensive plan: shadow-edge scattering forced on (at EEVEE's default of one shadow ray a
+    # sample the plan leaves it out, and it changes no pixel there, but its nodes still cost).
+    every = {"curvature_texture": True, "shadow_scatter": True}
+    full = apply_skin_material(sphere, "PRE_INTEGRATED", scene=scene, overrides=every)
     skin = full.material
     skin_full = skin.copy()  # keep the full plan while the level-of-detail one is built
     sphere.material_slots[0].material = principled
     lean = apply_skin_material(sphere, "WRAP", scene=scene)
     sphere.material_slots[0].material = principled  # each look its own material (and groups)
-    paper = apply_skin_material(sphere, "PRE_INTEGRATED", scene=scene, overrides={"curvature_texture": True},
-                                specular="PAPER")
+    paper = apply_skin_material(sphere, "PRE_INTEGRATED", scene=scene, overrides=every, specular="PAPER")
     plan = full.plan
     blended = skin_full.copy()  # the physical lobes in the forward pipeline: the same nodes, rendered Blended
     set_render_method(blended, True, dithered=False)

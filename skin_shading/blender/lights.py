@@ -15,8 +15,17 @@ from .nodes import definition
 RADIANCE_CONSTANT = dict(definition("MATERIAL")["RADIANCE_CONSTANT"])
 
 
+def eevee_links_lights() -> bool:
+    """EEVEE honours light linking from Blender 4.3 (4.2's EEVEE lights every object with every light)."""
+    import bpy
+
+    return bpy.app.version >= (4, 3, 0)
+
+
 def _reaches(light_object, obj) -> bool:
-    """Light linking (Blender 4.3+): is ``obj`` a receiver of ``light_object``?"""
+    """Light linking: is ``obj`` a receiver of ``light_object``, as EEVEE renders it?"""
+    if not eevee_links_lights():
+        return True
     linking = getattr(light_object, "light_linking", None)
     collection = getattr(linking, "receiver_collection", None) if linking is not None else None
     if collection is None:
@@ -29,17 +38,37 @@ def _reaches(light_object, obj) -> bool:
     return state != "EXCLUDE"
 
 
-def lights_reaching(scene, obj) -> list:
-    """Visible lights with power that reach ``obj`` (light linking respected), by name."""
+def renders(scene, ob, view_layer=None) -> bool:
+    """Does ``ob`` take part in a final render of ``scene``'s view layer?  Its own and its collections'
+    Disable in Renders, and collections excluded from the view layer; the viewport's eye and monitor
+    icons do not count (a render shows those objects)."""
+    view_layer = view_layer or scene.view_layers[0]
+    if ob.hide_render or ob.name not in view_layer.objects:
+        return False
+    return not any(ob.name in c.all_objects for c in scene.collection.children_recursive if c.hide_render)
+
+
+def lights_reaching(scene, obj, view_layer=None) -> list:
+    """The lights a final render of ``scene`` lights ``obj`` with (power > 0, light linking as EEVEE
+    honours it), by name: the same set EEVEE's own lighting of the material holds."""
+    import bpy
+
+    if view_layer is None:
+        view_layer = bpy.context.view_layer if bpy.context.scene == scene else scene.view_layers[0]
     found = []
     for ob in scene.objects:
-        if ob.type != "LIGHT" or ob.hide_render or not ob.visible_get():
+        if ob.type != "LIGHT" or not renders(scene, ob, view_layer):
             continue
         if ob.data.energy <= 0 or ob.data.type not in RADIANCE_CONSTANT:
             continue
         if _reaches(ob, obj):
             found.append(ob)
     return sorted(found, key=lambda ob: ob.name)
+
+
+def hidden_in_viewport(scene_lights) -> list[str]:
+    """Names of lights that render but are hidden in the viewport (which then lacks their light)."""
+    return [ob.name for ob in scene_lights if ob.hide_viewport or ob.hide_get()]
 
 
 def casts_shadow(light_object) -> bool:

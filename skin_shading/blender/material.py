@@ -302,6 +302,7 @@ def describe_scene(obj, scene, scene_lights, textures, baked, curvature_per_mm, 
 
     albedo_image, normal_image, specular_image = textures[:3]
     shadows_enabled = bool(getattr(scene.eevee, "use_shadows", True))
+    shadow_rays = int(getattr(scene.eevee, "shadow_ray_count", 1))
     record = baked or {}
     current = None
     if is_skin(material) and material.get(MODEL_KEY) in ("WRAP", "PRE_INTEGRATED"):
@@ -311,6 +312,7 @@ def describe_scene(obj, scene, scene_lights, textures, baked, curvature_per_mm, 
     return SceneDescription(
         lights=tuple(LightDescription(ob.name, ob.data.type, lights.casts_shadow(ob)) for ob in scene_lights),
         shadows_enabled=shadows_enabled,
+        shadow_rays=shadow_rays,
         has_normal_map=normal_image is not None,
         has_baked_normals=bool(record.get("normal_images")),
         has_specular_map=specular_image is not None,
@@ -358,7 +360,8 @@ def _stored(material) -> dict:
 def plan_for(obj, scene, model="PRE_INTEGRATED", light=None, curvature_per_mm=0.1, lod_pixels=None, overrides=None,
              *, material=None, options=None):
     """(plan, lights, textures, baked record) for ``obj`` (its ``material``, default the active one) in
-    ``scene``: what apply_skin_material would build."""
+    ``scene``: what apply_skin_material would build.  ``lights`` are all the lights EEVEE renders the
+    object with; ``light`` (Scatter Only) restricts the scattering, and the plan, to that one."""
     from ..core.effects import DEFAULT_LOD_PIXELS, plan_effects
 
     overrides = dict(overrides or {})
@@ -367,8 +370,8 @@ def plan_for(obj, scene, model="PRE_INTEGRATED", light=None, curvature_per_mm=0.
     current = obj.active_material if material is None else material
     textures = _slot_textures(current)
     baked = surface.baked_record(obj)
-    scene_lights = [light] if light is not None else lights.lights_reaching(scene, obj)
-    description = describe_scene(obj, scene, scene_lights, textures, baked,
+    scene_lights = lights.lights_reaching(scene, obj)
+    description = describe_scene(obj, scene, scattered_lights(scene_lights, light), textures, baked,
                                  0.1 if curvature_per_mm is None else curvature_per_mm,
                                  DEFAULT_LOD_PIXELS if lod_pixels is None else lod_pixels, current, options)
     try:
@@ -376,6 +379,13 @@ def plan_for(obj, scene, model="PRE_INTEGRATED", light=None, curvature_per_mm=0.
     except ValueError as ex:
         raise SkinShadingError(str(ex)) from ex
     return plan, scene_lights, textures, baked
+
+
+def scattered_lights(scene_lights, light=None) -> list:
+    """The lights the material scatters: all, or only ``light`` (none when it does not render)."""
+    if light is None:
+        return list(scene_lights)
+    return [ob for ob in scene_lights if ob == light]
 
 
 # -- options ------------------------------------------------------------------------------------------
@@ -460,7 +470,7 @@ def _normals_mode(plan, baked):
     return "blend" if plan["channel_normals"] else "single"
 
 
-def _build_groups(t, material, plan, scene_lights, lut, profile, mode):
+def _build_groups(t, material, plan, scene_lights, scattered, lut, profile, mode):
     """The sub-groups the material's group instances: shading, per-type light and mix groups."""
     owner = material.name
     bound, interfaces = {}, {}
@@ -484,9 +494,10 @@ def _build_groups(t, material, plan, scene_lights, lut, profile, mode):
     eevee_lambert = plan["shadows"] or plan["world_light"]
     graph = nodes.record("LIGHT_MIX", {"shadows": False, "eevee_lambert": eevee_lambert})
     interfaces["mix"] = graph
-    if any(not _shadowed(ob, plan) for ob in scene_lights):  # only the groups some light uses
+    mixed = [ob for ob in scene_lights if ob.name in scattered]
+    if any(not _shadowed(ob, plan) for ob in mixed):  # only the groups some light uses
         bound["mix"] = t.group(graph)
-    if any(_shadowed(ob, plan) for ob in scene_lights):
+    if any(_shadowed(ob, plan) for ob in mixed):
         params = {"shadows": True, "eevee_lambert": True}
         mix_bound = {}
         if plan["shadow_scatter"]:
@@ -562,8 +573,16 @@ def _apply_slot(t, obj, scene, slot_index, given, curvature_per_mm):
     if plan["pre_integrated"]:
         lut = load_lut(options.lut_path, options.lut_size, options.lut_model, options.min_radius_mm, profile)
     notes = []
+    scattered = {ob.name for ob in scattered_lights(scene_lights, light)}
     if not scene_lights:
         notes.append("No light reaches the object: only the world lights it; add a light and apply again")
+    elif light is not None and not scattered:
+        notes.append(f"Scatter Only '{light.name}' does not light the object in a render (hidden, no power, or "
+                     "linked away): no light scatters; the others light it through EEVEE's diffuse")
+    hidden = lights.hidden_in_viewport(scene_lights)
+    if hidden:
+        notes.append(f"{', '.join(hidden)} hidden in the viewport but rendered: the skin counts "
+                     f"{'them' if len(hidden) > 1 else 'it'}, so the viewport preview lacks that light")
     mm_per_unit, source = surface.mm_per_unit_for(obj, scene)
     size = surface.size_note(obj, mm_per_unit, source)
     if size:
@@ -587,11 +606,11 @@ def _apply_slot(t, obj, scene, slot_index, given, curvature_per_mm):
         note = _normal_map_colour_space(textures[1])
         if note:
             notes.append(note)
-    bound, interfaces, lut_image = _build_groups(t, material, plan, scene_lights, lut, profile, mode)
+    bound, interfaces, lut_image = _build_groups(t, material, plan, scene_lights, scattered, lut, profile, mode)
     radius_units = [float(r) / mm_per_unit for r in profile.mean_distance_mm()]
     inner_graph = nodes.record("MATERIAL", {
-        "owner": material.name, "lights": [{"name": ob.name, "type": ob.data.type, "shadowed": _shadowed(ob, plan)}
-                                           for ob in scene_lights],
+        "owner": material.name, "lights": [{"name": ob.name, "type": ob.data.type, "shadowed": _shadowed(ob, plan),
+                                            "scatter": ob.name in scattered} for ob in scene_lights],
         "shading": "PRE_INTEGRATED" if plan["pre_integrated"] else "WRAP", "normals": mode,
         "eevee_lambert": plan["shadows"] or plan["world_light"], "shadows": plan["shadows"],
         "shadow_scatter": plan["shadow_scatter"], "specular": options.specular, "radius_units": radius_units,
@@ -721,7 +740,9 @@ def scene_signature(plan, scene_lights, options=None) -> str:
     """Changes whenever the material's nodes would: the plan, the lights (name, type, shadow), the options."""
     light_part = ";".join(f"{ob.name}:{ob.data.type}:{int(lights.casts_shadow(ob))}" for ob in scene_lights)
     option_part = options.to_json() if options is not None else ""
-    return f"{plan.signature()}|{light_part}|{option_part}"
+    # The definitions' versions: a file built by an earlier release is rebuilt by the next sync.
+    versions = ",".join(f"{kind}{nodes.definition(kind)['VERSION']}" for kind in sorted(nodes.DEFINITIONS))
+    return f"{plan.signature()}|{light_part}|{option_part}|{versions}"
 
 
 def refresh_profile(material) -> bool:

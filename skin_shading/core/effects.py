@@ -37,6 +37,7 @@ class SceneDescription:
 
     lights: tuple = ()
     shadows_enabled: bool = True  # the render engine's shadows (EEVEE: scene.eevee.use_shadows)
+    shadow_rays: int = 1  # shadow rays per light and render sample (EEVEE: scene.eevee.shadow_ray_count)
     has_normal_map: bool = False
     has_baked_normals: bool = False
     has_specular_map: bool = False
@@ -130,8 +131,15 @@ def plan_effects(scene: SceneDescription, overrides: dict | None = None) -> Plan
     else:
         decide("shadows", True, f"shadow-casting lights: {', '.join(casting)}")
 
-    if effects["shadows"].enabled:
-        decide("shadow_scatter", True, "shadow edges scatter light, reddest first (Penner's penumbra LUT)")
+    if effects["shadows"].enabled and scene.shadow_rays > 1:
+        decide("shadow_scatter", True, f"{scene.shadow_rays} shadow rays a sample: shadow edges scatter light, "
+                                       "reddest first (Penner's penumbra LUT)")
+    elif effects["shadows"].enabled:
+        # Each render sample sees a shadow of 0 or 1, which the LUT leaves as it is (S(0) = 0, S(1) = 1):
+        # the penumbra appears only in the average over samples, after the LUT.
+        decide("shadow_scatter", False, "EEVEE traces 1 shadow ray a sample, so each sample's shadow is 0 or 1 "
+                                        "and the penumbra LUT changes nothing: raise Shadows > Rays (2-4) "
+                                        "for shadow edges to scatter")
     else:
         decide("shadow_scatter", False, "no shadows: no shadow edges to scatter across")
     if effects["shadow_scatter"].enabled and not effects["shadows"].enabled:

@@ -530,29 +530,16 @@ def _inverse_smoothstep(s):
 _erf = np.frompyfunc(math.erf, 1, 1)
 
 
-def shadow_scatter(shadow, penumbra_mm, profile: Profile = DEON_SKIN, order: int = 32):
-    """Penner's penumbra scattering: the shadow value after the profile has spread light across the edge.
-
-    A shadow edge is modelled as a smoothstep penumbra of width ``penumbra_mm`` (mm): the shadow
-    value along a line across the edge is p(u) = smoothstep(-w/2, w/2, u).  A point whose filtered
-    shadow is s sits at u0 = p^-1(s); the light it receives after diffusion is
-    S(s, w) = int p(u0 + x) R1(x) dx / int R1(x) dx, per channel, with R1 the profile's 1-D
-    Gaussians (the profile integrated along the edge).  Past the penumbra p is 0 or 1, which
-    integrates in closed form (erf); across it, Gauss-Legendre.  Returns (..., 3) in [0, 1]; S -> s
-    for wide penumbras, and red, which scatters farthest, brightens the shadow side most.
-    """
-    s = np.clip(np.asarray(shadow, dtype=np.float64), 0.0, 1.0)
-    w = np.asarray(penumbra_mm, dtype=np.float64)
-    if np.isnan(w).any() or (w <= 0).any():
-        raise ValueError("penumbra width must be positive (mm)")
-    s, w = np.broadcast_arrays(s, w)
-    u0 = (_inverse_smoothstep(s) - 0.5) * w  # position across the edge, mm
+def _diffused_penumbra(u0, w, profile, order):
+    """C(u0) = int p(u0 + x) R1(x) dx / int R1(x) dx per channel (..., 3): the smoothstep penumbra
+    p(u) = smoothstep(-w/2, w/2, u) (mm) diffused by R1, the profile integrated along the edge
+    (1-D Gaussians of the same variances).  Past the penumbra p is 0 or 1, which integrates in
+    closed form (erf); across it, Gauss-Legendre where each Gaussian matters (|x| < 8 sigma)."""
     sigma = profile.sigma_mm  # (G,)
     lo = (-0.5 * w - u0)[..., None]  # the penumbra in the Gaussian's variable x, (..., 1)
     hi = (0.5 * w - u0)[..., None]
     lit = 0.5 * (1.0 - _erf(hi / (sigma * math.sqrt(2.0))).astype(np.float64))  # x > hi: p = 1
     nodes, weights = np.polynomial.legendre.leggauss(order)
-    # Across the penumbra, only where each Gaussian matters (|x| < 8 sigma): narrow ones stay resolved.
     reach = _CUT_SIGMAS * sigma
     a = np.clip(lo, -reach, reach)  # (..., G)
     b = np.clip(hi, -reach, reach)
@@ -562,7 +549,43 @@ def shadow_scatter(shadow, penumbra_mm, profile: Profile = DEON_SKIN, order: int
     p = t * t * (3.0 - 2.0 * t)
     g = np.exp(-(x * x) / (2.0 * sigma[:, None] ** 2)) / (np.sqrt(2.0 * np.pi) * sigma[:, None])
     ramp = np.sum(p * g * weights, axis=-1) * half  # (..., G)
-    return np.clip((lit + ramp) @ profile.weight_array, 0.0, 1.0)
+    return (lit + ramp) @ profile.weight_array
+
+
+def shadow_scatter(shadow, penumbra_mm, profile: Profile = DEON_SKIN, order: int = 32):
+    """Penner's penumbra scattering: the shadow value after the profile has spread light across the edge.
+
+    ``shadow`` is EEVEE's shadow value s in [0, 1] (0 in the umbra), ``penumbra_mm`` the width w
+    (mm, finite, > 0) of the penumbra it ramps across.  The edge is modelled as a smoothstep
+    penumbra, p(u) = smoothstep(-w/2, w/2, u), so a point with value s sits at u0 = p^-1(s) across
+    it, and the skin there receives the penumbra diffused by the profile, C(u0) (see
+    ``_diffused_penumbra``).  A shadow value cannot tell a point at the penumbra's edge (s = 1 or 0)
+    from one far from any shadow, so the diffused penumbra is renormalised to its own ends:
+
+        S(s, w) = (C(u0) - C(-w/2)) / (C(w/2) - C(-w/2)),
+
+    which makes S(0, w) = 0 and S(1, w) = 1 exactly for every width: fully lit skin renders as
+    without shadows and the umbra stays as dark as EEVEE's shadow; the light that scatters past
+    the penumbra's ends is what this gives up.  S is non-decreasing in s.  For w >> sigma, S -> s;
+    for w ~ sigma the dark half brightens, red (which scatters farthest) most; for w << sigma
+    every channel tends to the ramp p^-1(s) and the colour fades.  Returns (..., 3) in [0, 1].
+    """
+    s = np.clip(np.asarray(shadow, dtype=np.float64), 0.0, 1.0)
+    w = np.asarray(penumbra_mm, dtype=np.float64)
+    if np.isnan(w).any() or (w <= 0).any() or np.isinf(w).any():
+        raise ValueError("penumbra width must be a finite number > 0 (mm)")
+    s, w = np.broadcast_arrays(s, w)
+    t0 = _inverse_smoothstep(s)
+    ends = _diffused_penumbra(np.stack([-0.5 * w, 0.5 * w]), np.stack([w, w]), profile, order)
+    lo, span = ends[0], ends[1] - ends[0]
+    inside = _diffused_penumbra((t0 - 0.5) * w, w, profile, order)
+    # span -> 0 only when w is far below every sigma; there C is linear in u and S is the ramp.
+    ramp = np.broadcast_to(t0[..., None], span.shape)
+    safe = np.where(span > 1e-12, span, 1.0)
+    result = np.clip(np.where(span > 1e-12, (inside - lo) / safe, ramp), 0.0, 1.0)
+    result[s >= 1.0] = 1.0  # exactly, whatever the rounding
+    result[s <= 0.0] = 0.0
+    return result
 
 
 def generate_shadow_lut(axes: ShadowLutAxes | None = None, profile: Profile = DEON_SKIN) -> np.ndarray:

@@ -97,6 +97,33 @@ def _shadow_lut_sample(table, axes, visibility, penumbra_mm):
     return bottom * (1 - ay) + top * ay
 
 
+def light_mix(diffuse, specular, radiance, light_direction, *, lambert_normal=None, geometry_normal=None,
+              visibility=None, terminator_width=0.15, shadow_lut=None, penumbra_mm=20.0):
+    """``node_groups/skin_light_mix.py`` in numpy: one light's (Scatter, Specular), each (..., 3).
+
+    ``lambert_normal`` None: the analytic variant (R x D, nothing of EEVEE's to replace); given: R x
+    (D - saturate(N_s.L)).  ``visibility`` given (with ``geometry_normal``): the shadowed variant,
+    R x (max(S, 1 - facing) x D - V x saturate(N_s.L)) with S = V, or the shadow LUT's per-channel
+    S(V, w) when ``shadow_lut`` = (table, ShadowLutAxes) is given; specular R x V x spec.
+    """
+    diffuse = np.asarray(diffuse, dtype=np.float64)
+    radiance = np.asarray(radiance, dtype=np.float64)
+    l_dir = _normalize(light_direction)
+    lambert = 0.0
+    if lambert_normal is not None:
+        lambert = np.clip(_dot(_normalize(lambert_normal), l_dir), 0.0, 1.0)[..., None]
+    if visibility is None:
+        return radiance * (diffuse - lambert), radiance * np.asarray(specular, dtype=np.float64)
+    vis = np.asarray(visibility, dtype=np.float64)[..., None]
+    facing = smoothstep(0.0, terminator_width, _dot(_normalize(geometry_normal), l_dir))[..., None]
+    shadow = vis
+    if shadow_lut is not None:  # Penner: the diffuse times the per-channel scattered shadow
+        table, axes = shadow_lut
+        shadow = _shadow_lut_sample(table, axes, vis[..., 0], penumbra_mm)
+    scatter = radiance * (np.maximum(shadow, 1.0 - facing) * diffuse - vis * lambert)
+    return scatter, radiance * vis * np.asarray(specular, dtype=np.float64)
+
+
 def skin_material(lights, *, albedo, normal, smooth_normal, view, lut=None, curvature_per_mm=0.1, scatter_scale=1.0,
                   normals="single", channel_normals=None, softening=(1.0, 0.22, 0.14), eevee_lighting=None,
                   shadows=False, shadow_lut=None, penumbra_mm=20.0, terminator_width=0.15, specular="PAPER",
@@ -105,8 +132,10 @@ def skin_material(lights, *, albedo, normal, smooth_normal, view, lut=None, curv
                   scatter_color=(0.15, 0.0, 0.0)):
     """The whole skin material (``node_groups/skin_material.py``) in numpy: what its EEVEE output emits.
 
-    ``lights``: (direction towards the light (..., 3), radiance (..., 3), casts a shadow) per light, as
-    the Skin Light groups give them.  ``eevee_lighting``: S, EEVEE's diffuse lighting of a white surface
+    ``lights``: (direction towards the light (..., 3), radiance (..., 3), casts a shadow[, extra]) per
+    light EEVEE renders, as the Skin Light groups give them; ``extra`` may hold ``diffuse_factor`` and
+    ``specular_factor`` (the light's Influence) and ``scatter`` (False: the light reaches the skin only
+    through EEVEE's lighting S and enters the visibility estimate).  ``eevee_lighting``: S, EEVEE's diffuse lighting of a white surface
     with the Lambert normal (all lights, shadows, world), which has no numpy twin: take it from a render
     (None: the fully analytic material).  ``shadow_lut``: (table (H, W, 3), ShadowLutAxes) for the
     shadow-edge scattering, or None.  ``normals``: "single", "blend" or "baked" (``channel_normals``).
@@ -128,9 +157,15 @@ def skin_material(lights, *, albedo, normal, smooth_normal, view, lut=None, curv
     else:
         lambert_normal = smooth
     scale = max(float(scatter_scale), 1e-3)
-    per_light = []
-    for direction, radiance, casts in lights:
+    per_light, lambert_only = [], []
+    for entry in lights:
+        direction, radiance, casts = entry[:3]
+        extra = entry[3] if len(entry) > 3 else {}
+        factors = (float(extra.get("diffuse_factor", 1.0)), float(extra.get("specular_factor", 1.0)))
         l_dir = _normalize(direction)
+        if not extra.get("scatter", True):
+            lambert_only.append((l_dir, np.asarray(radiance, dtype=np.float64), bool(casts), None, None, factors))
+            continue
         if model == "PRE_INTEGRATED":
             if normals == "single":
                 d = lut.sample(_dot(n_high, l_dir), curvature_per_mm * scale)
@@ -146,32 +181,33 @@ def skin_material(lights, *, albedo, normal, smooth_normal, view, lut=None, curv
                                   scatter_color=scatter_color)
             d = parts["diffuse"][..., None] + parts["scatter"][..., None] * np.asarray(scatter_color)
             spec = parts["specular"][..., None] * spec_color
-        per_light.append((l_dir, np.asarray(radiance, dtype=np.float64), bool(casts), d, spec))
+        per_light.append((l_dir, np.asarray(radiance, dtype=np.float64), bool(casts), d, spec, factors))
     eevee = eevee_lighting is not None or shadows
     visibility = None
     if shadows and per_light:
+        # S less the unshadowed lights' Lambert, over the shadowed lights' unshadowed Lambert (every light
+        # EEVEE renders, scattered or not, with its diffuse factor).
         measured = np.mean(eevee_lighting, axis=-1)
-        expected = sum(np.mean(r, axis=-1) * np.maximum(_dot(lambert_normal, l_dir), 0.0)
-                       for l_dir, r, _, _, _ in per_light)
+        expected = np.zeros_like(measured)
+        for l_dir, r, casts, _, _, (diffuse_factor, _) in per_light + lambert_only:
+            term = np.mean(r, axis=-1) * diffuse_factor * np.maximum(_dot(lambert_normal, l_dir), 0.0)
+            if casts:
+                expected = expected + term
+            else:
+                measured = measured - term
         visibility = np.clip(np.divide(measured, expected, out=np.zeros_like(measured), where=expected != 0), 0, 1)
+        if not any(casts for _, _, casts, _, _, _ in per_light + lambert_only):
+            visibility = np.ones_like(measured)
     diffuse_light = np.zeros(np.shape(smooth))
     specular_sum = np.zeros(np.shape(smooth))
-    for l_dir, radiance, casts, d, spec in per_light:
-        lambert = np.clip(_dot(lambert_normal, l_dir), 0.0, 1.0)[..., None] if eevee else 0.0
-        if shadows and casts:
-            vis = visibility[..., None]
-            facing = smoothstep(0.0, terminator_width, _dot(smooth, l_dir))[..., None]
-            scatter_vis = np.maximum(vis, 1.0 - facing)
-            scatter = radiance * (scatter_vis * d - vis * lambert)
-            if shadow_lut is not None:
-                table, axes = shadow_lut
-                scattered = _shadow_lut_sample(table, axes, visibility, penumbra_mm / scale)
-                scatter = scatter + radiance * ((scattered - vis) * lambert)
-            specular_sum += radiance * vis * spec
-        else:
-            scatter = radiance * (d - lambert)
-            specular_sum += radiance * spec
-        diffuse_light += scatter
+    for l_dir, radiance, casts, d, spec, (diffuse_factor, specular_factor) in per_light:
+        shadowed = shadows and casts
+        scatter, spec_out = light_mix(
+            d, spec, radiance, l_dir, lambert_normal=lambert_normal if eevee else None,
+            geometry_normal=smooth, visibility=visibility if shadowed else None, terminator_width=terminator_width,
+            shadow_lut=shadow_lut if shadowed else None, penumbra_mm=penumbra_mm / scale)
+        diffuse_light += diffuse_factor * scatter
+        specular_sum += specular_factor * spec_out
     if eevee_lighting is not None:
         diffuse_light = np.asarray(eevee_lighting, dtype=np.float64) + diffuse_light
     amount = float(ambient_amount)

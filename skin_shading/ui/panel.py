@@ -98,6 +98,8 @@ def _draw_skin(layout, context, material):
     column.prop(settings, "lut_size")
     column.prop(settings, "lut_model")
     box.prop_search(settings, "light", bpy.data, "objects")
+    if settings.light:
+        box.label(text="The other lights light the skin without scattering", icon="INFO")
     forced = layout.box()
     forced.label(text="Effects", icon="MODIFIER")
     for name in FORCEABLE:

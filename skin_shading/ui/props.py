@@ -150,8 +150,10 @@ def _material_annotations():
                     "so a shot never recompiles the shader mid-way)")
     get, set_ = _light_name()
     out["light"] = bpy.props.StringProperty(
-        name="Only Light", get=get, set=set_, update=_rebuild,
-        description="Light the skin's scattering uses on its own (empty: every light that reaches the object)")
+        name="Scatter Only", get=get, set=set_, update=_rebuild,
+        description="The one light whose scattering the skin computes (empty: every light that reaches the "
+                    "object). The other lights still light it, through EEVEE's own diffuse (no scattering, no "
+                    "paper specular): EEVEE renders every light, so no option can remove one")
     for name in FORCEABLE:
         label, description = FORCE_LABELS[name]
         get, set_ = _force(name)
