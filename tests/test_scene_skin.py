@@ -328,11 +328,14 @@ def test_sync_follows_added_hidden_and_linked_lights(scene, bpy_module):
         assert names() == ["Light Sun"]
         assert sync.sync_scene(scene) == []  # nothing changed: nothing rebuilt
         point.hide_render = False
-        if hasattr(point, "light_linking"):
-            receivers = bpy.data.collections.new("Receivers")
-            point.light_linking.receiver_collection = receivers  # the sphere is not in it
-            sync.sync_scene(scene)
-            assert names() == ["Light Sun"]
+        from skin_shading.blender.lights import eevee_links_lights
+
+        receivers = bpy.data.collections.new("Receivers")
+        point.light_linking.receiver_collection = receivers  # the sphere is not in it
+        sync.sync_scene(scene)
+        # Linked away, the point light no longer lights the sphere where EEVEE honours linking (4.3+);
+        # 4.2's EEVEE still lights it, and so the material still counts it.
+        assert names() == (["Light Sun"] if eevee_links_lights() else ["Light Point", "Light Sun"])
     finally:
         skin_shading.unregister()
 

@@ -1,6 +1,7 @@
-"""The demo: the three looks of the paper's Figures 2-4 on one head, rendered headless.
+"""The demo's scene and the paper's three looks (Figures 2-4), used by the reference frames and benches.
 
-    python -m skin_shading demo [--subject auto|head|suzanne|sphere] [--out renders] [--size 512]
+``python -m skin_shading demo`` runs the whole pipeline of ``demo_pipeline`` (bake, looks, close-ups,
+contact sheet); this module keeps the scene builders it shares with the reference-frame tests.
 
 Looks: ``texture`` (texture mapping with plain Lambert lighting, Fig. 2), ``wrap``
 (Algorithm 1, Fig. 3) and ``pre_integrated`` (Algorithm 2, Fig. 4).  The subject is the
@@ -9,7 +10,6 @@ scanned head of ../shared/assets when present (or $SKIN_SHADING_ASSETS), else Su
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import time
@@ -171,35 +171,7 @@ def render_looks(scene, objects, light, looks=tuple(LOOKS)):
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m skin_shading demo", description=__doc__.splitlines()[0])
-    parser.add_argument("--subject", default="auto", choices=["auto", "head", "suzanne", "sphere"])
-    parser.add_argument("--out", type=Path, default=Path("renders"))
-    parser.add_argument("--size", type=int, default=512, help="frame height in pixels (default 512)")
-    parser.add_argument("--samples", type=int, default=4, help="EEVEE TAA samples (default 4)")
-    args = parser.parse_args(argv)
-    subject = args.subject
-    if subject == "auto":
-        subject = "head" if (assets_dir() / "LeePerrySmith.glb").is_file() else "suzanne"
-        if subject == "suzanne":
-            print(f"scanned head not found at {assets_dir()}: rendering Suzanne (set SKIN_SHADING_ASSETS)")
-    if not (16 <= args.size <= 4096):
-        parser.error("--size must be between 16 and 4096")
-    if not (1 <= args.samples <= 4096):
-        parser.error("--samples must be between 1 and 4096")
-    try:
-        args.out.mkdir(parents=True, exist_ok=True)
-    except OSError as ex:
-        parser.error(f"cannot create the output folder {args.out}: {ex}")
-    scene, objects, sun = build_scene([subject], args.size, args.samples)
-    frames = render_looks(scene, objects, sun)
-    from .material import plan_for
+    """``python -m skin_shading demo``: the whole pipeline (``demo_pipeline``)."""
+    from . import demo_pipeline
 
-    plan = plan_for(objects[0][0], scene, "PRE_INTEGRATED", sun, objects[0][1])[0]
-    print("effects plan of the pre-integrated look (what is simulated and why):")
-    for line in plan.lines():
-        print(f"  {line}")
-    for look, (pixels, seconds) in frames.items():
-        path = args.out / f"{subject}_{look}.png"
-        render.save_png(pixels, path)
-        print(f"{look:15s} {seconds:6.2f} s  -> {path}")
-    return 0
+    return demo_pipeline.main(argv)
