@@ -331,8 +331,16 @@ def cmd_bench_bake(args) -> int:
         times.append(result["seconds"])
     seconds = statistics.median(times)
     ok &= seconds <= 2.0
-    rows.append((f"curvature, {result['triangles']:,} triangles", seconds, 2.0,
-                 f"max rel. error {result['max_rel_error']:.1e} (UV sphere)"))
+    rows.append((f"mean curvature, {result['triangles']:,} triangles", seconds, 2.0,
+                 f"max rel. error {result['max_rel_error']:.1e} (UV sphere, no smoothing)"))
+    # What the bake computes by default: the largest principal curvature, smoothed 2.5 mm on the
+    # surface (a head-sized sphere of radius 100 mm, so the smoothing spans many edges).  One run.
+    result = curvature.bench(args.triangles, radius=100.0, measure=curvature.BAKE_MEASURE,
+                             smoothing_mm=curvature.BAKE_SMOOTHING_MM, runs=1)
+    ok &= result["seconds"] <= 2.0
+    rows.append((f"bake's curvature, {result['triangles']:,} triangles", result["seconds"], 2.0,
+                 f"{curvature.BAKE_MEASURE} measure, {curvature.BAKE_SMOOTHING_MM:g} mm smoothing; max rel. error "
+                 f"{result['max_rel_error']:.1e}; one run"))
     times = []
     for _ in range(max(1, args.repeats)):
         result = normalmap.bench(args.normal_size)

@@ -608,3 +608,112 @@ def test_the_lights_are_those_a_render_holds(bpy_module, scene, addon):
     assert {ob.name for ob in result.lights} == expected
     assert any("hidden in the viewport" in note and fill.name in note and key.name in note for note in result.notes)
     assert np.abs(_render(scene) - shown).max() <= 1e-4
+
+
+def _bump_image(bpy, size=64):
+    """A tangent-space normal map of smooth bumps (slopes up to about 0.35 rad), Non-Color."""
+    u = (np.arange(size) + 0.5) / size * 2 * np.pi
+    uu, vv = np.meshgrid(u, u)
+    dx, dy = 0.35 * np.cos(6 * uu) * np.sin(3 * vv), 0.35 * np.sin(6 * uu) * np.cos(3 * vv)
+    normal = np.dstack([-dx, -dy, np.ones_like(dx)])
+    normal /= np.linalg.norm(normal, axis=2, keepdims=True)
+    image = bpy.data.images.new("bumps", size, size, float_buffer=True)
+    image.colorspace_settings.is_data = True
+    rgba = np.ones((size, size, 4), dtype=np.float32)
+    rgba[..., :3] = normal * 0.5 + 0.5
+    image.pixels.foreach_set(rgba.ravel())
+    return image
+
+
+def _normal_map_node(tree, image):
+    texture = tree.nodes.new("ShaderNodeTexImage")
+    texture.image = image
+    normal_map = tree.nodes.new("ShaderNodeNormalMap")
+    tree.links.new(texture.outputs["Color"], normal_map.inputs["Color"])
+    return normal_map.outputs["Normal"]
+
+
+def test_the_composition_with_a_normal_map_matches_numpy(bpy_module, scene, addon):
+    """A bumpy sphere (a normal map, no bakes: each channel's normal blends the detailed towards the smooth
+    one) under a shadowed sun: the material against its numpy twin at <= 1e-3, with EEVEE's own detailed
+    normal and Lambert lighting (the Lambert normal is the green blend) as inputs.  The twin fails when the
+    red channel reads the detailed normal instead of its softened one."""
+    from skin_shading.blender import render
+    from skin_shading.core import lut as lut_core
+    from skin_shading.core import shading
+
+    bpy = bpy_module
+    render.configure_eevee(scene, 48, 48, 1)
+    render.plain_world(scene, (0.0, 0.0, 0.0))
+    _camera(bpy, scene)
+    obj = _sphere(bpy, albedo=(0.8, 0.6, 0.5, 1.0))
+    image = _bump_image(bpy)
+    source = obj.material_slots[0].material
+    bsdf = next(n for n in source.node_tree.nodes if n.type == "BSDF_PRINCIPLED")
+    source.node_tree.links.new(_normal_map_node(source.node_tree, image), bsdf.inputs["Normal"])
+    sun = _light(bpy, "SUN", rotation=(math.radians(-20), math.radians(50), 0.0), energy=1.0)
+    bpy.context.view_layer.objects.active = obj
+    bpy.context.view_layer.update()
+    result = addon.apply_skin_material(obj, "PRE_INTEGRATED", scene=scene, specular="PAPER", curvature_per_mm=0.4)
+    assert result.plan["channel_normals"] and not result.plan["curvature_texture"]
+    skin = _render(scene)
+    smooth = _geometry(bpy, scene, obj, "Normal")
+    detailed = []
+    for sign in (1.0, -1.0):
+        def build(tree, sign=sign):
+            scale = tree.nodes.new("ShaderNodeVectorMath")
+            scale.operation = "SCALE"
+            tree.links.new(_normal_map_node(tree, image), scale.inputs[0])
+            scale.inputs["Scale"].default_value = sign
+            positive = tree.nodes.new("ShaderNodeVectorMath")
+            positive.operation = "MAXIMUM"
+            tree.links.new(scale.outputs["Vector"], positive.inputs[0])
+            positive.inputs[1].default_value = (0.0, 0.0, 0.0)
+            return positive.outputs["Vector"]
+
+        _emit(bpy, obj, build)
+        detailed.append(_render(scene))
+    detailed = detailed[0] - detailed[1]
+    # S with the material's Lambert normal: the detailed normal blended 0.22 of the way to the smooth one.
+    material = bpy.data.materials.new("white diffuse, green normal")
+    if bpy.app.version < (5, 0, 0):
+        material.use_nodes = True
+    tree = material.node_tree
+    tree.nodes.clear()
+    geometry = tree.nodes.new("ShaderNodeNewGeometry")
+    blend = tree.nodes.new("ShaderNodeMix")
+    blend.data_type = "VECTOR"
+    blend.inputs["Factor"].default_value = 0.22
+    tree.links.new(_normal_map_node(tree, image), blend.inputs[4])
+    tree.links.new(geometry.outputs["Normal"], blend.inputs[5])
+    unit = tree.nodes.new("ShaderNodeVectorMath")
+    unit.operation = "NORMALIZE"
+    tree.links.new(blend.outputs[1], unit.inputs[0])
+    diffuse = tree.nodes.new("ShaderNodeBsdfDiffuse")
+    diffuse.inputs["Color"].default_value = (1, 1, 1, 1)
+    tree.links.new(unit.outputs["Vector"], diffuse.inputs["Normal"])
+    to_rgb = tree.nodes.new("ShaderNodeShaderToRGB")
+    emission = tree.nodes.new("ShaderNodeEmission")
+    output = tree.nodes.new("ShaderNodeOutputMaterial")
+    tree.links.new(diffuse.outputs[0], to_rgb.inputs[0])
+    tree.links.new(to_rgb.outputs["Color"], emission.inputs["Color"])
+    tree.links.new(emission.outputs[0], output.inputs["Surface"])
+    material.surface_render_method = "BLENDED"
+    material.use_transparency_overlap = False
+    obj.material_slots[0].material = material
+    lambert = _render(scene)
+    view = np.broadcast_to((0.0, 0.0, 1.0), smooth.shape)
+    lut = lut_core.Lut(lut_core.generate(256, 256).data, lut_core.LutAxes(256, 256, 1.0))
+    inside = _disc(48, margin=0.9)
+
+    def twin(softening):
+        return shading.skin_material(_lights_at([sun], smooth), albedo=(0.8, 0.6, 0.5), normal=detailed,
+                                     smooth_normal=smooth, view=view, lut=lut, curvature_per_mm=0.4, normals="blend",
+                                     softening=softening, eevee_lighting=lambert, shadows=True,
+                                     specular="PAPER")["final"]
+
+    errors = {"intact": np.abs(skin - twin((1.0, 0.22, 0.14)))[inside].max(),
+              "red reads the detailed normal": np.abs(skin - twin((0.0, 0.22, 0.14)))[inside].max()}
+    print("normal-map composition max errors:", errors)
+    assert errors["intact"] <= 1e-3, errors
+    assert errors["red reads the detailed normal"] > 2e-3, errors

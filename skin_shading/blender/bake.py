@@ -24,6 +24,7 @@ import numpy as np
 
 import bpy
 
+from ..core import curvature as curvature_core
 from ..core import lut as lut_core
 from ..core.profile import DEON_SKIN
 from ..errors import SkinShadingError
@@ -40,7 +41,10 @@ from .surface import (  # noqa: F401  (re-exported: older scripts import them fr
 
 #: The UV map the bakes create when the mesh has none or its UVs overlap.
 BAKE_UV_MAP = "SkinBake"
-MAPS = ("curvature", "normals", "lut")
+MAPS = ("curvature", "normals", "lut", "curvature_direction")
+# The curvature the bakes store, and its smoothing: core.curvature's defaults (docs/curvature.md).
+DEFAULT_SMOOTHING_MM = curvature_core.BAKE_SMOOTHING_MM
+DEFAULT_CURVATURE_MEASURE = curvature_core.BAKE_MEASURE
 FORMATS = ("exr", "png", "tif")
 #: Largest bake resolution (a 16384^2 float RGBA image is 4 GiB).
 MAX_BAKE_SIZE = 8192
@@ -53,7 +57,12 @@ class BakeSettings:
     size: int = 2048
     mm_per_unit: float | None = None
     maps: tuple = ("curvature", "normals")
-    smoothing: int = 8  # best near 16 on a noisy torus (core.accuracy.curvature_smoothing_sweep); 8 keeps detail
+    # Deprecated: 1-ring averaging iterations (what the bakes used before smoothing_mm; their reach shrinks
+    # when the mesh is subdivided).  None: use smoothing_mm.  A whole number keeps old scripts working,
+    # with the old result (the mean curvature) and a note.
+    smoothing: int | None = None
+    smoothing_mm: float = DEFAULT_SMOOTHING_MM  # curvature smoothing, mm on the surface (heat kernel's sigma)
+    curvature_measure: str = DEFAULT_CURVATURE_MEASURE  # "mean" |k1 + k2| / 2 or "max" max(|k1|, |k2|)
     normal_convention: str = "OPENGL"
     normal_map_path: str | None = None
     out_dir: str | None = None
@@ -72,6 +81,7 @@ class BakeResult:
     mm_per_unit_source: str
     uv_map: str | None = None
     curvature_image: str | None = None
+    curvature_direction_image: str | None = None
     normal_images: tuple = ()
     curvature_stats: dict = field(default_factory=dict)
     files: list = field(default_factory=list)
@@ -263,7 +273,9 @@ def _check_outputs(settings, names):
                                else f"output path {folder} is not a folder")
     if not os.access(folder, os.W_OK):
         raise SkinShadingError(f"output folder {folder} is not writable")
-    paths = [folder / f"{stem}.{fmt}" for stem in names for fmt in settings.formats]
+    paths = [folder / (f"{stem}.exr" if stem.endswith("_curvature_direction") else f"{stem}.{fmt}")
+             for stem in names for fmt in settings.formats]
+    paths = list(dict.fromkeys(paths))
     existing = [str(p) for p in paths if p.exists()]
     if existing and not settings.overwrite:
         raise SkinShadingError(f"would overwrite {', '.join(existing)}: pass overwrite to replace them")
@@ -273,6 +285,79 @@ def _check_outputs(settings, names):
 def _file_stem(obj_name, what):
     safe = "".join(c if c.isalnum() or c in "-_" else "_" for c in obj_name)
     return f"{safe}_{what}"
+
+
+#: What the curvature direction map holds (its files' metadata, and the docs).
+CURVATURE_DIRECTION_DOC = (
+    "curvature direction: R = H = (k1 + k2) / 2, (G, B) = a = (k1 - k2) / 2 (cos 2 psi, sin 2 psi), 1/mm, signed "
+    "(positive convex), psi the angle of the first principal direction from the UV map's tangent T towards "
+    "B = sign * (N x T); a shader gets the normal curvature towards the light as "
+    "k = H + a . (x^2 - y^2, 2 x y) / max(x^2 + y^2, 1e-6), (x, y) = (L.T, L.B); linear in R, G, B, so bilinear "
+    "filtering is exact")
+
+
+def _corner_tangents(arrays: MeshArrays, uv_name, uv, tri_uv, normals, notes):
+    """Tangent frames (T, B) per triangle corner, each (m, 3, 3), for the doubled-angle encoding.
+
+    Blender's MikkTSpace tangents of ``uv_name`` (what a shader's Tangent and Normal Map nodes use)
+    when the evaluated mesh has that UV map; otherwise (a new xatlas layout, not on the mesh yet) the
+    per-UV-vertex average of the triangles' dP/du, made orthogonal to the vertex normal, with the
+    bitangent's sign from the UV winding (a MikkTSpace-like frame; shaders read the map through
+    the Tangent node once the layout is stored, so the two agree to a few degrees)."""
+    mesh = arrays.mesh
+    if uv_name in arrays.uv_names:
+        try:
+            mesh.calc_tangents(uvmap=uv_name)
+            n_loops = len(mesh.loops)
+            t = np.empty(n_loops * 3)
+            mesh.loops.foreach_get("tangent", t)
+            sign = np.empty(n_loops)
+            mesh.loops.foreach_get("bitangent_sign", sign)
+            nrm = np.empty(n_loops * 3)
+            if hasattr(mesh, "corner_normals"):
+                mesh.corner_normals.foreach_get("vector", nrm)
+            else:  # Blender before 4.1
+                mesh.loops.foreach_get("normal", nrm)
+            t, nrm = t.reshape(-1, 3)[arrays.loops], nrm.reshape(-1, 3)[arrays.loops]
+            b = sign[arrays.loops][..., None] * np.cross(nrm, t)
+            return t, b
+        except RuntimeError as ex:  # e.g. faces with more than four corners
+            notes.append(f"MikkTSpace tangents unavailable ({ex}): curvature direction in UV-gradient tangents")
+    p = arrays.vertices_mm[arrays.triangles]  # (m, 3, 3)
+    q = np.asarray(uv, dtype=np.float64)[tri_uv]  # (m, 3, 2)
+    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+    d1, d2 = q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]
+    det = d1[:, 0] * d2[:, 1] - d2[:, 0] * d1[:, 1]
+    inv = np.where(np.abs(det) > 0, 1.0 / np.where(det != 0, det, 1.0), 0.0)
+    area = np.linalg.norm(np.cross(e1, e2), axis=1)
+    tf = (e1 * d2[:, 1:2] - e2 * d1[:, 1:2]) * (inv * area)[:, None]
+    bf = (e2 * d1[:, 0:1] - e1 * d2[:, 0:1]) * (inv * area)[:, None]
+    n_uv = len(uv)
+    flat = tri_uv.ravel()
+    t_uv = np.stack([np.bincount(flat, np.repeat(tf[:, c], 3), n_uv) for c in range(3)], 1)
+    b_uv = np.stack([np.bincount(flat, np.repeat(bf[:, c], 3), n_uv) for c in range(3)], 1)
+    nrm = normals[arrays.triangles]  # (m, 3, 3)
+    t = t_uv[tri_uv]
+    t = t - (t * nrm).sum(-1, keepdims=True) * nrm
+    t /= np.maximum(np.linalg.norm(t, axis=-1, keepdims=True), 1e-300)
+    b = np.cross(nrm, t)
+    sign = np.where((b * b_uv[tri_uv]).sum(-1, keepdims=True) < 0, -1.0, 1.0)
+    return t, sign * b
+
+
+def direction_per_uv_vertex(principal, triangles, tri_uv, n_uv, tangent, bitangent) -> np.ndarray:
+    """(n_uv, 3): the doubled-angle encoding (H, a_x, a_y) of ``core.curvature.encode_direction`` in each
+    corner's tangent frame, averaged over the corners that share a UV vertex (the encoding is linear,
+    so averaging is filtering)."""
+    from ..core import curvature as curvature_core
+
+    vid = np.asarray(triangles).reshape(-1)
+    corners = curvature_core.PrincipalCurvatures(principal.k1[vid], principal.k2[vid], principal.d1[vid],
+                                                 principal.normal[vid])
+    enc = curvature_core.encode_direction(corners, tangent.reshape(-1, 3), bitangent.reshape(-1, 3))
+    flat = np.asarray(tri_uv).reshape(-1)
+    count = np.maximum(np.bincount(flat, minlength=n_uv), 1)
+    return np.stack([np.bincount(flat, enc[:, c], n_uv) / count for c in range(3)], axis=1)
 
 
 def bake_steps(obj, settings: BakeSettings, scene=None, depsgraph=None):
@@ -293,8 +378,18 @@ def bake_steps(obj, settings: BakeSettings, scene=None, depsgraph=None):
         raise SkinShadingError(f"unknown formats {sorted(bad_formats)}: choose from {', '.join(FORMATS)}")
     if obj is None or obj.type != "MESH":
         raise SkinShadingError("select a mesh object to bake")
-    if not isinstance(settings.smoothing, int) or isinstance(settings.smoothing, bool) or settings.smoothing < 0:
+    if settings.smoothing is not None and (not isinstance(settings.smoothing, int) or isinstance(settings.smoothing, bool)
+                                           or settings.smoothing < 0):
         raise SkinShadingError(f"curvature smoothing must be a whole number >= 0, got {settings.smoothing!r}")
+    try:
+        smoothing_mm = float(settings.smoothing_mm)
+    except (TypeError, ValueError):
+        smoothing_mm = float("nan")
+    if not (np.isfinite(smoothing_mm) and smoothing_mm >= 0.0):
+        raise SkinShadingError(f"curvature smoothing must be a length >= 0 in mm, got {settings.smoothing_mm!r}")
+    if settings.curvature_measure not in curvature_core.MEASURES:
+        raise SkinShadingError(f"unknown curvature measure {settings.curvature_measure!r}: choose from "
+                               f"{', '.join(curvature_core.MEASURES)}")
     mm_per_unit, source = mm_per_unit_for(obj, scene, settings.mm_per_unit)
     result = BakeResult(obj.name, mm_per_unit, source)
     note = size_note(obj, mm_per_unit, source)
@@ -306,8 +401,11 @@ def bake_steps(obj, settings: BakeSettings, scene=None, depsgraph=None):
 
     blur_profile = scaled(settings.profile, settings.scatter_scale) if settings.scatter_scale != 1.0 else settings.profile
     stems = {"curvature": _file_stem(obj.name, "curvature"),
+             "curvature_direction": _file_stem(obj.name, "curvature_direction"),
              **{f"normal_{c}": _file_stem(obj.name, f"normal_{c}") for c in "RGB"}}
     names = [stems["curvature"]] if "curvature" in settings.maps else []
+    if "curvature_direction" in settings.maps:
+        names.append(stems["curvature_direction"])
     if "normals" in settings.maps:
         names += [stems[f"normal_{c}"] for c in "RGB"]
     _check_outputs(settings, names)  # refuses before anything is computed
@@ -327,14 +425,32 @@ def bake_steps(obj, settings: BakeSettings, scene=None, depsgraph=None):
     try:
         if "normals" in settings.maps:
             normal_pixels, normal_uv_name, normal_label = _normal_source(obj, settings)
-        if "curvature" in settings.maps:
+        if "curvature" in settings.maps or "curvature_direction" in settings.maps:
             yield 0.10, "curvature"
             start = time.perf_counter()
+            principal = None
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always", curvature_core.CurvatureWarning)
-                kappa = curvature_core.vertex_curvature(arrays.vertices_mm, arrays.triangles,
-                                                         smoothing=settings.smoothing)
-            result.notes.extend(str(w.message) for w in caught if issubclass(w.category, curvature_core.CurvatureWarning))
+                if settings.smoothing is not None:  # deprecated iterations: the old bake, unchanged
+                    kappa = curvature_core.vertex_curvature(arrays.vertices_mm, arrays.triangles,
+                                                             smoothing=settings.smoothing)
+                    result.notes.append(
+                        f"curvature smoothing given as {settings.smoothing} 1-ring iterations (deprecated: their "
+                        "reach depends on the mesh's resolution); baked the mean curvature with them. Pass "
+                        f"smoothing_mm (default {DEFAULT_SMOOTHING_MM:g} mm) instead")
+                    if "curvature_direction" in settings.maps or settings.curvature_measure != "mean":
+                        principal = curvature_core.principal_curvatures(arrays.vertices_mm, arrays.triangles,
+                                                                        smoothing_mm=smoothing_mm)
+                elif settings.curvature_measure == "mean" and "curvature_direction" not in settings.maps:
+                    kappa = curvature_core.vertex_curvature(arrays.vertices_mm, arrays.triangles,
+                                                             smoothing_mm=smoothing_mm)
+                else:
+                    principal = curvature_core.principal_curvatures(arrays.vertices_mm, arrays.triangles,
+                                                                    smoothing_mm=smoothing_mm)
+                    kappa = (np.abs(principal.mean) if settings.curvature_measure == "mean"
+                             else principal.largest())
+            notes = dict.fromkeys(str(w.message) for w in caught if issubclass(w.category, curvature_core.CurvatureWarning))
+            result.notes.extend(notes)
             result.curvature_stats = curvature_core.curvature_stats(kappa)
             result.seconds["curvature"] = time.perf_counter() - start
             if len(kappa) == arrays.n_original_vertices:
@@ -354,12 +470,20 @@ def bake_steps(obj, settings: BakeSettings, scene=None, depsgraph=None):
             start = time.perf_counter()
             size = (int(settings.size), int(settings.size))
             raster = uvraster.rasterize(uv, tri_uv, size)
-            # Each UV vertex belongs to one mesh vertex, so per-vertex values carry over.
-            axis = np.zeros(len(uv))
-            axis[tri_uv.ravel()] = np.clip(kappa * settings.min_radius_mm, 0.0, 1.0)[arrays.triangles.ravel()]
-            texture = np.where(raster.mask, raster.sample(axis).reshape(raster.mask.shape), 0.0)
-            texture = uvraster.dilate(texture[..., None].astype(np.float32), raster.mask, GUTTER_TEXELS)
-            computed["curvature"] = texture
+            if "curvature" in settings.maps:
+                # Each UV vertex belongs to one mesh vertex, so per-vertex values carry over.
+                axis = np.zeros(len(uv))
+                axis[tri_uv.ravel()] = np.clip(kappa * settings.min_radius_mm, 0.0, 1.0)[arrays.triangles.ravel()]
+                texture = np.where(raster.mask, raster.sample(axis).reshape(raster.mask.shape), 0.0)
+                texture = uvraster.dilate(texture[..., None].astype(np.float32), raster.mask, GUTTER_TEXELS)
+                computed["curvature"] = texture
+            if "curvature_direction" in settings.maps:
+                tangent, bitangent = _corner_tangents(arrays, uv_name, uv, tri_uv, principal.normal, result.notes)
+                encoded = direction_per_uv_vertex(principal, arrays.triangles, tri_uv, len(uv), tangent, bitangent)
+                texture = raster.sample(encoded)
+                texture[~raster.mask] = 0.0
+                computed["curvature_direction"] = uvraster.dilate(texture.astype(np.float32), raster.mask,
+                                                                  GUTTER_TEXELS)
             result.seconds["curvature_texture"] = time.perf_counter() - start
         if "normals" in settings.maps:
             yield 0.55, f"softening the normal map {normal_label} per channel"
@@ -411,6 +535,9 @@ def bake_steps(obj, settings: BakeSettings, scene=None, depsgraph=None):
             attribute.data.foreach_set("value", computed["attribute"].astype(np.float32))
         if "curvature" in computed:
             result.curvature_image = _store_image(f"{obj.name} Curvature", computed["curvature"]).name
+        if "curvature_direction" in computed:
+            result.curvature_direction_image = _store_image(f"{obj.name} Curvature Direction",
+                                                            computed["curvature_direction"]).name
         if "normals" in computed:
             result.normal_images = tuple(
                 _store_image(f"{obj.name} Normal {c}", computed["normals"][c]).name for c in "RGB")
@@ -418,7 +545,11 @@ def bake_steps(obj, settings: BakeSettings, scene=None, depsgraph=None):
                   "profile": settings.profile.name, "scatter_scale": float(settings.scatter_scale),
                   "normal_images": list(result.normal_images), "mm_per_unit": mm_per_unit,
                   "min_radius_mm": settings.min_radius_mm, "normal_convention": settings.normal_convention,
-                  "curvature_stats": result.curvature_stats or None}
+                  "curvature_stats": result.curvature_stats or None,
+                  "curvature_measure": settings.curvature_measure if settings.smoothing is None else "mean",
+                  "curvature_smoothing_mm": smoothing_mm if settings.smoothing is None else None,
+                  "curvature_smoothing_iterations": settings.smoothing,
+                  "curvature_direction_image": result.curvature_direction_image}
         obj[BAKE_KEY] = json.dumps(record)
     except Exception:
         for kind, name in created:
@@ -460,6 +591,12 @@ def _write_all(computed, stems, settings, lut_stem, folder, written, imagefile):
     if "curvature" in computed:
         write(stems["curvature"], np.repeat(computed["curvature"], 3, axis=2),
               f"curvature LUT axis s = clamp(curvature_per_mm * {settings.min_radius_mm:g}, 0, 1)")
+    if "curvature_direction" in computed:
+        # Signed values: float EXR whatever the formats asked for (an 8/16-bit PNG cannot hold them).
+        path = folder / f"{stems['curvature_direction']}.exr"
+        imagefile.write_image(path, computed["curvature_direction"], overwrite=settings.overwrite, colorspace="Non-Color",
+                              metadata={**meta, "skin_shading:map": CURVATURE_DIRECTION_DOC})
+        written.append(str(path))
     if "normals" in computed:
         for c in "RGB":
             write(stems[f"normal_{c}"], computed["normals"][c],

@@ -1,7 +1,8 @@
 """``python -m skin_shading bake``: scripted bakes, also from ``blender --background``.
 
     python -m skin_shading bake INPUT --object NAME --out DIR [--size 2048] [--mm-per-unit X]
-                                [--maps curvature,normals,lut] [--formats exr,png,tif] ...
+                                [--maps curvature,normals,lut,curvature_direction] [--formats exr,png,tif]
+                                [--smoothing-mm 5] [--curvature-measure mean|max] ...
     blender --background FILE.blend --python tools/blender_bake.py -- --object NAME --out DIR ...
 
 INPUT is a .blend, .glb/.gltf, .fbx or .obj file (with ``blender --python`` the open file is used
@@ -17,7 +18,7 @@ from pathlib import Path
 import bpy
 
 from ..errors import SkinShadingError
-from .bake import FORMATS, MAPS, MAX_BAKE_SIZE, BakeSettings, bake
+from .bake import DEFAULT_CURVATURE_MEASURE, DEFAULT_SMOOTHING_MM, FORMATS, MAPS, MAX_BAKE_SIZE, BakeSettings, bake
 
 IMPORTERS = {".glb": "gltf", ".gltf": "gltf", ".fbx": "fbx", ".obj": "obj"}
 
@@ -90,7 +91,13 @@ def build_parser():
     parser.add_argument("--normal-map", help="detailed tangent-space normal map file (default: the material's)")
     parser.add_argument("--convention", choices=("opengl", "directx"), default="opengl",
                         help="normal map green-channel convention (default opengl)")
-    parser.add_argument("--smoothing", type=int, default=8, help="curvature smoothing iterations (default 8)")
+    parser.add_argument("--smoothing-mm", type=float, default=DEFAULT_SMOOTHING_MM,
+                        help=f"curvature smoothing, mm on the surface (default {DEFAULT_SMOOTHING_MM:g})")
+    parser.add_argument("--smoothing", type=int, default=None,
+                        help="deprecated: curvature smoothing as 1-ring iterations (the old bake; overrides --smoothing-mm)")
+    parser.add_argument("--curvature-measure", choices=("mean", "max"), default=DEFAULT_CURVATURE_MEASURE,
+                        help="what the curvature map stores: mean |k1 + k2| / 2 or max max(|k1|, |k2|) "
+                        f"(default {DEFAULT_CURVATURE_MEASURE})")
     parser.add_argument("--overwrite", action="store_true", help="replace existing files")
     parser.add_argument("--save", type=Path, help="also save the .blend with the baked images and material")
     parser.add_argument("--apply", action="store_true", help="apply the pre-integrated skin material after baking")
@@ -102,8 +109,10 @@ def main(argv=None) -> int:
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     if not (16 <= args.size <= MAX_BAKE_SIZE):
         parser.error(f"--size must be between 16 and {MAX_BAKE_SIZE}")
-    if args.smoothing < 0:
+    if args.smoothing is not None and args.smoothing < 0:
         parser.error("--smoothing must be >= 0")
+    if not (args.smoothing_mm >= 0 and args.smoothing_mm < float("inf")):
+        parser.error("--smoothing-mm must be a length >= 0 (mm)")
     try:
         if args.save is not None and args.save.exists() and not args.overwrite:
             raise SkinShadingError(f"would overwrite {args.save}: pass --overwrite")
@@ -111,7 +120,8 @@ def main(argv=None) -> int:
             load_input(args.input)
         obj = find_object(args.object)
         settings = BakeSettings(size=args.size, mm_per_unit=args.mm_per_unit, maps=args.maps,
-                                smoothing=args.smoothing, normal_convention=args.convention.upper(),
+                                smoothing=args.smoothing, smoothing_mm=args.smoothing_mm,
+                                curvature_measure=args.curvature_measure, normal_convention=args.convention.upper(),
                                 normal_map_path=args.normal_map, out_dir=str(args.out), formats=args.formats,
                                 overwrite=args.overwrite)
         result = bake(obj, settings, bpy.context.scene,

@@ -41,6 +41,29 @@ def subsurface_material(name: str, mm_per_unit: float, *, method: str = "RANDOM_
     return material
 
 
+#: The base colour Cycles renders the white reference with.  Random Walk inverts the base colour into a
+#: single-scattering albedo that hits its clamp near 0.915 (docs/cycles.md): a white walk then needs
+#: thousands of bounces, Cycles drops those still inside after 256, and the frame is 0.91 of Lambert at
+#: every radius.  Below 0.9 the inversion is within 1.2 %, so the reference renders 0.9 and is divided
+#: by 0.9 (r = 100 mm: 0.0027 RMSE of bias from Lambert, against 0.047 white).
+CYCLES_REFERENCE_ALBEDO = 0.9
+
+
+def cycles_reference_frames(scene, obj, name: str, mm_per_unit: float, samples_list, frames_of):
+    """Cycles frames of ``obj`` as a white scatterer: rendered at ``CYCLES_REFERENCE_ALBEDO`` and divided
+    by it, through ``frames_of(scene, samples_list)`` ({samples: (pixels, seconds)}); the object keeps
+    its material afterwards."""
+    kept = obj.material_slots[0].material
+    material = subsurface_material(name, mm_per_unit, albedo=(CYCLES_REFERENCE_ALBEDO,) * 3)
+    obj.material_slots[0].material = material
+    try:
+        frames = frames_of(scene, samples_list)
+    finally:
+        obj.material_slots[0].material = kept
+        bpy.data.materials.remove(material)
+    return {n: (pixels / CYCLES_REFERENCE_ALBEDO, seconds) for n, (pixels, seconds) in frames.items()}
+
+
 def configure_cycles(scene, samples: int, seed: int = 0) -> None:
     """Cycles on the CPU, ``samples`` per pixel, no adaptive sampling or denoising, a box-sharp pixel filter."""
     scene.render.engine = "CYCLES"

@@ -172,7 +172,8 @@ def rendered_sweep(radii, size, samples, lut_size, cycles_samples):
         sphere.material_slots[0].material = references.subsurface_material(f"report sss {radius:g}", radius)
         pixels = render.render_pixels(scene)[..., :3].astype(np.float64)
         per_look.setdefault(EEVEE_SSS, []).append({"radius_mm": radius, **_errors(pixels, truth, mask)})
-        frames = _cycles_frames(scene, cycles_samples)
+        frames = references.cycles_reference_frames(scene, sphere, f"report cycles {radius:g}", radius,
+                                                    cycles_samples, _cycles_frames)
         convergence[radius] = _cycles_convergence(frames, truth, mask)
         best = convergence[radius]["errors"][max(cycles_samples)]
         per_look.setdefault(CYCLES, []).append({"radius_mm": radius, **best})
@@ -336,7 +337,7 @@ def head_study(folder, size, samples, lut_size, cycles_samples, decimate=1.0, su
     head.material_slots[0].material = references.subsurface_material("report head sss", mm)
     frames[EEVEE_SSS] = render.render_pixels(scene)[..., :3].astype(np.float64)
     rows[EEVEE_SSS] = _errors(frames[EEVEE_SSS], truth, mask)
-    cycles = _cycles_frames(scene, cycles_samples)
+    cycles = references.cycles_reference_frames(scene, head, "report head cycles", mm, cycles_samples, _cycles_frames)
     convergence = _cycles_convergence(cycles, truth, mask)
     frames[CYCLES] = cycles[max(cycles_samples)][0]
     rows[CYCLES] = convergence["errors"][max(cycles_samples)]
@@ -443,8 +444,8 @@ def main(argv=None) -> int:
         pixels = render.render_pixels(scene)[..., :3].astype(np.float64)
         _save(pixels, args.out / f"frame_{look}.png")
         _save(_heat(pixels, truth, inside), args.out / f"diff_{look}.png", srgb=False)
-    sphere.material_slots[0].material = references.subsurface_material("report cycles frame", args.frame_radius_mm)
-    pixels = _cycles_frames(scene, cycles_samples[-1:])[cycles_samples[-1]][0]
+    pixels = references.cycles_reference_frames(scene, sphere, "report cycles frame", args.frame_radius_mm,
+                                                cycles_samples[-1:], _cycles_frames)[cycles_samples[-1]][0]
     _save(pixels, args.out / f"frame_{CYCLES}.png")
     _save(_heat(pixels, truth, inside), args.out / f"diff_{CYCLES}.png", srgb=False)
     frame_looks.append(CYCLES)

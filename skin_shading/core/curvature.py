@@ -1,9 +1,59 @@
-"""Per-vertex mean curvature of a triangle mesh, for the curvature (1/r) axis of the pre-integrated LUT.
+"""Per-vertex curvature of a triangle mesh, for the curvature (1/r) axis of the pre-integrated LUT.
 
 Pure numpy and the standard library (Blender's Python has numpy but no scipy); never imports bpy.
 
-Public API: :func:`vertex_curvature`, :class:`CurvatureWarning`, :func:`curvature_stats`, and
-:func:`bench` (timing and accuracy on a UV sphere).
+Public API: :func:`vertex_curvature` (the mean curvature, or with ``measure="max"`` the largest
+principal curvature), :func:`principal_curvatures` (k1 >= k2 and the first principal direction),
+smoothing as a length in mm on the surface (``smoothing_mm``, a heat kernel), the doubled-angle
+direction encoding for a bake and a shader (:func:`encode_direction`, :func:`decode_direction`,
+:func:`light_doubled_angle`, :func:`principal_from_encoded`), the LUT's rule for negative
+(concave, saddle) directional curvature (:func:`lut_curvature`), :class:`CurvatureWarning`,
+:func:`curvature_stats`, and :func:`bench` (timing and accuracy on a UV sphere).  What each
+measure is worth against the surface integral: docs/curvature.md.
+
+Units: curvatures in 1/(mesh unit) (1/mm for a mesh in mm); ``smoothing_mm`` in mm, with
+``mm_per_unit`` saying how many mm a mesh unit is.
+
+Principal curvatures
+--------------------
+The mean curvature H is the cotangent estimate below (its repairs and boundary filling included).
+The anisotropy a = (k1 - k2) / 2 and the direction d1 come from Rusinkiewicz's per-face shape
+operator ("Estimating curvatures and their derivatives on triangle meshes", 2004): per face, the
+2x2 second fundamental form fitted by least squares to the vertex normals' differences along the
+three edges; per vertex, the faces' forms rotated into its tangent plane (the smallest rotation of
+the face normal onto the vertex normal, Max's (1999) weights) and averaged with the corners' mixed
+areas.  Only the traceless part is kept, as the doubled-angle value z = a exp(2 i psi) in a
+per-vertex tangent frame; k1 = H + |z|, k2 = H - |z|, d1 at angle arg(z) / 2.  Measured
+(tests/test_curvature_measures.py): cylinders r = 3, 10 mm at 96 segments, k1 within 0.1 %, |k2|
+< 0.1 % of k1, d1 within 0.1 degree of the circumference; icosphere k1 = k2 within 0.01 %;
+ellipsoid 30/15/8 mm (relaxed icosphere, 0.65 mm edges) within 0.5 % at the z poles, 2 % at the
+y poles and 5 % at the x tips (radius of curvature 2.1 mm, 3 edges), 95 % of vertices within 1 %
+of the largest k1, d1 within 5 degrees for 90 % of the anisotropic vertices; saddle
+z = (x^2 - y^2) / 2R, R = 10 mm at 0.25 mm: k1 = -k2 = 1/R within 1 % (d1 along y, the convex
+way) and within 1 % of 1/R everywhere inside.  The error is largest at valence-5 vertices in
+strongly stretched regions (a few per cent of k1 on the ellipsoid's equator).
+At umbilics (k1 = k2) d1 is arbitrary and |z| = 0; smoothing or texture filtering drives |z| to 0
+wherever directions disagree, which is right (the direction does not matter there).  At boundary
+vertices the fit is one-sided (H is filled from the neighbours, as below).
+
+Smoothing
+---------
+``smoothing_mm`` is the standard deviation, in mm on the surface, of a heat kernel:
+``HEAT_STEPS`` implicit steps of (M + tau L) u' = M u with t = sigma^2 / 2 (a point spreads into a
+Gaussian of variance sigma^2 per axis), M the mixed vertex areas, L the cotangent Laplacian
+(cotangents capped at 10, weights clamped >= 0: an M-matrix, no overshoot), solved by Jacobi-
+preconditioned conjugate gradients (relative residual 1e-5).  It follows the surface (a lip does
+not leak into the other lip across the mouth) and does not depend on the mesh's resolution: the
+same surface after Catmull-Clark subdivision gives the same smoothed curvature (within 0.3 % on a
+bumpy sphere; on the scanned head, which subdivision itself rounds, see docs/curvature.md).  H is
+smoothed as the integrated curvature K.n / 4 over the mixed area (the quantity whose area integral
+is the total mean curvature); the doubled-angle field with a connection Laplacian (each edge carries
+the value between the two vertices' tangent frames), so a direction field that turns with the
+surface, around a cylinder, is not shrunk.  Cost: conjugate-gradient iterations grow with
+sigma / (the smallest edges), one real solve per step for H and one complex one for the
+direction: on the scanned head at sigma = 2.5 mm, 0.03 s (H) and 0.09 s (principal) at its
+8,844 vertices, 4 s and 11 s twice subdivided (212,210 vertices; 2 busy cores).  ``smoothing`` (an iteration count of 1-ring averages) is kept for old callers; its
+reach shrinks by two with every subdivision level.
 
 Estimator
 ---------
@@ -44,8 +94,11 @@ Known failure modes, and what the code does about each:
   hole they leave are boundary vertices.  Near-degenerate (sliver) faces are kept: their weights
   are large but finite.
 - Noise: the estimate is a second derivative, so vertex jitter of size e on edges of length h
-  adds errors of order e / h^2.  ``smoothing`` averages the signed field over 1-rings (area
-  weighted) that many times, which damps it; the mean over the surface is kept.
+  adds errors of order e / h^2; and on irregular meshes (Catmull-Clark quads split into
+  triangles, scans) the cotangent H is noisy vertex by vertex even without jitter (the formula
+  converges only on average: 10-90 % range 0.8-1.25 / r on a subdivided icosphere).
+  ``smoothing_mm`` (or the deprecated ``smoothing`` iterations) removes both; the mean over the
+  surface is kept.
 - Sign: it comes from the normal, so it needs consistently wound faces (inconsistent winding is
   not repaired: it tilts or shrinks the normal, and with it the projection); a vertex whose
   incident faces cancel (zero normal) is treated like a boundary vertex.
@@ -65,12 +118,17 @@ from __future__ import annotations
 
 import math
 import operator
+import statistics
 import time
 import warnings
 
 import numpy as np
 
-__all__ = ["CurvatureWarning", "bench", "curvature_stats", "vertex_curvature"]
+__all__ = [
+    "MEASURES", "SADDLE_RULES", "CurvatureWarning", "PrincipalCurvatures", "bench", "curvature_stats",
+    "decode_direction", "encode_direction", "light_doubled_angle", "lut_curvature", "principal_curvatures",
+    "principal_from_encoded", "vertex_curvature",
+]
 
 # A face is ignored when |(b - a) x (c - a)| <= _ZERO_AREA * (its longest edge)^2, i.e. when its
 # smallest angle is below roughly 1e-12 rad: relative, so the test does not depend on the mesh's scale.
@@ -168,40 +226,31 @@ def _weld_boundary(x: np.ndarray, f: np.ndarray, bverts: np.ndarray) -> np.ndarr
     return remap
 
 
-def vertex_curvature(vertices, faces, smoothing: int = 0, *, signed: bool = False) -> np.ndarray:
-    """Mean curvature per vertex in 1/(mesh unit): ``|k1 + k2| / 2``, 1/r for a sphere of radius r.
+class _Prepared:
+    """What every estimator needs from one pass over the input (normalised coordinates)."""
 
-    vertices: (n, 3) array of any real dtype.  faces: (m, 3) integer triangles, or (m, 4) quads,
-    each split into two triangles along its shorter diagonal; faces wound counter-clockwise seen
-    from outside (right-hand rule) for ``signed``.
-    smoothing: iterations of area-weighted averaging of the (signed) curvature over each vertex
-    and its 1-ring; 0 = none.
-    signed: return the signed mean curvature, positive where the surface is convex with respect
-    to the face normals, negative where concave (a sphere with inward faces gives -1/r).
+    __slots__ = ("n", "x", "exponent", "finite", "used_any", "f", "e0", "e1", "e2", "l0", "l1", "l2", "cr",
+                 "dbl", "c0", "c1", "c2", "mixed", "a_mix", "has_face", "eu", "ev", "h", "good", "remap",
+                 "repairs", "density")
 
-    Returns float64 (n,), finite everywhere.  The estimator, its failure modes and the repairs
-    (reported by one :class:`CurvatureWarning`) are described in the module docstring.
-    Raises ValueError for malformed input: shapes, non-integer faces, out-of-range indices.
-    """
-    try:
-        smoothing = operator.index(smoothing)
-    except TypeError:
-        raise ValueError(f"smoothing must be a non-negative integer, got {smoothing!r}") from None
-    if smoothing < 0:
-        raise ValueError(f"smoothing must be a non-negative integer, got {smoothing}")
+
+def _prepare(vertices, faces) -> _Prepared:
+    """Validate, normalise and repair the input, and compute the cotangent mean curvature ``h``
+    (normalised units, boundary/non-manifold vertices filled from their neighbours)."""
     v, f = _validate(vertices, faces)
-    n = len(v)
-    out = np.zeros(n, dtype=np.float64)
-    if n == 0:
-        return out
+    p = _Prepared()
+    n = p.n = len(v)
     repairs: list[str] = []
+    p.repairs = repairs
     finite = np.isfinite(v).all(axis=1)
     x, exponent = _normalise(v, finite)
+    p.x, p.exponent, p.finite = x, exponent, finite
     f = _split_quads(x, f)
 
     # --- faces: drop those that cannot carry a cotangent estimate ------------------------------
     used_any = np.zeros(n, dtype=bool)
     used_any[f.ravel()] = True
+    p.used_any = used_any
     keep = np.ones(len(f), dtype=bool)
     n_nonfinite_faces = 0
     if not finite.all():
@@ -282,6 +331,7 @@ def vertex_curvature(vertices, faces, smoothing: int = 0, *, signed: bool = Fals
     k2 = c0[:, None] * e0 - c1[:, None] * e1
     kk = np.concatenate([k0, k1, k2])
     K = np.stack([np.bincount(idx, kk[:, c], n) for c in range(3)], axis=1)
+    del kk, k0, k1, k2
     N = np.stack([np.bincount(idx, np.tile(cr[:, c], 3), n) for c in range(3)], axis=1)
     vor = np.concatenate([(c1 * l1 + c2 * l2), (c2 * l2 + c0 * l0), (c0 * l0 + c1 * l1)]) * 0.125
     area = 0.5 * dbl
@@ -327,46 +377,577 @@ def vertex_curvature(vertices, faces, smoothing: int = 0, *, signed: bool = Fals
                 f"{int(left.sum())} boundary/non-manifold vertices with no interior vertex "
                 "within reach set to 0"
             )
+    p.f, p.e0, p.e1, p.e2 = f, e0, e1, e2
+    p.l0, p.l1, p.l2, p.cr, p.dbl = l0, l1, l2, cr, dbl
+    p.c0, p.c1, p.c2, p.mixed, p.a_mix, p.has_face = c0, c1, c2, mixed, a_mix, has_face
+    p.eu, p.ev, p.h, p.good, p.remap = eu, ev, h, good & ~zero_normal, remap
+    # What the smoothing averages: the integrated curvature K.n / 4 spread over the mixed area (the
+    # smoothing's mass), so that the area-weighted mean it preserves is the total mean curvature.
+    # h itself divides by the Voronoi area where that is sane (exact at vertices on a sphere); where
+    # the two areas differ systematically by vertex type (Catmull-Clark meshes: 4.7 % on a
+    # once-subdivided icosphere) averaging h would carry that bias into the smoothed field.
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(good & has_face, a_use / np.where(has_face, a_mix, 1.0), 1.0)
+    p.density = h * np.where(np.isfinite(ratio), ratio, 1.0)
+    return p
 
-    # --- smoothing: area-weighted 1-ring averages of the signed field --------------------------
+
+def _finish_repairs(p: _Prepared) -> None:
+    """The repairs of vertices without a usable face (reported after the estimate's own)."""
+    finite, used_any, has_face = p.finite, p.used_any, p.has_face
+    n_nonfinite = int((~finite).sum())
+    if n_nonfinite:
+        p.repairs.append(f"{n_nonfinite} vertices with NaN/Inf coordinates set to 0")
+    loose = finite & ~used_any
+    if loose.any():
+        p.repairs.append(f"{int(loose.sum())} loose vertices (in no face) set to 0")
+    orphan = finite & used_any & ~has_face
+    if p.remap is not None:
+        orphan &= ~(p.remap != np.arange(p.n))
+    if orphan.any():
+        p.repairs.append(f"{int(orphan.sum())} vertices only in ignored faces set to 0")
+
+
+def _warn(p: _Prepared, name: str, stacklevel: int = 3) -> None:
+    if p.repairs:
+        warnings.warn(CurvatureWarning(f"{name} repaired its input: " + "; ".join(p.repairs)),
+                      stacklevel=stacklevel)
+
+
+def _check_smoothing_mm(smoothing_mm, mm_per_unit) -> tuple[float, float]:
+    try:
+        s = 0.0 if smoothing_mm is None else float(smoothing_mm)
+        m = float(mm_per_unit)
+    except (TypeError, ValueError):
+        raise ValueError(f"smoothing_mm and mm_per_unit must be numbers, got {smoothing_mm!r}, "
+                         f"{mm_per_unit!r}") from None
+    if not (math.isfinite(s) and s >= 0.0):
+        raise ValueError(f"smoothing_mm must be a finite length >= 0 (mm), got {smoothing_mm!r}")
+    if not (math.isfinite(m) and m > 0.0):
+        raise ValueError(f"mm_per_unit must be a finite number > 0, got {mm_per_unit!r}")
+    return s, m
+
+
+# ---------------------------------------------------------------------------------------------
+# smoothing as a length on the surface: the heat kernel
+# ---------------------------------------------------------------------------------------------
+
+#: Implicit heat steps per smoothing: the kernel is (1 + t |xi|^2 / m)^-m in frequency, a Gaussian
+#: in the limit; m = 3 is within a few per cent of it and has no singularity at the centre (m = 1
+#: would be the logarithmically peaked screened-Poisson kernel, which depends on the resolution).
+HEAT_STEPS = 3
+#: Relative residual at which each conjugate-gradient solve stops.
+_CG_RTOL = 1e-5
+#: Cotangents are capped at this (angles below about 5.7 degrees) in the smoothing operator: a sliver's
+#: cotangent can reach 1e8, which leaves the linear systems too stiff for conjugate gradients to
+#: converge; capping only weakens the coupling across slivers.
+_COT_CAP = 10.0
+_CG_MAXITER = 2000
+
+
+def _smoothing_weights(p: _Prepared):
+    """Unique edges (i, j) and their cotangent weights (cot a + cot b) / 2, each cotangent capped at
+    ``_COT_CAP`` and the sum clamped at >= 0.
+
+    Clamping (obtuse, non-Delaunay pairs get 0 instead of a negative weight) makes the operator
+    an M-matrix: the smoothing obeys a maximum principle (no overshoot, never a sign flip that
+    was not in the data) and the linear systems stay positive definite."""
+    f, n = p.f, p.n
+    if len(f) == 0:
+        z = np.zeros(0, dtype=np.int64)
+        return z, z, np.zeros(0)
+    a = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
+    b = np.concatenate([f[:, 2], f[:, 0], f[:, 1]])
+    w = 0.5 * np.minimum(np.concatenate([p.c0, p.c1, p.c2]), _COT_CAP)
+    key = np.minimum(a, b) * n + np.maximum(a, b)
+    uniq, inv = np.unique(key, return_inverse=True)
+    weight = np.maximum(np.bincount(inv.reshape(-1), w, len(uniq)), 0.0)
+    return uniq // n, uniq % n, weight
+
+
+#: Relative residuals of the solves that stopped far from converged (read and cleared by the callers).
+_UNCONVERGED: list = []
+
+
+def _pcg(apply, b, diag, x0, rtol=_CG_RTOL, maxiter=_CG_MAXITER):
+    """Jacobi-preconditioned conjugate gradients for a Hermitian positive definite operator;
+    real or complex vectors."""
+    x = x0.copy()
+    r = b - apply(x)
+    bnorm = float(np.sqrt(np.vdot(b, b).real))
+    if bnorm == 0.0:
+        return np.zeros_like(b)
+    inv = 1.0 / diag
+    z = inv * r
+    d = z.copy()
+    rz = np.vdot(r, z).real
+    for _ in range(maxiter):
+        if np.sqrt(np.vdot(r, r).real) <= rtol * bnorm:
+            return x
+        ad = apply(d)
+        den = np.vdot(d, ad).real
+        if not den > 0.0:
+            break
+        alpha = rz / den
+        x += alpha * d
+        r -= alpha * ad
+        z = inv * r
+        rz_new = np.vdot(r, z).real
+        d = z + (rz_new / rz) * d
+        rz = rz_new
+    if np.sqrt(np.vdot(r, r).real) > 1e3 * rtol * bnorm:
+        _UNCONVERGED.append(float(np.sqrt(np.vdot(r, r).real) / bnorm))
+    return x
+
+
+def _note_unconverged(p: _Prepared) -> None:
+    if _UNCONVERGED:
+        p.repairs.append(f"smoothing stopped after {_CG_MAXITER} iterations at a relative residual of "
+                         f"{max(_UNCONVERGED):.1e} (a very irregular mesh): the result is smoothed less evenly")
+        del _UNCONVERGED[:]
+
+
+def _heat(values, p: _Prepared, edges, sigma, transport=None):
+    """Smooth a per-vertex field with the heat kernel of standard deviation ``sigma`` (normalised
+    units): ``HEAT_STEPS`` implicit steps of (M + tau L) u' = M u, t = sigma^2 / 2 (the heat
+    equation spreads a point into a Gaussian of variance 2t per axis), tau = t / HEAT_STEPS.
+
+    M is the lumped (mixed) vertex area, L the clamped cotangent Laplacian; both converge to the
+    smooth surface's under refinement, so the result depends on sigma in mm, not on the mesh's
+    resolution (and boundaries are natural: no flux).  ``transport``, for a complex field of
+    doubled angles in per-vertex tangent frames: per edge (i, j), the unit factor that carries
+    the value at j into i's frame (the conjugate carries i into j's): the connection Laplacian.
+    """
+    eu, ev, w = edges
+    n = p.n
+    if sigma <= 0.0 or len(eu) == 0:
+        return values
+    tau = 0.5 * sigma * sigma / HEAT_STEPS
+    mass = np.where(p.has_face, p.a_mix, 1.0)
+    deg = np.bincount(eu, w, n) + np.bincount(ev, w, n)
+    diag = mass + tau * deg
+    complex_field = np.iscomplexobj(values)
+    if complex_field:
+        # Rows sorted by vertex (both directions of every edge), summed by reduceat: one pass for
+        # the real and imaginary parts together.  Every vertex with an edge has a row; the
+        # others (isolated) are left out of the sum.
+        rows = np.concatenate([eu, ev])
+        cols = np.concatenate([ev, eu])
+        wt = w if transport is None else w * transport
+        coef = np.concatenate([wt, np.conj(wt)]).astype(np.complex128)
+        order = np.argsort(rows, kind="stable")
+        rows, cols, coef = rows[order], cols[order], coef[order]
+        present = np.flatnonzero(np.bincount(rows, minlength=n) > 0)
+        starts = np.searchsorted(rows, present)
+
+        def apply(u):
+            off = np.zeros(n, dtype=np.complex128)
+            off[present] = np.add.reduceat(coef * u[cols], starts)
+            return diag * u - tau * off
+    else:
+        def apply(u):
+            return diag * u - tau * (np.bincount(eu, w * u[ev], n) + np.bincount(ev, w * u[eu], n))
+
+    u = values.astype(np.complex128 if complex_field else np.float64, copy=True)
+    for _ in range(HEAT_STEPS):
+        u = _pcg(apply, mass * u, diag, u)
+    return u
+
+
+# ---------------------------------------------------------------------------------------------
+# principal curvatures: a per-face shape operator (Rusinkiewicz 2004) averaged to the vertices
+# ---------------------------------------------------------------------------------------------
+
+
+def _max_normals(p: _Prepared) -> np.ndarray:
+    """Vertex normals by Max's (1999) weights: each face's cross product over the product of the
+    squared lengths of the corner's two edges (exact at vertices whose 1-ring lies on a sphere)."""
+    f, cr, n = p.f, p.cr, p.n
+    w = np.concatenate([1.0 / (p.l2 * p.l1), 1.0 / (p.l0 * p.l2), 1.0 / (p.l1 * p.l0)])
+    idx = f.T.ravel()
+    crs = np.concatenate([cr, cr, cr])
+    nrm = np.stack([np.bincount(idx, w * crs[:, c], n) for c in range(3)], axis=1)
+    length = np.sqrt((nrm * nrm).sum(1))
+    ok = length > 0.0
+    nrm[ok] /= length[ok, None]
+    nrm[~ok] = 0.0
+    return nrm
+
+
+def _frames(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Some orthonormal tangent frame (t, b) per vertex, t x b = normal (any frame will do: the
+    doubled-angle values are expressed in it, and the connection carries them between frames)."""
+    n = len(normals)
+    helper = np.zeros((n, 3))
+    ax = np.argmin(np.abs(normals), axis=1)
+    helper[np.arange(n), ax] = 1.0
+    t = np.cross(helper, normals)
+    length = np.sqrt((t * t).sum(1))
+    bad = ~(length > 1e-12)
+    t[~bad] /= length[~bad, None]
+    t[bad] = [1.0, 0.0, 0.0]
+    b = np.cross(normals, t)
+    b[bad] = [0.0, 1.0, 0.0]
+    return t, b
+
+
+def _rotate_into(vec, src, dst):
+    """Rotate vectors ``vec`` by the smallest rotation taking unit ``src`` to unit ``dst`` (rows)."""
+    w = np.cross(src, dst)
+    c = (src * dst).sum(1)
+    wv = np.cross(w, vec)
+    scale = np.where(c > -0.999999, 1.0 / (1.0 + np.maximum(c, -0.999999)), 0.0)
+    return vec + wv + np.cross(w, wv) * scale[:, None]
+
+
+def _anisotropy(p: _Prepared, normals, t, b) -> np.ndarray:
+    """Per vertex, z = (k1 - k2) / 2 * exp(2 i psi) in the frame (t, b) (psi: the angle of the
+    first principal direction from t), from Rusinkiewicz's per-face shape operator.
+
+    Per face: the 2x2 second fundamental form [[A, B], [B, C]] in a face frame (u, v) fitted by
+    least squares to the differences of the vertex normals along its three edges
+    (II e = dn, two equations per edge, three unknowns).  Per corner: the form rotated from the
+    face's plane into the vertex's tangent plane (smallest rotation of the face normal onto the
+    vertex normal) and accumulated as a world 3x3 tensor weighted by the corner's mixed area.
+    Only the traceless part is used (the trace, i.e. the mean curvature, comes from the more
+    accurate cotangent formula)."""
+    f, n = p.f, p.n
+    if len(f) == 0:
+        return np.zeros(n, dtype=np.complex128)
+    nf = p.cr / p.dbl[:, None]
+    u = p.e2 / np.sqrt(p.l2)[:, None]
+    v = np.cross(nf, u)
+    nv0, nv1, nv2 = normals[f[:, 0]], normals[f[:, 1]], normals[f[:, 2]]
+    m11 = np.zeros(len(f))
+    m12 = np.zeros(len(f))
+    m22 = np.zeros(len(f))
+    r = np.zeros((len(f), 3))
+    # Edges from -> to and the normal differences along them: p0->p1 (e2), p1->p2 (e0), p2->p0 (e1).
+    for e, dn in ((p.e2, nv1 - nv0), (p.e0, nv2 - nv1), (p.e1, nv0 - nv2)):
+        eu_ = (e * u).sum(1)
+        ev_ = (e * v).sum(1)
+        nu_ = (dn * u).sum(1)
+        nv_ = (dn * v).sum(1)
+        m11 += eu_ * eu_
+        m12 += eu_ * ev_
+        m22 += ev_ * ev_
+        r[:, 0] += eu_ * nu_
+        r[:, 1] += ev_ * nu_ + eu_ * nv_
+        r[:, 2] += ev_ * nv_
+    # Normal equations [[m11, m12, 0], [m12, m11 + m22, m12], [0, m12, m22]] (A, B, C) = r.
+    mat = np.zeros((len(f), 3, 3))
+    mat[:, 0, 0] = m11
+    mat[:, 0, 1] = mat[:, 1, 0] = m12
+    mat[:, 1, 1] = m11 + m22
+    mat[:, 1, 2] = mat[:, 2, 1] = m12
+    mat[:, 2, 2] = m22
+    det = np.linalg.det(mat)
+    ok = np.isfinite(det) & (np.abs(det) > 1e-300)
+    abc = np.zeros((len(f), 3))
+    if ok.any():
+        abc[ok] = np.linalg.solve(mat[ok], r[ok][:, :, None])[:, :, 0]
+    A, B, C = abc[:, 0], abc[:, 1], abc[:, 2]
+    # Traceless part of the face form: [[D, B], [B, -D]], D = (A - C) / 2.
+    D = 0.5 * (A - C)
+    idx = f.T.ravel()
+    cw = np.maximum(np.where(np.tile(ok, 3), p.mixed, 0.0), 0.0)
+    zr = np.zeros(n)
+    zi = np.zeros(n)
+    wsum = np.bincount(idx, cw, n)
+    for corner, nv in enumerate((nv0, nv1, nv2)):
+        ru = _rotate_into(u, nf, nv)  # (the rotated v is n x ru: only ru's angle is needed)
+        vid = f[:, corner]
+        tv, bv = t[vid], b[vid]
+        # The rotated face frame in the vertex frame: ru = (cos g, sin g), rv = (-sin g, cos g).
+        cg = (ru * tv).sum(1)
+        sg = (ru * bv).sum(1)
+        # The traceless form D + iB (doubled angle, face frame) turned by 2g into the vertex frame.
+        zc = (D + 1j * B) * (cg + 1j * sg) ** 2 / np.maximum(cg * cg + sg * sg, 1e-300)
+        wc = cw[corner * len(f): (corner + 1) * len(f)]
+        zr += np.bincount(vid, wc * zc.real, n)
+        zi += np.bincount(vid, wc * zc.imag, n)
+    z = np.where(wsum > 0.0, (zr + 1j * zi) / np.where(wsum > 0.0, wsum, 1.0), 0.0)
+    return z
+
+
+def _transport(p: _Prepared, edges, t, b) -> np.ndarray:
+    """Per edge (i, j): exp(2i (theta_i - theta_j)), theta the angle of the edge vector in each
+    vertex's tangent frame: carries a doubled-angle value from j's frame into i's."""
+    eu, ev, _ = edges
+    e = p.x[ev] - p.x[eu]
+    ti = np.arctan2((e * b[eu]).sum(1), (e * t[eu]).sum(1))
+    tj = np.arctan2((e * b[ev]).sum(1), (e * t[ev]).sum(1))
+    return np.exp(2j * (ti - tj))
+
+
+class PrincipalCurvatures:
+    """Principal curvatures per vertex, in 1/(mesh unit), signed (positive where the surface bends
+    away from its normal, as a sphere with outward normals): ``k1 >= k2``, ``d1`` (n, 3) the unit
+    first principal direction (tangent to ``normal``; its sign is arbitrary, and at umbilics,
+    k1 == k2, it is arbitrary altogether), ``normal`` (n, 3) the unit vertex normal it is tangent
+    to (zero where there is none).  ``mean`` = (k1 + k2) / 2, ``anisotropy`` = (k1 - k2) / 2 >= 0."""
+
+    __slots__ = ("k1", "k2", "d1", "normal")
+
+    def __init__(self, k1, k2, d1, normal):
+        self.k1, self.k2, self.d1, self.normal = k1, k2, d1, normal
+
+    @property
+    def mean(self) -> np.ndarray:
+        return 0.5 * (self.k1 + self.k2)
+
+    @property
+    def anisotropy(self) -> np.ndarray:
+        return 0.5 * (self.k1 - self.k2)
+
+    @property
+    def d2(self) -> np.ndarray:
+        return np.cross(self.normal, self.d1)
+
+    def largest(self, signed: bool = False) -> np.ndarray:
+        """The principal curvature of largest magnitude (with its sign when ``signed``)."""
+        k = np.where(np.abs(self.k1) >= np.abs(self.k2), self.k1, self.k2)
+        return k if signed else np.abs(k)
+
+    def along(self, direction) -> np.ndarray:
+        """Normal curvature in the tangent-plane projection of ``direction`` ((3,) or (n, 3)):
+        k1 cos^2 phi + k2 sin^2 phi, phi its angle from d1 (Euler); the mean where the projection
+        vanishes (fading in below a projected length of 1e-3, as :func:`light_doubled_angle`)."""
+        d = np.broadcast_to(np.asarray(direction, dtype=np.float64), self.d1.shape)
+        x = (d * self.d1).sum(1)
+        y = (d * self.d2).sum(1)
+        cos2 = (x * x - y * y) / np.maximum(x * x + y * y, LIGHT_TANGENT_EPS)
+        return self.mean + self.anisotropy * cos2
+
+
+def principal_curvatures(vertices, faces, *, smoothing_mm: float = 0.0, mm_per_unit: float = 1.0
+                         ) -> PrincipalCurvatures:
+    """Principal curvatures and directions per vertex (see :class:`PrincipalCurvatures`).
+
+    The mean curvature H is the cotangent formula of :func:`vertex_curvature` (same repairs, same
+    boundary filling); the anisotropy (k1 - k2) / 2 and the direction d1 come from Rusinkiewicz's
+    per-face shape operator (2004), averaged to the vertex; k1 = H + a, k2 = H - a.
+
+    ``smoothing_mm``: standard deviation (mm on the surface) of a heat-kernel smoothing applied to
+    H (a scalar) and to the doubled-angle field a exp(2 i psi) (transported between neighbouring
+    tangent frames, so a direction field that turns with the surface, as around a cylinder, is
+    not shrunk); k1, k2 and d1 are re-extracted afterwards.  Where directions disagree within the
+    kernel (umbilic regions, noise) the smoothed anisotropy goes to 0, which is what filtering
+    the doubled-angle encoding does too.  ``mm_per_unit``: millimetres per mesh unit.
+
+    Accuracy (tests/test_curvature_measures.py): exact H on spheres (as vertex_curvature);
+    cylinder r = 3 mm at 0.2 mm edges: k1 within 0.5 %, |k2| < 0.5 % of k1, d1 within 1 degree of
+    the circumferential direction; ellipsoid 30/15/8 mm (relaxed icosphere, ~0.5 mm edges): k1,
+    k2 within 3 % of the analytic values at the poles and the equator; saddle z = (x^2 - y^2) / 2R,
+    R = 10 mm at 0.25 mm: k1 = -k2 = 1/R within 1 % at the origin, d1 along y.
+    Degenerate faces, boundaries and the other repairs are those of :func:`vertex_curvature`
+    (one :class:`CurvatureWarning`); at boundary vertices the anisotropy is one-sided.
+    """
+    s_mm, mpu = _check_smoothing_mm(smoothing_mm, mm_per_unit)
+    p = _prepare(vertices, faces)
+    n = p.n
+    if n == 0:
+        e = np.zeros(0)
+        return PrincipalCurvatures(e, e, np.zeros((0, 3)), np.zeros((0, 3)))
+    normals = _max_normals(p)
+    t, b = _frames(normals)
+    z = _anisotropy(p, normals, t, b)
+    zero = ~(np.abs(normals).sum(1) > 0.0)
+    z[zero | ~p.has_face] = 0.0
+    h = p.h
+    sigma = math.ldexp(s_mm / mpu, -p.exponent)
+    if sigma > 0.0:
+        edges = _smoothing_weights(p)
+        del _UNCONVERGED[:]
+        h = _heat(p.density, p, edges, sigma)
+        z = _heat(z, p, edges, sigma, _transport(p, edges, t, b))
+        _note_unconverged(p)
+    _finish_repairs(p)
+    a = np.abs(z)
+    psi = 0.5 * np.angle(z)
+    d1 = np.cos(psi)[:, None] * t + np.sin(psi)[:, None] * b
+    d1[zero] = 0.0
+    with np.errstate(over="ignore"):
+        k1 = np.ldexp(h + a, -p.exponent)
+        k2 = np.ldexp(h - a, -p.exponent)
+    if p.remap is not None:
+        k1, k2, d1, normals = k1[p.remap], k2[p.remap], d1[p.remap], normals[p.remap]
+    bad = ~(np.isfinite(k1) & np.isfinite(k2))
+    if bad.any():
+        p.repairs.append(f"{int(bad.sum())} non-finite results (overflow) set to 0")
+        k1[bad] = k2[bad] = 0.0
+    _warn(p, "principal_curvatures")
+    return PrincipalCurvatures(k1, k2, d1, normals)
+
+
+MEASURES = ("mean", "max")
+#: What the bakes store (``measure``): the largest principal curvature, the most accurate
+#: non-directional measure on the scanned head (docs/curvature.md).
+BAKE_MEASURE = "max"
+#: The bakes' smoothing, mm on the surface (standard deviation of the heat kernel).  2.5 mm, the scanned
+#: head's median edge, is where the pre-integrated diffuse is closest to the surface integral on the
+#: head (docs/curvature.md: less smoothing keeps noise, more blurs the features the LUT should see);
+#: meshes baked at different resolutions agree within 5 % from about 7.5 mm.
+BAKE_SMOOTHING_MM = 2.5
+
+
+def vertex_curvature(vertices, faces, smoothing: int = 0, *, signed: bool = False, smoothing_mm=None,
+                     mm_per_unit: float = 1.0, measure: str = "mean") -> np.ndarray:
+    """Curvature per vertex in 1/(mesh unit): the mean curvature ``|k1 + k2| / 2`` (1/r for a
+    sphere of radius r, 1/(2r) for a cylinder), or with ``measure="max"`` the principal curvature
+    of largest magnitude (1/r for both; see :func:`principal_curvatures`).
+
+    vertices: (n, 3) array of any real dtype.  faces: (m, 3) integer triangles, or (m, 4) quads,
+    each split into two triangles along its shorter diagonal; faces wound counter-clockwise seen
+    from outside (right-hand rule) for ``signed``.
+    smoothing: *deprecated*, iterations of area-weighted averaging of the (signed) curvature over
+    each vertex and its 1-ring; 0 = none.  Its reach depends on the mesh's resolution (a subdivided
+    mesh is smoothed less), so prefer ``smoothing_mm``.
+    smoothing_mm: standard deviation in mm on the surface of a heat-kernel smoothing (see
+    :func:`_heat`: resolution-independent, stays on the surface, boundaries without flux);
+    ``mm_per_unit`` says how many mm a mesh unit is (1: the mesh is in mm).  Not with ``smoothing``.
+    signed: return the signed value, positive where the surface is convex with respect to the
+    face normals, negative where concave (a sphere with inward faces gives -1/r).
+
+    Returns float64 (n,), finite everywhere.  The estimator, its failure modes and the repairs
+    (reported by one :class:`CurvatureWarning`) are described in the module docstring.
+    Raises ValueError for malformed input: shapes, non-integer faces, out-of-range indices.
+    """
+    try:
+        smoothing = operator.index(smoothing)
+    except TypeError:
+        raise ValueError(f"smoothing must be a non-negative integer, got {smoothing!r}") from None
+    if smoothing < 0:
+        raise ValueError(f"smoothing must be a non-negative integer, got {smoothing}")
+    s_mm, mpu = _check_smoothing_mm(smoothing_mm, mm_per_unit)
+    if smoothing and s_mm:
+        raise ValueError("give smoothing (deprecated iterations) or smoothing_mm, not both")
+    if measure not in MEASURES:
+        raise ValueError(f"measure must be one of {MEASURES}, got {measure!r}")
+    if measure == "max":
+        if smoothing:
+            raise ValueError('measure="max" takes smoothing_mm, not iterations')
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", CurvatureWarning)
+            pc = principal_curvatures(vertices, faces, smoothing_mm=s_mm, mm_per_unit=mpu)
+        for w in caught:
+            warnings.warn(CurvatureWarning(str(w.message).replace("principal_curvatures", "vertex_curvature")),
+                          stacklevel=2)
+        out = pc.largest(signed)
+        return np.where(np.isfinite(out), out, 0.0)
+    p = _prepare(vertices, faces)
+    n = p.n
+    out = np.zeros(n, dtype=np.float64)
+    if n == 0:
+        return out
+    h, has_face, eu, ev = p.h, p.has_face, p.eu, p.ev
+
+    # --- smoothing: area-weighted 1-ring averages of the signed field (deprecated) -------------
     if smoothing and len(eu):
-        w = np.where(has_face, a_mix, 0.0)
+        w = np.where(has_face, p.a_mix, 0.0)
         den = w + np.bincount(eu, w[ev], n) + np.bincount(ev, w[eu], n)
         inv = np.where(den > 0.0, 1.0 / np.where(den > 0.0, den, 1.0), 0.0)
         for _ in range(smoothing):
             wh = w * h
             h = np.where(has_face, (wh + np.bincount(eu, wh[ev], n) + np.bincount(ev, wh[eu], n)) * inv, h)
+    # --- smoothing: a length on the surface ----------------------------------------------------
+    sigma = math.ldexp(s_mm / mpu, -p.exponent)
+    if sigma > 0.0:
+        del _UNCONVERGED[:]
+        h = _heat(p.density, p, _smoothing_weights(p), sigma)
+        _note_unconverged(p)
 
-    # --- vertices without a usable face -----------------------------------------------------------
-    n_nonfinite = int((~finite).sum())
-    if n_nonfinite:
-        repairs.append(f"{n_nonfinite} vertices with NaN/Inf coordinates set to 0")
-    loose = finite & ~used_any
-    if loose.any():
-        repairs.append(f"{int(loose.sum())} loose vertices (in no face) set to 0")
-    orphan = finite & used_any & ~has_face
-    if remap is not None:
-        merged = remap != np.arange(n)
-        orphan &= ~merged
-    if orphan.any():
-        repairs.append(f"{int(orphan.sum())} vertices only in ignored faces set to 0")
-
+    _finish_repairs(p)
     with np.errstate(over="ignore"):
-        h = np.ldexp(h, -exponent)
-    if remap is not None:
-        h = h[remap]
+        h = np.ldexp(h, -p.exponent)
+    if p.remap is not None:
+        h = h[p.remap]
     if not signed:
         h = np.abs(h)
     bad = ~np.isfinite(h)
     if bad.any():  # overflow at extreme scales or slivers: last resort, keep the promise of finiteness
-        repairs.append(f"{int(bad.sum())} non-finite results (overflow) set to 0")
+        p.repairs.append(f"{int(bad.sum())} non-finite results (overflow) set to 0")
         h[bad] = 0.0
     out[:] = h
-    if repairs:
-        warnings.warn(
-            CurvatureWarning("vertex_curvature repaired its input: " + "; ".join(repairs)), stacklevel=2
-        )
+    _warn(p, "vertex_curvature")
     return out
+
+
+# ---------------------------------------------------------------------------------------------
+# the doubled-angle encoding (what a bake stores, what a shader decodes)
+# ---------------------------------------------------------------------------------------------
+
+
+def encode_direction(pc: PrincipalCurvatures, tangent, bitangent) -> np.ndarray:
+    """(n, 3) float64: (H, a_x, a_y) with H = (k1 + k2) / 2 and a = (k1 - k2) / 2 (cos 2 psi,
+    sin 2 psi), psi the angle of d1 from ``tangent`` in the plane of (``tangent``, ``bitangent``)
+    (both (n, 3), e.g. a MikkTSpace frame; d1 is projected onto their plane).
+
+    d1 and -d1 give the same value (psi and psi + pi double to the same angle), so the encoding
+    has no sign to lose; it is linear in what the shader needs (:func:`decode_direction`), so a
+    bilinearly filtered texel is the filtered curvature; where directions disagree (umbilics,
+    a texel straddling them) |a| goes to 0 and k(phi) to H, the isotropic value.  Units: those of
+    the curvatures (the bake stores 1/mm)."""
+    t = np.asarray(tangent, dtype=np.float64)
+    b = np.asarray(bitangent, dtype=np.float64)
+    c = (pc.d1 * t).sum(1)
+    s = (pc.d1 * b).sum(1)
+    r2 = c * c + s * s
+    ok = r2 > 0.0
+    safe = np.where(ok, r2, 1.0)
+    cos2 = np.where(ok, (c * c - s * s) / safe, 0.0)
+    sin2 = np.where(ok, 2.0 * c * s / safe, 0.0)
+    a = pc.anisotropy
+    return np.stack([pc.mean, a * cos2, a * sin2], axis=1)
+
+
+#: Below this squared length of the light's tangent-plane projection (|L_t| < 1e-3, N.L > 0.9999995)
+#: its direction fades out (rounding decides it there): k(phi) goes continuously to H.
+LIGHT_TANGENT_EPS = 1e-6
+
+
+def light_doubled_angle(light_tangent, eps: float = LIGHT_TANGENT_EPS) -> np.ndarray:
+    """(cos 2 phi_L, sin 2 phi_L) of a light's tangent-space projection (..., 2) = (L.T, L.B):
+    (x^2 - y^2, 2 x y) / max(x^2 + y^2, eps), so it fades continuously to (0, 0) as the
+    projection vanishes (a light along the normal: k(phi) is then H).  In a shader: two
+    multiplies, a subtract, a max and a divide."""
+    lt = np.asarray(light_tangent, dtype=np.float64)
+    x, y = lt[..., 0], lt[..., 1]
+    r2 = np.maximum(x * x + y * y, eps)
+    return np.stack([(x * x - y * y) / r2, 2.0 * x * y / r2], axis=-1)
+
+
+def decode_direction(encoded, light_tangent) -> np.ndarray:
+    """Normal curvature towards the light: k = H + a . (cos 2 phi_L, sin 2 phi_L)
+    (= k1 cos^2 phi + k2 sin^2 phi, phi = phi_L - psi).  ``encoded`` (..., 3) from
+    :func:`encode_direction`, ``light_tangent`` (..., 2) the light's (L.T, L.B).  In a shader:
+    one texture read (RGB), the two dot products L.T, L.B, and about 8 math operations."""
+    e = np.asarray(encoded, dtype=np.float64)
+    d = light_doubled_angle(light_tangent)
+    return e[..., 0] + e[..., 1] * d[..., 0] + e[..., 2] * d[..., 1]
+
+
+def principal_from_encoded(encoded) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(k1, k2, psi) back from (H, a_x, a_y): psi in (-pi/2, pi/2], 0 where a = 0."""
+    e = np.asarray(encoded, dtype=np.float64)
+    a = np.hypot(e[..., 1], e[..., 2])
+    return e[..., 0] + a, e[..., 0] - a, 0.5 * np.arctan2(e[..., 2], e[..., 1])
+
+
+SADDLE_RULES = ("clamp", "abs")
+
+
+def lut_curvature(k, rule: str = "clamp") -> np.ndarray:
+    """The LUT row for a signed (directional) curvature: the LUT has convex rows only.
+    ``"clamp"``: max(k, 0), a concave or saddle direction reads the flat row saturate(N.L);
+    ``"abs"``: |k|, a concave direction reads the convex row of the same radius (the ring integral
+    with chord distances is symmetric in the sign of the curvature)."""
+    k = np.asarray(k, dtype=np.float64)
+    if rule == "clamp":
+        return np.maximum(k, 0.0)
+    if rule == "abs":
+        return np.abs(k)
+    raise ValueError(f"rule must be one of {SADDLE_RULES}, got {rule!r}")
 
 
 def curvature_stats(values) -> dict:
@@ -399,22 +980,26 @@ def curvature_stats(values) -> dict:
     }
 
 
-def bench(n_triangles: int = 1_000_000, smoothing: int = 0, radius: float = 1.0) -> dict:
+def bench(n_triangles: int = 1_000_000, smoothing: int = 0, radius: float = 1.0, *, measure: str = "mean",
+          smoothing_mm: float | None = None, runs: int = 3) -> dict:
     """Time :func:`vertex_curvature` on a UV sphere of about ``n_triangles`` triangles (segments =
-    2 x rings): median of 3 runs.  Returns ``triangles``, ``vertices``, ``seconds`` and
+    2 x rings; ``radius`` in mm for ``smoothing_mm``): median of ``runs`` runs.  Returns ``triangles``, ``vertices``, ``seconds`` and
     ``max_rel_error`` (against 1/radius, over all vertices)."""
     from . import meshgen
 
     rings = max(2, round(math.sqrt(n_triangles / 4.0)))
     v, f = meshgen.uv_sphere(radius, 2 * rings, rings)
     times = []
-    for _ in range(3):
+    for _ in range(runs):
         t = time.perf_counter()
-        h = vertex_curvature(v, f, smoothing)
+        if smoothing_mm is None and measure == "mean":
+            h = vertex_curvature(v, f, smoothing)
+        else:
+            h = vertex_curvature(v, f, smoothing_mm=smoothing_mm or 0.0, mm_per_unit=1.0, measure=measure)
         times.append(time.perf_counter() - t)
     return {
         "triangles": len(f),
         "vertices": len(v),
-        "seconds": float(sorted(times)[1]),
+        "seconds": float(statistics.median(times)),
         "max_rel_error": float(np.abs(h * radius - 1.0).max()),
     }

@@ -79,7 +79,9 @@ class SKIN_SHADING_OT_bake(bpy.types.Operator):
         settings = context.scene.skin_shading
         maps = tuple(m for m, on in (("curvature", settings.bake_curvature), ("normals", settings.bake_normals)) if on)
         return bake_settings_for(context.active_object, size=settings.bake_size, maps=maps or ("curvature",),
-                                 smoothing=settings.bake_smoothing, normal_convention=settings.normal_convention)
+                                 smoothing_mm=settings.bake_smoothing_mm,
+                                 curvature_measure=settings.bake_curvature_measure,
+                                 normal_convention=settings.normal_convention)
 
     def execute(self, context):
         """Run to the end without a progress bar (scripts, redo)."""

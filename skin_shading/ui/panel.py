@@ -139,7 +139,8 @@ def _draw_bake(layout, context, obj, material):
     row = box.row()
     row.prop(settings, "bake_curvature")
     row.prop(settings, "bake_normals")
-    box.prop(settings, "bake_smoothing")
+    box.prop(settings, "bake_smoothing_mm")
+    box.prop(settings, "bake_curvature_measure")
     box.prop(settings, "normal_convention")
     box.operator("skin_shading.bake", icon="RENDER_STILL")
 

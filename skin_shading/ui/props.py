@@ -211,8 +211,16 @@ class SkinShadingSettings(bpy.types.PropertyGroup):
                                            description="Bake the curvature (an attribute and a texture)")
     bake_normals: bpy.props.BoolProperty(name="Softened Normals", default=True,
                                          description="Bake red, green and blue softened copies of the normal map")
-    bake_smoothing: bpy.props.IntProperty(name="Curvature Smoothing", default=8, min=0, max=50,
-                                          description="Iterations of 1-ring averaging of the curvature")
+    bake_smoothing_mm: bpy.props.FloatProperty(
+        name="Curvature Smoothing (mm)", default=2.5, min=0.0, max=100.0, soft_max=20.0, precision=2,
+        description="Width of the heat-kernel smoothing of the curvature on the surface, mm (its standard "
+                    "deviation): the same on a mesh and on its subdivision")
+    bake_curvature_measure: bpy.props.EnumProperty(
+        name="Curvature Measure",
+        items=[("max", "Largest Principal", "The sharpest bend at each point, max(|k1|, |k2|): a cylinder of "
+                "radius r reads 1/r (the most accurate on the scanned head, docs/curvature.md)"),
+               ("mean", "Mean", "|k1 + k2| / 2: a sphere's 1/r, but a cylinder reads 1/(2r)")],
+        default="max")
     normal_convention: bpy.props.EnumProperty(
         name="Normal Map Convention",
         items=[("OPENGL", "OpenGL (Y+)", "Blender's and OpenGL's convention: green points up"),
