@@ -311,16 +311,16 @@ def _emit(bpy, obj, build):
     return material
 
 
-def _geometry(bpy, scene, obj, output):
-    """EEVEE's own per-pixel position or normal.  The film holds half floats (relative precision 2^-11),
-    so each sign is rendered on its own, as a non-negative value: max(v, 0) and max(-v, 0)."""
+def _vector(bpy, scene, obj, make):
+    """EEVEE's own per-pixel value of the vector ``make(tree)`` returns.  The film holds half floats
+    (relative precision 2^-11), so each sign is rendered on its own, as a non-negative value: max(v, 0)
+    and max(-v, 0)."""
     parts = []
     for sign in (1.0, -1.0):
         def build(tree, sign=sign):
-            geometry = tree.nodes.new("ShaderNodeNewGeometry")
             scale = tree.nodes.new("ShaderNodeVectorMath")
             scale.operation = "SCALE"
-            tree.links.new(geometry.outputs[output], scale.inputs[0])
+            tree.links.new(make(tree), scale.inputs[0])
             scale.inputs["Scale"].default_value = sign
             positive = tree.nodes.new("ShaderNodeVectorMath")
             positive.operation = "MAXIMUM"
@@ -333,8 +333,14 @@ def _geometry(bpy, scene, obj, output):
     return parts[0] - parts[1]
 
 
-def _lambert(bpy, scene, obj):
-    """S: EEVEE's lighting of a white Diffuse BSDF (the material's Lambert normal is the smooth one here)."""
+def _geometry(bpy, scene, obj, output):
+    """EEVEE's own per-pixel position or normal (Geometry ``output``)."""
+    return _vector(bpy, scene, obj, lambda tree: tree.nodes.new("ShaderNodeNewGeometry").outputs[output])
+
+
+def _lambert(bpy, scene, obj, normal=None):
+    """S: EEVEE's lighting of a white Diffuse BSDF, with the smooth normal or the one ``normal(tree)`` gives
+    (the material's Lambert normal)."""
     material = bpy.data.materials.new("white diffuse")
     if bpy.app.version < (5, 0, 0):
         material.use_nodes = True
@@ -342,6 +348,8 @@ def _lambert(bpy, scene, obj):
     tree.nodes.clear()
     diffuse = tree.nodes.new("ShaderNodeBsdfDiffuse")
     diffuse.inputs["Color"].default_value = (1, 1, 1, 1)
+    if normal is not None:
+        tree.links.new(normal(tree), diffuse.inputs["Normal"])
     to_rgb = tree.nodes.new("ShaderNodeShaderToRGB")
     emission = tree.nodes.new("ShaderNodeEmission")
     output = tree.nodes.new("ShaderNodeOutputMaterial")
@@ -658,50 +666,20 @@ def test_the_composition_with_a_normal_map_matches_numpy(bpy_module, scene, addo
     assert result.plan["channel_normals"] and not result.plan["curvature_texture"]
     skin = _render(scene)
     smooth = _geometry(bpy, scene, obj, "Normal")
-    detailed = []
-    for sign in (1.0, -1.0):
-        def build(tree, sign=sign):
-            scale = tree.nodes.new("ShaderNodeVectorMath")
-            scale.operation = "SCALE"
-            tree.links.new(_normal_map_node(tree, image), scale.inputs[0])
-            scale.inputs["Scale"].default_value = sign
-            positive = tree.nodes.new("ShaderNodeVectorMath")
-            positive.operation = "MAXIMUM"
-            tree.links.new(scale.outputs["Vector"], positive.inputs[0])
-            positive.inputs[1].default_value = (0.0, 0.0, 0.0)
-            return positive.outputs["Vector"]
+    detailed = _vector(bpy, scene, obj, lambda tree: _normal_map_node(tree, image))
 
-        _emit(bpy, obj, build)
-        detailed.append(_render(scene))
-    detailed = detailed[0] - detailed[1]
-    # S with the material's Lambert normal: the detailed normal blended 0.22 of the way to the smooth one.
-    material = bpy.data.materials.new("white diffuse, green normal")
-    if bpy.app.version < (5, 0, 0):
-        material.use_nodes = True
-    tree = material.node_tree
-    tree.nodes.clear()
-    geometry = tree.nodes.new("ShaderNodeNewGeometry")
-    blend = tree.nodes.new("ShaderNodeMix")
-    blend.data_type = "VECTOR"
-    blend.inputs["Factor"].default_value = 0.22
-    tree.links.new(_normal_map_node(tree, image), blend.inputs[4])
-    tree.links.new(geometry.outputs["Normal"], blend.inputs[5])
-    unit = tree.nodes.new("ShaderNodeVectorMath")
-    unit.operation = "NORMALIZE"
-    tree.links.new(blend.outputs[1], unit.inputs[0])
-    diffuse = tree.nodes.new("ShaderNodeBsdfDiffuse")
-    diffuse.inputs["Color"].default_value = (1, 1, 1, 1)
-    tree.links.new(unit.outputs["Vector"], diffuse.inputs["Normal"])
-    to_rgb = tree.nodes.new("ShaderNodeShaderToRGB")
-    emission = tree.nodes.new("ShaderNodeEmission")
-    output = tree.nodes.new("ShaderNodeOutputMaterial")
-    tree.links.new(diffuse.outputs[0], to_rgb.inputs[0])
-    tree.links.new(to_rgb.outputs["Color"], emission.inputs["Color"])
-    tree.links.new(emission.outputs[0], output.inputs["Surface"])
-    material.surface_render_method = "BLENDED"
-    material.use_transparency_overlap = False
-    obj.material_slots[0].material = material
-    lambert = _render(scene)
+    def green_normal(tree):  # the material's Lambert normal: the detailed one blended 0.22 to the smooth one
+        blend = tree.nodes.new("ShaderNodeMix")
+        blend.data_type = "VECTOR"
+        blend.inputs["Factor"].default_value = 0.22
+        tree.links.new(_normal_map_node(tree, image), blend.inputs[4])
+        tree.links.new(tree.nodes.new("ShaderNodeNewGeometry").outputs["Normal"], blend.inputs[5])
+        unit = tree.nodes.new("ShaderNodeVectorMath")
+        unit.operation = "NORMALIZE"
+        tree.links.new(blend.outputs[1], unit.inputs[0])
+        return unit.outputs["Vector"]
+
+    lambert = _lambert(bpy, scene, obj, green_normal)
     view = np.broadcast_to((0.0, 0.0, 1.0), smooth.shape)
     lut = lut_core.Lut(lut_core.generate(256, 256).data, lut_core.LutAxes(256, 256, 1.0))
     inside = _disc(48, margin=0.9)
