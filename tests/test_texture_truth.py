@@ -1,0 +1,254 @@
+"""The texture-space ground truth with the normal map's detail (skin_shading.core.texture_truth and
+skin_shading.blender.texture_truth_head).
+
+The sphere tests need only numpy: a lat-long UV sphere (one seam, two poles) with a synthetic normal map
+of a known bump pattern, against the existing per-vertex surface integrator on an icosphere whose
+vertices carry the same analytic detailed normals.  Each check was seen to fail when the code is broken
+(tolerances against the measured values, 2026-12-15): the bitangent sign flipped in the decoding (RMSE
+0.072), uniform texel areas instead of the UV Jacobian's (0.0065), the diffusion confined to UV islands
+cut at the seam (0.0096 within 2 mm of the seam, ``split_seam``, asserted below).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from skin_shading.core import texture_truth as tt
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _rmse(a, b):
+    return float(np.sqrt(np.mean((np.asarray(a) - np.asarray(b)) ** 2)))
+
+
+@pytest.fixture(scope="module")
+def sphere():
+    """The sphere case at a 128^2 layout (6 mm radius, bumps of 4 mm wavelength) against a level-5 icosphere."""
+    return tt.sphere_case(radius_mm=6.0, size=128, ico_level=5)
+
+
+def test_tangent_normals_round_trip():
+    rng = np.random.default_rng(3)
+    normal = tt._unit(rng.normal(size=(200, 3)))
+    tangent = np.cross(normal, tt._unit(rng.normal(size=(200, 3))))
+    tangent *= rng.uniform(0.8, 1.1, (200, 1))  # interpolated tangents are not unit
+    sign = np.where(rng.uniform(size=200) < 0.5, -1.0, 1.0)
+    detailed = tt._unit(normal + 0.4 * rng.normal(size=(200, 3)))
+    detailed[np.einsum("ij,ij->i", detailed, normal) < 0.2] = normal[
+        np.einsum("ij,ij->i", detailed, normal) < 0.2
+    ]
+    encoded = tt.encode_tangent_normals(detailed, normal, tangent, sign)
+    assert encoded.min() >= 0.0 and encoded.max() <= 1.0
+    np.testing.assert_allclose(
+        tt.decode_tangent_normals(encoded, normal, tangent, sign), detailed, atol=1e-12
+    )
+    # The flat colour (0.5, 0.5, 1) is the smooth normal, whatever the frame.
+    flat = tt.decode_tangent_normals(np.tile([0.5, 0.5, 1.0], (200, 1)), normal, tangent, sign)
+    np.testing.assert_allclose(flat, normal, atol=1e-12)
+
+
+def test_texel_areas_sum_to_the_surface():
+    mesh = tt.uv_sphere(6.0, 96, 48)
+    texels = tt.texels_from_mesh(
+        mesh["vertices"],
+        mesh["triangles"],
+        mesh["corner_uv"],
+        mesh["corner_normals"],
+        mesh["corner_tangents"],
+        mesh["corner_signs"],
+        256,
+    )
+    p = mesh["vertices"][mesh["triangles"]]
+    area = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1).sum()
+    assert texels.area_mm2.sum() == pytest.approx(area, rel=0.01)
+    assert np.all(np.abs(np.linalg.norm(texels.position_mm, axis=1) - 6.0) < 0.02)  # on the faceted sphere
+
+
+def test_sphere_reference_agrees_with_the_surface_integrator(sphere):
+    """The texture-space reference (both ways of reading it) against groundtruth.surface_diffusion."""
+    c = sphere["compared"]
+    effect = _rmse(sphere["vertex"][c], sphere["irradiance"][c, None])
+    assert effect > 0.02  # what diffusion changes here: the agreement below is far tighter
+    for key, rmse_tol, max_tol in (("texture", 0.0025, 0.03), ("points", 0.0035, 0.035)):
+        got = sphere[key]
+        assert np.isfinite(got[c]).all(), key
+        assert _rmse(got[c], sphere["vertex"][c]) < rmse_tol, key
+        assert np.abs(got[c] - sphere["vertex"][c]).max() < max_tol, key
+
+
+def test_sphere_reference_diffuses_across_the_uv_seam(sphere):
+    """Within 2 mm of the seam the agreement holds, and fails when the diffusion stops at the seam."""
+    band = sphere["compared"] & sphere["seam"]
+    assert band.sum() > 100
+    assert _rmse(sphere["points"][band], sphere["vertex"][band]) < 0.004
+    assert _rmse(sphere["texture"][band], sphere["vertex"][band]) < 0.004
+    split = tt.sphere_case(radius_mm=6.0, size=128, ico_level=5, texel_targets=False, split_seam=True)
+    assert _rmse(split["points"][band], split["vertex"][band]) > 0.007
+
+
+def test_sphere_reference_sees_the_normal_map(sphere):
+    """The bump pattern changes the reference by far more than the agreement: the detail is in it."""
+    smooth = tt.sphere_case(radius_mm=6.0, size=128, ico_level=5, texel_targets=False, amplitude=0.0)
+    c = sphere["compared"]
+    assert _rmse(smooth["vertex"][c], sphere["vertex"][c]) > 0.04
+    assert _rmse(smooth["points"][c], sphere["points"][c]) > 0.04
+
+
+def test_sphere_convergence_figures():
+    """Half and double the layout against it: the figures exist, and the reference converges."""
+    result = tt.sphere_convergence(sizes=(64, 128, 256), reference=128, radius_mm=6.0, ico_level=5)
+    rows = {row["size"]: row for row in result["rows"]}
+    assert set(rows) == {64, 256} and all(row["reference"] == 128 for row in rows.values())
+    for row in rows.values():
+        assert np.isfinite(row["compared"]["rmse"]) and np.isfinite(row["compared"]["max"])
+    assert rows[256]["compared"]["rmse"] < 0.5 * rows[64]["compared"]["rmse"]
+    against = result["against_vertex"]
+    assert against[256]["rmse"] < against[128]["rmse"] < against[64]["rmse"]
+
+
+def test_convergence_rows_and_frame_helpers():
+    rng = np.random.default_rng(0)
+    ref = rng.uniform(size=(8, 8, 3))
+    frames = {128: ref + 0.01, 256: ref, 512: ref - 0.002}
+    mask = np.ones((8, 8), dtype=bool)
+    rows = tt.convergence_rows(frames, 256, {"head": mask})
+    assert [r["size"] for r in rows] == [128, 512]
+    assert rows[0]["head"]["rmse"] == pytest.approx(0.01) and rows[1]["head"]["max"] == pytest.approx(0.002)
+    assert tt.box_down(np.arange(16.0).reshape(4, 4), 2).tolist() == [[2.5, 4.5], [10.5, 12.5]]
+
+
+def test_point_diffusion_of_a_constant_is_the_constant():
+    mesh = tt.uv_sphere(10.0, 64, 32)
+    texels = tt.texels_from_mesh(
+        mesh["vertices"],
+        mesh["triangles"],
+        mesh["corner_uv"],
+        mesh["corner_normals"],
+        mesh["corner_tangents"],
+        mesh["corner_signs"],
+        96,
+    )
+    values = np.stack([np.full(len(texels), 0.7), np.zeros(len(texels))], axis=1)
+    out = tt.point_diffusion(texels.position_mm, texels.area_mm2, values)
+    np.testing.assert_allclose(out[:, 0], 0.7, atol=1e-9)
+    np.testing.assert_allclose(out[:, 1], 0.0, atol=1e-12)
+    ext = tt.point_diffusion(
+        texels.position_mm,
+        texels.area_mm2,
+        values,
+        target_points=texels.position_mm[:50],
+        target_values=values[:50],
+    )
+    np.testing.assert_allclose(ext[:, 0], 0.7, atol=1e-9)
+
+
+# --- the bpy side --------------------------------------------------------------------------------------
+
+
+def _bumpy_image(bpy, width=128, height=64):
+    u = (np.arange(width) + 0.5) / width
+    v = (np.arange(height) + 0.5) / height
+    uu, vv = np.meshgrid(u, v)
+    t = np.stack(
+        [0.3 * np.sin(2 * math.pi * 8 * uu), 0.3 * np.sin(2 * math.pi * 4 * vv), np.ones_like(uu)], axis=2
+    )
+    t /= np.linalg.norm(t, axis=2, keepdims=True)
+    rgba = np.ones((height, width, 4), dtype=np.float32)
+    rgba[..., :3] = 0.5 * t + 0.5
+    image = bpy.data.images.new("tt bumps", width, height, alpha=False, float_buffer=True)
+    image.colorspace_settings.is_data = True
+    image.pixels.foreach_set(rgba.ravel())
+    return image
+
+
+def test_blender_side_on_a_uv_sphere(fresh_scene, bpy_module):
+    """measure() on a Blender UV sphere with a generated normal map: the truth is evaluated at the pixels the
+    camera sees (EEVEE's unshadowed Diffuse frame reproduces saturate(N_s.L) there), the floor lies well
+    below Lambert's error, and the convergence figures of half and double the layout are produced."""
+    bpy = bpy_module
+    from skin_shading.blender import demo, render
+    from skin_shading.blender import texture_truth_head as th
+
+    scene = fresh_scene
+    settings = th.Settings(
+        frame=32,
+        supersample=2,
+        texture=64,
+        convergence=(32, 128),
+        samples=1,
+        subdivide=0,
+        bake_size=64,
+        lut_size=32,
+        repeats=1,
+        looks=("lambert",),
+    )
+    render.configure_eevee(scene, 64, 64, 1, fast=True)
+    render.plain_world(scene, (0.0, 0.0, 0.0))
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=1.0, segments=64, ring_count=32)
+    sphere = bpy.context.active_object
+    bpy.ops.object.shade_smooth()
+    sun = demo.add_key_light(strength=math.pi)
+    sun.data.angle = 0.0
+    demo.frame_camera(scene, [sphere], margin=1.05)
+    bpy.context.view_layer.update()
+    result = th.measure(scene, sphere, sun, _bumpy_image(bpy), settings, 20.0, log=lambda *_: None)
+    assert result["pipeline_check"]["rmse"] < 0.003
+    assert result["pixels"]["head"] > 300 and result["pixels"]["unshadowed"] > 0.9 * result["pixels"]["head"]
+    lambert = result["rows"]["lambert"]["eevee_head"]["rmse"]
+    assert np.isfinite(lambert) and result["floors"]["eevee_head"]["rmse"] < 0.5 * lambert
+    rows = {row["size"]: row for row in result["convergence"]}
+    assert set(rows) == {32, 128}
+    assert all(np.isfinite(r["head"]["rmse"]) and r["reference"] == 64 for r in rows.values())
+    text = th.markdown(result, "test")
+    assert "| 32 vs 64 |" in text and "| 128 vs 64 |" in text and "floor" in text
+
+
+@pytest.mark.slow
+@pytest.mark.assets
+def test_head_quick_run(bpy_module, blender_version, shared_assets, tmp_path):
+    """The command on the scanned head, quick settings, a few looks: the table, the floor and the convergence."""
+    if blender_version[:2] != (5, 0):
+        pytest.skip("the head study runs in the bpy 5.0 environment (its figures are 5.0's); its parts run on every "
+                    "version (test_blender_side_on_a_uv_sphere)")
+    out = tmp_path / "tt"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "skin_shading.blender.texture_truth_head",
+            "--quick",
+            "--out",
+            str(out),
+            "--looks",
+            "lambert,pre_integrated_baked_normals,eevee_principled_subsurface",
+            "--repeats",
+            "0",
+        ],
+        check=False,
+        cwd=tmp_path,
+        env={**os.environ, "PYTHONPATH": str(REPO), "SKIN_SHADING_ASSETS": str(shared_assets)},
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    text = (out / "texture_truth.md").read_text()
+    for row in (
+        "| lambert |",
+        "| pre integrated baked normals |",
+        "| eevee principled subsurface |",
+        "| *floor: Lambert against the undiffused irradiance* |",
+        "| 128 vs 256 |",
+        "| 512 vs 256 |",
+    ):
+        assert row in text, row
+    assert "nan" not in text.split("Convergence")[0]
+    assert (out / "head_diff_lambert.png").stat().st_size > 100
