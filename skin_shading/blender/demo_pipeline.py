@@ -63,7 +63,7 @@ HEAD_CLOSE_UPS = (
 HEAD_TEXEL_MM = 0.54
 
 
-def _close_ups_for(obj, kind):
+def _close_ups_for(obj, kind, mm_per_unit):
     if kind == "head":
         return HEAD_CLOSE_UPS
     # Any other mesh: its front-most point, its widest point and a point below the front, in object space.
@@ -71,9 +71,10 @@ def _close_ups_for(obj, kind):
     front = v[np.argmin(v[:, 1])]
     side = v[np.argmax(v[:, 0])]
     size = float(np.ptp(v, axis=0).max())
-    return (CloseUp("front", tuple(front), (0.0, -1.0, 0.0), 0.35 * size * 20.0),
-            CloseUp("side", tuple(side), (1.0, 0.0, 0.0), 0.35 * size * 20.0),
-            CloseUp("below the front", tuple(front - (0.0, 0.0, 0.25 * size)), (0.0, -1.0, 0.0), 0.35 * size * 20.0))
+    width_mm = 0.35 * size * mm_per_unit
+    return (CloseUp("front", tuple(front), (0.0, -1.0, 0.0), width_mm),
+            CloseUp("side", tuple(side), (1.0, 0.0, 0.0), width_mm),
+            CloseUp("below the front", tuple(front - (0.0, 0.0, 0.25 * size)), (0.0, -1.0, 0.0), width_mm))
 
 
 def _plain_source(name, size=256):
@@ -163,7 +164,7 @@ def difference(a, b, mask) -> tuple[float, float]:
     return (float(delta.mean()), float(np.percentile(delta, 99))) if delta.size else (0.0, 0.0)
 
 
-def _fig5(scene, head, sun, skin_source, curvature, size, samples, kind, mm_per_unit):
+def _fig5(scene, head, skin_source, curvature, size, samples, kind):
     """Three copies at three distances under a studio HDRI and the key light: the plan decides each look."""
     world = bpy.data.worlds.new("Demo Studio")
     if bpy.app.version < (5, 0, 0):
@@ -203,6 +204,7 @@ def _fig5(scene, head, sun, skin_source, curvature, size, samples, kind, mm_per_
         result = apply_skin_material(ob, None, scene=scene, curvature_per_mm=curvature, specular="PAPER")
         plans.append((ob.name, result.plan))
     scene.render.resolution_x, scene.render.resolution_y = int(size * 1.5), size
+    scene.render.film_transparent = False  # the HDRI is the backdrop
     scene.eevee.taa_render_samples = samples
     pixels, seconds = _render_look(scene, "EEVEE", 0)
     return pixels, seconds, plans
@@ -224,6 +226,9 @@ def run(subject="auto", out=Path("renders"), *, quick=False, size=None, crop=Non
     timings = {}
     start = time.perf_counter()
     scene, objects, sun = demo.build_scene([kind], size, samples)
+    # Transparent film: alpha tells the subject's pixels from the background's (the differences are
+    # measured over those); frames are saved and shown over the world's colour.
+    scene.render.film_transparent = True
     obj, curvature = objects[0]
     mm_per_unit = demo.HEAD_MM_PER_UNIT if kind == "head" else 20.0
     scene.unit_settings.scale_length = mm_per_unit / 1000.0  # the bake and the material read mm from it
@@ -256,7 +261,7 @@ def run(subject="auto", out=Path("renders"), *, quick=False, size=None, crop=Non
     if kind == "head":  # the head and neck, not the shoulders of the bust: 0.64 mm a pixel at 384
         main_camera.location.x, main_camera.location.z = 0.0, 1.1
         main_camera.data.ortho_scale = 5.4
-    close_ups = _close_ups_for(obj, kind)
+    close_ups = _close_ups_for(obj, kind, mm_per_unit)
     cameras = [_camera(scene, f"Close-up {c.name}", obj.matrix_world @ Vector(c.centre), c.towards_camera,
                        c.width_mm / mm_per_unit) for c in close_ups]
     frames, crops, seconds = {}, {}, {}
@@ -279,31 +284,24 @@ def run(subject="auto", out=Path("renders"), *, quick=False, size=None, crop=Non
     written = []
     for look in LOOKS:
         path = out / f"{kind}_{look}.png"
-        render.save_png(frames[look], path)
+        render.save_png(over_world(frames[look]), path)
         written.append(path)
         for close_up, pixels in zip(close_ups, crops[look]):
             path = out / f"{kind}_{look}_{close_up.name.split()[0]}.png"
-            render.save_png(pixels, path)
+            render.save_png(over_world(pixels), path)
             written.append(path)
 
-    # The object's pixels in each close-up: where texture only differs from the background.
-    differences = {}
-    for look in LOOKS:
-        rows = []
-        for index, _ in enumerate(close_ups):
-            mask = crops["texture"][index][..., 3] > 0.999 if crops["texture"][index].shape[-1] > 3 else None
-            if mask is None or not mask.any():
-                mask = np.ones(crops["texture"][index].shape[:2], dtype=bool)
-            rows.append(difference(crops[look][index], crops["texture"][index], mask))
-        differences[look] = rows
+    # Over the subject's pixels in each close-up (fully covered in the texture-only frame).
+    differences = {look: [difference(crops[look][i], crops["texture"][i], crops["texture"][i][..., 3] > 0.999)
+                          for i in range(len(close_ups))] for look in LOOKS}
 
     fig5_result = None
     if fig5:
         start = time.perf_counter()
         scene.eevee.taa_render_samples = samples
-        pixels, fig5_seconds, plans = _fig5(scene, obj, sun, source, curvature, size, samples, kind, mm_per_unit)
+        pixels, fig5_seconds, plans = _fig5(scene, obj, source, curvature, size, samples, kind)
         path = out / f"{kind}_fig5.png"
-        render.save_png(pixels, path)
+        render.save_png(over_world(pixels), path)
         written.append(path)
         fig5_result = {"pixels": pixels, "seconds": fig5_seconds, "plans": plans, "path": path}
         timings["fig5"] = time.perf_counter() - start
@@ -321,8 +319,23 @@ def run(subject="auto", out=Path("renders"), *, quick=False, size=None, crop=Non
             "mm_per_pixel": mm_per_pixel, "cycles_samples": cycles_samples}
 
 
+#: The demo world's colour (``demo.build_scene``'s plain world), behind the transparent film.
+WORLD_COLOR = (0.02, 0.02, 0.02)
+
+
+def over_world(pixels, world=WORLD_COLOR):
+    """Premultiplied RGBA over the world's colour: what an opaque film shows."""
+    pixels = np.asarray(pixels, dtype=np.float32)
+    if pixels.shape[-1] < 4:
+        return pixels
+    out = pixels.copy()
+    out[..., :3] += (1.0 - pixels[..., 3:4]) * np.asarray(world, dtype=np.float32)
+    out[..., 3] = 1.0
+    return out
+
+
 def _display(pixels):
-    return np.flipud(srgb_levels(pixels) / 255.0)
+    return np.flipud(srgb_levels(over_world(pixels)) / 255.0)
 
 
 def write_sheet(path, kind, frames, crops, seconds, close_ups, mm_per_pixel, differences, fig5, cycles_samples,
