@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -447,14 +448,9 @@ def _thickness_record(thick, texture, raster, arrays: MeshArrays, uv, tri_uv, no
     return stats
 
 
-def bake_steps(obj, settings: BakeSettings, scene=None, depsgraph=None):
-    """Generator of (fraction, message); returns a BakeResult (see the module docstring)."""
-    import time
-
-    from ..core import normalmap, uvraster
-    from ..core import thickness as thickness_core
-
-    scene = scene or bpy.context.scene
+def _check_settings(obj, settings: BakeSettings) -> float:
+    """Refuse unknown maps, sizes, formats, a non-mesh object and bad curvature settings; returns the
+    curvature smoothing in mm."""
     unknown = set(settings.maps) - set(MAPS)
     if unknown or not settings.maps:
         raise SkinShadingError(f"unknown maps {sorted(unknown)}: choose from {', '.join(MAPS)}")
@@ -477,19 +473,35 @@ def bake_steps(obj, settings: BakeSettings, scene=None, depsgraph=None):
     if settings.curvature_measure not in curvature_core.MEASURES:
         raise SkinShadingError(f"unknown curvature measure {settings.curvature_measure!r}: choose from "
                                f"{', '.join(curvature_core.MEASURES)}")
+    return smoothing_mm
+
+
+def _new_result(obj, scene, settings: BakeSettings) -> BakeResult:
+    """The bake's result so far: the object's mm per unit (and where it came from), a note on its size."""
     mm_per_unit, source = mm_per_unit_for(obj, scene, settings.mm_per_unit)
     result = BakeResult(obj.name, mm_per_unit, source)
     note = size_note(obj, mm_per_unit, source)
     if note:
         result.notes.append(note)
+    return result
+
+
+def _blur_profile(settings: BakeSettings):
+    """The profile the normals are softened with (widened by the Scatter Scale); refuses a bad scale or a
+    bad kernel."""
+    from ..core import normalmap
+    from ..core.profile import scaled
+
     if not (np.isfinite(settings.scatter_scale) and settings.scatter_scale > 0):
         raise SkinShadingError(f"scatter scale must be positive and finite, got {settings.scatter_scale}")
     if settings.normal_kernel not in normalmap.KERNELS:
         raise SkinShadingError(f"unknown normal kernel {settings.normal_kernel!r}: choose from "
                                f"{', '.join(normalmap.KERNELS)}")
-    from ..core.profile import scaled
+    return scaled(settings.profile, settings.scatter_scale) if settings.scatter_scale != 1.0 else settings.profile
 
-    blur_profile = scaled(settings.profile, settings.scatter_scale) if settings.scatter_scale != 1.0 else settings.profile
+
+def _output_stems(obj, settings: BakeSettings):
+    """(file stem per map, the LUT's file stem); refuses files that would be overwritten unasked."""
     stems = {"curvature": _file_stem(obj.name, "curvature"),
              "curvature_direction": _file_stem(obj.name, "curvature_direction"),
              "thickness": _file_stem(obj.name, "thickness"),
@@ -508,102 +520,226 @@ def bake_steps(obj, settings: BakeSettings, scene=None, depsgraph=None):
         existing = [str(p) for p in lut_paths if p.exists()]
         if existing and not settings.overwrite:
             raise SkinShadingError(f"would overwrite {', '.join(existing)}: pass overwrite to replace them")
+    return stems, lut_stem
+
+
+def _vertex_curvature(arrays: MeshArrays, settings: BakeSettings, smoothing_mm, result, computed):
+    """(curvature per vertex, principal curvatures or None): the measure the settings ask for; its notes,
+    stats and time go to ``result``, the per-vertex attribute to ``computed`` (when the vertex count
+    allows)."""
+    start = time.perf_counter()
+    principal = None
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", curvature_core.CurvatureWarning)
+        if settings.smoothing is not None:  # deprecated iterations: the old bake, unchanged
+            kappa = curvature_core.vertex_curvature(arrays.vertices_mm, arrays.triangles,
+                                                     smoothing=settings.smoothing)
+            result.notes.append(
+                f"curvature smoothing given as {settings.smoothing} 1-ring iterations (deprecated: their "
+                "reach depends on the mesh's resolution); baked the mean curvature with them. Pass "
+                f"smoothing_mm (default {DEFAULT_SMOOTHING_MM:g} mm) instead")
+            if "curvature_direction" in settings.maps or settings.curvature_measure != "mean":
+                principal = curvature_core.principal_curvatures(arrays.vertices_mm, arrays.triangles,
+                                                                smoothing_mm=smoothing_mm)
+        elif settings.curvature_measure == "mean" and "curvature_direction" not in settings.maps:
+            kappa = curvature_core.vertex_curvature(arrays.vertices_mm, arrays.triangles,
+                                                     smoothing_mm=smoothing_mm)
+        else:
+            principal = curvature_core.principal_curvatures(arrays.vertices_mm, arrays.triangles,
+                                                            smoothing_mm=smoothing_mm)
+            kappa = (np.abs(principal.mean) if settings.curvature_measure == "mean"
+                     else principal.largest())
+    notes = dict.fromkeys(str(w.message) for w in caught if issubclass(w.category, curvature_core.CurvatureWarning))
+    result.notes.extend(notes)
+    result.curvature_stats = curvature_core.curvature_stats(kappa)
+    result.seconds["curvature"] = time.perf_counter() - start
+    if len(kappa) == arrays.n_original_vertices:
+        computed["attribute"] = kappa
+    else:
+        result.notes.append("modifiers change the vertex count: no curvature attribute, texture only")
+    return kappa, principal
+
+
+def _curvature_textures(kappa, principal, arrays: MeshArrays, layout, settings: BakeSettings, result,
+                        computed):
+    """The curvature and curvature direction textures (those asked for) through the bake ``layout``, into
+    ``computed``; returns the layout's raster (the thickness texture reuses it)."""
+    from ..core import uvraster
+
+    uv_name, _, uv, tri_uv = layout
+    start = time.perf_counter()
+    size = (int(settings.size), int(settings.size))
+    raster = uvraster.rasterize(uv, tri_uv, size)
+    if "curvature" in settings.maps:
+        computed["curvature"] = _vertex_texture(np.clip(kappa * settings.min_radius_mm, 0.0, 1.0),
+                                                arrays, uv, tri_uv, raster)
+    if "curvature_direction" in settings.maps:
+        tangent, bitangent = _corner_tangents(arrays, uv_name, uv, tri_uv, principal.normal, result.notes)
+        encoded = direction_per_uv_vertex(principal, arrays.triangles, tri_uv, len(uv), tangent, bitangent)
+        texture = raster.sample(encoded)
+        texture[~raster.mask] = 0.0
+        computed["curvature_direction"] = uvraster.dilate(texture.astype(np.float32), raster.mask,
+                                                          GUTTER_TEXELS)
+    result.seconds["curvature_texture"] = time.perf_counter() - start
+    return raster
+
+
+def _curvature_steps(obj, arrays: MeshArrays, settings: BakeSettings, smoothing_mm, result, computed):
+    """Steps of the curvature maps (attribute, texture, direction); returns (bake layout, its raster)."""
+    yield 0.10, "curvature"
+    kappa, principal = _vertex_curvature(arrays, settings, smoothing_mm, result, computed)
+    yield 0.30, "UV layout"
+    layout = _bake_layout(obj, arrays, settings.size, result)
+    yield 0.40, f"curvature texture {settings.size}x{settings.size} through '{layout[0]}'"
+    raster = _curvature_textures(kappa, principal, arrays, layout, settings, result, computed)
+    return layout, raster
+
+
+def _thickness_steps(obj, arrays: MeshArrays, settings: BakeSettings, layout, raster, result, computed):
+    """Steps of the thickness map, through the curvature's ``layout`` and ``raster`` when there are (None:
+    made here); returns the layout."""
+    from ..core import thickness as thickness_core
+    from ..core import uvraster
+
+    yield 0.45, f"thickness: {len(arrays.vertices_mm):,} rays through '{obj.name}'"
+    start = time.perf_counter()
+    thick = vertex_thickness(obj, arrays)
+    result.seconds["thickness"] = time.perf_counter() - start
+    if layout is None:
+        yield 0.48, "UV layout"
+        layout = _bake_layout(obj, arrays, settings.size, result)
+    uv_name, _, uv, tri_uv = layout
+    yield 0.50, f"thickness texture {settings.size}x{settings.size} through '{uv_name}'"
+    start = time.perf_counter()
+    if raster is None:
+        raster = uvraster.rasterize(uv, tri_uv, (int(settings.size), int(settings.size)))
+    computed["thickness"] = np.clip(_vertex_texture(thick.mm, arrays, uv, tri_uv, raster), 0.0,
+                                    thickness_core.NO_HIT_MM)
+    result.thickness_stats = _thickness_record(thick, computed["thickness"], raster, arrays, uv, tri_uv,
+                                               result.notes)
+    result.seconds["thickness_texture"] = time.perf_counter() - start
+    return layout
+
+
+def _softened_normals(arrays: MeshArrays, normal_source, blur_profile, settings: BakeSettings, result):
+    """``normalmap.soften``'s per-channel maps of the detailed normal map ``normal_source`` (pixels, UV
+    map name, label), over the islands of its UV map on the evaluated mesh."""
+    from ..core import normalmap, uvraster
+
+    normal_pixels, normal_uv_name, _ = normal_source
+    start = time.perf_counter()
+    if normal_uv_name not in arrays.uv_names:
+        raise SkinShadingError(f"the normal map's UV map '{normal_uv_name}' is not on the evaluated mesh")
+    nuv, ntri = arrays.uv(normal_uv_name)
+    height, width = normal_pixels.shape[:2]
+    density = uvraster.texel_density_mm(arrays.vertices_mm, nuv, arrays.triangles, ntri, (width, height))
+    islands, _ = uvraster.uv_islands(ntri, len(nuv))
+    raster = uvraster.rasterize(nuv, ntri, (width, height))
+    island_map = np.where(raster.mask, islands[np.maximum(raster.face, 0)], -1)
+    softened = normalmap.soften(normal_pixels, island_map, density, blur_profile,
+                                convention=settings.normal_convention, mask=raster.mask,
+                                kernel=settings.normal_kernel)
+    result.seconds["normals"] = time.perf_counter() - start
+    return softened
+
+
+def _compute_maps(obj, arrays: MeshArrays, settings: BakeSettings, smoothing_mm, blur_profile, result):
+    """Steps computing every map asked for, changing nothing in the file; returns (the maps by name, and
+    "attribute" for the curvature per vertex; the new loop UVs to store, or None)."""
+    computed = {}
+    layout = raster = None  # the UV layout (and its raster) the per-vertex maps share
+    if "normals" in settings.maps:
+        normal_source = _normal_source(obj, settings)
+    if "curvature" in settings.maps or "curvature_direction" in settings.maps:
+        layout, raster = yield from _curvature_steps(obj, arrays, settings, smoothing_mm, result, computed)
+    if "thickness" in settings.maps:
+        layout = yield from _thickness_steps(obj, arrays, settings, layout, raster, result, computed)
+    if "normals" in settings.maps:
+        yield 0.55, f"softening the normal map {normal_source[2]} per channel"
+        computed["normals"] = _softened_normals(arrays, normal_source, blur_profile, settings, result)
+    if "lut" in settings.maps:
+        yield 0.85, "LUT"
+        computed["lut"] = lut_core.generate(settings.lut_size, settings.lut_size,
+                                            min_radius_mm=settings.min_radius_mm, profile=settings.profile)
+    return computed, (None if layout is None else layout[1])
+
+
+def _store_uv_map(obj, new_uv, mesh_uv_count, created):
+    """Write the new layout's loop UVs into the bake's UV map, made (and listed in ``created``) if missing."""
+    layer = obj.data.uv_layers.get(BAKE_UV_MAP)
+    if layer is None:
+        layer = obj.data.uv_layers.new(name=BAKE_UV_MAP, do_init=False)
+        if layer is None:
+            raise SkinShadingError(f"'{obj.name}' has the maximum number of UV maps: remove one to bake")
+        created.append(("uv", layer.name))
+    layer.data.foreach_set("uv", new_uv[:mesh_uv_count].astype(np.float32).ravel())
+
+
+def _store_maps(obj, computed, result):
+    """The curvature attribute and the baked images in the file; the images' names go to ``result``."""
+    if "attribute" in computed:
+        attribute = obj.data.attributes.get("skin_curvature")
+        if attribute is not None and (attribute.domain != "POINT" or attribute.data_type != "FLOAT"):
+            obj.data.attributes.remove(attribute)
+            attribute = None
+        attribute = attribute or obj.data.attributes.new("skin_curvature", "FLOAT", "POINT")
+        attribute.data.foreach_set("value", computed["attribute"].astype(np.float32))
+    if "curvature" in computed:
+        result.curvature_image = _store_image(f"{obj.name} Curvature", computed["curvature"]).name
+    if "curvature_direction" in computed:
+        result.curvature_direction_image = _store_image(f"{obj.name} Curvature Direction",
+                                                        computed["curvature_direction"]).name
+    if "thickness" in computed:
+        result.thickness_image = _store_image(f"{obj.name} Thickness", computed["thickness"]).name
+    if "normals" in computed:
+        result.normal_images = tuple(
+            _store_image(f"{obj.name} Normal {c}", computed["normals"][c]).name for c in "RGB")
+
+
+def _bake_record(settings: BakeSettings, result: BakeResult, smoothing_mm) -> dict:
+    """The record stored on the object (``BAKE_KEY``, read by ``apply_skin_material``)."""
+    return {"uv_map": result.uv_map, "curvature_image": result.curvature_image,
+            "profile": settings.profile.name, "scatter_scale": float(settings.scatter_scale),
+            "normal_images": list(result.normal_images), "mm_per_unit": result.mm_per_unit,
+            "min_radius_mm": settings.min_radius_mm, "normal_convention": settings.normal_convention,
+            "curvature_stats": result.curvature_stats or None,
+            "curvature_measure": settings.curvature_measure if settings.smoothing is None else "mean",
+            "curvature_smoothing_mm": smoothing_mm if settings.smoothing is None else None,
+            "curvature_smoothing_iterations": settings.smoothing,
+            "curvature_direction_image": result.curvature_direction_image,
+            "thickness_image": result.thickness_image, "thickness_stats": result.thickness_stats or None}
+
+
+def _store_in_file(obj, settings: BakeSettings, computed, new_uv, mesh_uv_count, smoothing_mm, result):
+    """Store the computed maps, the new UV map and the bake's record in the .blend; a UV map made here is
+    removed again if storing fails."""
+    created = []
+    try:
+        if new_uv is not None:
+            _store_uv_map(obj, new_uv, mesh_uv_count, created)
+        _store_maps(obj, computed, result)
+        obj[BAKE_KEY] = json.dumps(_bake_record(settings, result, smoothing_mm))
+    except Exception:
+        for kind, name in created:
+            if kind == "uv" and obj.data.uv_layers.get(name) is not None:
+                obj.data.uv_layers.remove(obj.data.uv_layers[name])
+        raise
+
+
+def bake_steps(obj, settings: BakeSettings, scene=None, depsgraph=None):
+    """Generator of (fraction, message); returns a BakeResult (see the module docstring)."""
+    scene = scene or bpy.context.scene
+    smoothing_mm = _check_settings(obj, settings)
+    result = _new_result(obj, scene, settings)
+    blur_profile = _blur_profile(settings)
+    stems, lut_stem = _output_stems(obj, settings)
 
     depsgraph = depsgraph or bpy.context.evaluated_depsgraph_get()
     clock = time.perf_counter()
-    yield 0.02, f"reading '{obj.name}' ({mm_per_unit:g} mm per unit, from {source})"
-    arrays = mesh_arrays(obj, depsgraph, mm_per_unit)
-    computed = {}
-    new_uv = layout = raster = None  # the UV layout (and its raster) the per-vertex maps share
+    yield 0.02, f"reading '{obj.name}' ({result.mm_per_unit:g} mm per unit, from {result.mm_per_unit_source})"
+    arrays = mesh_arrays(obj, depsgraph, result.mm_per_unit)
     try:
-        if "normals" in settings.maps:
-            normal_pixels, normal_uv_name, normal_label = _normal_source(obj, settings)
-        if "curvature" in settings.maps or "curvature_direction" in settings.maps:
-            yield 0.10, "curvature"
-            start = time.perf_counter()
-            principal = None
-            with warnings.catch_warnings(record=True) as caught:
-                warnings.simplefilter("always", curvature_core.CurvatureWarning)
-                if settings.smoothing is not None:  # deprecated iterations: the old bake, unchanged
-                    kappa = curvature_core.vertex_curvature(arrays.vertices_mm, arrays.triangles,
-                                                             smoothing=settings.smoothing)
-                    result.notes.append(
-                        f"curvature smoothing given as {settings.smoothing} 1-ring iterations (deprecated: their "
-                        "reach depends on the mesh's resolution); baked the mean curvature with them. Pass "
-                        f"smoothing_mm (default {DEFAULT_SMOOTHING_MM:g} mm) instead")
-                    if "curvature_direction" in settings.maps or settings.curvature_measure != "mean":
-                        principal = curvature_core.principal_curvatures(arrays.vertices_mm, arrays.triangles,
-                                                                        smoothing_mm=smoothing_mm)
-                elif settings.curvature_measure == "mean" and "curvature_direction" not in settings.maps:
-                    kappa = curvature_core.vertex_curvature(arrays.vertices_mm, arrays.triangles,
-                                                             smoothing_mm=smoothing_mm)
-                else:
-                    principal = curvature_core.principal_curvatures(arrays.vertices_mm, arrays.triangles,
-                                                                    smoothing_mm=smoothing_mm)
-                    kappa = (np.abs(principal.mean) if settings.curvature_measure == "mean"
-                             else principal.largest())
-            notes = dict.fromkeys(str(w.message) for w in caught if issubclass(w.category, curvature_core.CurvatureWarning))
-            result.notes.extend(notes)
-            result.curvature_stats = curvature_core.curvature_stats(kappa)
-            result.seconds["curvature"] = time.perf_counter() - start
-            if len(kappa) == arrays.n_original_vertices:
-                computed["attribute"] = kappa
-            else:
-                result.notes.append("modifiers change the vertex count: no curvature attribute, texture only")
-            yield 0.30, "UV layout"
-            layout = uv_name, new_uv, uv, tri_uv = _bake_layout(obj, arrays, settings.size, result)
-            yield 0.40, f"curvature texture {settings.size}x{settings.size} through '{uv_name}'"
-            start = time.perf_counter()
-            size = (int(settings.size), int(settings.size))
-            raster = uvraster.rasterize(uv, tri_uv, size)
-            if "curvature" in settings.maps:
-                computed["curvature"] = _vertex_texture(np.clip(kappa * settings.min_radius_mm, 0.0, 1.0),
-                                                        arrays, uv, tri_uv, raster)
-            if "curvature_direction" in settings.maps:
-                tangent, bitangent = _corner_tangents(arrays, uv_name, uv, tri_uv, principal.normal, result.notes)
-                encoded = direction_per_uv_vertex(principal, arrays.triangles, tri_uv, len(uv), tangent, bitangent)
-                texture = raster.sample(encoded)
-                texture[~raster.mask] = 0.0
-                computed["curvature_direction"] = uvraster.dilate(texture.astype(np.float32), raster.mask,
-                                                                  GUTTER_TEXELS)
-            result.seconds["curvature_texture"] = time.perf_counter() - start
-        if "thickness" in settings.maps:
-            yield 0.45, f"thickness: {len(arrays.vertices_mm):,} rays through '{obj.name}'"
-            start = time.perf_counter()
-            thick = vertex_thickness(obj, arrays)
-            result.seconds["thickness"] = time.perf_counter() - start
-            if layout is None:
-                yield 0.48, "UV layout"
-                layout = uv_name, new_uv, uv, tri_uv = _bake_layout(obj, arrays, settings.size, result)
-            yield 0.50, f"thickness texture {settings.size}x{settings.size} through '{uv_name}'"
-            start = time.perf_counter()
-            if raster is None:
-                raster = uvraster.rasterize(uv, tri_uv, (int(settings.size), int(settings.size)))
-            computed["thickness"] = np.clip(_vertex_texture(thick.mm, arrays, uv, tri_uv, raster), 0.0,
-                                            thickness_core.NO_HIT_MM)
-            result.thickness_stats = _thickness_record(thick, computed["thickness"], raster, arrays, uv, tri_uv,
-                                                       result.notes)
-            result.seconds["thickness_texture"] = time.perf_counter() - start
-        if "normals" in settings.maps:
-            yield 0.55, f"softening the normal map {normal_label} per channel"
-            start = time.perf_counter()
-            if normal_uv_name not in arrays.uv_names:
-                raise SkinShadingError(f"the normal map's UV map '{normal_uv_name}' is not on the evaluated mesh")
-            nuv, ntri = arrays.uv(normal_uv_name)
-            height, width = normal_pixels.shape[:2]
-            density = uvraster.texel_density_mm(arrays.vertices_mm, nuv, arrays.triangles, ntri, (width, height))
-            islands, _ = uvraster.uv_islands(ntri, len(nuv))
-            raster = uvraster.rasterize(nuv, ntri, (width, height))
-            island_map = np.where(raster.mask, islands[np.maximum(raster.face, 0)], -1)
-            softened = normalmap.soften(normal_pixels, island_map, density, blur_profile,
-                                        convention=settings.normal_convention, mask=raster.mask,
-                                        kernel=settings.normal_kernel)
-            computed["normals"] = softened
-            result.seconds["normals"] = time.perf_counter() - start
-        if "lut" in settings.maps:
-            yield 0.85, "LUT"
-            computed["lut"] = lut_core.generate(settings.lut_size, settings.lut_size,
-                                                min_radius_mm=settings.min_radius_mm, profile=settings.profile)
+        computed, new_uv = yield from _compute_maps(obj, arrays, settings, smoothing_mm, blur_profile, result)
     except ValueError as ex:  # bad data met by the numerical cores reaches the user as a message
         raise SkinShadingError(f"cannot bake '{obj.name}': {ex}") from ex
     finally:
@@ -616,49 +752,7 @@ def bake_steps(obj, settings: BakeSettings, scene=None, depsgraph=None):
         result.files = export(computed, stems, settings, lut_stem)
     # Only now does the .blend change.
     yield 0.95, "storing images"
-    created = []
-    try:
-        if new_uv is not None:
-            layer = obj.data.uv_layers.get(BAKE_UV_MAP)
-            if layer is None:
-                layer = obj.data.uv_layers.new(name=BAKE_UV_MAP, do_init=False)
-                if layer is None:
-                    raise SkinShadingError(f"'{obj.name}' has the maximum number of UV maps: remove one to bake")
-                created.append(("uv", layer.name))
-            layer.data.foreach_set("uv", new_uv[:mesh_uv_count].astype(np.float32).ravel())
-        if "attribute" in computed:
-            attribute = obj.data.attributes.get("skin_curvature")
-            if attribute is not None and (attribute.domain != "POINT" or attribute.data_type != "FLOAT"):
-                obj.data.attributes.remove(attribute)
-                attribute = None
-            attribute = attribute or obj.data.attributes.new("skin_curvature", "FLOAT", "POINT")
-            attribute.data.foreach_set("value", computed["attribute"].astype(np.float32))
-        if "curvature" in computed:
-            result.curvature_image = _store_image(f"{obj.name} Curvature", computed["curvature"]).name
-        if "curvature_direction" in computed:
-            result.curvature_direction_image = _store_image(f"{obj.name} Curvature Direction",
-                                                            computed["curvature_direction"]).name
-        if "thickness" in computed:
-            result.thickness_image = _store_image(f"{obj.name} Thickness", computed["thickness"]).name
-        if "normals" in computed:
-            result.normal_images = tuple(
-                _store_image(f"{obj.name} Normal {c}", computed["normals"][c]).name for c in "RGB")
-        record = {"uv_map": result.uv_map, "curvature_image": result.curvature_image,
-                  "profile": settings.profile.name, "scatter_scale": float(settings.scatter_scale),
-                  "normal_images": list(result.normal_images), "mm_per_unit": mm_per_unit,
-                  "min_radius_mm": settings.min_radius_mm, "normal_convention": settings.normal_convention,
-                  "curvature_stats": result.curvature_stats or None,
-                  "curvature_measure": settings.curvature_measure if settings.smoothing is None else "mean",
-                  "curvature_smoothing_mm": smoothing_mm if settings.smoothing is None else None,
-                  "curvature_smoothing_iterations": settings.smoothing,
-                  "curvature_direction_image": result.curvature_direction_image,
-                  "thickness_image": result.thickness_image, "thickness_stats": result.thickness_stats or None}
-        obj[BAKE_KEY] = json.dumps(record)
-    except Exception:
-        for kind, name in created:
-            if kind == "uv" and obj.data.uv_layers.get(name) is not None:
-                obj.data.uv_layers.remove(obj.data.uv_layers[name])
-        raise
+    _store_in_file(obj, settings, computed, new_uv, mesh_uv_count, smoothing_mm, result)
 
     result.seconds["total"] = time.perf_counter() - clock
     yield 1.0, "done"

@@ -490,6 +490,139 @@ def _island_sum(normals, m, inv2, spread, weights, levels, max_sigma, need_mass,
     return acc
 
 
+def _checked_inputs(island, mask, mm_per_texel, shape):
+    """:func:`soften`'s island map and density, checked against the image's (H, W) ``shape``: (island ids
+    int64 (H, W), -1 in no island or outside ``mask``; mm per texel float64, scalar or (H, W))."""
+    h, w = shape
+    lab = np.asarray(island)
+    if lab.shape != (h, w):
+        raise ValueError(f"island must be (H, W) = {(h, w)}, got {lab.shape}")
+    if not np.issubdtype(lab.dtype, np.integer):
+        raise ValueError("island must hold integer island ids (negative: no island)")
+    lab = lab.astype(np.int64)
+    if mask is not None:
+        mask = np.asarray(mask, dtype=bool)
+        if mask.shape != (h, w):
+            raise ValueError(f"mask must be (H, W) = {(h, w)}, got {mask.shape}")
+        lab = np.where(mask, lab, -1)
+    density = np.asarray(mm_per_texel, dtype=np.float64)
+    if density.ndim not in (0, 2) or (density.ndim == 2 and density.shape != (h, w)):
+        raise ValueError(f"mm_per_texel must be a scalar or (H, W) = {(h, w)}, got shape {density.shape}")
+    return lab, density
+
+
+def _inverse_density_squared(density, shape):
+    """(H, W) float32 squared inverse density (1/mm^2 per texel^2); 0 where there is no valid density."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv2 = np.where(np.isfinite(density) & (density > 0), 1.0 / (density * density), 0.0)
+    return np.broadcast_to(np.where(np.isfinite(inv2), inv2, 0.0).astype(np.float32), shape)
+
+
+def _compact_labels(lab, valid):
+    """(island map, number of labels): sparse ids (far more ids than texels) renumbered 0, 1, ..."""
+    ids = lab[valid]
+    if ids.max() >= max(4 * ids.size, 1 << 16):  # sparse ids: compact them
+        _, inverse = np.unique(ids, return_inverse=True)
+        lab = np.full(lab.shape, -1, np.int64)
+        lab[valid] = inverse.reshape(-1)
+    return lab, int(lab.max()) + 1
+
+
+def _island_sigmas(inv2_isl, spread, max_sigma):
+    """Per kernel component, the (lo, hi) sigma (texels, clamped to ``max_sigma``) over an island's texels
+    (their squared inverse densities ``inv2_isl``), and how many of them the widest component clamps."""
+    q_lo, q_hi = float(inv2_isl.min()), float(inv2_isl.max())
+    lo = np.minimum(spread * math.sqrt(q_lo), max_sigma)
+    hi = np.minimum(spread * math.sqrt(q_hi), max_sigma)
+    clamped = int(np.count_nonzero(spread.max() * np.sqrt(inv2_isl) > max_sigma))
+    return lo, hi, clamped
+
+
+def _island_levels(lo, hi, kernel, level_ratio):
+    """Per kernel component, the blur levels (texels) bracketing its sigma range [lo, hi] on an island."""
+    if kernel == "profile":  # one ladder shared by the Gaussians: each level blurred once
+        return _shared_levels(lo, hi, level_ratio)
+    return [_levels(lo[j], hi[j], level_ratio) for j in range(len(lo))]
+
+
+def _island_crop(levels, box, shape):
+    """The island's inclusive bounding ``box`` (row0, row1, col0, col1) grown by the widest level's
+    kernel radius and clipped to the image ``shape``: a pair of slices."""
+    h, w = shape
+    row0, row1, col0, col1 = box
+    r_max = max(1, int(math.ceil(_TRUNCATE * max(max(lv) for lv in levels))))
+    y0, y1 = max(int(row0) - r_max, 0), min(int(row1) + 1 + r_max, h)
+    x0, x1 = max(int(col0) - r_max, 0), min(int(col1) + 1 + r_max, w)
+    return (slice(y0, y1), slice(x0, x1))
+
+
+def _store_island(out, acc, m, normals, crop):
+    """Normalise each channel's blur sum ``acc[c]`` ((h, 3, w), in place; channels may share one) and
+    copy it into ``out[c][crop]`` on the island's texels ``m``; ``normals`` is the decoded crop."""
+    done = {}
+    for c in range(3):
+        a = acc[c]
+        if id(a) not in done:
+            length = np.sqrt(np.einsum("ikj,ikj->ij", a, a))  # (h, w)
+            # Only exact cancellation gives 0 on island texels (the texel itself has weight > 0).
+            tiny = m & ~(length > 1e-30)
+            np.maximum(length, np.float32(1e-30), out=length)
+            a /= length[:, None, :]  # acc arrays are ours (src is not needed any more)
+            if tiny.any():
+                a.transpose(0, 2, 1)[tiny] = normals[tiny]
+            done[id(a)] = a
+        np.copyto(out[c][crop], a.transpose(0, 2, 1), where=m[..., None])
+
+
+def _soften_islands(out, normals, lab, valid, inv2, spread, weights, kernel, max_sigma, level_ratio, timing,
+                    report):
+    """Write every island's per-channel softened unit normals into ``out`` (3, H, W, 3) on its texels;
+    counts ``islands``, ``levels``, ``clamped`` and sets ``sigma_texels`` in ``report``."""
+    used = weights > 0  # (components, 3)
+    need_mass = bool((used.sum(axis=0) > 1).any())
+    lab, n_labels = _compact_labels(lab, valid)
+    r0, r1, c0, c1, counts = _island_boxes(lab, n_labels)
+    sig_lo, sig_hi = np.full(3, np.inf), np.zeros(3)
+    for label in np.flatnonzero(counts):
+        report["islands"] += 1
+        box = (slice(r0[label], r1[label] + 1), slice(c0[label], c1[label] + 1))
+        lo, hi, clamped = _island_sigmas(inv2[box][lab[box] == label], spread, max_sigma)
+        report["clamped"] += clamped
+        for c in range(3):
+            sig_lo[c] = min(sig_lo[c], float(lo[used[:, c]].min()))
+            sig_hi[c] = max(sig_hi[c], float(hi[used[:, c]].max()))
+        levels = _island_levels(lo, hi, kernel, level_ratio)
+        crop = _island_crop(levels, (r0[label], r1[label], c0[label], c1[label]), lab.shape)
+        m = lab[crop] == label
+        acc = _island_sum(normals[crop], m, inv2[crop], spread, weights, levels, max_sigma, need_mass,
+                          timing, report)
+        _store_island(out, acc, m, normals[crop], crop)
+    for c, name in enumerate(CHANNELS):
+        report["sigma_texels"][name] = (float(sig_lo[c]), float(sig_hi[c]))
+
+
+def _outside_islands(out, normals, valid, fill_gutters, gutter_margin, report):
+    """The gutters (texels in no island) of ``out``: filled from the islands (``fill_gutters``, counted in
+    ``report["gutter"]``) or the decoded input ``normals``."""
+    gutter = ~valid
+    if fill_gutters and gutter.any():
+        report["gutter"] = int(np.count_nonzero(gutter))
+        _fill_gutters(list(out), valid, None if gutter_margin is None else int(gutter_margin))
+    elif gutter.any():
+        for c in range(3):
+            out[c][gutter] = normals[gutter]
+
+
+def _encoded_maps(out, conv):
+    """Encode the unit vectors ``out`` (3, H, W, 3) in place in convention ``conv``: {"R", "G", "B"} views."""
+    if conv == "DIRECTX":
+        out[..., 1] *= -1.0
+    out *= np.float32(0.5)
+    out += np.float32(0.5)
+    np.clip(out, 0.0, 1.0, out=out)
+    return {name: out[c] for c, name in enumerate(CHANNELS)}
+
+
 def soften(normal_pixels, island, mm_per_texel, profile: Profile = DEON_SKIN, convention="OPENGL", mask=None,
            *, kernel="profile", max_sigma=MAX_SIGMA_TEXELS, level_ratio=LEVEL_RATIO, fill_gutters=True,
            gutter_margin=GUTTER_MARGIN) -> dict:
@@ -540,100 +673,27 @@ def soften(normal_pixels, island, mm_per_texel, profile: Profile = DEON_SKIN, co
     normals = dec.normals
     timing = {"decode": time.perf_counter() - t_start}
     h, w, _ = normals.shape
-    lab = np.asarray(island)
-    if lab.shape != (h, w):
-        raise ValueError(f"island must be (H, W) = {(h, w)}, got {lab.shape}")
-    if not np.issubdtype(lab.dtype, np.integer):
-        raise ValueError("island must hold integer island ids (negative: no island)")
-    lab = lab.astype(np.int64)
-    if mask is not None:
-        mask = np.asarray(mask, dtype=bool)
-        if mask.shape != (h, w):
-            raise ValueError(f"mask must be (H, W) = {(h, w)}, got {mask.shape}")
-        lab = np.where(mask, lab, -1)
-    density = np.asarray(mm_per_texel, dtype=np.float64)
-    if density.ndim not in (0, 2) or (density.ndim == 2 and density.shape != (h, w)):
-        raise ValueError(f"mm_per_texel must be a scalar or (H, W) = {(h, w)}, got shape {density.shape}")
+    lab, density = _checked_inputs(island, mask, mm_per_texel, (h, w))
     spread, weights = _components(profile, kernel)
-    used = weights > 0  # (components, 3)
-    need_mass = bool((used.sum(axis=0) > 1).any())
     max_sigma = float(max_sigma)
-    # Squared inverse density (1/mm^2 per texel^2); 0 where there is no valid density.
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv2 = np.where(np.isfinite(density) & (density > 0), 1.0 / (density * density), 0.0)
-    inv2 = np.broadcast_to(np.where(np.isfinite(inv2), inv2, 0.0).astype(np.float32), (h, w))
-
+    inv2 = _inverse_density_squared(density, (h, w))
     valid = lab >= 0
     report = {"repaired": dec.repaired, "islands": 0, "levels": 0, "sigma_texels": {c: (0.0, 0.0) for c in CHANNELS},
               "clamped": 0, "gutter": 0, "seconds": 0.0, "timing_s": timing}
     t_mark = time.perf_counter()
     timing["prepare"] = t_mark - t_start - timing["decode"]
     out = np.zeros((3, h, w, 3), dtype=np.float32)  # the R, G, B unit vectors, then encoded in place
-    gutter = ~valid
     if valid.any():
-        ids = lab[valid]
-        if ids.max() >= max(4 * ids.size, 1 << 16):  # sparse ids: compact them
-            _, inverse = np.unique(ids, return_inverse=True)
-            lab = np.full((h, w), -1, np.int64)
-            lab[valid] = inverse.reshape(-1)
-        n_labels = int(lab.max()) + 1
-        r0, r1, c0, c1, counts = _island_boxes(lab, n_labels)
-        sig_lo, sig_hi = np.full(3, np.inf), np.zeros(3)
-        for label in np.flatnonzero(counts):
-            report["islands"] += 1
-            box = (slice(r0[label], r1[label] + 1), slice(c0[label], c1[label] + 1))
-            inv2_isl = inv2[box][lab[box] == label]
-            q_lo, q_hi = float(inv2_isl.min()), float(inv2_isl.max())
-            lo = np.minimum(spread * math.sqrt(q_lo), max_sigma)
-            hi = np.minimum(spread * math.sqrt(q_hi), max_sigma)
-            report["clamped"] += int(np.count_nonzero(spread.max() * np.sqrt(inv2_isl) > max_sigma))
-            for c in range(3):
-                sig_lo[c] = min(sig_lo[c], float(lo[used[:, c]].min()))
-                sig_hi[c] = max(sig_hi[c], float(hi[used[:, c]].max()))
-            if kernel == "profile":  # one ladder shared by the Gaussians: each level blurred once
-                levels = _shared_levels(lo, hi, level_ratio)
-            else:
-                levels = [_levels(lo[j], hi[j], level_ratio) for j in range(len(spread))]
-            r_max = max(1, int(math.ceil(_TRUNCATE * max(max(lv) for lv in levels))))
-            y0, y1 = max(int(r0[label]) - r_max, 0), min(int(r1[label]) + 1 + r_max, h)
-            x0, x1 = max(int(c0[label]) - r_max, 0), min(int(c1[label]) + 1 + r_max, w)
-            crop = (slice(y0, y1), slice(x0, x1))
-            m = lab[crop] == label
-            acc = _island_sum(normals[crop], m, inv2[crop], spread, weights, levels, max_sigma, need_mass,
-                              timing, report)
-            done = {}
-            for c in range(3):
-                a = acc[c]
-                if id(a) not in done:
-                    length = np.sqrt(np.einsum("ikj,ikj->ij", a, a))  # (h, w)
-                    # Only exact cancellation gives 0 on island texels (the texel itself has weight > 0).
-                    tiny = m & ~(length > 1e-30)
-                    np.maximum(length, np.float32(1e-30), out=length)
-                    a /= length[:, None, :]  # acc arrays are ours (src is not needed any more)
-                    if tiny.any():
-                        a.transpose(0, 2, 1)[tiny] = normals[crop][tiny]
-                    done[id(a)] = a
-                np.copyto(out[c][crop], a.transpose(0, 2, 1), where=m[..., None])
-        for c, name in enumerate(CHANNELS):
-            report["sigma_texels"][name] = (float(sig_lo[c]), float(sig_hi[c]))
+        _soften_islands(out, normals, lab, valid, inv2, spread, weights, kernel, max_sigma, level_ratio,
+                        timing, report)
         timing["islands"] = time.perf_counter() - t_mark
         t_mark = time.perf_counter()
-        if fill_gutters and gutter.any():
-            report["gutter"] = int(np.count_nonzero(gutter))
-            _fill_gutters(list(out), valid, None if gutter_margin is None else int(gutter_margin))
-        elif gutter.any():
-            for c in range(3):
-                out[c][gutter] = normals[gutter]
+        _outside_islands(out, normals, valid, fill_gutters, gutter_margin, report)
     else:
         out[:] = normals
     timing["gutter"] = time.perf_counter() - t_mark
     t_mark = time.perf_counter()
-    if conv == "DIRECTX":
-        out[..., 1] *= -1.0
-    out *= np.float32(0.5)
-    out += np.float32(0.5)
-    np.clip(out, 0.0, 1.0, out=out)
-    maps = {name: out[c] for c, name in enumerate(CHANNELS)}
+    maps = _encoded_maps(out, conv)
     timing["encode"] = time.perf_counter() - t_mark
     report["seconds"] = time.perf_counter() - t_start
     maps["report"] = report
