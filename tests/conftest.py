@@ -45,12 +45,22 @@ if str(REPO_ROOT) not in sys.path:
     sys.path.insert(0, str(REPO_ROOT))
 
 
+#: Test files of the evaluation package (studies, the report, the demo, the Cycles calibration): they
+#: check figures, not the add-on, so they run on one Blender version (``./run test``'s first); tests
+#: elsewhere that run a benchmark carry ``@pytest.mark.evaluation`` themselves.
+EVALUATION_TEST_FILES = {"test_report.py", "test_demo.py", "test_cycles_calibration.py", "test_transmission_study.py",
+                         "test_texture_truth.py"}
+
+
 def pytest_collection_modifyitems(config, items):
-    """Tests that use a bpy fixture get the `blender` marker, so `-m "not blender"` deselects them."""
+    """Tests that use a bpy fixture get the `blender` marker, so `-m "not blender"` deselects them;
+    the evaluation package's test files get the `evaluation` marker."""
     bpy_fixtures = {"bpy_module", "fresh_scene", "blender_version"}
     for item in items:
         if bpy_fixtures & set(getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.blender)
+        if Path(str(item.fspath)).name in EVALUATION_TEST_FILES:
+            item.add_marker(pytest.mark.evaluation)
 
 
 def pytest_report_header(config):

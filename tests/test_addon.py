@@ -47,6 +47,7 @@ def _inner(material):
     return material.node_tree.nodes["Skin Material"].node_tree
 
 
+@pytest.mark.smoke
 def test_register_unregister_twice(bpy_module):
     import skin_shading
 
@@ -79,6 +80,7 @@ def test_operator_declares_undo(addon, bpy_module):
     assert {"REGISTER", "UNDO"} <= set(op.bl_options)
 
 
+@pytest.mark.smoke
 @pytest.mark.parametrize("model, group_name", [("PRE_INTEGRATED", "Skin Pre-Integrated"),
                                                 ("WRAP", "Skin Wrap Lighting")])
 def test_apply_operator(scene, bpy_module, model, group_name):

@@ -68,6 +68,7 @@ def _settings(**kw):
     return BakeSettings(**kw)
 
 
+@pytest.mark.smoke
 def test_bake_curvature_and_normals(scene, bpy_module, tmp_path):
     from skin_shading.blender import bake
     from skin_shading.core import imagefile

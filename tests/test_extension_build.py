@@ -105,6 +105,7 @@ def test_one_zip_per_platform(built_zips, manifest):
     assert sorted(built_zips) == sorted(manifest["platforms"])
 
 
+@pytest.mark.smoke
 def test_zip_contents(built_zips, manifest):
     for platform, zip_path in built_zips.items():
         with zipfile.ZipFile(zip_path) as zf:
@@ -133,6 +134,7 @@ def test_zip_contents(built_zips, manifest):
 
 
 @pytest.mark.blender
+@pytest.mark.smoke
 def test_install_enable_apply_uninstall(bpy_module, built_zips, blender_user_dir):
     bpy = bpy_module
     import addon_utils

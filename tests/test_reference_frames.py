@@ -57,6 +57,7 @@ def frames(bpy_module):
     return {look: pixels for look, (pixels, _) in demo.render_looks(scene, objects, sun).items()}
 
 
+@pytest.mark.smoke
 @pytest.mark.parametrize("look", ["texture", "wrap", "pre_integrated"])
 def test_reference_frame(bpy_module, frames, look, output_dir):
     from skin_shading.blender import render
@@ -88,6 +89,7 @@ def test_reference_frame(bpy_module, frames, look, output_dir):
         f"(max {diff.max()}); see {output_dir}")
 
 
+@pytest.mark.smoke
 def test_looks_differ_where_skin_scatters(frames):
     """Independent of the golden files: wrap and pre-integrated light past the terminator, red first."""
     texture, wrap, pre = (frames[k][..., :3].astype(np.float64) for k in ("texture", "wrap", "pre_integrated"))

@@ -20,7 +20,7 @@ def test_bench_report_quick(bpy_module, tmp_path):
                           timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     report = (out / "report.md").read_text()
-    assert "| look | frame time / Lambert |" in report and "pre integrated ring" in report
+    assert "| look | frame time / Lambert, median (min-max) |" in report and "pre integrated ring" in report
     for name in ("error_vs_time.png", "frame_ground_truth.png", "frame_wrap.png", "diff_pre_integrated_ring.png",
                  "lut_ring.png", "lut_sphere.png"):
         assert (out / name).stat().st_size > 100, name
@@ -34,3 +34,11 @@ def test_bench_report_quick(bpy_module, tmp_path):
         assert rows and "nan" not in rows[0], look
     assert "RMSE, noise-free" in report  # the Cycles convergence table
     assert "Scanned head: not measured, left out (--no-head)." in report
+    # The transmission section: the slab check within its tolerance, and its frame-time rows.
+    section = report[report.index("## Light through thin parts"):]
+    check = next(line for line in section.splitlines() if line.startswith("| 3 |")).split("|")
+    assert float(check[4]) <= float(check[5]), check  # max error <= tolerance
+    assert float(check[6]) < 1e-4, check  # forced off: black
+    for look in ("Lambert (Diffuse BSDF)", "skin, transmission forced off", "skin, transmission forced on"):
+        row = next(line for line in section.splitlines() if line.startswith(f"| {look} |"))
+        assert "nan" not in row, row

@@ -89,8 +89,9 @@ def _timed_render(scene) -> float:
     return time.perf_counter() - start
 
 
-def time_materials(scene, sphere, materials, repeats: int) -> list[float]:
-    """Median frame time per material, renders interleaved round by round (so drift hits all alike)."""
+def time_rounds(scene, sphere, materials, repeats: int) -> list[list[float]]:
+    """Frame times per material and round, renders interleaved round by round (so drift hits all
+    alike), after a warm-up render of each that compiles its shader: ``times[material][round]``."""
     for material in materials:  # warm-up: compile every shader once
         sphere.material_slots[0].material = material
         render.render_pixels(scene)
@@ -99,7 +100,18 @@ def time_materials(scene, sphere, materials, repeats: int) -> list[float]:
         for index, material in enumerate(materials):
             sphere.material_slots[0].material = material
             times[index].append(_timed_render(scene))
-    return [statistics.median(t) for t in times]
+    return times
+
+
+def time_materials(scene, sphere, materials, repeats: int) -> list[float]:
+    """Median frame time per material (``time_rounds``)."""
+    return [statistics.median(t) for t in time_rounds(scene, sphere, materials, repeats)]
+
+
+def ratio_spread(times, base_times) -> tuple[float, float, float]:
+    """(median, min, max) over the rounds of one material's frame time / the base's in the same round."""
+    ratios = [a / b for a, b in zip(times, base_times)]
+    return statistics.median(ratios), min(ratios), max(ratios)
 
 
 def main(argv=None) -> int:

@@ -9,7 +9,9 @@ extrapolated from the three.  Error, per N.L: the numpy twins of the node groups
 within 1e-3 by the tests) over uniformly spaced N.L, per radius.  Time: EEVEE frames on a sphere
 that fills the frame, medians of interleaved renders in one process, as ratios to Lambert.  The
 scanned head (when ``../shared/assets`` has it): one key light, the head with its normal map against
-the texture-space truth (``texture_truth_head``; ``docs/texture_truth.md``).
+the texture-space truth (``texture_truth_head``; ``docs/texture_truth.md``).  Light through thin
+parts: back-lit slabs against the transmission model and the term's frame time
+(``transmission_study.report_section``).
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ import bpy
 
 from ..core import accuracy, groundtruth
 from ..core import lut as lut_core
-from . import bench_render, references, render
+from . import bench_render, bench_shading, references, render
 from .material import apply_skin_material
 
 #: look -> (model for apply_skin_material, overrides, group input values, LUT model); "DIFFUSE": a plain
@@ -227,10 +229,11 @@ def _plot_error_vs_time(rows, path):
 
     fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
     for row in rows:
-        ax.scatter(row["time_ratio"], row["rmse"], s=40)
-        ax.annotate(row["look"].replace("_", " "), (row["time_ratio"], row["rmse"]), fontsize=8,
+        mid, low, high = row["shading_ratio"]
+        ax.errorbar(mid, row["rmse"], xerr=[[mid - low], [high - mid]], fmt="o", ms=6, capsize=3)
+        ax.annotate(f"{row['look'].replace('_', ' ')} ({row['nodes']} nodes)", (mid, row["rmse"]), fontsize=8,
                     xytext=(4, 4), textcoords="offset points")
-    ax.set_xlabel("EEVEE frame time / Lambert")
+    ax.set_xlabel("EEVEE shading time / Lambert's (frame less the Emission floor; bars: the rounds' range)")
     ax.set_ylabel("RMSE vs ground truth (linear RGB, mean over radii)")
     ax.set_yscale("log")
     ax.grid(True, alpha=0.3)
@@ -256,6 +259,7 @@ def main(argv=None) -> int:
     parser.add_argument("--head-size", type=int, default=None,
                         help="compared pixels of the scanned-head study (default: texture_truth_head's, 256)")
     parser.add_argument("--no-head", action="store_true", help="leave the scanned-head study out")
+    parser.add_argument("--no-transmission", action="store_true", help="leave the back-lit slabs out")
     parser.add_argument("--quick", action="store_true", help="tiny settings (for the test suite)")
     args = parser.parse_args(argv)
     if args.quick:
@@ -282,13 +286,20 @@ def main(argv=None) -> int:
     scene.camera.data.ortho_scale = 1.6  # fill the frame for timing
     materials = [_apply_look(sphere, scene, look, args.frame_radius_mm, args.lut_size) for look in RENDER_LOOKS]
     materials.append(references.subsurface_material("report sss timing", args.frame_radius_mm))
-    seconds = bench_render.time_materials(scene, sphere, materials, args.repeats)
-    base = seconds[0]
+    # The Emission floor (EEVEE's fixed cost, ``bench render``) turns frame times into shading times.
+    times = bench_render.time_rounds(scene, sphere, [*materials, bench_render._emission()], args.repeats)
+    floor = times.pop()
     rows = []
-    for look, sec in zip([*RENDER_LOOKS, EEVEE_SSS], seconds):
+    for look, rounds, material in zip([*RENDER_LOOKS, EEVEE_SSS], times, materials):
         errors = rendered[look]
-        rows.append({"look": look, "seconds": sec, "time_ratio": sec / base, "rmse": _mean(errors, "rmse"),
-                     "max": max(e["max"] for e in errors), "de00": _mean(errors, "de00")})
+        ratio, low, high = bench_render.ratio_spread(rounds, times[0])
+        shading = bench_render.ratio_spread([t - f for t, f in zip(rounds, floor)],
+                                            [t - f for t, f in zip(times[0], floor)])
+        count = bench_shading.count_nodes(material.node_tree)
+        rows.append({"look": look, "seconds": float(np.median(rounds)), "time_ratio": ratio, "time_spread": (low, high),
+                     "shading_ratio": shading, "nodes": sum(count.values()),
+                     "lookups": count["LUT lookups"] + count["other lookups"],
+                     "rmse": _mean(errors, "rmse"), "max": max(e["max"] for e in errors), "de00": _mean(errors, "de00")})
     cycles_errors = rendered[CYCLES]
     cycles_seconds = float(np.median([c["seconds"][cycles_samples[-1]] for c in convergence.values()]))
 
@@ -321,8 +332,14 @@ def main(argv=None) -> int:
     if args.head_size:
         head_settings = replace(head_settings, frame=args.head_size)
     head = None if args.no_head else texture_truth_head.study(assets_dir(), head_settings, out=args.out)
+    # 7. Light through thin parts: slabs lit from behind (replaces the open scene).
+    from . import transmission_study
 
-    # 7. The Markdown report.
+    thin = [] if args.no_transmission else transmission_study.report_section(
+        **({"thicknesses": (3.0,), "size": 8, "timing_size": 32, "samples": 1, "repeats": 1} if args.quick else
+           {"timing_size": args.size, "samples": args.samples, "repeats": args.repeats}))
+
+    # 8. The Markdown report.
     label = {look: look.replace("_", " ") for look in [*frame_looks, "ground_truth"]}
     lines = [
         "# What accuracy costs in time",
@@ -335,16 +352,23 @@ def main(argv=None) -> int:
         f"Error: every look rendered on spheres of radius {', '.join(f'{r:g}' for r in radii)} mm "
         f"({args.sweep_size}x{args.sweep_size} frames, side-lit by a radiance-1 sun, white albedo, no specular) "
         "against the profile diffused over the sphere's surface; linear RGB, mean over the radii (max: the "
-        "largest). Time: EEVEE frame time / Lambert's (a white Diffuse BSDF) on a sphere filling the frame.",
+        "largest). Time: EEVEE frame time / Lambert's (a white Diffuse BSDF) on a sphere filling the frame, per "
+        "interleaved round: the median and the rounds' range; shading time: the frame's less a constant Emission "
+        "material's in the same round (EEVEE's fixed cost, most of a frame on llvmpipe); nodes: the material's "
+        "after inlining its groups (one sun), of which image lookups, a cost no machine's noise changes.",
         "",
-        "| look | frame time / Lambert | RMSE | max error | mean CIEDE2000 |",
-        "| --- | --- | --- | --- | --- |",
+        "| look | frame time / Lambert, median (min-max) | shading time / Lambert | nodes (image lookups) | RMSE | "
+        "max error | mean CIEDE2000 |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
     ]
     for row in rows:
-        lines.append(f"| {label.get(row['look'], row['look'])} | {row['time_ratio']:.2f} | {row['rmse']:.4f} | "
-                     f"{row['max']:.4f} | {row['de00']:.2f} |")
+        low, high = row["time_spread"]
+        shading = row["shading_ratio"]
+        lines.append(f"| {label.get(row['look'], row['look'])} | {row['time_ratio']:.2f} ({low:.2f}-{high:.2f}) | "
+                     f"{shading[0]:.2f} ({shading[1]:.2f}-{shading[2]:.2f}) | {row['nodes']} ({row['lookups']}) | "
+                     f"{row['rmse']:.4f} | {row['max']:.4f} | {row['de00']:.2f} |")
     lines.append(f"| {label[CYCLES]} ({cycles_samples[-1]} samples) | {cycles_seconds:.2f} s a "
-                 f"{args.sweep_size}x{args.sweep_size} frame (CPU) | {_mean(cycles_errors, 'rmse'):.4f} | "
+                 f"{args.sweep_size}x{args.sweep_size} frame (CPU) | | | {_mean(cycles_errors, 'rmse'):.4f} | "
                  f"{max(e['max'] for e in cycles_errors):.4f} | {_mean(cycles_errors, 'de00'):.2f} |")
     lines += ["", "Cycles Random Walk (Skin) as a second reference: its RMSE against the ground truth at N, 2N and 4N "
               "samples, the noise-free part extrapolated from RMSE^2 = bias^2 + noise^2/N, and the RMSE between "
@@ -390,6 +414,7 @@ def main(argv=None) -> int:
         print(f"scanned head study skipped: {why}")
     else:
         lines += _head_section(head, texture_truth_head)
+    lines += thin
     lines += ["LUTs (sRGB-encoded for viewing): ring ![](lut_ring.png) sphere ![](lut_sphere.png)", ""]
     lines += ["Memory of the extra textures (Blender keeps float images as 32-bit RGBA: 16 bytes a texel):", "",
               "| texture | size | MiB |", "| --- | --- | --- |"]

@@ -601,6 +601,65 @@ def slab_study(thicknesses, *, size: int, cycles_samples: int, walks: int, facto
     return {"rows": rows, "tilted": eevee_slab(tilted)}
 
 
+#: The report's slabs (``report_section``): thin, an ear's, thick.
+REPORT_THICKNESSES_MM = (1.0, 3.0, 10.0)
+
+
+def frame_cost(thickness_mm: float = 3.0, *, size: int = 256, samples: int = 4, repeats: int = 5) -> dict:
+    """Frame times on the back-lit slab filling the frame: a white Diffuse BSDF (Lambert), the skin
+    material with the transmission forced off and on (``bench_render.time_rounds``: interleaved
+    rounds after a warm-up).  Returns {"seconds": {look: median}, "ratio": {look: (median, min, max)
+    of the per-round ratio to Lambert}, "nodes": {look: node count after inlining}}."""
+    from . import bench_render
+    from .material import node_count
+
+    slab = slab_scene(thickness_mm, size=size, samples=samples)
+    source = slab.obj.material_slots[0].material
+    materials = {"lambert": references.diffuse_material("Slab Lambert")}
+    for look, state in (("skin", False), ("skin_transmission", True)):
+        slab.obj.material_slots[0].material = source  # each look its own material
+        materials[look] = apply_skin_material(slab.obj, "PRE_INTEGRATED", scene=slab.scene, curvature_per_mm=0.0,
+                                              specular="PAPER", overrides={"transmission": state}).material
+    times = dict(zip(materials, bench_render.time_rounds(slab.scene, slab.obj, list(materials.values()), repeats)))
+    return {"seconds": {k: float(np.median(t)) for k, t in times.items()},
+            "ratio": {k: bench_render.ratio_spread(t, times["lambert"]) for k, t in times.items()},
+            "nodes": {k: node_count(m) for k, m in materials.items() if k != "lambert"}}
+
+
+def report_section(*, thicknesses=REPORT_THICKNESSES_MM, size: int = 32, timing_size: int = 256, samples: int = 4,
+                   repeats: int = 5) -> list[str]:
+    """``bench report``'s section on light through thin parts (Markdown lines): the slab check per
+    thickness (EEVEE against the model, as ``eevee_slab``) and the term's frame-time cost
+    (``frame_cost`` on the 3 mm slab).  Cycles' comparison is the study's (docs/transmission.md): its
+    1,024-sample slabs take longer than the whole report.  Replaces the open scene."""
+    rows = []
+    for d in thicknesses:
+        check = eevee_slab(slab_scene(d, size=size))
+        seen = check["on"].reshape(-1, 3).mean(axis=0) / np.asarray(SLAB_ALBEDO)
+        rows.append([f"{d:g}", _rgb(model.transmittance(d)), _rgb(seen), f"{check['error']:.1e}",
+                     f"{check['tolerance']:.1e}", f"{check['off_max']:.1e}"])
+    cost = frame_cost(3.0 if 3.0 in thicknesses else thicknesses[0], size=timing_size, samples=samples,
+                      repeats=repeats)
+    ratio, nodes = cost["ratio"], cost["nodes"]
+    spread = lambda look: f"{ratio[look][0]:.2f} ({ratio[look][1]:.2f}-{ratio[look][2]:.2f})"  # noqa: E731
+    return ["## Light through thin parts (transmission)", "",
+            "A slab d thick, its thickness baked by the shipped bake, a radiance-1 sun straight behind it, the "
+            f"camera in front ({size}x{size}, 1 sample); albedo {_rgb(SLAB_ALBEDO)}: the frame should be albedo x "
+            "T(d) (`skin_shading.core.transmission`). Max error over the frame against that; tolerance 1e-3 (the "
+            "group against its twin) + |T'(d)| x the baked thickness's spread; forced off, the frame must be black. "
+            "Cycles Random Walk through the same slabs and the back-lit head: `docs/transmission.md` "
+            "(`python -m skin_shading.blender.transmission_study`).", "",
+            _table(["d (mm)", "T(d) R / G / B", "EEVEE / albedo", "max error", "tolerance", "forced off: max"], rows),
+            "", f"Frame time on the back-lit 3 mm slab filling a {timing_size}x{timing_size} frame ({samples} samples, "
+            f"{repeats} interleaved rounds), per round / a white Diffuse BSDF's, median (min-max):", "",
+            _table(["look", "frame time / Lambert", "nodes (groups inlined)"],
+                   [["Lambert (Diffuse BSDF)", spread("lambert"), ""],
+                    ["skin, transmission forced off", spread("skin"), str(nodes["skin"])],
+                    ["skin, transmission forced on", spread("skin_transmission"), str(nodes["skin_transmission"])]]),
+            "", f"The term: x{cost['seconds']['skin_transmission'] / cost['seconds']['skin']:.3f} the skin's frame "
+            f"time (medians), {nodes['skin_transmission'] - nodes['skin']} nodes a light.", ""]
+
+
 def report(slabs, head, args, seconds) -> str:
     factors = list(slabs["rows"][0]["cycles"]) if slabs["rows"] else []
     lines = [f"# Transmission study: measured {datetime.date.today().isoformat()}", "",
