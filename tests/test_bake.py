@@ -374,6 +374,7 @@ def test_bake_operator(scene, bpy_module):
         skin_shading.unregister()
 
 
+@pytest.mark.evaluation
 def test_bench_bake_runs(bpy_module, tmp_path):
     """The benchmark command on reduced settings, so that it cannot rot (no timing asserted)."""
     proc = _run_cli(["bench", "bake", "--triangles", "20000", "--normal-size", "256", "--repeats", "1"], tmp_path,
@@ -382,6 +383,7 @@ def test_bench_bake_runs(bpy_module, tmp_path):
     assert "curvature, " in proc.stdout and "softened normal maps" in proc.stdout and "scanned head" in proc.stdout
 
 
+@pytest.mark.evaluation
 def test_bench_render_runs(bpy_module, tmp_path, blender_user_dir):
     """``bench render`` on a tiny frame, so that it cannot rot (no timing asserted): every row and both
     ratio columns are printed, and the full plan really renders with shadows, Dithered for its physical

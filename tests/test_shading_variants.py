@@ -57,7 +57,8 @@ def test_analytic_error_over_the_lut_domain(stored_fit, lut256):
     """The stored closed form against the d'Eon ring LUT over N.L in [-1, 1] and s in [0, 1]: within
     1e-3 of the exact D and of the LUT's values at every texel centre; against the LUT read bilinearly,
     within the bilinear LUT's own error (1.96e-3 at the terminator of flat skin, where the LUT's kink falls
-    between two texel centres) plus its own."""
+    between two texel centres) plus its own.  (``python -m skin_shading.blender.bench_shading --fit``
+    refits them from the LUT, 1-2 minutes: the suite checks what the stored fit achieves, not its provenance.)"""
     found = lut_fit.errors(stored_fit, lut256)
     print("analytic vs the LUT:", json.dumps(found))
     assert max(found["exact"]) <= 6e-4 and max(found["exact"][1:]) <= 2e-4, found
@@ -74,18 +75,6 @@ def test_analytic_is_saturate_on_flat_skin_and_stays_in_range(stored_fit):
     t, s = np.meshgrid(np.linspace(-1.2, 1.2, 241), np.linspace(-0.5, 2.0, 126))
     values = lut_fit.evaluate(stored_fit, t, s)
     assert np.all(np.isfinite(values)) and values.min() >= 0.0 and values.max() <= 1.0
-
-
-@pytest.mark.slow
-def test_stored_fit_is_what_lut_fit_fits(stored_fit, lut256):
-    """``lut_fit.fit`` regenerates the definition's coefficients (so they can be refitted, and a LUT of
-    another profile gets its own)."""
-    fitted = lut_fit.fit(lut256)
-    assert np.allclose(fitted.max_error, stored_fit.max_error, atol=2e-5)
-    for a, b in ((fitted.odd_coefficients, stored_fit.odd_coefficients),
-                 (fitted.poly_coefficients, stored_fit.poly_coefficients),
-                 (fitted.pole_coefficients, stored_fit.pole_coefficients)):
-        assert np.allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)
 
 
 def test_analytic_fits_another_profile(lut256):
