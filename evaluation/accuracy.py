@@ -37,8 +37,10 @@ import time
 
 import numpy as np
 
-from . import groundtruth, lut as lut_mod, shading
-from .profile import DEON_SKIN, Profile
+from skin_shading.core import lut as lut_mod, shading
+from skin_shading.core.profile import DEON_SKIN, Profile
+
+from . import groundtruth
 
 __all__ = [
     "LOOKS",
@@ -312,7 +314,7 @@ def normal_blur_sweep(factors=(0.0, 0.5, 1.0, 2.0), size: int = 192, mm_per_texe
     light the remaining error is the method's, not the width's: saturate() of a blurred normal is
     not the blur of saturate() (a half-lit bumpy patch is dark in the approximation).
     """
-    from . import normalmap
+    from skin_shading.core import normalmap
 
     normals, kx, ky = _bumpy_normals(size, mm_per_texel, seed)
     k2 = (2 * np.pi) ** 2 * (kx * kx + ky * ky)  # |omega|^2 in rad^2 / mm^2
@@ -386,7 +388,8 @@ def curvature_smoothing_sweep(iterations=(0, 1, 2, 4, 8, 16, 32, 64), noise_frac
     ``rms_rel`` (relative), ``clean_rms_error`` (noiseless mesh: the bias alone), ``ms`` (median,
     noisy mesh), ``shading_8bit`` (worst diffuse change, 8-bit levels).
     """
-    from . import curvature, meshgen
+    from skin_shading.core import curvature
+    from . import meshgen
 
     v, f = meshgen.torus(R_mm, a_mm, n_major, n_minor)
     vv = np.tile(2.0 * np.pi * np.arange(n_minor) / n_minor, n_major)

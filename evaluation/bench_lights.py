@@ -1,4 +1,4 @@
-"""``python -m skin_shading.blender.bench_lights``: what the skin material costs as the scene's lights grow.
+"""``python -m evaluation.bench_lights``: what the skin material costs as the scene's lights grow.
 
 Each scattered light gives the material its own Skin Light, shading and mix groups, which EEVEE compiles
 into the shader; the material scatters only the K strongest lights at the object (``core.effects
@@ -91,7 +91,7 @@ def add_lights(bpy, count: int, seed: int = 14) -> list:
 
 
 def build_scene(bpy, count: int, size: int, samples: int):
-    from . import render
+    from skin_shading.blender import render
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
@@ -135,8 +135,8 @@ def run_case(count: int, kind: str, size: int, samples: int, repeats: int, k: in
     """One material in a fresh scene: its node count, first and steady render times (and its frame)."""
     import bpy
 
-    from . import render
-    from .material import apply_skin_material, node_count
+    from skin_shading.blender import render
+    from skin_shading.blender.material import apply_skin_material, node_count
 
     scene, sphere = build_scene(bpy, count, size, samples)
     normal_image = _normal_map(bpy)
@@ -179,11 +179,11 @@ def frame_error(reference: np.ndarray, frame: np.ndarray) -> dict:
 
 def _subprocess(count, kind, args, frame_path, k=None) -> dict:
     env = dict(os.environ, MESA_SHADER_CACHE_DISABLE="true")  # every first render compiles from nothing
-    command = [sys.executable, "-m", "skin_shading.blender.bench_lights", "--case", str(count), kind,
+    command = [sys.executable, "-m", "evaluation.bench_lights", "--case", str(count), kind,
                "--size", str(args.size), "--samples", str(args.samples), "--repeats", str(args.repeats),
                "-k", str(args.k if k is None else k), "--frame", str(frame_path)]
     try:
-        done = subprocess.run(command, capture_output=True, text=True, env=env, cwd=Path(__file__).resolve().parents[2],
+        done = subprocess.run(command, capture_output=True, text=True, env=env, cwd=Path(__file__).resolve().parents[1],
                               timeout=args.case_timeout)
     except subprocess.TimeoutExpired:
         return None
@@ -210,7 +210,7 @@ def _progress(row, args):
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m skin_shading.blender.bench_lights",
+    parser = argparse.ArgumentParser(prog="python -m evaluation.bench_lights",
                                      description=__doc__.splitlines()[0])
     parser.add_argument("--lights", type=int, nargs="+", default=[1, 4, 16, 64], help="light counts (1 4 16 64)")
     parser.add_argument("--size", type=int, default=256, help="frame size in pixels (default 256)")

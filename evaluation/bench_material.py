@@ -22,10 +22,12 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from ..core import lut as lut_core
-from ..core import profile as profile_core
-from . import demo, references, render
-from .material import apply_skin_material
+from skin_shading.core import lut as lut_core
+from skin_shading.core import profile as profile_core
+from skin_shading.blender import render
+from skin_shading.blender.material import apply_skin_material
+
+from . import demo, references
 
 
 def _median_time(fn, repeats):

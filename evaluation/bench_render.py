@@ -22,8 +22,10 @@ import numpy as np
 
 import bpy
 
-from . import bake, references, render
-from .material import apply_skin_material, set_render_method
+from skin_shading.blender import bake, render
+from skin_shading.blender.material import apply_skin_material, set_render_method
+
+from . import references
 
 
 def _normal_map(size=512, seed=3):
@@ -108,6 +110,8 @@ def main(argv=None) -> int:
     parser.add_argument("--samples", type=int, default=4, help="EEVEE samples per frame (default 4)")
     parser.add_argument("--repeats", type=int, default=5, help="timed renders per material (median; default 5)")
     args = parser.parse_args(argv)
+    if not (16 <= args.size <= 4096) or not (1 <= args.samples <= 1024) or not (1 <= args.repeats <= 100):
+        parser.error("--size must be 16-4096, --samples 1-1024, --repeats 1-100")
     scene, sphere = build_scene(args.size, args.samples)
     normal_image = _normal_map()
     principled = _principled(False, normal_image)

@@ -1,4 +1,4 @@
-"""``python -m skin_shading.blender.bench_shading``: the skin's shading time and accuracy for each way of
+"""``python -m evaluation.bench_shading``: the skin's shading time and accuracy for each way of
 reading the LUT (the material option ``lut_sampling``, ``skin_shading.core.lut_fit``).
 
 The scene is ``bench render``'s: a sphere filling a square frame, a shadow-casting sun, a grey world,
@@ -59,7 +59,7 @@ def count_nodes(tree, counts: Counter | None = None) -> Counter:
     (Image Texture nodes reading an image tagged as a LUT), ``other lookups``, ``math``, ``vector math``,
     ``mix``, ``map range``, ``closures`` (BSDFs, Shader to RGB, emission), ``other``.  Group and
     reroute nodes and the group's input and output nodes are not counted."""
-    from . import images
+    from skin_shading.blender import images
 
     counts = Counter() if counts is None else counts
     for node in tree.nodes:
@@ -190,8 +190,8 @@ def _ratio_spread(values) -> str:
 # -- the report -----------------------------------------------------------------------------------------------
 
 def _fit_report() -> int:
-    from ..core import lut as lut_core
-    from ..core import lut_fit
+    from skin_shading.core import lut as lut_core
+    from skin_shading.core import lut_fit
 
     lut = lut_core.generate(256, 256)
     fitted = lut_fit.fit(lut)
@@ -204,9 +204,9 @@ def lut_domain_errors() -> dict:
     """Each sampling's own error over the LUT's domain (no bpy): {sampling: text}."""
     import runpy
 
-    from ..core import lut as lut_core
-    from ..core import lut_fit
-    from . import nodes
+    from skin_shading.core import lut as lut_core
+    from skin_shading.core import lut_fit
+    from skin_shading.blender import nodes
 
     lut = lut_core.generate(256, 256)
     stored = lut_fit.AnalyticFit.from_params(runpy.run_path(str(nodes.definitions_dir() / "skin_pre_integrated.py"))
@@ -222,7 +222,7 @@ def lut_domain_errors() -> dict:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m skin_shading.blender.bench_shading",
+    parser = argparse.ArgumentParser(prog="python -m evaluation.bench_shading",
                                      description=__doc__.splitlines()[0])
     parser.add_argument("--size", type=int, default=768, help="frame size in pixels (default 768)")
     parser.add_argument("--samples", type=int, default=2, help="EEVEE samples per frame (default 2)")
@@ -235,8 +235,9 @@ def main(argv=None) -> int:
 
     import bpy
 
-    from . import bake, bench_render, references, render
-    from .material import apply_skin_material
+    from skin_shading.blender import bake, render
+    from . import bench_render, references
+    from skin_shading.blender.material import apply_skin_material
 
     started = time.perf_counter()
     scene, sphere = bench_render.build_scene(args.size, args.samples)

@@ -1,6 +1,6 @@
 """Which curvature should the pre-integrated LUT read?  A study against the surface integrator.
 
-    python -m skin_shading.core.curvature_study [--quick] [--head PATH] [--smoothing-mm S] [--only ...]
+    python -m evaluation.curvature_study [--quick] [--head PATH] [--smoothing-mm S] [--only ...]
 
 For a cylinder (r = 3 and 10 mm), an ellipsoid (semi-axes 30/15/8 mm), a saddle
 z = (x^2 - y^2) / (2R) (R = 10 mm) and the scanned head at its true scale (twice Catmull-Clark
@@ -53,7 +53,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import curvature, groundtruth, lut, meshgen
+from skin_shading.core import curvature, lut
+
+from . import groundtruth, meshgen
 
 __all__ = ["BORDER_MM", "HEAD_MM_PER_UNIT", "OPPOSITE_MM", "gradient_ring", "measure_curvatures", "border_distance", "ellipsoid_principal", "head_path", "load_glb",
            "load_head", "main", "opposite_distance", "run_study", "saddle_principal", "subdivision_check", "weighted_percentile"]
@@ -65,7 +67,7 @@ BORDER_MM = 10.0
 #: On the head, vertices closer than this (mm, chord) to surface facing the other way (normals at
 #: more than 90 degrees: the other side of an ear, a lip, an eyelid, a nostril) are left out too:
 #: the integrator's chord distances carry light straight across such gaps (a different model from
-#: the LUT's, and from skin's: see core.groundtruth), which no curvature can reproduce.  At 8 mm
+#: the LUT's, and from skin's: see evaluation.groundtruth), which no curvature can reproduce.  At 8 mm
 #: red's widest Gaussian is down to 0.078 exp(-64 / 14.8) = 1e-3.
 OPPOSITE_MM = 8.0
 #: The shared head is about 195 mm from brow to the back of the skull, 4.28 units in the file.
@@ -80,7 +82,7 @@ def head_path() -> Path:
     """``$SKIN_SHADING_ASSETS/LeePerrySmith.glb``, else ``../shared/assets/lee_perry_smith/`` beside the
     repository (the file may not exist)."""
     env = os.environ.get("SKIN_SHADING_ASSETS")
-    folder = Path(env) if env else Path(__file__).resolve().parents[3] / "shared" / "assets" / "lee_perry_smith"
+    folder = Path(env) if env else Path(__file__).resolve().parents[2] / "shared" / "assets" / "lee_perry_smith"
     return folder / "LeePerrySmith.glb"
 
 
@@ -544,7 +546,7 @@ def format_report(result: dict) -> str:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m skin_shading.core.curvature_study",
+    parser = argparse.ArgumentParser(prog="python -m evaluation.curvature_study",
                                      description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="coarser meshes, the head once subdivided, 2 lights")
     parser.add_argument("--head", type=Path, default=None, help="the scanned head's .glb (default: the shared assets)")

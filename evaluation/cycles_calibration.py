@@ -1,6 +1,6 @@
 """Cycles' Random Walk (Skin) against Lambert and the sphere ground truth: what the gap is made of.
 
-Run ``python -m skin_shading.blender.cycles_calibration [--quick]``: it prints markdown tables
+Run ``python -m evaluation.cycles_calibration [--quick]``: it prints markdown tables
 (``docs/cycles.md`` holds a full run and its conclusions).
 
 The scene: a UV sphere of radius 1 Blender unit (= ``radius_mm``), shaded smooth, seen by an
@@ -61,8 +61,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..core import groundtruth
-from ..core.profile import DEON_SKIN, Profile
+from skin_shading.core.profile import DEON_SKIN, Profile
+
+from . import groundtruth
 
 #: Cycles' ``BSSRDF_MAX_BOUNCES`` (kernel/types.h, 4.2-5.0): flights a walk may take.
 MAX_BOUNCES = 256
@@ -410,7 +411,7 @@ class SphereScene:
                  view_transform: str = "Standard"):
         import bpy
 
-        from . import render
+        from skin_shading.blender import render
 
         self.size = size
         bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -455,7 +456,7 @@ class SphereScene:
         self.set_light(light)
 
     def _normal_frame(self):
-        from . import render
+        from skin_shading.blender import render
 
         material = _new_material("calibration normal")
         tree = material.node_tree
@@ -493,7 +494,7 @@ class SphereScene:
 
     def render(self, samples: int, seed: int = 0) -> np.ndarray:
         """Linear RGB (H, W, 3) float64, row 0 at the bottom."""
-        from . import render
+        from skin_shading.blender import render
 
         self.scene.cycles.samples = int(samples)
         self.scene.cycles.seed = int(seed)
@@ -832,7 +833,7 @@ def _rgb(values, digits=3):
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m skin_shading.blender.cycles_calibration",
+    parser = argparse.ArgumentParser(prog="python -m evaluation.cycles_calibration",
                                      description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="validation, shipped vs recommended (~10 s)")
     parser.add_argument("--size", type=int, default=48)

@@ -18,9 +18,11 @@ from pathlib import Path
 import bpy
 from mathutils import Vector
 
-from ..errors import SkinShadingError
-from . import references, render
-from .material import apply_skin_material
+from skin_shading.errors import SkinShadingError
+from skin_shading.blender import render
+from skin_shading.blender.material import apply_skin_material
+
+from . import references
 
 #: The live controls a look does not set (so that one look does not inherit another's).
 LOOK_DEFAULTS = {"Wrap": 0.5, "Scatter Width": 0.3}
@@ -41,7 +43,7 @@ def assets_dir() -> Path:
     env = os.environ.get("SKIN_SHADING_ASSETS")
     if env:
         return Path(env)
-    return Path(__file__).resolve().parents[2].parent / "shared" / "assets" / "lee_perry_smith"
+    return Path(__file__).resolve().parents[1].parent / "shared" / "assets" / "lee_perry_smith"
 
 
 def _image(path: Path, data: bool):

@@ -31,8 +31,10 @@ import bpy
 import numpy as np
 from mathutils import Vector
 
-from . import bake, demo, references, render
-from .material import apply_skin_material, plan_for
+from skin_shading.blender import bake, render
+from skin_shading.blender.material import apply_skin_material, plan_for
+
+from . import demo, references
 
 LOOKS = ("texture", "wrap", "pre_integrated", "eevee_subsurface", "cycles")
 TITLES = {
@@ -244,7 +246,7 @@ def run(subject="auto", out=Path("renders"), *, quick=False, size=None, crop=Non
                                              maps=("curvature", "normals", "thickness")), scene)
     timings["bake"] = time.perf_counter() - start
 
-    from ..core.profile import DEON_SKIN
+    from skin_shading.core.profile import DEON_SKIN
 
     radius_units = [float(r) / mm_per_unit for r in DEON_SKIN.mean_distance_mm()]
     materials = {"eevee_subsurface": _source_copy(source, f"{kind} subsurface", 1.0, radius_units)}

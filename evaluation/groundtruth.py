@@ -92,7 +92,7 @@ import time
 
 import numpy as np
 
-from .profile import DEON_SKIN, Profile
+from skin_shading.core.profile import DEON_SKIN, Profile
 
 __all__ = ["convergence", "sphere_irradiance", "sphere_reference", "surface_diffusion", "vertex_areas"]
 

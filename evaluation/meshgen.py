@@ -4,7 +4,7 @@ Every function returns ``(vertices, faces)``: ``vertices`` float64 (n, 3), ``fac
 triangles wound counter-clockwise seen from outside (right-hand rule), so the face normals
 ``(v1 - v0) x (v2 - v0)`` point outward for closed surfaces and along +z for the plane.  The meshes
 are welded (no duplicate vertices, no seams), built without Python loops over vertices or faces,
-and used by the curvature tests and benchmark (``skin_shading.core.curvature``).
+and used by the curvature and thickness tests and benchmarks (``evaluation.bench_core``).
 """
 
 from __future__ import annotations
@@ -168,7 +168,7 @@ def plane(size: float = 1.0, n: int = 10) -> tuple[np.ndarray, np.ndarray]:
 
 
 # ---------------------------------------------------------------------------------------------
-# Added for the curvature study (skin_shading.core.curvature_study): a cylinder, an ellipsoid,
+# Added for the curvature study (evaluation.curvature_study): a cylinder, an ellipsoid,
 # a saddle patch on a triangular lattice, and Catmull-Clark subdivision.
 # ---------------------------------------------------------------------------------------------
 

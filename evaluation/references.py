@@ -4,7 +4,7 @@ Both use a Principled BSDF with Subsurface Weight 1 and the profile's mean scatt
 per channel as its radius (``Profile.mean_distance_mm``: 1.12, 0.26, 0.17 mm for d'Eon's skin),
 white unless told otherwise, with no specular layer, so that what they render is the diffusion
 alone.  Cycles renders it with Random Walk (Skin): light walks inside the real geometry, so it is
-a reference independent of the surface-convolution ground truth of ``skin_shading.core.groundtruth``
+a reference independent of the surface-convolution ground truth of ``evaluation.groundtruth``
 (it also carries light through thin parts, which the surface convolution does not).
 """
 
@@ -14,8 +14,8 @@ import time
 
 import bpy
 
-from ..core.profile import DEON_SKIN, Profile
-from . import render
+from skin_shading.core.profile import DEON_SKIN, Profile
+from skin_shading.blender import render
 
 
 def subsurface_material(name: str, mm_per_unit: float, *, method: str = "RANDOM_WALK_SKIN", albedo=(1.0, 1.0, 1.0),

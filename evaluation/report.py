@@ -2,7 +2,7 @@
 
 Error, rendered: every look rendered by EEVEE on spheres over a radius sweep (each sphere 1 unit
 = its radius in mm, side-lit by a radiance-1 sun, white albedo), against the ground-truth frame of
-light diffused over the sphere's surface (``skin_shading.core.groundtruth.sphere_reference``);
+light diffused over the sphere's surface (``evaluation.groundtruth.sphere_reference``);
 EEVEE's Principled subsurface and Cycles' Random Walk (Skin) with the profile's radius
 (``references``) are rendered the same way; Cycles at N, 2N and 4N samples, its noise-free error
 extrapolated from the three.  Error, per N.L: the numpy twins of the node groups (held to EEVEE
@@ -26,10 +26,11 @@ import numpy as np
 
 import bpy
 
-from ..core import accuracy, groundtruth
-from ..core import lut as lut_core
-from . import bench_render, references, render
-from .material import apply_skin_material
+from skin_shading.core import lut as lut_core
+from skin_shading.blender import render
+from skin_shading.blender.material import apply_skin_material
+
+from . import accuracy, bench_render, groundtruth, references
 
 #: look -> (model for apply_skin_material, overrides, group input values, LUT model); "DIFFUSE": a plain
 #: Diffuse BSDF (Lambert itself, not the skin material at Wrap 0), the baseline of the time ratios.

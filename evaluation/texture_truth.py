@@ -50,8 +50,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import accuracy, groundtruth, uvraster
-from .profile import DEON_SKIN, Profile
+from skin_shading.core import uvraster
+from skin_shading.core.profile import DEON_SKIN, Profile
+
+from . import accuracy, groundtruth
 
 __all__ = [
     "Texels",

@@ -1,11 +1,11 @@
 """The scanned head with its normal map against a texture-space ground truth (issue 12, part 2).
 
-``python -m skin_shading.blender.texture_truth_head [--quick] [--out DIR]`` (from the repository
+``python -m evaluation.texture_truth_head [--quick] [--out DIR]`` (from the repository
 root, in the bpy venv) writes ``texture_truth.md``, ``texture_truth.json``, the frames and heat maps
 to DIR (default ``renders/texture_truth``).  The method and the measured figures are in
 ``docs/texture_truth.md``.
 
-The ground truth (``skin_shading.core.texture_truth``): one surface point per covered texel of the
+The ground truth (``evaluation.texture_truth``): one surface point per covered texel of the
 head's UV layout at ``texture`` x ``texture`` texels, its irradiance saturate(N_detail.L) x V from
 the full-resolution tangent-space normal map through the mesh's MikkTSpace frames, diffused with
 the skin profile over the texels as a point cloud in mm (Euclidean neighbours, so light crosses UV
@@ -46,8 +46,10 @@ import numpy as np
 from mathutils import Vector
 from mathutils.bvhtree import BVHTree
 
-from ..core import texture_truth as tt
-from . import bake, demo, references, render
+from skin_shading.blender import bake, render
+
+from . import demo, references
+from . import texture_truth as tt
 from .report import _cycles_convergence, _heat, _save, _skin_look
 
 #: Ray origins: this far along the smooth normal and towards the light (mm), off the faceted surface.
@@ -867,7 +869,7 @@ def variance_softened_maps(arrays, normal_pixels, profile=tt.DEON_SKIN) -> dict:
     Gaussian of the channel's variance (``normalmap.soften(kernel="variance")``), whose response to a bump
     of spatial frequency f is exp(-2 pi^2 (sum_i w_ci v_i) f^2); the bake's profile kernel keeps the
     truth's sum_i w_ci exp(-2 pi^2 v_i f^2).  Returns {"R", "G", "B"}: encoded (H, W, 3)."""
-    from ..core import normalmap, uvraster
+    from skin_shading.core import normalmap, uvraster
 
     vid = arrays["triangles"].reshape(-1)
     key = np.column_stack([vid.astype(np.float64), np.round(arrays["corner_uv"].reshape(-1, 2), 7)])
@@ -1282,7 +1284,7 @@ def main(argv=None) -> int:
     import sys
 
     parser = argparse.ArgumentParser(
-        prog="python -m skin_shading.blender.texture_truth_head", description=__doc__.splitlines()[0]
+        prog="python -m evaluation.texture_truth_head", description=__doc__.splitlines()[0]
     )
     parser.add_argument("--out", type=Path, default=Path("renders") / "texture_truth")
     parser.add_argument(
@@ -1312,7 +1314,7 @@ def main(argv=None) -> int:
     if result is None:
         print(f"the scanned head is not at {folder} (set SKIN_SHADING_ASSETS): nothing measured")
         return 0
-    command = "python -m skin_shading.blender.texture_truth_head " + " ".join(
+    command = "python -m evaluation.texture_truth_head " + " ".join(
         argv if argv is not None else sys.argv[1:]
     )
     text = markdown(result, command.strip())

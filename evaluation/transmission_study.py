@@ -1,6 +1,6 @@
 """Light through thin parts against two references: the model itself, and Cycles' random walk.
 
-    python -m skin_shading.blender.transmission_study [--quick] [--out DIR]
+    python -m evaluation.transmission_study [--quick] [--out DIR]
 
 1. **The implementation** (same model).  A closed slab of thickness d (a box 200 mm wide, its front and
    back faces grids of 6 x 6 quads) is baked with the shipped bake (map ``thickness``), given the skin
@@ -40,10 +40,12 @@ import numpy as np
 import bpy
 from mathutils import Vector
 
-from ..core import transmission as model
-from ..core.profile import DEON_SKIN
-from . import bake, demo, references, render
-from .material import apply_skin_material
+from skin_shading.core import transmission as model
+from skin_shading.core.profile import DEON_SKIN
+from skin_shading.blender import bake, render
+from skin_shading.blender.material import apply_skin_material
+
+from . import demo, references
 
 #: Slab thicknesses of the study (mm), and of ``--quick``.
 THICKNESSES_MM = (0.5, 1.0, 2.0, 3.0, 5.0, 10.0, 20.0)
@@ -604,7 +606,7 @@ def slab_study(thicknesses, *, size: int, cycles_samples: int, walks: int, facto
 def report(slabs, head, args, seconds) -> str:
     factors = list(slabs["rows"][0]["cycles"]) if slabs["rows"] else []
     lines = [f"# Transmission study: measured {datetime.date.today().isoformat()}", "",
-             f"`python -m skin_shading.blender.transmission_study{' --quick' if args.quick else ''}`: "
+             f"`python -m evaluation.transmission_study{' --quick' if args.quick else ''}`: "
              f"{seconds:.0f} s on {platform.machine()} {platform.system()}, Blender {bpy.app.version_string}, "
              f"EEVEE {args.size}x{args.size} 1 sample, Cycles (CPU) {args.size}x{args.size} at {args.cycles_samples} "
              f"samples, walk model {args.walks} walks a channel.", "",
@@ -672,7 +674,7 @@ def report(slabs, head, args, seconds) -> str:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m skin_shading.blender.transmission_study",
+    parser = argparse.ArgumentParser(prog="python -m evaluation.transmission_study",
                                      description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="three thicknesses, few samples, small frames")
     parser.add_argument("--out", type=Path, default=Path("renders/transmission"),

@@ -3,7 +3,7 @@
 Runs before any test module, so before anything imports bpy: Blender's user folders (preferences,
 scripts, extensions) are pointed at a fresh temporary directory, removed at exit, so a test run
 never touches the home directory.  The repository root goes on sys.path so ``import skin_shading``
-uses the source checkout.
+uses the source checkout, and ``import evaluation`` (the evaluation package beside it) works.
 """
 
 from __future__ import annotations

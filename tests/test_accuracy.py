@@ -1,4 +1,4 @@
-"""Accuracy metrics and sweeps (skin_shading.core.accuracy)."""
+"""Accuracy metrics and sweeps (evaluation.accuracy)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from skin_shading.core import accuracy as ac
+from evaluation import accuracy as ac
 
 # Sharma, Wu & Dalal (2005), Table 1: L1 a1 b1  L2 a2 b2  dE00, all 34 pairs.
 SHARMA = """

@@ -337,7 +337,8 @@ def test_glb_input(bpy_module, tmp_path):
 
 def test_scanned_head_bake(bpy_module, shared_assets, tmp_path):
     """The scanned head: curvature, three softened normal maps at 1024² and the LUT."""
-    from skin_shading.blender import bake, demo
+    from skin_shading.blender import bake
+    from evaluation import demo
 
     bpy = bpy_module
     bpy.ops.wm.read_factory_settings(use_empty=True)

@@ -1,7 +1,10 @@
-"""`python -m skin_shading`: the numpy-only commands work without bpy; the demo hook."""
+"""`python -m skin_shading`: the numpy-only commands work without bpy; the demo hook; the commands that
+forward to the repository's evaluation/ package, and the product never importing it."""
 
 from __future__ import annotations
 
+import ast
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -21,7 +24,9 @@ NO_BPY = (
 )
 
 
-def _run_without_bpy(*args, cwd=REPO):
+def _run_without_bpy(*args, cwd=REPO, root=REPO):
+    """``python -m skin_shading ARGS`` without bpy, with ``root`` (the folder holding skin_shading/) on
+    PYTHONPATH."""
     return subprocess.run(
         [sys.executable, "-c", NO_BPY, *args],
         check=False,
@@ -29,7 +34,7 @@ def _run_without_bpy(*args, cwd=REPO):
         capture_output=True,
         text=True,
         timeout=120,
-        env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"},
+        env={"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin"},
     )
 
 
@@ -72,18 +77,84 @@ def test_bad_arguments_exit_2(capsys):
 
 
 def test_demo_hook_without_the_module(monkeypatch, capsys):
-    monkeypatch.setitem(sys.modules, "skin_shading.blender.demo", None)
+    monkeypatch.setitem(sys.modules, "evaluation.demo", None)
     assert cli.main(["demo", "--size", "64"]) == 2
-    assert "demo" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "demo" in err and "evaluation/ package" in err and "clone" in err
 
 
 def test_demo_hook_passes_the_words_on(monkeypatch):
     import types
 
     seen = {}
-    fake = types.ModuleType("skin_shading.blender.demo")
+    fake = types.ModuleType("evaluation.demo")
     fake.main = lambda argv: seen.setdefault("argv", argv) and 0
-    monkeypatch.setitem(sys.modules, "skin_shading.blender", types.ModuleType("skin_shading.blender"))
-    monkeypatch.setitem(sys.modules, "skin_shading.blender.demo", fake)
+    monkeypatch.setitem(sys.modules, "evaluation.demo", fake)
     assert cli.main(["demo", "--subject", "sphere", "--help"]) == 0
     assert seen["argv"] == ["--subject", "sphere", "--help"]
+
+
+# --- the evaluation package: beside skin_shading/, reached only through these commands ----------
+
+#: Every command whose code is in evaluation/ (arguments that parse; none gets as far as running).
+EVALUATION_COMMANDS = (
+    ["bench", "lut", "--sizes", "8"],
+    ["bench", "bake", "--triangles", "1000"],
+    ["bench", "render", "--size", "32"],
+    ["bench", "report", "--quick"],
+    ["bench", "material"],
+    ["demo", "--help"],
+)
+
+
+def test_evaluation_commands_without_the_evaluation_package(tmp_path):
+    """An installed extension has skin_shading/ but no evaluation/: each evaluation command prints one
+    clear ``error:`` line (where the code lives, run it from a clone) and exits with status 2."""
+    shutil.copytree(REPO / "skin_shading", tmp_path / "skin_shading", ignore=shutil.ignore_patterns("__pycache__"))
+    for args in EVALUATION_COMMANDS:
+        result = _run_without_bpy(*args, cwd=tmp_path, root=tmp_path)
+        lines = result.stderr.strip().splitlines()
+        assert result.returncode == 2, (args, result.stderr)
+        assert len(lines) == 1 and "Traceback" not in result.stderr, (args, result.stderr)
+        line = lines[0]
+        assert line.startswith(f"python -m skin_shading {args[0]}: error: "), line
+        assert "evaluation/ package" in line and "clone of the repository" in line, line
+        assert " ".join(args[:2] if args[0] == "bench" else args[:1]) in line, line
+
+
+def test_evaluation_commands_from_the_repository_need_bpy_where_they_did():
+    """From the clone the package is found: ``demo`` says it needs bpy; ``bench lut`` (numpy only) gets as far
+    as its own option check."""
+    result = _run_without_bpy("demo", "--help")
+    assert result.returncode == 2 and "needs Blender's bpy module" in result.stderr, result.stderr
+    result = _run_without_bpy("bench", "lut", "--sizes", "100000")
+    assert result.returncode == 2 and "between 2 and 4096" in result.stderr, result.stderr
+
+
+def _imports(path: Path):
+    """(line, absolute module name) of every import statement in ``path`` (relative ones left out)."""
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
+        if isinstance(node, ast.Import):
+            yield from ((node.lineno, alias.name) for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            yield node.lineno, node.module
+
+
+def test_the_product_never_imports_evaluation():
+    """Nothing shipped (skin_shading/, node_groups/) imports evaluation: it is not in the zip.  The cli
+    reaches it only by name, inside the command (``importlib``, with the clear error when it is absent)."""
+    shipped = sorted((REPO / "skin_shading").rglob("*.py")) + sorted((REPO / "node_groups").rglob("*.py"))
+    offenders = [f"{path.relative_to(REPO)}:{line}: {name}" for path in shipped for line, name in _imports(path)
+                 if name.split(".")[0] == "evaluation"]
+    assert shipped and offenders == []
+
+
+def test_evaluation_imports_the_product_absolutely():
+    """evaluation/ modules import the product as ``skin_shading...`` and each other relatively: no
+    leftover ``..core`` / ``..blender`` import from their old place."""
+    leftovers = []
+    for path in sorted((REPO / "evaluation").glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
+            if isinstance(node, ast.ImportFrom) and node.level > 1:
+                leftovers.append(f"{path.name}:{node.lineno}")
+    assert leftovers == []

@@ -19,8 +19,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from skin_shading.core import meshgen
-from skin_shading.core.curvature import CurvatureWarning, bench, curvature_stats, vertex_curvature
+from evaluation import meshgen
+from evaluation.bench_core import bench_curvature
+from skin_shading.core.curvature import CurvatureWarning, curvature_stats, vertex_curvature
 
 
 def quiet(vertices, faces, *args, **kwargs):
@@ -350,7 +351,7 @@ def test_curvature_stats():
 
 
 def test_bench_runs():
-    result = bench(20_000)
+    result = bench_curvature(20_000)
     assert set(result) == {"triangles", "vertices", "seconds", "max_rel_error"}
     assert 15_000 < result["triangles"] < 25_000 and result["seconds"] > 0
     assert result["max_rel_error"] < 1e-3

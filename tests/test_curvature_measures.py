@@ -21,9 +21,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np
 import pytest
 
+from evaluation import curvature_study as cs
+from evaluation import groundtruth, meshgen
 from skin_shading.core import curvature as cv
-from skin_shading.core import curvature_study as cs
-from skin_shading.core import groundtruth, lut, meshgen
+from skin_shading.core import lut
 
 
 def quiet(fn, *args, **kwargs):

@@ -1,4 +1,4 @@
-"""Cycles' Random Walk (Skin) calibration (skin_shading.blender.cycles_calibration; docs/cycles.md).
+"""Cycles' Random Walk (Skin) calibration (evaluation.cycles_calibration; docs/cycles.md).
 
 The numpy model of Cycles' walk is checked against Chandrasekhar's exact plane albedo and against
 the kernel's albedo fit and bounce cap; the Blender scene against analytic Lambert; and the
@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from skin_shading.blender import cycles_calibration as cc
+from evaluation import cycles_calibration as cc
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -131,8 +131,8 @@ def test_walk_model_predicts_the_view_dependence(bpy_module):
 
 @pytest.mark.slow
 def test_quick_command_prints_its_tables(bpy_module):
-    """``python -m skin_shading.blender.cycles_calibration --quick`` runs and prints its tables."""
-    result = subprocess.run([sys.executable, "-m", "skin_shading.blender.cycles_calibration", "--quick",
+    """``python -m evaluation.cycles_calibration --quick`` runs and prints its tables."""
+    result = subprocess.run([sys.executable, "-m", "evaluation.cycles_calibration", "--quick",
                              "--size", "32", "--samples", "16"], cwd=REPO, capture_output=True, text=True,
                             timeout=600)
     assert result.returncode == 0, result.stderr[-2000:]

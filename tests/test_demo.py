@@ -14,7 +14,7 @@ import pytest
 def demo_pipeline(bpy_module, blender_version):
     if blender_version[:2] != (5, 0):
         pytest.skip("the demo runs in the bpy 5.0 environment (./run demo); its parts are tested on every version")
-    from skin_shading.blender import demo_pipeline
+    from evaluation import demo_pipeline
 
     return demo_pipeline
 
@@ -64,7 +64,7 @@ def _check(result, out):
 
 
 def demo_pipeline_looks():
-    from skin_shading.blender.demo_pipeline import LOOKS
+    from evaluation.demo_pipeline import LOOKS
 
     return LOOKS
 

@@ -1,4 +1,4 @@
-"""Ground truth for skin diffusion (skin_shading.core.groundtruth): the exact sphere reduction
+"""Ground truth for skin diffusion (evaluation.groundtruth): the exact sphere reduction
 against the LUT's sphere model and an independent scipy double integral, and the mesh integrator's
 convergence and limits."""
 
@@ -9,8 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from skin_shading.core import groundtruth as gt
-from skin_shading.core import lut, meshgen
+from evaluation import groundtruth as gt
+from evaluation import meshgen
+from skin_shading.core import lut
 from skin_shading.core.profile import DEON_SKIN
 
 scipy_integrate = pytest.importorskip("scipy.integrate")

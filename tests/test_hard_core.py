@@ -33,7 +33,8 @@ from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 from hypothesis.extra import numpy as hnp  # noqa: E402
 
-from skin_shading.core import curvature, lut, meshgen, normalmap, uvraster  # noqa: E402
+from evaluation import meshgen  # noqa: E402
+from skin_shading.core import curvature, lut, normalmap, uvraster  # noqa: E402
 from skin_shading.core.profile import DEON_SKIN, Profile  # noqa: E402
 
 SETTINGS = settings(max_examples=50, deadline=None, derandomize=True, print_blob=True,

@@ -269,9 +269,9 @@ def test_settings_clamp_absurd_sizes_to_the_documented_limits(bpy_module, addon)
     assert settings.lut_size >= 2 and settings.bake_size >= 16
     settings.lod_pixels = -3.0
     assert settings.lod_pixels == 0.0
-    from skin_shading import cli
+    from evaluation.bench_bake import MAX_BENCH_NORMAL_SIZE
 
-    assert cli.MAX_BENCH_NORMAL_SIZE == MAX_BAKE_SIZE  # bench bake refuses what the bakes refuse
+    assert MAX_BENCH_NORMAL_SIZE == MAX_BAKE_SIZE  # bench bake refuses what the bakes refuse
 
 
 BAKE_CASES = {

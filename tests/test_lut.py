@@ -341,11 +341,11 @@ def test_generate_256_at_the_extremes_matches_the_scipy_references(model, ring_l
 
 @pytest.mark.parametrize("model", ["ring", "sphere"])
 def test_bench_baseline_is_the_same_integral(model):
-    """``bench lut``'s fair baseline (GPU Pro 2's uniform midpoints, skin_shading.cli.baseline_rows)
+    """``bench lut``'s fair baseline (GPU Pro 2's uniform midpoints, evaluation.bench_lut.baseline_rows)
     converges to the reference, so the benchmark compares two routes to one integral: its sample
     search finds a count within 1e-5 on the rows it searches, the full table at that count is within
     1e-5 too, and a quarter of the count is clearly worse."""
-    from skin_shading.cli import baseline_rows, find_baseline_samples
+    from evaluation.bench_lut import baseline_rows, find_baseline_samples
 
     axes = LutAxes(32, 24)
     nl, rr = np.meshgrid(axes.ndotl_at(), axes.radius_at())

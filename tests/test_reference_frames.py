@@ -51,7 +51,7 @@ def _golden_path(bpy, look):
 
 @pytest.fixture(scope="module")
 def frames(bpy_module):
-    from skin_shading.blender import demo
+    from evaluation import demo
 
     scene, objects, sun = demo.build_scene(["sphere", "suzanne"], SIZE, samples=1)
     return {look: pixels for look, (pixels, _) in demo.render_looks(scene, objects, sun).items()}
@@ -107,7 +107,8 @@ def test_looks_differ_where_skin_scatters(frames):
 
 def test_scanned_head_three_looks(bpy_module, shared_assets, output_dir):
     """The scanned head (when present): all three looks render finite, non-negative and distinct."""
-    from skin_shading.blender import demo, render
+    from skin_shading.blender import render
+    from evaluation import demo
 
     scene, objects, sun = demo.build_scene(["head"], 128, samples=1)
     frames = {look: pixels for look, (pixels, _) in demo.render_looks(scene, objects, sun).items()}

@@ -1,5 +1,5 @@
-"""The texture-space ground truth with the normal map's detail (skin_shading.core.texture_truth and
-skin_shading.blender.texture_truth_head).
+"""The texture-space ground truth with the normal map's detail (evaluation.texture_truth and
+evaluation.texture_truth_head).
 
 The sphere tests need only numpy: a lat-long UV sphere (one seam, two poles) with a synthetic normal map
 of a known bump pattern, against the existing per-vertex surface integrator on an icosphere whose
@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from skin_shading.core import texture_truth as tt
+from evaluation import texture_truth as tt
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -174,8 +174,9 @@ def test_blender_side_on_a_uv_sphere(fresh_scene, bpy_module):
     camera sees (EEVEE's unshadowed Diffuse frame reproduces saturate(N_s.L) there), the floor lies well
     below Lambert's error, and the convergence figures of half and double the layout are produced."""
     bpy = bpy_module
-    from skin_shading.blender import demo, render
-    from skin_shading.blender import texture_truth_head as th
+    from skin_shading.blender import render
+    from evaluation import demo
+    from evaluation import texture_truth_head as th
 
     scene = fresh_scene
     settings = th.Settings(
@@ -214,7 +215,7 @@ def test_blender_side_on_a_uv_sphere(fresh_scene, bpy_module):
     text = th.markdown(result, "test")
     assert "| 32 vs 64 |" in text and "| 128 vs 64 |" in text and "floor" in text
     # The report's section on the head is this table with its figures.
-    from skin_shading.blender import report
+    from evaluation import report
 
     section = "\n".join(report._head_section(result, th))
     assert "| 32 vs 64 |" in section and "![](head_diff_lambert.png)" in section
@@ -232,7 +233,7 @@ def test_head_quick_run(bpy_module, blender_version, shared_assets, tmp_path):
         [
             sys.executable,
             "-m",
-            "skin_shading.blender.texture_truth_head",
+            "evaluation.texture_truth_head",
             "--quick",
             "--out",
             str(out),

@@ -9,7 +9,8 @@ import time
 import numpy as np
 import pytest
 
-from skin_shading.core import meshgen
+from evaluation import meshgen
+from evaluation.bench_core import bench_thickness
 from skin_shading.core import thickness as th
 
 SIZE = 64
@@ -263,7 +264,7 @@ def test_stats():
 
 
 def test_bench_runs():
-    result = th.bench(2000, repeat=1)
+    result = bench_thickness(2000, repeat=1)
     assert result["max_rel_error"] < 0.02 and result["rays"] > 0
 
 
@@ -538,7 +539,8 @@ def test_panel_checkbox_bakes_thickness(scene, bpy_module):
 
 def test_scanned_head_thickness(bpy_module, shared_assets):
     """The scanned head at 1024^2: thin ears and eyelids, closed enough that rays hit; time printed."""
-    from skin_shading.blender import bake, demo
+    from skin_shading.blender import bake
+    from evaluation import demo
 
     bpy = bpy_module
     bpy.ops.wm.read_factory_settings(use_empty=True)

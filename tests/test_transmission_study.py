@@ -1,4 +1,4 @@
-"""The transmission against its references (skin_shading/blender/transmission_study.py, docs/transmission.md).
+"""The transmission against its references (evaluation/transmission_study.py, docs/transmission.md).
 
 A closed slab baked with the shipped bake and rendered by EEVEE with the transmission forced on, against
 the numpy model at two thicknesses and two light directions; Cycles' random walk through the slab against
@@ -22,7 +22,7 @@ REPO = Path(__file__).resolve().parent.parent
 
 @pytest.fixture
 def study(bpy_module):
-    from skin_shading.blender import transmission_study
+    from evaluation import transmission_study
 
     return transmission_study
 
@@ -118,14 +118,14 @@ def test_back_lit_ear_transmits_red_and_the_forehead_does_not(study, shared_asse
 
 @pytest.mark.slow
 def test_study_command_quick(bpy_module, blender_version, tmp_path):
-    """``python -m skin_shading.blender.transmission_study --quick`` on a tiny set-up: the tables are printed
+    """``python -m evaluation.transmission_study --quick`` on a tiny set-up: the tables are printed
     and written, and the slab check passes (exit status 0).  (``bench render``'s transmission row is checked
     in tests/test_bake.py::test_bench_render_runs.)"""
     if blender_version[:2] != (5, 0):
         pytest.skip("the study command runs in the bpy 5.0 environment (its figures are 5.0's); its slab and walk "
                     "checks above run on every version")
     env = {**os.environ, "PYTHONPATH": str(REPO), "SKIN_SHADING_ASSETS": str(tmp_path / "no head here")}
-    proc = subprocess.run([sys.executable, "-m", "skin_shading.blender.transmission_study", "--quick", "--out",
+    proc = subprocess.run([sys.executable, "-m", "evaluation.transmission_study", "--quick", "--out",
                            str(tmp_path), "--size", "8", "--cycles-samples", "4", "--walks", "2000"],
                           cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]

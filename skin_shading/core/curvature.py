@@ -7,9 +7,10 @@ principal curvature), :func:`principal_curvatures` (k1 >= k2 and the first princ
 smoothing as a length in mm on the surface (``smoothing_mm``, a heat kernel), the doubled-angle
 direction encoding for a bake and a shader (:func:`encode_direction`, :func:`decode_direction`,
 :func:`light_doubled_angle`, :func:`principal_from_encoded`), the LUT's rule for negative
-(concave, saddle) directional curvature (:func:`lut_curvature`), :class:`CurvatureWarning`,
-:func:`curvature_stats`, and :func:`bench` (timing and accuracy on a UV sphere).  What each
-measure is worth against the surface integral: docs/curvature.md.
+(concave, saddle) directional curvature (:func:`lut_curvature`), :class:`CurvatureWarning` and
+:func:`curvature_stats`.  Timing and accuracy on a UV sphere: ``evaluation.bench_core.bench_curvature``
+(in the repository, not shipped).  What each measure is worth against the surface integral:
+docs/curvature.md.
 
 Units: curvatures in 1/(mesh unit) (1/mm for a mesh in mm); ``smoothing_mm`` in mm, with
 ``mm_per_unit`` saying how many mm a mesh unit is.
@@ -118,14 +119,12 @@ from __future__ import annotations
 
 import math
 import operator
-import statistics
-import time
 import warnings
 
 import numpy as np
 
 __all__ = [
-    "MEASURES", "SADDLE_RULES", "CurvatureWarning", "PrincipalCurvatures", "bench", "curvature_stats",
+    "MEASURES", "SADDLE_RULES", "CurvatureWarning", "PrincipalCurvatures", "curvature_stats",
     "decode_direction", "encode_direction", "light_doubled_angle", "lut_curvature", "principal_curvatures",
     "principal_from_encoded", "vertex_curvature",
 ]
@@ -991,29 +990,4 @@ def curvature_stats(values) -> dict:
         "p99": p99,
         "count": len(a),
         "nearly_constant": bool((p99 - p1) <= 0.1 * max(abs(p50), tiny)),
-    }
-
-
-def bench(n_triangles: int = 1_000_000, smoothing: int = 0, radius: float = 1.0, *, measure: str = "mean",
-          smoothing_mm: float | None = None, runs: int = 3) -> dict:
-    """Time :func:`vertex_curvature` on a UV sphere of about ``n_triangles`` triangles (segments =
-    2 x rings; ``radius`` in mm for ``smoothing_mm``): median of ``runs`` runs.  Returns ``triangles``, ``vertices``, ``seconds`` and
-    ``max_rel_error`` (against 1/radius, over all vertices)."""
-    from . import meshgen
-
-    rings = max(2, round(math.sqrt(n_triangles / 4.0)))
-    v, f = meshgen.uv_sphere(radius, 2 * rings, rings)
-    times = []
-    for _ in range(runs):
-        t = time.perf_counter()
-        if smoothing_mm is None and measure == "mean":
-            h = vertex_curvature(v, f, smoothing)
-        else:
-            h = vertex_curvature(v, f, smoothing_mm=smoothing_mm or 0.0, mm_per_unit=1.0, measure=measure)
-        times.append(time.perf_counter() - t)
-    return {
-        "triangles": len(f),
-        "vertices": len(v),
-        "seconds": float(statistics.median(times)),
-        "max_rel_error": float(np.abs(h * radius - 1.0).max()),
     }

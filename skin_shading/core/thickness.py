@@ -50,9 +50,9 @@ Ray casting.  Pass ``cast(origins, directions) -> distances`` (float arrays (n, 
 directions; distance to the first hit along the ray, ``inf`` or ``nan`` where none) to use another
 ray caster, e.g. Blender's ``mathutils.bvhtree.BVHTree.ray_cast``.  Without it :func:`numpy_caster`
 is used: Moller-Trumbore on a uniform grid, traversed by all rays at once (3-D DDA).  On 2 cores
-(:func:`bench`, one ray per vertex of an icosphere) it takes about 0.2 s for 20,000 triangles,
-1.1 s for 80,000 and 8 s for 330,000: enough for tests and small meshes; the bakes use Blender's
-BVH tree (about 0.1 s for the scanned head: 9,300 vertices, each ray cast twice).
+(``evaluation.bench_core.bench_thickness``, one ray per vertex of an icosphere) it takes about 0.2 s
+for 20,000 triangles, 1.1 s for 80,000 and 8 s for 330,000: enough for tests and small meshes; the
+bakes use Blender's BVH tree (about 0.1 s for the scanned head: 9,300 vertices, each ray cast twice).
 """
 
 from __future__ import annotations
@@ -69,7 +69,6 @@ __all__ = [
     "NO_HIT_MM",
     "THIN_MM",
     "ThicknessResult",
-    "bench",
     "cone_directions",
     "local_thickness",
     "numpy_caster",
@@ -442,18 +441,3 @@ def thickness_stats(mm, no_hit=None) -> dict:
                     f"fraction_below_{THIN_MM:g}mm": float((mm < THIN_MM).mean()),
                     "no_hit_fraction": float(no_hit.mean())})
     return out
-
-
-def bench(n_triangles: int = 20_000, repeat: int = 3) -> dict:
-    """Seconds (median) of :func:`thickness` with the numpy caster on an icosphere with
-    about ``n_triangles`` triangles (radius 40 mm), and its largest relative error against 2r."""
-    from .meshgen import icosphere
-
-    level = max(0, int(round(math.log(max(n_triangles, 20) / 20.0, 4))))
-    v, f = icosphere(40.0, level)
-    times, result = [], None
-    for _ in range(max(1, repeat)):
-        result = thickness(v, f)
-        times.append(result.seconds)
-    err = float(np.abs(result.mm / 80.0 - 1.0).max())
-    return {"seconds": float(np.median(times)), "triangles": len(f), "rays": result.rays, "max_rel_error": err}
