@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import importlib.util
 import sys
 import zipfile
@@ -11,6 +12,7 @@ import pytest
 
 import tools.build as build_tool
 
+REPO = Path(__file__).resolve().parents[1]
 EXTENSION_ID = "skin_shading"
 ADDON_MODULE = f"bl_ext.user_default.{EXTENSION_ID}"
 GROUP_NAME = "Skin Pre-Integrated"
@@ -127,6 +129,64 @@ def test_zip_contents(built_zips, manifest):
             parts = [p.lower() for p in n.split("/")]
             assert not any(p.startswith(("numpy", "openimageio", "pyopencolorio")) for p in parts), n
             assert "__pycache__" not in parts and not n.endswith(".pyc"), n
+
+
+def _evaluation_module_names() -> set[str]:
+    """Stems of the repository's evaluation/*.py (``__init__`` left out: the zip's root has its own)."""
+    names = {p.stem for p in (REPO / "evaluation").glob("*.py")} - {"__init__"}
+    assert {"bench_lut", "demo", "meshgen", "report"} <= names  # the package is where this test looks
+    return names
+
+
+def _imported_modules(source: bytes) -> set[str]:
+    """Top-level names of the absolute imports in ``source``."""
+    found = set()
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            found |= {alias.name.split(".")[0] for alias in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            found.add(node.module.split(".")[0])
+    return found
+
+
+def test_zip_holds_no_evaluation_code(built_zips, record_property):
+    """The zip is the product: no .py named like a module of evaluation/ (benchmarks, ground truth,
+    studies, the demo, mesh generators), none importing ``evaluation``.  Prints and records the sizes."""
+    evaluation = _evaluation_module_names()
+    for platform, zip_path in sorted(built_zips.items()):
+        with zipfile.ZipFile(zip_path) as zf:
+            sources = {n: zf.read(n) for n in zf.namelist() if n.endswith(".py")}
+        assert "__init__.py" in sources and "cli.py" in sources, zip_path.name
+        named = sorted(n for n in sources if Path(n).stem in evaluation or "evaluation" in Path(n).parts)
+        assert named == [], f"{zip_path.name} ships evaluation code: {named}"
+        importing = sorted(n for n, source in sources.items() if "evaluation" in _imported_modules(source))
+        assert importing == [], f"{zip_path.name}: these import evaluation: {importing}"
+        size = zip_path.stat().st_size
+        print(f"{zip_path.name}: {size:,} bytes ({size / 1024:,.1f} KiB), {len(sources)} .py files")
+        record_property(f"zip_bytes_{platform}", size)
+
+
+def test_zip_check_refuses_evaluation_code(tmp_path, manifest):
+    """build.py's own zip check (which every build runs) fails on a module named like one of evaluation/
+    and on an ``import evaluation``, and passes the same zip without them (no second build: a small zip)."""
+
+    def zip_with(extra: dict) -> Path:
+        path = tmp_path / f"case{len(list(tmp_path.iterdir()))}.zip"
+        files = {"__init__.py": "", "blender_manifest.toml": "", "node_groups/g.py": "", "luts/l.json": "{}",
+                 "wheels/xatlas-0.0.11-cp311-cp311-win_amd64.whl": "", "core/lut.py": "import numpy\n", **extra}
+        with zipfile.ZipFile(path, "w") as zf:
+            for name, text in files.items():
+                zf.writestr(name, text)
+        return path
+
+    build_tool.check_zip(zip_with({}), manifest)
+    with pytest.raises(build_tool.BuildError, match=r"core/meshgen\.py: named like evaluation/meshgen\.py"):
+        build_tool.check_zip(zip_with({"core/meshgen.py": ""}), manifest)
+    with pytest.raises(build_tool.BuildError, match=r"blender/x\.py:2 imports evaluation"):
+        build_tool.check_zip(zip_with({"blender/x.py": "import os\nfrom evaluation import demo\n"}), manifest)
+    with pytest.raises(build_tool.BuildError, match="evaluation/__init__.py"):
+        build_tool.check_zip(zip_with({"evaluation/__init__.py": ""}), manifest)
+    assert build_tool.evaluation_modules() == _evaluation_module_names()
 
 
 # --- (c) install into Blender ---------------------------------------------------------------

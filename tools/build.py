@@ -13,7 +13,9 @@ Standard library only.  Steps:
    if the repository has one; no ``__pycache__`` or ``*.pyc``.
 3. Run Blender's own ``blender_ext.py`` (shipped in the ``bpy`` wheel installed for ``--python``):
    ``validate`` with the tag list checked, then ``build --split-platforms``.
-4. Check each zip (add-on files at the root, no numpy, no OpenImageIO) and print its path.
+4. Check each zip (add-on files at the root, no numpy, no OpenImageIO, no evaluation code: no file
+   named like a module of the repository's ``evaluation/`` package and no ``import evaluation``) and
+   print its path and size.
 
 ``--python`` (default: the interpreter running this script) must have ``bpy`` installed; it runs
 ``pip download`` and ``blender_ext.py``.
@@ -22,6 +24,7 @@ Standard library only.  Steps:
 from __future__ import annotations
 
 import argparse
+import ast
 import fnmatch
 import functools
 import os
@@ -43,6 +46,8 @@ LICENSE_NAMES = ("LICENSE", "LICENSE.txt", "LICENSE.md", "COPYING")
 IGNORE_PATTERNS = ("__pycache__", "*.pyc", "*.pyo", ".*", "*.blend[1-9]")
 # Blender ships these; a zip holding either is broken (two copies on sys.path).
 FORBIDDEN_IN_ZIP = ("numpy", "openimageio", "pyopencolorio")
+# The repository's evaluation code (benchmarks, ground truth, studies, the demo): never shipped.
+EVALUATION_DIR = ROOT / "evaluation"
 
 
 class BuildError(RuntimeError):
@@ -244,11 +249,53 @@ def validate_manifest(python: str = sys.executable, manifest: Path = MANIFEST) -
         return validate(Path(tmp), python)
 
 
+def evaluation_modules(evaluation_dir: Path = EVALUATION_DIR) -> frozenset[str]:
+    """The module names (file stems) of the evaluation package, ``__init__`` left out: a zip holds none."""
+    return frozenset(p.stem for p in evaluation_dir.glob("*.py") if p.stem != "__init__")
+
+
+def _imports_evaluation(source: bytes) -> list[int]:
+    """Lines of ``source`` (Python) with an ``import evaluation...`` or ``from evaluation... import``."""
+    try:
+        tree = ast.parse(source)
+    except SyntaxError:
+        return []  # not ours to judge here; Blender reports it on enabling
+    lines = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names = [node.module]
+        else:
+            continue
+        if any(name.split(".")[0] == EVALUATION_DIR.name for name in names):
+            lines.append(node.lineno)
+    return lines
+
+
+def evaluation_problems(zf: zipfile.ZipFile, modules: frozenset[str] | None = None) -> list[str]:
+    """What in the open zip ``zf`` is evaluation code: a ``.py`` named like a module of ``evaluation/``
+    (``modules``, default :func:`evaluation_modules`), an ``evaluation/`` folder, an ``import evaluation``."""
+    modules = evaluation_modules() if modules is None else modules
+    problems = []
+    for n in zf.namelist():
+        path = Path(n)
+        if EVALUATION_DIR.name in path.parts[:-1]:
+            problems.append(f"contains {n} (the evaluation package is not shipped)")
+        elif path.suffix == ".py" and path.stem in modules:
+            problems.append(f"contains {n}: named like evaluation/{path.stem}.py, evaluation code is not shipped "
+                            "(move it to evaluation/, or rename a product module that clashes)")
+        if path.suffix == ".py":
+            for line in _imports_evaluation(zf.read(n)):
+                problems.append(f"{n}:{line} imports evaluation (a product module may not depend on it)")
+    return problems
+
+
 def check_zip(zip_path: Path, manifest: dict) -> None:
     """Raise BuildError unless ``zip_path`` looks like an installable Skin Shading zip."""
     with zipfile.ZipFile(zip_path) as zf:
         names = zf.namelist()
-    problems = []
+        problems = evaluation_problems(zf)
     for required in ("__init__.py", "blender_manifest.toml"):
         if required not in names:
             problems.append(f"no {required} at the root")
@@ -320,7 +367,8 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     print("\nbuilt:")
     for z in zips:
-        print(f"  {z}  ({z.stat().st_size:,} bytes)")
+        size = z.stat().st_size
+        print(f"  {z}  ({size:,} bytes, {size / 1024:,.1f} KiB)")
     return 0
 
 
