@@ -57,7 +57,7 @@ def test_analytic_error_over_the_lut_domain(stored_fit, lut256):
     """The stored closed form against the d'Eon ring LUT over N.L in [-1, 1] and s in [0, 1]: within
     1e-3 of the exact D and of the LUT's values at every texel centre; against the LUT read bilinearly,
     within the bilinear LUT's own error (1.96e-3 at the terminator of flat skin, where the LUT's kink falls
-    between two texel centres) plus its own.  (``python -m skin_shading.blender.bench_shading --fit``
+    between two texel centres) plus its own.  (``python -m evaluation.bench_shading --fit``
     refits them from the LUT, 1-2 minutes: the suite checks what the stored fit achieves, not its provenance.)"""
     found = lut_fit.errors(stored_fit, lut256)
     print("analytic vs the LUT:", json.dumps(found))
