@@ -221,6 +221,165 @@ def lut_domain_errors() -> dict:
     }
 
 
+def _variants(scene, sphere, principled):
+    """The skin material in every LUT sampling, each its own material and groups: ({sampling: material},
+    {sampling: plan})."""
+    from skin_shading.blender.material import apply_skin_material
+
+    overrides = {"curvature_texture": True}  # the default look's baked curvature (a sphere's is constant)
+    skins, plans = {}, {}
+    for sampling in SAMPLINGS:
+        sphere.material_slots[0].material = principled
+        result = apply_skin_material(sphere, "PRE_INTEGRATED", scene=scene, overrides=overrides, lut_sampling=sampling)
+        result.material.name = f"skin {sampling}"
+        result = apply_skin_material(sphere, None, scene=scene)  # its groups under its own name
+        skins[sampling], plans[sampling] = result.material, result.plan
+    return skins, plans
+
+
+def _frame_errors(scene, sphere, skins) -> dict:
+    """Each variant's render against the default's: {sampling: (max, 99th percentile)} of |difference|."""
+    from skin_shading.blender import render
+
+    frames = {}
+    for sampling, material in skins.items():
+        sphere.material_slots[0].material = material
+        frames[sampling] = render.render_pixels(scene)[..., :3].astype(np.float64)
+    out = {}
+    for sampling in skins:
+        diff = np.abs(frames[sampling] - frames["bilinear4"]).max(axis=-1)
+        out[sampling] = (float(diff.max()), float(np.percentile(diff, 99)))
+    return out
+
+
+def _static_counts(scene, sphere, skins):
+    """Nodes EEVEE compiles per light (the material rebuilt with a second shadowed sun, less with one) and
+    the fixed rest: ({sampling: Counter}, {sampling: Counter})."""
+    import bpy
+
+    from skin_shading.blender.material import apply_skin_material
+
+    one = {s: count_nodes(skin_tree(m)) for s, m in skins.items()}
+    bpy.ops.object.light_add(type="SUN", rotation=(0.4, 0.3, -0.8))
+    second = bpy.context.active_object
+    second.data.energy = 1.0
+    bpy.context.view_layer.objects.active = sphere
+    per_light, fixed = {}, {}
+    for sampling, material in skins.items():
+        sphere.material_slots[0].material = material
+        apply_skin_material(sphere, None, scene=scene)
+        per_light[sampling] = count_nodes(skin_tree(material)) - one[sampling]
+        fixed[sampling] = one[sampling] - per_light[sampling]
+    bpy.data.objects.remove(second)
+    for sampling, material in skins.items():  # back to one sun
+        sphere.material_slots[0].material = material
+        apply_skin_material(sphere, None, scene=scene)
+    return per_light, fixed
+
+
+def measure(size: int = 768, samples: int = 2, repeats: int = 9, bake_size: int = 512) -> dict:
+    """Every material's CPU and wall times per round, the variants' frame errors, the static counts and the
+    LUT-domain errors, in ``bench render``'s scene (replaces the open scene)."""
+    import bpy
+
+    from skin_shading.blender import bake, render
+
+    from . import bench_render, references
+
+    started = time.perf_counter()
+    scene, sphere = bench_render.build_scene(size, samples)
+    normal_image = bench_render._normal_map()
+    principled = bench_render._principled(False, normal_image)
+    sphere.data.materials.append(principled)
+    bake.bake(sphere, bake.BakeSettings(size=bake_size, mm_per_unit=20.0, maps=("curvature", "normals")), scene)
+    skins, plans = _variants(scene, sphere, principled)
+    ablations = [_deep_copy(skins["bilinear4"], "skin, LUT lookups -> constant", _constant_instead_of_lookups),
+                 _deep_copy(skins["bilinear4"], "skin, shading group -> constant", _constant_instead_of_group),
+                 without_specular_lobes(skins["bilinear4"], "skin, no GGX lobes"),
+                 without_eevee_lighting(skins["bilinear4"], "skin, Shader to RGB -> constant")]
+    floor = bench_render._emission()
+    lambert = references.diffuse_material("Diffuse BSDF (Lambert)", normal_image)
+    materials = [floor, principled, lambert, *skins.values(), *ablations]
+    cpu, wall = time_materials(scene, sphere, materials, repeats)
+    frame_error = _frame_errors(scene, sphere, skins)
+    per_light, fixed = _static_counts(scene, sphere, skins)
+    rows = []
+    for material in materials:
+        name = material.name
+        shading = [c - f for c, f in zip(cpu[name], cpu[floor.name])]
+        ratio = [a / (p - f) for a, p, f in zip(shading, cpu[principled.name], cpu[floor.name])]
+        sampling = next((s for s, m in skins.items() if m is material), None)
+        rows.append({"material": name, "sampling": sampling, "cpu_s": cpu[name], "wall_s": wall[name],
+                     "shading_cpu_s": shading, "ratio_to_principled": ratio,
+                     "frame_error_max_p99": frame_error.get(sampling)})
+    return {"size": size, "samples": samples, "repeats": repeats, "engine": render.eevee_engine_id(),
+            "blender": bpy.app.version_string, "gpu": _renderer(), "plan": plans["bilinear4"].lines(), "rows": rows,
+            "lut_domain": lut_domain_errors(), "per_light": per_light, "fixed": fixed,
+            "seconds": time.perf_counter() - started}
+
+
+NODE_KEYS = ("LUT lookups", "other lookups", "math", "vector math", "mix", "map range", "closures", "other")
+
+
+def print_tables(result) -> None:
+    print(f"EEVEE ({result['engine']}), {result['size']}x{result['size']}, {result['samples']} samples, "
+          f"{result['repeats']} interleaved rounds after a warm-up, Blender {result['blender']}; GPU: {result['gpu']}")
+    print("skin plan: " + "; ".join(result["plan"]))
+    print("times: median [interquartile range] (min-max) over the rounds; shading = the material's CPU time less "
+          "the Emission floor's in the same round; ratio = shading / the Principled BSDF's shading, round by round")
+    print(f"{'material':34s} {'CPU s':>31s} {'wall s':>31s} {'shading CPU s':>34s} {'x Principled':>27s} "
+          f"{'frame max / p99':>18s}")
+    for row in result["rows"]:
+        error = row["frame_error_max_p99"]
+        error = f"{error[0]:.1e} / {error[1]:.1e}" if error else ""
+        print(f"{row['material']:34s} {_spread(row['cpu_s']):>31s} {_spread(row['wall_s']):>31s} "
+              f"{_spread(row['shading_cpu_s']):>34s} {_ratio_spread(row['ratio_to_principled']):>27s} {error:>18s}")
+    print("\nerror over the LUT's domain (N.L in [-1, 1], s in [0, 1]):")
+    for sampling in SAMPLINGS:
+        print(f"  {sampling:10s} {result['lut_domain'][sampling]}")
+    print("\nnodes EEVEE compiles after inlining: per light (two suns less one) | fixed")
+    print(f"{'sampling':10s} " + " ".join(f"{k:>13s}" for k in NODE_KEYS) + f" {'total':>7s} | fixed total")
+    for sampling in SAMPLINGS:
+        c, fixed = result["per_light"][sampling], result["fixed"][sampling]
+        print(f"{sampling:10s} " + " ".join(f"{c[k]:13d}" for k in NODE_KEYS) + f" {sum(c.values()):7d} | "
+              f"{sum(fixed.values())} ({fixed['LUT lookups']} LUT lookups)")
+    print(f"\n({result['seconds']:.0f} s in all)")
+
+
+def markdown(result) -> list[str]:
+    """``bench report``'s section: shading time against error for each LUT sampling, and the ablations."""
+    lines = ["## Cheaper shading: the LUT samplings", "",
+             f"`bench render`'s sphere filling a {result['size']}x{result['size']} frame ({result['samples']} samples, "
+             "a shadowed sun, world light, baked curvature and softened normals: the default look), "
+             f"{result['repeats']} interleaved rounds after a warm-up; shading = the frame's CPU time less a constant "
+             "Emission material's in the same round, as a ratio to the Principled BSDF's (no subsurface, the same "
+             "normal map), round by round: median [interquartile range] (min-max). Frame error: the render's "
+             "largest and 99th-percentile difference from the default's (linear); LUT domain: the sampling's "
+             "own error over N.L in [-1, 1] and curvature in [0, 1]; nodes: what EEVEE compiles per light after "
+             "inlining the groups (two suns less one), of which image lookups. "
+             f"(`python -m evaluation.bench_shading`, Blender {result['blender']}.)", "",
+             "| material | shading / Principled | frame error max / p99 | LUT domain | nodes a light (lookups) |",
+             "| --- | --- | --- | --- | --- |"]
+    for row in result["rows"]:
+        sampling = row["sampling"]
+        if sampling:
+            c = result["per_light"][sampling]
+            error = row["frame_error_max_p99"]
+            cells = [f"{error[0]:.1e} / {error[1]:.1e}", result["lut_domain"][sampling],
+                     f"{sum(c.values())} ({c['LUT lookups'] + c['other lookups']})"]
+        else:
+            cells = ["", "", ""]
+        lines.append(f"| {row['material']} | {_ratio_spread(row['ratio_to_principled'])} | " + " | ".join(cells) + " |")
+    default = next(r for r in result["rows"] if r["sampling"] == "bilinear4")
+    best = min((r for r in result["rows"] if r["sampling"]), key=lambda r: statistics.median(r["ratio_to_principled"]))
+    lines += ["", f"Goal: the default look's shading at most 1.5x the Principled BSDF's with error within 1e-3 of "
+              f"the LUT: the default {statistics.median(default['ratio_to_principled']):.2f}x, the cheapest sampling "
+              f"({best['sampling']}) {statistics.median(best['ratio_to_principled']):.2f}x: "
+              f"{'met' if statistics.median(best['ratio_to_principled']) <= 1.5 else 'NOT met'}; the ablation rows "
+              "bound what any LUT sampling can save.", ""]
+    return lines
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m evaluation.bench_shading",
                                      description=__doc__.splitlines()[0])
@@ -232,101 +391,13 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.fit:
         return _fit_report()
-
-    import bpy
-
-    from skin_shading.blender import bake, render
-    from . import bench_render, references
-    from skin_shading.blender.material import apply_skin_material
-
-    started = time.perf_counter()
-    scene, sphere = bench_render.build_scene(args.size, args.samples)
-    normal_image = bench_render._normal_map()
-    principled = bench_render._principled(False, normal_image)
-    sphere.data.materials.append(principled)
-    bake.bake(sphere, bake.BakeSettings(size=512, mm_per_unit=20.0, maps=("curvature", "normals")), scene)
-    overrides = {"curvature_texture": True}  # the default look's baked curvature (a sphere's is constant)
-    skins, plans = {}, {}
-    for sampling in SAMPLINGS:
-        sphere.material_slots[0].material = principled  # each variant its own material (and groups)
-        result = apply_skin_material(sphere, "PRE_INTEGRATED", scene=scene, overrides=overrides, lut_sampling=sampling)
-        result.material.name = f"skin {sampling}"
-        result = apply_skin_material(sphere, None, scene=scene)  # its groups under its own name
-        skins[sampling], plans[sampling] = result.material, result.plan
-    no_lookups = _deep_copy(skins["bilinear4"], "skin, LUT lookups -> constant", _constant_instead_of_lookups)
-    no_group = _deep_copy(skins["bilinear4"], "skin, shading group -> constant", _constant_instead_of_group)
-    no_lobes = without_specular_lobes(skins["bilinear4"], "skin, no GGX lobes")
-    no_lighting = without_eevee_lighting(skins["bilinear4"], "skin, Shader to RGB -> constant")
-    floor = bench_render._emission()
-    lambert = references.diffuse_material("Diffuse BSDF (Lambert)", normal_image)
-    materials = [floor, principled, lambert, *skins.values(), no_lookups, no_group, no_lobes, no_lighting]
-    cpu, wall = time_materials(scene, sphere, materials, args.repeats)
-
-    # frames: each variant's difference from the default's
-    frames = {}
-    for sampling, material in skins.items():
-        sphere.material_slots[0].material = material
-        frames[sampling] = render.render_pixels(scene)[..., :3].astype(np.float64)
-    frame_error = {}
-    for sampling in SAMPLINGS:
-        diff = np.abs(frames[sampling] - frames["bilinear4"]).max(axis=-1)
-        frame_error[sampling] = (float(diff.max()), float(np.percentile(diff, 99)))
-
-    # static counts: two shadowed suns less one
-    first_sun = next(ob for ob in scene.objects if ob.type == "LIGHT")
-    per_light, fixed = {}, {}
-    one = {s: count_nodes(skin_tree(m)) for s, m in skins.items()}
-    bpy.ops.object.light_add(type="SUN", rotation=(0.4, 0.3, -0.8))
-    second = bpy.context.active_object
-    second.data.energy = 1.0
-    bpy.context.view_layer.objects.active = sphere
-    for sampling, material in skins.items():
-        sphere.material_slots[0].material = material
-        apply_skin_material(sphere, None, scene=scene)
-        two = count_nodes(skin_tree(material))
-        per_light[sampling] = two - one[sampling]
-        fixed[sampling] = one[sampling] - per_light[sampling]
-    bpy.data.objects.remove(second)
-    del first_sun
-
-    base = {"floor": cpu[floor.name], "principled": cpu[principled.name]}
-    rounds = range(args.repeats)
-    domain = lut_domain_errors()
-    print(f"EEVEE ({render.eevee_engine_id()}), {args.size}x{args.size}, {args.samples} samples, {args.repeats} "
-          f"interleaved rounds after a warm-up, Blender {bpy.app.version_string}; GPU: {_renderer()}")
-    print("skin plan: " + "; ".join(plans["bilinear4"].lines()))
-    print("times: median [interquartile range] (min-max) over the rounds; shading = the material's CPU time less "
-          "the Emission floor's in the same round; ratio = shading / the Principled BSDF's shading, round by round")
-    header = (f"{'material':34s} {'CPU s':>31s} {'wall s':>31s} {'shading CPU s':>34s} {'x Principled':>27s} "
-              f"{'frame max / p99':>18s}")
-    print(header)
-    rows = []
-    for material in materials:
-        name = material.name
-        shading = [cpu[name][r] - base["floor"][r] for r in rounds]
-        ratio = [shading[r] / (base["principled"][r] - base["floor"][r]) for r in rounds]
-        sampling = next((s for s, m in skins.items() if m is material), None)
-        error = f"{frame_error[sampling][0]:.1e} / {frame_error[sampling][1]:.1e}" if sampling else ""
-        print(f"{name:34s} {_spread(cpu[name]):>31s} {_spread(wall[name]):>31s} {_spread(shading):>34s} "
-              f"{_ratio_spread(ratio):>27s} {error:>18s}")
-        rows.append({"material": name, "cpu_s": cpu[name], "wall_s": wall[name], "shading_cpu_s": shading,
-                     "ratio_to_principled": ratio, "frame_error_max_p99": frame_error.get(sampling)})
-    print("\nerror over the LUT's domain (N.L in [-1, 1], s in [0, 1]):")
-    for sampling in SAMPLINGS:
-        print(f"  {sampling:10s} {domain[sampling]}")
-    keys = ("LUT lookups", "other lookups", "math", "vector math", "mix", "map range", "closures", "other")
-    print("\nnodes EEVEE compiles after inlining: per light (two suns less one) | fixed")
-    print(f"{'sampling':10s} " + " ".join(f"{k:>13s}" for k in keys) + f" {'total':>7s} | fixed total")
-    for sampling in SAMPLINGS:
-        c = per_light[sampling]
-        print(f"{sampling:10s} " + " ".join(f"{c[k]:13d}" for k in keys) + f" {sum(c.values()):7d} | "
-              f"{sum(fixed[sampling].values())} ({fixed[sampling]['LUT lookups']} LUT lookups)")
-    print(f"\n({time.perf_counter() - started:.0f} s in all)")
+    result = measure(args.size, args.samples, args.repeats)
+    print_tables(result)
     if args.json:
         with open(args.json, "w") as handle:
-            json.dump({"args": vars(args), "rows": rows, "lut_domain": domain,
-                       "per_light": {s: dict(c) for s, c in per_light.items()},
-                       "fixed": {s: dict(c) for s, c in fixed.items()}}, handle, indent=1)
+            json.dump({"args": vars(args), "rows": result["rows"], "lut_domain": result["lut_domain"],
+                       "per_light": {s: dict(c) for s, c in result["per_light"].items()},
+                       "fixed": {s: dict(c) for s, c in result["fixed"].items()}}, handle, indent=1)
     return 0
 
 

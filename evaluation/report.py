@@ -11,7 +11,8 @@ that fills the frame, medians of interleaved renders in one process, as ratios t
 scanned head (when ``../shared/assets`` has it): one key light, the head with its normal map against
 the texture-space truth (``texture_truth_head``; ``docs/texture_truth.md``).  Light through thin
 parts: back-lit slabs against the transmission model and the term's frame time
-(``transmission_study.report_section``).
+(``transmission_study.report_section``).  Cheaper shading: each LUT sampling's shading time against
+its error (``bench_shading``).
 """
 
 from __future__ import annotations
@@ -261,6 +262,7 @@ def main(argv=None) -> int:
                         help="compared pixels of the scanned-head study (default: texture_truth_head's, 256)")
     parser.add_argument("--no-head", action="store_true", help="leave the scanned-head study out")
     parser.add_argument("--no-transmission", action="store_true", help="leave the back-lit slabs out")
+    parser.add_argument("--no-shading", action="store_true", help="leave the LUT samplings' shading table out")
     parser.add_argument("--quick", action="store_true", help="tiny settings (for the test suite)")
     args = parser.parse_args(argv)
     if args.quick:
@@ -340,7 +342,10 @@ def main(argv=None) -> int:
         **({"thicknesses": (3.0,), "size": 8, "timing_size": 32, "samples": 1, "repeats": 1} if args.quick else
            {"timing_size": args.size, "samples": args.samples, "repeats": args.repeats}))
 
-    # 8. The Markdown report.
+    # 8. Cheaper shading: each LUT sampling's shading time against its error (replaces the open scene).
+    samplings = [] if args.no_shading else bench_shading.markdown(bench_shading.measure(
+        **({"size": 32, "samples": 1, "repeats": 1, "bake_size": 64} if args.quick else {})))
+    # 9. The Markdown report.
     label = {look: look.replace("_", " ") for look in [*frame_looks, "ground_truth"]}
     lines = [
         "# What accuracy costs in time",
@@ -416,6 +421,7 @@ def main(argv=None) -> int:
     else:
         lines += _head_section(head, texture_truth_head)
     lines += thin
+    lines += samplings
     lines += ["LUTs (sRGB-encoded for viewing): ring ![](lut_ring.png) sphere ![](lut_sphere.png)", ""]
     lines += ["Memory of the extra textures (Blender keeps float images as 32-bit RGBA: 16 bytes a texel):", "",
               "| texture | size | MiB |", "| --- | --- | --- |"]

@@ -42,3 +42,9 @@ def test_bench_report_quick(bpy_module, tmp_path):
     for look in ("Lambert (Diffuse BSDF)", "skin, transmission forced off", "skin, transmission forced on"):
         row = next(line for line in section.splitlines() if line.startswith(f"| {look} |"))
         assert "nan" not in row, row
+    # The LUT samplings' table: a row per sampling with its frame error, and the goal's line.
+    section = report[report.index("## Cheaper shading"):]
+    for sampling in ("bilinear4", "linear", "shared_gb", "analytic"):
+        row = next(line for line in section.splitlines() if line.startswith(f"| skin {sampling} |"))
+        assert "nan" not in row and " / " in row, row
+    assert "Goal: the default look's shading at most 1.5x" in section
