@@ -398,3 +398,41 @@ def test_lut_sampling_option_builds_its_variant(bpy_module, fresh_scene):
     with pytest.raises(SkinShadingError, match="LUT sampling"):
         apply_skin_material(obj, None, scene=fresh_scene, lut_sampling="nearest")
     assert options_module.SkinOptions.from_dict({"model": "AUTO"}).lut_sampling == "bilinear4"  # older records
+
+
+def test_panel_lut_sampling_rebuilds_the_material_and_the_scene_default_carries(bpy_module):
+    """The panel's LUT Sampling (``material.skin_shading.lut_sampling``) rebuilds the material with its variant
+    (the analytic one reads no LUT), and the scene's default is what a new skin material starts from."""
+    bpy = bpy_module
+    import skin_shading as addon
+    from skin_shading.blender import options as options_module
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    addon.register()
+    try:
+        _check_panel_lut_sampling(bpy, addon, options_module, bpy.context.scene)
+    finally:
+        addon.unregister()
+
+
+def _check_panel_lut_sampling(bpy, addon, options_module, fresh_scene):
+
+    def lut_lookups(material):
+        inner = material.node_tree.nodes["Skin Material"].node_tree
+        shading = [n.node_tree for n in inner.nodes if n.type == "GROUP" and n.name.startswith("Shading ")]
+        assert shading, [n.name for n in inner.nodes]
+        return sum(n.type == "TEX_IMAGE" for tree in shading for n in tree.nodes)
+
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=0.05, segments=16, ring_count=8)
+    obj = bpy.context.active_object
+    bpy.ops.object.light_add(type="SUN")
+    bpy.context.view_layer.objects.active = obj
+    material = addon.apply_skin_material(obj, "PRE_INTEGRATED", scene=fresh_scene).material
+    assert lut_lookups(material) == 4
+    material.skin_shading.lut_sampling = "analytic"
+    assert options_module.read(material).lut_sampling == "analytic"
+    assert obj.active_material == material and lut_lookups(material) == 0
+    fresh_scene.skin_shading.lut_sampling = "shared_gb"
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=0.05, segments=16, ring_count=8, location=(1, 0, 0))
+    other = addon.apply_skin_material(bpy.context.active_object, "PRE_INTEGRATED", scene=fresh_scene).material
+    assert options_module.read(other).lut_sampling == "shared_gb"

@@ -87,7 +87,7 @@ def from_scene(settings) -> SkinOptions:
     options = SkinOptions()
     if settings is None:
         return options
-    for name in ("model", "lod_pixels", "lut_size", "lut_model", "specular", "profile"):
+    for name in ("model", "lod_pixels", "lut_size", "lut_model", "lut_sampling", "specular", "profile"):
         if hasattr(settings, name):
             setattr(options, name, getattr(settings, name))
     if hasattr(settings, "custom_radius_mm"):

@@ -56,6 +56,7 @@ def _draw_new(layout, context):
     if settings.model != "WRAP":
         layout.prop(settings, "lut_size")
         layout.prop(settings, "lut_model")
+        layout.prop(settings, "lut_sampling")
     op = layout.operator("skin_shading.apply_material", icon="MATERIAL")
     op.model = settings.model
 
@@ -98,6 +99,7 @@ def _draw_skin(layout, context, material):
     column.enabled = uses_lut
     column.prop(settings, "lut_size")
     column.prop(settings, "lut_model")
+    column.prop(settings, "lut_sampling")
     box.prop_search(settings, "light", bpy.data, "objects")
     if settings.light:
         box.label(text="The other lights light the skin without scattering", icon="INFO")

@@ -45,6 +45,17 @@ LUT_MODEL_ITEMS = [
     ("ring", "Ring", "Penner's ring integral (a cylinder's cross-section)"),
     ("sphere", "Sphere", "The profile integrated over a sphere's surface (slower to generate)"),
 ]
+#: How the shading group reads the LUT (``skin_shading.core.lut_fit``; the cost and error of each:
+#: docs/report.md, "Cheaper shading").
+LUT_SAMPLING_ITEMS = [
+    ("bilinear4", "Bilinear (4 Taps)", "Four Closest lookups a channel filtered in the shader: exactly the LUT (the default)"),
+    ("linear", "EEVEE Linear", "One Linear lookup a channel: EEVEE's mipmapped filter blurs the LUT where N.L "
+                               "changes fast on screen (normal maps, small objects)"),
+    ("shared_gb", "Shared Green/Blue", "Green and blue read the LUT once at the green normal: blue's error follows "
+                                       "how far the two softened normals differ"),
+    ("analytic", "Analytic Fit", "No lookup: a closed form fitted to the LUT, math nodes only (within 6e-4 of the "
+                                 "d'Eon LUT; another profile or LUT is fitted when applied)"),
+]
 PROFILE_ITEMS = [
     ("DEON", "d'Eon & Luebke", "Three-layer skin as six Gaussians (GPU Gems 3, ch. 14): the default"),
     ("JENSEN_SKIN1", "Jensen Skin 1", "Jensen et al. 2001's measured skin 1, fitted by six Gaussians"),
@@ -250,6 +261,9 @@ def _material_annotations():
     get, set_ = _enum("lut_model", LUT_MODEL_ITEMS)
     out["lut_model"] = bpy.props.EnumProperty(name="LUT Geometry", items=LUT_MODEL_ITEMS, get=get, set=set_,
                                               update=_rebuild)
+    get, set_ = _enum("lut_sampling", LUT_SAMPLING_ITEMS)
+    out["lut_sampling"] = bpy.props.EnumProperty(name="LUT Sampling", items=LUT_SAMPLING_ITEMS, get=get, set=set_,
+                                                 update=_rebuild)
     get, set_ = _enum("specular", SPECULAR_ITEMS)
     out["specular"] = bpy.props.EnumProperty(name="Specular", items=SPECULAR_ITEMS, get=get, set=set_,
                                              update=_rebuild)
@@ -282,6 +296,7 @@ class SkinShadingSettings(bpy.types.PropertyGroup):
     lut_size: bpy.props.IntProperty(name="LUT Size", default=256, min=16, max=MAX_LUT_SIZE, soft_max=1024,
                                     description="New skin materials: LUT width and height in texels")
     lut_model: bpy.props.EnumProperty(name="LUT Geometry", items=LUT_MODEL_ITEMS, default="ring")
+    lut_sampling: bpy.props.EnumProperty(name="LUT Sampling", items=LUT_SAMPLING_ITEMS, default="bilinear4")
     specular: bpy.props.EnumProperty(name="Specular", items=SPECULAR_ITEMS, default="PHYSICAL")
     profile: bpy.props.EnumProperty(name="Profile", items=PROFILE_ITEMS, default="DEON")
     custom_radius_mm: bpy.props.FloatVectorProperty(name="Scatter Radius", size=3, default=(1.12, 0.26, 0.17),
