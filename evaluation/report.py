@@ -245,7 +245,7 @@ def _plot_error_vs_time(rows, path):
     plt.close(fig)
 
 
-def main(argv=None) -> int:
+def _parser():
     parser = argparse.ArgumentParser(prog="python -m skin_shading bench report", description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("docs"), help="folder for report.md and figures")
     parser.add_argument("--size", type=int, default=512, help="frame size for timing (default 512)")
@@ -264,33 +264,22 @@ def main(argv=None) -> int:
     parser.add_argument("--no-transmission", action="store_true", help="leave the back-lit slabs out")
     parser.add_argument("--no-shading", action="store_true", help="leave the LUT samplings' shading table out")
     parser.add_argument("--quick", action="store_true", help="tiny settings (for the test suite)")
-    args = parser.parse_args(argv)
-    if args.quick:
-        (args.size, args.frame_size, args.sweep_size, args.samples, args.repeats, args.radii, args.lut_size,
-         args.cycles_samples) = 48, 32, 24, 1, 1, "2,10", 64, 2
-    radii = tuple(float(r) for r in args.radii.split(","))
-    cycles_samples = (args.cycles_samples, 2 * args.cycles_samples, 4 * args.cycles_samples)
-    try:
-        args.out.mkdir(parents=True, exist_ok=True)
-    except OSError as ex:
-        parser.error(f"cannot create {args.out}: {ex}")
+    return parser
 
-    # 1. Error per N.L of every look's numpy twin over the radius sweep.
-    sweep = accuracy.radius_sweep(radii)
+
+def _twin_errors(radii) -> dict:
+    """Error per N.L of every look's numpy twin over the radius sweep: {look: [per-radius rows]}."""
     twins = {}
-    for row in sweep:
+    for row in accuracy.radius_sweep(radii):
         if row["look"] != "ground_truth":
             twins.setdefault(row["look"], []).append(row)
-    # 2. Rendered error: EEVEE frames of every look, EEVEE subsurface and Cycles, over the radius sweep.
-    rendered, convergence = rendered_sweep(radii, args.sweep_size, args.samples, args.lut_size, cycles_samples)
+    return twins
 
-    # 3. Frame times in EEVEE.
-    scene, sphere, sun = _sphere_scene(args.size, args.samples, args.frame_radius_mm)
-    scene.camera.data.ortho_scale = 1.6  # fill the frame for timing
-    materials = [_apply_look(sphere, scene, look, args.frame_radius_mm, args.lut_size) for look in RENDER_LOOKS]
-    materials.append(references.subsurface_material("report sss timing", args.frame_radius_mm))
-    # The Emission floor (EEVEE's fixed cost, ``bench render``) turns frame times into shading times.
-    times = bench_render.time_rounds(scene, sphere, [*materials, bench_render._emission()], args.repeats)
+
+def _timed_rows(scene, sphere, materials, rendered, repeats) -> list:
+    """Per look: frame time and shading time (less the Emission floor, EEVEE's fixed cost) as per-round
+    ratios to Lambert's, the static node count, and the rendered sweep's errors."""
+    times = bench_render.time_rounds(scene, sphere, [*materials, bench_render._emission()], repeats)
     floor = times.pop()
     rows = []
     for look, rounds, material in zip([*RENDER_LOOKS, EEVEE_SSS], times, materials):
@@ -303,10 +292,12 @@ def main(argv=None) -> int:
                      "shading_ratio": shading, "nodes": sum(count.values()),
                      "lookups": count["LUT lookups"] + count["other lookups"],
                      "rmse": _mean(errors, "rmse"), "max": max(e["max"] for e in errors), "de00": _mean(errors, "de00")})
-    cycles_errors = rendered[CYCLES]
-    cycles_seconds = float(np.median([c["seconds"][cycles_samples[-1]] for c in convergence.values()]))
+    return rows
 
-    # 4. Frames: looks, ground truth and heat maps at the frame radius.
+
+def _save_frames(scene, sphere, sun, materials, args, cycles_samples) -> list:
+    """Frames of every look, the ground truth and heat maps at the frame radius, into ``args.out``;
+    returns the looks shown."""
     scene.render.resolution_x = scene.render.resolution_y = args.frame_size
     scene.camera.data.ortho_scale = 2.2
     truth, inside = _truth_frame(args.frame_size, args.frame_radius_mm, sun)
@@ -321,32 +312,74 @@ def main(argv=None) -> int:
                                                 cycles_samples[-1:], _cycles_frames)[cycles_samples[-1]][0]
     _save(pixels, args.out / f"frame_{CYCLES}.png")
     _save(_heat(pixels, truth, inside), args.out / f"diff_{CYCLES}.png", srgb=False)
-    frame_looks.append(CYCLES)
-    # 5. LUT previews and the plot.
     for model in ("ring", "sphere"):
         lut = lut_core.generate(args.lut_size, args.lut_size, model=model)
         _save(lut.data.astype(np.float64), args.out / f"lut_{model}.png")
-    _plot_error_vs_time(rows, args.out / "error_vs_time.png")
-    # 6. The scanned head with its normal map, against the texture-space truth.
+    return [*frame_looks, CYCLES]
+
+
+def _head_study(args):
+    """The scanned head with its normal map against the texture-space truth, or None (left out or absent)."""
     from . import texture_truth_head
     from .demo import assets_dir
 
-    head_settings = texture_truth_head.Settings.quick() if args.quick else texture_truth_head.Settings()
+    if args.no_head:
+        return None
+    settings = texture_truth_head.Settings.quick() if args.quick else texture_truth_head.Settings()
     if args.head_size:
-        head_settings = replace(head_settings, frame=args.head_size)
-    head = None if args.no_head else texture_truth_head.study(assets_dir(), head_settings, out=args.out)
-    # 7. Light through thin parts: slabs lit from behind (replaces the open scene).
+        settings = replace(settings, frame=args.head_size)
+    return texture_truth_head.study(assets_dir(), settings, out=args.out)
+
+
+def _later_sections(args) -> list:
+    """The sections that replace the open scene: light through thin slabs, and the LUT samplings."""
     from . import transmission_study
 
-    thin = [] if args.no_transmission else transmission_study.report_section(
+    lines = [] if args.no_transmission else transmission_study.report_section(
         **({"thicknesses": (3.0,), "size": 8, "timing_size": 32, "samples": 1, "repeats": 1} if args.quick else
            {"timing_size": args.size, "samples": args.samples, "repeats": args.repeats}))
+    if not args.no_shading:
+        lines += bench_shading.markdown(bench_shading.measure(
+            **({"size": 32, "samples": 1, "repeats": 1, "bake_size": 64} if args.quick else {})))
+    return lines
 
-    # 8. Cheaper shading: each LUT sampling's shading time against its error (replaces the open scene).
-    samplings = [] if args.no_shading else bench_shading.markdown(bench_shading.measure(
-        **({"size": 32, "samples": 1, "repeats": 1, "bake_size": 64} if args.quick else {})))
-    # 9. The Markdown report.
+
+def _radius_tables(radii, rendered, convergence, twins, cycles_samples, label) -> list:
+    """Cycles' convergence per radius, the rendered errors per radius and the numpy twins' per radius."""
+    lines = []
+    lines += ["", "Cycles Random Walk (Skin) as a second reference: its RMSE against the ground truth at N, 2N and 4N "
+              "samples, the noise-free part extrapolated from RMSE^2 = bias^2 + noise^2/N, and the RMSE between "
+              "the 2N and 4N frames (the noise left). What remains is where the two references disagree: "
+              "light through thin spheres, the entry and exit at the surface.", "",
+              "| r (mm) | " + " | ".join(f"RMSE {n} spp" for n in cycles_samples) + " | RMSE, noise-free | 2N vs 4N |",
+              "| --- |" + " --- |" * (len(cycles_samples) + 2)]
+    for r in radii:
+        c = convergence[r]
+        lines.append(f"| {r:g} | " + " | ".join(f"{c['errors'][n]['rmse']:.4f}" for n in cycles_samples)
+                     + f" | {c['rmse_limit']:.4f} | {c['rmse_between']:.4f} |")
+    lines += ["", "Rendered error per radius (RMSE / max / mean CIEDE2000):", "",
+              "| r (mm) | " + " | ".join(label[k] for k in rendered) + " |", "| --- |" + " --- |" * len(rendered)]
+    for index, r in enumerate(radii):
+        cells = [f"{e[index]['rmse']:.4f} / {e[index]['max']:.3f} / {e[index]['de00']:.2f}" for e in rendered.values()]
+        lines.append(f"| {r:g} | " + " | ".join(cells) + " |")
+    lines += ["", "The numpy twins of the node groups over uniformly spaced N.L (no pixels, no EEVEE), per radius "
+              "(RMSE / max / mean CIEDE2000):", "",
+              "| r (mm) | " + " | ".join(k.replace("_", " ") for k in twins) + " |", "| --- |" + " --- |" * len(twins)]
+    for r in radii:
+        cells = []
+        for look, entries in twins.items():
+            e = next(x for x in entries if x["radius_mm"] == r)
+            cells.append(f"{e['rmse']:.4f} / {e['max_abs']:.3f} / {e['de00_mean']:.2f}")
+        lines.append(f"| {r:g} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _sphere_lines(args, radii, rows, rendered, convergence, twins, cycles_samples, frame_looks) -> list:
+    """The Markdown of the sphere sweep: the look table, Cycles' convergence, per-radius errors, the goal and
+    the frames."""
     label = {look: look.replace("_", " ") for look in [*frame_looks, "ground_truth"]}
+    cycles_errors = rendered[CYCLES]
+    cycles_seconds = float(np.median([c["seconds"][cycles_samples[-1]] for c in convergence.values()]))
     lines = [
         "# What accuracy costs in time",
         "",
@@ -376,30 +409,7 @@ def main(argv=None) -> int:
     lines.append(f"| {label[CYCLES]} ({cycles_samples[-1]} samples) | {cycles_seconds:.2f} s a "
                  f"{args.sweep_size}x{args.sweep_size} frame (CPU) | | | {_mean(cycles_errors, 'rmse'):.4f} | "
                  f"{max(e['max'] for e in cycles_errors):.4f} | {_mean(cycles_errors, 'de00'):.2f} |")
-    lines += ["", "Cycles Random Walk (Skin) as a second reference: its RMSE against the ground truth at N, 2N and 4N "
-              "samples, the noise-free part extrapolated from RMSE^2 = bias^2 + noise^2/N, and the RMSE between "
-              "the 2N and 4N frames (the noise left). What remains is where the two references disagree: "
-              "light through thin spheres, the entry and exit at the surface.", "",
-              "| r (mm) | " + " | ".join(f"RMSE {n} spp" for n in cycles_samples) + " | RMSE, noise-free | 2N vs 4N |",
-              "| --- |" + " --- |" * (len(cycles_samples) + 2)]
-    for r in radii:
-        c = convergence[r]
-        lines.append(f"| {r:g} | " + " | ".join(f"{c['errors'][n]['rmse']:.4f}" for n in cycles_samples)
-                     + f" | {c['rmse_limit']:.4f} | {c['rmse_between']:.4f} |")
-    lines += ["", "Rendered error per radius (RMSE / max / mean CIEDE2000):", "",
-              "| r (mm) | " + " | ".join(label[k] for k in rendered) + " |", "| --- |" + " --- |" * len(rendered)]
-    for index, r in enumerate(radii):
-        cells = [f"{e[index]['rmse']:.4f} / {e[index]['max']:.3f} / {e[index]['de00']:.2f}" for e in rendered.values()]
-        lines.append(f"| {r:g} | " + " | ".join(cells) + " |")
-    lines += ["", "The numpy twins of the node groups over uniformly spaced N.L (no pixels, no EEVEE), per radius "
-              "(RMSE / max / mean CIEDE2000):", "",
-              "| r (mm) | " + " | ".join(k.replace("_", " ") for k in twins) + " |", "| --- |" + " --- |" * len(twins)]
-    for r in radii:
-        cells = []
-        for look, entries in twins.items():
-            e = next(x for x in entries if x["radius_mm"] == r)
-            cells.append(f"{e['rmse']:.4f} / {e['max_abs']:.3f} / {e['de00_mean']:.2f}")
-        lines.append(f"| {r:g} | " + " | ".join(cells) + " |")
+    lines += _radius_tables(radii, rendered, convergence, twins, cycles_samples, label)
     pre = next(row for row in rows if row["look"] == "pre_integrated_ring")
     wrap = next(row for row in rows if row["look"] == "wrap")
     lines += ["", f"Goal: pre-integrated error at most half of wrap lighting's "
@@ -413,21 +423,60 @@ def main(argv=None) -> int:
     lines.append("| --- |" + " --- |" * len(frame_looks))
     lines.append("| ![](frame_ground_truth.png) | " + " | ".join(f"![](frame_{look}.png)" for look in frame_looks) + " |")
     lines.append("| | " + " | ".join(f"![](diff_{look}.png)" for look in frame_looks) + " |")
-    lines += [""]
+    return lines + [""]
+
+
+def _head_lines(args, head) -> list:
+    """The head's section, or a line saying why it is missing."""
+    from . import texture_truth_head
+    from .demo import assets_dir
+
     if head is None:
         why = "left out (--no-head)" if args.no_head else f"the asset is not at `{assets_dir()}` (set SKIN_SHADING_ASSETS)"
-        lines += [f"Scanned head: not measured, {why}.", ""]
         print(f"scanned head study skipped: {why}")
+        lines = [f"Scanned head: not measured, {why}.", ""]
     else:
-        lines += _head_section(head, texture_truth_head)
-    lines += thin
-    lines += samplings
-    lines += ["LUTs (sRGB-encoded for viewing): ring ![](lut_ring.png) sphere ![](lut_sphere.png)", ""]
-    lines += ["Memory of the extra textures (Blender keeps float images as 32-bit RGBA: 16 bytes a texel):", "",
-              "| texture | size | MiB |", "| --- | --- | --- |"]
-    for name, w, h, count in memory_rows(args.lut_size):
+        lines = _head_section(head, texture_truth_head)
+    return lines
+
+
+def _memory_lines(lut_size) -> list:
+    lines = ["LUTs (sRGB-encoded for viewing): ring ![](lut_ring.png) sphere ![](lut_sphere.png)", "",
+             "Memory of the extra textures (Blender keeps float images as 32-bit RGBA: 16 bytes a texel):", "",
+             "| texture | size | MiB |", "| --- | --- | --- |"]
+    for name, w, h, count in memory_rows(lut_size):
         lines.append(f"| {name} | {w}x{h}{f' x {count}' if count > 1 else ''} | {16 * w * h * count / 2**20:.2f} |")
-    lines.append("")
+    return lines + [""]
+
+
+def main(argv=None) -> int:
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.quick:
+        (args.size, args.frame_size, args.sweep_size, args.samples, args.repeats, args.radii, args.lut_size,
+         args.cycles_samples) = 48, 32, 24, 1, 1, "2,10", 64, 2
+    radii = tuple(float(r) for r in args.radii.split(","))
+    cycles_samples = (args.cycles_samples, 2 * args.cycles_samples, 4 * args.cycles_samples)
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+    except OSError as ex:
+        parser.error(f"cannot create {args.out}: {ex}")
+
+    twins = _twin_errors(radii)
+    rendered, convergence = rendered_sweep(radii, args.sweep_size, args.samples, args.lut_size, cycles_samples)
+    # Frame times, then frames, on one sphere scene.
+    scene, sphere, sun = _sphere_scene(args.size, args.samples, args.frame_radius_mm)
+    scene.camera.data.ortho_scale = 1.6  # fill the frame for timing
+    materials = [_apply_look(sphere, scene, look, args.frame_radius_mm, args.lut_size) for look in RENDER_LOOKS]
+    materials.append(references.subsurface_material("report sss timing", args.frame_radius_mm))
+    rows = _timed_rows(scene, sphere, materials, rendered, args.repeats)
+    frame_looks = _save_frames(scene, sphere, sun, materials, args, cycles_samples)
+    _plot_error_vs_time(rows, args.out / "error_vs_time.png")
+    head = _head_study(args)
+    later = _later_sections(args)  # these replace the sphere scene
+
+    lines = _sphere_lines(args, radii, rows, rendered, convergence, twins, cycles_samples, frame_looks)
+    lines += _head_lines(args, head) + later + _memory_lines(args.lut_size)
     (args.out / "report.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines[:9 + len(rows) + 1]))
     if head is not None:
