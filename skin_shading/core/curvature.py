@@ -238,18 +238,52 @@ def _prepare(vertices, faces) -> _Prepared:
     (normalised units, boundary/non-manifold vertices filled from their neighbours)."""
     v, f = _validate(vertices, faces)
     p = _Prepared()
-    n = p.n = len(v)
-    repairs: list[str] = []
-    p.repairs = repairs
-    finite = np.isfinite(v).all(axis=1)
-    x, exponent = _normalise(v, finite)
-    p.x, p.exponent, p.finite = x, exponent, finite
-    f = _split_quads(x, f)
+    p.n = len(v)
+    p.repairs = []
+    p.finite = np.isfinite(v).all(axis=1)
+    p.x, p.exponent = _normalise(v, p.finite)  # (clears vertices that overflow from p.finite)
+    f = _split_quads(p.x, f)
+    p.used_any = np.zeros(p.n, dtype=bool)
+    p.used_any[f.ravel()] = True
+    # faces and topology: p.f with its edges, lengths and cross products; p.remap
+    _keep_usable_faces(p, f)
+    keys, counts = _weld_seams(p)
+    keys, counts = _drop_duplicate_faces(p, keys, counts)
+    unreliable = _unreliable_vertices(p, keys, counts)
+    p.eu, p.ev = keys // p.n, keys % p.n  # unique undirected edges of the kept faces
+    # the cotangent estimate, then the vertices it does not reach
+    p.c0, p.c1, p.c2 = _cotangents(p)
+    a_use = _vertex_areas(p)
+    h, good, zero_normal = _mean_curvature(p, a_use, unreliable)
+    _fill_from_neighbours(p, h, good)
+    p.h, p.good = h, good & ~zero_normal
+    p.density = _curvature_density(p, h, good, a_use)
+    return p
 
-    # --- faces: drop those that cannot carry a cotangent estimate ------------------------------
-    used_any = np.zeros(n, dtype=bool)
-    used_any[f.ravel()] = True
-    p.used_any = used_any
+
+def _face_geometry(x: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Per face: the edges e0, e1, e2 (e_k opposite corner k), their squared lengths l0, l1, l2,
+    the cross product cr (twice the area, along the face normal) and its length dbl."""
+    p0, p1, p2 = x[f[:, 0]], x[f[:, 1]], x[f[:, 2]]
+    e0, e1, e2 = p2 - p1, p0 - p2, p1 - p0  # e_k is the edge opposite corner k
+    del p0, p1, p2
+    l0, l1, l2 = (e0 * e0).sum(1), (e1 * e1).sum(1), (e2 * e2).sum(1)
+    cr = np.cross(e1, e2)  # = (p1 - p0) x (p2 - p0): twice the area, along the face normal
+    dbl = np.sqrt((cr * cr).sum(1))
+    return e0, e1, e2, l0, l1, l2, cr, dbl
+
+
+def _keep_faces(p: _Prepared, keep: np.ndarray) -> None:
+    """Keep the faces ``keep`` selects (a mask) in ``p.f`` and in the per-face geometry."""
+    p.f, p.e0, p.e1, p.e2 = (a[keep] for a in (p.f, p.e0, p.e1, p.e2))
+    p.l0, p.l1, p.l2, p.cr, p.dbl = (a[keep] for a in (p.l0, p.l1, p.l2, p.cr, p.dbl))
+
+
+def _keep_usable_faces(p: _Prepared, f: np.ndarray) -> None:
+    """Set ``p.f`` and its geometry (:func:`_face_geometry`) to the faces that can carry a cotangent
+    estimate: not touching a NaN/Inf vertex, without a repeated index, not of zero area (each
+    count reported, in that order)."""
+    finite, repairs = p.finite, p.repairs
     keep = np.ones(len(f), dtype=bool)
     n_nonfinite_faces = 0
     if not finite.all():
@@ -259,14 +293,11 @@ def _prepare(vertices, faces) -> _Prepared:
     repeated = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
     n_repeated = int((repeated & keep).sum())
     keep &= ~repeated
-    p0, p1, p2 = x[f[:, 0]], x[f[:, 1]], x[f[:, 2]]
-    e0, e1, e2 = p2 - p1, p0 - p2, p1 - p0  # e_k is the edge opposite corner k
-    del p0, p1, p2
-    l0, l1, l2 = (e0 * e0).sum(1), (e1 * e1).sum(1), (e2 * e2).sum(1)
-    cr = np.cross(e1, e2)  # = (p1 - p0) x (p2 - p0): twice the area, along the face normal
-    dbl = np.sqrt((cr * cr).sum(1))
+    p.f = f
+    p.e0, p.e1, p.e2, p.l0, p.l1, p.l2, p.cr, p.dbl = _face_geometry(p.x, f)
+    l0, l1, l2 = p.l0, p.l1, p.l2
     lmax = np.maximum(np.maximum(l0, l1), l2)
-    zero_area = keep & ~(dbl > _ZERO_AREA * lmax)
+    zero_area = keep & ~(p.dbl > _ZERO_AREA * lmax)
     n_zero_area = int(zero_area.sum())
     n_zero_edge = int((zero_area & (np.minimum(np.minimum(l0, l1), l2) == 0.0)).sum())
     keep &= ~zero_area
@@ -278,32 +309,48 @@ def _prepare(vertices, faces) -> _Prepared:
         extra = f" ({n_zero_edge} with a zero-length edge)" if n_zero_edge else ""
         repairs.append(f"{n_zero_area} zero-area faces{extra} ignored")
     if not keep.all():
-        f, e0, e1, e2 = (a[keep] for a in (f, e0, e1, e2))
-        l0, l1, l2, cr, dbl = (a[keep] for a in (l0, l1, l2, cr, dbl))
+        _keep_faces(p, keep)
 
-    # --- topology: boundary / non-manifold edges, seams ----------------------------------------
-    remap = None
-    keys, counts = _edges(f, n)
+
+def _weld_seams(p: _Prepared) -> tuple[np.ndarray, np.ndarray]:
+    """Merge boundary vertices at the same position (:func:`_weld_boundary`): sets ``p.remap``
+    (None when nothing merged) and renumbers ``p.f``; returns :func:`_edges` of the faces."""
+    n = p.n
+    p.remap = None
+    keys, counts = _edges(p.f, n)
     if (counts == 1).any():
         bk = keys[counts == 1]
-        remap = _weld_boundary(x, f, np.unique(np.concatenate([bk // n, bk % n])))
-        if remap is not None:
-            n_merged = int((remap != np.arange(n)).sum())
-            repairs.append(f"{n_merged} boundary vertices at the same position as another merged")
-            f = remap[f]
-            keys, counts = _edges(f, n)
-    if (counts >= 3).any():
-        s = np.sort(f, axis=1)
-        order = np.lexsort((s[:, 2], s[:, 1], s[:, 0]))
-        ss = s[order]
-        dup = np.zeros(len(f), dtype=bool)
-        dup[order[1:]] = (ss[1:] == ss[:-1]).all(axis=1)
-        if dup.any():
-            repairs.append(f"{int(dup.sum())} duplicate faces (same three vertices) ignored")
-            k = ~dup
-            f, e0, e1, e2 = (a[k] for a in (f, e0, e1, e2))
-            l0, l1, l2, cr, dbl = (a[k] for a in (l0, l1, l2, cr, dbl))
-            keys, counts = _edges(f, n)
+        p.remap = _weld_boundary(p.x, p.f, np.unique(np.concatenate([bk // n, bk % n])))
+        if p.remap is not None:
+            n_merged = int((p.remap != np.arange(n)).sum())
+            p.repairs.append(f"{n_merged} boundary vertices at the same position as another merged")
+            p.f = p.remap[p.f]
+            keys, counts = _edges(p.f, n)
+    return keys, counts
+
+
+def _drop_duplicate_faces(p: _Prepared, keys: np.ndarray, counts: np.ndarray
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """Where there are non-manifold edges (3+ faces), keep faces with the same three vertices once;
+    returns the faces' :func:`_edges` (``keys, counts`` as given when nothing changed)."""
+    if not (counts >= 3).any():
+        return keys, counts
+    s = np.sort(p.f, axis=1)
+    order = np.lexsort((s[:, 2], s[:, 1], s[:, 0]))
+    ss = s[order]
+    dup = np.zeros(len(p.f), dtype=bool)
+    dup[order[1:]] = (ss[1:] == ss[:-1]).all(axis=1)
+    if dup.any():
+        p.repairs.append(f"{int(dup.sum())} duplicate faces (same three vertices) ignored")
+        _keep_faces(p, ~dup)
+        keys, counts = _edges(p.f, p.n)
+    return keys, counts
+
+
+def _unreliable_vertices(p: _Prepared, keys: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Vertices on boundary edges (1 face) or non-manifold edges (3+ faces, reported): the
+    cotangent formula does not hold there."""
+    n = p.n
     unreliable = np.zeros(n, dtype=bool)
     bk = keys[counts == 1]
     unreliable[bk // n] = True
@@ -311,18 +358,47 @@ def _prepare(vertices, faces) -> _Prepared:
     nm = keys[counts >= 3]
     if len(nm):
         nmv = np.unique(np.concatenate([nm // n, nm % n]))
-        repairs.append(
+        p.repairs.append(
             f"{len(nm)} non-manifold edges (3+ faces): their {len(nmv)} vertices take their neighbours' mean"
         )
         unreliable[nmv] = True
-    eu, ev = keys // n, keys % n  # unique undirected edges of the kept faces
+    return unreliable
 
-    # --- cotangent Laplacian, areas, normals ---------------------------------------------------
-    # cot at corner k = (dot of the two edges leaving k) / |cross|.
+
+def _cotangents(p: _Prepared) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The cotangent at each face's corners 0, 1, 2: (dot of the two edges leaving it) / |cross|."""
+    e0, e1, e2, dbl = p.e0, p.e1, p.e2, p.dbl
     c0 = -(e2 * e1).sum(1) / dbl
     c1 = -(e0 * e2).sum(1) / dbl
     c2 = -(e1 * e0).sum(1) / dbl
-    idx = f.T.ravel()  # corner 0 of every face, then corner 1, then corner 2
+    return c0, c1, c2
+
+
+def _vertex_areas(p: _Prepared) -> np.ndarray:
+    """Sets ``p.mixed`` (Meyer's mixed area per corner, corner 0 of every face, then 1, then 2),
+    ``p.a_mix`` (its sum per vertex) and ``p.has_face`` (a_mix > 0); returns the area the estimate
+    divides by: the Voronoi area where it is within a factor 2 of the mixed area, else the mixed."""
+    c0, c1, c2, l0, l1, l2, n = p.c0, p.c1, p.c2, p.l0, p.l1, p.l2, p.n
+    idx = p.f.T.ravel()
+    vor = np.concatenate([(c1 * l1 + c2 * l2), (c2 * l2 + c0 * l0), (c0 * l0 + c1 * l1)]) * 0.125
+    area = 0.5 * p.dbl
+    obtuse = np.stack([c0 < 0, c1 < 0, c2 < 0])  # cot < 0 <=> angle > 90 degrees
+    p.mixed = np.where(
+        obtuse.any(axis=0), np.where(obtuse, 0.5 * area, 0.25 * area), vor.reshape(3, -1)
+    ).ravel()
+    a_vor = np.bincount(idx, vor, n)
+    a_mix = p.a_mix = np.bincount(idx, p.mixed, n)
+    p.has_face = a_mix > 0.0
+    return np.where((a_vor >= 0.5 * a_mix) & (a_vor <= 2.0 * a_mix), a_vor, a_mix)
+
+
+def _mean_curvature(p: _Prepared, a_use: np.ndarray, unreliable: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The cotangent mean curvature H = K.n / (4 A) per vertex, 0 where it is not ``good`` (no face,
+    ``unreliable``, a zero normal, not finite); returns (h, good, zero_normal).  Vertices whose
+    faces' normals cancel are reported and added to ``unreliable``."""
+    e0, e1, e2, c0, c1, c2, cr, n = p.e0, p.e1, p.e2, p.c0, p.c1, p.c2, p.cr, p.n
+    idx = p.f.T.ravel()  # corner 0 of every face, then corner 1, then corner 2
     # K contributions per corner: c_opposite * (x_i - x_j) for its two edges.
     # (p0 - p1 = -e2, p0 - p2 = e1, p1 - p2 = -e0)
     k0 = c1[:, None] * e1 - c2[:, None] * e2
@@ -332,63 +408,60 @@ def _prepare(vertices, faces) -> _Prepared:
     K = np.stack([np.bincount(idx, kk[:, c], n) for c in range(3)], axis=1)
     del kk, k0, k1, k2
     N = np.stack([np.bincount(idx, np.tile(cr[:, c], 3), n) for c in range(3)], axis=1)
-    vor = np.concatenate([(c1 * l1 + c2 * l2), (c2 * l2 + c0 * l0), (c0 * l0 + c1 * l1)]) * 0.125
-    area = 0.5 * dbl
-    obtuse = np.stack([c0 < 0, c1 < 0, c2 < 0])  # cot < 0 <=> angle > 90 degrees
-    mixed = np.where(
-        obtuse.any(axis=0), np.where(obtuse, 0.5 * area, 0.25 * area), vor.reshape(3, -1)
-    ).ravel()
-    a_vor = np.bincount(idx, vor, n)
-    a_mix = np.bincount(idx, mixed, n)
-    has_face = a_mix > 0.0
-    a_use = np.where((a_vor >= 0.5 * a_mix) & (a_vor <= 2.0 * a_mix), a_vor, a_mix)
     n_len = np.sqrt((N * N).sum(1))
-    zero_normal = has_face & ~(n_len > 1e-9 * a_mix)
+    zero_normal = p.has_face & ~(n_len > 1e-9 * p.a_mix)
     if zero_normal.any():
-        repairs.append(
+        p.repairs.append(
             f"{int(zero_normal.sum())} vertices whose faces' normals cancel take their neighbours' mean"
         )
         unreliable |= zero_normal
     with np.errstate(divide="ignore", invalid="ignore"):
         h = (K * N).sum(1) / (n_len * 4.0 * a_use)
-    good = has_face & ~unreliable & np.isfinite(h)
+    good = p.has_face & ~unreliable & np.isfinite(h)
     h = np.where(good, h, 0.0)
+    return h, good, zero_normal
 
-    # --- fill boundary / non-manifold vertices from their neighbours ---------------------------
-    todo = has_face & ~good
-    if todo.any():
-        sel = todo[eu] | todo[ev]
-        su, sv = eu[sel], ev[sel]
-        known = good.copy()
-        for _ in range(_FILL_PASSES):
-            kw = known.astype(np.float64)
-            hv = h * kw
-            tot = np.bincount(su, hv[sv], n) + np.bincount(sv, hv[su], n)
-            cnt = np.bincount(su, kw[sv], n) + np.bincount(sv, kw[su], n)
-            new = todo & ~known & (cnt > 0)
-            if not new.any():
-                break
-            h[new] = tot[new] / cnt[new]
-            known |= new
-        left = todo & ~known
-        if left.any():
-            repairs.append(
-                f"{int(left.sum())} boundary/non-manifold vertices with no interior vertex "
-                "within reach set to 0"
-            )
-    p.f, p.e0, p.e1, p.e2 = f, e0, e1, e2
-    p.l0, p.l1, p.l2, p.cr, p.dbl = l0, l1, l2, cr, dbl
-    p.c0, p.c1, p.c2, p.mixed, p.a_mix, p.has_face = c0, c1, c2, mixed, a_mix, has_face
-    p.eu, p.ev, p.h, p.good, p.remap = eu, ev, h, good & ~zero_normal, remap
-    # What the smoothing averages: the integrated curvature K.n / 4 spread over the mixed area (the
-    # smoothing's mass), so that the area-weighted mean it preserves is the total mean curvature.
-    # h itself divides by the Voronoi area where that is sane (exact at vertices on a sphere); where
-    # the two areas differ systematically by vertex type (Catmull-Clark meshes: 4.7 % on a
-    # once-subdivided icosphere) averaging h would carry that bias into the smoothed field.
+
+def _fill_from_neighbours(p: _Prepared, h: np.ndarray, good: np.ndarray) -> None:
+    """Give the vertices with a face that are not ``good`` (boundary, non-manifold) the mean of their
+    known neighbours' ``h``, in place, inwards-out for up to ``_FILL_PASSES`` passes; those left
+    (still 0) are reported."""
+    n, eu, ev = p.n, p.eu, p.ev
+    todo = p.has_face & ~good
+    if not todo.any():
+        return
+    sel = todo[eu] | todo[ev]
+    su, sv = eu[sel], ev[sel]
+    known = good.copy()
+    for _ in range(_FILL_PASSES):
+        kw = known.astype(np.float64)
+        hv = h * kw
+        tot = np.bincount(su, hv[sv], n) + np.bincount(sv, hv[su], n)
+        cnt = np.bincount(su, kw[sv], n) + np.bincount(sv, kw[su], n)
+        new = todo & ~known & (cnt > 0)
+        if not new.any():
+            break
+        h[new] = tot[new] / cnt[new]
+        known |= new
+    left = todo & ~known
+    if left.any():
+        p.repairs.append(
+            f"{int(left.sum())} boundary/non-manifold vertices with no interior vertex "
+            "within reach set to 0"
+        )
+
+
+def _curvature_density(p: _Prepared, h: np.ndarray, good: np.ndarray, a_use: np.ndarray) -> np.ndarray:
+    """What the smoothing averages: the integrated curvature K.n / 4 spread over the mixed area (the
+    smoothing's mass), so that the area-weighted mean it preserves is the total mean curvature.
+
+    h itself divides by the Voronoi area where that is sane (exact at vertices on a sphere); where
+    the two areas differ systematically by vertex type (Catmull-Clark meshes: 4.7 % on a
+    once-subdivided icosphere) averaging h would carry that bias into the smoothed field."""
+    has_face, a_mix = p.has_face, p.a_mix
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.where(good & has_face, a_use / np.where(has_face, a_mix, 1.0), 1.0)
-    p.density = h * np.where(np.isfinite(ratio), ratio, 1.0)
-    return p
+    return h * np.where(np.isfinite(ratio), ratio, 1.0)
 
 
 def _finish_repairs(p: _Prepared) -> None:
