@@ -260,6 +260,17 @@ def test_all_vertices_at_one_point_and_empty_inputs():
     assert quiet(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int32)).shape == (0,)
 
 
+
+@pytest.mark.parametrize("vertices, faces", [(np.zeros((5, 3)), np.zeros((0, 3), dtype=np.int64)),
+                                             (np.full((4, 3), np.nan), [[0, 1, 2], [0, 2, 3]])])
+def test_the_max_measure_of_a_mesh_without_usable_faces_is_zero(vertices, faces):
+    """No face survives the repairs: the max measure (principal curvatures) gives 0 too, not a numpy casting
+    error (its per-vertex normal sums were integer arrays when empty)."""
+    with pytest.warns(CurvatureWarning):
+        h = vertex_curvature(vertices, faces, measure="max")
+    assert h.shape == (len(vertices),) and (h == 0).all()
+
+
 @pytest.mark.parametrize(
     "vertices, faces, smoothing, message",
     [

@@ -638,7 +638,7 @@ def _max_normals(p: _Prepared) -> np.ndarray:
     w = np.concatenate([1.0 / (p.l2 * p.l1), 1.0 / (p.l0 * p.l2), 1.0 / (p.l1 * p.l0)])
     idx = f.T.ravel()
     crs = np.concatenate([cr, cr, cr])
-    nrm = np.stack([np.bincount(idx, w * crs[:, c], n) for c in range(3)], axis=1)
+    nrm = np.stack([np.bincount(idx, w * crs[:, c], n) for c in range(3)], axis=1).astype(np.float64)  # int64 when empty
     length = np.sqrt((nrm * nrm).sum(1))
     ok = length > 0.0
     nrm[ok] /= length[ok, None]
