@@ -1,7 +1,7 @@
 """``python -m skin_shading bench bake``: the bake's stages against their targets.
 
 Curvature of a 1M-triangle mesh (``evaluation.bench_core``) <= 2 s, three softened maps from a 2048^2
-normal map (``skin_shading.core.normalmap.bench``) <= 3 s, and the whole bake of the scanned head at
+normal map (``bench_core.bench_soften``) <= 3 s, and the whole bake of the scanned head at
 1024^2 <= 10 s, its thickness bake <= 5 s (:func:`head_bake`; needs bpy and ../shared/assets, else
 skipped).  The arguments are parsed by ``skin_shading.cli`` (``_add_bench``), which forwards the parsed
 namespace to :func:`run`.
@@ -84,11 +84,13 @@ def _softening_rows(size: int, repeats: int):
     """(rows, ok): three softened normal maps per kernel; only the bake's (profile) kernel has a target."""
     from skin_shading.core import normalmap
 
+    from . import bench_core
+
     rows, ok = [], True
     for kernel in normalmap.KERNELS:  # the bake's profile kernel, then one Gaussian per channel (bakes before)
         times = []
         for _ in range(repeats):
-            result = normalmap.bench(size, kernel=kernel)
+            result = bench_core.bench_soften(size, kernel=kernel)
             times.append(result["seconds"])
         seconds = statistics.median(times)
         shipped = kernel == "profile"

@@ -1,4 +1,5 @@
-"""Benchmarks of the numpy core on generated meshes: curvature (a UV sphere) and thickness (an icosphere).
+"""Benchmarks of the numpy core on generated inputs: curvature (a UV sphere), thickness (an icosphere) and
+the normal-map softening (a synthetic map).
 
 Used by ``python -m skin_shading bench bake`` (:mod:`evaluation.bench_bake`) and the tests; they time the
 product's :func:`skin_shading.core.curvature.vertex_curvature` and :func:`skin_shading.core.thickness.thickness`
@@ -13,6 +14,7 @@ import time
 
 import numpy as np
 
+from skin_shading.core import normalmap
 from skin_shading.core.curvature import vertex_curvature
 from skin_shading.core.thickness import thickness
 
@@ -53,3 +55,44 @@ def bench_thickness(n_triangles: int = 20_000, repeat: int = 3) -> dict:
         times.append(result.seconds)
     err = float(np.abs(result.mm / 80.0 - 1.0).max())
     return {"seconds": float(np.median(times)), "triangles": len(f), "rays": result.rays, "max_rel_error": err}
+
+
+def synthetic_normal_map(size, seed=0):
+    """A synthetic normal map (float32 RGBA, as Blender's Image.pixels), island map and density."""
+    rng = np.random.default_rng(seed)
+    s = int(size)
+    yy, xx = np.mgrid[0:s, 0:s].astype(np.float32) / s
+    island = np.full((s, s), -1, dtype=np.int32)
+    face = (xx - 0.35) ** 2 + (yy - 0.5) ** 2 < 0.3**2
+    island[face] = 0
+    right = (xx >= 0.7) & (xx < 0.95)
+    island[right & (yy >= 0.1) & (yy < 0.6)] = 1
+    island[right & (yy >= 0.6) & (yy < 0.9)] = 2  # touches island 1
+    scale = 2048.0 / s
+    radius = np.sqrt((xx - 0.35) ** 2 + (yy - 0.5) ** 2) / 0.3
+    density = np.where(island == 0, 0.12 + 0.08 * radius, np.where(island == 1, 0.25 + 0.05 * (yy - 0.1) / 0.5, 0.18))
+    density = (density * scale).astype(np.float32)
+    # Height field: pores (fine noise) and wrinkles; normal = normalize(-dh/dx, -dh/dy, 1).
+    noise = rng.standard_normal((s, s)).astype(np.float32)
+    fine = 0.5 * noise + 0.25 * (np.roll(noise, 1, 0) + np.roll(noise, 1, 1))
+    height = 0.6 * fine + 3.0 * np.sin(xx * 40.0) * np.cos(yy * 25.0)
+    gy, gx = np.gradient(height)
+    n = np.stack((-gx, -gy, np.ones_like(gx)), axis=-1)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    rgba = np.ones((s, s, 4), dtype=np.float32)
+    rgba[..., :3] = n * 0.5 + 0.5
+    return rgba, island, density
+
+
+def bench_soften(size=2048, repeat=2, kernel="profile") -> dict:
+    """Time ``normalmap.soften`` on a synthetic size x size map: three islands (two touching), density
+    0.12-0.3 mm/texel at 2048^2 (scaled with the size), a pore-and-wrinkle normal map."""
+    pixels, island, density = synthetic_normal_map(size)
+    times, report = [], None
+    for _ in range(max(int(repeat), 1)):
+        t0 = time.perf_counter()
+        result = normalmap.soften(pixels, island, density, kernel=kernel)
+        times.append(time.perf_counter() - t0)
+        report = result["report"]
+    return {"size": int(size), "seconds": min(times), "islands": report["islands"], "levels": report["levels"],
+            "sigma_texels": report["sigma_texels"], "gutter": report["gutter"], "timing_s": report["timing_s"]}

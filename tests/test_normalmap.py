@@ -13,9 +13,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
+from evaluation.bench_core import bench_soften
 from skin_shading.core.normalmap import (
     MAX_SIGMA_TEXELS,
-    bench,
     blur_sigma_texels,
     decode,
     encode,
@@ -456,7 +456,7 @@ def test_directx_in_directx_out():
 
 
 def test_bench_smoke():
-    result = bench(size=96, repeat=1)
+    result = bench_soften(size=96, repeat=1)
     assert result["size"] == 96 and result["islands"] == 3 and result["seconds"] > 0
 
 

@@ -58,7 +58,6 @@ __all__ = [
     "MAX_SIGMA_TEXELS",
     "KERNELS",
     "MIN_LENGTH",
-    "bench",
     "blur_sigma_texels",
     "decode",
     "encode",
@@ -698,44 +697,3 @@ def soften(normal_pixels, island, mm_per_texel, profile: Profile = DEON_SKIN, co
     report["seconds"] = time.perf_counter() - t_start
     maps["report"] = report
     return maps
-
-
-def _synthetic(size, seed=0):
-    """A synthetic normal map (float32 RGBA, as Blender's Image.pixels), island map and density."""
-    rng = np.random.default_rng(seed)
-    s = int(size)
-    yy, xx = np.mgrid[0:s, 0:s].astype(np.float32) / s
-    island = np.full((s, s), -1, dtype=np.int32)
-    face = (xx - 0.35) ** 2 + (yy - 0.5) ** 2 < 0.3**2
-    island[face] = 0
-    right = (xx >= 0.7) & (xx < 0.95)
-    island[right & (yy >= 0.1) & (yy < 0.6)] = 1
-    island[right & (yy >= 0.6) & (yy < 0.9)] = 2  # touches island 1
-    scale = 2048.0 / s
-    radius = np.sqrt((xx - 0.35) ** 2 + (yy - 0.5) ** 2) / 0.3
-    density = np.where(island == 0, 0.12 + 0.08 * radius, np.where(island == 1, 0.25 + 0.05 * (yy - 0.1) / 0.5, 0.18))
-    density = (density * scale).astype(np.float32)
-    # Height field: pores (fine noise) and wrinkles; normal = normalize(-dh/dx, -dh/dy, 1).
-    noise = rng.standard_normal((s, s)).astype(np.float32)
-    fine = 0.5 * noise + 0.25 * (np.roll(noise, 1, 0) + np.roll(noise, 1, 1))
-    height = 0.6 * fine + 3.0 * np.sin(xx * 40.0) * np.cos(yy * 25.0)
-    gy, gx = np.gradient(height)
-    n = np.stack((-gx, -gy, np.ones_like(gx)), axis=-1)
-    n /= np.linalg.norm(n, axis=-1, keepdims=True)
-    rgba = np.ones((s, s, 4), dtype=np.float32)
-    rgba[..., :3] = n * 0.5 + 0.5
-    return rgba, island, density
-
-
-def bench(size=2048, repeat=2, kernel="profile") -> dict:
-    """Time :func:`soften` on a synthetic size x size map: three islands (two touching), density
-    0.12-0.3 mm/texel at 2048^2 (scaled with the size), a pore-and-wrinkle normal map."""
-    pixels, island, density = _synthetic(size)
-    times, report = [], None
-    for _ in range(max(int(repeat), 1)):
-        t0 = time.perf_counter()
-        result = soften(pixels, island, density, kernel=kernel)
-        times.append(time.perf_counter() - t0)
-        report = result["report"]
-    return {"size": int(size), "seconds": min(times), "islands": report["islands"], "levels": report["levels"],
-            "sigma_texels": report["sigma_texels"], "gutter": report["gutter"], "timing_s": report["timing_s"]}
