@@ -19,10 +19,12 @@ How the LUT is read (``params["lut_sampling"]``; ``skin_shading.core.lut_fit`` h
 the error of each):
   bilinear4   the default: an explicit bilinear filter over four Closest lookups per channel;
   linear      one Linear lookup per channel.  EEVEE reads Linear nodes with textureGrad through a mipmapped,
-              anisotropic sampler: exact only with Blender's Anisotropic Filtering preference off (its
-              default 2x makes llvmpipe filter with an elliptical footprint even when magnified) and
-              where N.L moves less than about a texel a pixel; on llvmpipe the quads across triangle
-              edges read a coarser mip besides (tests/test_shading_variants.py measures all three);
+              anisotropic sampler: on llvmpipe exact only with anisotropic filtering off (its default 2x
+              makes llvmpipe filter with an elliptical footprint even when magnified; the Preferences'
+              Anisotropic Filtering up to 5.0, the scene's render.anisotropic_filter on 5.2, whose
+              renders ignore the preference) and where N.L moves less than about a texel a pixel; on
+              llvmpipe the quads across triangle edges read a coarser mip besides
+              (tests/test_shading_variants.py measures all three);
   shared_gb   green and blue share one bilinear lookup at the green normal (blue's normal unused);
   analytic    no lookup: the closed form of ``lut_fit`` (vector math, the three channels at once) with
               ``params["analytic_fit"]`` (``AnalyticFit.to_params()``), by default ``ANALYTIC_FIT``, fitted

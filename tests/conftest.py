@@ -88,7 +88,7 @@ def bpy_module():
     except ImportError as ex:
         message = (
             f"bpy is not importable in {sys.executable} ({ex}); "
-            "run the suite with ./run test, which installs bpy 5.0 and 4.2"
+            "run the suite with ./run test, which installs the tested versions (bpy 5.2, 4.2, 4.5, 5.0)"
         )
         if os.environ.get("CI"):
             pytest.fail(message)

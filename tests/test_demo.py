@@ -1,7 +1,8 @@
 """`python -m skin_shading demo --quick`: the whole pipeline end to end (bake, looks, close-ups, sheet).
 
-The demo is what `./run demo` runs, in the bpy 5.0 environment only; on other versions these tests
-are not collected for that reason (the pipeline's parts are tested on every version elsewhere).
+The demo is what `./run demo` runs, in the newest Blender's environment (5.2).  Like the rest of the
+evaluation package these tests run wherever they are selected: ``./run test`` selects them on the
+newest Blender only (``-m "not evaluation"`` elsewhere; the pipeline's parts are tested on every version).
 """
 
 from __future__ import annotations
@@ -11,9 +12,7 @@ import pytest
 
 
 @pytest.fixture
-def demo_pipeline(bpy_module, blender_version):
-    if blender_version[:2] != (5, 0):
-        pytest.skip("the demo runs in the bpy 5.0 environment (./run demo); its parts are tested on every version")
+def demo_pipeline(bpy_module):
     from skin_shading.blender import demo_pipeline
 
     return demo_pipeline

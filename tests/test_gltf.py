@@ -101,7 +101,7 @@ def pixels(name, channels):
 lut_name = f"Skin LUT · {material.name}"
 np.savez(out / "expected.npz", curvature=pixels(record["curvature_image"], 1), lut=pixels(lut_name, 3),
          **{c: pixels(n, 3) for c, n in zip(("red", "green", "blue"), record["normal_images"])})
-outputs = lambda: {n.name: n.is_active_output for n in material.node_tree.nodes if n.type == "OUTPUT_MATERIAL"}
+outputs = lambda: {n.name: [n.is_active_output, n.target] for n in material.node_tree.nodes if n.type == "OUTPUT_MATERIAL"}
 expected = {"material": material.name, "albedo": albedo.name, "normal": bumps.name,
             "curvature_node": material.node_tree.nodes["Skin Curvature"].type,
             "bake_min_radius_mm": record["min_radius_mm"], "normal_convention": record["normal_convention"],
@@ -327,9 +327,12 @@ def test_user_file_is_never_overwritten(exported):
 
 def test_eevee_output_active(exported):
     """The EEVEE output active: the exporter would write the Emission inside the group (black base
-    colour, a softened normal as emissive texture); the hook exports the Cycles BSDF and restores."""
+    colour, a softened normal as emissive texture); the hook exports the Cycles BSDF and restores the
+    active output and the Cycles output's target (All during a 5.2 export: its exporter keeps only that
+    output)."""
     eevee = exported["expected"]["eevee"]
-    assert eevee["before"] == eevee["after"] == {"Skin Output Cycles": False, "Skin Output EEVEE": True}
+    assert eevee["before"] == eevee["after"] == {"Skin Output Cycles": [False, "CYCLES"],
+                                                 "Skin Output EEVEE": [True, "EEVEE"]}
     _check_pbr(_glb_json(exported["out"] / "eevee" / "head.glb"), exported["expected"])
 
 

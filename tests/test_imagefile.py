@@ -92,24 +92,51 @@ def test_row_zero_is_the_bottom(tmp_path, ext):
     assert raw[-1].max() == pytest.approx(0.0, abs=1e-6)
 
 
+#: OIIO 3.1 (Blender 5.2's, and the PyPI wheel of its venv) writes a PNG's colour space only as PNG
+#: colour chunks and reads an EXR's back; 3.0 (Blender 4.2 to 5.0) kept it as a PNG text chunk.
+OIIO_31 = oiio.VERSION >= 30100
+
+
 def test_colorspace_and_metadata(tmp_path):
     meta = {"skin_shading:model": "ring", "count": 3, "axes": {"width": 5}}
     write_image(tmp_path / "m.png", _pixels(), metadata=meta)
     got = read_metadata(tmp_path / "m.png")
-    assert got["oiio:ColorSpace"] == "Raw"  # data: OIIO's built-in config's `data` role
+    if OIIO_31:
+        # PNG has no "data" flag and OIIO 3.1 reads a PNG without colour chunks as sRGB
+        # (srgb_rec709_scene): data is declared linear, a gAMA chunk of 1.0 (no transfer function).
+        assert got["oiio:ColorSpace"] == "lin_rec709_scene"
+    else:
+        assert got["oiio:ColorSpace"] == "Raw"  # data: OIIO's built-in config's `data` role, in a text chunk
     assert got["skin_shading:colorspace"] == "Non-Color"
     assert got["skin_shading:model"] == "ring"
     assert got["count"] == "3" and got["axes"] == '{"width": 5}'  # written as strings (JSON)
     write_image(tmp_path / "m.exr", _pixels(), metadata=meta)
     got = read_metadata(tmp_path / "m.exr")
     assert got["skin_shading:colorspace"] == "Non-Color" and got["skin_shading:model"] == "ring"
-    # OIIO's EXR reader reports linear for every EXR: data is linear, untransformed.
-    assert got["oiio:ColorSpace"].lower().startswith("lin")
+    if OIIO_31:
+        assert got["oiio:ColorSpace"] == "data"  # 3.1 keeps it: "Raw" is its colour interop ID `data`
+    else:
+        # OIIO 3.0's EXR reader reports linear for every EXR: data is linear, untransformed.
+        assert got["oiio:ColorSpace"].lower().startswith("lin")
+
+
+def test_colour_png_is_still_srgb(tmp_path):
+    """The data rule changes data only: a PNG written as sRGB colour reads back as sRGB."""
+    write_image(tmp_path / "c.png", _pixels(), colorspace="sRGB")
+    got = read_metadata(tmp_path / "c.png")["oiio:ColorSpace"]
+    assert got == ("srgb_rec709_scene" if OIIO_31 else "sRGB")
 
 
 def test_oiio_colorspace_name_is_the_data_role():
+    """The name written for data is the active colour config's ``data`` role or an alias of it: OIIO's
+    built-in config (the PyPI wheel; the OIIO bundled with 4.2 to 5.0) names the role "Raw"; the OIIO
+    bundled with Blender 5.2 defaults to Blender's own config, whose data role is "Non-Color", "Raw" an
+    alias."""
     config = oiio.ColorConfig()
-    assert config.getColorSpaceNameByRole("data") == imagefile._OIIO_COLORSPACE["non-color"]
+    data = config.getColorSpaceNameByRole("data")
+    assert data in ("Raw", "Non-Color"), data
+    assert config.equivalent(imagefile._OIIO_COLORSPACE["non-color"], data)
+    assert not config.equivalent(imagefile._OIIO_COLORSPACE["non-color"], "sRGB")
 
 
 def test_no_overwrite(tmp_path):

@@ -161,10 +161,15 @@ def test_aovs_hold_the_skins_diffuse_and_specular(bpy_module, scene, addon):
 
 def _mirror_scene(bpy, scene):
     """A sphere over a mirror floor under a grey world, seen from above at a low angle: the bottom of the
-    frame is the floor, where the sphere's reflection darkens the world's."""
+    frame is the floor, where the sphere's reflection replaces the world's."""
     from skin_shading.blender import render
 
-    render.configure_eevee(scene, 64, 64, 1, fast=False)
+    # Four samples, not one: EEVEE's screen-space tracing reflects the radiance of the previous sample.
+    # 5.2 traces no screen-space reflection at all in a render's first sample (the mirror shows only the
+    # world there: a 1-sample frame is the same with and without the sphere); 4.2 and 5.0 find the
+    # sphere in the first sample but reflect it black, with no radiance yet.  From the second sample on
+    # every version reflects the sphere's own radiance.
+    render.configure_eevee(scene, 64, 64, 4, fast=False)
     render.plain_world(scene, (0.1, 0.1, 0.1))
     scene.eevee.use_raytracing = True
     _camera(bpy, scene, scale=6.0, location=(0, -8, 4), rotation=(math.radians(65), 0, 0))

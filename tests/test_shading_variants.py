@@ -133,20 +133,29 @@ def _check(rendered, expected, label, output_dir, tolerance=TOLERANCE):
 
 
 class _Anisotropy:
-    """Blender's Anisotropic Filtering preference for the block (restored after): llvmpipe filters every
-    Linear read of a sampler with anisotropy on with its elliptical (Gaussian-weighted) footprint, even
-    magnified, so a read is the bilinear only with it off (FILTER_0); Blender's default is FILTER_2.  It
-    must be set after ``read_factory_settings``, which resets the preferences."""
+    """EEVEE's anisotropic filtering for the block (restored after): llvmpipe filters every Linear read of a
+    sampler with anisotropy on with its elliptical (Gaussian-weighted) footprint, even magnified, so a read
+    is the bilinear only with it off (FILTER_0); Blender's default is FILTER_2.
 
-    def __init__(self, bpy, value):
-        self.system, self.value = bpy.context.preferences.system, value
+    Where the level lives depends on the version.  Up to 5.0 renders use the Preferences' Anisotropic
+    Filtering (``preferences.system.anisotropic_filter``; set it after ``read_factory_settings``, which
+    resets the preferences).  5.2 renders ignore that preference (FILTER_0 and FILTER_16 there read as
+    FILTER_2 does) and use the scene's own ``scene.render.anisotropic_filter`` (new in 5.2, "Quality of
+    anisotropic filtering in materials", default FILTER_2): that one is set where it exists.
+    ``value`` None leaves the level as it is."""
+
+    def __init__(self, bpy, scene, value):
+        render = scene.render
+        self.owner = render if hasattr(render, "anisotropic_filter") else bpy.context.preferences.system
+        self.value = value
 
     def __enter__(self):
-        self.saved = self.system.anisotropic_filter
-        self.system.anisotropic_filter = self.value
+        self.saved = self.owner.anisotropic_filter
+        if self.value is not None:
+            self.owner.anisotropic_filter = self.value
 
     def __exit__(self, *exc):
-        self.system.anisotropic_filter = self.saved
+        self.owner.anisotropic_filter = self.saved
 
 
 def _angle(coord, scale):
@@ -204,7 +213,7 @@ def test_variant_matches_its_twin(bpy_module, mode, sampling, lut, stored_fit, o
     diagonal = np.abs(np.subtract.outer(np.arange(SIZE), np.arange(SIZE))) <= 1
     if sampling == "linear":
         sweeps.emit(material, node, emission, "Diffuse")
-        with _Anisotropy(bpy, "FILTER_2"):
+        with _Anisotropy(bpy, scene, "FILTER_2"):
             off = np.abs(render.render_pixels(scene)[..., :3] - twin["diffuse"]).max(axis=-1)
         print(f"{mode} linear, anisotropic filtering 2x: max |D - twin| {off[~diagonal].max():.2e} "
               f"({off[diagonal].max():.2e} on the diagonal)")
@@ -212,7 +221,7 @@ def test_variant_matches_its_twin(bpy_module, mode, sampling, lut, stored_fit, o
             assert off[~diagonal].max() > TOLERANCE
     for output in ("Final Color", "Diffuse"):
         sweeps.emit(material, node, emission, output)
-        with _Anisotropy(bpy, "FILTER_0" if sampling == "linear" else bpy.context.preferences.system.anisotropic_filter):
+        with _Anisotropy(bpy, scene, "FILTER_0" if sampling == "linear" else None):
             rendered = render.render_pixels(scene)
         want = twin[output.split()[0].lower()]
         if sampling == "linear":
@@ -305,7 +314,10 @@ def _llvmpipe():
 def test_eevee_linear_and_cubic_reads_of_the_lut(bpy_module, lut256, output_dir):
     """One Image Texture read of the 256 x 256 LUT at the group's half-texel-corrected coordinates (affine in
     the pixel, as a UV map is), over a window at the terminator of flat skin (t = 0.5, s from 0) that
-    moves ``rate`` texels per pixel, with Blender's Anisotropic Filtering off and at its default (2x):
+    moves ``rate`` texels per pixel, with EEVEE's anisotropic filtering off and at its default (2x): the
+    Preferences' Anisotropic Filtering up to 5.0, the scene's ``render.anisotropic_filter`` on 5.2, whose
+    renders ignore the preference (``_Anisotropy``; measured on 5.2.4: with only the preference off, every
+    read below is the 2x one to three digits, the 0 / 1 step off by 0.11):
 
     - Linear is ``textureGrad`` with a mipmapped sampler.  Anisotropy off: the exact bilinear (within the
       half-float LUT texture's rounding, <= 2.4e-4) while the window moves at most a texel a pixel
@@ -351,7 +363,7 @@ def test_eevee_linear_and_cubic_reads_of_the_lut(bpy_module, lut256, output_dir)
             found[key + (name, "diagonal")] = float(error[diagonal].max())
 
     for anisotropy in ("FILTER_0", "FILTER_2"):
-        with _Anisotropy(bpy, anisotropy):
+        with _Anisotropy(bpy, scene, anisotropy):
             for interpolation in ("Linear", "Cubic"):
                 for rate in RATES:
                     span = rate * READ_SIZE / (lut256.axes.width - 1)

@@ -77,7 +77,10 @@ def test_files_say_they_hold_data(sidecar):
         assert meta["skin_shading:lut_model"] == "ring"
         assert json.loads(meta["skin_shading:lut_axes"]) == sidecar["axes"]
         assert meta["skin_shading:sidecar"] == SIDECAR.name
-    assert png["oiio:ColorSpace"] == "Raw"  # the `data` role: no transfer function
+    # Data, no transfer function: "Raw" (the `data` role) from a PNG written with OIIO 3.0 (a text chunk,
+    # what the shipped file holds), "lin_rec709_scene" (a gAMA chunk of 1.0) from one regenerated with
+    # OIIO 3.1, which keeps no colour-space name in a PNG (skin_shading.core.imagefile); never sRGB.
+    assert png["oiio:ColorSpace"] in ("Raw", "lin_rec709_scene"), png["oiio:ColorSpace"]
     assert exr["compression"] == "zip" and exr["format"] == "float"
 
 

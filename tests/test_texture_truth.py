@@ -222,11 +222,8 @@ def test_blender_side_on_a_uv_sphere(fresh_scene, bpy_module):
 
 @pytest.mark.slow
 @pytest.mark.assets
-def test_head_quick_run(bpy_module, blender_version, shared_assets, tmp_path):
+def test_head_quick_run(bpy_module, shared_assets, tmp_path):
     """The command on the scanned head, quick settings, a few looks: the table, the floor and the convergence."""
-    if blender_version[:2] != (5, 0):
-        pytest.skip("the head study runs in the bpy 5.0 environment (its figures are 5.0's); its parts run on every "
-                    "version (test_blender_side_on_a_uv_sphere)")
     out = tmp_path / "tt"
     proc = subprocess.run(
         [

@@ -117,13 +117,10 @@ def test_back_lit_ear_transmits_red_and_the_forehead_does_not(study, shared_asse
 
 
 @pytest.mark.slow
-def test_study_command_quick(bpy_module, blender_version, tmp_path):
+def test_study_command_quick(bpy_module, tmp_path):
     """``python -m skin_shading.blender.transmission_study --quick`` on a tiny set-up: the tables are printed
     and written, and the slab check passes (exit status 0).  (``bench render``'s transmission row is checked
     in tests/test_bake.py::test_bench_render_runs.)"""
-    if blender_version[:2] != (5, 0):
-        pytest.skip("the study command runs in the bpy 5.0 environment (its figures are 5.0's); its slab and walk "
-                    "checks above run on every version")
     env = {**os.environ, "PYTHONPATH": str(REPO), "SKIN_SHADING_ASSETS": str(tmp_path / "no head here")}
     proc = subprocess.run([sys.executable, "-m", "skin_shading.blender.transmission_study", "--quick", "--out",
                            str(tmp_path), "--size", "8", "--cycles-samples", "4", "--walks", "2000"],

@@ -109,7 +109,7 @@ def find_blender_tools(python: str) -> tuple[Path, Path | None]:
     raise BuildError(
         f"blender_ext.py not found: is bpy installed for {python}? "
         "(looked for <site-packages>/bpy/<version>/scripts/addons_core/bl_pkg/cli/blender_ext.py; "
-        "run `./run setup`, or pass --python .venv/bpy-5.0/bin/python)"
+        "run `./run setup`, or pass --python .venv/bpy-5.2/bin/python)"
     )
 
 

@@ -17,12 +17,20 @@ where the skin has 0.45) and writes no specular or IOR.  When the user has click
 EEVEE" (which makes it the active output), the exporter follows the EEVEE shader into the group and
 writes a black base colour, a softened normal map as the emissive texture and emissive factor 1.
 
+That is the exporter of 4.2 and 5.0.  The exporter of 5.2 (io_scene_gltf2 5.2) first flattens the
+material with ``bpy.types.InlineShaderNodes.from_material``, which keeps only the Material Output
+targeted at *All* (as Blender picks one output per render target; the exporter's is All).  The
+skin's outputs target Cycles and EEVEE, so the flattened tree has no output at all, only the AOVs:
+on its own the 5.2 exporter finds no Principled BSDF and writes no base colour texture and no normal
+texture.
+
 For every skin material (``material["skin_shading_model"]``) the hook:
 
-* makes "Skin Output Cycles" the active output for the length of the export (the first hook the
-  exporter calls switches it, the last switches back; an export that raises half-way leaves the
-  Cycles output active, which is how the add-on builds the material and changes no render: EEVEE
-  uses the output targeted at EEVEE whichever is active);
+* makes "Skin Output Cycles" the active output, targeted at *All*, for the length of the export
+  (the first hook the exporter calls switches it, the last switches the active output and the
+  target back; an export that raises half-way leaves the Cycles output active and targeted at All,
+  which changes no render: Cycles takes the All output when none targets Cycles, and EEVEE prefers
+  the output targeted at EEVEE whichever is active);
 * fixes the PBR part: ``baseColorTexture`` the albedo (from the exporter) or ``baseColorFactor``
   the group's constant Albedo, ``normalTexture`` the user's normal map (from the exporter),
   ``metallicFactor`` 0, ``roughnessFactor`` the group's Specular Roughness (when unlinked),
@@ -119,6 +127,8 @@ MAPS_FORMATS = {"png": (".png", "png16"), "exr": (".exr", "exr")}
 INTERNAL_PREFIX = "skin_shading_"
 CYCLES_OUTPUT = "Skin Output Cycles"
 CYCLES_BSDF = "Skin Cycles"
+#: The Material Output target the 5.2 exporter reads (its InlineShaderNodes keeps only that output).
+EXPORT_TARGET = "ALL"
 SKIN_IOR = 1.4
 CURVATURE_ENCODING = "s = clamp(curvature_per_mm * r_min, 0, 1)"
 COLORSPACE = "Non-Color data: linear values, no sRGB transfer"
@@ -391,7 +401,7 @@ class SkinGltfExtension:
         self.request = ExportRequest(request.maps_format, request.overwrite_maps, request.write_maps)
         self.report = ExportReport()
         LAST_REPORT[0] = self.report
-        self._switched = []  # (output node, node that was active)
+        self._switched = []  # (the Cycles output, the output that was active, the Cycles output's target)
         self._began = False
         self._finished = False
         self._planned = []  # dicts: path, pixels, mode, mark, gltf_material, section
@@ -413,21 +423,27 @@ class SkinGltfExtension:
         for material in bpy.data.materials:
             if not surface.is_skin(material) or material.node_tree is None:
                 continue
-            target = material.node_tree.nodes.get(CYCLES_OUTPUT)
-            if target is None or target.type != "OUTPUT_MATERIAL" or target.is_active_output:
+            output = material.node_tree.nodes.get(CYCLES_OUTPUT)
+            if output is None or output.type != "OUTPUT_MATERIAL":
+                continue
+            if output.is_active_output and output.target == EXPORT_TARGET:
                 continue
             active = next((n for n in material.node_tree.nodes
                            if n.type == "OUTPUT_MATERIAL" and n.is_active_output), None)
-            target.is_active_output = True
-            self._switched.append((target, active))
+            # 5.2: the exporter's InlineShaderNodes keeps only the output targeted at All (the
+            # module docstring); the 4.2 and 5.0 exporters read the active output whatever its target.
+            self._switched.append((output, active, output.target))
+            output.target = EXPORT_TARGET
+            output.is_active_output = True
 
     def _restore(self):
-        for target, active in reversed(self._switched):
+        for output, active, target in reversed(self._switched):
             try:
+                output.target = target
                 if active is not None:
                     active.is_active_output = True
                 else:
-                    target.is_active_output = False
+                    output.is_active_output = False
             except ReferenceError:  # the material went away during the export
                 pass
         self._switched = []

@@ -16,15 +16,28 @@ Formats, chosen by the file extension:
 
 Colour space.  These files hold data, not colour: the LUT's values must reach
 the shader unchanged.  ``colorspace="Non-Color"`` (Blender's name) is written
-as ``oiio:ColorSpace = "Raw"``: that is the ``data`` role of OpenImageIO's
-built-in OCIO config (the ACES studio config OIIO 3.0 ships) and an alias of
-``Non-Color`` in Blender's own config, so both read it as "no transform".  The
-name the caller gave is also stored as the ``skin_shading:colorspace``
-attribute.  What survives on disk depends on the format: PNG keeps both
-attributes (as text chunks); OpenEXR keeps ``skin_shading:*`` attributes, but
-OIIO's EXR reader always reports ``oiio:ColorSpace`` as linear (EXR has no
-"data" flag; linear with no transform is what data needs); TIFF keeps no
-custom attributes, so there they go, as JSON, into ``ImageDescription``.
+as ``oiio:ColorSpace = "Raw"``: the ``data`` role of OpenImageIO's built-in
+OCIO config (the ACES studio config OIIO 3.0 and 3.1 ship) and an alias of
+``Non-Color``, the ``data`` role of Blender's own config (the default config of
+the OIIO bundled with Blender 5.2), so every reader takes it as "no transform".
+The name the caller gave is also stored as the ``skin_shading:colorspace``
+attribute.  What survives on disk depends on the format and on OIIO:
+
+* PNG, OIIO 3.0 (Blender 4.2 to 5.0): ``oiio:ColorSpace`` goes into a text
+  chunk and reads back as ``Raw``.
+* PNG, OIIO 3.1 (Blender 5.2): the writer keeps the colour space only as PNG's
+  own colour chunks (sRGB, gAMA, cICP; ``oiio:*`` attributes are no longer
+  written as text) and the reader takes a PNG without any of them for sRGB.
+  PNG has no "data" flag, so "Raw" would come back as ``srgb_rec709_scene``:
+  a data image taken for sRGB.  Data is written as ``lin_rec709_scene``
+  instead, a gAMA chunk of 1.0 (linear: no transfer function, what data
+  needs), and reads back as ``lin_rec709_scene``.
+* OpenEXR keeps ``skin_shading:*`` attributes; OIIO 3.0's EXR reader reports
+  every EXR as linear (EXR had no "data" flag), OIIO 3.1's stores the colour
+  space and reports "Raw" as ``data`` (its colour interop ID for data).
+* TIFF keeps no custom attributes, so there they go, as JSON, into
+  ``ImageDescription``.
+
 ``read_metadata`` gives the attributes back in one dict for every format.
 
 Writing never leaves a half-written file under the final name: the image is
@@ -70,6 +83,9 @@ _OIIO_COLORSPACE = {
     "linear rec.709": "lin_rec709",
     "srgb": "sRGB",
 }
+#: What a data PNG declares with OIIO 3.1+, which writes no "Raw" into a PNG (the module docstring):
+#: linear (a gAMA chunk of 1.0), never the sRGB a PNG without colour chunks is read as.
+_PNG_DATA_COLORSPACE = "lin_rec709_scene"
 
 _COLORSPACE_KEY = "skin_shading:colorspace"
 
@@ -100,6 +116,14 @@ def _format_for(path: Path):
             f"cannot write {path.name!r}: unknown image extension {path.suffix!r}; "
             f"use one of {', '.join(SUPPORTED_EXTENSIONS)}"
         ) from None
+
+
+def _oiio_colorspace(oiio, colorspace: str, fmt_name: str) -> str:
+    """The ``oiio:ColorSpace`` to write for the caller's ``colorspace`` in a ``fmt_name`` file."""
+    name = _OIIO_COLORSPACE.get(colorspace.lower(), colorspace)
+    if name == "Raw" and fmt_name == "png" and getattr(oiio, "VERSION", 0) >= 30100:
+        return _PNG_DATA_COLORSPACE
+    return name
 
 
 def _normalise_bit_depth(bit_depth):
@@ -255,7 +279,7 @@ def write_image(
         if out is None:
             raise ImageFileError(f"OpenImageIO cannot write {fmt_name} files: {oiio.geterror()}")
         spec = oiio.ImageSpec(width, height, channels, typedesc)
-        spec.attribute("oiio:ColorSpace", _OIIO_COLORSPACE.get(colorspace.lower(), colorspace))
+        spec.attribute("oiio:ColorSpace", _oiio_colorspace(oiio, colorspace, fmt_name))
         if fmt_name in ("openexr", "tiff"):
             spec.attribute("compression", "zip")
         if fmt_name == "tiff":

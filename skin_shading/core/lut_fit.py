@@ -11,7 +11,12 @@ it can (``node_groups/skin_pre_integrated.py``, the material option ``lut_sampli
     the same bilinear, but EEVEE samples Linear image nodes with ``textureGrad`` of the coordinate's
     screen derivatives and a mipmapped, anisotropic sampler: where N.L moves more than about one texel
     per pixel (a normal map, a small object) it reads a blurred mip level
-    (``tests/test_shading_variants.py`` measures how far);
+    (``tests/test_shading_variants.py`` measures how far).  The sampler's anisotropy is the
+    Preferences' Anisotropic Filtering up to Blender 5.0; 5.2 renders ignore that preference and use
+    the scene's ``render.anisotropic_filter`` (default 2x).  On a GPU a magnified read is the bilinear
+    at any anisotropy; llvmpipe (software OpenGL) filters anisotropic reads with an elliptical
+    footprint even magnified (up to 8e-4 off the bilinear at a texel a pixel), so there the variant
+    is exact only with that setting off;
 ``shared_gb``
     green and blue share one bilinear lookup at the green normal (8 lookups instead of 12): exact for
     green, for blue the error is D_b(N_g.L) - D_b(N_b.L), which depends on how far the two softened
