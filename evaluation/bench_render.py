@@ -15,6 +15,7 @@ Transmission group and the thickness texture.
 from __future__ import annotations
 
 import argparse
+import resource
 import statistics
 import time
 
@@ -85,15 +86,24 @@ def build_scene(size: int, samples: int):
     return scene, sphere
 
 
-def _timed_render(scene) -> float:
-    start = time.perf_counter()
+def _cpu_seconds() -> float:
+    """The process's CPU time, user + system: llvmpipe's render threads included, and far steadier than
+    wall time on a machine other jobs share."""
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+def _timed_render(scene, cpu: bool = False) -> float:
+    clock = _cpu_seconds if cpu else time.perf_counter
+    start = clock()
     render.render_pixels(scene)
-    return time.perf_counter() - start
+    return clock() - start
 
 
-def time_rounds(scene, sphere, materials, repeats: int) -> list[list[float]]:
+def time_rounds(scene, sphere, materials, repeats: int, *, cpu: bool = False) -> list[list[float]]:
     """Frame times per material and round, renders interleaved round by round (so drift hits all
-    alike), after a warm-up render of each that compiles its shader: ``times[material][round]``."""
+    alike), after a warm-up render of each that compiles its shader: ``times[material][round]``, wall
+    seconds, or the process's CPU seconds with ``cpu``."""
     for material in materials:  # warm-up: compile every shader once
         sphere.material_slots[0].material = material
         render.render_pixels(scene)
@@ -101,7 +111,7 @@ def time_rounds(scene, sphere, materials, repeats: int) -> list[list[float]]:
     for _ in range(repeats):
         for index, material in enumerate(materials):
             sphere.material_slots[0].material = material
-            times[index].append(_timed_render(scene))
+            times[index].append(_timed_render(scene, cpu))
     return times
 
 

@@ -371,12 +371,13 @@ def markdown(result) -> list[str]:
             cells = ["", "", ""]
         lines.append(f"| {row['material']} | {_ratio_spread(row['ratio_to_principled'])} | " + " | ".join(cells) + " |")
     default = next(r for r in result["rows"] if r["sampling"] == "bilinear4")
-    best = min((r for r in result["rows"] if r["sampling"]), key=lambda r: statistics.median(r["ratio_to_principled"]))
-    lines += ["", f"Goal: the default look's shading at most 1.5x the Principled BSDF's with error within 1e-3 of "
-              f"the LUT: the default {statistics.median(default['ratio_to_principled']):.2f}x, the cheapest sampling "
-              f"({best['sampling']}) {statistics.median(best['ratio_to_principled']):.2f}x: "
-              f"{'met' if statistics.median(best['ratio_to_principled']) <= 1.5 else 'NOT met'}; the ablation rows "
-              "bound what any LUT sampling can save.", ""]
+    median = lambda row: statistics.median(row["ratio_to_principled"])  # noqa: E731
+    accurate = [r for r in result["rows"] if r["sampling"] and r["frame_error_max_p99"][0] <= 1e-3]
+    best = min(accurate, key=median)
+    lines += ["", f"Goal: the default look's shading at most 1.5x the Principled BSDF's with the frame within 1e-3 of "
+              f"the LUT's: the default {median(default):.2f}x; the cheapest sampling within 1e-3 ({best['sampling']}) "
+              f"{median(best):.2f}x: {'met' if median(best) <= 1.5 else 'NOT met'}. The ablation rows bound what any "
+              "LUT sampling can save.", ""]
     return lines
 
 

@@ -279,7 +279,7 @@ def _twin_errors(radii) -> dict:
 def _timed_rows(scene, sphere, materials, rendered, repeats) -> list:
     """Per look: frame time and shading time (less the Emission floor, EEVEE's fixed cost) as per-round
     ratios to Lambert's, the static node count, and the rendered sweep's errors."""
-    times = bench_render.time_rounds(scene, sphere, [*materials, bench_render._emission()], repeats)
+    times = bench_render.time_rounds(scene, sphere, [*materials, bench_render._emission()], repeats, cpu=True)
     floor = times.pop()
     rows = []
     for look, rounds, material in zip([*RENDER_LOOKS, EEVEE_SSS], times, materials):
@@ -391,7 +391,8 @@ def _sphere_lines(args, radii, rows, rendered, convergence, twins, cycles_sample
         f"Error: every look rendered on spheres of radius {', '.join(f'{r:g}' for r in radii)} mm "
         f"({args.sweep_size}x{args.sweep_size} frames, side-lit by a radiance-1 sun, white albedo, no specular) "
         "against the profile diffused over the sphere's surface; linear RGB, mean over the radii (max: the "
-        "largest). Time: EEVEE frame time / Lambert's (a white Diffuse BSDF) on a sphere filling the frame, per "
+        "largest). Time: EEVEE frame time (the process's CPU time, llvmpipe's threads included: steadier than wall "
+        "time on a shared machine) / Lambert's (a white Diffuse BSDF) on a sphere filling the frame, per "
         "interleaved round: the median and the rounds' range; shading time: the frame's less a constant Emission "
         "material's in the same round (EEVEE's fixed cost, most of a frame on llvmpipe); nodes: the material's "
         "after inlining its groups (one sun), of which image lookups, a cost no machine's noise changes.",

@@ -609,9 +609,10 @@ REPORT_THICKNESSES_MM = (1.0, 3.0, 10.0)
 
 def frame_cost(thickness_mm: float = 3.0, *, size: int = 256, samples: int = 4, repeats: int = 5) -> dict:
     """Frame times on the back-lit slab filling the frame: a white Diffuse BSDF (Lambert), the skin
-    material with the transmission forced off and on (``bench_render.time_rounds``: interleaved
-    rounds after a warm-up).  Returns {"seconds": {look: median}, "ratio": {look: (median, min, max)
-    of the per-round ratio to Lambert}, "nodes": {look: node count after inlining}}."""
+    material with the transmission forced off and on (``bench_render.time_rounds``: the process's CPU
+    time, interleaved rounds after a warm-up).  Returns {"seconds": {look: median}, "ratio": {look: (median, min, max)
+    of the per-round ratio to Lambert}, "on_off": the same of the skin with the transmission over without,
+    "nodes": {look: node count after inlining}}."""
     from . import bench_render
     from skin_shading.blender.material import node_count
 
@@ -622,9 +623,11 @@ def frame_cost(thickness_mm: float = 3.0, *, size: int = 256, samples: int = 4, 
         slab.obj.material_slots[0].material = source  # each look its own material
         materials[look] = apply_skin_material(slab.obj, "PRE_INTEGRATED", scene=slab.scene, curvature_per_mm=0.0,
                                               specular="PAPER", overrides={"transmission": state}).material
-    times = dict(zip(materials, bench_render.time_rounds(slab.scene, slab.obj, list(materials.values()), repeats)))
+    times = dict(zip(materials, bench_render.time_rounds(slab.scene, slab.obj, list(materials.values()), repeats,
+                                                         cpu=True)))
     return {"seconds": {k: float(np.median(t)) for k, t in times.items()},
             "ratio": {k: bench_render.ratio_spread(t, times["lambert"]) for k, t in times.items()},
+            "on_off": bench_render.ratio_spread(times["skin_transmission"], times["skin"]),
             "nodes": {k: node_count(m) for k, m in materials.items() if k != "lambert"}}
 
 
@@ -652,14 +655,14 @@ def report_section(*, thicknesses=REPORT_THICKNESSES_MM, size: int = 32, timing_
             "Cycles Random Walk through the same slabs and the back-lit head: `docs/transmission.md` "
             "(`python -m evaluation.transmission_study`).", "",
             _table(["d (mm)", "T(d) R / G / B", "EEVEE / albedo", "max error", "tolerance", "forced off: max"], rows),
-            "", f"Frame time on the back-lit 3 mm slab filling a {timing_size}x{timing_size} frame ({samples} samples, "
-            f"{repeats} interleaved rounds), per round / a white Diffuse BSDF's, median (min-max):", "",
+            "", f"Frame time (CPU) on the back-lit 3 mm slab filling a {timing_size}x{timing_size} frame ({samples} "
+            f"samples, {repeats} interleaved rounds), per round / a white Diffuse BSDF's, median (min-max):", "",
             _table(["look", "frame time / Lambert", "nodes (groups inlined)"],
                    [["Lambert (Diffuse BSDF)", spread("lambert"), ""],
                     ["skin, transmission forced off", spread("skin"), str(nodes["skin"])],
                     ["skin, transmission forced on", spread("skin_transmission"), str(nodes["skin_transmission"])]]),
-            "", f"The term: x{cost['seconds']['skin_transmission'] / cost['seconds']['skin']:.3f} the skin's frame "
-            f"time (medians), {nodes['skin_transmission'] - nodes['skin']} nodes a light.", ""]
+            "", f"The term: x{cost['on_off'][0]:.3f} ({cost['on_off'][1]:.3f}-{cost['on_off'][2]:.3f}) the skin's frame "
+            f"time without it, per round; {nodes['skin_transmission'] - nodes['skin']} nodes a light.", ""]
 
 
 def report(slabs, head, args, seconds) -> str:
