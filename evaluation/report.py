@@ -224,22 +224,30 @@ def memory_rows(lut_size):
 
 
 def _plot_error_vs_time(rows, path):
+    """Error against cost, two ways: the measured frame time (median, bars the rounds' range) and the
+    nodes EEVEE compiles (a deterministic cost: no machine's noise moves it)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
+    fig, (timed, counted) = plt.subplots(1, 2, figsize=(11, 4), dpi=100, sharey=True)
     for row in rows:
-        mid, low, high = row["shading_ratio"]
-        ax.errorbar(mid, row["rmse"], xerr=[[mid - low], [high - mid]], fmt="o", ms=6, capsize=3)
-        ax.annotate(f"{row['look'].replace('_', ' ')} ({row['nodes']} nodes)", (mid, row["rmse"]), fontsize=8,
-                    xytext=(4, 4), textcoords="offset points")
-    ax.set_xlabel("EEVEE shading time / Lambert's (frame less the Emission floor; bars: the rounds' range)")
-    ax.set_ylabel("RMSE vs ground truth (linear RGB, mean over radii)")
-    ax.set_yscale("log")
-    ax.grid(True, alpha=0.3)
-    ax.set_title("What accuracy costs in time")
+        label = row["look"].replace("_", " ")
+        low, high = row["time_spread"]
+        timed.errorbar(row["time_ratio"], row["rmse"], xerr=[[row["time_ratio"] - low], [high - row["time_ratio"]]],
+                       fmt="o", ms=6, capsize=3)
+        timed.annotate(label, (row["time_ratio"], row["rmse"]), fontsize=8, xytext=(4, 4), textcoords="offset points")
+        counted.scatter(row["nodes"], row["rmse"], s=40)
+        counted.annotate(f"{label} ({row['lookups']} lookups)", (row["nodes"], row["rmse"]), fontsize=8,
+                         xytext=(4, 4), textcoords="offset points")
+    timed.set_xlabel("EEVEE frame time (CPU) / Lambert's (bars: the rounds' range)")
+    timed.set_ylabel("RMSE vs ground truth (linear RGB, mean over radii)")
+    counted.set_xlabel("nodes EEVEE compiles (groups inlined, one sun)")
+    for ax in (timed, counted):
+        ax.set_yscale("log")
+        ax.grid(True, alpha=0.3)
+    fig.suptitle("What accuracy costs")
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -277,19 +285,16 @@ def _twin_errors(radii) -> dict:
 
 
 def _timed_rows(scene, sphere, materials, rendered, repeats) -> list:
-    """Per look: frame time and shading time (less the Emission floor, EEVEE's fixed cost) as per-round
-    ratios to Lambert's, the static node count, and the rendered sweep's errors."""
-    times = bench_render.time_rounds(scene, sphere, [*materials, bench_render._emission()], repeats, cpu=True)
-    floor = times.pop()
+    """Per look: frame time (CPU) as per-round ratios to Lambert's, the static node count, and the rendered
+    sweep's errors."""
+    times = bench_render.time_rounds(scene, sphere, materials, repeats, cpu=True)
     rows = []
     for look, rounds, material in zip([*RENDER_LOOKS, EEVEE_SSS], times, materials):
         errors = rendered[look]
         ratio, low, high = bench_render.ratio_spread(rounds, times[0])
-        shading = bench_render.ratio_spread([t - f for t, f in zip(rounds, floor)],
-                                            [t - f for t, f in zip(times[0], floor)])
         count = bench_shading.count_nodes(material.node_tree)
         rows.append({"look": look, "seconds": float(np.median(rounds)), "time_ratio": ratio, "time_spread": (low, high),
-                     "shading_ratio": shading, "nodes": sum(count.values()),
+                     "nodes": sum(count.values()),
                      "lookups": count["LUT lookups"] + count["other lookups"],
                      "rmse": _mean(errors, "rmse"), "max": max(e["max"] for e in errors), "de00": _mean(errors, "de00")})
     return rows
@@ -393,22 +398,21 @@ def _sphere_lines(args, radii, rows, rendered, convergence, twins, cycles_sample
         "against the profile diffused over the sphere's surface; linear RGB, mean over the radii (max: the "
         "largest). Time: EEVEE frame time (the process's CPU time, llvmpipe's threads included: steadier than wall "
         "time on a shared machine) / Lambert's (a white Diffuse BSDF) on a sphere filling the frame, per "
-        "interleaved round: the median and the rounds' range; shading time: the frame's less a constant Emission "
-        "material's in the same round (EEVEE's fixed cost, most of a frame on llvmpipe); nodes: the material's "
+        "interleaved round: the median and the rounds' range (here EEVEE's fixed per-sample cost is most of a "
+        "frame and a Lambert's shading is inside the noise of it: the shading-time comparison, against a "
+        "Principled BSDF where it resolves, is the section 'Cheaper shading' below); nodes: the material's "
         "after inlining its groups (one sun), of which image lookups, a cost no machine's noise changes.",
         "",
-        "| look | frame time / Lambert, median (min-max) | shading time / Lambert | nodes (image lookups) | RMSE | "
-        "max error | mean CIEDE2000 |",
-        "| --- | --- | --- | --- | --- | --- | --- |",
+        "| look | frame time / Lambert, median (min-max) | nodes (image lookups) | RMSE | max error | "
+        "mean CIEDE2000 |",
+        "| --- | --- | --- | --- | --- | --- |",
     ]
     for row in rows:
         low, high = row["time_spread"]
-        shading = row["shading_ratio"]
         lines.append(f"| {label.get(row['look'], row['look'])} | {row['time_ratio']:.2f} ({low:.2f}-{high:.2f}) | "
-                     f"{shading[0]:.2f} ({shading[1]:.2f}-{shading[2]:.2f}) | {row['nodes']} ({row['lookups']}) | "
-                     f"{row['rmse']:.4f} | {row['max']:.4f} | {row['de00']:.2f} |")
+                     f"{row['nodes']} ({row['lookups']}) | {row['rmse']:.4f} | {row['max']:.4f} | {row['de00']:.2f} |")
     lines.append(f"| {label[CYCLES]} ({cycles_samples[-1]} samples) | {cycles_seconds:.2f} s a "
-                 f"{args.sweep_size}x{args.sweep_size} frame (CPU) | | | {_mean(cycles_errors, 'rmse'):.4f} | "
+                 f"{args.sweep_size}x{args.sweep_size} frame (CPU) | | {_mean(cycles_errors, 'rmse'):.4f} | "
                  f"{max(e['max'] for e in cycles_errors):.4f} | {_mean(cycles_errors, 'de00'):.2f} |")
     lines += _radius_tables(radii, rendered, convergence, twins, cycles_samples, label)
     pre = next(row for row in rows if row["look"] == "pre_integrated_ring")
