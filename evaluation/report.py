@@ -459,7 +459,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.quick:
         (args.size, args.frame_size, args.sweep_size, args.samples, args.repeats, args.radii, args.lut_size,
-         args.cycles_samples) = 48, 32, 24, 1, 1, "2,10", 64, 2
+         args.cycles_samples) = 48, 32, 24, 1, 1, "3", 64, 2
     radii = tuple(float(r) for r in args.radii.split(","))
     cycles_samples = (args.cycles_samples, 2 * args.cycles_samples, 4 * args.cycles_samples)
     try:

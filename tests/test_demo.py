@@ -7,6 +7,9 @@ newest Blender only (``-m "not evaluation"`` elsewhere; the pipeline's parts are
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -68,17 +71,20 @@ def demo_pipeline_looks():
     return LOOKS
 
 
-def test_quick_demo_on_suzanne(demo_pipeline, tmp_path):
+def test_quick_demo(demo_pipeline, tmp_path, monkeypatch):
+    """The whole demo on one subject: the scanned head when ``../shared/assets`` (or $SKIN_SHADING_ASSETS)
+    has it, with the ears' transmission checked, else Suzanne.  One run, not both: the pipeline is the
+    same code for either subject (loading the head is tested by test_bake.py::test_scanned_head_bake and
+    test_reference_frames.py::test_scanned_head_three_looks), and each run costs a minute of the suite."""
+    default = Path(__file__).resolve().parents[2] / "shared" / "assets" / "lee_perry_smith"  # as conftest's
+    assets = Path(os.environ.get("SKIN_SHADING_ASSETS") or default).expanduser()
+    subject = "head" if (assets / "LeePerrySmith.glb").is_file() else "suzanne"
+    if subject == "head":
+        monkeypatch.setenv("SKIN_SHADING_ASSETS", str(assets.resolve()))
     out = tmp_path / "renders"
-    result = demo_pipeline.run("suzanne", out, quick=True)
+    result = demo_pipeline.run(subject, out, quick=True)
     _check(result, out)
-
-
-def test_quick_demo_on_the_scanned_head(demo_pipeline, shared_assets, tmp_path, monkeypatch):
-    monkeypatch.setenv("SKIN_SHADING_ASSETS", str(shared_assets))
-    out = tmp_path / "renders"
-    result = demo_pipeline.run("head", out, quick=True)
-    _check(result, out)
-    # The ears (nearest baked texel under 6 mm, away from the midline) get redder with the transmission.
-    on, off = result["backlit"]["ear red"]
-    assert result["backlit"]["ear pixels"] > 10 and on > off + 2e-3, (on, off)
+    if subject == "head":
+        # The ears (nearest baked texel under 6 mm, away from the midline) get redder with the transmission.
+        on, off = result["backlit"]["ear red"]
+        assert result["backlit"]["ear pixels"] > 10 and on > off + 2e-3, (on, off)
