@@ -43,19 +43,6 @@ TITLES = {"principled": "Principled BSDF (subsurface)", "skin": "skin, K = {k}",
 CASE_TIMEOUT_S = 900
 
 
-def _normal_map(bpy, size=128, seed=3):
-    rng = np.random.default_rng(seed)
-    slopes = rng.normal(0.0, 0.2, (size, size, 2))
-    normals = np.dstack([slopes, np.ones((size, size))])
-    normals /= np.linalg.norm(normals, axis=2, keepdims=True)
-    rgba = np.ones((size, size, 4), dtype=np.float32)
-    rgba[..., :3] = normals * 0.5 + 0.5
-    image = bpy.data.images.new("bench lights normal map", size, size, float_buffer=True)
-    image.colorspace_settings.is_data = True
-    image.pixels.foreach_set(rgba.ravel())
-    return image
-
-
 def add_lights(bpy, count: int, seed: int = 14) -> list:
     """A sun and ``count - 1`` point, spot and area lights around the origin, aimed at it (seeded)."""
     from mathutils import Vector
@@ -139,7 +126,9 @@ def run_case(count: int, kind: str, size: int, samples: int, repeats: int, k: in
     from skin_shading.blender.material import apply_skin_material, node_count
 
     scene, sphere = build_scene(bpy, count, size, samples)
-    normal_image = _normal_map(bpy)
+    from . import references
+
+    normal_image = references.noise_normal_map("bench lights normal map", 128, 0.2)
     result = {"lights": count, "kind": kind, "k": k}
     start = time.perf_counter()
     if kind == "principled":

@@ -30,16 +30,7 @@ from . import references
 
 
 def _normal_map(size=512, seed=3):
-    rng = np.random.default_rng(seed)
-    slopes = rng.normal(0.0, 0.3, (size, size, 2))
-    normals = np.dstack([slopes, np.ones((size, size))])
-    normals /= np.linalg.norm(normals, axis=2, keepdims=True)
-    rgba = np.ones((size, size, 4), dtype=np.float32)
-    rgba[..., :3] = normals * 0.5 + 0.5
-    image = bpy.data.images.new("bench normal map", size, size, float_buffer=True)
-    image.colorspace_settings.is_data = True
-    image.pixels.foreach_set(rgba.ravel())
-    return image
+    return references.noise_normal_map("bench normal map", size, 0.3, seed)
 
 
 def _principled(subsurface: bool, normal_image):

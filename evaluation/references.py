@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
+
 import bpy
 
 from skin_shading.core.profile import DEON_SKIN, Profile
@@ -37,6 +39,21 @@ def subsurface_material(name: str, mm_per_unit: float, *, method: str = "RANDOM_
     bsdf.inputs["Subsurface Radius"].default_value = tuple(float(r) for r in profile.mean_distance_mm())
     bsdf.inputs["Subsurface Scale"].default_value = 1.0 / mm_per_unit
     return material
+
+
+def noise_normal_map(name: str, size: int, slope_sigma: float, seed: int = 3):
+    """A float, Non-Color tangent-space normal map of Gaussian slopes (standard deviation ``slope_sigma``)
+    on ``size`` x ``size`` texels, seeded: the benchmarks' bumpy skin."""
+    rng = np.random.default_rng(seed)
+    slopes = rng.normal(0.0, slope_sigma, (size, size, 2))
+    normals = np.dstack([slopes, np.ones((size, size))])
+    normals /= np.linalg.norm(normals, axis=2, keepdims=True)
+    rgba = np.ones((size, size, 4), dtype=np.float32)
+    rgba[..., :3] = normals * 0.5 + 0.5
+    image = bpy.data.images.new(name, size, size, float_buffer=True)
+    image.colorspace_settings.is_data = True
+    image.pixels.foreach_set(rgba.ravel())
+    return image
 
 
 def new_material(name: str):
