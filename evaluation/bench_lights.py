@@ -99,9 +99,9 @@ def build_scene(bpy, count: int, size: int, samples: int):
 
 
 def _source_material(bpy, normal_image, subsurface: bool):
-    material = bpy.data.materials.new("Principled SSS" if subsurface else "Source")
-    if bpy.app.version < (5, 0, 0):
-        material.use_nodes = True
+    from . import references
+
+    material = references.new_material("Principled SSS" if subsurface else "Source")
     tree = material.node_tree
     bsdf = next(n for n in tree.nodes if n.type == "BSDF_PRINCIPLED")
     bsdf.inputs["Base Color"].default_value = (0.8, 0.56, 0.47, 1.0)

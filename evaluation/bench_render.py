@@ -46,9 +46,7 @@ def _principled(subsurface: bool, normal_image):
 
 def _emission():
     """The floor: a constant Emission material, shaded for free, so its frame is EEVEE's fixed cost."""
-    material = bpy.data.materials.new("Emission (fixed cost)")
-    if bpy.app.version < (5, 0, 0):
-        material.use_nodes = True
+    material = references.new_material("Emission (fixed cost)")
     tree = material.node_tree
     tree.nodes.clear()
     emission = tree.nodes.new("ShaderNodeEmission")

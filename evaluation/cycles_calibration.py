@@ -512,12 +512,9 @@ class SphereScene:
 
 
 def _new_material(name: str):
-    import bpy
+    from . import references  # imports bpy: only when a material is made
 
-    material = bpy.data.materials.new(name)
-    if bpy.app.version < (5, 0, 0):
-        material.use_nodes = True
-    return material
+    return references.new_material(name)
 
 
 def diffuse_material(albedo: float = 1.0):

@@ -69,9 +69,7 @@ def _sphere_scene(size, samples, radius_mm):
     sun.rotation_euler = (math.radians(90) + 0.0, 0.0, math.radians(60))  # side light: the terminator in view
     sun.data.energy = math.pi  # radiance 1 on a white surface facing it
     sphere.data.materials.clear()
-    base = bpy.data.materials.new("report base")
-    if bpy.app.version < (5, 0, 0):
-        base.use_nodes = True
+    base = references.new_material("report base")
     bsdf = next(n for n in base.node_tree.nodes if n.type == "BSDF_PRINCIPLED")
     bsdf.inputs["Base Color"].default_value = (1.0, 1.0, 1.0, 1.0)
     sphere.data.materials.append(base)

@@ -112,9 +112,7 @@ def add_camera(scene, target, towards, ortho_scale, distance=12.0, name="Camera"
 
 def source_material(name: str, albedo):
     """A Principled BSDF of a constant base colour: what the skin material takes its albedo from."""
-    material = bpy.data.materials.new(name)
-    if bpy.app.version < (5, 0, 0):
-        material.use_nodes = True
+    material = references.new_material(name)
     bsdf = next(n for n in material.node_tree.nodes if n.type == "BSDF_PRINCIPLED")
     bsdf.inputs["Base Color"].default_value = (*albedo[:3], 1.0)
     return material
@@ -365,9 +363,7 @@ def _emission_frame(scene, obj, colour_of) -> np.ndarray:
     """A one-sample EEVEE frame (H, W, 4) of ``obj`` with an Emission material whose colour is
     ``colour_of(tree)`` (a socket); transparent film, so alpha is the coverage.  The object keeps its
     material and the scene its settings."""
-    material = bpy.data.materials.new("Transmission Study Data")
-    if bpy.app.version < (5, 0, 0):
-        material.use_nodes = True
+    material = references.new_material("Transmission Study Data")
     tree = material.node_tree
     tree.nodes.clear()
     emission = tree.nodes.new("ShaderNodeEmission")
