@@ -1,13 +1,14 @@
 """``python -m skin_shading bench render``: EEVEE frame time of the skin material against Principled BSDFs.
 
 One process, one scene: a sphere that fills a square frame, lit by a shadow-casting sun and a grey
-world, rendered with each material in turn (median of N renders after a warm-up render that
-compiles the shaders).  Ray tracing, ambient occlusion and bloom are off and the sample count is
+world, rendered with each material in turn (median of N renders after two untimed rounds that compile
+the shaders).  Ray tracing, ambient occlusion and bloom are off and the sample count is
 small.  What EEVEE spends on any material (shadow maps, pre-pass, film: on llvmpipe most of the
 frame) is measured with a constant Emission material, and each material's shading time is its frame
 time minus that floor: the second column of ratios measures shading alone.  The skin material runs
 its full plan: per-channel normals from a normal map, baked curvature texture, shadows, shadow-edge
-scattering, world light.  Its last row is the same plan with the transmission forced on (the sphere's
+scattering, world light, its physical specular computed in the material (the default where the scene
+allows), and again with that specular as EEVEE's two BSDF lobes (rendered Dithered).  Its last row is the same plan with the transmission forced on (the sphere's
 thickness map baked; 40 mm through, so the plan would leave it out): the term's cost, one Skin
 Transmission group and the thickness texture.
 """
@@ -24,7 +25,7 @@ import numpy as np
 import bpy
 
 from skin_shading.blender import bake, render
-from skin_shading.blender.material import apply_skin_material, set_render_method
+from skin_shading.blender.material import apply_skin_material
 
 from . import references
 
@@ -89,13 +90,15 @@ def _timed_render(scene, cpu: bool = False) -> float:
     return clock() - start
 
 
-def time_rounds(scene, sphere, materials, repeats: int, *, cpu: bool = False) -> list[list[float]]:
+def time_rounds(scene, sphere, materials, repeats: int, *, cpu: bool = False, warm_up: int = 2) -> list[list[float]]:
     """Frame times per material and round, renders interleaved round by round (so drift hits all
-    alike), after a warm-up render of each that compiles its shader: ``times[material][round]``, wall
-    seconds, or the process's CPU seconds with ``cpu``."""
-    for material in materials:  # warm-up: compile every shader once
-        sphere.material_slots[0].material = material
-        render.render_pixels(scene)
+    alike), after ``warm_up`` untimed rounds (default two) that compile the shaders (EEVEE then optimises each in the
+    background, and a timed render that pays for that reads up to twice its time):
+    ``times[material][round]``, wall seconds, or the process's CPU seconds with ``cpu``."""
+    for _ in range(warm_up):
+        for material in materials:
+            sphere.material_slots[0].material = material
+            render.render_pixels(scene)
     times = [[] for _ in materials]
     for _ in range(repeats):
         for index, material in enumerate(materials):
@@ -104,9 +107,9 @@ def time_rounds(scene, sphere, materials, repeats: int, *, cpu: bool = False) ->
     return times
 
 
-def time_materials(scene, sphere, materials, repeats: int) -> list[float]:
+def time_materials(scene, sphere, materials, repeats: int, warm_up: int = 2) -> list[float]:
     """Median frame time per material (``time_rounds``)."""
-    return [statistics.median(t) for t in time_rounds(scene, sphere, materials, repeats)]
+    return [statistics.median(t) for t in time_rounds(scene, sphere, materials, repeats, warm_up=warm_up)]
 
 
 def ratio_spread(times, base_times) -> tuple[float, float, float]:
@@ -120,6 +123,7 @@ def main(argv=None) -> int:
     parser.add_argument("--size", type=int, default=1024, help="frame size in pixels (default 1024)")
     parser.add_argument("--samples", type=int, default=4, help="EEVEE samples per frame (default 4)")
     parser.add_argument("--repeats", type=int, default=5, help="timed renders per material (median; default 5)")
+    parser.add_argument("--warm-up", type=int, default=2, help="untimed rounds first (default 2)")
     args = parser.parse_args(argv)
     if not (16 <= args.size <= 4096) or not (1 <= args.samples <= 1024) or not (1 <= args.repeats <= 100):
         parser.error("--size must be 16-4096, --samples 1-1024, --repeats 1-100")
@@ -142,22 +146,23 @@ def main(argv=None) -> int:
     plan = full.plan
     sphere.material_slots[0].material = principled
     through = apply_skin_material(sphere, "PRE_INTEGRATED", scene=scene, overrides={**every, "transmission": True})
-    blended = skin_full.copy()  # the physical lobes in the forward pipeline: the same nodes, rendered Blended
-    set_render_method(blended, True, dithered=False)
+    sphere.material_slots[0].material = principled
+    lobes = apply_skin_material(sphere, "PRE_INTEGRATED", scene=scene, overrides={**every, "bsdf_specular": True})
     lambert = references.diffuse_material("Diffuse BSDF (Lambert)", normal_image)
-    materials = [_emission(), principled, subsurface, skin_full, blended, paper.material, lean.material, lambert,
+    materials = [_emission(), principled, subsurface, skin_full, lobes.material, paper.material, lean.material, lambert,
                  through.material]
-    seconds = time_materials(scene, sphere, materials, args.repeats)
+    seconds = time_materials(scene, sphere, materials, args.repeats, max(args.warm_up, 0))
     names = ["Emission (EEVEE's fixed cost)", "Principled BSDF (no subsurface)", "Principled BSDF, Subsurface Weight 1",
-             f"skin, full plan, physical specular ({skin_full.surface_render_method.title()}: the default)",
-             "skin, full plan, physical specular, forced Blended",
+             f"skin, full plan, physical specular in the material ({skin_full.surface_render_method.title()}: "
+             "the default)",
+             f"skin, full plan, EEVEE's BSDF lobes ({lobes.material.surface_render_method.title()})",
              f"skin, full plan, the paper's Blinn-Phong ({paper.material.surface_render_method.title()})",
              f"skin, level of detail (wrap lighting, {lean.material.surface_render_method.title()})",
              "Diffuse BSDF (Lambert), the same normal map",
              f"skin, full plan + transmission forced on ({through.material.surface_render_method.title()})"]
     floor, base = seconds[0], seconds[1]
     print(f"EEVEE ({render.eevee_engine_id()}), {args.size}x{args.size}, {args.samples} samples, "
-          f"median of {args.repeats} interleaved renders after a warm-up, Blender {bpy.app.version_string}")
+          f"median of {args.repeats} interleaved renders after two warm-up rounds, Blender {bpy.app.version_string}")
     print("skin plan: " + "; ".join(plan.lines()))
     print(f"skin render method: {skin_full.surface_render_method} (transparency overlap "
           f"{'on' if skin_full.use_transparency_overlap else 'off'})")

@@ -5,7 +5,8 @@ The scene is ``bench render``'s: a sphere filling a square frame, a shadow-casti
 baked curvature (forced on: a sphere's is constant) and softened normal maps from a noise normal map:
 the default look (pre-integrated, baked curvature and normals, one sun with shadows, world light).
 Every material is rendered in turn, round after round (interleaved, so drift and the other processes
-on the machine hit all alike), after a warm-up render that compiles its shaders.  Each render is timed
+on the machine hit all alike), after two untimed rounds that compile its shaders (and let EEVEE's
+background optimisation of them finish).  Each render is timed
 by the process's CPU time (user + system, llvmpipe's threads included: far steadier than wall time on a
 shared machine) and by wall time; a material's shading time is its time less that of a constant
 Emission material in the same round (EEVEE's fixed cost), and its ratio to the Principled BSDF's is
@@ -13,9 +14,10 @@ taken round by round.  Every figure is the median with the interquartile range a
 rounds.
 
 Two rows bound what any LUT sampling can save: the default material with its LUT lookups replaced by a
-constant colour, and with the whole Skin Pre-Integrated group replaced by one; two more show where the
-rest goes: the material without its two GGX lobes (the physical specular), and with EEVEE's Lambert
-lighting (the Diffuse BSDF through Shader to RGB) replaced by a constant.
+constant colour, and with the whole Skin Pre-Integrated group replaced by one; one shows where the rest
+goes: EEVEE's Lambert lighting (the Diffuse BSDF through Shader to RGB) replaced by a constant.  The row
+"EEVEE's BSDF lobes" is the default with its physical specular as EEVEE's two BSDF lobes (the effect
+``bsdf_specular`` forced on; before 2026-12-15 the default), which makes the material render Dithered.
 
 Errors: ``LUT domain`` is the sampling's own max error over N.L in [-1, 1] and s in [0, 1] (against the
 LUT's texels and the exact D; the LUT read bilinearly is itself 1.96e-3 off the exact D at the terminator
@@ -130,17 +132,6 @@ def _material_copy(material, name):
     return copy, node.node_tree
 
 
-def without_specular_lobes(material, name):
-    """The skin without its physical specular (the two GGX lobes): the Emission alone."""
-    copy, inner = _material_copy(material, name)
-    add, emission = inner.nodes["Emission + Specular"], inner.nodes["Emission"]
-    for link in list(add.outputs[0].links):
-        inner.links.new(emission.outputs[0], link.to_socket)
-    for node in [n for n in inner.nodes if n.name.startswith("Specular Lobe")] + [add]:
-        inner.nodes.remove(node)
-    return copy
-
-
 def without_eevee_lighting(material, name):
     """The skin with EEVEE's Lambert lighting S (Diffuse BSDF through Shader to RGB) replaced by a constant."""
     copy, inner = _material_copy(material, name)
@@ -156,13 +147,18 @@ def without_eevee_lighting(material, name):
 
 # -- timing ---------------------------------------------------------------------------------------------------
 
-def time_materials(scene, obj, materials, repeats: int):
-    """CPU and wall seconds per material and round: ({name: [cpu...]}, {name: [wall...]})."""
+def time_materials(scene, obj, materials, repeats: int, warm_up: int = 2):
+    """CPU and wall seconds per material and round: ({name: [cpu...]}, {name: [wall...]}).
+
+    ``warm_up`` untimed rounds first: the first render of a material compiles its shader, and EEVEE then
+    compiles an optimised variant in the background, swapped in later; with a dozen materials one round
+    is not enough for those to finish, and a timed render that pays for one reads up to twice its time."""
     import bpy
 
-    for material in materials:  # warm-up: compile every shader once
-        obj.material_slots[0].material = material
-        bpy.ops.render.render(write_still=False)
+    for _ in range(warm_up):
+        for material in materials:
+            obj.material_slots[0].material = material
+            bpy.ops.render.render(write_still=False)
     cpu = {m.name: [] for m in materials}
     wall = {m.name: [] for m in materials}
     for _ in range(repeats):
@@ -224,17 +220,23 @@ def lut_domain_errors() -> dict:
 def _variants(scene, sphere, principled):
     """The skin material in every LUT sampling, each its own material and groups: ({sampling: material},
     {sampling: plan})."""
-    from skin_shading.blender.material import apply_skin_material
-
-    overrides = {"curvature_texture": True}  # the default look's baked curvature (a sphere's is constant)
     skins, plans = {}, {}
     for sampling in SAMPLINGS:
-        sphere.material_slots[0].material = principled
-        result = apply_skin_material(sphere, "PRE_INTEGRATED", scene=scene, overrides=overrides, lut_sampling=sampling)
-        result.material.name = f"skin {sampling}"
-        result = apply_skin_material(sphere, None, scene=scene)  # its groups under its own name
-        skins[sampling], plans[sampling] = result.material, result.plan
+        skins[sampling], plans[sampling] = _variant(scene, sphere, principled, sampling, f"skin {sampling}")
     return skins, plans
+
+
+def _variant(scene, sphere, principled, sampling, name, overrides=None):
+    """The skin material with the default look's baked curvature (forced on: a sphere's is constant) in one
+    LUT sampling, with its own groups: (material, plan)."""
+    from skin_shading.blender.material import apply_skin_material
+
+    sphere.material_slots[0].material = principled
+    overrides = {"curvature_texture": True, **(overrides or {})}
+    result = apply_skin_material(sphere, "PRE_INTEGRATED", scene=scene, overrides=overrides, lut_sampling=sampling)
+    result.material.name = name
+    result = apply_skin_material(sphere, None, scene=scene)  # its groups under its own name
+    return result.material, result.plan
 
 
 def _frame_errors(scene, sphere, skins) -> dict:
@@ -277,9 +279,10 @@ def _static_counts(scene, sphere, skins):
     return per_light, fixed
 
 
-def measure(size: int = 768, samples: int = 2, repeats: int = 9, bake_size: int = 512) -> dict:
-    """Every material's CPU and wall times per round, the variants' frame errors, the static counts and the
-    LUT-domain errors, in ``bench render``'s scene (replaces the open scene)."""
+def measure(size: int = 1024, samples: int = 4, repeats: int = 5, bake_size: int = 512, warm_up: int = 2) -> dict:
+    """Every material's CPU and wall times per round (after ``warm_up`` untimed rounds), the variants' frame
+    errors, the static counts and the LUT-domain errors, in ``bench render``'s scene (replaces the open
+    scene)."""
     import bpy
 
     from skin_shading.blender import bake, render
@@ -293,14 +296,19 @@ def measure(size: int = 768, samples: int = 2, repeats: int = 9, bake_size: int 
     sphere.data.materials.append(principled)
     bake.bake(sphere, bake.BakeSettings(size=bake_size, mm_per_unit=20.0, maps=("curvature", "normals")), scene)
     skins, plans = _variants(scene, sphere, principled)
-    ablations = [_deep_copy(skins["bilinear4"], "skin, LUT lookups -> constant", _constant_instead_of_lookups),
+    lobes = _variant(scene, sphere, principled, "bilinear4", "skin, EEVEE's BSDF lobes",
+                     {"bsdf_specular": True})[0]
+    ablations = [lobes, _deep_copy(skins["bilinear4"], "skin, LUT lookups -> constant", _constant_instead_of_lookups),
                  _deep_copy(skins["bilinear4"], "skin, shading group -> constant", _constant_instead_of_group),
-                 without_specular_lobes(skins["bilinear4"], "skin, no GGX lobes"),
                  without_eevee_lighting(skins["bilinear4"], "skin, Shader to RGB -> constant")]
     floor = bench_render._emission()
+    forward_floor = bench_render._emission()
+    forward_floor.name = "Emission, Blended (the forward floor)"
+    forward_floor.surface_render_method = "BLENDED"
+    forward_floor.use_transparency_overlap = False
     lambert = references.diffuse_material("Diffuse BSDF (Lambert)", normal_image)
-    materials = [floor, principled, lambert, *skins.values(), *ablations]
-    cpu, wall = time_materials(scene, sphere, materials, repeats)
+    materials = [floor, forward_floor, principled, lambert, *skins.values(), *ablations]
+    cpu, wall = time_materials(scene, sphere, materials, repeats, warm_up)
     frame_error = _frame_errors(scene, sphere, skins)
     per_light, fixed = _static_counts(scene, sphere, skins)
     rows = []
@@ -308,9 +316,16 @@ def measure(size: int = 768, samples: int = 2, repeats: int = 9, bake_size: int 
         name = material.name
         shading = [c - f for c, f in zip(cpu[name], cpu[floor.name])]
         ratio = [a / (p - f) for a, p, f in zip(shading, cpu[principled.name], cpu[floor.name])]
+        # A Blended material skips EEVEE's deferred passes, which the Emission floor (Dithered) pays: against
+        # the floor of its own pipeline its shading is the forward pass's whole cost.
+        own = forward_floor if material.surface_render_method == "BLENDED" else floor
+        own_ratio = [(c - o) / (p - f) for c, o, p, f in zip(cpu[name], cpu[own.name], cpu[principled.name],
+                                                             cpu[floor.name])]
+        frame_ratio = [c / p for c, p in zip(cpu[name], cpu[principled.name])]
         sampling = next((s for s, m in skins.items() if m is material), None)
         rows.append({"material": name, "sampling": sampling, "cpu_s": cpu[name], "wall_s": wall[name],
-                     "shading_cpu_s": shading, "ratio_to_principled": ratio,
+                     "shading_cpu_s": shading, "ratio_to_principled": ratio, "own_floor_ratio": own_ratio,
+                     "frame_ratio": frame_ratio, "method": material.surface_render_method,
                      "frame_error_max_p99": frame_error.get(sampling)})
     return {"size": size, "samples": samples, "repeats": repeats, "engine": render.eevee_engine_id(),
             "blender": bpy.app.version_string, "gpu": _renderer(), "plan": plans["bilinear4"].lines(), "rows": rows,
@@ -323,17 +338,20 @@ NODE_KEYS = ("LUT lookups", "other lookups", "math", "vector math", "mix", "map 
 
 def print_tables(result) -> None:
     print(f"EEVEE ({result['engine']}), {result['size']}x{result['size']}, {result['samples']} samples, "
-          f"{result['repeats']} interleaved rounds after a warm-up, Blender {result['blender']}; GPU: {result['gpu']}")
+          f"{result['repeats']} interleaved rounds after two warm-up rounds, Blender {result['blender']}; GPU: {result['gpu']}")
     print("skin plan: " + "; ".join(result["plan"]))
     print("times: median [interquartile range] (min-max) over the rounds; shading = the material's CPU time less "
-          "the Emission floor's in the same round; ratio = shading / the Principled BSDF's shading, round by round")
-    print(f"{'material':34s} {'CPU s':>31s} {'wall s':>31s} {'shading CPU s':>34s} {'x Principled':>27s} "
-          f"{'frame max / p99':>18s}")
+          "the Emission floor's in the same round; ratio = shading / the Principled BSDF's shading, round by round; "
+          "own floor: less the Emission floor of the material's pipeline (Blended: the forward floor); frame: "
+          "CPU time / the Principled BSDF's")
+    print(f"{'material':38s} {'CPU s':>31s} {'shading CPU s':>34s} {'x Principled':>27s} "
+          f"{'x P, own floor':>27s} {'frame x P':>27s} {'frame max / p99':>18s}")
     for row in result["rows"]:
         error = row["frame_error_max_p99"]
         error = f"{error[0]:.1e} / {error[1]:.1e}" if error else ""
-        print(f"{row['material']:34s} {_spread(row['cpu_s']):>31s} {_spread(row['wall_s']):>31s} "
-              f"{_spread(row['shading_cpu_s']):>34s} {_ratio_spread(row['ratio_to_principled']):>27s} {error:>18s}")
+        print(f"{row['material']:38s} {_spread(row['cpu_s']):>31s} {_spread(row['shading_cpu_s']):>34s} "
+              f"{_ratio_spread(row['ratio_to_principled']):>27s} {_ratio_spread(row['own_floor_ratio']):>27s} "
+              f"{_ratio_spread(row['frame_ratio']):>27s} {error:>18s}")
     print("\nerror over the LUT's domain (N.L in [-1, 1], s in [0, 1]):")
     for sampling in SAMPLINGS:
         print(f"  {sampling:10s} {result['lut_domain'][sampling]}")
@@ -351,15 +369,20 @@ def markdown(result) -> list[str]:
     lines = ["## Cheaper shading: the LUT samplings", "",
              f"`bench render`'s sphere filling a {result['size']}x{result['size']} frame ({result['samples']} samples, "
              "a shadowed sun, world light, baked curvature and softened normals: the default look), "
-             f"{result['repeats']} interleaved rounds after a warm-up; shading = the frame's CPU time less a constant "
+             f"{result['repeats']} interleaved rounds after two warm-up rounds; shading = the frame's CPU time less a constant "
              "Emission material's in the same round, as a ratio to the Principled BSDF's (no subsurface, the same "
-             "normal map), round by round: median [interquartile range] (min-max). Frame error: the render's "
+             "normal map), round by round: median [interquartile range] (min-max). A Blended material (the skin where "
+             "its specular is computed in the material) also skips EEVEE's deferred passes, which that floor (a "
+             "Dithered Emission) pays: \"own floor\" subtracts a Blended Emission's frame for it instead, the "
+             "forward pass's whole cost; \"frame\" is the whole frame's CPU time over the Principled BSDF's. "
+             "Frame error: the render's "
              "largest and 99th-percentile difference from the default's (linear); LUT domain: the sampling's "
              "own error over N.L in [-1, 1] and curvature in [0, 1]; nodes: what EEVEE compiles per light after "
              "inlining the groups (two suns less one), of which image lookups. "
              f"(`python -m evaluation.bench_shading`, Blender {result['blender']}.)", "",
-             "| material | shading / Principled | frame error max / p99 | LUT domain | nodes a light (lookups) |",
-             "| --- | --- | --- | --- | --- |"]
+             "| material | shading / Principled | own floor | frame / Principled | frame error max / p99 | LUT domain "
+             "| nodes a light (lookups) |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
     for row in result["rows"]:
         sampling = row["sampling"]
         if sampling:
@@ -369,24 +392,29 @@ def markdown(result) -> list[str]:
                      f"{sum(c.values())} ({c['LUT lookups'] + c['other lookups']})"]
         else:
             cells = ["", "", ""]
-        lines.append(f"| {row['material']} | {_ratio_spread(row['ratio_to_principled'])} | " + " | ".join(cells) + " |")
+        lines.append(f"| {row['material']} ({row['method'].title()}) | {_ratio_spread(row['ratio_to_principled'])} | "
+                     f"{_ratio_spread(row['own_floor_ratio'])} | {_ratio_spread(row['frame_ratio'])} | "
+                     + " | ".join(cells) + " |")
     default = next(r for r in result["rows"] if r["sampling"] == "bilinear4")
     median = lambda row: statistics.median(row["ratio_to_principled"])  # noqa: E731
     accurate = [r for r in result["rows"] if r["sampling"] and r["frame_error_max_p99"][0] <= 1e-3]
     best = min(accurate, key=median)
+    own = lambda row: statistics.median(row["own_floor_ratio"])  # noqa: E731
     lines += ["", f"Goal: the default look's shading at most 1.5x the Principled BSDF's with the frame within 1e-3 of "
               f"the LUT's: the default {median(default):.2f}x; the cheapest sampling within 1e-3 ({best['sampling']}) "
-              f"{median(best):.2f}x: {'met' if median(best) <= 1.5 else 'NOT met'}. The ablation rows bound what any "
-              "LUT sampling can save.", ""]
+              f"{median(best):.2f}x: {'met' if median(best) <= 1.5 else 'NOT met'}; against the floor of its own "
+              f"pipeline the default's forward pass is {own(default):.2f}x "
+              f"({'met' if own(default) <= 1.5 else 'NOT met'} by that stricter measure). The ablation rows bound what "
+              "any LUT sampling can save.", ""]
     return lines
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m evaluation.bench_shading",
                                      description=__doc__.splitlines()[0])
-    parser.add_argument("--size", type=int, default=768, help="frame size in pixels (default 768)")
-    parser.add_argument("--samples", type=int, default=2, help="EEVEE samples per frame (default 2)")
-    parser.add_argument("--repeats", type=int, default=9, help="timed rounds (default 9)")
+    parser.add_argument("--size", type=int, default=1024, help="frame size in pixels (default 1024)")
+    parser.add_argument("--samples", type=int, default=4, help="EEVEE samples per frame (default 4)")
+    parser.add_argument("--repeats", type=int, default=5, help="timed rounds (default 5)")
     parser.add_argument("--fit", action="store_true", help="print the closed form fitted to the default LUT and exit")
     parser.add_argument("--json", default=None, help="also write the figures to this JSON file")
     args = parser.parse_args(argv)

@@ -285,7 +285,8 @@ def _twin_errors(radii) -> dict:
 def _timed_rows(scene, sphere, materials, rendered, repeats) -> list:
     """Per look: frame time (CPU) as per-round ratios to Lambert's, the static node count, and the rendered
     sweep's errors."""
-    times = bench_render.time_rounds(scene, sphere, materials, repeats, cpu=True)
+    # (one timed round is the quick form's smoke run: one warm-up to compile the shaders is enough there)
+    times = bench_render.time_rounds(scene, sphere, materials, repeats, cpu=True, warm_up=2 if repeats > 1 else 1)
     rows = []
     for look, rounds, material in zip([*RENDER_LOOKS, EEVEE_SSS], times, materials):
         errors = rendered[look]
@@ -343,7 +344,7 @@ def _later_sections(args) -> list:
            {"timing_size": args.size, "samples": args.samples, "repeats": args.repeats}))
     if not args.no_shading:
         lines += bench_shading.markdown(bench_shading.measure(
-            **({"size": 32, "samples": 1, "repeats": 1, "bake_size": 64} if args.quick else {})))
+            **({"size": 32, "samples": 1, "repeats": 1, "bake_size": 64, "warm_up": 0} if args.quick else {})))
     return lines
 
 

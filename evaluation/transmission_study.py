@@ -620,7 +620,7 @@ def frame_cost(thickness_mm: float = 3.0, *, size: int = 256, samples: int = 4, 
         materials[look] = apply_skin_material(slab.obj, "PRE_INTEGRATED", scene=slab.scene, curvature_per_mm=0.0,
                                               specular="PAPER", overrides={"transmission": state}).material
     times = dict(zip(materials, bench_render.time_rounds(slab.scene, slab.obj, list(materials.values()), repeats,
-                                                         cpu=True)))
+                                                         cpu=True, warm_up=2 if repeats > 1 else 1)))
     return {"seconds": {k: float(np.median(t)) for k, t in times.items()},
             "ratio": {k: bench_render.ratio_spread(t, times["lambert"]) for k, t in times.items()},
             "on_off": bench_render.ratio_spread(times["skin_transmission"], times["skin"]),

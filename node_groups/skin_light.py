@@ -7,10 +7,12 @@ Lambertian surface facing the light reflects ``Radiance`` (Blender's conventions
 against EEVEE: sun strength S gives S/pi; a point or spot light of power P at distance d
 gives P / (4 pi^2 d^2); an area light P cos(theta_e) / (pi^2 d^2), approximated as a point
 with the cosine lobe of a Lambertian emitter).  Spot cones use EEVEE's smoothstep blend.
+Suns, points and spots also give the light's angular radius at the point (radians: half the sun's
+angle; a point or spot light's radius over its distance), which widens the material's own specular.
 """
 
 NAME = "Skin Light"
-VERSION = 1
+VERSION = 2
 DESCRIPTION = "Direction towards one light and its radiance scale at the shading point"
 TYPES = ("SUN", "POINT", "SPOT", "AREA")
 
@@ -30,8 +32,12 @@ def build(g, params):
     if kind == "SUN":
         axis = g.input("Light Axis", "VECTOR", (0.0, 0.0, 1.0),
                        description="The sun's +Z axis, towards the sun (driven)")
+        angle = g.input("Sun Angle", "FLOAT", 0.00918, min=0.0, max=3.1416,
+                        description="The sun's angular diameter, radians (driven)")
         g.output("Direction", "VECTOR", g.normalize(axis, label="L"), description="Unit vector towards the light")
         g.output("Radiance", "COLOR", color, description="Reflected radiance of a white surface facing the light")
+        g.output("Angular Radius", "FLOAT", g.math("MULTIPLY", angle, 0.5, label="Half Angle"),
+                 description="The sun's angular radius, radians")
         return
     location = g.input("Light Location", "VECTOR", (0.0, 0.0, 1.0), description="The light's position (driven)")
     to_light = location - position
@@ -54,3 +60,9 @@ def build(g, params):
     g.output("Direction", "VECTOR", l, description="Unit vector towards the light")
     g.output("Radiance", "COLOR", color * falloff,
              description="Reflected radiance of a white surface facing the light, falloff and cone included")
+    if kind != "AREA":
+        radius = g.input("Light Radius", "FLOAT", 0.1, min=0.0, max=1.0e6,
+                         description="The light's radius, Blender units (driven)")
+        g.output("Angular Radius", "FLOAT", g.math("DIVIDE", radius, g.math("SQRT", distance2, label="d"),
+                                                   label="Radius / d"),
+                 description="The light's angular radius at the point, radians (radius over distance)")

@@ -24,12 +24,16 @@ They are:
 What the group renders (``skin_shading.core.shading.skin_material`` is its numpy twin):
 
     diffuse  = lerp(S + sum_i f_i R_i (V'_i D_i - V_i saturate(N_s.L_i) + T(d / k) E_i), ambient, amount) x albedo
-    specular = sum_i g_i R_i V_i spec_i                   (the paper's Blinn-Phong)
+    specular = sum_i g_i R_i V_i spec_i [+ world specular] (the paper's Blinn-Phong, or the physical lobes)
 
 over the scattered lights i (f, g: the light's diffuse and specular factors); every light EEVEE
 renders enters the visibility V (``_visibility``), scattered or not (``lights`` entries with
 ``scatter`` False get a Skin Light group and drivers, no shading).
-    EEVEE    = Emission(max(diffuse + specular, 0))        (+ two GGX lobes when physical)
+    EEVEE    = Emission(max(diffuse + specular, 0))        (+ two GGX BSDF lobes with ``bsdf_specular``)
+
+The physical specular (``specular`` PHYSICAL) is either computed here (``_physical_specular`` per
+scattered light, widened by the light's angular radius, ``_world_specular`` for a uniform world) or,
+with ``bsdf_specular`` (the plan's, when the scene needs it), two Principled BSDF lobes that EEVEE lights.
 
 S is EEVEE's own diffuse lighting of a white surface with the Lambert normal (Shader to RGB), used
 only when the plan needs shadows or world light; see node_groups/skin_light_mix.py.  T(d / k) E_i is
@@ -39,7 +43,8 @@ simulates transmission; the group then has a Thickness input (mm), fed from the 
 
 ``params``: ``lights`` [{name, type, shadowed, scatter}], ``shading`` (PRE_INTEGRATED or WRAP),
 ``normals`` (baked, blend or single), ``eevee_lambert``, ``shadows``, ``shadow_scatter``, ``transmission``,
-``specular`` (PAPER or PHYSICAL), ``radius_units`` (the profile's mean scattering distance per
+``specular`` (PAPER or PHYSICAL), ``bsdf_specular``, ``world_specular`` ({"node": the world's Background
+node} or None; bound ``@world``), ``radius_units`` (the profile's mean scattering distance per
 channel in Blender units), ``interfaces`` (the sub-groups' outputs, by key); bound data-blocks:
 ``@shading``, ``@light_<TYPE>``, ``@mix``, ``@mix_shadowed``, ``@transmission``, ``@light:<name>`` and
 ``@light_data:<name>``.
@@ -48,7 +53,7 @@ channel in Blender units), ``interfaces`` (the sub-groups' outputs, by key); bou
 import math
 
 NAME = "Skin Material"
-VERSION = 2
+VERSION = 3
 DESCRIPTION = "The skin material's shading: every light, EEVEE's shadows and world, scattering and specular"
 
 #: Skin's reflectance at normal incidence (IOR 1.4).
@@ -130,6 +135,10 @@ def _light_drivers(g, node, light):
             g.driver(node, "Light Axis", i, None, [("axis", "OBJECT", obj, f"matrix_world[2][{i}]")])
         if kind != "SUN":
             g.driver(node, "Light Location", i, None, [("location", "OBJECT", obj, f"matrix_world[3][{i}]")])
+    if kind == "SUN":
+        g.driver(node, "Sun Angle", None, None, [("angle", "LIGHT", data, "angle")])
+    elif kind in ("POINT", "SPOT"):
+        g.driver(node, "Light Radius", None, None, [("radius", "LIGHT", data, "shadow_soft_size")])
     if kind == "SPOT":
         g.driver(node, "Spot Cos Half Angle", None, "cos(size / 2)", [("size", "LIGHT", data, "spot_size")])
         g.driver(node, "Spot Blend Width", None, "(1 - cos(size / 2)) * blend",
@@ -155,6 +164,10 @@ def build(g, params):
     # The level-of-detail look (wrap lighting) keeps its own analytic specular: a BSDF lobe would cost it
     # most of what it saves.
     physical = params.get("specular", "PAPER") == "PHYSICAL" and pre_integrated
+    # The physical lobes as EEVEE BSDFs (world reflections of any world; rendered Dithered), or computed
+    # here (GGX per scattered light, a uniform world's reflection: no closure, rendered Blended).
+    lobes_in_eevee = physical and params.get("bsdf_specular", True)
+    lobes_in_nodes = physical and not lobes_in_eevee
     eevee_lambert = bool(params.get("eevee_lambert")) or bool(params.get("shadows"))
     thickness = None
     if params.get("transmission"):  # an input only then: without it the interface is as before
@@ -173,6 +186,7 @@ def build(g, params):
     if thickness is not None:  # a profile k times wider: T_k(d) = T(d / k)
         thickness = g.math("DIVIDE", thickness, scale, label="Thickness / Scale")
     intensity = g.math("MULTIPLY", inputs["Specular Intensity"], inputs["specular_map"], label="Specular Level")
+    lobe_roughness = _lobe_roughness(g, inputs) if lobes_in_nodes else None
     paper_specular = (0.0, 0.0, 0.0) if physical else g.vmath(
         "SCALE", PAPER_SPECULAR, scale=intensity, label="Specular Color")
 
@@ -227,8 +241,12 @@ def build(g, params):
     scatter, specular = [], []
     for light, light_node, shading, (diffuse_factor, specular_factor) in per_light:
         shadowed = bool(params.get("shadows")) and light.get("shadowed", True)
+        light_specular = shading["Specular" if pre_integrated else "Specular Color"]
+        if lobes_in_nodes:
+            light_specular = _physical_specular(g, lobe_roughness, detailed, view, light_node["Direction"], intensity,
+                                                light_node.get("Angular Radius"), light["name"])
         mix_inputs = {"Diffuse": shading["Diffuse" if pre_integrated else "Diffuse Color"],
-                      "Specular": shading["Specular" if pre_integrated else "Specular Color"],
+                      "Specular": light_specular,
                       "Radiance": light_node["Radiance"], "Light Direction": light_node["Direction"]}
         if eevee_lambert:
             mix_inputs["Lambert Normal"] = lambert_normal
@@ -263,18 +281,20 @@ def build(g, params):
                                  label="Schlick")
         fresnel = g.math("MULTIPLY", schlick, intensity, clamp=True, label="Fresnel")
         diffuse = g.vmath("SCALE", diffuse, scale=1.0 - fresnel, label="Diffuse x (1 - F)")
-    analytic = _total(g, specular, "Specular Sum") if not physical else None
+    if lobes_in_nodes and params.get("world_specular"):
+        specular.append(_world_specular(g, lobe_roughness, detailed, view, intensity, params["world_specular"]))
+    analytic = _total(g, specular, "Specular Sum") if not lobes_in_eevee else None
     final = g.vmath("ADD", diffuse, analytic, label="Final") if analytic is not None else diffuse
     final = g.vmath("MAXIMUM", final, (0.0, 0.0, 0.0), label="Final >= 0")
     emission = g.node("ShaderNodeEmission", "Emission", inputs={"Strength": 1.0})
     g.link(final, emission, "Color")
     shader = g.socket(emission, "Emission", "SHADER")
-    if physical:
+    if lobes_in_eevee:
         shader = _add(g, shader, _specular_lobes(g, inputs, detailed, intensity), "Emission + Specular")
     g.output("EEVEE", "SHADER", shader, description="The skin for EEVEE (plug into a Material Output for EEVEE)")
     g.output("Diffuse", "COLOR", diffuse, description="The skin's diffuse: albedo x light, scattering included (AOV)")
     g.output("Specular", "COLOR", analytic if analytic is not None else g.combine_color(0.0, 0.0, 0.0, label="No Analytic Specular"),
-             description="The paper's Blinn-Phong specular (AOV); the physical lobes go to EEVEE's glossy passes")
+             description="The specular the material computes (AOV); EEVEE's BSDF lobes go to its glossy passes")
     radius = g.combine_xyz(*params["radius_units"], label="Profile Radius")
     g.output("Subsurface Radius", "VECTOR", g.vmath("SCALE", radius, scale=scale, label="Radius x Scale"),
              description="The profile's mean scattering distance x Scatter Scale, Blender units (for Cycles)")
@@ -297,16 +317,96 @@ def _add(g, a, b, label):
     return g.socket(node, "Shader", "SHADER")
 
 
+def _lobe_roughness(g, inputs):
+    """The two lobes' roughness at Lobe Split t, roughness x (1 + (k - 1) t) capped at 1, and the second
+    lobe's weight 0.15 t (``core.shading.lobe_roughnesses``)."""
+    split = inputs["Lobe Split"]
+    roughness = []
+    for scale, _ in LOBES:
+        factor = g.multiply_add(split, scale - 1.0, 1.0, label=f"Lobe Scale {scale:g}")
+        roughness.append(g.math("MINIMUM", g.math("MULTIPLY", inputs["Specular Roughness"], factor,
+                                                  label=f"Roughness x {scale:g}"), 1.0, label=f"Roughness {scale:g} <= 1"))
+    return roughness, g.math("MULTIPLY", split, LOBES[1][1], label="Second Lobe Weight")
+
+
+def _physical_specular(g, lobe_roughness, normal, view, light, intensity, angular_radius, name):
+    """One light's physical specular per unit radiance (``core.shading.physical_specular``): per lobe
+    pi D Vis saturate(N.L) = a2 Vis N.L / (N.H^2 (a2 - 1) + 1)^2 (GGX, alpha widened by half the light's
+    angular radius, Smith's height-correlated Vis), the lobes mixed, times intensity x Schlick(V.H)."""
+    half = g.normalize(g.vmath("ADD", view, light, label=f"V + L {name}"), label=f"H {name}")
+    n_l = g.saturate(g.dot(normal, light, label=f"N.L {name}"), label=f"N.L+ {name}")
+    n_v = g.maximum(g.dot(normal, view, label=f"N.V {name}"), 1e-4, label=f"N.V+ {name}")
+    n_h = g.saturate(g.dot(normal, half, label=f"N.H {name}"), label=f"N.H+ {name}")
+    n_h2 = g.math("MULTIPLY", n_h, n_h, label=f"N.H^2 {name}")
+    n_v2 = g.math("MULTIPLY", n_v, n_v, label=f"N.V^2 {name}")
+    n_l2 = g.math("MULTIPLY", n_l, n_l, label=f"N.L^2 {name}")
+    roughness, weight = lobe_roughness
+    lobes = []
+    for (scale, _), r in zip(LOBES, roughness):
+        tag = f"{scale:g} {name}"
+        alpha = g.math("MULTIPLY", r, r, label=f"alpha {tag}")
+        if angular_radius is not None:
+            alpha = g.multiply_add(angular_radius, 0.5, alpha, label=f"alpha widened {tag}")
+        alpha = g.math("MINIMUM", g.maximum(alpha, 1e-3, label=f"alpha > 0 {tag}"), 1.0, label=f"alpha <= 1 {tag}")
+        a2 = g.math("MULTIPLY", alpha, alpha, label=f"a2 {tag}")
+        one_minus = g.math("SUBTRACT", 1.0, a2, label=f"1 - a2 {tag}")
+        denominator = g.multiply_add(n_h2, g.math("SUBTRACT", a2, 1.0, label=f"a2 - 1 {tag}"), 1.0, label=f"D denominator {tag}")
+        lambda_v = g.math("MULTIPLY", n_l, g.math("SQRT", g.multiply_add(n_v2, one_minus, a2, label=f"Lv^2 {tag}"),
+                                                  label=f"Lv {tag}"), label=f"N.L Lv {tag}")
+        lambda_l = g.math("MULTIPLY", n_v, g.math("SQRT", g.multiply_add(n_l2, one_minus, a2, label=f"Ll^2 {tag}"),
+                                                  label=f"Ll {tag}"), label=f"N.V Ll {tag}")
+        vis = g.math("DIVIDE", 0.5, g.math("ADD", g.math("ADD", lambda_v, lambda_l, label=f"Vis sum {tag}"), 1e-9,
+                                           label=f"Vis sum > 0 {tag}"), label=f"Vis {tag}")
+        numerator = g.math("MULTIPLY", g.math("MULTIPLY", a2, vis, label=f"a2 Vis {tag}"), n_l, label=f"a2 Vis N.L {tag}")
+        lobes.append(g.math("DIVIDE", numerator, g.math("MULTIPLY", denominator, denominator, label=f"D den^2 {tag}"),
+                            label=f"Lobe {tag}"))
+    mixed = g.mix(weight, lobes[0], lobes[1], kind="FLOAT", label=f"Lobes {name}")
+    v_h = g.saturate(g.dot(view, half, label=f"V.H {name}"), label=f"V.H+ {name}")
+    schlick = g.multiply_add(g.power(1.0 - v_h, 5.0, label=f"(1 - V.H)^5 {name}"), 1.0 - SKIN_F0, SKIN_F0,
+                             label=f"Schlick {name}")
+    fresnel = g.math("MULTIPLY", schlick, intensity, clamp=True, label=f"Fresnel {name}")
+    return g.math("MULTIPLY", mixed, fresnel, label=f"Physical Specular {name}")
+
+
+def _world_specular(g, lobe_roughness, normal, view, intensity, world):
+    """A uniform world's reflection in the two lobes (``core.shading.world_specular``): the world's colour
+    x strength (driven from its Background node ``world["node"]``) x intensity x min(F0 A + B, 1), A and B from
+    Karis's fit of the split sum."""
+    path = f'node_tree.nodes["{world["node"]}"].inputs'
+    colour = g.combine_xyz(0.0, 0.0, 0.0, label="World Colour")
+    for index, axis in enumerate("XYZ"):
+        g.driver(colour.node, axis, None, "colour * strength",
+                 [("colour", "WORLD", "@world", f"{path}[0].default_value[{index}]"),
+                  ("strength", "WORLD", "@world", f"{path}[1].default_value")])
+    n_v = g.saturate(g.dot(normal, view, label="World N.V"), label="World N.V+")
+    roughness, weight = lobe_roughness
+    albedo = []
+    for (scale, _), r in zip(LOBES, roughness):
+        tag = f"{scale:g}"
+        r0 = g.math("SUBTRACT", 1.0, r, label=f"EnvBRDF r0 {tag}")
+        r1 = g.multiply_add(r, -0.0275, 0.0425, label=f"EnvBRDF r1 {tag}")
+        r2 = g.multiply_add(r, -0.572, 1.04, label=f"EnvBRDF r2 {tag}")
+        r3 = g.multiply_add(r, 0.022, -0.04, label=f"EnvBRDF r3 {tag}")
+        falloff = g.math("EXPONENT", g.math("MULTIPLY", n_v, -9.28 * math.log(2.0), label=f"-9.28 N.V ln2 {tag}"),
+                         label=f"2^(-9.28 N.V) {tag}")
+        a004 = g.multiply_add(g.math("MINIMUM", g.math("MULTIPLY", r0, r0, label=f"r0^2 {tag}"), falloff,
+                                     label=f"min {tag}"), r0, r1, label=f"a004 {tag}")
+        scale_a = g.multiply_add(a004, -1.04, r2, label=f"EnvBRDF A {tag}")
+        bias_b = g.multiply_add(a004, 1.04, r3, label=f"EnvBRDF B {tag}")
+        albedo.append(g.math("MINIMUM", g.multiply_add(scale_a, SKIN_F0, bias_b, label=f"F0 A + B {tag}"), 1.0,
+                             label=f"F0 A + B <= 1 {tag}"))  # the fit passes 1 at grazing for a mirror
+    mixed = g.mix(weight, albedo[0], albedo[1], kind="FLOAT", label="World Lobes")
+    return g.vmath("SCALE", colour, scale=g.math("MULTIPLY", mixed, intensity, label="World Lobes x Intensity"),
+                   label="World Specular")
+
+
 def _specular_lobes(g, inputs, normal, intensity):
     """Two GGX lobes with skin's Fresnel (IOR 1.4), as black Principled BSDFs: EEVEE lights them with its
     shadows and world reflections.  Lobe Split t: roughness x (1 + (k - 1) t) for Unreal's k = 0.75 and
     1.3, the second lobe weighted 0.15 t (t = 0: one lobe, Cycles' Principled specular)."""
-    split = inputs["Lobe Split"]
+    roughness_of, weight = _lobe_roughness(g, inputs)
     lobes = []
-    for scale, _ in LOBES:
-        factor = g.multiply_add(split, scale - 1.0, 1.0, label=f"Lobe Scale {scale:g}")
-        roughness = g.math("MINIMUM", g.math("MULTIPLY", inputs["Specular Roughness"], factor,
-                                             label=f"Roughness x {scale:g}"), 1.0, label=f"Roughness {scale:g} <= 1")
+    for (scale, _), roughness in zip(LOBES, roughness_of):
         bsdf = g.node("ShaderNodeBsdfPrincipled", f"Specular Lobe {scale:g}",
                       inputs={"Base Color": (0.0, 0.0, 0.0, 1.0), "IOR": 1.4, "Subsurface Weight": 0.0},
                       by_name=True)
@@ -315,7 +415,7 @@ def _specular_lobes(g, inputs, normal, intensity):
         g.link(g.math("MULTIPLY", intensity, 0.5, label=f"IOR Level {scale:g}"), bsdf, "Specular IOR Level")
         lobes.append(g.socket(bsdf, "BSDF", "SHADER"))
     mix = g.node("ShaderNodeMixShader", "Specular Lobes")
-    g.link(g.math("MULTIPLY", split, LOBES[1][1], label="Second Lobe Weight"), mix, "Fac")
+    g.link(weight, mix, "Fac")
     g.link(lobes[0], mix, "Shader")
     g.link(lobes[1], mix, "Shader_001")
     return g.socket(mix, "Shader", "SHADER")

@@ -226,6 +226,7 @@ def _add_bench(sub):
     b.add_argument("--size", type=int, default=1024, help="frame size in pixels (default 1024)")
     b.add_argument("--samples", type=int, default=4, help="EEVEE samples (default 4)")
     b.add_argument("--repeats", type=int, default=5, help="timed renders per material (default 5)")
+    b.add_argument("--warm-up", type=int, default=2, help="untimed rounds first, compiling the shaders (default 2)")
     b.set_defaults(func=cmd_bench_render)
     b = bsub.add_parser("report", help="error vs time of every look: docs/report.md and PNG figures (needs bpy)",
                         add_help=False, description="Run evaluation.report.main with the remaining words.")
@@ -291,7 +292,8 @@ def cmd_bench_bake(args) -> int:
 
 def cmd_bench_render(args) -> int:
     return _evaluation_module("bench_render", "bench render").main(
-        ["--size", str(args.size), "--samples", str(args.samples), "--repeats", str(args.repeats)])
+        ["--size", str(args.size), "--samples", str(args.samples), "--repeats", str(args.repeats),
+         "--warm-up", str(args.warm_up)])
 
 
 def cmd_bench_report(args) -> int:

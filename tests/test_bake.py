@@ -387,17 +387,18 @@ def test_bench_bake_runs(bpy_module, tmp_path):
 @pytest.mark.evaluation
 def test_bench_render_runs(bpy_module, tmp_path, blender_user_dir):
     """``bench render`` on a tiny frame, so that it cannot rot (no timing asserted): every row and both
-    ratio columns are printed, and the full plan really renders with shadows, Dithered for its physical
-    specular (the paper's look Blended)."""
-    proc = _run_cli(["bench", "render", "--size", "32", "--samples", "1", "--repeats", "1"], tmp_path,
+    ratio columns are printed, and the full plan really renders with shadows, Blended with its physical
+    specular computed in the material (EEVEE's lobes Dithered, the paper's look Blended)."""
+    proc = _run_cli(["bench", "render", "--size", "32", "--samples", "1", "--repeats", "1", "--warm-up", "0"], tmp_path,
                     {"PYTHONPATH": str(REPO)})
     assert proc.returncode == 0, proc.stderr[-2000:]
     out = proc.stdout
     for row in ("Emission (EEVEE's fixed cost)", "Principled BSDF (no subsurface)",
-                "skin, full plan, physical specular (Dithered: the default)", "physical specular, forced Blended",
+                "skin, full plan, physical specular in the material (Blended: the default)",
+                "skin, full plan, EEVEE's BSDF lobes (Dithered)",
                 "the paper's Blinn-Phong (Blended)", "skin, level of detail (wrap lighting, Blended)", "shading ratio",
                 "skin / Principled subsurface", "what the LOD saves", "Diffuse BSDF (Lambert), the same normal map",
                 "skin / Lambert (Diffuse BSDF)", "skin, full plan + transmission forced on",
                 "transmission forced on / off = ", "forced on (would be off"):
         assert row in out, out
-    assert "on  shadows" in out and "on  shadow scatter (forced)" in out and "render method: DITHERED" in out
+    assert "on  shadows" in out and "on  shadow scatter (forced)" in out and "render method: BLENDED" in out

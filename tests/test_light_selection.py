@@ -248,13 +248,15 @@ def test_sixteen_lights_build_at_most_k_scattering_groups(bpy_module, addon):
 
     render.plain_world(scene, (0.05, 0.05, 0.05))
     scene.eevee.use_shadows = False
-    sixteen = addon.apply_skin_material(obj, None, scene=scene)
+    # (EEVEE's specular lobes in both: lights left out would otherwise turn them on, see bsdf_specular)
+    sixteen = addon.apply_skin_material(obj, None, scene=scene, overrides={"bsdf_specular": True})
     assert not sixteen.plan["shadows"] and len(sixteen.plan.scattered) == 4
     assert _groups(sixteen.material, "Light ") == strongest
     count16 = material_module.node_count(sixteen.material)
     for ob in lights[4:]:
         ob.hide_render = True
-    assert material_module.node_count(addon.apply_skin_material(obj, None, scene=scene).material) == count16
+    assert material_module.node_count(addon.apply_skin_material(
+        obj, None, scene=scene, overrides={"bsdf_specular": True}).material) == count16
 
 
 def test_node_count_counts_nested_groups(bpy_module, addon):

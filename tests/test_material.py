@@ -140,8 +140,8 @@ def test_two_objects_have_their_own_skin(bpy_module, scene, addon):
     a.skin_shading.specular = "PAPER"
     assert a["skin_shading_model"] == "WRAP" and b["skin_shading_model"] == "PRE_INTEGRATED"
     assert json.loads(a["skin_shading_options"])["specular"] == "PAPER"
-    # The physical lobes are EEVEE BSDFs, lit cheaper Dithered; the analytic specular renders Blended.
-    assert b.surface_render_method == "DITHERED" and "physical specular" in b["skin_shading_plan"]
+    # A sun and a uniform world: the material computes its physical lobes too (no BSDF closure), Blended.
+    assert b.surface_render_method == "BLENDED" and "GGX computed in the material" in b["skin_shading_plan"]
     assert a.surface_render_method == "BLENDED"
     assert b.skin_shading.specular == "PHYSICAL" and scene.skin_shading.specular == "PHYSICAL"
     _group(b).inputs["Scatter Scale"].default_value = 3.0
@@ -418,8 +418,11 @@ def test_material_graphs_read_back_as_their_source(bpy_module, scene, addon, spe
     (inner_graph, inner_bound), (tree_graph, tree_bound) = result.recorded
     assert Graph.rounded(nodes.dump(result.material_group, inner_graph, inner_bound)) == Graph.rounded(
         inner_graph.to_data())
+    # (the uniform world's colour drives the physical specular's reflection of it)
+    world = {"World Colour"} if specular == "PHYSICAL" and result.plan["world_light"] else set()
+    assert world or specular == "PAPER"
     assert {d["node"] for d in inner_graph.drivers} == {f"{kind} {name}" for name in ("Sun", "Spot")
-                                                        for kind in ("Light", "Diffuse Factor", "Specular Factor")}
+                                                        for kind in ("Light", "Diffuse Factor", "Specular Factor")} | world
     top = nodes.dump(result.material.node_tree, tree_graph, tree_bound)
     recorded = tree_graph.to_data()
     assert Graph.rounded(top["nodes"]) == Graph.rounded(recorded["nodes"])

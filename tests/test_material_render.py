@@ -243,6 +243,89 @@ def test_physical_specular_reflects_the_world_and_the_papers_does_not(bpy_module
     assert shiny[rim].mean() > 1.5 * shiny[centre].mean()
 
 
+def _specular_scene(bpy, scene, size, world):
+    from skin_shading.blender import render
+
+    render.configure_eevee(scene, size, size, 1)
+    render.plain_world(scene, (world,) * 3)
+    _camera(bpy, scene)
+    return _sphere(bpy, albedo=(0.0, 0.0, 0.0, 1.0))
+
+
+def test_the_physical_specular_computed_in_the_material_matches_eevees_lobes(bpy_module, scene, addon):
+    """Black skin, so only the specular shows: the lobes the material computes (the default where the
+    scene allows: a sun, a uniform world) against EEVEE's own BSDF lobes (``bsdf_specular`` forced on),
+    the independent reference.  Under a sun (black world) the highlight's peak and its total within 10 %
+    and no pixel off by more than 10 % of the peak; under a white world (no lamp) the reflection's mean
+    over the disc within 10 %.  alpha = roughness instead of roughness^2, the Fresnel at N.V instead of
+    V.H, or no world reflection fail this (tried)."""
+    bpy = bpy_module
+    obj = _specular_scene(bpy, scene, 64, 0.0)
+    _sun(bpy, rotation=(math.radians(-25), math.radians(30), 0.0), energy=3.0)
+    computed = addon.apply_skin_material(obj, "PRE_INTEGRATED", scene=scene)
+    assert not computed.plan["bsdf_specular"] and computed.material.surface_render_method == "BLENDED"
+    ours = _render(scene)[..., 0]
+    lobes = addon.apply_skin_material(obj, None, scene=scene, overrides={"bsdf_specular": True})
+    assert lobes.plan["bsdf_specular"] and lobes.material.surface_render_method == "DITHERED"
+    eevee = _render(scene)[..., 0]
+    disc = _disc(64, margin=0.97)
+    peak = eevee[disc].max()
+    print("sun: peak", ours[disc].max(), peak, "total", ours[disc].sum(), eevee[disc].sum(),
+          "max diff", np.abs(ours - eevee)[disc].max())
+    assert peak > 0.05
+    assert ours[disc].max() == pytest.approx(peak, rel=0.1)
+    assert ours[disc].sum() == pytest.approx(eevee[disc].sum(), rel=0.1)
+    assert np.abs(ours - eevee)[disc].max() <= 0.1 * peak
+    bpy.data.objects.remove(bpy.data.objects["Sun"])
+    from skin_shading.blender import render
+
+    render.plain_world(scene, (1.0, 1.0, 1.0))
+    world = addon.apply_skin_material(obj, None, scene=scene, overrides={})
+    assert not world.plan["bsdf_specular"]
+    ours = _render(scene)[..., 0]
+    addon.apply_skin_material(obj, None, scene=scene, overrides={"bsdf_specular": True})
+    eevee = _render(scene)[..., 0]
+    inside = _disc(64, margin=0.9)
+    print("world: mean", ours[inside].mean(), eevee[inside].mean())
+    assert ours[inside].mean() == pytest.approx(eevee[inside].mean(), rel=0.1)
+
+
+def test_the_physical_specular_computed_in_the_material_matches_numpy(bpy_module, scene, addon):
+    """A sun 8 degrees wide and a point light with a radius, both casting shadows, a grey world, both lobes
+    (Lobe Split 0.5): the material's EEVEE output against ``shading.skin_material`` with
+    ``bsdf_specular=False`` fed EEVEE's own geometry and Lambert lighting, <= 1e-3 a pixel.  The twin
+    without the lights' widening or without the world's reflection must miss by more than twice that."""
+    from skin_shading.core import shading
+
+    bpy = bpy_module
+    obj, sun = _composition_scene(bpy, scene, 0.2, (0.5, 0.35, 0.3, 1.0), (math.radians(-20), math.radians(40), 0.0), 1.0)
+    bpy.ops.object.light_add(type="POINT", location=(-2.0, 1.0, 2.5))
+    point = bpy.context.active_object
+    point.data.energy = 60.0
+    point.data.shadow_soft_size = 0.3
+    bpy.context.view_layer.objects.active = obj
+    result = addon.apply_skin_material(obj, "PRE_INTEGRATED", scene=scene, curvature_per_mm=0.2)
+    assert not result.plan["bsdf_specular"] and result.plan["world_light"] and result.plan["shadows"]
+    result.material.node_tree.nodes["Skin Material"].inputs["Lobe Split"].default_value = 0.5
+    skin = _render(scene)
+    position, normal, view, lambert, lut = _eevee_inputs(bpy, scene, obj)
+    (sun_l, sun_r, _), (point_l, point_r, _) = _lights_at([sun, point], position)
+    distance = np.linalg.norm(np.array(point.matrix_world.col[3][:3]) - position, axis=-1)
+    inside = _disc(48, margin=0.97)
+    errors = {}
+    for name, widened, world in (("intact", True, True), ("no widening", False, True), ("no world", True, False)):
+        lights = [(sun_l, sun_r, True, {"angular_radius": sun.data.angle / 2 if widened else 0.0}),
+                  (point_l, point_r, True, {"angular_radius": 0.3 / distance if widened else 0.0})]
+        expected = shading.skin_material(
+            lights, albedo=(0.5, 0.35, 0.3), normal=normal, smooth_normal=normal, view=view, lut=lut,
+            curvature_per_mm=0.2, eevee_lighting=lambert, shadows=True, specular="PHYSICAL", bsdf_specular=False,
+            lobe_split=0.5, world_color=(0.2, 0.2, 0.2) if world else None)["final"]
+        errors[name] = np.abs(skin - expected)[inside].max()
+    print("physical specular max errors:", errors)
+    assert errors["intact"] <= 1e-3, errors
+    assert errors["no widening"] > 2e-3 and errors["no world"] > 2e-3, errors
+
+
 # --- a file without the extension --------------------------------------------------------------------
 
 
@@ -367,6 +450,31 @@ def _lambert(bpy, scene, obj, normal=None):
     return _render(scene)
 
 
+def _composition_scene(bpy, scene, world, albedo, sun_rotation, sun_energy):
+    """A 48² frame of a sphere of ``albedo`` in a grey world under a sun 8 degrees wide: (sphere, sun)."""
+    from skin_shading.blender import render
+
+    render.configure_eevee(scene, 48, 48, 1)
+    render.plain_world(scene, (world,) * 3)
+    _camera(bpy, scene)
+    obj = _sphere(bpy, albedo=albedo)
+    sun = _sun(bpy, rotation=sun_rotation, energy=sun_energy)
+    sun.data.angle = math.radians(8)
+    return obj, sun
+
+
+def _eevee_inputs(bpy, scene, obj):
+    """What the numpy twin is fed, from EEVEE itself: (position, normal, view (orthographic, down -Z),
+    S (its Lambert lighting), the default 256² LUT)."""
+    from skin_shading.core import lut as lut_core
+
+    position = _geometry(bpy, scene, obj, "Position")
+    normal = _geometry(bpy, scene, obj, "Normal")
+    view = np.broadcast_to((0.0, 0.0, 1.0), normal.shape)
+    lut = lut_core.Lut(lut_core.generate(256, 256).data, lut_core.LutAxes(256, 256, 1.0))
+    return position, normal, view, _lambert(bpy, scene, obj), lut
+
+
 def _lights_at(lights, position):
     from skin_shading.blender.lights import RADIANCE_CONSTANT
 
@@ -389,18 +497,12 @@ def test_the_whole_composition_matches_numpy(bpy_module, scene, addon):
     grey world: the material's EEVEE output against ``shading.skin_material`` fed with EEVEE's own
     geometry and Lambert lighting, at <= 1e-3 per pixel.  The same comparison with the LUT replaced by
     saturate(N.L), or the shadow LUT by the plain visibility, must fail (checked by doing it)."""
-    from skin_shading.blender import render
     from skin_shading.core import lut as lut_core
     from skin_shading.core import shading
 
     bpy = bpy_module
-    render.configure_eevee(scene, 48, 48, 1)
-    render.plain_world(scene, (0.05, 0.05, 0.05))
-    _camera(bpy, scene)
-    obj = _sphere(bpy, albedo=(0.8, 0.6, 0.5, 1.0))
     # Lights that keep the frame below 0.5, where the half-float film rounds to 1.2e-4 or better.
-    sun = _sun(bpy, rotation=(math.radians(-20), math.radians(55), 0.0), energy=1.2)
-    sun.data.angle = math.radians(8)
+    obj, sun = _composition_scene(bpy, scene, 0.05, (0.8, 0.6, 0.5, 1.0), (math.radians(-20), math.radians(55), 0.0), 1.2)
     scene.eevee.shadow_ray_count = 4  # fractional shadows in each sample: the penumbra LUT acts
     bpy.ops.object.light_add(type="POINT", location=(-2.0, 1.0, 2.0))
     point = bpy.context.active_object
@@ -467,7 +569,6 @@ def test_visibility_holds_every_light_eevee_renders(bpy_module, scene, addon):
     visibility leaves out the lights that do not scatter (the previous release: S held them, the sum did
     not) or ignores the diffuse factor."""
     from skin_shading.blender import render
-    from skin_shading.core import lut as lut_core
     from skin_shading.core import shading
 
     bpy = bpy_module
@@ -491,11 +592,7 @@ def test_visibility_holds_every_light_eevee_renders(bpy_module, scene, addon):
     assert result.plan["shadows"] and not result.plan["world_light"]
     assert {ob.name for ob in result.lights} == {sun.name, point.name, spot.name}
     skin = _render(scene)
-    position = _geometry(bpy, scene, obj, "Position")
-    normal = _geometry(bpy, scene, obj, "Normal")
-    view = np.broadcast_to((0.0, 0.0, 1.0), normal.shape)
-    lambert = _lambert(bpy, scene, obj)
-    lut = lut_core.Lut(lut_core.generate(256, 256).data, lut_core.LutAxes(256, 256, 1.0))
+    position, normal, view, lambert, lut = _eevee_inputs(bpy, scene, obj)
     lights = [sun, point, spot]
     entries = _lights_at(lights, position)
     inside = _disc(48, margin=0.97)

@@ -45,6 +45,6 @@ def test_bench_report_quick(bpy_module, tmp_path):
     # The LUT samplings' table: a row per sampling with its frame error, and the goal's line.
     section = report[report.index("## Cheaper shading"):]
     for sampling in ("bilinear4", "linear", "shared_gb", "analytic"):
-        row = next(line for line in section.splitlines() if line.startswith(f"| skin {sampling} |"))
+        row = next(line for line in section.splitlines() if line.startswith(f"| skin {sampling} ("))
         assert "nan" not in row and " / " in row, row
     assert "Goal: the default look's shading at most 1.5x" in section

@@ -368,6 +368,39 @@ def test_plan_is_pure_and_explains_itself():
         plan_effects(SceneDescription(), {"subsurface": True})
 
 
+def test_plan_computes_the_physical_specular_where_the_scene_allows_and_says_why():
+    """The physical lobes are computed in the material (no BSDF closure: Blended) for suns, points and spots
+    in a uniform world; EEVEE's BSDF lobes where only they are right: a textured world's reflections, area
+    lights, lights outside the scattering (no Skin Light shading of their own), and where the material
+    renders Dithered anyway.  The paper's specular is always the material's own."""
+    from skin_shading.core.effects import LightDescription, SceneDescription, plan_effects
+
+    sun = LightDescription("Sun", "SUN", True, irradiance=3.0)
+    base = dict(lights=(sun,), projected_pixels=500, world_light=True, bsdf_specular=True)
+    plan = plan_effects(SceneDescription(**base))
+    assert not plan["bsdf_specular"] and not plan["dithered"]
+    assert "uniform world" in plan.effects["bsdf_specular"].reason
+    cases = {
+        "has a texture": dict(world_uniform=False),
+        "area lights (Panel)": dict(lights=(sun, LightDescription("Panel", "AREA", True, irradiance=1.0))),
+        "outside the scattering (Fill)": dict(lights=(sun, LightDescription("Fill", "POINT", True, irradiance=0.1)),
+                                              max_scattered=1),
+        "renders Dithered anyway": dict(passes=("skin_diffuse",)),
+    }
+    for words, change in cases.items():
+        lobes = plan_effects(SceneDescription(**{**base, **change}))
+        assert lobes["bsdf_specular"] and lobes["dithered"], words
+        assert words in lobes.effects["bsdf_specular"].reason, (words, lobes.effects["bsdf_specular"].reason)
+    # A black world: nothing to reflect, so no texture matters.
+    assert not plan_effects(SceneDescription(**{**base, "world_light": False, "world_uniform": False}))["bsdf_specular"]
+    paper = plan_effects(SceneDescription(**{**base, "bsdf_specular": False, "world_uniform": False}))
+    assert not paper["bsdf_specular"] and "no physical specular" in paper.effects["bsdf_specular"].reason
+    forced = plan_effects(SceneDescription(**base), {"bsdf_specular": True})
+    assert forced["bsdf_specular"] and forced["dithered"] and forced.effects["bsdf_specular"].forced
+    refused = plan_effects(SceneDescription(**{**base, "bsdf_specular": False}), {"bsdf_specular": True})
+    assert not refused["bsdf_specular"] and "needs the physical specular" in refused.effects["bsdf_specular"].reason
+
+
 def test_shadow_edges_turn_red_with_penumbra_scattering(scene, bpy_module):
     import skin_shading
     from skin_shading.blender import render

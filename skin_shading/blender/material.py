@@ -215,6 +215,24 @@ def world_lights_the_scene(scene) -> bool:
     return False
 
 
+def world_background(scene):
+    """The name of the world's Background node when the world is one constant colour (its Color and
+    Strength unlinked, feeding the World Output), else None (a texture or a node tree, no world, or 4.2's
+    world without nodes): the material then reflects the world through its own nodes, driven from it."""
+    world = scene.world
+    tree = world.node_tree if world is not None and (bpy.app.version >= (5, 0, 0) or world.use_nodes) else None
+    if tree is None:
+        return None
+    outputs = [n for n in tree.nodes if n.type == "OUTPUT_WORLD" and n.inputs["Surface"].is_linked]
+    output = next((n for n in outputs if n.is_active_output), outputs[0] if outputs else None)
+    if output is None:
+        return None
+    source = output.inputs["Surface"].links[0].from_node
+    if source.type != "BACKGROUND" or source.inputs["Color"].is_linked or source.inputs["Strength"].is_linked:
+        return None
+    return source.name
+
+
 def projected_pixels(obj, scene):
     """The object's diameter on screen in pixels from the active camera (None without a camera)."""
     camera = scene.camera
@@ -352,6 +370,7 @@ def describe_scene(obj, scene, scene_lights, textures, baked, curvature_per_mm, 
         reflective_surfaces=reflective_surfaces(scene, obj) if raytracing else (),
         passes=requested_passes(scene),
         bsdf_specular=options is not None and options.specular == "PHYSICAL",
+        world_uniform=world_background(scene) is not None,
         **seen["fields"],
     )
 
@@ -652,6 +671,16 @@ def _build_groups(t, material, plan, scene_lights, scattered, lut, profile, mode
     return bound, interfaces, lut_image
 
 
+def _world_specular_params(plan, scene, bound):
+    """What the material's own physical specular reflects of the world: {"node": its Background node} when
+    the plan computes the lobes and the world lights the scene (the world bound as ``@world``), else None."""
+    node = world_background(scene)
+    if plan["bsdf_specular"] or not plan["world_light"] or node is None:
+        return None
+    bound["world"] = scene.world
+    return {"node": node}
+
+
 def _shadowed(light_object, plan) -> bool:
     # Forced on, every light gets a visibility probe, even one that casts no shadow (V is then 1).
     return plan["shadows"] and (lights.casts_shadow(light_object) or plan.effects["shadows"].forced)
@@ -759,6 +788,7 @@ def _apply_slot(t, obj, scene, slot_index, given, curvature_per_mm):
         "shading": "PRE_INTEGRATED" if plan["pre_integrated"] else "WRAP", "normals": mode,
         "eevee_lambert": plan.reads_eevee, "shadows": plan["shadows"],
         "shadow_scatter": plan["shadow_scatter"], "specular": options.specular, "radius_units": radius_units,
+        "bsdf_specular": plan["bsdf_specular"], "world_specular": _world_specular_params(plan, scene, bound),
         "transmission": plan["transmission"], "interfaces": interfaces})
     inner = t.group(inner_graph, bound)
     values = {"Curvature": curvature}

@@ -400,6 +400,7 @@ def dump(tree, graph: Graph, images: dict | None = None) -> dict:
                 entry["default"] = entry["default"][:3]
         interface.append(entry)
     nodes = {}
+    driven = {(d["node"], d["input"]) for d in graph.drivers}
     for node in tree.nodes:
         if node.name in (GROUP_INPUT, GROUP_OUTPUT):
             continue
@@ -414,6 +415,8 @@ def dump(tree, graph: Graph, images: dict | None = None) -> dict:
         for key, value in recorded["inputs"].items():  # an RGB constant on an RGBA socket (see _assign)
             if isinstance(value, list) and isinstance(constants[key], list) and len(constants[key]) > len(value):
                 constants[key] = constants[key][:len(value)]
+            if (node.name, key) in driven:  # its value is the driver's (compared under "drivers")
+                constants[key] = value
         nodes[node.name] = {"type": node.bl_idname, "label": node.label, "props": props, "inputs": constants}
         nodes[node.name].update({key: recorded[key] for key in recorded if key not in nodes[node.name]})
     links = []

@@ -37,7 +37,7 @@ SCATTER_HYSTERESIS = 0.2
 LUMINANCE = (0.2126, 0.7152, 0.0722)
 
 EFFECTS = ("pre_integrated", "channel_normals", "curvature_texture", "shadows", "shadow_scatter", "transmission",
-           "world_light", "specular_map", "dithered")
+           "world_light", "specular_map", "bsdf_specular", "dithered")
 
 
 @dataclass(frozen=True)
@@ -77,7 +77,8 @@ class SceneDescription:
     raytracing: bool = False  # EEVEE's ray tracing (reflections, refraction) is on
     reflective_surfaces: tuple = ()  # names of visible surfaces that reflect or refract the skin
     passes: tuple = ()  # render passes the view layer asks of the skin (its AOVs, data passes)
-    bsdf_specular: bool = False  # the specular is an EEVEE BSDF (the physical lobes), not analytic
+    bsdf_specular: bool = False  # the material asks for the physical specular (GGX lobes), not the paper's
+    world_uniform: bool = True  # the world is one constant colour (False: a texture or a node tree feeds it)
     has_thickness_map: bool = False  # the bake has a thickness map (mm)
     thickness_stats: dict | None = None  # the bake's thickness statistics (min, median, max, fraction_below_3mm, ...)
     light_frames: str = ""  # which frames the lights' view_cos were taken over ("" : the current frame)
@@ -361,6 +362,7 @@ def plan_effects(scene: SceneDescription, overrides: dict | None = None) -> Plan
     else:
         decide("specular_map", True, "the specular map has no alpha of its own: its value sets the intensity")
     unscattered = [light.name for light in everything.lights if light.name not in scattered]
+    _decide_bsdf_specular(scene, everything, effects, decide, unscattered)
     reads_eevee = effects["shadows"].enabled or effects["world_light"].enabled or bool(unscattered)
     if not reads_eevee:
         decide("dithered", True, "fully analytic (no EEVEE lighting read): EEVEE's deferred pipeline, Dithered")
@@ -369,12 +371,41 @@ def plan_effects(scene: SceneDescription, overrides: dict | None = None) -> Plan
     elif scene.raytracing and scene.reflective_surfaces:
         shown = ", ".join(scene.reflective_surfaces[:3]) + (" ..." if len(scene.reflective_surfaces) > 3 else "")
         decide("dithered", True, f"ray tracing is on and {shown} reflect or refract: the skin must show in them")
-    elif scene.bsdf_specular and effects["pre_integrated"].enabled:
+    elif effects["bsdf_specular"].enabled:
         decide("dithered", True, "the physical specular is an EEVEE BSDF, which the deferred pipeline (Dithered) "
                                  "lights cheaper than Blended's forward one")
     else:
         decide("dithered", False, "Blended without overlap: the same pixels, cheaper in EEVEE's forward pipeline")
     return Plan(effects, curvature, choices)
+
+
+def _decide_bsdf_specular(scene: SceneDescription, everything: SceneDescription, effects: dict, decide,
+                          unscattered: list) -> None:
+    """Whether the physical specular is EEVEE's BSDF lobes (lit with every light, reflecting any world, in
+    EEVEE's Dithered pipeline) or computed in the material (GGX per scattered light and a uniform world's
+    reflection: no BSDF closure, so the material renders Blended, where its Shader to RGB costs a fraction
+    of what it costs Dithered; ``python -m evaluation.bench_shading``)."""
+    areas = [light.name for light in scene.lights if light.type == "AREA"]
+    if not (everything.bsdf_specular and effects["pre_integrated"].enabled):
+        decide("bsdf_specular", False, "no physical specular (the paper's Blinn-Phong or wrap lighting's, "
+                                       "computed in the material)")
+    elif unscattered:
+        decide("bsdf_specular", True, f"lights outside the scattering ({', '.join(unscattered[:3])}"
+                                      f"{' ...' if len(unscattered) > 3 else ''}) get their highlights from "
+                                      "EEVEE's lobes")
+    elif areas:
+        decide("bsdf_specular", True, f"area lights ({', '.join(areas[:3])}) need EEVEE's area-light highlights")
+    elif scene.world_light and not scene.world_uniform:
+        decide("bsdf_specular", True, "the world has a texture: its reflections need EEVEE's lobes")
+    elif scene.passes or (scene.raytracing and scene.reflective_surfaces):
+        decide("bsdf_specular", True, "the material renders Dithered anyway (passes or ray-traced reflections), "
+                                      "where EEVEE's lobes cost little")
+    else:
+        decide("bsdf_specular", False, "suns, points and spots and a uniform world: GGX computed in the material, "
+                                       "which renders Blended (no BSDF closure)")
+    if effects["bsdf_specular"].enabled and not (everything.bsdf_specular and effects["pre_integrated"].enabled):
+        effects["bsdf_specular"] = Effect("bsdf_specular", False, "needs the physical specular of the "
+                                                                  "pre-integrated look", True)
 
 
 def _decide_transmission(scene: SceneDescription, decide, lit: bool = True) -> None:

@@ -81,6 +81,80 @@ def pre_integrated_skin(lut: Lut, normal, smooth_normal, light, view, curvature_
     return {"final": final, "diffuse": diffuse, "specular": specular}
 
 
+#: Skin's reflectance at normal incidence (IOR 1.4), as the material's.
+SKIN_F0 = ((1.4 - 1.0) / (1.4 + 1.0)) ** 2
+#: Unreal's dual-lobe skin specular: (roughness scale, weight) at Lobe Split 1 (node_groups/skin_material.py).
+SPECULAR_LOBES = ((0.75, 0.85), (1.3, 0.15))
+
+
+def lobe_roughnesses(roughness, lobe_split):
+    """The two lobes' roughness and the second lobe's weight at Lobe Split t: roughness x (1 + (k - 1) t),
+    capped at 1, weight 0.15 t (t = 0: one lobe at the roughness)."""
+    t = float(lobe_split)
+    scaled = [min(float(roughness) * (1.0 + (k - 1.0) * t), 1.0) for k, _ in SPECULAR_LOBES]
+    return scaled, SPECULAR_LOBES[1][1] * t
+
+
+def ggx(normal, view, light, roughness, angular_radius=0.0):
+    """A GGX lobe's reflected radiance per unit Skin Light radiance (a white Lambertian surface facing the
+    light would reflect 1), Fresnel not included: pi x D x Vis x saturate(N.L).
+
+    D is GGX's distribution at alpha = roughness^2, Vis Smith's height-correlated visibility
+    G / (4 N.L N.V).  A light of angular radius ``angular_radius`` (radians: half a sun's angle, a point
+    light's radius over its distance) widens the lobe, alpha' = min(alpha + radius / 2, 1) (the light's
+    half-angle in half-vector space; Karis 2013's widening, without his representative point).  Alpha is
+    kept >= 1e-3: a roughness of 0 is a tiny highlight, not a division by zero."""
+    n, v, l = _normalize(normal), _normalize(view), _normalize(light)
+    alpha = np.clip(np.asarray(roughness, dtype=np.float64) ** 2 + 0.5 * np.asarray(angular_radius), 1e-3, 1.0)
+    a2 = alpha * alpha
+    h = _normalize(v + l)
+    n_l = np.clip(_dot(n, l), 0.0, 1.0)
+    n_v = np.clip(_dot(n, v), 1e-4, 1.0)
+    n_h = np.clip(_dot(n, h), 0.0, 1.0)
+    d = a2 / (np.pi * (n_h * n_h * (a2 - 1.0) + 1.0) ** 2)
+    vis = 0.5 / (n_l * np.sqrt(n_v * n_v * (1.0 - a2) + a2) + n_v * np.sqrt(n_l * n_l * (1.0 - a2) + a2) + 1e-9)
+    return np.pi * d * vis * n_l
+
+
+def schlick(f0, cosine):
+    """Schlick's Fresnel from the reflectance at normal incidence ``f0``."""
+    cosine = np.clip(np.asarray(cosine, dtype=np.float64), 0.0, 1.0)
+    return f0 + (1.0 - f0) * (1.0 - cosine) ** 5
+
+
+def environment_brdf(roughness, n_v):
+    """The split-sum terms (A, B) of a GGX lobe's directional albedo, F0 x A + F90 x B: Karis's fit for
+    mobile ("Physically Based Shading on Mobile", 2014), within a few per cent of the integral."""
+    r = np.asarray(roughness, dtype=np.float64)
+    n_v = np.clip(np.asarray(n_v, dtype=np.float64), 0.0, 1.0)
+    r0, r1, r2, r3 = -r + 1.0, -0.0275 * r + 0.0425, -0.572 * r + 1.04, 0.022 * r - 0.04
+    a004 = np.minimum(r0 * r0, np.exp2(-9.28 * n_v)) * r0 + r1
+    return -1.04 * a004 + r2, 1.04 * a004 + r3
+
+
+def physical_specular(normal, view, light, *, roughness=0.45, lobe_split=0.0, intensity=1.0, angular_radius=0.0):
+    """The skin's physical specular for one light, per unit radiance: the two lobes (``lobe_roughnesses``)
+    of ``ggx``, mixed, times intensity x Schlick(F0, V.H) (clamped to 1), skin's F0 of 0.028 (IOR 1.4).
+    (..., ) array."""
+    n, v, l = _normalize(normal), _normalize(view), _normalize(light)
+    (r1, r2), weight = lobe_roughnesses(roughness, lobe_split)
+    lobes = (1.0 - weight) * ggx(n, v, l, r1, angular_radius) + weight * ggx(n, v, l, r2, angular_radius)
+    fresnel = np.clip(schlick(SKIN_F0, _dot(v, _normalize(v + l))) * float(intensity), 0.0, 1.0)
+    return lobes * fresnel
+
+
+def world_specular(normal, view, world_color, *, roughness=0.45, lobe_split=0.0, intensity=1.0):
+    """What the two lobes reflect of a uniform world of radiance ``world_color``: world x intensity x
+    min(F0 A + B, 1) per lobe (``environment_brdf``), mixed as the lobes.  (..., 3)."""
+    n_v = _dot(_normalize(normal), _normalize(view))
+    (r1, r2), weight = lobe_roughnesses(roughness, lobe_split)
+    total = 0.0
+    for r, w in ((r1, 1.0 - weight), (r2, weight)):
+        a, b = environment_brdf(r, n_v)
+        total = total + w * np.minimum(SKIN_F0 * a + b, 1.0)  # the fit passes 1 at grazing for a mirror
+    return (total * float(intensity))[..., None] * np.asarray(world_color, dtype=np.float64)
+
+
 def _shadow_lut_sample(table, axes, visibility, penumbra_mm):
     """The penumbra LUT read as the mix group reads it: bilinear over texel centres, log width rows."""
     height, width, _ = table.shape
@@ -129,7 +203,8 @@ def skin_material(lights, *, albedo, normal, smooth_normal, view, lut=None, curv
                   shadows=False, shadow_lut=None, penumbra_mm=20.0, terminator_width=0.15, specular="PAPER",
                   specular_intensity=1.0, specular_alpha=1.0 / 128.0, ambient_color=(0.05, 0.05, 0.05),
                   ambient_amount=0.0, model="PRE_INTEGRATED", wrap=0.5, scatter_width=0.3,
-                  scatter_color=(0.15, 0.0, 0.0), thickness_mm=None, profile=None, transmission_wrap=None):
+                  scatter_color=(0.15, 0.0, 0.0), thickness_mm=None, profile=None, transmission_wrap=None,
+                  specular_roughness=0.45, lobe_split=0.0, bsdf_specular=True, world_color=None):
     """The whole skin material (``node_groups/skin_material.py``) in numpy: what its EEVEE output emits.
 
     ``lights``: (direction towards the light (..., 3), radiance (..., 3), casts a shadow[, extra]) per
@@ -142,8 +217,11 @@ def skin_material(lights, *, albedo, normal, smooth_normal, view, lut=None, curv
     ``thickness_mm`` (the thickness map, mm; None: no transmission) adds each scattered light's light
     through thin parts (``core.transmission.transmission`` for ``profile``, default d'Eon's, at the
     thickness over ``scatter_scale``, with the smooth normal), times its diffuse factor.
-    Returns {"final", "diffuse", "specular"} (..., 3); with ``specular="PHYSICAL"`` the GGX lobes are
-    EEVEE's BSDFs, not part of ``final``: only the Fresnel share they take from the diffuse is.
+    Returns {"final", "diffuse", "specular"} (..., 3).  With ``specular="PHYSICAL"`` and ``bsdf_specular``
+    the GGX lobes are EEVEE's BSDFs, not part of ``final``: only the Fresnel share they take from the
+    diffuse is.  With ``bsdf_specular=False`` the material computes them (``physical_specular`` per
+    scattered light at its ``extra["angular_radius"]``, radians, times its visibility; plus
+    ``world_specular`` of ``world_color``, the uniform world's radiance, None: black).
     """
     n_high = _normalize(normal)
     n_high = np.where(np.linalg.norm(np.asarray(normal, dtype=np.float64), axis=-1, keepdims=True) > 0.5, n_high,
@@ -175,10 +253,15 @@ def skin_material(lights, *, albedo, normal, smooth_normal, view, lut=None, curv
             else:
                 d = pre_integrated_skin(lut, n_high, smooth, l_dir, v, curvature_per_mm * scale, softening=softening,
                                         channel_normals=channel_normals if normals == "baked" else None)["diffuse"]
-            h = _normalize(v + l_dir)
-            shininess = 40.0 * 128.0 * np.asarray(specular_alpha, dtype=np.float64)
-            with np.errstate(over="ignore"):
-                spec = np.power(np.clip(_dot(n_high, h), 0.0, 1.0), shininess)[..., None] * spec_color
+            if physical and not bsdf_specular:
+                spec = physical_specular(n_high, v, l_dir, roughness=specular_roughness, lobe_split=lobe_split,
+                                         intensity=intensity, angular_radius=extra.get("angular_radius", 0.0))
+                spec = spec[..., None] * np.ones(3)
+            else:
+                h = _normalize(v + l_dir)
+                shininess = 40.0 * 128.0 * np.asarray(specular_alpha, dtype=np.float64)
+                with np.errstate(over="ignore"):
+                    spec = np.power(np.clip(_dot(n_high, h), 0.0, 1.0), shininess)[..., None] * spec_color
         else:
             parts = wrap_lighting(n_high, l_dir, v, wrap=wrap, scatter_width=scatter_width, shininess=40.0,
                                   scatter_color=scatter_color)
@@ -225,9 +308,12 @@ def skin_material(lights, *, albedo, normal, smooth_normal, view, lut=None, curv
     diffuse_light = diffuse_light + (np.asarray(ambient_color) - diffuse_light) * amount
     diffuse = diffuse_light * np.asarray(albedo)
     if physical:
-        f0 = ((1.4 - 1.0) / (1.4 + 1.0)) ** 2
-        schlick = f0 + (1.0 - f0) * (1.0 - np.clip(_dot(n_high, v), 0.0, 1.0)) ** 5
-        diffuse = diffuse * (1.0 - np.clip(schlick * intensity, 0.0, 1.0))[..., None]
-        specular_sum = np.zeros_like(diffuse)
+        # The lobes reflect F(N.V) of the light, which the diffuse then lacks.
+        diffuse = diffuse * (1.0 - np.clip(schlick(SKIN_F0, _dot(n_high, v)) * intensity, 0.0, 1.0))[..., None]
+        if bsdf_specular:
+            specular_sum = np.zeros_like(diffuse)
+        elif world_color is not None:
+            specular_sum = specular_sum + world_specular(n_high, v, world_color, roughness=specular_roughness,
+                                                         lobe_split=lobe_split, intensity=intensity)
     final = np.maximum(diffuse + specular_sum, 0.0)
     return {"final": final, "diffuse": diffuse, "specular": specular_sum}

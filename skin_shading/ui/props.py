@@ -17,7 +17,7 @@ from ..core.lut import MAX_LUT_SIZE
 
 _FORCE = [("AUTO", "Auto", "As the effects plan decides"), ("ON", "On", "Always"), ("OFF", "Off", "Never")]
 FORCEABLE = ("channel_normals", "curvature_texture", "shadows", "shadow_scatter", "transmission", "world_light",
-             "specular_map", "dithered")
+             "specular_map", "bsdf_specular", "dithered")
 FORCE_LABELS = {
     "channel_normals": ("Per-Channel Normals", "Red, green and blue normals (needs a normal map to matter)"),
     "curvature_texture": ("Curvature Texture", "Baked curvature instead of a constant"),
@@ -27,6 +27,8 @@ FORCE_LABELS = {
                                      "(needs a baked thickness map)"),
     "world_light": ("World Light", "The world's light through EEVEE's diffuse lighting"),
     "specular_map": ("Specular Map", "Intensity (or, with a meaningful alpha, shininess) from the specular map"),
+    "bsdf_specular": ("EEVEE Specular Lobes", "The physical specular as EEVEE's BSDFs (every light, any world's "
+                                              "reflections; renders Dithered) instead of computed in the material"),
     "dithered": ("Dithered", "Render Dithered: EEVEE's render passes and ray-traced reflections of the skin "
                              "(Blended without overlap is the same pixels, cheaper)"),
 }
