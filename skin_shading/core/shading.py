@@ -124,7 +124,10 @@ def schlick(f0, cosine):
 
 def environment_brdf(roughness, n_v):
     """The split-sum terms (A, B) of a GGX lobe's directional albedo, F0 x A + F90 x B: Karis's fit for
-    mobile ("Physically Based Shading on Mobile", 2014), within a few per cent of the integral."""
+    mobile ("Physically Based Shading on Mobile", 2014).  It runs below the integral of ``ggx``'s albedo
+    at low roughness and N.V (A + B 0.835 against 0.946 at roughness 0.3, N.V 0.3) and passes 1 at grazing
+    for a mirror; against EEVEE's own lobes a uniform world's reflection comes out 7 % low
+    (tests/test_material_render.py)."""
     r = np.asarray(roughness, dtype=np.float64)
     n_v = np.clip(np.asarray(n_v, dtype=np.float64), 0.0, 1.0)
     r0, r1, r2, r3 = -r + 1.0, -0.0275 * r + 0.0425, -0.572 * r + 1.04, 0.022 * r - 0.04
