@@ -401,6 +401,40 @@ def test_plan_computes_the_physical_specular_where_the_scene_allows_and_says_why
     assert not refused["bsdf_specular"] and "needs the physical specular" in refused.effects["bsdf_specular"].reason
 
 
+def test_sync_follows_the_world_from_uniform_to_textured(scene, bpy_module):
+    """A uniform grey world: the material computes its lobes and reflects the world's colour, driven (a new
+    colour needs no rebuild); a texture fed into the Background: the next sync rebuilds it with EEVEE's lobes,
+    Dithered; the texture removed: back to computed lobes, Blended."""
+    import skin_shading
+    from skin_shading.blender import render, sync
+
+    bpy = bpy_module
+    skin_shading.register()
+    try:
+        render.plain_world(scene, (0.2, 0.2, 0.2))
+        obj = _sphere(bpy)
+        bpy.ops.object.light_add(type="SUN")
+        bpy.context.view_layer.objects.active = obj
+        material = skin_shading.apply_skin_material(obj, "PRE_INTEGRATED").material
+        inner = material.node_tree.nodes["Skin Material"].node_tree
+        assert material.surface_render_method == "BLENDED" and "World Colour" in inner.nodes
+        tree = scene.world.node_tree
+        background = next(n for n in tree.nodes if n.type == "BACKGROUND")
+        background.inputs["Color"].default_value = (0.5, 0.1, 0.1, 1.0)
+        assert sync.sync_scene(scene) == []  # a colour is a driven value, not a rebuild
+        texture = tree.nodes.new("ShaderNodeTexNoise")
+        link = tree.links.new(texture.outputs["Color"], background.inputs["Color"])
+        assert sync.sync_scene(scene) == [material.name]
+        inner = material.node_tree.nodes["Skin Material"].node_tree
+        assert material.surface_render_method == "DITHERED" and "World Colour" not in inner.nodes
+        assert "has a texture" in material["skin_shading_plan"]
+        tree.links.remove(link)
+        assert sync.sync_scene(scene) == [material.name]
+        assert material.surface_render_method == "BLENDED"
+    finally:
+        skin_shading.unregister()
+
+
 def test_shadow_edges_turn_red_with_penumbra_scattering(scene, bpy_module):
     import skin_shading
     from skin_shading.blender import render
