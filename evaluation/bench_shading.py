@@ -27,6 +27,13 @@ frame, in the frame's linear values).
 The static counts are what EEVEE compiles per light: nodes after inlining every group (each instance
 counted), the material built with two shadowed suns less the one built with one.
 
+``--per-light N`` measures instead what one more light costs each material (``measure_per_light``): the frame
+with N shadow-casting suns less the frame with one, over N - 1, round by round.  EEVEE's per-frame fixed cost
+cancels there, so shading is most of what is left: the scene where shading dominates.  With one light the
+Principled BSDF's "shading" (its frame less the Emission floor's) is about a second of a 13 s frame on llvmpipe,
+because EEVEE's deferred pipeline spends most of its lighting on every pixel whatever the material (the Emission
+floor included); the one-light ratios are that small, noisy difference's.
+
 ``--fit`` prints the closed form's coefficients fitted to the default LUT (``ANALYTIC_FIT`` of
 ``node_groups/skin_pre_integrated.py``) and its errors, without Blender.
 """
@@ -302,10 +309,7 @@ def measure(size: int = 1024, samples: int = 4, repeats: int = 5, bake_size: int
                  _deep_copy(skins["bilinear4"], "skin, shading group -> constant", _constant_instead_of_group),
                  without_eevee_lighting(skins["bilinear4"], "skin, Shader to RGB -> constant")]
     floor = bench_render._emission()
-    forward_floor = bench_render._emission()
-    forward_floor.name = "Emission, Blended (the forward floor)"
-    forward_floor.surface_render_method = "BLENDED"
-    forward_floor.use_transparency_overlap = False
+    forward_floor = _blended_emission()
     lambert = references.diffuse_material("Diffuse BSDF (Lambert)", normal_image)
     materials = [floor, forward_floor, principled, lambert, *skins.values(), *ablations]
     cpu, wall = time_materials(scene, sphere, materials, repeats, warm_up)
@@ -332,6 +336,137 @@ def measure(size: int = 1024, samples: int = 4, repeats: int = 5, bake_size: int
             "lut_domain": lut_domain_errors(), "per_light": per_light, "fixed": fixed,
             "seconds": time.perf_counter() - started}
 
+
+# -- the cost of a light: the scene where shading dominates ---------------------------------------------------
+
+def _forward_material(name, shader):
+    """A Blended (forward) material: a Diffuse BSDF, or with ``shader`` "shader_to_rgb" the same read through
+    Shader to RGB into an Emission (what any material that reads EEVEE's lighting pays)."""
+    from . import references
+
+    material = references.new_material(name)
+    tree = material.node_tree
+    tree.nodes.clear()
+    closure = tree.nodes.new("ShaderNodeBsdfDiffuse").outputs["BSDF"]
+    if shader == "shader_to_rgb":
+        to_rgb = tree.nodes.new("ShaderNodeShaderToRGB")
+        tree.links.new(closure, to_rgb.inputs["Shader"])
+        emission = tree.nodes.new("ShaderNodeEmission")
+        tree.links.new(to_rgb.outputs["Color"], emission.inputs["Color"])
+        closure = emission.outputs["Emission"]
+    output = tree.nodes.new("ShaderNodeOutputMaterial")
+    tree.links.new(closure, output.inputs["Surface"])
+    material.surface_render_method = "BLENDED"
+    material.use_transparency_overlap = False
+    return material
+
+
+def _blended_emission():
+    """The forward pipeline's floor: the constant Emission, Blended."""
+    from . import bench_render
+
+    material = bench_render._emission()
+    material.name = "Emission, Blended (the forward floor)"
+    material.surface_render_method = "BLENDED"
+    material.use_transparency_overlap = False
+    return material
+
+
+def _show_extra_lights(extra, shown: bool) -> None:
+    import bpy
+
+    for light in extra:
+        light.hide_render = not shown
+    bpy.context.view_layer.update()
+
+
+def measure_per_light(size: int = 768, samples: int = 4, repeats: int = 5, lights: int = 4, bake_size: int = 512,
+                      warm_up: int = 2) -> dict:
+    """What one more light costs each material: the frame with ``lights`` shadow-casting suns less the frame with
+    one, over ``lights - 1``, round by round (interleaved; CPU time), in ``bench render``'s scene with the
+    default look.  EEVEE's per-frame fixed cost cancels; what is left is what grows with the lights: shadow
+    maps, the light loop (EEVEE's deferred one for the Principled BSDF, which its pass runs even for a constant
+    Emission; the forward one for the skin) and the skin's own per-light nodes.  "Shading" subtracts the Blended
+    Emission's per-light cost (shadow maps and light culling, paid by every material).  The skin is built for each
+    light count (its plan scatters up to four lights).  Replaces the open scene."""
+    import bpy
+
+    from skin_shading.blender import bake
+
+    from . import bench_render
+
+    if lights < 2:
+        raise ValueError("measure_per_light needs at least two lights")
+    started = time.perf_counter()
+    scene, sphere = bench_render.build_scene(size, samples)
+    extra = []
+    for index in range(lights - 1):
+        bpy.ops.object.light_add(type="SUN", rotation=(0.9, 0.0, 0.6 + 1.2 * (index + 1) / lights))
+        extra.append(bpy.context.active_object)
+        extra[-1].data.energy = 1.0
+    bpy.context.view_layer.objects.active = sphere
+    normal_image = bench_render._normal_map()
+    principled = bench_render._principled(False, normal_image)
+    sphere.data.materials.append(principled)
+    bake.bake(sphere, bake.BakeSettings(size=bake_size, mm_per_unit=20.0, maps=("curvature", "normals")), scene)
+    skin_many, plan = _variant(scene, sphere, principled, "bilinear4", f"skin, {lights} lights")
+    _show_extra_lights(extra, False)
+    skin_one = _variant(scene, sphere, principled, "bilinear4", "skin, 1 light")[0]
+    floor = bench_render._emission()
+    forward_floor = _blended_emission()
+    shared = [floor, forward_floor, principled, _forward_material("Diffuse BSDF, Blended (forward Lambert)", "diffuse"),
+              _forward_material("Shader to RGB of a Diffuse BSDF (Blended)", "shader_to_rgb")]
+    names = [m.name for m in shared] + ["skin, the default"]
+    conditions = {1: shared + [skin_one], lights: shared + [skin_many]}
+    cpu = {count: {name: [] for name in names} for count in conditions}
+    for round_index in range(warm_up + repeats):
+        for count, materials in conditions.items():
+            _show_extra_lights(extra, count > 1)
+            sphere.material_slots[0].material = materials[0]
+            bpy.ops.render.render(write_still=False)  # untimed: the first frame after the lights change
+            for name, material in zip(names, materials):
+                sphere.material_slots[0].material = material
+                c0 = _cpu()
+                bpy.ops.render.render(write_still=False)
+                if round_index >= warm_up:
+                    cpu[count][name].append(_cpu() - c0)
+    _show_extra_lights(extra, True)
+    rows = per_light_rows(cpu, lights, principled.name, forward_floor.name)
+    return {"size": size, "samples": samples, "repeats": repeats, "lights": lights, "blender": bpy.app.version_string,
+            "plan": plan.lines(), "rows": rows, "seconds": time.perf_counter() - started}
+
+
+def per_light_rows(cpu, lights: int, principled: str, forward_floor: str) -> list[dict]:
+    """``cpu[count][material]``: CPU seconds per round with 1 and with ``lights`` lights.  Per material and round:
+    the cost of one more light (the difference over ``lights - 1``), its ratio to the Principled BSDF's, and the
+    same less the forward floor's per-light cost (shading)."""
+    names = list(cpu[1])
+    per_light = {name: [(b - a) / (lights - 1) for a, b in zip(cpu[1][name], cpu[lights][name])] for name in names}
+    forward, base = per_light[forward_floor], per_light[principled]
+    rows = []
+    for name in names:
+        shading = [m - f for m, f in zip(per_light[name], forward)]
+        rows.append({"material": name, "frame_1_s": cpu[1][name], f"frame_{lights}_s": cpu[lights][name],
+                     "per_light_s": per_light[name], "ratio": [m / b for m, b in zip(per_light[name], base)],
+                     "shading_per_light_s": shading,
+                     "shading_ratio": [a / (b - f) for a, b, f in zip(shading, base, forward)]})
+    return rows
+
+
+def print_per_light(result) -> None:
+    lights = result["lights"]
+    print(f"what one more light costs: {result['lights']} shadowed suns against 1, {result['size']}x{result['size']}, "
+          f"{result['samples']} samples, {result['repeats']} interleaved rounds after warm-up, Blender {result['blender']}")
+    print("per light = (CPU s with the lights - with one) / (lights - 1), round by round; shading = less the Blended "
+          "Emission's per-light cost (shadow maps, culling); ratios to the Principled BSDF's, round by round: "
+          "median [interquartile range] (min-max)")
+    print(f"{'material':44s} {'frame, 1 light s':>31s} {f'frame, {lights} lights s':>31s} {'per light s':>31s} "
+          f"{'x Principled':>27s} {'shading x Principled':>27s}")
+    for row in result["rows"]:
+        print(f"{row['material']:44s} {_spread(row['frame_1_s']):>31s} {_spread(row[f'frame_{lights}_s']):>31s} "
+              f"{_spread(row['per_light_s']):>31s} {_ratio_spread(row['ratio']):>27s} "
+              f"{_ratio_spread(row['shading_ratio']):>27s}")
+    print(f"\n({result['seconds']:.0f} s in all)")
 
 NODE_KEYS = ("LUT lookups", "other lookups", "math", "vector math", "mix", "map range", "closures", "other")
 
@@ -412,15 +547,28 @@ def markdown(result) -> list[str]:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m evaluation.bench_shading",
                                      description=__doc__.splitlines()[0])
-    parser.add_argument("--size", type=int, default=1024, help="frame size in pixels (default 1024)")
+    parser.add_argument("--size", type=int, default=None, dest="size_given",
+                        help="frame size in pixels (default 1024; 768 with --per-light)")
     parser.add_argument("--samples", type=int, default=4, help="EEVEE samples per frame (default 4)")
     parser.add_argument("--repeats", type=int, default=5, help="timed rounds (default 5)")
     parser.add_argument("--fit", action="store_true", help="print the closed form fitted to the default LUT and exit")
+    parser.add_argument("--per-light", type=int, default=None, metavar="N",
+                        help="instead: what one more light costs each material, N shadowed suns against one "
+                             "(frame 768 unless --size is given)")
     parser.add_argument("--json", default=None, help="also write the figures to this JSON file")
     args = parser.parse_args(argv)
     if args.fit:
         return _fit_report()
-    result = measure(args.size, args.samples, args.repeats)
+    if args.per_light is not None:
+        if args.per_light < 2:
+            parser.error("--per-light needs at least 2 lights")
+        result = measure_per_light(args.size_given or 768, args.samples, args.repeats, args.per_light)
+        print_per_light(result)
+        if args.json:
+            with open(args.json, "w") as handle:
+                json.dump({"args": vars(args), **result}, handle, indent=1)
+        return 0
+    result = measure(args.size_given or 1024, args.samples, args.repeats)
     print_tables(result)
     if args.json:
         with open(args.json, "w") as handle:

@@ -48,3 +48,24 @@ def test_bench_report_quick(bpy_module, tmp_path):
         row = next(line for line in section.splitlines() if line.startswith(f"| skin {sampling} ("))
         assert "nan" not in row and " / " in row, row
     assert "Goal: the default look's shading at most 1.5x" in section
+
+
+def test_per_light_rows_cancel_each_materials_fixed_cost():
+    """``bench_shading.per_light_rows`` on frames built as fixed + lights x per-light cost (each material its own
+    fixed cost, drifting round by round): the per-light cost comes back exactly, and the ratios are to the
+    Principled BSDF's, the shading ones less the forward floor's per-light cost.  Fails dividing by the light
+    count instead of the lights added, or with the conditions swapped."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from evaluation.bench_shading import per_light_rows
+
+    fixed = {"floor": 5.0, "Principled": 6.0, "skin": 4.0}
+    cost = {"floor": 0.5, "Principled": 1.5, "skin": 2.5}
+    drift = (0.0, 0.7, -0.3)
+    cpu = {count: {m: [fixed[m] + d + count * cost[m] for d in drift] for m in fixed} for count in (1, 4)}
+    rows = {row["material"]: row for row in per_light_rows(cpu, 4, "Principled", "floor")}
+    for material, row in rows.items():
+        assert all(abs(v - cost[material]) < 1e-12 for v in row["per_light_s"]), row
+    assert all(abs(v - 2.5 / 1.5) < 1e-12 for v in rows["skin"]["ratio"])
+    assert all(abs(v - 2.0 / 1.0) < 1e-12 for v in rows["skin"]["shading_ratio"])
+    assert all(abs(v) < 1e-12 for v in rows["floor"]["shading_ratio"])
+    assert rows["skin"]["frame_4_s"] == cpu[4]["skin"]
