@@ -30,7 +30,7 @@ counted), the material built with two shadowed suns less the one built with one.
 ``--per-light N`` measures instead what one more light costs each material (``measure_per_light``): the frame
 with N shadow-casting suns less the frame with one, over N - 1, round by round.  EEVEE's per-frame fixed cost
 cancels there, so shading is most of what is left: the scene where shading dominates.  With one light the
-Principled BSDF's "shading" (its frame less the Emission floor's) is about a second of a 13 s frame on llvmpipe,
+Principled BSDF's "shading" (its frame less the Emission floor's) is 1-3 s of a 13-16 s frame on llvmpipe,
 because EEVEE's deferred pipeline spends most of its lighting on every pixel whatever the material (the Emission
 floor included); the one-light ratios are that small, noisy difference's.
 
