@@ -339,16 +339,16 @@ def measure(size: int = 1024, samples: int = 4, repeats: int = 5, bake_size: int
 
 # -- the cost of a light: the scene where shading dominates ---------------------------------------------------
 
-def _forward_material(name, shader):
-    """A Blended (forward) material: a Diffuse BSDF, or with ``shader`` "shader_to_rgb" the same read through
-    Shader to RGB into an Emission (what any material that reads EEVEE's lighting pays)."""
+def _forward_material(name, through_shader_to_rgb: bool = False):
+    """A Blended (forward) white Diffuse BSDF, or with ``through_shader_to_rgb`` the same read through Shader to
+    RGB into an Emission (what any material that reads EEVEE's lighting pays)."""
     from . import references
 
     material = references.new_material(name)
     tree = material.node_tree
     tree.nodes.clear()
     closure = tree.nodes.new("ShaderNodeBsdfDiffuse").outputs["BSDF"]
-    if shader == "shader_to_rgb":
+    if through_shader_to_rgb:
         to_rgb = tree.nodes.new("ShaderNodeShaderToRGB")
         tree.links.new(closure, to_rgb.inputs["Shader"])
         emission = tree.nodes.new("ShaderNodeEmission")
@@ -414,8 +414,8 @@ def measure_per_light(size: int = 768, samples: int = 4, repeats: int = 5, light
     skin_one = _variant(scene, sphere, principled, "bilinear4", "skin, 1 light")[0]
     floor = bench_render._emission()
     forward_floor = _blended_emission()
-    shared = [floor, forward_floor, principled, _forward_material("Diffuse BSDF, Blended (forward Lambert)", "diffuse"),
-              _forward_material("Shader to RGB of a Diffuse BSDF (Blended)", "shader_to_rgb")]
+    shared = [floor, forward_floor, principled, _forward_material("Diffuse BSDF, Blended (forward Lambert)"),
+              _forward_material("Shader to RGB of a Diffuse BSDF (Blended)", through_shader_to_rgb=True)]
     names = [m.name for m in shared] + ["skin, the default"]
     conditions = {1: shared + [skin_one], lights: shared + [skin_many]}
     cpu = {count: {name: [] for name in names} for count in conditions}
