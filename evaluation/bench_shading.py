@@ -34,6 +34,11 @@ Principled BSDF's "shading" (its frame less the Emission floor's) is 1-3 s of a 
 because EEVEE's deferred pipeline spends most of its lighting on every pixel whatever the material (the Emission
 floor included); the one-light ratios are that small, noisy difference's.
 
+``--node-costs N`` measures the cost model behind the per-light groups (``measure_node_costs``): what N Math
+nodes, N Vector Math nodes, four copies of the same N Math nodes and N / 4 Closest lookups add to a Blended
+constant Emission's frame.  EEVEE's compiler does not merge the copies, so what every light shares is computed
+once by the material (the groups' ``material_instance`` variants).
+
 ``--fit`` prints the closed form's coefficients fitted to the default LUT (``ANALYTIC_FIT`` of
 ``node_groups/skin_pre_integrated.py``) and its errors, without Blender.
 """
@@ -52,6 +57,9 @@ import numpy as np
 
 #: Variants benchmarked, in table order.
 SAMPLINGS = ("bilinear4", "linear", "shared_gb", "analytic")
+#: The per-light table's row of each sampling's skin.
+SKIN_ROW = {"bilinear4": "skin, the default", "linear": "skin, EEVEE Linear", "shared_gb": "skin, Shared Green/Blue",
+            "analytic": "skin, Analytic Fit"}
 #: What the counter reports, by node type (after inlining).
 MATH_TYPES = {"MATH": "math", "VECT_MATH": "vector math", "MIX": "mix", "MAP_RANGE": "map range", "CLAMP": "math"}
 
@@ -67,26 +75,78 @@ def count_nodes(tree, counts: Counter | None = None) -> Counter:
     """Nodes of ``tree`` with every group inlined (a group instanced twice counts twice): ``LUT lookups``
     (Image Texture nodes reading an image tagged as a LUT), ``other lookups``, ``math``, ``vector math``,
     ``mix``, ``map range``, ``closures`` (BSDFs, Shader to RGB, emission), ``other``.  Group and
-    reroute nodes and the group's input and output nodes are not counted."""
-    from skin_shading.blender import images
-
+    reroute nodes and the group's input and output nodes are not counted; nor is whether a node is
+    used (``compiled_nodes`` counts what EEVEE compiles)."""
     counts = Counter() if counts is None else counts
     for node in tree.nodes:
-        if node.type == "GROUP":
-            if node.node_tree is not None:
-                count_nodes(node.node_tree, counts)
-        elif node.type in ("GROUP_INPUT", "GROUP_OUTPUT", "REROUTE", "FRAME", "OUTPUT_MATERIAL", "OUTPUT_AOV"):
-            continue
-        elif node.type == "TEX_IMAGE":
-            is_lut = node.image is not None and images.LUT_KEY in node.image
-            counts["LUT lookups" if is_lut else "other lookups"] += 1
-        elif node.type in MATH_TYPES:
-            counts[MATH_TYPES[node.type]] += 1
-        elif node.type.startswith("BSDF") or node.type in ("SHADERTORGB", "EMISSION", "ADD_SHADER", "MIX_SHADER"):
-            counts["closures"] += 1
-        else:
-            counts["other"] += 1
+        if node.type == "GROUP" and node.node_tree is not None:
+            count_nodes(node.node_tree, counts)
+        category = _category(node)
+        if category is not None:
+            counts[category] += 1
     return counts
+
+
+def _category(node):
+    """``count_nodes``' key of a node, or None for those it does not count."""
+    from skin_shading.blender import images
+
+    if node.type in ("GROUP", "GROUP_INPUT", "GROUP_OUTPUT", "REROUTE", "FRAME", "OUTPUT_MATERIAL", "OUTPUT_AOV"):
+        return None
+    if node.type == "TEX_IMAGE":
+        return "LUT lookups" if node.image is not None and images.LUT_KEY in node.image else "other lookups"
+    if node.type in MATH_TYPES:
+        return MATH_TYPES[node.type]
+    if node.type.startswith("BSDF") or node.type in ("SHADERTORGB", "EMISSION", "ADD_SHADER", "MIX_SHADER"):
+        return "closures"
+    return "other"
+
+
+def compiled_nodes(material) -> Counter:
+    """What EEVEE compiles of ``material``: the nodes its EEVEE output depends on, every group inlined (an
+    instance counted each time, only the outputs it uses), by ``count_nodes``' keys.  EEVEE's code generator
+    leaves out the rest (a group's unused outputs, AOV outputs), and its compiler does not merge repeats."""
+    counts = Counter()
+    outputs = [n for n in material.node_tree.nodes if n.type == "OUTPUT_MATERIAL" and n.target in ("EEVEE", "ALL")]
+    active = [n for n in outputs if n.is_active_output] or outputs
+    if outputs:
+        _walk(material.node_tree, [(active[0], socket) for socket in active[0].inputs], counts)
+    return counts
+
+
+def _walk(tree, sinks, counts) -> set:
+    """Count the nodes of ``tree`` that ``sinks`` ((node, input socket) pairs) depend on; returns the names of
+    the group inputs they reach."""
+    links = {}
+    for link in tree.links:
+        if not link.is_muted:
+            links.setdefault((link.to_node.name, link.to_socket.identifier), []).append(link)
+    stack = [(l.from_node, l.from_socket) for node, socket in sinks for l in links.get((node.name, socket.identifier), ())]
+    seen, group_inputs = set(), set()
+    while stack:
+        node, socket = stack.pop()
+        per_socket = node.type in ("GROUP", "GROUP_INPUT")  # a group's outputs lead to different inner nodes
+        key = (node.name, socket.identifier if per_socket else "")
+        if key in seen:
+            continue
+        seen.add(key)
+        if node.type == "GROUP_INPUT":
+            group_inputs.add(socket.name)
+            continue
+        if node.type == "GROUP":
+            if node.node_tree is None:
+                continue
+            inner_outputs = [n for n in node.node_tree.nodes if n.type == "GROUP_OUTPUT" and n.is_active_output]
+            inner_sinks = [(n, s) for n in inner_outputs for s in n.inputs if s.name == socket.name]
+            used = _walk(node.node_tree, inner_sinks, counts)
+            sources = [s for s in node.inputs if s.name in used]
+        else:
+            category = _category(node)
+            if category is not None:
+                counts[category] += 1
+            sources = list(node.inputs)
+        stack += [(l.from_node, l.from_socket) for s in sources for l in links.get((node.name, s.identifier), ())]
+    return group_inputs
 
 
 def skin_tree(material):
@@ -268,7 +328,7 @@ def _static_counts(scene, sphere, skins):
 
     from skin_shading.blender.material import apply_skin_material
 
-    one = {s: count_nodes(skin_tree(m)) for s, m in skins.items()}
+    one = {s: compiled_nodes(m) for s, m in skins.items()}
     bpy.ops.object.light_add(type="SUN", rotation=(0.4, 0.3, -0.8))
     second = bpy.context.active_object
     second.data.energy = 1.0
@@ -277,7 +337,7 @@ def _static_counts(scene, sphere, skins):
     for sampling, material in skins.items():
         sphere.material_slots[0].material = material
         apply_skin_material(sphere, None, scene=scene)
-        per_light[sampling] = count_nodes(skin_tree(material)) - one[sampling]
+        per_light[sampling] = compiled_nodes(material) - one[sampling]
         fixed[sampling] = one[sampling] - per_light[sampling]
     bpy.data.objects.remove(second)
     for sampling, material in skins.items():  # back to one sun
@@ -381,14 +441,16 @@ def _show_extra_lights(extra, shown: bool) -> None:
 
 
 def measure_per_light(size: int = 768, samples: int = 4, repeats: int = 5, lights: int = 4, bake_size: int = 512,
-                      warm_up: int = 2) -> dict:
+                      warm_up: int = 2, samplings=("bilinear4",), references_only: bool = False) -> dict:
     """What one more light costs each material: the frame with ``lights`` shadow-casting suns less the frame with
     one, over ``lights - 1``, round by round (interleaved; CPU time), in ``bench render``'s scene with the
     default look.  EEVEE's per-frame fixed cost cancels; what is left is what grows with the lights: shadow
     maps, the light loop (EEVEE's deferred one for the Principled BSDF, which its pass runs even for a constant
     Emission; the forward one for the skin) and the skin's own per-light nodes.  "Shading" subtracts the Blended
     Emission's per-light cost (shadow maps and light culling, paid by every material).  The skin is built for each
-    light count (its plan scatters up to four lights).  Replaces the open scene."""
+    light count (its plan scatters up to four lights), once per LUT sampling in ``samplings``; with
+    ``references_only`` the rows are the Principled BSDF, the forward floor and EEVEE's forward light loop only
+    (a shorter run).  Replaces the open scene."""
     import bpy
 
     from skin_shading.blender import bake
@@ -409,15 +471,18 @@ def measure_per_light(size: int = 768, samples: int = 4, repeats: int = 5, light
     principled = bench_render._principled(False, normal_image)
     sphere.data.materials.append(principled)
     bake.bake(sphere, bake.BakeSettings(size=bake_size, mm_per_unit=20.0, maps=("curvature", "normals")), scene)
-    skin_many, plan = _variant(scene, sphere, principled, "bilinear4", f"skin, {lights} lights")
+    skins_many = [_variant(scene, sphere, principled, sampling, f"skin {sampling}, {lights} lights")
+                  for sampling in samplings]
+    plan = skins_many[0][1]
     _show_extra_lights(extra, False)
-    skin_one = _variant(scene, sphere, principled, "bilinear4", "skin, 1 light")[0]
-    floor = bench_render._emission()
+    skins_one = [_variant(scene, sphere, principled, sampling, f"skin {sampling}, 1 light")[0] for sampling in samplings]
     forward_floor = _blended_emission()
-    shared = [floor, forward_floor, principled, _forward_material("Diffuse BSDF, Blended (forward Lambert)"),
-              _forward_material("Shader to RGB of a Diffuse BSDF (Blended)", through_shader_to_rgb=True)]
-    names = [m.name for m in shared] + ["skin, the default"]
-    conditions = {1: shared + [skin_one], lights: shared + [skin_many]}
+    shared = [forward_floor, principled, _forward_material("Diffuse BSDF, Blended (forward Lambert)")]
+    if not references_only:
+        shared = [bench_render._emission()] + shared + [
+            _forward_material("Shader to RGB of a Diffuse BSDF (Blended)", through_shader_to_rgb=True)]
+    names = [m.name for m in shared] + [SKIN_ROW[sampling] for sampling in samplings]
+    conditions = {1: shared + skins_one, lights: shared + [material for material, _ in skins_many]}
     cpu = {count: {name: [] for name in names} for count in conditions}
     for round_index in range(warm_up + repeats):
         for count, materials in conditions.items():
@@ -468,6 +533,148 @@ def print_per_light(result) -> None:
               f"{_ratio_spread(row['shading_ratio']):>27s}")
     print(f"\n({result['seconds']:.0f} s in all)")
 
+# -- what a node costs: the cost model behind the per-light work ------------------------------------------------
+
+def _chain_material(name, build):
+    """A Blended material (the skin's pipeline) emitting ``build(tree, x, y)`` of the position's x and y."""
+    from . import references
+
+    material = references.new_material(name)
+    tree = material.node_tree
+    tree.nodes.clear()
+    emission = tree.nodes.new("ShaderNodeEmission")
+    tree.links.new(emission.outputs["Emission"], tree.nodes.new("ShaderNodeOutputMaterial").inputs["Surface"])
+    separate = tree.nodes.new("ShaderNodeSeparateXYZ")
+    tree.links.new(tree.nodes.new("ShaderNodeNewGeometry").outputs["Position"], separate.inputs["Vector"])
+    value = build(tree, separate.outputs["X"], separate.outputs["Y"])
+    if value is not None:
+        tree.links.new(value, emission.inputs["Color"])
+    material.surface_render_method = "BLENDED"
+    material.use_transparency_overlap = False
+    return material
+
+
+def _math_chain(tree, x, count, vector=False):
+    """``count`` dependent Multiply Add nodes (Math, or Vector Math on (x, x, x)), each with its own constants (uniforms
+    in EEVEE: nothing folds)."""
+    value = x
+    for index in range(count):
+        node = tree.nodes.new("ShaderNodeVectorMath" if vector else "ShaderNodeMath")
+        node.operation = "MULTIPLY_ADD"
+        tree.links.new(value, node.inputs[0])
+        scale, offset = 0.9 + 0.001 * (index % 7), 0.01 * (index % 5)
+        node.inputs[1].default_value = (scale,) * 3 if vector else scale
+        node.inputs[2].default_value = (offset,) * 3 if vector else offset
+        value = node.outputs[0]
+    return value
+
+
+def _sum(tree, sockets, vector=False):
+    total = sockets[0]
+    for socket in sockets[1:]:
+        node = tree.nodes.new("ShaderNodeVectorMath" if vector else "ShaderNodeMath")
+        node.operation = "ADD"
+        tree.links.new(total, node.inputs[0])
+        tree.links.new(socket, node.inputs[1])
+        total = node.outputs[0]
+    return total
+
+
+def _lookups(tree, x, y, count, image):
+    """``count`` Closest reads of ``image``, each at its own coordinate (a Multiply Add and a Combine XYZ), summed."""
+    reads = []
+    for index in range(count):
+        u = tree.nodes.new("ShaderNodeMath")
+        u.operation = "MULTIPLY_ADD"
+        tree.links.new(x, u.inputs[0])
+        u.inputs[1].default_value, u.inputs[2].default_value = 0.3 + 0.001 * index, 0.5
+        uv = tree.nodes.new("ShaderNodeCombineXYZ")
+        tree.links.new(u.outputs[0], uv.inputs["X"])
+        tree.links.new(y, uv.inputs["Y"])
+        texture = tree.nodes.new("ShaderNodeTexImage")
+        texture.image, texture.interpolation, texture.extension = image, "Closest", "EXTEND"
+        tree.links.new(uv.outputs[0], texture.inputs["Vector"])
+        reads.append(texture.outputs["Color"])
+    return _sum(tree, reads, vector=True)
+
+
+def static_counts_only(bake_size: int = 64) -> dict:
+    """The static counts alone (``_static_counts``: what EEVEE compiles per light and the fixed rest, per LUT
+    sampling), in ``bench render``'s scene at a tiny size: deterministic, no timing.  Replaces the open scene."""
+    from skin_shading.blender import bake
+
+    from . import bench_render
+
+    scene, sphere = bench_render.build_scene(32, 1)
+    principled = bench_render._principled(False, bench_render._normal_map())
+    sphere.data.materials.append(principled)
+    bake.bake(sphere, bake.BakeSettings(size=bake_size, mm_per_unit=20.0, maps=("curvature", "normals")), scene)
+    skins = _variants(scene, sphere, principled)[0]
+    per_light, fixed = _static_counts(scene, sphere, skins)
+    return {"per_light": per_light, "fixed": fixed}
+
+
+def print_static_counts(result) -> None:
+    print("nodes EEVEE compiles (the skin's EEVEE output and what it depends on, groups inlined): per light (two "
+          "shadowed suns less one) and the fixed rest, by LUT sampling")
+    print(f"{'sampling':10s} " + " ".join(f"{k:>13s}" for k in NODE_KEYS) + f" {'total':>7s} | fixed total")
+    for sampling in SAMPLINGS:
+        c, fixed = result["per_light"][sampling], result["fixed"][sampling]
+        print(f"{sampling:10s} " + " ".join(f"{c[k]:13d}" for k in NODE_KEYS) + f" {sum(c.values()):7d} | "
+              f"{sum(fixed.values())} ({fixed['LUT lookups']} LUT lookups)")
+
+
+def measure_node_costs(size: int = 512, samples: int = 4, repeats: int = 5, count: int = 400, warm_up: int = 2) -> dict:
+    """What one node costs a frame in EEVEE's forward (Blended) pipeline, the skin's: ``count`` Math nodes, as many
+    Vector Math nodes, four identical copies of the Math chain (does EEVEE's compiler merge repeats?) and
+    ``count`` / 4 Closest image lookups, each a Blended Emission on ``bench render``'s sphere, less a constant
+    Emission's frame, round by round (CPU time).  Replaces the open scene."""
+    import bpy
+
+    from . import bench_render
+
+    started = time.perf_counter()
+    scene, sphere = bench_render.build_scene(size, samples)
+    image = bpy.data.images.new("node cost texture", 256, 256, float_buffer=True)
+    image.pixels.foreach_set(np.random.default_rng(1).random(256 * 256 * 4).astype(np.float32))
+    image.colorspace_settings.is_data = True
+    lookups = max(count // 4, 1)
+    specs = [("constant Emission (floor)", None, lambda t, x, y: None),
+             (f"{count} Math", count, lambda t, x, y: _math_chain(t, x, count)),
+             (f"{count} Vector Math", count, lambda t, x, y: _math_chain(t, x, count, vector=True)),
+             (f"4 copies of the same {count} Math", 4 * count, lambda t, x, y: _sum(t, [_math_chain(t, x, count)
+                                                                                       for _ in range(4)])),
+             (f"{lookups} Closest lookups (+ 3 nodes each)", lookups, lambda t, x, y: _lookups(t, x, y, lookups, image))]
+    materials = [_chain_material(name, build) for name, _, build in specs]
+    sphere.data.materials.append(materials[0])
+    cpu, _ = time_materials(scene, sphere, materials, repeats, warm_up)
+    units = {name: unit for name, unit, _ in specs if unit}
+    return {"size": size, "samples": samples, "repeats": repeats, "count": count, "blender": bpy.app.version_string,
+            "rows": node_cost_rows(cpu, specs[0][0], units), "seconds": time.perf_counter() - started}
+
+
+def node_cost_rows(cpu, floor: str, units: dict) -> list[dict]:
+    """``cpu[material]``: CPU seconds per round; ``units[material]``: how many nodes (or lookups) it adds to the
+    floor's.  Per material and round: the frame less the floor's, and that over its units in ms."""
+    rows = []
+    for name, unit in units.items():
+        extra = [c - f for c, f in zip(cpu[name], cpu[floor])]
+        rows.append({"material": name, "units": unit, "frame_s": cpu[name], "over_floor_s": extra,
+                     "ms_per_unit": [1000.0 * e / unit for e in extra]})
+    return rows
+
+
+def print_node_costs(result) -> None:
+    print(f"what a node costs EEVEE's forward pipeline: a sphere filling {result['size']}x{result['size']}, "
+          f"{result['samples']} samples, {result['repeats']} interleaved rounds after warm-up, Blender {result['blender']}; "
+          "CPU time less a constant Emission's, round by round: median [interquartile range] (min-max)")
+    print(f"{'material':44s} {'frame s':>31s} {'over the floor s':>31s} {'ms per node (lookup)':>31s}")
+    for row in result["rows"]:
+        print(f"{row['material']:44s} {_spread(row['frame_s']):>31s} {_spread(row['over_floor_s']):>31s} "
+              f"{_spread(row['ms_per_unit'], 2):>31s}")
+    print(f"\n({result['seconds']:.0f} s in all)")
+
+
 NODE_KEYS = ("LUT lookups", "other lookups", "math", "vector math", "mix", "map range", "closures", "other")
 
 
@@ -490,12 +697,8 @@ def print_tables(result) -> None:
     print("\nerror over the LUT's domain (N.L in [-1, 1], s in [0, 1]):")
     for sampling in SAMPLINGS:
         print(f"  {sampling:10s} {result['lut_domain'][sampling]}")
-    print("\nnodes EEVEE compiles after inlining: per light (two suns less one) | fixed")
-    print(f"{'sampling':10s} " + " ".join(f"{k:>13s}" for k in NODE_KEYS) + f" {'total':>7s} | fixed total")
-    for sampling in SAMPLINGS:
-        c, fixed = result["per_light"][sampling], result["fixed"][sampling]
-        print(f"{sampling:10s} " + " ".join(f"{c[k]:13d}" for k in NODE_KEYS) + f" {sum(c.values()):7d} | "
-              f"{sum(fixed.values())} ({fixed['LUT lookups']} LUT lookups)")
+    print()
+    print_static_counts(result)
     print(f"\n({result['seconds']:.0f} s in all)")
 
 
@@ -548,21 +751,53 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m evaluation.bench_shading",
                                      description=__doc__.splitlines()[0])
     parser.add_argument("--size", type=int, default=None, dest="size_given",
-                        help="frame size in pixels (default 1024; 768 with --per-light)")
+                        help="frame size in pixels (default 1024; 768 with --per-light, 512 with --node-costs)")
     parser.add_argument("--samples", type=int, default=4, help="EEVEE samples per frame (default 4)")
     parser.add_argument("--repeats", type=int, default=5, help="timed rounds (default 5)")
     parser.add_argument("--fit", action="store_true", help="print the closed form fitted to the default LUT and exit")
     parser.add_argument("--per-light", type=int, default=None, metavar="N",
                         help="instead: what one more light costs each material, N shadowed suns against one "
                              "(frame 768 unless --size is given)")
+    parser.add_argument("--samplings", default="bilinear4", metavar="LIST",
+                        help=f"with --per-light: the skin's LUT samplings to time, comma-separated, of {', '.join(SAMPLINGS)} "
+                             "(default bilinear4, the default look)")
+    parser.add_argument("--references-only", action="store_true",
+                        help="with --per-light: of the reference materials only the Principled BSDF, the forward floor "
+                             "and the forward Diffuse BSDF (a shorter run)")
+    parser.add_argument("--node-costs", type=int, default=None, metavar="N",
+                        help="instead: what a node costs a frame: N Math nodes, N Vector Math nodes, four copies of the "
+                             "same N Math nodes and N/4 Closest lookups, each less a constant Emission (frame 512 "
+                             "unless --size is given)")
+    parser.add_argument("--counts", action="store_true",
+                        help="instead: only the static counts (nodes EEVEE compiles per light, per sampling; no timing)")
     parser.add_argument("--json", default=None, help="also write the figures to this JSON file")
     args = parser.parse_args(argv)
     if args.fit:
         return _fit_report()
+    if args.counts:
+        import bpy
+
+        print(f"Blender {bpy.app.version_string}")
+        print_static_counts(static_counts_only())
+        return 0
+    if args.node_costs is not None:
+        if args.node_costs < 4:
+            parser.error("--node-costs needs at least 4 nodes")
+        result = measure_node_costs(args.size_given or 512, args.samples, args.repeats, args.node_costs)
+        print_node_costs(result)
+        if args.json:
+            with open(args.json, "w") as handle:
+                json.dump({"args": vars(args), **result}, handle, indent=1)
+        return 0
     if args.per_light is not None:
         if args.per_light < 2:
             parser.error("--per-light needs at least 2 lights")
-        result = measure_per_light(args.size_given or 768, args.samples, args.repeats, args.per_light)
+        samplings = tuple(name.strip() for name in args.samplings.split(",") if name.strip())
+        unknown = [name for name in samplings if name not in SAMPLINGS]
+        if unknown or not samplings:
+            parser.error(f"--samplings: unknown {', '.join(unknown) or '(none given)'}; choose from {', '.join(SAMPLINGS)}")
+        result = measure_per_light(args.size_given or 768, args.samples, args.repeats, args.per_light,
+                                   samplings=samplings, references_only=args.references_only)
         print_per_light(result)
         if args.json:
             with open(args.json, "w") as handle:

@@ -45,7 +45,8 @@ simulates transmission; the group then has a Thickness input (mm), fed from the 
 ``normals`` (baked, blend or single), ``eevee_lambert``, ``shadows``, ``shadow_scatter``, ``transmission``,
 ``specular`` (PAPER or PHYSICAL), ``bsdf_specular``, ``world_specular`` ({"node": the world's Background
 node} or None; bound ``@world``), ``radius_units`` (the profile's mean scattering distance per
-channel in Blender units), ``interfaces`` (the sub-groups' outputs, by key); bound data-blocks:
+channel in Blender units), ``lut_rows`` ({height, min_radius_mm} of the LUT, for the rows the shading group
+takes as inputs), ``interfaces`` (the sub-groups' outputs, by key); bound data-blocks:
 ``@shading``, ``@light_<TYPE>``, ``@mix``, ``@mix_shadowed``, ``@transmission``, ``@light:<name>`` and
 ``@light_data:<name>``.
 """
@@ -53,7 +54,7 @@ channel in Blender units), ``interfaces`` (the sub-groups' outputs, by key); bou
 import math
 
 NAME = "Skin Material"
-VERSION = 3
+VERSION = 4
 DESCRIPTION = "The skin material's shading: every light, EEVEE's shadows and world, scattering and specular"
 
 #: Skin's reflectance at normal incidence (IOR 1.4).
@@ -187,19 +188,33 @@ def build(g, params):
         thickness = g.math("DIVIDE", thickness, scale, label="Thickness / Scale")
     intensity = g.math("MULTIPLY", inputs["Specular Intensity"], inputs["specular_map"], label="Specular Level")
     lobe_roughness = _lobe_roughness(g, inputs) if lobes_in_nodes else None
+    view_terms = _view_terms(g, detailed, view, lobe_roughness) if lobes_in_nodes else None
     paper_specular = (0.0, 0.0, 0.0) if physical else g.vmath(
         "SCALE", PAPER_SPECULAR, scale=intensity, label="Specular Color")
 
+    # The per-light groups (their ``material_instance`` variants) take unit vectors: each is normalised here
+    # once, not once a light (EEVEE's compiler does not merge the repeats).
+    unit_smooth = g.normalize(smooth, label="Smooth Normal Unit")
     channel = {}
     if normals == "baked":
         for name in ("Red", "Green", "Blue"):
-            channel[name] = _normal_or(g, inputs[name], detailed, f"{name} Normal")
+            channel[name] = g.normalize(_normal_or(g, inputs[name], detailed, f"{name} Normal"),
+                                        label=f"{name} Normal Unit")
         lambert_normal = channel["Green"]
     elif normals == "blend":
         lambert_normal = g.normalize(g.mix(inputs["Green Softening"], detailed, smooth, label="Lambert Blend"),
                                      label="Lambert Normal")
     else:
-        lambert_normal = smooth
+        lambert_normal = unit_smooth
+    unit_detailed = g.normalize(detailed, label="Detailed Normal Unit") if pre_integrated else None
+    unit_view = g.normalize(view, label="View Unit") if pre_integrated else None
+    # The LUT's rows (curvature only) once for every light, where the shading group takes them.
+    shading_inputs = {i["name"] for i in interfaces["shading"].interface if i["in_out"] == "INPUT"}
+    lut_rows = None
+    if pre_integrated and "LUT Row v0" in shading_inputs:
+        rows = params["lut_rows"]
+        lut_rows = dict(zip(("LUT Row v0", "LUT Row v1", "LUT Row Weight"),
+                            g.lut_rows(curvature, rows["height"], rows["min_radius_mm"])))
 
     per_light, lambert_only = [], []
     for light in params["lights"]:
@@ -213,13 +228,14 @@ def build(g, params):
             continue
         direction = light_node["Direction"]
         shade_inputs = {"Normal": detailed, "Light Direction": direction, "View Direction": view}
-        if pre_integrated:
-            shade_inputs.update({"Curvature": curvature, "Specular Alpha": inputs["shininess_map"],
-                                 "Specular Color": paper_specular})
+        if pre_integrated:  # the material_instance variant: unit vectors, the LUT's rows
+            shade_inputs.update({"Normal": unit_detailed, "View Direction": unit_view, "Curvature": curvature,
+                                 "Specular Alpha": inputs["shininess_map"], "Specular Color": paper_specular,
+                                 **(lut_rows or {})})
             if normals == "baked":
                 shade_inputs.update({f"{c} Normal": channel[c] for c in ("Red", "Green", "Blue")})
             elif normals == "blend":
-                shade_inputs["Smooth Normal"] = smooth
+                shade_inputs["Smooth Normal"] = unit_smooth
                 shade_inputs.update({f"{c} Softening": inputs[f"{c} Softening"] for c in ("Red", "Green", "Blue")})
         else:
             shade_inputs.update({"Wrap": inputs["Wrap"], "Scatter Width": inputs["Scatter Width"],
@@ -234,38 +250,46 @@ def build(g, params):
         to_rgb = g.node("ShaderNodeShaderToRGB", "EEVEE Lighting")
         g.link(g.socket(diffuse_bsdf, "BSDF", "SHADER"), to_rgb, "Shader")
         lit = g.socket(to_rgb, "Color", "COLOR")
+    # saturate(N_s.L) once a light: the visibility estimate and the light's mix both use it.
+    lambert_cosine = {}
+    if eevee_lambert:
+        for light, light_node, _, _ in per_light + lambert_only:
+            lambert_cosine[light["name"]] = g.maximum(
+                g.dot(lambert_normal, light_node["Direction"], label=f"N_s.L {light['name']}"), 0.0,
+                label=f"N_s.L+ {light['name']}")
     visibility = None
     if params.get("shadows") and per_light:
-        visibility = _visibility(g, lit, per_light + lambert_only, lambert_normal)
+        visibility = _visibility(g, lit, per_light + lambert_only, lambert_cosine)
 
     scatter, specular = [], []
     for light, light_node, shading, (diffuse_factor, specular_factor) in per_light:
         shadowed = bool(params.get("shadows")) and light.get("shadowed", True)
         light_specular = shading["Specular" if pre_integrated else "Specular Color"]
         if lobes_in_nodes:
-            light_specular = _physical_specular(g, lobe_roughness, detailed, view, light_node["Direction"], intensity,
-                                                light_node.get("Angular Radius"), light["name"])
+            light_specular = _physical_specular(g, lobe_roughness, view_terms, detailed, view, light_node["Direction"],
+                                                intensity, light_node.get("Angular Radius"), light["name"])
+        # (the groups' material_instance variant: the light's factors go in, its outputs come out scaled)
         mix_inputs = {"Diffuse": shading["Diffuse" if pre_integrated else "Diffuse Color"],
                       "Specular": light_specular,
-                      "Radiance": light_node["Radiance"], "Light Direction": light_node["Direction"]}
+                      "Radiance": light_node["Radiance"], "Light Direction": light_node["Direction"],
+                      "Diffuse Factor": diffuse_factor, "Specular Factor": specular_factor}
         if eevee_lambert:
-            mix_inputs["Lambert Normal"] = lambert_normal
+            mix_inputs["Lambert"] = lambert_cosine[light["name"]]
         if shadowed:
-            mix_inputs.update({"Geometry Normal": smooth, "Visibility": visibility})
+            mix_inputs.update({"Geometry Normal": unit_smooth, "Visibility": visibility})
             if params.get("shadow_scatter"):
                 mix_inputs["Penumbra Width"] = penumbra
         key = "mix_shadowed" if shadowed else "mix"
         mix = g.group(f"Mix {light['name']}", key, interfaces[key], mix_inputs)
-        # EEVEE scales the light's diffuse and specular by its factors (S included).
-        scatter.append(g.vmath("SCALE", mix["Scatter"], scale=diffuse_factor, label=f"Scatter x Factor {light['name']}"))
+        # EEVEE scales the light's diffuse and specular by its factors (S included): the mix's outputs are.
+        scatter.append(mix["Scatter"])
         if thickness is not None:  # light through thin parts: no shadow (see node_groups/skin_transmission.py)
             through = g.group(f"Transmission {light['name']}", "transmission", interfaces["transmission"],
                               {"Thickness": thickness, "Normal": smooth, "Light Direction": light_node["Direction"],
                                "Radiance": light_node["Radiance"]})
             scatter.append(g.vmath("SCALE", through["Transmission"], scale=diffuse_factor,
                                    label=f"Transmission x Factor {light['name']}"))
-        specular.append(g.vmath("SCALE", mix["Specular"], scale=specular_factor,
-                                label=f"Specular x Factor {light['name']}"))
+        specular.append(mix["Specular"])
 
     diffuse_light = _total(g, scatter, "Scatter Sum")
     if lit is not None:
@@ -329,36 +353,46 @@ def _lobe_roughness(g, inputs):
     return roughness, g.math("MULTIPLY", split, LOBES[1][1], label="Second Lobe Weight")
 
 
-def _physical_specular(g, lobe_roughness, normal, view, light, intensity, angular_radius, name):
+def _view_terms(g, normal, view, lobe_roughness):
+    """What every light's physical specular shares: 2 N.V (N.V clamped above 0), N.V^2 and each lobe's
+    roughness^2 (its alpha before the light widens it)."""
+    n_v = g.maximum(g.dot(normal, view, label="N.V Specular"), 1e-4, label="N.V+ Specular")
+    alphas = [g.math("MULTIPLY", r, r, label=f"alpha {scale:g}") for (scale, _), r in zip(LOBES, lobe_roughness[0])]
+    return (g.math("MULTIPLY", n_v, 2.0, label="2 N.V Specular"), g.math("MULTIPLY", n_v, n_v, label="N.V^2 Specular"),
+            alphas)
+
+
+def _physical_specular(g, lobe_roughness, view_terms, normal, view, light, intensity, angular_radius, name):
     """One light's physical specular per unit radiance (``core.shading.physical_specular``): per lobe
     pi D Vis saturate(N.L) = a2 Vis N.L / (N.H^2 (a2 - 1) + 1)^2 (GGX, alpha widened by half the light's
-    angular radius, Smith's height-correlated Vis), the lobes mixed, times intensity x Schlick(V.H)."""
+    angular radius, Smith's height-correlated Vis = 0.5 / (N.L Lv + N.V Ll), computed as
+    a2 N.L / ((2 N.L Lv + 2 N.V Ll) den^2)), the lobes mixed, times intensity x Schlick(V.H).  The sum is
+    positive (N.V >= 1e-4, Ll >= alpha >= 1e-3) and Math Divide gives 0 for 0/0 besides.  ``view_terms``
+    holds what every light shares (``_view_terms``)."""
     half = g.normalize(g.vmath("ADD", view, light, label=f"V + L {name}"), label=f"H {name}")
     n_l = g.saturate(g.dot(normal, light, label=f"N.L {name}"), label=f"N.L+ {name}")
-    n_v = g.maximum(g.dot(normal, view, label=f"N.V {name}"), 1e-4, label=f"N.V+ {name}")
+    two_n_v, n_v2, base_alphas = view_terms  # the same for every light: computed once
+    two_n_l = g.math("MULTIPLY", n_l, 2.0, label=f"2 N.L {name}")
     n_h = g.saturate(g.dot(normal, half, label=f"N.H {name}"), label=f"N.H+ {name}")
     n_h2 = g.math("MULTIPLY", n_h, n_h, label=f"N.H^2 {name}")
-    n_v2 = g.math("MULTIPLY", n_v, n_v, label=f"N.V^2 {name}")
     n_l2 = g.math("MULTIPLY", n_l, n_l, label=f"N.L^2 {name}")
-    roughness, weight = lobe_roughness
+    weight = lobe_roughness[1]
     lobes = []
-    for (scale, _), r in zip(LOBES, roughness):
+    for (scale, _), alpha in zip(LOBES, base_alphas):
         tag = f"{scale:g} {name}"
-        alpha = g.math("MULTIPLY", r, r, label=f"alpha {tag}")
         if angular_radius is not None:
             alpha = g.multiply_add(angular_radius, 0.5, alpha, label=f"alpha widened {tag}")
         alpha = g.math("MINIMUM", g.maximum(alpha, 1e-3, label=f"alpha > 0 {tag}"), 1.0, label=f"alpha <= 1 {tag}")
         a2 = g.math("MULTIPLY", alpha, alpha, label=f"a2 {tag}")
         one_minus = g.math("SUBTRACT", 1.0, a2, label=f"1 - a2 {tag}")
         denominator = g.multiply_add(n_h2, g.math("SUBTRACT", a2, 1.0, label=f"a2 - 1 {tag}"), 1.0, label=f"D denominator {tag}")
-        lambda_v = g.math("MULTIPLY", n_l, g.math("SQRT", g.multiply_add(n_v2, one_minus, a2, label=f"Lv^2 {tag}"),
-                                                  label=f"Lv {tag}"), label=f"N.L Lv {tag}")
-        lambda_l = g.math("MULTIPLY", n_v, g.math("SQRT", g.multiply_add(n_l2, one_minus, a2, label=f"Ll^2 {tag}"),
-                                                  label=f"Ll {tag}"), label=f"N.V Ll {tag}")
-        vis = g.math("DIVIDE", 0.5, g.math("ADD", g.math("ADD", lambda_v, lambda_l, label=f"Vis sum {tag}"), 1e-9,
-                                           label=f"Vis sum > 0 {tag}"), label=f"Vis {tag}")
-        numerator = g.math("MULTIPLY", g.math("MULTIPLY", a2, vis, label=f"a2 Vis {tag}"), n_l, label=f"a2 Vis N.L {tag}")
-        lobes.append(g.math("DIVIDE", numerator, g.math("MULTIPLY", denominator, denominator, label=f"D den^2 {tag}"),
+        lambda_v = g.math("MULTIPLY", two_n_l, g.math("SQRT", g.multiply_add(n_v2, one_minus, a2, label=f"Lv^2 {tag}"),
+                                                      label=f"Lv {tag}"), label=f"2 N.L Lv {tag}")
+        lambda_l = g.math("MULTIPLY", two_n_v, g.math("SQRT", g.multiply_add(n_l2, one_minus, a2, label=f"Ll^2 {tag}"),
+                                                      label=f"Ll {tag}"), label=f"2 N.V Ll {tag}")
+        vis_denominator = g.math("MULTIPLY", g.math("ADD", lambda_v, lambda_l, label=f"Vis sum {tag}"),
+                                 g.math("MULTIPLY", denominator, denominator, label=f"D den^2 {tag}"), label=f"Lobe den {tag}")
+        lobes.append(g.math("DIVIDE", g.math("MULTIPLY", a2, n_l, label=f"a2 N.L {tag}"), vis_denominator,
                             label=f"Lobe {tag}"))
     mixed = g.mix(weight, lobes[0], lobes[1], kind="FLOAT", label=f"Lobes {name}")
     v_h = g.saturate(g.dot(view, half, label=f"V.H {name}"), label=f"V.H+ {name}")
@@ -421,22 +455,21 @@ def _specular_lobes(g, inputs, normal, intensity):
     return g.socket(mix, "Shader", "SHADER")
 
 
-def _visibility(g, lit, lights, lambert_normal):
+def _visibility(g, lit, lights, lambert_cosine):
     """EEVEE's shadowing at the point, V in [0, 1]: its Lambert lighting S (every light it renders, the
     world) less what the lights that cast no shadow give, over what the shadowed lights would give
     unshadowed: (S - sum_u f_u R_u N_s.L_u+) / sum_s f_s R_s N_s.L_s+ (f the light's diffuse factor).
     ``lights`` holds every light EEVEE renders, scattered or not, so S and the sums describe the same
     set.  One estimate serves every shadowed light (EEVEE gives no light's own); world light makes it
     read high.  Math Divide gives 0 for 0/0, and the mix groups ignore shadows near the terminator,
-    where the ratio is ill-conditioned."""
+    where the ratio is ill-conditioned.  ``lambert_cosine``: saturate(N_s.L) of each light, by name."""
     third = (1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0)
     measured = g.dot(lit, third, label="Lambert Mean")
     sums = {True: None, False: None}
     for light, light_node, _, (diffuse_factor, _) in lights:
         name = light["name"]
         mean = g.dot(light_node["Radiance"], third, label=f"Radiance Mean {name}")
-        cosine = g.maximum(g.dot(lambert_normal, light_node["Direction"], label=f"N_s.L {name}"), 0.0,
-                           label=f"N_s.L+ {name}")
+        cosine = lambert_cosine[name]
         term = g.math("MULTIPLY", g.math("MULTIPLY", mean, diffuse_factor, label=f"Radiance x Factor {name}"),
                       cosine, label=f"Unshadowed {name}")
         key = bool(light.get("shadowed", True))

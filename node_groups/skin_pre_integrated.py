@@ -31,10 +31,18 @@ the error of each):
               to the d'Eon ring LUT (min radius 1 mm): max error 5.1e-4 / 1.1e-4 / 1.4e-4 (R / G / B)
               against the exact D over the LUT's whole domain.
 With one normal (``normals`` "single") shared_gb is the same as bilinear4.
+
+``params["material_instance"]`` (the skin material's per-light instances, in its own group ``... · <material>``,
+``params["owner"]``, which it needs): what the material computes once for every light takes the place of what
+each instance would compute again (EEVEE's compiler does not merge the repeats: four identical chains of Math
+nodes cost five times one, measured on llvmpipe): the normals, the light and the view direction come in as
+unit vectors and are not normalised again, and with the bilinear4 sampling the LUT's rows come in as
+``LUT Row v0`` / ``LUT Row v1`` / ``LUT Row Weight`` (``Graph.lut_rows`` of the curvature; the Curvature input
+is then unused).
 """
 
 NAME = "Skin Pre-Integrated"
-VERSION = 3
+VERSION = 4
 DESCRIPTION = "Pre-integrated skin diffusion with per-channel normals (Algorithm 2)"
 SAMPLINGS = ("bilinear4", "linear", "shared_gb", "analytic")
 _SAMPLING_NAMES = {"linear": "Linear LUT", "shared_gb": "Shared Green-Blue", "analytic": "Analytic"}
@@ -127,6 +135,9 @@ def group_name(params):
     parts = {"blend": [], "baked": ["Baked Normals"], "single": ["Single Normal"]}[mode]
     if sampling != "bilinear4":
         parts.append(_SAMPLING_NAMES[sampling])
+    if params.get("material_instance") and not params.get("owner"):
+        # The variant is a material's own (its name ends in " · <material>"): never one of the shared groups
+        raise ValueError("material_instance is for a material's own group: give params['owner']")
     name = f"{NAME} ({', '.join(parts)})" if parts else NAME
     tag = params.get("lut_tag")
     return f"{name} [{tag}]" if tag else name
@@ -177,22 +188,31 @@ def build(g, params):
     ambient_amount = g.input("Ambient Amount", "FLOAT", 0.0, min=0.0, max=1.0,
                              description="The paper's lerpAmount: blend of the lit diffuse towards the ambient colour")
 
-    n_high = g.normalize(normal, label="N High")
-    n_low = g.normalize(smooth_normal, label="N Low") if mode == "blend" else None
-    l = g.normalize(light, label="L")
+    unit = bool(params.get("material_instance"))
+    n_high = normal if unit else g.normalize(normal, label="N High")
+    n_low = (smooth_normal if unit else g.normalize(smooth_normal, label="N Low")) if mode == "blend" else None
+    l = light if unit else g.normalize(light, label="L")
     # The LUT is read with an explicit bilinear filter over Closest lookups at texel centres:
     # Linear image nodes use mipmaps in EEVEE, which would blur the LUT wherever N.L changes
     # fast on screen.  Grid coordinates: column t (W - 1), row s (H - 1); see LutAxes.
-    s = g.saturate(curvature * float(min_radius_mm), label="Curvature Axis")
     sampling = _sampling(params)
     if sampling != "bilinear4":
+        s = g.saturate(curvature * float(min_radius_mm), label="Curvature Axis")
         diffuse = _cheaper_diffuse(g, params, sampling, mode, s, n_high, n_low, l,
                                    channel_normals if baked else None, None if mode != "blend" else soften)
-        _finish(g, diffuse, n_high, l, view, spec_alpha, spec_color, light_color, ambient, ambient_amount, albedo)
+        _finish(g, diffuse, n_high, l, view, spec_alpha, spec_color, light_color, ambient, ambient_amount, albedo, unit)
         return
-    row0, row_frac = g.texel(s, height, "Row")
-    v0 = g.multiply_add(row0, 1.0 / height, 0.5 / height, label="v0")
-    v1 = g.multiply_add(row0, 1.0 / height, 1.5 / height, label="v1")
+    if unit:
+        # The LUT's rows depend on the curvature only: the material computes them once for every light
+        # (Graph.lut_rows); the Curvature input is then unused.
+        v0 = g.input("LUT Row v0", "FLOAT", 0.5 / height, hide_value=True,
+                     description="Texture v of the LUT row below the curvature (Graph.lut_rows)")
+        v1 = g.input("LUT Row v1", "FLOAT", 1.5 / height, hide_value=True,
+                     description="Texture v of the LUT row above the curvature")
+        row_frac = g.input("LUT Row Weight", "FLOAT", 0.0, min=0.0, max=1.0, hide_value=True,
+                           description="Blend weight of the row above, in [0, 1]")
+    else:
+        v0, v1, row_frac = g.lut_rows(curvature, height, min_radius_mm)
     if mode == "single":
         # One normal for every channel: one bilinear lookup reads all three.
         t = g.multiply_add(g.dot(n_high, l, label="N.L"), 0.5, 0.5, label="LUT t")
@@ -203,14 +223,14 @@ def build(g, params):
         for name, u, v in (("00", u0, v0), ("10", u1, v0), ("01", u0, v1), ("11", u1, v1)):
             taps[name] = g.image(g.combine_xyz(u, v, 0.0, label=f"uv {name}"), "lut", interpolation="Closest",
                                  label=f"LUT {name}")
-        bottom = g.mix(col_frac, taps["00"], taps["10"], kind="COLOR", label="Bottom")
-        top = g.mix(col_frac, taps["01"], taps["11"], kind="COLOR", label="Top")
-        diffuse = g.mix(row_frac, bottom, top, kind="COLOR", label="Diffuse")
+        bottom = g.mix(col_frac, taps["00"], taps["10"], kind="COLOR", clamp_factor=False, label="Bottom")
+        top = g.mix(col_frac, taps["01"], taps["11"], kind="COLOR", clamp_factor=False, label="Top")
+        diffuse = g.mix(row_frac, bottom, top, kind="COLOR", clamp_factor=False, label="Diffuse")
     else:
         channels = []
         for channel, index in (("Red", 0), ("Green", 1), ("Blue", 2)):
             if baked:
-                n_c = g.normalize(channel_normals[index], label=f"N {channel}")
+                n_c = channel_normals[index] if unit else g.normalize(channel_normals[index], label=f"N {channel}")
             else:
                 n_c = g.normalize(g.mix(soften[index], n_high, n_low, label=f"Soften {channel}"), label=f"N {channel}")
             t = g.multiply_add(g.dot(n_c, l, label=f"N.L {channel}"), 0.5, 0.5, label=f"LUT t {channel}")
@@ -224,17 +244,20 @@ def build(g, params):
                 return g.separate_color(texel, label=f"{name} channels")[index]
 
             bottom = g.mix(col_frac, fetch(u0, v0, f"{channel} 00"), fetch(u1, v0, f"{channel} 10"), kind="FLOAT",
+                           clamp_factor=False,
                            label=f"Bottom {channel}")
             top = g.mix(col_frac, fetch(u0, v1, f"{channel} 01"), fetch(u1, v1, f"{channel} 11"), kind="FLOAT",
+                        clamp_factor=False,
                         label=f"Top {channel}")
-            channels.append(g.mix(row_frac, bottom, top, kind="FLOAT", label=f"LUT {channel}"))
+            channels.append(g.mix(row_frac, bottom, top, kind="FLOAT", clamp_factor=False, label=f"LUT {channel}"))
         diffuse = g.combine_color(*channels, label="Diffuse")
-    _finish(g, diffuse, n_high, l, view, spec_alpha, spec_color, light_color, ambient, ambient_amount, albedo)
+    _finish(g, diffuse, n_high, l, view, spec_alpha, spec_color, light_color, ambient, ambient_amount, albedo, unit)
 
 
-def _finish(g, diffuse, n_high, l, view, spec_alpha, spec_color, light_color, ambient, ambient_amount, albedo):
+def _finish(g, diffuse, n_high, l, view, spec_alpha, spec_color, light_color, ambient, ambient_amount, albedo,
+            unit=False):
     """Specular, ambient blend and the outputs: the same for every sampling."""
-    h = g.normalize(g.normalize(view, label="V") + l, label="H")
+    h = g.normalize((view if unit else g.normalize(view, label="V")) + l, label="H")
     shininess = spec_alpha * (40.0 * 128.0)
     specular = g.power(g.saturate(g.dot(n_high, h, label="N.H")), shininess, label="Specular") * spec_color
     lit = g.mix(ambient_amount, diffuse * light_color, ambient, kind="COLOR", label="Ambient Blend")
@@ -248,6 +271,7 @@ def _finish(g, diffuse, n_high, l, view, spec_alpha, spec_color, light_color, am
 # -- the cheaper samplings ----------------------------------------------------------------------------
 
 def _cheaper_diffuse(g, params, sampling, mode, s, n_high, n_low, l, channel_normals, soften):
+    unit = bool(params.get("material_instance"))
     """The diffuse (three channels) of the linear, shared_gb and analytic samplings."""
     width, height = params["lut_width"], params["lut_height"]
     names = ("Red", "Green", "Blue")
@@ -260,7 +284,7 @@ def _cheaper_diffuse(g, params, sampling, mode, s, n_high, n_low, l, channel_nor
                 ndotl.append(ndotl[1])  # blue reads at the green normal
                 continue
             if channel_normals is not None:
-                n_c = g.normalize(channel_normals[index], label=f"N {channel}")
+                n_c = channel_normals[index] if unit else g.normalize(channel_normals[index], label=f"N {channel}")
             else:
                 n_c = g.normalize(g.mix(soften[index], n_high, n_low, label=f"Soften {channel}"), label=f"N {channel}")
             ndotl.append(g.dot(n_c, l, label=f"N.L {channel}"))
@@ -280,9 +304,7 @@ def _cheaper_diffuse(g, params, sampling, mode, s, n_high, n_low, l, channel_nor
         return g.combine_color(*(g.separate_color(linear(ndotl[i], f" {c}"), label=f"{c} channels")[i]
                                  for i, c in enumerate(names)), label="Diffuse")
     # shared_gb: two explicit bilinear reads, red's and green's (green and blue from the same taps)
-    row0, row_frac = g.texel(s, height, "Row")
-    v0 = g.multiply_add(row0, 1.0 / height, 0.5 / height, label="v0")
-    v1 = g.multiply_add(row0, 1.0 / height, 1.5 / height, label="v1")
+    v0, v1, row_frac = g.lut_rows_at(s, height)
 
     def bilinear(n_dot_l, name):
         t = g.multiply_add(n_dot_l, 0.5, 0.5, label=f"LUT t {name}")
@@ -292,9 +314,9 @@ def _cheaper_diffuse(g, params, sampling, mode, s, n_high, n_low, l, channel_nor
         taps = {key: g.image(g.combine_xyz(u, v, 0.0, label=f"uv {name} {key}"), "lut", interpolation="Closest",
                              label=f"LUT {name} {key}")
                 for key, u, v in (("00", u0, v0), ("10", u1, v0), ("01", u0, v1), ("11", u1, v1))}
-        bottom = g.mix(col_frac, taps["00"], taps["10"], kind="COLOR", label=f"Bottom {name}")
-        top = g.mix(col_frac, taps["01"], taps["11"], kind="COLOR", label=f"Top {name}")
-        return g.separate_color(g.mix(row_frac, bottom, top, kind="COLOR", label=f"LUT {name}"),
+        bottom = g.mix(col_frac, taps["00"], taps["10"], kind="COLOR", clamp_factor=False, label=f"Bottom {name}")
+        top = g.mix(col_frac, taps["01"], taps["11"], kind="COLOR", clamp_factor=False, label=f"Top {name}")
+        return g.separate_color(g.mix(row_frac, bottom, top, kind="COLOR", clamp_factor=False, label=f"LUT {name}"),
                                 label=f"{name} channels")
 
     red = bilinear(ndotl[0], "Red")[0]

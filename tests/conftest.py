@@ -19,7 +19,8 @@ from pathlib import Path
 import pytest
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
-OUTPUT_ROOT = REPO_ROOT / "tests" / "output"
+#: Received and diff images: tests/output, or per Blender version when ./run test runs versions side by side.
+OUTPUT_ROOT = Path(os.environ.get("SKIN_TEST_OUTPUT") or REPO_ROOT / "tests" / "output")
 DEFAULT_ASSETS = REPO_ROOT.parent / "shared" / "assets" / "lee_perry_smith"
 
 # --- Blender user folders: must be set before the first `import bpy` --------------------------
@@ -120,7 +121,8 @@ def shared_assets() -> Path:
 
 @pytest.fixture
 def output_dir(request) -> Path:
-    """``tests/output/<test name>``, emptied and created, for received and diff images."""
+    """``tests/output/<test name>`` (``tests/output/bpy-<version>/…`` under ./run test), emptied and created, for
+    received and diff images."""
     name = re.sub(r"[^A-Za-z0-9_.-]+", "_", request.node.name).strip("_")
     path = OUTPUT_ROOT / name
     if path.exists():

@@ -50,7 +50,8 @@ def built_zips(tmp_path_factory) -> dict[str, Path]:
         pytest.skip("bpy is not installed: blender_ext.py ships inside the bpy wheel (run ./run test)")
     out = tmp_path_factory.mktemp("dist")
     try:
-        zips = build_tool.build(out, sys.executable)
+        # Staged in a folder of its own: ./run test may build beside another Blender version's run.
+        zips = build_tool.build(out, sys.executable, stage_dir=tmp_path_factory.mktemp("stage"))
     except build_tool.BuildError as ex:
         error = str(ex)
     else:

@@ -35,6 +35,9 @@ PRE_CASES = {
 }
 BAKED = "baked normals"
 SINGLE = "single normal"
+#: The material's own per-light variant (``material_instance``): baked normals that arrive as unit vectors, the
+#: LUT's rows as inputs.
+BAKED_UNIT = "baked normals, material instance"
 
 LIGHT = (0.0, 0.0, 1.0)
 ALBEDO = (0.9, 0.6, 0.5, 1.0)
@@ -120,13 +123,26 @@ def _baked_inputs(b, x, y):
     return inputs
 
 
+def _baked_instance_inputs(b, x, y):
+    """The baked inputs and the LUT's rows of their curvature, which the material_instance variant takes in
+    place of the curvature (LutAxes' rows, built here from the axis definition, not from Graph.lut_rows)."""
+    inputs = _baked_inputs(b, x, y)
+    s = b.math("MINIMUM", b.math("MAXIMUM", inputs["Curvature"], 0.0), 1.0)  # r_min = 1 mm
+    position = b.math("MULTIPLY", s, LUT_SIZE - 1.0)
+    first = b.math("FLOOR", b.math("MINIMUM", position, LUT_SIZE - 2.0))
+    row = b.math("DIVIDE", first, float(LUT_SIZE))
+    inputs.update({"LUT Row v0": b.math("ADD", row, 0.5 / LUT_SIZE), "LUT Row v1": b.math("ADD", row, 1.5 / LUT_SIZE),
+                   "LUT Row Weight": b.math("SUBTRACT", position, first)})
+    return inputs
+
+
 def _single_inputs(b, x, y):
     inputs = _pre_inputs(b, x, y)
     del inputs["Smooth Normal"]
     return inputs
 
 
-@pytest.mark.parametrize("case", [*PRE_CASES, BAKED, SINGLE])
+@pytest.mark.parametrize("case", [*PRE_CASES, BAKED, BAKED_UNIT, SINGLE])
 def test_pre_integrated_matches_numpy(bpy_module, case, lut, output_dir):
     bpy = bpy_module
     from skin_shading.blender import images, nodes, render
@@ -134,13 +150,17 @@ def test_pre_integrated_matches_numpy(bpy_module, case, lut, output_dir):
 
     scene, plane = sweeps.make_sweep_scene(bpy, SIZE)
     image = images.image_from_lut(lut)
-    baked = case == BAKED
-    mode = {BAKED: "baked", SINGLE: "single"}.get(case, "blend")
+    baked = case in (BAKED, BAKED_UNIT)
+    mode = {BAKED: "baked", BAKED_UNIT: "baked", SINGLE: "single"}.get(case, "blend")
     params = {"lut_width": LUT_SIZE, "lut_height": LUT_SIZE, "min_radius_mm": 1.0, "normals": mode}
+    if case == BAKED_UNIT:  # the sweep's normals, light and view are unit vectors: the same pixels
+        params.update(material_instance=True, owner="sweep")
     group = nodes.ensure_group(nodes.record("PRE_INTEGRATED", params), {"lut": image})
     inputs = {"Light Direction": LIGHT, "View Direction": VIEW, "Albedo": ALBEDO, "Light Color": LIGHT_COLOR,
               **PRE_CASES.get(case, {})}
     wiring = {"baked": _baked_inputs, "single": _single_inputs}.get(mode, _pre_inputs)
+    if case == BAKED_UNIT:
+        wiring = _baked_instance_inputs
     material, node, emission = sweeps.sweep_material(bpy, plane, group, inputs, _without(wiring, inputs))
     x, y = sweeps.pixel_centres(SIZE, SIZE)
     normal = _constant_or(inputs, "Normal", np.stack([np.sin(np.pi * x), 0 * x, np.cos(np.pi * x)], axis=-1))
@@ -174,9 +194,12 @@ MIX_CASES = {
     "eevee lambert": {"eevee_lambert": True},
     "shadowed": {"shadows": True},
     "shadowed, penumbra scattering": {"shadows": True, "shadow_scatter": True},
+    # the material's variant: a unit geometry normal (the sweep's is), the Lambert term and the factors as inputs
+    "shadowed, material instance": {"shadows": True, "material_instance": True},
 }
 MIX_CONSTANTS = {"Diffuse": (1.3, 1.4, 1.5, 1.0), "Specular": (0.3, 0.4, 0.5, 1.0), "Radiance": (0.3, 0.25, 0.2, 1.0),
-                 "Light Direction": (0.0, 0.0, 1.0), "Terminator Width": 0.15}
+                 "Light Direction": (0.0, 0.0, 1.0), "Terminator Width": 0.15,
+                 "Diffuse Factor": 0.8, "Specular Factor": 0.6}  # (the factors: the material_instance variant's)
 
 
 def _mix_inputs(b, x, y):
@@ -185,6 +208,7 @@ def _mix_inputs(b, x, y):
     return {"Visibility": b.math("MULTIPLY", b.math("ADD", x, 1.0), 0.5),
             "Geometry Normal": sweeps.angle_normal(b, y, 0.6 * np.pi),
             "Lambert Normal": sweeps.angle_normal(b, x, 0.5 * np.pi),
+            "Lambert": b.math("COSINE", b.math("MULTIPLY", x, 0.5 * np.pi)),  # that normal's N_s.L, >= 0 here
             "Penumbra Width": b.math("MULTIPLY", b.math("EXPONENT", b.math("MULTIPLY", y, 3.5)), 10.0)}
 
 
@@ -225,6 +249,9 @@ def test_light_mix_matches_numpy(bpy_module, case, output_dir):
             shadow_lut=shadow_lut, penumbra_mm=np.exp(3.5 * y) * 10.0)
 
     want = dict(zip(("Scatter", "Specular"), expected((table, axes) if table is not None else None)))
+    if params.get("material_instance"):  # its outputs come scaled by the light's factors
+        want = {"Scatter": want["Scatter"] * MIX_CONSTANTS["Diffuse Factor"],
+                "Specular": want["Specular"] * MIX_CONSTANTS["Specular Factor"]}
     for output in ("Scatter", "Specular"):
         sweeps.emit(material, node, emission, output)
         rendered = render.render_pixels(scene)

@@ -69,3 +69,65 @@ def test_per_light_rows_cancel_each_materials_fixed_cost():
     assert all(abs(v - 2.0 / 1.0) < 1e-12 for v in rows["skin"]["shading_ratio"])
     assert all(abs(v) < 1e-12 for v in rows["floor"]["shading_ratio"])
     assert rows["skin"]["frame_4_s"] == cpu[4]["skin"]
+
+
+def test_node_cost_rows_recover_the_cost_of_one_node():
+    """``bench_shading.node_cost_rows`` on frames built as the floor's (drifting round by round) plus units x a
+    cost per unit: the cost per unit comes back exactly, in ms, and the floor itself has no row.  Fails
+    dividing by the wrong count or subtracting the floor of another round."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from evaluation.bench_shading import node_cost_rows
+
+    floor = [7.0, 7.9, 6.6]
+    per_unit_s = {"400 Math": 0.004, "400 Vector Math": 0.012, "100 Closest lookups": 0.010}
+    units = {"400 Math": 400, "400 Vector Math": 400, "100 Closest lookups": 100}
+    cpu = {"floor": floor, **{name: [f + units[name] * per_unit_s[name] for f in floor] for name in units}}
+    rows = {row["material"]: row for row in node_cost_rows(cpu, "floor", units)}
+    assert set(rows) == set(units)
+    for name, row in rows.items():
+        assert all(abs(v - 1000.0 * per_unit_s[name]) < 1e-9 for v in row["ms_per_unit"]), row
+        assert all(abs(v - units[name] * per_unit_s[name]) < 1e-9 for v in row["over_floor_s"]), row
+
+
+def test_compiled_nodes_count_what_the_eevee_output_depends_on(bpy_module):
+    """``bench_shading.compiled_nodes``: a group instanced twice counts twice, only for the output that is used;
+    nodes that reach no output (a group's unused output, a dangling node) are not counted, nor is a Cycles-only
+    output's tree.  Fails counting every node (``count_nodes``) or each group once."""
+    bpy = bpy_module
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from evaluation.bench_shading import compiled_nodes, count_nodes
+
+    inner = bpy.data.node_groups.new("compiled count test", "ShaderNodeTree")
+    inner.interface.new_socket("Value", in_out="INPUT", socket_type="NodeSocketFloat")
+    inner.interface.new_socket("Used", in_out="OUTPUT", socket_type="NodeSocketFloat")
+    inner.interface.new_socket("Unused", in_out="OUTPUT", socket_type="NodeSocketVector")
+    group_in, group_out = inner.nodes.new("NodeGroupInput"), inner.nodes.new("NodeGroupOutput")
+    first, second = inner.nodes.new("ShaderNodeMath"), inner.nodes.new("ShaderNodeMath")
+    inner.links.new(group_in.outputs["Value"], first.inputs[0])
+    inner.links.new(first.outputs[0], second.inputs[0])
+    inner.links.new(second.outputs[0], group_out.inputs["Used"])
+    unused = inner.nodes.new("ShaderNodeVectorMath")
+    inner.links.new(unused.outputs[0], group_out.inputs["Unused"])
+
+    material = bpy.data.materials.new("compiled count test")
+    if bpy.app.version < (5, 0, 0):
+        material.use_nodes = True
+    tree = material.node_tree
+    tree.nodes.clear()
+    instances = [tree.nodes.new("ShaderNodeGroup") for _ in range(2)]
+    add = tree.nodes.new("ShaderNodeMath")
+    for index, node in enumerate(instances):
+        node.node_tree = inner
+        tree.links.new(node.outputs["Used"], add.inputs[index])
+    emission = tree.nodes.new("ShaderNodeEmission")
+    tree.links.new(add.outputs[0], emission.inputs["Strength"])
+    eevee = tree.nodes.new("ShaderNodeOutputMaterial")
+    eevee.target = "EEVEE"
+    tree.links.new(emission.outputs[0], eevee.inputs["Surface"])
+    tree.nodes.new("ShaderNodeVectorMath")  # dangling
+    cycles = tree.nodes.new("ShaderNodeOutputMaterial")
+    cycles.target = "CYCLES"
+    tree.links.new(tree.nodes.new("ShaderNodeBsdfDiffuse").outputs[0], cycles.inputs["Surface"])
+
+    assert dict(compiled_nodes(material)) == {"math": 5, "closures": 1}
+    assert count_nodes(tree)["vector math"] == 3  # the counter of every node sees them all

@@ -300,6 +300,7 @@ def _llvmpipe():
         return False
 
 
+@pytest.mark.evaluation  # a study of EEVEE's samplers behind the cheaper samplings' figures: the newest Blender only
 def test_eevee_linear_and_cubic_reads_of_the_lut(bpy_module, lut256, output_dir):
     """One Image Texture read of the 256 x 256 LUT at the group's half-texel-corrected coordinates (affine in
     the pixel, as a UV map is), over a window at the terminator of flat skin (t = 0.5, s from 0) that
@@ -323,6 +324,10 @@ def test_eevee_linear_and_cubic_reads_of_the_lut(bpy_module, lut256, output_dir)
       Gaussian-weighted footprint even when magnified: the step's weights are off by up to 0.11, the LUT's
       reads by 8.3e-4 at a texel a pixel (9e-5 with it off), and on the diagonal from 2 texels a pixel it reads the wrong
       texels altogether (0.96).
+
+    ``./run test`` runs it on the newest Blender only (marked ``evaluation``: it measures EEVEE's samplers for the
+    cheaper samplings' figures, and costs about a minute a version); the preference's path (up to 5.0) was last
+    checked on 4.2.23 on 2026-12-22 (``SKIN_BLENDER=4.2 ./run test tests/test_shading_variants.py``).
     """
     bpy = bpy_module
     from skin_shading.blender import images, render

@@ -314,8 +314,8 @@ def check_zip(zip_path: Path, manifest: dict) -> None:
         raise BuildError(f"{zip_path.name}: " + "; ".join(problems))
 
 
-def build(out_dir: Path | str = ROOT / "dist", python: str | None = None) -> list[Path]:
-    """Build one zip per platform into ``out_dir``; return their paths (sorted)."""
+def build(out_dir: Path | str = ROOT / "dist", python: str | None = None, stage_dir: Path = STAGE_DIR) -> list[Path]:
+    """Build one zip per platform into ``out_dir`` (staged in ``stage_dir``); return their paths (sorted)."""
     python = python or sys.executable
     out_dir = Path(out_dir).resolve()
     manifest = read_manifest()
@@ -323,7 +323,7 @@ def build(out_dir: Path | str = ROOT / "dist", python: str | None = None) -> lis
     print(f"blender_ext.py: {ext}")
 
     wheels = ensure_wheels(manifest, python)
-    stage_dir = stage(STAGE_DIR, wheels)
+    stage_dir = stage(Path(stage_dir), wheels)
     print(f"staged: {stage_dir}")
     validate(stage_dir, python)
 

@@ -629,7 +629,7 @@ def _build_groups(t, material, plan, scene_lights, scattered, lut, profile, mode
         axes = lut.axes
         graph = nodes.record("PRE_INTEGRATED", {"lut_width": axes.width, "lut_height": axes.height,
                                                 "min_radius_mm": axes.min_radius_mm, "normals": mode, "owner": owner,
-                                                "lut_sampling": sampling,
+                                                "lut_sampling": sampling, "material_instance": True,
                                                 "analytic_fit": lut_fit.fit_params_for(lut, sampling)})
         bound["shading"] = t.group(graph, {"lut": lut_image})
     else:
@@ -641,13 +641,14 @@ def _build_groups(t, material, plan, scene_lights, scattered, lut, profile, mode
         bound[f"light_{kind}"] = t.group(graph)
         interfaces[f"light_{kind}"] = graph
     eevee_lambert = plan.reads_eevee
-    graph = nodes.record("LIGHT_MIX", {"shadows": False, "eevee_lambert": eevee_lambert})
+    # The material's per-light variants: what every light shares is computed once by the material.
+    graph = nodes.record("LIGHT_MIX", {"shadows": False, "eevee_lambert": eevee_lambert, "material_instance": True})
     interfaces["mix"] = graph
     mixed = [ob for ob in scene_lights if ob.name in scattered]
     if any(not _shadowed(ob, plan) for ob in mixed):  # only the groups some light uses
         bound["mix"] = t.group(graph)
     if any(_shadowed(ob, plan) for ob in mixed):
-        params = {"shadows": True, "eevee_lambert": True}
+        params = {"shadows": True, "eevee_lambert": True, "material_instance": True}
         mix_bound = {}
         if plan["shadow_scatter"]:
             axes = lut_core.ShadowLutAxes()
@@ -789,7 +790,8 @@ def _apply_slot(t, obj, scene, slot_index, given, curvature_per_mm):
         "eevee_lambert": plan.reads_eevee, "shadows": plan["shadows"],
         "shadow_scatter": plan["shadow_scatter"], "specular": options.specular, "radius_units": radius_units,
         "bsdf_specular": plan["bsdf_specular"], "world_specular": _world_specular_params(plan, scene, bound),
-        "transmission": plan["transmission"], "interfaces": interfaces})
+        "transmission": plan["transmission"], "interfaces": interfaces,
+        "lut_rows": {"height": lut.axes.height, "min_radius_mm": lut.axes.min_radius_mm} if plan["pre_integrated"] else None})
     inner = t.group(inner_graph, bound)
     values = {"Curvature": curvature}
     tree_graph = nodes.record("MATERIAL", _tree_params(material, obj, plan, textures, baked, inner_graph, values),

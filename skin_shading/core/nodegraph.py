@@ -256,17 +256,34 @@ class Graph:
         first = self.math("FLOOR", self.minimum(position, float(size - 2), label=f"{name} Clamp"), label=f"{name} Index")
         return first, position - first
 
+    def lut_rows(self, curvature, height: int, min_radius_mm: float):
+        """The pre-integrated LUT's two rows and their blend weight at ``curvature`` (1/mm): (v0, v1, weight),
+        texture coordinates of the rows' texel centres (``skin_shading.core.lut.LutAxes``: s = clamp(curvature x
+        r_min, 0, 1) on H rows)."""
+        return self.lut_rows_at(self.saturate(curvature * float(min_radius_mm), label="Curvature Axis"), height)
+
+    def lut_rows_at(self, s, height: int):
+        """``lut_rows`` at the LUT's row axis s in [0, 1] (the curvature axis, already computed)."""
+        row0, weight = self.texel(s, height, "Row")
+        v0 = self.multiply_add(row0, 1.0 / height, 0.5 / height, label="v0")
+        v1 = self.multiply_add(row0, 1.0 / height, 1.5 / height, label="v1")
+        return v0, v1, weight
+
     def dot(self, a, b, label=None):
         return self.vmath("DOT_PRODUCT", a, b, label=label or "Dot")
 
     def normalize(self, a, label=None):
         return self.vmath("NORMALIZE", a, label=label or "Normalize")
 
-    def mix(self, factor, a, b, *, kind="VECTOR", label=None) -> Socket:
-        """lerp(a, b, factor) with the Mix node (``kind`` FLOAT, VECTOR or COLOR)."""
+    def mix(self, factor, a, b, *, kind="VECTOR", label=None, clamp_factor=True) -> Socket:
+        """lerp(a, b, factor) with the Mix node (``kind`` FLOAT, VECTOR or COLOR).  ``clamp_factor=False`` where
+        the factor is in [0, 1] by construction (a texel's blend weight): the clamp is two more operations a
+        pixel in EEVEE's shader."""
         suffix = {"FLOAT": "Float", "VECTOR": "Vector", "COLOR": "Color"}[kind]
         data_type = {"FLOAT": "FLOAT", "VECTOR": "VECTOR", "COLOR": "RGBA"}[kind]
         props = {"data_type": data_type}
+        if not clamp_factor:
+            props["clamp_factor"] = False
         if kind == "VECTOR":
             props["factor_mode"] = "UNIFORM"
         if kind == "COLOR":
