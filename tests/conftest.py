@@ -53,15 +53,30 @@ EVALUATION_TEST_FILES = {"test_report.py", "test_demo.py", "test_cycles_calibrat
                          "test_texture_truth.py"}
 
 
+#: ``SKIN_TEST_CASES=distinct`` (``./run test`` sets it for the Blender versions after the first that run the
+#: whole suite): the cases marked ``repeat_case`` are deselected.  Such a case renders the same nodes and
+#: EEVEE paths as another case of its test with other numbers, which the first version checks; a case that
+#: takes another path (a bad input, another group variant) is never marked.
+CASES = os.environ.get("SKIN_TEST_CASES", "all")
+
+
 def pytest_collection_modifyitems(config, items):
     """Tests that use a bpy fixture get the `blender` marker, so `-m "not blender"` deselects them;
-    the evaluation package's test files get the `evaluation` marker."""
+    the evaluation package's test files get the `evaluation` marker.  With ``SKIN_TEST_CASES=distinct``
+    the cases marked ``repeat_case`` are deselected."""
     bpy_fixtures = {"bpy_module", "fresh_scene", "blender_version"}
     for item in items:
         if bpy_fixtures & set(getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.blender)
         if Path(str(item.fspath)).name in EVALUATION_TEST_FILES:
             item.add_marker(pytest.mark.evaluation)
+    if CASES not in ("all", "distinct"):
+        raise pytest.UsageError(f"SKIN_TEST_CASES={CASES!r}: use 'all' or 'distinct'")
+    if CASES == "distinct":
+        dropped = [item for item in items if item.get_closest_marker("repeat_case") is not None]
+        if dropped:
+            config.hook.pytest_deselected(items=dropped)
+            items[:] = [item for item in items if item.get_closest_marker("repeat_case") is None]
 
 
 def pytest_report_header(config):

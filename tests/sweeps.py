@@ -34,6 +34,9 @@ def make_sweep_scene(bpy, size):
     from skin_shading.blender.render import configure_eevee
 
     configure_eevee(scene, size, size, samples=1)
+    # No lights here, the groups' outputs are emitted: EEVEE's shadow pass would only cost time (on llvmpipe
+    # about 1.5 s a sample, lights or none).
+    scene.eevee.use_shadows = False
     from skin_shading.blender.render import plain_world
 
     plain_world(scene, (0.0, 0.0, 0.0))

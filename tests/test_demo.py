@@ -7,8 +7,6 @@ newest Blender only (``-m "not evaluation"`` elsewhere; the pipeline's parts are
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -71,20 +69,12 @@ def demo_pipeline_looks():
     return LOOKS
 
 
-def test_quick_demo(demo_pipeline, tmp_path, monkeypatch):
-    """The whole demo on one subject: the scanned head when ``../shared/assets`` (or $SKIN_SHADING_ASSETS)
-    has it, with the ears' transmission checked, else Suzanne.  One run, not both: the pipeline is the
-    same code for either subject (loading the head is tested by test_bake.py::test_scanned_head_bake and
-    test_reference_frames.py::test_scanned_head_three_looks), and each run costs a minute of the suite."""
-    default = Path(__file__).resolve().parents[2] / "shared" / "assets" / "lee_perry_smith"  # as conftest's
-    assets = Path(os.environ.get("SKIN_SHADING_ASSETS") or default).expanduser()
-    subject = "head" if (assets / "LeePerrySmith.glb").is_file() else "suzanne"
-    if subject == "head":
-        monkeypatch.setenv("SKIN_SHADING_ASSETS", str(assets.resolve()))
+def test_quick_demo(demo_pipeline, tmp_path):
+    """The whole demo on Suzanne.  The pipeline is the same code for the scanned head (``./run demo`` renders it
+    when ``../shared/assets`` has it); the head's parts are tested where they cost less: loading and baking it
+    in test_bake.py::test_scanned_head_bake, its looks in test_reference_frames.py::test_scanned_head_three_looks,
+    its back-lit ears in test_transmission_study.py::test_back_lit_ear_transmits_red_and_the_forehead_does_not
+    (the demo on the head cost this suite three minutes)."""
     out = tmp_path / "renders"
-    result = demo_pipeline.run(subject, out, quick=True)
+    result = demo_pipeline.run("suzanne", out, quick=True)
     _check(result, out)
-    if subject == "head":
-        # The ears (nearest baked texel under 6 mm, away from the midline) get redder with the transmission.
-        on, off = result["backlit"]["ear red"]
-        assert result["backlit"]["ear pixels"] > 10 and on > off + 2e-3, (on, off)

@@ -79,7 +79,13 @@ def _wrap_inputs(b, x, y):
             "View Direction": sweeps.angle_normal(b, y, sweeps.VIEW_SCALE)}
 
 
-@pytest.mark.parametrize("case", list(WRAP_CASES))
+def _cases(cases, distinct):
+    """The parametrisation of ``cases``: those not in ``distinct`` (the same nodes as another case, other
+    numbers) marked ``repeat_case`` (the first Blender version only; tests/conftest.py)."""
+    return [case if case in distinct else pytest.param(case, marks=pytest.mark.repeat_case) for case in cases]
+
+
+@pytest.mark.parametrize("case", _cases(WRAP_CASES, ("defaults", "zero-length normal")))
 def test_wrap_lighting_matches_numpy(bpy_module, case, output_dir):
     bpy = bpy_module
     from skin_shading.blender import nodes, render
@@ -142,7 +148,8 @@ def _single_inputs(b, x, y):
     return inputs
 
 
-@pytest.mark.parametrize("case", [*PRE_CASES, BAKED, BAKED_UNIT, SINGLE])
+@pytest.mark.parametrize("case", _cases([*PRE_CASES, BAKED, BAKED_UNIT, SINGLE],
+                                        ("defaults", "zero-length normals", BAKED, BAKED_UNIT, SINGLE)))
 def test_pre_integrated_matches_numpy(bpy_module, case, lut, output_dir):
     bpy = bpy_module
     from skin_shading.blender import images, nodes, render

@@ -161,7 +161,13 @@ CASES = [(mode, sampling) for mode in ("blend", "baked", "single") for sampling 
          if not (mode == "single" and sampling == "shared_gb")]
 
 
-@pytest.mark.parametrize("mode, sampling", CASES)
+#: Every sampling with baked normals (the default), every mode once: the other cases compose the same two parts.
+DISTINCT_CASES = {("baked", "linear"), ("baked", "shared_gb"), ("baked", "analytic"), ("blend", "linear"),
+                  ("single", "analytic")}
+
+
+@pytest.mark.parametrize("mode, sampling", [case if case in DISTINCT_CASES else
+                                            pytest.param(*case, marks=pytest.mark.repeat_case) for case in CASES])
 def test_variant_matches_its_twin(bpy_module, mode, sampling, lut, stored_fit, output_dir):
     bpy = bpy_module
     from skin_shading.blender import images, nodes, render

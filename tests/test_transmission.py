@@ -159,7 +159,7 @@ WIRING_THICKNESS_MM = 4.0  # x in [-1, 1] -> 0 ... 8 mm
 GROUP_CASES = {"wrap 0.3": {}, "wrap 0": {"Wrap": 0.0}}
 
 
-@pytest.mark.parametrize("case", list(GROUP_CASES))
+@pytest.mark.parametrize("case", ["wrap 0.3", pytest.param("wrap 0", marks=pytest.mark.repeat_case)])
 def test_transmission_group_matches_numpy(bpy_module, case, output_dir):
     """Skin Transmission against ``core.transmission.transmission``: thickness 0-8 mm along x, N.L from
     -1 to 1 along y; both outputs within 1e-3.  The same comparison with the other constant
