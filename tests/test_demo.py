@@ -7,7 +7,6 @@ newest Blender only (``-m "not evaluation"`` elsewhere; the pipeline's parts are
 
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
 
