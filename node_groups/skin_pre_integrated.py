@@ -271,8 +271,8 @@ def _finish(g, diffuse, n_high, l, view, spec_alpha, spec_color, light_color, am
 # -- the cheaper samplings ----------------------------------------------------------------------------
 
 def _cheaper_diffuse(g, params, sampling, mode, s, n_high, n_low, l, channel_normals, soften):
-    unit = bool(params.get("material_instance"))
     """The diffuse (three channels) of the linear, shared_gb and analytic samplings."""
+    unit = bool(params.get("material_instance"))
     width, height = params["lut_width"], params["lut_height"]
     names = ("Red", "Green", "Blue")
     if mode == "single":
