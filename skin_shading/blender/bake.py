@@ -27,9 +27,10 @@ import bpy
 
 from ..core import curvature as curvature_core
 from ..core import lut as lut_core
+from ..core import udim
 from ..core.profile import DEON_SKIN
 from ..errors import SkinShadingError
-from . import images
+from . import bake_store, images
 from .surface import (  # noqa: F401  (re-exported: older scripts import them from here)
     BAKE_KEY,
     MM_PER_UNIT_KEY,
@@ -93,6 +94,21 @@ class BakeResult:
     files: list = field(default_factory=list)
     notes: list = field(default_factory=list)
     seconds: dict = field(default_factory=dict)
+    tiles: list = field(default_factory=list)  # UDIM tiles of the curvature/thickness maps ([1001]: one image)
+    normal_tiles: list = field(default_factory=list)  # UDIM tiles of the softened normal maps
+    tile_faces: dict = field(default_factory=dict)  # faces across tile borders, outside every tile, invalid UVs
+
+
+@dataclass
+class BakeLayout:
+    """The UV layout the per-vertex maps are baked through: its map's name, new loop UVs to store (an
+    xatlas layout) or None, the deduplicated UVs (k, 2) and triangle UV indices (m, 3), its tiles."""
+
+    uv_name: str
+    new_uv: np.ndarray | None
+    uv: np.ndarray
+    tri_uv: np.ndarray
+    tiles: udim.TileLayout
 
 
 @dataclass
@@ -109,22 +125,41 @@ class MeshArrays:
     owner: object = None
 
     def uv(self, name):
-        """(uv (k, 2), triangle uv indices (m, 3)) for the UV map ``name``: loops deduplicated by vertex and UV."""
-        layer = self.mesh.uv_layers[name]
-        loop_uv = np.empty(len(self.mesh.loops) * 2, dtype=np.float64)
-        layer.data.foreach_get("uv", loop_uv)
-        loop_uv = loop_uv.reshape(-1, 2)
-        loop_vertex = np.empty(len(self.mesh.loops), dtype=np.int64)
-        self.mesh.loops.foreach_get("vertex_index", loop_vertex)
-        # Corners are one UV vertex when they share a mesh vertex and the same UV (as Blender's islands).
-        key = np.column_stack([loop_vertex.astype(np.float64), np.round(loop_uv, 7)])
-        unique, inverse = np.unique(key, axis=0, return_inverse=True)
-        return unique[:, 1:], inverse.reshape(-1)[self.loops]
+        """(uv (k, 2), triangle uv indices (m, 3)) for the UV map ``name``: loops deduplicated by vertex and UV
+        (computed once per map and kept)."""
+        cache = self.__dict__.setdefault("_uv_cache", {})
+        if name not in cache:
+            layer = self.mesh.uv_layers[name]
+            loop_uv = np.empty(len(self.mesh.loops) * 2, dtype=np.float64)
+            layer.data.foreach_get("uv", loop_uv)
+            loop_vertex = np.empty(len(self.mesh.loops), dtype=np.int64)
+            self.mesh.loops.foreach_get("vertex_index", loop_vertex)
+            unique, inverse = dedupe_corners(loop_vertex, loop_uv.reshape(-1, 2))
+            cache[name] = (unique, inverse[self.loops])
+        return cache[name]
 
     def release(self):
         if self.owner is not None and self.mesh is not None:
             self.owner.to_mesh_clear()
         self.mesh = self.owner = None
+
+
+def dedupe_corners(loop_vertex, loop_uv):
+    """(uv (k, 2), index (n,) into it) of corners that are one UV vertex: the same mesh vertex and the
+    same UV to 7 decimals (as Blender's islands).  One sort on two integer keys (a 1.7M-triangle mesh's
+    5M corners in about a second; ``np.unique(axis=0)`` took several)."""
+    rounded = np.round(loop_uv, 7)
+    with np.errstate(invalid="ignore"):
+        q = np.clip(np.rint(np.nan_to_num(rounded) * 1e7), -(2**31) + 1, 2**31 - 1).astype(np.int64)
+    key = (q[:, 0] << 32) | (q[:, 1] + 2**31)  # one integer per UV (|uv| < 214); a stable two-key sort
+    order = np.lexsort((key, loop_vertex))
+    sv, sk = loop_vertex[order], key[order]
+    new = np.empty(len(order), dtype=bool)
+    new[:1] = True
+    new[1:] = (sv[1:] != sv[:-1]) | (sk[1:] != sk[:-1])
+    inverse = np.empty(len(order), dtype=np.int64)
+    inverse[order] = np.cumsum(new) - 1
+    return rounded[order[new]], inverse
 
 
 def mesh_arrays(obj, depsgraph, mm_per_unit) -> MeshArrays:
@@ -184,7 +219,8 @@ def _xatlas_uvs(arrays: MeshArrays, size: int):
 def _choose_uv_map(obj, arrays: MeshArrays, size: int, notes: list):
     """The UV map to bake the curvature through, unwrapping with xatlas when needed.
 
-    Returns (name, loop UVs to write into a new map or None)."""
+    Returns (name, loop UVs to write into a new map or None).  A UDIM layout (faces outside the first
+    tile) is never unwrapped again: each tile's overlap is checked, and reported, on its own."""
     from ..core import uvraster
 
     active = obj.data.uv_layers.active
@@ -197,7 +233,16 @@ def _choose_uv_map(obj, arrays: MeshArrays, size: int, notes: list):
         name = None
     if name is not None and name in arrays.uv_names:
         uv, tri_uv = arrays.uv(name)
-        overlap = uvraster.overlap_fraction(uv, tri_uv, (min(size, 1024), min(size, 1024)))
+        tiles = udim.tile_layout(uv, tri_uv)
+        check = (min(size, 1024), min(size, 1024))
+        if tiles.is_udim:
+            for tile, faces in tiles.faces.items():
+                overlap = uvraster.overlap_fraction(uv - udim.tile_origin(tile), tri_uv[faces], check)
+                if overlap > 0.001:
+                    notes.append(f"UV map '{name}' overlaps on {overlap:.1%} of tile {tile}'s texels: baked as it "
+                                 "is (a UDIM layout is not unwrapped again); the overlapping faces share texels")
+            return name, None
+        overlap = uvraster.overlap_fraction(uv, tri_uv, check)
         if overlap <= 0.001:
             return name, None
         notes.append(f"UV map '{name}' overlaps on {overlap:.1%} of its texels: unwrapping '{BAKE_UV_MAP}' with xatlas")
@@ -211,66 +256,46 @@ def _choose_uv_map(obj, arrays: MeshArrays, size: int, notes: list):
 
 
 #: Custom property marking the images the bakes made (only those are ever replaced).
-BAKED_IMAGE_KEY = "skin_shading_baked"
+BAKED_IMAGE_KEY = bake_store.BAKED_IMAGE_KEY
 
 
-def _store_image(name, pixels, *, alpha=False):
-    """Create or update a float, Non-Color, packed image from (H, W, C) pixels, row 0 at the bottom.
-
-    Only an image this extension baked is updated or replaced; a user's image that happens to
-    have the name is left alone (the new image gets Blender's ``.001`` suffix)."""
-    height, width, channels = pixels.shape
-    image = bpy.data.images.get(name)
-    if image is not None and not image.get(BAKED_IMAGE_KEY):
-        image = None
-    if image is not None and (tuple(image.size) != (width, height) or not image.is_float):
-        bpy.data.images.remove(image)
-        image = None
-    if image is None:
-        image = bpy.data.images.new(name, width, height, alpha=alpha, float_buffer=True)
-        image[BAKED_IMAGE_KEY] = True
-    image.colorspace_settings.is_data = True
-    rgba = np.ones((height, width, 4), dtype=np.float32)
-    rgba[..., :channels] = pixels
-    if channels == 1:
-        rgba[..., 1:3] = pixels
-    image.pixels.foreach_set(rgba.ravel())
-    image.update()
-    image.pack()
-    return image
 
 
 def _normal_source(obj, settings):
-    """(pixels float (H, W, 3) in [0,1], UV map name, label) of the detailed normal map."""
-    from ..core import imagefile
-
+    """({tile: loader of float (H, W, 3+) pixels in [0, 1]}, UV map name, label, tiled) of the detailed
+    normal map: a file (``<UDIM>`` in its path for tiles), or the material's image (a UDIM image's
+    tiles read from their files or packed data)."""
     if settings.normal_map_path:
-        images.expose_openimageio()
-        try:
-            pixels = imagefile.read_image(settings.normal_map_path)
-        except Exception as ex:
-            raise SkinShadingError(f"cannot read the normal map {settings.normal_map_path}: {ex}") from ex
         uv_name = obj.data.uv_layers.active.name if obj.data.uv_layers.active else None
-        return pixels, uv_name, str(settings.normal_map_path)
+        path = str(settings.normal_map_path)
+        tiles = bake_store.file_tiles(path)
+        if "<UDIM>" not in path:
+            # Read now: a missing or corrupt file is refused before anything is computed.
+            pixels = tiles[udim.FIRST_TILE]()
+            tiles = {udim.FIRST_TILE: lambda: pixels}
+        return tiles, uv_name, path, "<UDIM>" in path
     image, uv_name = find_normal_map(obj)
     if image is None:
         raise SkinShadingError(
             f"'{obj.name}' has no normal map to soften: connect an Image Texture through a Normal Map node "
             "to its material (or pass a normal map file), or bake only the curvature")
     if image.source == "TILED":
-        raise SkinShadingError(
-            f"the normal map '{image.name}' is a UDIM (tiled) image: softened normals are baked from one "
-            "image; bake only the curvature, or pass the tile's file as the normal map")
+        return bake_store.image_tiles(image), uv_name, image.name, True
     width, height = image.size
     if width == 0 or height == 0:
         raise SkinShadingError(f"the normal map image '{image.name}' has no pixels (missing file?)")
-    pixels = np.empty(width * height * 4, dtype=np.float32)
-    image.pixels.foreach_get(pixels)
-    return pixels.reshape(height, width, 4)[..., :3], uv_name, image.name
+
+    def load():
+        pixels = np.empty(width * height * 4, dtype=np.float32)
+        image.pixels.foreach_get(pixels)
+        return pixels.reshape(height, width, 4)[..., :3]
+
+    return {udim.FIRST_TILE: load}, uv_name, image.name, False
 
 
 def _check_outputs(settings, names):
-    """Paths the bake will write; refuses existing files (unless overwrite) before anything is written."""
+    """Paths the bake will write (``names``: file names without extension, a tile number in those of
+    UDIM maps); refuses existing files (unless overwrite) before anything is written."""
     if settings.out_dir is None:
         return []
     folder = Path(settings.out_dir)
@@ -279,17 +304,17 @@ def _check_outputs(settings, names):
                                else f"output path {folder} is not a folder")
     if not os.access(folder, os.W_OK):
         raise SkinShadingError(f"output folder {folder} is not writable")
-    paths = [folder / (f"{stem}.exr" if stem.endswith(_EXR_ONLY) else f"{stem}.{fmt}")
-             for stem in names for fmt in settings.formats]
+    paths = [folder / f"{name}.{fmt}" for name, formats in names for fmt in formats]
     paths = list(dict.fromkeys(paths))
     existing = [str(p) for p in paths if p.exists()]
     if existing and not settings.overwrite:
-        raise SkinShadingError(f"would overwrite {', '.join(existing)}: pass overwrite to replace them")
+        shown = ", ".join(existing[:6]) + (f" and {len(existing) - 6} more" if len(existing) > 6 else "")
+        raise SkinShadingError(f"would overwrite {shown}: pass overwrite to replace them")
     return paths
 
 
-#: Maps written as float EXR whatever the formats (values outside [0, 1]): their file stems' endings.
-_EXR_ONLY = ("_curvature_direction", "_thickness")
+#: Maps written as float EXR whatever the formats (values outside [0, 1]).
+_EXR_ONLY_KEYS = ("curvature_direction", "thickness")
 
 
 def _file_stem(obj_name, what):
@@ -368,28 +393,24 @@ def direction_per_uv_vertex(principal, triangles, tri_uv, n_uv, tangent, bitange
     return np.stack([np.bincount(flat, enc[:, c], n_uv) / count for c in range(3)], axis=1)
 
 
-def _bake_layout(obj, arrays: MeshArrays, size, result):
-    """(UV map name, new loop UVs or None, uv (k, 2), triangle UV indices (m, 3)): the layout the
-    per-vertex maps (curvature, thickness) are baked through; sets ``result.uv_map``."""
+def _bake_layout(obj, arrays: MeshArrays, size, result) -> BakeLayout:
+    """The layout the per-vertex maps (curvature, thickness) are baked through, with its tiles; sets
+    ``result.uv_map``, ``result.tiles`` and notes on faces across tiles or outside every tile."""
     uv_name, new_uv = _choose_uv_map(obj, arrays, size, result.notes)
     if new_uv is not None:
         uv = new_uv[arrays.loops].reshape(-1, 2)  # one UV vertex per corner
         tri_uv = np.arange(uv.shape[0]).reshape(-1, 3)
     else:
         uv, tri_uv = arrays.uv(uv_name)
+    tiles = udim.tile_layout(uv, tri_uv)
+    _tile_notes(tiles, uv_name, result.notes)
     result.uv_map = uv_name
-    return uv_name, new_uv, uv, tri_uv
+    result.tiles = tiles.tiles
+    result.tile_faces = {"crossing": tiles.crossing_faces, "outside": tiles.outside_faces,
+                         "invalid": tiles.invalid_faces}
+    return BakeLayout(uv_name, new_uv, uv, tri_uv, tiles)
 
 
-def _vertex_texture(values, arrays: MeshArrays, uv, tri_uv, raster):
-    """(H, W, 1) float32: per-vertex ``values`` interpolated over the raster of the UV layout, the
-    gutter filled (GUTTER_TEXELS).  Each UV vertex belongs to one mesh vertex, so values carry over."""
-    from ..core import uvraster
-
-    per_uv = np.zeros(len(uv))
-    per_uv[np.asarray(tri_uv).ravel()] = np.asarray(values, dtype=np.float64)[arrays.triangles.ravel()]
-    texture = np.where(raster.mask, raster.sample(per_uv).reshape(raster.mask.shape), 0.0)
-    return uvraster.dilate(texture[..., None].astype(np.float32), raster.mask, GUTTER_TEXELS)
 
 
 #: What the thickness map holds (its file's metadata, and the docs).
@@ -426,16 +447,13 @@ def vertex_thickness(obj, arrays: MeshArrays):
     return thickness_core.thickness(vertices, triangles, normals, 1.0, cast)
 
 
-def _thickness_record(thick, texture, raster, arrays: MeshArrays, uv, tri_uv, notes) -> dict:
-    """The record's ``thickness_stats``: core.thickness.thickness_stats over the covered texels (what the
-    shader reads; a texel is no-hit where its corners' hit weight is below 1/2), the per-vertex no-hit
-    fraction and the degenerate counts; notes for open or inside-out meshes and degenerate geometry."""
+def _thickness_record(thick, covered_mm, covered_no_hit, notes) -> dict:
+    """The record's ``thickness_stats``: core.thickness.thickness_stats over the covered texels of every
+    tile (what the shader reads), the per-vertex no-hit fraction and the degenerate counts; notes for
+    open or inside-out meshes and degenerate geometry."""
     from ..core import thickness as thickness_core
 
-    hit_uv = np.zeros(len(uv))
-    hit_uv[np.asarray(tri_uv).ravel()] = thick.hit.astype(np.float64)[arrays.triangles.ravel()]
-    texel_hit = raster.sample(hit_uv)[raster.mask] >= 0.5
-    stats = thickness_core.thickness_stats(texture[..., 0][raster.mask], ~texel_hit)
+    stats = thickness_core.thickness_stats(covered_mm, covered_no_hit)
     stats.update(vertex_no_hit_fraction=thick.no_hit_fraction, degenerate_vertices=thick.degenerate_vertices,
                  degenerate_triangles=thick.degenerate_triangles)
     if thick.no_hit_fraction > 0.5:
@@ -501,19 +519,14 @@ def _blur_profile(settings: BakeSettings):
 
 
 def _output_stems(obj, settings: BakeSettings):
-    """(file stem per map, the LUT's file stem); refuses files that would be overwritten unasked."""
+    """(file stem per map key, the LUT's file stem); refuses LUT files that would be overwritten unasked
+    (the maps' files are checked once their tiles are known: ``_check_outputs``)."""
     stems = {"curvature": _file_stem(obj.name, "curvature"),
              "curvature_direction": _file_stem(obj.name, "curvature_direction"),
              "thickness": _file_stem(obj.name, "thickness"),
              **{f"normal_{c}": _file_stem(obj.name, f"normal_{c}") for c in "RGB"}}
-    names = [stems["curvature"]] if "curvature" in settings.maps else []
-    if "curvature_direction" in settings.maps:
-        names.append(stems["curvature_direction"])
-    if "normals" in settings.maps:
-        names += [stems[f"normal_{c}"] for c in "RGB"]
-    if "thickness" in settings.maps:
-        names.append(stems["thickness"])
-    _check_outputs(settings, names)  # refuses before anything is computed
+    if settings.out_dir is not None:
+        _check_outputs(settings, [])  # the folder: refused before anything is read
     lut_stem = f"skin_lut_ring_{settings.lut_size}x{settings.lut_size}"
     if "lut" in settings.maps and settings.out_dir is not None:
         lut_paths = [Path(settings.out_dir) / f"{lut_stem}.{ext}" for ext in ("exr", "png", "json", "txt")]
@@ -560,108 +573,219 @@ def _vertex_curvature(arrays: MeshArrays, settings: BakeSettings, smoothing_mm, 
     return kappa, principal
 
 
-def _curvature_textures(kappa, principal, arrays: MeshArrays, layout, settings: BakeSettings, result,
-                        computed):
-    """The curvature and curvature direction textures (those asked for) through the bake ``layout``, into
-    ``computed``; returns the layout's raster (the thickness texture reuses it)."""
+
+
+
+
+
+
+
+
+def _file_names(stems, store_keys, tiles, settings):
+    """(file name without extension, formats) of every file the export writes: ``store_keys`` the maps,
+    ``tiles`` {map key: tile numbers, or None for a single image}."""
+    names = []
+    for key in store_keys:
+        formats = ("exr",) if key in _EXR_ONLY_KEYS else settings.formats
+        numbers = tiles.get(key)
+        for number in numbers or [None]:
+            names.append((Path(udim.tile_path(stems[key], number, "x")).stem, formats))
+    return names
+
+
+def _tile_notes(tiles, uv_name, notes):
+    if tiles.is_udim:
+        notes.append(f"UV map '{uv_name}' uses the UDIM tiles {', '.join(map(str, tiles.tiles))}: one image "
+                     f"tile each; {tiles.crossing_faces} faces cross a tile border (baked into every tile they cover)")
+    if tiles.outside_faces:
+        notes.append(f"UV map '{uv_name}': {tiles.outside_faces} faces reach outside every UDIM tile (negative u "
+                     "or v, or u >= 10): their parts there are not baked")
+    if tiles.invalid_faces:
+        notes.append(f"UV map '{uv_name}': {tiles.invalid_faces} faces have UVs that are not numbers: not baked")
+    if not tiles.tiles:
+        raise SkinShadingError(f"UV map '{uv_name}' has no face inside a UDIM tile (u in [0, 10), v >= 0): "
+                               "nothing to bake through it")
+
+
+def _per_uv(values, arrays: MeshArrays, layout: BakeLayout) -> np.ndarray:
+    """Per-vertex ``values`` carried to the layout's UV vertices (each belongs to one mesh vertex)."""
+    per_uv = np.zeros(len(layout.uv))
+    per_uv[layout.tri_uv.ravel()] = np.asarray(values, dtype=np.float64)[arrays.triangles.ravel()]
+    return per_uv
+
+
+def _texture(per_uv, raster):
+    """(H, W, C) float32: per-UV-vertex values interpolated over ``raster``, the gutter filled."""
     from ..core import uvraster
 
-    uv_name, _, uv, tri_uv = layout
-    start = time.perf_counter()
-    size = (int(settings.size), int(settings.size))
-    raster = uvraster.rasterize(uv, tri_uv, size)
-    if "curvature" in settings.maps:
-        computed["curvature"] = _vertex_texture(np.clip(kappa * settings.min_radius_mm, 0.0, 1.0),
-                                                arrays, uv, tri_uv, raster)
-    if "curvature_direction" in settings.maps:
-        tangent, bitangent = _corner_tangents(arrays, uv_name, uv, tri_uv, principal.normal, result.notes)
-        encoded = direction_per_uv_vertex(principal, arrays.triangles, tri_uv, len(uv), tangent, bitangent)
-        texture = raster.sample(encoded)
-        texture[~raster.mask] = 0.0
-        computed["curvature_direction"] = uvraster.dilate(texture.astype(np.float32), raster.mask,
-                                                          GUTTER_TEXELS)
-    result.seconds["curvature_texture"] = time.perf_counter() - start
-    return raster
+    texture = raster.sample(per_uv)
+    if texture.ndim == 2:
+        texture = texture[..., None]
+    texture[~raster.mask] = 0.0
+    return uvraster.dilate(texture, raster.mask, GUTTER_TEXELS)
 
 
-def _curvature_steps(obj, arrays: MeshArrays, settings: BakeSettings, smoothing_mm, result, computed):
-    """Steps of the curvature maps (attribute, texture, direction); returns (bake layout, its raster)."""
-    yield 0.10, "curvature"
-    kappa, principal = _vertex_curvature(arrays, settings, smoothing_mm, result, computed)
-    yield 0.30, "UV layout"
-    layout = _bake_layout(obj, arrays, settings.size, result)
-    yield 0.40, f"curvature texture {settings.size}x{settings.size} through '{layout[0]}'"
-    raster = _curvature_textures(kappa, principal, arrays, layout, settings, result, computed)
-    return layout, raster
+def _tile_raster(uv, tri_uv, tile, faces, size):
+    """The raster of the ``faces`` of ``tile``: the layout moved so the tile is [0, 1]^2 (the rasteriser
+    writes only texels inside it, so a face across a border is clipped into each tile it covers)."""
+    from ..core import uvraster
+
+    return uvraster.rasterize(uv - np.asarray(udim.tile_origin(tile), dtype=np.float64), tri_uv[faces], size)
 
 
-def _thickness_steps(obj, arrays: MeshArrays, settings: BakeSettings, layout, raster, result, computed):
-    """Steps of the thickness map, through the curvature's ``layout`` and ``raster`` when there are (None:
-    made here); returns the layout."""
+def _vertex_texture_steps(obj, arrays: MeshArrays, layout: BakeLayout, settings: BakeSettings, kappa,
+                          principal, thick, result, store):
+    """Steps writing the per-vertex maps asked for (curvature, its direction, thickness) tile by tile
+    through ``layout`` into ``store``; one raster a tile, dropped after it."""
     from ..core import thickness as thickness_core
-    from ..core import uvraster
 
-    yield 0.45, f"thickness: {len(arrays.vertices_mm):,} rays through '{obj.name}'"
+    start = time.perf_counter()
+    per_uv = {}
+    if "curvature" in settings.maps:
+        per_uv["curvature"] = _per_uv(np.clip(kappa * settings.min_radius_mm, 0.0, 1.0), arrays, layout)
+    if "curvature_direction" in settings.maps:
+        tangent, bitangent = _corner_tangents(arrays, layout.uv_name, layout.uv, layout.tri_uv,
+                                              principal.normal, result.notes)
+        per_uv["curvature_direction"] = direction_per_uv_vertex(principal, arrays.triangles, layout.tri_uv,
+                                                                len(layout.uv), tangent, bitangent)
+    covered_mm, covered_no_hit = [], []
+    if thick is not None:
+        per_uv["thickness"] = _per_uv(thick.mm, arrays, layout)
+        hit_uv = _per_uv(thick.hit.astype(np.float64), arrays, layout)
+    size = (int(settings.size), int(settings.size))
+    n_tiles = len(layout.tiles.faces)
+    for k, (tile, faces) in enumerate(layout.tiles.faces.items()):
+        where = f" tile {tile}" if layout.tiles.is_udim else ""
+        yield 0.40 + 0.12 * k / n_tiles, f"textures{where} {size[0]}x{size[1]} through '{layout.uv_name}'"
+        raster = _tile_raster(layout.uv, layout.tri_uv, tile, faces, size)
+        for key in ("curvature", "curvature_direction"):
+            if key in per_uv:
+                store.put(key, tile, _texture(per_uv[key], raster))
+        if thick is not None:
+            texture = np.clip(_texture(per_uv["thickness"], raster), 0.0, thickness_core.NO_HIT_MM)
+            store.put("thickness", tile, texture)
+            covered_mm.append(texture[..., 0][raster.mask])
+            covered_no_hit.append(raster.sample(hit_uv)[raster.mask] < 0.5)  # no-hit where the hit weight < 1/2
+            del texture
+        del raster
+    if thick is not None:
+        result.thickness_stats = _thickness_record(thick, np.concatenate(covered_mm), np.concatenate(covered_no_hit),
+                                                   result.notes)
+    result.seconds["textures"] = time.perf_counter() - start
+
+
+def _curvature_values(arrays: MeshArrays, settings: BakeSettings, smoothing_mm, result, computed):
+    """Steps of the curvature per vertex: returns (curvature, principal curvatures or None)."""
+    yield 0.10, f"curvature of {len(arrays.triangles):,} triangles"
+    return _vertex_curvature(arrays, settings, smoothing_mm, result, computed)
+
+
+def _thickness_values(obj, arrays: MeshArrays, result):
+    """Steps of the thickness per vertex: returns the ThicknessResult."""
+    yield 0.30, f"thickness: {len(arrays.vertices_mm):,} rays through '{obj.name}'"
     start = time.perf_counter()
     thick = vertex_thickness(obj, arrays)
     result.seconds["thickness"] = time.perf_counter() - start
-    if layout is None:
-        yield 0.48, "UV layout"
-        layout = _bake_layout(obj, arrays, settings.size, result)
-    uv_name, _, uv, tri_uv = layout
-    yield 0.50, f"thickness texture {settings.size}x{settings.size} through '{uv_name}'"
-    start = time.perf_counter()
-    if raster is None:
-        raster = uvraster.rasterize(uv, tri_uv, (int(settings.size), int(settings.size)))
-    computed["thickness"] = np.clip(_vertex_texture(thick.mm, arrays, uv, tri_uv, raster), 0.0,
-                                    thickness_core.NO_HIT_MM)
-    result.thickness_stats = _thickness_record(thick, computed["thickness"], raster, arrays, uv, tri_uv,
-                                               result.notes)
-    result.seconds["thickness_texture"] = time.perf_counter() - start
-    return layout
+    return thick
 
 
-def _softened_normals(arrays: MeshArrays, normal_source, blur_profile, settings: BakeSettings, result):
-    """``normalmap.soften``'s per-channel maps of the detailed normal map ``normal_source`` (pixels, UV
-    map name, label), over the islands of its UV map on the evaluated mesh."""
-    from ..core import normalmap, uvraster
+def _smooth_tile():
+    """A flat normal map tile (0, 0, 1) for a UDIM tile the detailed normal map lacks."""
+    return np.broadcast_to(np.array([0.5, 0.5, 1.0], dtype=np.float32), (64, 64, 3))
 
-    normal_pixels, normal_uv_name, _ = normal_source
-    start = time.perf_counter()
+
+def _normal_layout(arrays: MeshArrays, normal_source, result):
+    """(uv, triangle uv indices, TileLayout, tiled) of the normal map's UV map on the evaluated mesh."""
+    _, normal_uv_name, _, tiled_source = normal_source
     if normal_uv_name not in arrays.uv_names:
         raise SkinShadingError(f"the normal map's UV map '{normal_uv_name}' is not on the evaluated mesh")
     nuv, ntri = arrays.uv(normal_uv_name)
-    height, width = normal_pixels.shape[:2]
-    density = uvraster.texel_density_mm(arrays.vertices_mm, nuv, arrays.triangles, ntri, (width, height))
+    tiles = udim.tile_layout(nuv, ntri)
+    if normal_uv_name != result.uv_map:
+        _tile_notes(tiles, normal_uv_name, result.notes)
+    return nuv, ntri, tiles, tiled_source or tiles.is_udim
+
+
+def _normal_steps(arrays: MeshArrays, normal_source, normal_layout, blur_profile, settings: BakeSettings, result,
+                  store):
+    """Steps of ``normalmap.soften``'s per-channel maps of the detailed normal map, tile by tile over the
+    UDIM tiles of its UV map (``_normal_layout``; each tile at its own size, islands blurred per tile);
+    a tile without a normal-map tile gets the smooth normal and a note."""
+    from ..core import normalmap, uvraster
+
+    loaders, _, label, _ = normal_source
+    nuv, ntri, tiles, _ = normal_layout
+    start = time.perf_counter()
     islands, _ = uvraster.uv_islands(ntri, len(nuv))
-    raster = uvraster.rasterize(nuv, ntri, (width, height))
-    island_map = np.where(raster.mask, islands[np.maximum(raster.face, 0)], -1)
-    softened = normalmap.soften(normal_pixels, island_map, density, blur_profile,
-                                convention=settings.normal_convention, mask=raster.mask,
-                                kernel=settings.normal_kernel)
+    missing = [t for t in tiles.tiles if t not in loaders]
+    if missing:
+        result.notes.append(f"the normal map {label} has no tile {', '.join(map(str, missing))}: the softened "
+                            "normals there are the smooth normal")
+    n_tiles = len(tiles.faces)
+    for k, (tile, faces) in enumerate(tiles.faces.items()):
+        where = f" tile {tile}" if tiles.is_udim else ""
+        yield 0.55 + 0.3 * k / n_tiles, f"softening the normal map {label}{where} per channel"
+        if tile not in loaders:
+            for c in "RGB":
+                store.put(f"normal_{c}", tile, _smooth_tile())
+            continue
+        pixels = loaders[tile]()[..., :3]
+        height, width = pixels.shape[:2]
+        shifted = nuv - np.asarray(udim.tile_origin(tile), dtype=np.float64)
+        raster = uvraster.rasterize(shifted, ntri[faces], (width, height))
+        density = uvraster.texel_density_mm(arrays.vertices_mm, shifted, arrays.triangles[faces], ntri[faces],
+                                            (width, height))
+        island_map = np.where(raster.mask, islands[faces][np.maximum(raster.face, 0)], -1)
+        mask = raster.mask
+        del raster
+        softened = normalmap.soften(pixels, island_map, density, blur_profile,
+                                    convention=settings.normal_convention, mask=mask,
+                                    kernel=settings.normal_kernel)
+        del pixels, island_map, density
+        for c in "RGB":
+            store.put(f"normal_{c}", tile, softened[c])
+        del softened
+    result.normal_tiles = tiles.tiles
     result.seconds["normals"] = time.perf_counter() - start
-    return softened
 
 
-def _compute_maps(obj, arrays: MeshArrays, settings: BakeSettings, smoothing_mm, blur_profile, result):
-    """Steps computing every map asked for, changing nothing in the file; returns (the maps by name, and
-    "attribute" for the curvature per vertex; the new loop UVs to store, or None)."""
+def _compute_maps(obj, arrays: MeshArrays, settings: BakeSettings, smoothing_mm, blur_profile, result, stems,
+                  store):
+    """Steps computing every map asked for into ``store`` (files in a private folder), changing nothing in
+    the file; returns (the LUT or None, "attribute": the curvature per vertex or None, the new loop UVs
+    to store or None, {map key: whether its image is tiled})."""
     computed = {}
-    layout = raster = None  # the UV layout (and its raster) the per-vertex maps share
+    per_vertex = [m for m in ("curvature", "curvature_direction", "thickness") if m in settings.maps]
+    layout = normal_source = None
+    tiled = {}
     if "normals" in settings.maps:
         normal_source = _normal_source(obj, settings)
+    if per_vertex:
+        yield 0.05, "UV layout"
+        layout = _bake_layout(obj, arrays, settings.size, result)
+        tiled.update(dict.fromkeys(per_vertex, layout.tiles.is_udim))
+    # Every file name is known now: refuse to overwrite before the work starts.
+    names = {key: (layout.tiles.tiles if layout.tiles.is_udim else None) for key in per_vertex}
+    if normal_source is not None:
+        normal_layout = _normal_layout(arrays, normal_source, result)
+        for c in "RGB":
+            names[f"normal_{c}"] = normal_layout[2].tiles if normal_layout[3] else None
+            tiled[f"normal_{c}"] = normal_layout[3]
+    _check_outputs(settings, _file_names(stems, list(names), names, settings))
+    kappa = principal = thick = None
     if "curvature" in settings.maps or "curvature_direction" in settings.maps:
-        layout, raster = yield from _curvature_steps(obj, arrays, settings, smoothing_mm, result, computed)
+        kappa, principal = yield from _curvature_values(arrays, settings, smoothing_mm, result, computed)
     if "thickness" in settings.maps:
-        layout = yield from _thickness_steps(obj, arrays, settings, layout, raster, result, computed)
-    if "normals" in settings.maps:
-        yield 0.55, f"softening the normal map {normal_source[2]} per channel"
-        computed["normals"] = _softened_normals(arrays, normal_source, blur_profile, settings, result)
+        thick = yield from _thickness_values(obj, arrays, result)
+    if per_vertex:
+        yield from _vertex_texture_steps(obj, arrays, layout, settings, kappa, principal, thick, result, store)
+    if normal_source is not None:
+        yield from _normal_steps(arrays, normal_source, normal_layout, blur_profile, settings, result, store)
     if "lut" in settings.maps:
         yield 0.85, "LUT"
         computed["lut"] = lut_core.generate(settings.lut_size, settings.lut_size,
                                             min_radius_mm=settings.min_radius_mm, profile=settings.profile)
-    return computed, (None if layout is None else layout[1])
+    return computed, (None if layout is None else layout.new_uv), tiled
 
 
 def _store_uv_map(obj, new_uv, mesh_uv_count, created):
@@ -675,7 +799,7 @@ def _store_uv_map(obj, new_uv, mesh_uv_count, created):
     layer.data.foreach_set("uv", new_uv[:mesh_uv_count].astype(np.float32).ravel())
 
 
-def _store_maps(obj, computed, result):
+def _store_maps(obj, computed, store, tiled, result):
     """The curvature attribute and the baked images in the file; the images' names go to ``result``."""
     if "attribute" in computed:
         attribute = obj.data.attributes.get("skin_curvature")
@@ -684,16 +808,18 @@ def _store_maps(obj, computed, result):
             attribute = None
         attribute = attribute or obj.data.attributes.new("skin_curvature", "FLOAT", "POINT")
         attribute.data.foreach_set("value", computed["attribute"].astype(np.float32))
-    if "curvature" in computed:
-        result.curvature_image = _store_image(f"{obj.name} Curvature", computed["curvature"]).name
-    if "curvature_direction" in computed:
-        result.curvature_direction_image = _store_image(f"{obj.name} Curvature Direction",
-                                                        computed["curvature_direction"]).name
-    if "thickness" in computed:
-        result.thickness_image = _store_image(f"{obj.name} Thickness", computed["thickness"]).name
-    if "normals" in computed:
-        result.normal_images = tuple(
-            _store_image(f"{obj.name} Normal {c}", computed["normals"][c]).name for c in "RGB")
+
+    def stored(key, name):
+        return bake_store.store_image(name, store, key, tiled[key]).name
+
+    if "curvature" in store:
+        result.curvature_image = stored("curvature", f"{obj.name} Curvature")
+    if "curvature_direction" in store:
+        result.curvature_direction_image = stored("curvature_direction", f"{obj.name} Curvature Direction")
+    if "thickness" in store:
+        result.thickness_image = stored("thickness", f"{obj.name} Thickness")
+    if "normal_R" in store:
+        result.normal_images = tuple(stored(f"normal_{c}", f"{obj.name} Normal {c}") for c in "RGB")
 
 
 def _bake_record(settings: BakeSettings, result: BakeResult, smoothing_mm) -> dict:
@@ -707,17 +833,20 @@ def _bake_record(settings: BakeSettings, result: BakeResult, smoothing_mm) -> di
             "curvature_smoothing_mm": smoothing_mm if settings.smoothing is None else None,
             "curvature_smoothing_iterations": settings.smoothing,
             "curvature_direction_image": result.curvature_direction_image,
-            "thickness_image": result.thickness_image, "thickness_stats": result.thickness_stats or None}
+            "thickness_image": result.thickness_image, "thickness_stats": result.thickness_stats or None,
+            "tiles": list(result.tiles) or None, "normal_tiles": list(result.normal_tiles) or None,
+            "tile_faces": result.tile_faces or None}
 
 
-def _store_in_file(obj, settings: BakeSettings, computed, new_uv, mesh_uv_count, smoothing_mm, result):
+def _store_in_file(obj, settings: BakeSettings, computed, store, tiled, new_uv, mesh_uv_count, smoothing_mm,
+                   result):
     """Store the computed maps, the new UV map and the bake's record in the .blend; a UV map made here is
     removed again if storing fails."""
     created = []
     try:
         if new_uv is not None:
             _store_uv_map(obj, new_uv, mesh_uv_count, created)
-        _store_maps(obj, computed, result)
+        _store_maps(obj, computed, store, tiled, result)
         obj[BAKE_KEY] = json.dumps(_bake_record(settings, result, smoothing_mm))
     except Exception:
         for kind, name in created:
@@ -738,36 +867,39 @@ def bake_steps(obj, settings: BakeSettings, scene=None, depsgraph=None):
     clock = time.perf_counter()
     yield 0.02, f"reading '{obj.name}' ({result.mm_per_unit:g} mm per unit, from {result.mm_per_unit_source})"
     arrays = mesh_arrays(obj, depsgraph, result.mm_per_unit)
-    try:
-        computed, new_uv = yield from _compute_maps(obj, arrays, settings, smoothing_mm, blur_profile, result)
-    except ValueError as ex:  # bad data met by the numerical cores reaches the user as a message
-        raise SkinShadingError(f"cannot bake '{obj.name}': {ex}") from ex
-    finally:
-        mesh_uv_count = len(arrays.mesh.loops) if arrays.mesh is not None else 0
-        arrays.release()
+    with bake_store.MapStore() as store:
+        try:
+            computed, new_uv, tiled = yield from _compute_maps(obj, arrays, settings, smoothing_mm, blur_profile,
+                                                               result, stems, store)
+        except ValueError as ex:  # bad data met by the numerical cores reaches the user as a message
+            raise SkinShadingError(f"cannot bake '{obj.name}': {ex}") from ex
+        finally:
+            mesh_uv_count = len(arrays.mesh.loops) if arrays.mesh is not None else 0
+            arrays.release()
 
-    # Everything is computed.  Files first: if writing fails, the .blend has not changed.
-    if settings.out_dir is not None:
-        yield 0.90, f"writing files to {settings.out_dir}"
-        result.files = export(computed, stems, settings, lut_stem)
-    # Only now does the .blend change.
-    yield 0.95, "storing images"
-    _store_in_file(obj, settings, computed, new_uv, mesh_uv_count, smoothing_mm, result)
+        # Everything is computed.  Files first: if writing fails, the .blend has not changed.
+        if settings.out_dir is not None:
+            yield 0.90, f"writing files to {settings.out_dir}"
+            result.files = export(computed, store, tiled, stems, settings, lut_stem)
+        # Only now does the .blend change.
+        yield 0.95, "storing images"
+        _store_in_file(obj, settings, computed, store, tiled, new_uv, mesh_uv_count, smoothing_mm, result)
 
     result.seconds["total"] = time.perf_counter() - clock
     yield 1.0, "done"
     return result
 
 
-def export(computed, stems, settings, lut_stem):
-    """Write the computed maps with OpenImageIO (atomic per file); returns the paths written."""
+def export(computed, store, tiled, stems, settings, lut_stem):
+    """Write the computed maps with OpenImageIO (atomic per file; UDIM maps as ``<stem>.<tile>.<ext>``);
+    returns the paths written."""
     from ..core import imagefile
 
     images.expose_openimageio()
     folder = Path(settings.out_dir)
     written = []
     try:
-        _write_all(computed, stems, settings, lut_stem, folder, written, imagefile)
+        _write_all(computed, store, tiled, stems, settings, lut_stem, folder, written, imagefile)
     except (OSError, ValueError, RuntimeError) as ex:
         for path in written:
             Path(path).unlink(missing_ok=True)  # files this run created or replaced
@@ -775,34 +907,26 @@ def export(computed, stems, settings, lut_stem):
     return written
 
 
-def _write_all(computed, stems, settings, lut_stem, folder, written, imagefile):
-    meta = {"skin_shading:map": ""}
-
-    def write(stem, pixels, what):
-        for fmt in settings.formats:
-            path = folder / f"{stem}.{fmt}"
-            imagefile.write_image(path, pixels, overwrite=settings.overwrite, colorspace="Non-Color",
-                                  metadata={**meta, "skin_shading:map": what})
-            written.append(str(path))
-
-    if "curvature" in computed:
-        write(stems["curvature"], np.repeat(computed["curvature"], 3, axis=2),
-              f"curvature LUT axis s = clamp(curvature_per_mm * {settings.min_radius_mm:g}, 0, 1)")
-    if "curvature_direction" in computed:
-        # Signed values: float EXR whatever the formats asked for (an 8/16-bit PNG cannot hold them).
-        path = folder / f"{stems['curvature_direction']}.exr"
-        imagefile.write_image(path, computed["curvature_direction"], overwrite=settings.overwrite, colorspace="Non-Color",
-                              metadata={**meta, "skin_shading:map": CURVATURE_DIRECTION_DOC})
-        written.append(str(path))
-    if "thickness" in computed:  # mm, up to NO_HIT_MM: float EXR whatever the formats asked for
-        path = folder / f"{stems['thickness']}.exr"
-        imagefile.write_image(path, np.repeat(computed["thickness"], 3, axis=2), overwrite=settings.overwrite,
-                              colorspace="Non-Color", metadata={**meta, "skin_shading:map": THICKNESS_DOC})
-        written.append(str(path))
-    if "normals" in computed:
-        for c in "RGB":
-            write(stems[f"normal_{c}"], computed["normals"][c],
-                  f"tangent-space normal softened for {c}, {settings.normal_convention} convention")
+def _write_all(computed, store, tiled, stems, settings, lut_stem, folder, written, imagefile):
+    docs = {"curvature": f"curvature LUT axis s = clamp(curvature_per_mm * {settings.min_radius_mm:g}, 0, 1)",
+            "curvature_direction": CURVATURE_DIRECTION_DOC, "thickness": THICKNESS_DOC,
+            **{f"normal_{c}": f"tangent-space normal softened for {c}, {settings.normal_convention} convention"
+               for c in "RGB"}}
+    for key in ("curvature", "curvature_direction", "thickness", "normal_R", "normal_G", "normal_B"):
+        if key not in store:
+            continue
+        # Signed values and mm up to NO_HIT_MM: float EXR whatever the formats asked for.
+        formats = ("exr",) if key in _EXR_ONLY_KEYS else settings.formats
+        for tile in store.tiles(key):
+            pixels = store.read(key, tile)
+            if pixels.shape[2] == 1:
+                pixels = np.repeat(pixels, 3, axis=2)
+            for fmt in formats:
+                path = folder / udim.tile_path(stems[key], tile if tiled[key] else None, fmt)
+                imagefile.write_image(path, pixels, overwrite=settings.overwrite, colorspace="Non-Color",
+                                      metadata={"skin_shading:map": docs[key]})
+                written.append(str(path))
+            del pixels
     if "lut" in computed:
         lut = computed["lut"]
         for ext in ("exr", "png"):

@@ -217,13 +217,15 @@ def write_text(path, text: str, *, overwrite: bool = False) -> Path:
 
 
 def write_image(
-    path, pixels, *, overwrite=False, colorspace="Non-Color", bit_depth=None, metadata=None
+    path, pixels, *, overwrite=False, colorspace="Non-Color", bit_depth=None, metadata=None, compression="zip"
 ) -> Path:
     """Write float ``pixels`` (H, W, C), row 0 at the bottom, to ``path``; returns the path.
 
     The format follows the extension (``.exr`` float32, ``.png`` 16-bit,
     ``.tif``/``.tiff`` 16-bit or ``bit_depth="float"``).  ``metadata`` is a
-    dict written as string attributes (its keys as given).  Raises
+    dict written as string attributes (its keys as given).  ``compression``: the EXR and TIFF
+    compression (OpenImageIO's names: "zip" by default; "rle" and "piz" write several times faster,
+    both lossless).  Float pixels are converted without a float64 copy.  Raises
     ``FileExistsError`` if the file exists and ``overwrite`` is false,
     ``FileNotFoundError`` if the folder does not exist, ``ValueError`` for NaN
     or infinite pixels, a bad shape, an unknown extension or bit depth,
@@ -244,7 +246,8 @@ def write_image(
         )
     if not np.issubdtype(data.dtype, np.number) or np.issubdtype(data.dtype, np.complexfloating):
         raise ValueError(f"pixels must be real numbers, got dtype {data.dtype}")
-    data = data.astype(np.float64, copy=False)
+    if not np.issubdtype(data.dtype, np.floating):
+        data = data.astype(np.float64)
     if not np.all(np.isfinite(data)):
         bad = int(np.count_nonzero(~np.isfinite(data)))
         raise ValueError(f"refusing to write {path.name}: {bad} pixel values are NaN or infinite")
@@ -281,7 +284,7 @@ def write_image(
         spec = oiio.ImageSpec(width, height, channels, typedesc)
         spec.attribute("oiio:ColorSpace", _oiio_colorspace(oiio, colorspace, fmt_name))
         if fmt_name in ("openexr", "tiff"):
-            spec.attribute("compression", "zip")
+            spec.attribute("compression", compression)
         if fmt_name == "tiff":
             spec.attribute("ImageDescription", json.dumps(attributes, sort_keys=True))
         for key, value in attributes.items():
