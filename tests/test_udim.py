@@ -282,3 +282,21 @@ def _render_front(bpy, scene, obj):
     scene.camera = cam
     render.configure_eevee(scene, 64, 32, samples=1)
     return render.render_pixels(scene)
+
+
+def test_gltf_export_refuses_udim_maps_with_one_message(scene, bpy_module, tmp_path):
+    """A glTF sidecar is one image: a skin material whose baked curvature is tiled gets one clear error
+    and no sidecar (writing the first tile alone would give tile 1002's faces tile 1001's texels)."""
+    from skin_shading.blender import bake, gltf, material
+    from skin_shading.errors import SkinShadingError
+
+    bpy = bpy_module
+    small = _ellipsoid(bpy, "Small", (-1.6, 0, 0), (1.0, 1.0, 1.0), (0, 0))
+    large = _ellipsoid(bpy, "Large", (1.6, 0, 0), (1.4, 1.4, 1.4), (1, 0))
+    obj = _join(bpy, [small, large], "Pair")
+    bake.bake(obj, _settings(maps=("curvature",)), scene)
+    material.apply_skin_material(obj, "PRE_INTEGRATED", scene=scene)
+    with pytest.raises(SkinShadingError, match="'Pair Curvature' is a UDIM image") as caught:
+        gltf.export_gltf(tmp_path / "pair.gltf", [obj])
+    assert str(caught.value).count("UDIM") == 1
+    assert not list(tmp_path.glob("*curvature*"))

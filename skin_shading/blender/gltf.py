@@ -526,14 +526,24 @@ class SkinGltfExtension:
         folder = Path(export_settings.get("gltf_filedirectory") or gltf_path.parent)
         ext, label = MAPS_FORMATS[self.request.maps_format]
         block["files"] = {"format": label, "colorspace": COLORSPACE, "row_order": FILE_ROWS}
+        tiled = sorted({image.name for _, image, *_ in info.maps if image.source == "TILED"})
+        if tiled:
+            # A sidecar is one image, and Blender's Python reaches only a UDIM image's first tile.
+            self._error(export_settings, f"'{blender_material.name}': {', '.join(repr(n) for n in tiled)} "
+                                         f"{'is a UDIM image' if len(tiled) == 1 else 'are UDIM images'}: a glTF "
+                                         "sidecar holds one image, so those maps are not exported; bake through a "
+                                         "UV map inside tile 1001 for glTF, or take the tiles from the bake's own "
+                                         "files (python -m skin_shading bake --out)")
         for kind, image, channels, section, key in info.maps:
             entry = block.get(section)
             if entry is None:  # dropped: another of its maps had no pixels
                 continue
-            pixels = _pixels(image, channels)
-            if pixels is None or not np.all(np.isfinite(pixels)):
+            tiled = image.source == "TILED"
+            pixels = None if tiled else _pixels(image, channels)
+            if not tiled and (pixels is None or not np.all(np.isfinite(pixels))):
                 self._warn(export_settings, f"'{blender_material.name}': the image '{image.name}' has no "
                                             f"usable pixels: its {section} map is not exported")
+            if pixels is None or not np.all(np.isfinite(pixels)):
                 if section == "curvature":
                     for name in ("uri", "uv_map", "texCoord", "channels"):
                         entry.pop(name, None)
