@@ -300,3 +300,63 @@ def test_gltf_export_refuses_udim_maps_with_one_message(scene, bpy_module, tmp_p
         gltf.export_gltf(tmp_path / "pair.gltf", [obj])
     assert str(caught.value).count("UDIM") == 1
     assert not list(tmp_path.glob("*curvature*"))
+
+
+def test_a_tile_without_a_normal_map_tile_gets_the_smooth_normal_and_a_note(scene, bpy_module):
+    """UVs in tiles 1001 and 1002 over a one-image normal map: tile 1002's softened normals are the
+    smooth normal (0, 0, 1), and the bake says so (no silent blur of tile 1001's texels there)."""
+    from skin_shading.blender import bake
+
+    bpy = bpy_module
+    parts = [_ellipsoid(bpy, "A", (0, 0, 0), (1.0, 1.0, 1.0), (0, 0)),
+             _ellipsoid(bpy, "B", (5, 0, 0), (1.0, 1.0, 1.0), (1, 0))]
+    obj = _join(bpy, parts, "Pair")
+    _with_normal_map(bpy, obj, _single_image(bpy, "bumps", _noise_normals(SIZE, 3)))
+    result = bake.bake(obj, _settings(maps=("normals",)), scene)
+    assert result.normal_tiles == [1001, 1002]
+    assert any("no tile 1002" in note for note in result.notes), result.notes
+    image = bpy.data.images[result.normal_images[0]]
+    packed = {p.tile_number: p.packed_file for p in image.packed_files}
+    from skin_shading.core import imagefile
+
+    path = Path(bpy.app.tempdir or "/tmp") / f"skin_udim_smooth_{os.getpid()}.exr"
+    path.write_bytes(packed[1002].data)
+    try:
+        tile = imagefile.read_image(path)
+    finally:
+        path.unlink()
+    assert np.allclose(tile[..., :3], (0.5, 0.5, 1.0))
+
+
+def test_uvs_outside_every_tile_are_reported(scene, bpy_module):
+    """Faces with negative u are counted and named in a note; the faces inside the tiles still bake."""
+    from skin_shading.blender import bake
+
+    bpy = bpy_module
+    obj = _ellipsoid(bpy, "Ball", (0, 0, 0), (1.0, 1.0, 1.0), (-0.25, 0.0))
+    result = bake.bake(obj, _settings(maps=("curvature",)), scene)
+    assert result.tiles == [1001] and result.tile_faces["outside"] > 0
+    assert any("outside every UDIM tile" in note for note in result.notes), result.notes
+    record = json.loads(obj[bake.BAKE_KEY])
+    assert record["tile_faces"]["outside"] == result.tile_faces["outside"]
+    pixels = np.empty(SIZE * SIZE * 4, dtype=np.float32)
+    bpy.data.images[result.curvature_image].pixels.foreach_get(pixels)
+    covered = pixels.reshape(SIZE, SIZE, 4)[8:56, 4:40, 0]  # u in [0, 0.75): the part inside the tile
+    assert np.median(covered) == pytest.approx(0.1, rel=0.05)
+
+
+def test_a_udim_layout_is_checked_per_tile_and_never_unwrapped_again(scene, bpy_module):
+    """Two islands on top of each other in tile 1002: a note names the tile and its overlap, and the
+    bake keeps the user's UDIM layout (an xatlas unwrap would throw the tiles away)."""
+    from skin_shading.blender import bake
+
+    bpy = bpy_module
+    parts = [_ellipsoid(bpy, "A", (0, 0, 0), (1.0, 1.0, 1.0), (0, 0)),
+             _ellipsoid(bpy, "B", (5, 0, 0), (1.0, 1.0, 1.0), (1, 0)),
+             _ellipsoid(bpy, "C", (10, 0, 0), (1.0, 1.0, 1.0), (1, 0))]
+    obj = _join(bpy, parts, "Three")
+    result = bake.bake(obj, _settings(maps=("curvature",)), scene)
+    assert result.uv_map == "UVMap" and bake.BAKE_UV_MAP not in obj.data.uv_layers
+    assert result.tiles == [1001, 1002]
+    overlap = [note for note in result.notes if "overlaps" in note]
+    assert len(overlap) == 1 and "tile 1002" in overlap[0], result.notes
