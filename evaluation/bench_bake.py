@@ -130,6 +130,18 @@ def _print_rows(rows, repeats: int):
 
 def run(args) -> int:
     """``bench bake`` with the namespace ``skin_shading.cli`` parsed: 0 when every target passes, else 1."""
+    if getattr(args, "scale", None) is not None:
+        from . import bench_scale
+
+        argv = list(args.scale or bench_scale.DEFAULT_CASES)
+        try:
+            [bench_scale.parse_case(c) for c in argv]
+        except ValueError as ex:
+            raise CommandError(str(ex)) from None
+        for flag in ("json", "plot"):
+            if getattr(args, flag, None) is not None:
+                argv += [f"--{flag}", str(getattr(args, flag))]
+        return bench_scale.main(argv)
     _check_args(args)
     repeats = max(1, args.repeats)
     rows, ok = [], True

@@ -218,6 +218,12 @@ def _add_bench(sub):
     b.add_argument("--triangles", type=int, default=1_000_000, help="triangles for the curvature benchmark")
     b.add_argument("--normal-size", type=int, default=2048, help="normal map size for the softening benchmark")
     b.add_argument("--repeats", type=int, default=3, help="runs per measurement (median; default 3)")
+    b.add_argument("--scale", nargs="*", metavar="CASE",
+                   help="instead: the whole bake of the scanned head at scale, each case in a fresh process "
+                   "(LEVELS@SIZE, LEVELS@SIZEx4 for four UDIM tiles, LEVELS@SIZE:normals; default "
+                   "0@1024 1@1024 2@2048 3@4096 3@4096x4 3@8192:normals): stage times, peak memory, growth")
+    b.add_argument("--json", type=Path, help="with --scale: write the rows to this file")
+    b.add_argument("--plot", type=Path, help="with --scale: draw the growth plot to this PNG")
     b.set_defaults(func=cmd_bench_bake)
     b = bsub.add_parser("render", help="EEVEE frame time of the skin material vs Principled BSDFs (needs bpy)",
                         description="Median EEVEE frame times of the skin material (full plan and level of detail) "
