@@ -155,7 +155,7 @@ def run_one(case: dict) -> dict:
 
             peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return {**case, "maps": list(case["maps"]), "triangles": triangles, "vertices": len(head.data.vertices),
-            "texels": case["size"] ** 2 * case["tiles"], "tiles_baked": result.tiles or result.normal_tiles,
+            "texels": case["size"] ** 2 * case["tiles"], "tiles_baked": getattr(result, "tiles", None) or getattr(result, "normal_tiles", None),
             "seconds": {k: round(v, 3) for k, v in result.seconds.items()}, "total": round(total, 3),
             "longest_step": round(longest, 3), "longest_step_after": longest_step,
             "peak_mb": round((peak_kb - (before_kb or 0)) / 1024.0, 1), "before_mb": round((before_kb or 0) / 1024, 1),

@@ -169,9 +169,9 @@ class _FailingOutput:
     def __getattr__(self, name):
         return getattr(self.real, name)
 
-    def write_image(self, pixels):
+    def write_scanlines(self, y0, y1, z, pixels):
         half = pixels.shape[0] // 2
-        assert self.real.write_scanlines(0, half, 0, pixels[:half])
+        assert self.real.write_scanlines(y0, y0 + half, z, pixels[:half])
         raise self.exc
 
 
@@ -216,7 +216,7 @@ def test_oiio_reported_failure_is_an_error(tmp_path, monkeypatch):
         def __getattr__(self, name):
             return getattr(self.real, name)
 
-        def write_image(self, pixels):
+        def write_scanlines(self, y0, y1, z, pixels):
             return False
 
         def geterror(self):

@@ -88,6 +88,8 @@ _OIIO_COLORSPACE = {
 _PNG_DATA_COLORSPACE = "lin_rec709_scene"
 
 _COLORSPACE_KEY = "skin_shading:colorspace"
+#: Rows written per call to OpenImageIO (a few tenths of a second at 8192 wide).
+_BAND_ROWS = 512
 
 
 class ImageFileError(OSError):
@@ -292,8 +294,11 @@ def write_image(
         if not out.open(str(tmp), spec):
             raise ImageFileError(f"cannot write {path}: {out.geterror() or oiio.geterror()}")
         try:
-            if not out.write_image(out_pixels):
-                raise ImageFileError(f"cannot write {path}: {out.geterror() or oiio.geterror()}")
+            # In bands of rows: a signal (Ctrl-C) is handled between two, not after a whole 8K image.
+            for y0 in range(0, height, _BAND_ROWS):
+                y1 = min(y0 + _BAND_ROWS, height)
+                if not out.write_scanlines(y0, y1, 0, out_pixels[y0:y1]):
+                    raise ImageFileError(f"cannot write {path}: {out.geterror() or oiio.geterror()}")
         finally:
             closed = out.close()
         if not closed:
