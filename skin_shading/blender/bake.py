@@ -656,12 +656,15 @@ def _vertex_texture_steps(obj, arrays: MeshArrays, layout: BakeLayout, settings:
     n_tiles = len(layout.tiles.faces)
     for k, (tile, faces) in enumerate(layout.tiles.faces.items()):
         where = f" tile {tile}" if layout.tiles.is_udim else ""
-        yield 0.40 + 0.12 * k / n_tiles, f"textures{where} {size[0]}x{size[1]} through '{layout.uv_name}'"
+        fraction = 0.40 + 0.12 * k / n_tiles
+        yield fraction, f"rasterising{where} {size[0]}x{size[1]} through '{layout.uv_name}'"
         raster = _tile_raster(layout.uv, layout.tri_uv, tile, faces, size)
         for key in ("curvature", "curvature_direction"):
             if key in per_uv:
+                yield fraction, f"{key.replace('_', ' ')} texture{where}"
                 store.put(key, tile, _texture(per_uv[key], raster))
         if thick is not None:
+            yield fraction, f"thickness texture{where}"
             texture = np.clip(_texture(per_uv["thickness"], raster), 0.0, thickness_core.NO_HIT_MM)
             store.put("thickness", tile, texture)
             covered_mm.append(texture[..., 0][raster.mask])

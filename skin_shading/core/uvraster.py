@@ -96,11 +96,15 @@ class Raster:
             raise ValueError(f"need values for {n_uv} UV vertices, got {vals.shape[0]}")
         h, w = self.mask.shape
         out = np.full((h, w, vals.shape[1]), fill, dtype=np.float32)
-        idx = np.flatnonzero(self.mask)
-        if idx.size:
-            corners = self.faces[self.face.reshape(-1)[idx]]
-            bary = self.bary.reshape(-1, 3)[idx].astype(np.float64)
-            out.reshape(-1, vals.shape[1])[idx] = np.einsum("nk,nkc->nc", bary, vals[corners])
+        flat_out, face, bary_img = out.reshape(-1, vals.shape[1]), self.face.reshape(-1), self.bary.reshape(-1, 3)
+        # Row bands of about _CHUNK_TEXELS texels: the temporaries stay small at 8192^2.
+        step = max(_CHUNK_TEXELS, w)
+        for start in range(0, h * w, step):
+            idx = start + np.flatnonzero(self.mask.reshape(-1)[start:start + step])
+            if idx.size:
+                corners = self.faces[face[idx]]
+                bary = bary_img[idx].astype(np.float64)
+                flat_out[idx] = np.einsum("nk,nkc->nc", bary, vals[corners])
         return out[..., 0] if scalar else out
 
 
