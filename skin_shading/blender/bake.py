@@ -30,6 +30,7 @@ from ..core import lut as lut_core
 from ..core.profile import DEON_SKIN
 from ..errors import SkinShadingError
 from . import images
+from . import memory
 from .surface import (  # noqa: F401  (re-exported: older scripts import them from here)
     BAKE_KEY,
     MM_PER_UNIT_KEY,
@@ -739,6 +740,7 @@ def bake_steps(obj, settings: BakeSettings, scene=None, depsgraph=None):
     yield 0.02, f"reading '{obj.name}' ({result.mm_per_unit:g} mm per unit, from {result.mm_per_unit_source})"
     arrays = mesh_arrays(obj, depsgraph, result.mm_per_unit)
     try:
+        memory.check_bake(obj, arrays, settings, result.notes)  # refuses a bake that cannot fit in memory, before it starts
         computed, new_uv = yield from _compute_maps(obj, arrays, settings, smoothing_mm, blur_profile, result)
     except ValueError as ex:  # bad data met by the numerical cores reaches the user as a message
         raise SkinShadingError(f"cannot bake '{obj.name}': {ex}") from ex

@@ -1,0 +1,222 @@
+"""How much memory a bake needs, and how much the machine has: the check that refuses a bake before it starts.
+
+``estimate`` is a pure function of the evaluated mesh's triangle and vertex counts, the bake size, the
+number of UDIM tiles, the maps asked for and the detailed normal map's size; it returns the memory the
+bake adds to the process (the peak resident memory from its start: what is loaded already is not
+counted, and neither is it in ``available_bytes``).  ``refusal`` compares it with ``available_bytes``
+(Linux: ``/proc/meminfo``'s MemAvailable; elsewhere the free physical pages from ``os.sysconf``; None
+when neither can be read: then nothing is refused) and says what would fit.
+
+The bake's stages run one after the other, so its peak is the largest of three (measured: their sum
+overestimates a bake of curvature, normals and thickness by 2.5 times):
+
+- the mesh stage: the arrays read from the mesh, the curvature (sparse Laplacian, heat-kernel smoothing,
+  principal curvatures) or the thickness (the BVH and its rays), per triangle and vertex;
+- the texture stage: what the mesh stage leaves behind (the arrays, the mesh's copy, the heap the
+  allocator keeps) and, per texel and tile, the bake layout's raster (face index, barycentric weights,
+  mask), the interpolation and the gutter's dilation, and each per-vertex map's float result and
+  Blender image (RGBA float, packed);
+- the normals stage: what the mesh stage leaves behind and, per texel of the detailed normal map (its own
+  size, not the bake's), the map read as float, the per-channel blurs in float64, the three softened
+  RGB maps and their images.
+
+The constants are measured, not derived: ``python -m evaluation.bake_memory`` bakes the scanned head (17,684
+triangles, 9,279 vertices) and its Subdivision Surface at levels 2 and 3 (424,416 and 1,697,664 triangles)
+in fresh processes and reads the peak resident memory each bake adds (VmHWM after ``/proc/self/clear_refs``:
+what ``ru_maxrss`` counts, from the bake's start).  Measured on bpy 5.2 (numpy 2, Linux x86-64), 2027-01,
+with the bake before the speed work (MiB added):
+
+    triangles   size   maps                              added   estimate
+       17,684   1024   curvature                           117      156
+       17,684   2048   curvature                           463      504
+       17,684   2048   thickness                           485      504
+       17,684   2048   curvature, thickness                477      604
+       17,684   2048   curvature, curvature_direction      765      824
+       17,684    512   normals (normal map 1024^2)         340      392
+       17,684    512   normals (normal map 2048^2)        1296     1440
+      424,416   1024   curvature                           413      478
+      424,416   2048   curvature, normals, thickness       657      831
+      424,416     64   curvature, curvature_direction      413      478
+    1,697,664     64   curvature                          1718     1814
+    1,697,664   2048   curvature                          1718     1814
+    1,697,664     64   thickness                           810     1814
+
+Each constant is rounded up so that the estimate is above every measured bake (by 3-30 %, more for a
+thickness-only bake of a large mesh, whose rays need about half of the curvature's memory).  They are to
+be measured again when the bake's code changes.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+#: Bytes per triangle and per vertex of the mesh stage (1,697,664 triangles and 852,272 vertices: 1718 MiB;
+#: 424,416 and 213,932: 413 MiB, the texture stage's 1024^2 under it).
+BYTES_PER_TRIANGLE = 900
+BYTES_PER_VERTEX = 400
+#: Bytes per triangle the mesh stage leaves for the stages after it (424,416 triangles baked at 2048^2 with
+#: curvature, normals and thickness: 657 MiB, of which the textures' 466 MB).
+RETAINED_BYTES_PER_TRIANGLE = 550
+#: Bytes per texel (per tile) of the bake's UV layout when any per-vertex map is baked, and of each such
+#: map on top of it (the head at 2048^2: curvature 463 MiB, thickness 485 MiB, both 477 MiB, curvature and
+#: its direction 765 MiB).
+BYTES_PER_LAYOUT_TEXEL = 95
+BYTES_PER_MAP_TEXEL = {"curvature": 25, "curvature_direction": 80, "thickness": 25}
+#: Bytes per texel of the detailed normal map when the normals are softened (1024^2: 340 MiB, 2048^2:
+#: 1296 MiB).
+BYTES_PER_NORMAL_TEXEL = 350
+#: Fixed overheads: the LUT (256^2), imports, OpenImageIO's buffers.
+FIXED_BYTES = 32 * 2**20
+
+#: The per-vertex maps (baked through the bake's UV layout, at the bake size).
+LAYOUT_MAPS = tuple(BYTES_PER_MAP_TEXEL)
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """A bake's estimated memory (bytes) and what it was estimated for."""
+
+    total: int
+    triangles: int
+    vertices: int
+    size: int
+    tiles: int
+    maps: tuple
+    normal_size: tuple | None
+    parts: dict = field(default_factory=dict)  # bytes of each stage ("mesh", "textures", "normals"), "fixed", "peak"
+
+    def describe(self) -> str:
+        """e.g. '1.7M triangles, 8192² x 4 tiles, curvature, normals, thickness'."""
+        texels = f"{self.size}²" + (f" x {self.tiles} tiles" if self.tiles != 1 else "")
+        normal = ""
+        if self.normal_size is not None and "normals" in self.maps:
+            normal = f" (normal map {self.normal_size[0]}x{self.normal_size[1]})"
+        return f"{_count(self.triangles)} triangles, {texels}, {', '.join(self.maps)}{normal}"
+
+
+def _count(n: int) -> str:
+    if n >= 1_000_000:
+        return f"{n / 1e6:.1f}M"
+    if n >= 10_000:
+        return f"{n / 1e3:.0f}k"
+    return f"{n:,}"
+
+
+def format_bytes(n: float) -> str:
+    """Bytes as '9.8 GB' / '640 MB' (decimal units, as the system monitors show them)."""
+    if n >= 1e9:
+        return f"{n / 1e9:.1f} GB"
+    return f"{max(n, 0) / 1e6:.0f} MB"
+
+
+def _normal_size(normal_size):
+    if normal_size is None:
+        return None
+    if isinstance(normal_size, int):
+        return (normal_size, normal_size)
+    width, height = normal_size
+    return (int(width), int(height))
+
+
+def estimate(triangles: int, vertices: int, size: int, tiles: int = 1, maps=("curvature", "normals"),
+             normal_size=None) -> Estimate:
+    """The memory (bytes) a bake of ``maps`` at ``size``² texels on each of ``tiles`` UDIM tiles adds, for an
+    evaluated mesh of ``triangles`` and ``vertices``; ``normal_size`` is the detailed normal map's edge or
+    (width, height) (None: no normals softened).  More triangles, vertices, texels, tiles or maps never
+    give less."""
+    triangles, vertices, size, tiles = (max(0, int(x)) for x in (triangles, vertices, size, tiles))
+    tiles = max(1, tiles)
+    maps = tuple(maps)
+    normal = _normal_size(normal_size) if "normals" in maps else None
+    retained = RETAINED_BYTES_PER_TRIANGLE * triangles
+    texels = size * size * tiles
+    layout_maps = [m for m in maps if m in BYTES_PER_MAP_TEXEL]
+    textures = (BYTES_PER_LAYOUT_TEXEL + sum(BYTES_PER_MAP_TEXEL[m] for m in layout_maps)) * texels if layout_maps else 0
+    normals = BYTES_PER_NORMAL_TEXEL * normal[0] * normal[1] if normal is not None else 0
+    stages = {"mesh": BYTES_PER_TRIANGLE * triangles + BYTES_PER_VERTEX * vertices,
+              "textures": retained + textures if layout_maps else 0,
+              "normals": retained + normals if normal is not None else 0}
+    parts = {"fixed": FIXED_BYTES, **stages, "peak": max(stages, key=stages.get)}
+    return Estimate(int(FIXED_BYTES + max(stages.values())), triangles, vertices, size, tiles, maps, normal, parts)
+
+
+def available_bytes() -> int | None:
+    """Memory the machine can give a process now: MemAvailable (Linux), else the free physical pages
+    (``os.sysconf``), else None (unknown)."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024  # kB
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        pages, page_size = os.sysconf("SC_AVPHYS_PAGES"), os.sysconf("SC_PAGE_SIZE")
+        if pages > 0 and page_size > 0:
+            return int(pages) * int(page_size)
+    except (AttributeError, ValueError, OSError):
+        pass
+    return None
+
+
+#: The smallest bake size ``fitting`` proposes.
+MIN_SUGGESTED_SIZE = 256
+
+
+def fitting(est: Estimate, available: int) -> dict:
+    """What would fit in ``available`` bytes: {"size": the largest power-of-two size below the bake's that
+    fits (at its tiles), "tiles": the most tiles that fit at its size (when it has more than one)}; when
+    neither fits and the normals are asked for, {"without_normals": the largest size (the bake's or below)
+    that fits without them}.  Empty when nothing of the kind fits (the mesh alone is too much)."""
+    out = {}
+
+    def fits(**changed):
+        args = dict(triangles=est.triangles, vertices=est.vertices, size=est.size, tiles=est.tiles, maps=est.maps,
+                    normal_size=est.normal_size)
+        args.update(changed)
+        return estimate(**args).total <= available
+
+    smaller = []
+    size = 1 << (max(est.size - 1, 1).bit_length() - 1)  # the power of two below the bake's size
+    while size >= MIN_SUGGESTED_SIZE:
+        smaller.append(size)
+        size //= 2
+    for size in smaller:
+        if fits(size=size):
+            out["size"] = size
+            break
+    if est.tiles > 1:
+        for tiles in range(est.tiles - 1, 0, -1):
+            if fits(tiles=tiles):
+                out["tiles"] = tiles
+                break
+    if not out and "normals" in est.maps:
+        rest = tuple(m for m in est.maps if m != "normals")
+        for size in [est.size] + smaller:
+            if rest and fits(size=size, maps=rest):
+                out["without_normals"] = size
+                break
+    return out
+
+
+def refusal(est: Estimate, available: int | None) -> str | None:
+    """The message refusing ``est`` when it needs more than ``available`` bytes, else None (also when the
+    available memory is unknown)."""
+    if available is None or est.total <= available:
+        return None
+    fit = fitting(est, available)
+    advice = []
+    if "size" in fit:
+        advice.append(f"bake at {fit['size']}")
+    if "tiles" in fit:
+        advice.append(f"on at most {fit['tiles']} tiles")
+    if "without_normals" in fit:
+        at = f" at {fit['without_normals']}" if fit["without_normals"] != est.size else ""
+        advice.append(f"bake{at} without the softened normals (or soften a smaller normal map)")
+    if not advice:
+        mesh = est.parts["mesh"] + est.parts["fixed"]  # what no size or map can lower
+        advice.append(f"the mesh alone needs about {format_bytes(mesh)}: bake a lower subdivision level, or free "
+                      "memory" if mesh > available else "free memory, or bake fewer maps")
+    return (f"this bake needs about {format_bytes(est.total)} ({est.describe()}) but "
+            f"{format_bytes(available)} is available: {', or '.join(advice)}")
