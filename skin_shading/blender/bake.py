@@ -31,6 +31,7 @@ from ..core.profile import DEON_SKIN
 from ..errors import SkinShadingError
 from . import images
 from . import memory
+from . import pose as pose_module
 from .surface import (  # noqa: F401  (re-exported: older scripts import them from here)
     BAKE_KEY,
     MM_PER_UNIT_KEY,
@@ -77,6 +78,9 @@ class BakeSettings:
     # What softens each channel's normals: the profile's own sum of Gaussians ("profile") or, as bakes
     # before 2026-12 did, one Gaussian of the channel's variance ("variance"); core.normalmap.KERNELS.
     normal_kernel: str = "profile"
+    # What is read: "REST" (armatures at rest, shape keys at the basis, modifiers at their render settings:
+    # blender.pose) or "EVALUATED" (the viewport's mesh, as bakes before 2027-01 did).
+    pose: str = pose_module.DEFAULT_POSE
 
 
 @dataclass
@@ -94,6 +98,7 @@ class BakeResult:
     files: list = field(default_factory=list)
     notes: list = field(default_factory=list)
     seconds: dict = field(default_factory=dict)
+    pose: str = pose_module.DEFAULT_POSE  # the pose read (BakeSettings.pose)
 
 
 @dataclass
@@ -128,12 +133,30 @@ class MeshArrays:
         self.mesh = self.owner = None
 
 
-def mesh_arrays(obj, depsgraph, mm_per_unit) -> MeshArrays:
-    """Read the evaluated mesh of ``obj`` (modifiers applied) in world-scaled millimetres."""
+def mesh_arrays(obj, depsgraph, mm_per_unit, pose="EVALUATED", notes=None) -> MeshArrays:
+    """Read the mesh of ``obj`` in world-scaled millimetres: the evaluated mesh (modifiers applied), or with
+    ``pose="REST"`` the rest pose (``blender.pose.rest_pose``: everything it changes is restored before
+    this returns; what it changed goes to ``notes``)."""
     if obj is None or obj.type != "MESH":
         raise SkinShadingError("select a mesh object to bake")
-    evaluated = obj.evaluated_get(depsgraph)
-    mesh = evaluated.to_mesh()
+    if pose == "EVALUATED":
+        evaluated = obj.evaluated_get(depsgraph)
+        return _read_mesh(obj, evaluated.to_mesh(), evaluated, mm_per_unit)
+    with pose_module.rest_pose(obj, depsgraph) as changed:
+        evaluated = obj.evaluated_get(depsgraph)
+        if not changed:  # nothing re-evaluates the object: its own copy stays valid
+            return _read_mesh(obj, evaluated.to_mesh(), evaluated, mm_per_unit)
+        # The restore re-evaluates the object, which frees a to_mesh() copy: copy it out.
+        owner = pose_module.TemporaryMesh.copy_of(evaluated, depsgraph)
+        arrays = _read_mesh(obj, owner.mesh, owner, mm_per_unit)
+    if notes is not None:
+        notes.append(pose_module.rest_pose_note(changed))
+    return arrays
+
+
+def _read_mesh(obj, mesh, owner, mm_per_unit) -> MeshArrays:
+    """``MeshArrays`` of ``mesh`` (an evaluated copy of ``obj``'s, freed with ``owner.to_mesh_clear()``, also
+    when reading it fails)."""
     try:
         mesh.calc_loop_triangles()
         n_tris = len(mesh.loop_triangles)
@@ -148,19 +171,19 @@ def mesh_arrays(obj, depsgraph, mm_per_unit) -> MeshArrays:
         mesh.loop_triangles.foreach_get("vertices", triangles)
         loops = np.empty(n_tris * 3, dtype=np.int64)
         mesh.loop_triangles.foreach_get("loops", loops)
-    except Exception:
-        evaluated.to_mesh_clear()
+        return MeshArrays(
+            vertices_mm=world * mm_per_unit,
+            triangles=triangles.reshape(-1, 3),
+            loops=loops.reshape(-1, 3),
+            uv_names=[layer.name for layer in mesh.uv_layers],
+            n_original_vertices=len(obj.data.vertices),
+            n_original_loops=len(obj.data.loops),
+            mesh=mesh,
+            owner=owner,
+        )
+    except BaseException:  # a KeyboardInterrupt too: the copy is freed
+        owner.to_mesh_clear()
         raise
-    return MeshArrays(
-        vertices_mm=world * mm_per_unit,
-        triangles=triangles.reshape(-1, 3),
-        loops=loops.reshape(-1, 3),
-        uv_names=[layer.name for layer in mesh.uv_layers],
-        n_original_vertices=len(obj.data.vertices),
-        n_original_loops=len(obj.data.loops),
-        mesh=mesh,
-        owner=evaluated,
-    )
 
 
 def _xatlas_uvs(arrays: MeshArrays, size: int):
@@ -474,6 +497,8 @@ def _check_settings(obj, settings: BakeSettings) -> float:
     if settings.curvature_measure not in curvature_core.MEASURES:
         raise SkinShadingError(f"unknown curvature measure {settings.curvature_measure!r}: choose from "
                                f"{', '.join(curvature_core.MEASURES)}")
+    if settings.pose not in pose_module.POSES:
+        raise SkinShadingError(f"unknown pose {settings.pose!r}: choose from {', '.join(pose_module.POSES)}")
     return smoothing_mm
 
 
@@ -708,7 +733,8 @@ def _bake_record(settings: BakeSettings, result: BakeResult, smoothing_mm) -> di
             "curvature_smoothing_mm": smoothing_mm if settings.smoothing is None else None,
             "curvature_smoothing_iterations": settings.smoothing,
             "curvature_direction_image": result.curvature_direction_image,
-            "thickness_image": result.thickness_image, "thickness_stats": result.thickness_stats or None}
+            "thickness_image": result.thickness_image, "thickness_stats": result.thickness_stats or None,
+            "pose": result.pose}
 
 
 def _store_in_file(obj, settings: BakeSettings, computed, new_uv, mesh_uv_count, smoothing_mm, result):
@@ -738,7 +764,8 @@ def bake_steps(obj, settings: BakeSettings, scene=None, depsgraph=None):
     depsgraph = depsgraph or bpy.context.evaluated_depsgraph_get()
     clock = time.perf_counter()
     yield 0.02, f"reading '{obj.name}' ({result.mm_per_unit:g} mm per unit, from {result.mm_per_unit_source})"
-    arrays = mesh_arrays(obj, depsgraph, result.mm_per_unit)
+    arrays = mesh_arrays(obj, depsgraph, result.mm_per_unit, pose=settings.pose, notes=result.notes)
+    result.pose = settings.pose
     try:
         memory.check_bake(obj, arrays, settings, result.notes)  # refuses a bake that cannot fit in memory, before it starts
         computed, new_uv = yield from _compute_maps(obj, arrays, settings, smoothing_mm, blur_profile, result)

@@ -82,7 +82,7 @@ class SKIN_SHADING_OT_bake(bpy.types.Operator):
         return bake_settings_for(context.active_object, size=settings.bake_size, maps=maps or ("curvature",),
                                  smoothing_mm=settings.bake_smoothing_mm,
                                  curvature_measure=settings.bake_curvature_measure,
-                                 normal_convention=settings.normal_convention)
+                                 normal_convention=settings.normal_convention, pose=settings.bake_pose)
 
     def execute(self, context):
         """Run to the end without a progress bar (scripts, redo)."""

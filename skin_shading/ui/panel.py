@@ -154,6 +154,7 @@ def _draw_bake(layout, context, obj, material):
     row.prop(settings, "bake_thickness")
     box.prop(settings, "bake_smoothing_mm")
     box.prop(settings, "bake_curvature_measure")
+    box.prop(settings, "bake_pose")
     box.prop(settings, "normal_convention")
     box.operator("skin_shading.bake", icon="RENDER_STILL")
 

@@ -329,6 +329,13 @@ class SkinShadingSettings(bpy.types.PropertyGroup):
                 "radius r reads 1/r (the most accurate on the scanned head, docs/curvature.md)"),
                ("mean", "Mean", "|k1 + k2| / 2: a sphere's 1/r, but a cylinder reads 1/(2r)")],
         default="max")
+    bake_pose: bpy.props.EnumProperty(
+        name="Bake Pose",
+        items=[("REST", "Rest Pose", "Armatures at rest, shape keys at the basis, modifiers at their render "
+                "settings (Subdivision at its render levels): the character as modelled, whatever its pose now"),
+               ("EVALUATED", "As Shown", "The mesh as the viewport shows it: the current pose, shape keys and "
+                "viewport levels")],
+        default="REST")
     normal_convention: bpy.props.EnumProperty(
         name="Normal Map Convention",
         items=[("OPENGL", "OpenGL (Y+)", "Blender's and OpenGL's convention: green points up"),
