@@ -302,3 +302,27 @@ def test_bake_pose_in_the_panel(scene, bpy_module):
         assert json.loads(obj[bake.BAKE_KEY])["pose"] == "EVALUATED"
     finally:
         skin_shading.unregister()
+
+
+def test_undo_never_sees_the_temporary_pose(scene, bpy_module):
+    """The bake operator is an undo step: undoing it and redoing it give the user's settings back, never
+    the rest pose's temporary ones (they are restored before the step is pushed)."""
+    import skin_shading
+    from skin_shading.blender import bake
+
+    bpy = bpy_module
+    skin_shading.register()
+    try:
+        obj, rig = _everything_posed(bpy)
+        bpy.context.view_layer.objects.active = obj
+        scene.skin_shading.bake_size, scene.skin_shading.bake_normals = 32, False
+        before = _user_settings(obj, rig)
+        bpy.ops.ed.undo_push(message="before the bake")
+        assert bpy.ops.skin_shading.bake("EXEC_DEFAULT", True) == {"FINISHED"}  # True: push its undo step
+        for step, baked in ((bpy.ops.ed.undo, False), (bpy.ops.ed.redo, True)):
+            step()
+            obj, rig = bpy.data.objects["Tube"], bpy.data.objects["Rig"]
+            assert (bake.BAKE_KEY in obj) == baked  # the step before the bake, then the bake's own
+            assert _user_settings(obj, rig) == before, step
+    finally:
+        skin_shading.unregister()
