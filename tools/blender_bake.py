@@ -1,8 +1,9 @@
 """Scripted bakes inside Blender: ``blender --background FILE.blend --python tools/blender_bake.py -- ARGS``.
 
-ARGS are those of ``python -m skin_shading bake`` (without INPUT: the open file is baked).
-Uses the installed extension if it is enabled, else the source checkout this file lives in.
-Exits with the bake's status (0 ok, 2 bad input).
+ARGS are those of ``python -m skin_shading bake``: without INPUT the open file is baked (``--object``
+repeated or ``--all-skin`` for several characters); with INPUTs they are opened in turn, as from the
+command line.  Uses the installed extension if it is enabled, else the source checkout this file lives in.
+Exits with the run's status (0 all baked, 2 a failure or bad input, 130 interrupted).
 """
 
 import sys
