@@ -117,6 +117,7 @@ def test_inputs_objects_and_refusals(bpy_module, tmp_path, capsys):
     _save(bpy, chars / "one.blend", ("Head", False), ("Hand", False), ("Foot", False))
     _save(bpy, chars / "two.blend", ("Head", False))
     (chars / "notes.txt").write_text("not a mesh")
+    assert "OUT/<input stem>/" in " ".join(bake_cli.build_parser().format_help().split())  # said in --help
     found = bake_cli.expand_inputs([str(chars), str(chars / "*.blend"), str(tmp_path / "none*.glb")])
     assert [(Path(i.label).name, i.error) for i in found[:2]] == [("one.blend", None), ("two.blend", None)]
     assert len(found) == 3 and "no .blend" in found[2].error and "match" in found[2].error
@@ -367,6 +368,8 @@ def test_estimate_grows_with_every_input():
     # Large enough inputs dominate: 10x the triangles, or 4x the texels, cost more.
     assert budget.estimate(**{**base, "triangles": 10**7, "vertices": 5 * 10**6}).total > 5 * reference
     assert budget.estimate(**{**base, "size": 8192}).total > 3 * reference
+    assert budget.estimate(**{**base, "tiles": 8}).total > 2 * reference
+    assert budget.estimate(**{**base, "normal_size": 8192}).total > 3 * reference
 
 
 def test_refusal_names_the_estimate_and_a_size_that_fits():

@@ -79,7 +79,7 @@ class BakeSettings:
     # before 2026-12 did, one Gaussian of the channel's variance ("variance"); core.normalmap.KERNELS.
     normal_kernel: str = "profile"
     # What is read: "REST" (armatures at rest, shape keys at the basis, modifiers at their render settings:
-    # blender.pose) or "EVALUATED" (the viewport's mesh, as bakes before 2027-01 did).
+    # blender.pose) or "EVALUATED" (the viewport's mesh, as bakes before 2026-12-24 did).
     pose: str = pose_module.DEFAULT_POSE
 
 
@@ -767,7 +767,7 @@ def bake_steps(obj, settings: BakeSettings, scene=None, depsgraph=None):
     arrays = mesh_arrays(obj, depsgraph, result.mm_per_unit, pose=settings.pose, notes=result.notes)
     result.pose = settings.pose
     try:
-        memory.check_bake(obj, arrays, settings, result.notes)  # refuses a bake that cannot fit in memory, before it starts
+        memory.check_bake(obj, arrays, settings, result.notes)  # refuses what cannot fit in memory, up front
         computed, new_uv = yield from _compute_maps(obj, arrays, settings, smoothing_mm, blur_profile, result)
     except ValueError as ex:  # bad data met by the numerical cores reaches the user as a message
         raise SkinShadingError(f"cannot bake '{obj.name}': {ex}") from ex

@@ -426,7 +426,7 @@ class _Run:
                 return [("-", None, f"no mesh with a skin material (meshes: {_mesh_names()})")]
             return [(ob.name, ob, None) for ob in found]
         out = []
-        for name in args.object or [None]:
+        for name in dict.fromkeys(args.object) if args.object else [None]:
             try:
                 obj = find_object(name)
                 out.append((obj.name, obj, None))

@@ -23,25 +23,25 @@ overestimates a bake of curvature, normals and thickness by 2.5 times):
 The constants are measured, not derived: ``python -m evaluation.bake_memory`` bakes the scanned head (17,684
 triangles, 9,279 vertices) and its Subdivision Surface at levels 2 and 3 (424,416 and 1,697,664 triangles)
 in fresh processes and reads the peak resident memory each bake adds (VmHWM after ``/proc/self/clear_refs``:
-what ``ru_maxrss`` counts, from the bake's start).  Measured on bpy 5.2 (numpy 2, Linux x86-64), 2027-01,
-with the bake before the speed work (MiB added):
+what ``ru_maxrss`` counts, from the bake's start).  Measured on bpy 5.2 (numpy 2, Linux x86-64),
+2026-12-24, with the bake before the speed work (MiB added):
 
     triangles   size   maps                              added   estimate
-       17,684   1024   curvature                           117      156
-       17,684   2048   curvature                           463      504
-       17,684   2048   thickness                           485      504
-       17,684   2048   curvature, thickness                477      604
-       17,684   2048   curvature, curvature_direction      765      824
-       17,684    512   normals (normal map 1024^2)         340      392
-       17,684    512   normals (normal map 2048^2)        1296     1440
+       17,684   1024   curvature                           117      161
+       17,684   2048   curvature                           463      521
+       17,684   2048   thickness                           485      521
+       17,684   2048   curvature, thickness                477      621
+       17,684   2048   curvature, curvature_direction      765      841
+       17,684    512   normals (normal map 1024^2)         340      391
+       17,684    512   normals (normal map 2048^2)        1296     1441
       424,416   1024   curvature                           413      478
-      424,416   2048   curvature, normals, thickness       657      831
+      424,416   2048   curvature, normals, thickness       657      835
       424,416     64   curvature, curvature_direction      413      478
     1,697,664     64   curvature                          1718     1814
     1,697,664   2048   curvature                          1718     1814
     1,697,664     64   thickness                           810     1814
 
-Each constant is rounded up so that the estimate is above every measured bake (by 3-30 %, more for a
+Each constant is rounded up so that the estimate is above every measured bake (by 6-38 %; 124 % for a
 thickness-only bake of a large mesh, whose rays need about half of the curvature's memory).  They are to
 be measured again when the bake's code changes.
 """
@@ -132,7 +132,8 @@ def estimate(triangles: int, vertices: int, size: int, tiles: int = 1, maps=("cu
     retained = RETAINED_BYTES_PER_TRIANGLE * triangles
     texels = size * size * tiles
     layout_maps = [m for m in maps if m in BYTES_PER_MAP_TEXEL]
-    textures = (BYTES_PER_LAYOUT_TEXEL + sum(BYTES_PER_MAP_TEXEL[m] for m in layout_maps)) * texels if layout_maps else 0
+    per_texel = BYTES_PER_LAYOUT_TEXEL + sum(BYTES_PER_MAP_TEXEL[m] for m in layout_maps) if layout_maps else 0
+    textures = per_texel * texels
     normals = BYTES_PER_NORMAL_TEXEL * normal[0] * normal[1] if normal is not None else 0
     stages = {"mesh": BYTES_PER_TRIANGLE * triangles + BYTES_PER_VERTEX * vertices,
               "textures": retained + textures if layout_maps else 0,
