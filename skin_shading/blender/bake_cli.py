@@ -206,8 +206,6 @@ def plan_outputs(inputs, out: Path, save: Path | None, record: Path | None, over
             for inp in files:
                 inp.save_path = save / f"{inp.stem}.blend"
         else:
-            if save.suffix.lower() != ".blend":
-                raise SkinShadingError(f"--save {save}: give a .blend file, or a folder")
             for inp in files:
                 inp.save_path = save
         existing = [str(inp.save_path) for inp in files if inp.save_path.exists()]
