@@ -83,17 +83,22 @@ def one_run(subdiv: int, size: int, maps, normal_size=None) -> dict:
             "added_mib": (peak - before) / 1024, "estimate_mib": estimate.total / 2**20}
 
 
-#: (subdivision level, bake size, maps, normal map size or None): the calibration runs.
+#: (subdivision level, bake size, maps, normal map size or None): the calibration runs (core.budget's table;
+#: about 5 minutes, 2 GB at most).
 SWEEP = (
     (0, 1024, ("curvature",), None),
     (0, 2048, ("curvature",), None),
+    (0, 2048, ("thickness",), None),
     (0, 2048, ("curvature", "thickness"), None),
     (0, 2048, ("curvature", "curvature_direction"), None),
-    (2, 1024, ("curvature",), None),
-    (3, 1024, ("curvature",), None),
     (0, 512, ("normals",), None),
     (0, 512, ("normals",), 2048),
+    (2, 1024, ("curvature",), None),
     (2, 2048, ("curvature", "normals", "thickness"), None),
+    (2, 64, ("curvature", "curvature_direction"), None),
+    (3, 64, ("curvature",), None),
+    (3, 2048, ("curvature",), None),
+    (3, 64, ("thickness",), None),
 )
 
 
@@ -110,7 +115,7 @@ def sweep() -> list:
         row = json.loads(proc.stdout.strip().splitlines()[-1])
         rows.append(row)
         print(f"{row['triangles']:>9,} tris {row['vertices']:>9,} verts {size:>5}^2 {','.join(maps):<32} "
-              f"normal {row["normal_size"]}: added {row['added_mib']:7.0f} MiB, "
+              f"normal {row['normal_size']}: added {row['added_mib']:7.0f} MiB, "
               f"estimate {row['estimate_mib']:7.0f} MiB", flush=True)
     return rows
 
