@@ -392,8 +392,11 @@ class _Run:
             self.current = None
             return _error(row, str(ex))
         except Exception as ex:  # a bug or the machine (MemoryError): report it, go on with the others
+            _, folder, before, stems = self.current
             self.current = None
             traceback.print_exc()
+            # Take back what it wrote before failing (a bake's own errors take back their files themselves).
+            _remove_new_files(folder, before, stems)
             return _error(row, f"{type(ex).__name__}: {ex}")
         finally:
             row.seconds = time.perf_counter() - start
