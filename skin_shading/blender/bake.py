@@ -30,7 +30,8 @@ from ..core import lut as lut_core
 from ..core import udim
 from ..core.profile import DEON_SKIN
 from ..errors import SkinShadingError
-from . import bake_store, images
+from . import bake_store, images, memory
+from . import pose as pose_module
 from .surface import (  # noqa: F401  (re-exported: older scripts import them from here)
     BAKE_KEY,
     MM_PER_UNIT_KEY,
@@ -77,6 +78,9 @@ class BakeSettings:
     # What softens each channel's normals: the profile's own sum of Gaussians ("profile") or, as bakes
     # before 2026-12 did, one Gaussian of the channel's variance ("variance"); core.normalmap.KERNELS.
     normal_kernel: str = "profile"
+    # What is read: "REST" (armatures at rest, shape keys at the basis, modifiers at their render settings:
+    # blender.pose) or "EVALUATED" (the viewport's mesh, as bakes before 2026-12-24 did).
+    pose: str = pose_module.DEFAULT_POSE
 
 
 @dataclass
@@ -97,6 +101,7 @@ class BakeResult:
     tiles: list = field(default_factory=list)  # UDIM tiles of the curvature/thickness maps ([1001]: one image)
     normal_tiles: list = field(default_factory=list)  # UDIM tiles of the softened normal maps
     tile_faces: dict = field(default_factory=dict)  # faces across tile borders, outside every tile, invalid UVs
+    pose: str = pose_module.DEFAULT_POSE  # the pose read (BakeSettings.pose)
 
 
 @dataclass
@@ -162,12 +167,30 @@ def dedupe_corners(loop_vertex, loop_uv):
     return rounded[order[new]], inverse
 
 
-def mesh_arrays(obj, depsgraph, mm_per_unit) -> MeshArrays:
-    """Read the evaluated mesh of ``obj`` (modifiers applied) in world-scaled millimetres."""
+def mesh_arrays(obj, depsgraph, mm_per_unit, pose="EVALUATED", notes=None) -> MeshArrays:
+    """Read the mesh of ``obj`` in world-scaled millimetres: the evaluated mesh (modifiers applied), or with
+    ``pose="REST"`` the rest pose (``blender.pose.rest_pose``: everything it changes is restored before
+    this returns; what it changed goes to ``notes``)."""
     if obj is None or obj.type != "MESH":
         raise SkinShadingError("select a mesh object to bake")
-    evaluated = obj.evaluated_get(depsgraph)
-    mesh = evaluated.to_mesh()
+    if pose == "EVALUATED":
+        evaluated = obj.evaluated_get(depsgraph)
+        return _read_mesh(obj, evaluated.to_mesh(), evaluated, mm_per_unit)
+    with pose_module.rest_pose(obj, depsgraph) as changed:
+        evaluated = obj.evaluated_get(depsgraph)
+        if not changed:  # nothing re-evaluates the object: its own copy stays valid
+            return _read_mesh(obj, evaluated.to_mesh(), evaluated, mm_per_unit)
+        # The restore re-evaluates the object, which frees a to_mesh() copy: copy it out.
+        owner = pose_module.TemporaryMesh.copy_of(evaluated, depsgraph)
+        arrays = _read_mesh(obj, owner.mesh, owner, mm_per_unit)
+    if notes is not None:
+        notes.append(pose_module.rest_pose_note(changed))
+    return arrays
+
+
+def _read_mesh(obj, mesh, owner, mm_per_unit) -> MeshArrays:
+    """``MeshArrays`` of ``mesh`` (an evaluated copy of ``obj``'s, freed with ``owner.to_mesh_clear()``, also
+    when reading it fails)."""
     try:
         mesh.calc_loop_triangles()
         n_tris = len(mesh.loop_triangles)
@@ -182,19 +205,19 @@ def mesh_arrays(obj, depsgraph, mm_per_unit) -> MeshArrays:
         mesh.loop_triangles.foreach_get("vertices", triangles)
         loops = np.empty(n_tris * 3, dtype=np.int64)
         mesh.loop_triangles.foreach_get("loops", loops)
-    except Exception:
-        evaluated.to_mesh_clear()
+        return MeshArrays(
+            vertices_mm=world * mm_per_unit,
+            triangles=triangles.reshape(-1, 3),
+            loops=loops.reshape(-1, 3),
+            uv_names=[layer.name for layer in mesh.uv_layers],
+            n_original_vertices=len(obj.data.vertices),
+            n_original_loops=len(obj.data.loops),
+            mesh=mesh,
+            owner=owner,
+        )
+    except BaseException:  # a KeyboardInterrupt too: the copy is freed
+        owner.to_mesh_clear()
         raise
-    return MeshArrays(
-        vertices_mm=world * mm_per_unit,
-        triangles=triangles.reshape(-1, 3),
-        loops=loops.reshape(-1, 3),
-        uv_names=[layer.name for layer in mesh.uv_layers],
-        n_original_vertices=len(obj.data.vertices),
-        n_original_loops=len(obj.data.loops),
-        mesh=mesh,
-        owner=evaluated,
-    )
 
 
 def _xatlas_uvs(arrays: MeshArrays, size: int):
@@ -491,6 +514,8 @@ def _check_settings(obj, settings: BakeSettings) -> float:
     if settings.curvature_measure not in curvature_core.MEASURES:
         raise SkinShadingError(f"unknown curvature measure {settings.curvature_measure!r}: choose from "
                                f"{', '.join(curvature_core.MEASURES)}")
+    if settings.pose not in pose_module.POSES:
+        raise SkinShadingError(f"unknown pose {settings.pose!r}: choose from {', '.join(pose_module.POSES)}")
     return smoothing_mm
 
 
@@ -838,7 +863,7 @@ def _bake_record(settings: BakeSettings, result: BakeResult, smoothing_mm) -> di
             "curvature_direction_image": result.curvature_direction_image,
             "thickness_image": result.thickness_image, "thickness_stats": result.thickness_stats or None,
             "tiles": list(result.tiles) or None, "normal_tiles": list(result.normal_tiles) or None,
-            "tile_faces": result.tile_faces or None}
+            "tile_faces": result.tile_faces or None, "pose": result.pose}
 
 
 def _store_in_file(obj, settings: BakeSettings, computed, store, tiled, new_uv, mesh_uv_count, smoothing_mm,
@@ -869,9 +894,11 @@ def bake_steps(obj, settings: BakeSettings, scene=None, depsgraph=None):
     depsgraph = depsgraph or bpy.context.evaluated_depsgraph_get()
     clock = time.perf_counter()
     yield 0.02, f"reading '{obj.name}' ({result.mm_per_unit:g} mm per unit, from {result.mm_per_unit_source})"
-    arrays = mesh_arrays(obj, depsgraph, result.mm_per_unit)
+    arrays = mesh_arrays(obj, depsgraph, result.mm_per_unit, pose=settings.pose, notes=result.notes)
+    result.pose = settings.pose
     with bake_store.MapStore() as store:
         try:
+            memory.check_bake(obj, arrays, settings, result.notes)  # refuses what cannot fit in memory, up front
             computed, new_uv, tiled = yield from _compute_maps(obj, arrays, settings, smoothing_mm, blur_profile,
                                                                result, stems, store)
         except ValueError as ex:  # bad data met by the numerical cores reaches the user as a message
