@@ -278,9 +278,13 @@ def test_on_a_saddle_abs_is_closer_to_the_ground_truth_than_clamping():
 # --- smoothing as a length on the surface --------------------------------------------------------
 
 
-def test_heat_kernel_has_the_asked_standard_deviation_in_mm():
+@pytest.mark.parametrize("solver", ["jacobi", "multigrid"])
+def test_heat_kernel_has_the_asked_standard_deviation_in_mm(solver):
     """An impulse on a flat patch spreads into a bump of variance 2 sigma^2 (sigma per axis), its
-    area-weighted integral kept."""
+    area-weighted integral kept.  The exact operator is an M-matrix: no negative lobes; the Jacobi
+    path's Krylov iterates reach only as far as its iterations, so its far field stays >= 0 too, while
+    the multigrid's coarse corrections leave an error of its tolerance everywhere (1e-6 of the peak
+    here, where the exact value is ~0)."""
     v, f = meshgen.lattice_patch(20.0, 0.5)
     sigma = 2.0
     p = cv._prepare(v, f)
@@ -288,12 +292,15 @@ def test_heat_kernel_has_the_asked_standard_deviation_in_mm():
     u = np.zeros(len(v))
     u[i] = 1.0 / p.a_mix[i]
     edges = cv._smoothing_weights(p)
-    out = cv._heat(u, p, edges, math.ldexp(sigma, -p.exponent))
+    out = cv._heat(u, p, edges, math.ldexp(sigma, -p.exponent), solver=solver)
     mass = p.a_mix  # normalised units, as u
     assert (out * mass).sum() == pytest.approx(1.0, rel=1e-5)
     r2 = ((v[:, :2] - v[i, :2]) ** 2).sum(1)
     assert (out * mass * r2).sum() == pytest.approx(2.0 * sigma**2, rel=0.03)
-    assert out.min() >= -1e-12  # an M-matrix: no negative lobes
+    if solver == "jacobi":
+        assert out.min() >= -1e-12  # an M-matrix: no negative lobes
+    else:
+        assert out.min() >= -1e-5 * out.max()
 
 
 def test_smoothing_mm_is_in_mm_whatever_the_mesh_unit():

@@ -508,13 +508,28 @@ def _check_smoothing_mm(smoothing_mm, mm_per_unit) -> tuple[float, float]:
 #: in the limit; m = 3 is within a few per cent of it and has no singularity at the centre (m = 1
 #: would be the logarithmically peaked screened-Poisson kernel, which depends on the resolution).
 HEAT_STEPS = 3
-#: Relative residual at which each conjugate-gradient solve stops.
+#: How the heat steps' linear systems are solved.  ``"multigrid"`` (the default): conjugate gradients
+#: preconditioned by an aggregation multigrid cycle (:class:`_Multigrid`), whose iteration count does
+#: not grow with sigma / h, stopped at a residual of ``_MG_RTOL`` times the scale of the fields smoothed
+#: together.  ``"jacobi"``: Jacobi-preconditioned conjugate gradients to a relative residual of
+#: ``_CG_RTOL`` per solve (the reference the tests compare with; its iterations grow with sigma / h,
+#: so its cost with the mesh's size faster than linearly: 33 s at a million triangles for the bake's
+#: 2.5 mm against 1 s).  Both converge to the same solution.
+HEAT_SOLVER = "multigrid"
+#: Jacobi path: relative residual at which each conjugate-gradient solve stops.
 _CG_RTOL = 1e-5
 #: Cotangents are capped at this (angles below about 5.7 degrees) in the smoothing operator: a sliver's
 #: cotangent can reach 1e8, which leaves the linear systems too stiff for conjugate gradients to
 #: converge; capping only weakens the coupling across slivers.
 _COT_CAP = 10.0
 _CG_MAXITER = 2000
+#: Multigrid path: each solve stops where |b - A u| <= _MG_RTOL |M u0| (2-norms), u0 the field(s) before
+#: smoothing; for principal curvatures u0 is H and the doubled-angle field together, so the anisotropy
+#: is solved to the curvature's scale, not to its own (on a sphere it is rounding noise, solved in 0
+#: iterations).  Measured difference from the Jacobi path at 1e-10 (tests/test_curvature_fast.py):
+#: below 1e-3 of the curvature's range.
+_MG_RTOL = 1e-4
+_MG_MAXITER = 300
 
 
 def _smoothing_weights(p: _Prepared):
@@ -532,73 +547,535 @@ def _smoothing_weights(p: _Prepared):
     b = np.concatenate([f[:, 2], f[:, 0], f[:, 1]])
     w = 0.5 * np.minimum(np.concatenate([p.c0, p.c1, p.c2]), _COT_CAP)
     key = np.minimum(a, b) * n + np.maximum(a, b)
-    uniq, inv = np.unique(key, return_inverse=True)
-    weight = np.maximum(np.bincount(inv.reshape(-1), w, len(uniq)), 0.0)
+    del a, b
+    uniq, inv = _unique_inverse(key, max(2 * int(n - 1).bit_length(), 1))
+    weight = np.maximum(np.bincount(inv, w, len(uniq)), 0.0)
     return uniq // n, uniq % n, weight
+
+
+def _sort_with_index(keys: np.ndarray, key_bits: int) -> tuple[np.ndarray, np.ndarray]:
+    """(sorted non-negative int64 ``keys`` of at most ``key_bits`` bits, the permutation that sorts them,
+    stable).  Each key is packed with its index into one int64 and sorted by value: numpy's sort of
+    int64 values is several times faster than its argsort (SIMD); argsort where they do not fit."""
+    m = len(keys)
+    ib = max(int(m - 1).bit_length(), 1)
+    if key_bits + ib <= 63:
+        packed = np.left_shift(keys, ib, dtype=np.int64)
+        packed |= np.arange(m, dtype=np.int64)
+        packed.sort()
+        order = packed & ((1 << ib) - 1)
+        packed >>= ib
+        return packed, order
+    order = np.argsort(keys, kind="stable")
+    return keys[order], order
+
+
+def _unique_inverse(keys: np.ndarray, key_bits: int) -> tuple[np.ndarray, np.ndarray]:
+    """np.unique(keys, return_inverse=True) through :func:`_sort_with_index`."""
+    if len(keys) == 0:
+        return keys[:0].astype(np.int64), np.zeros(0, dtype=np.int64)
+    s, order = _sort_with_index(keys, key_bits)
+    first = np.empty(len(s), dtype=bool)
+    first[0] = True
+    np.not_equal(s[1:], s[:-1], out=first[1:])
+    group = np.cumsum(first) - 1
+    inv = np.empty(len(s), dtype=np.int64)
+    inv[order] = group
+    return s[first], inv
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> float:
+    """Re <a, b> (a conjugated), summed without BLAS: its threaded dot products stall for milliseconds on
+    a busy machine (a 2-core laptop running Blender), 20x the arithmetic."""
+    if a.dtype.kind == "c":
+        return float(np.einsum("i,i->", a.view(np.float64), b.view(np.float64)))
+    return float(np.einsum("i,i->", a, b))
+
+
+def _norm(a: np.ndarray) -> float:
+    return math.sqrt(_dot(a, a))
 
 
 #: Relative residuals of the solves that stopped far from converged (read and cleared by the callers).
 _UNCONVERGED: list = []
 
 
-def _pcg(apply, b, diag, x0, rtol=_CG_RTOL, maxiter=_CG_MAXITER):
+def _pcg(apply, b, diag, x0, rtol=None, maxiter=_CG_MAXITER):
     """Jacobi-preconditioned conjugate gradients for a Hermitian positive definite operator;
-    real or complex vectors."""
+    real or complex vectors; stops at |r| <= rtol |b| (``_CG_RTOL`` by default)."""
+    rtol = _CG_RTOL if rtol is None else rtol
     x = x0.copy()
     r = b - apply(x)
-    bnorm = float(np.sqrt(np.vdot(b, b).real))
+    bnorm = _norm(b)
     if bnorm == 0.0:
         return np.zeros_like(b)
     inv = 1.0 / diag
     z = inv * r
     d = z.copy()
-    rz = np.vdot(r, z).real
+    rz = _dot(r, z)
     for _ in range(maxiter):
-        if np.sqrt(np.vdot(r, r).real) <= rtol * bnorm:
+        if _norm(r) <= rtol * bnorm:
             return x
         ad = apply(d)
-        den = np.vdot(d, ad).real
+        den = _dot(d, ad)
         if not den > 0.0:
             break
         alpha = rz / den
         x += alpha * d
         r -= alpha * ad
         z = inv * r
-        rz_new = np.vdot(r, z).real
+        rz_new = _dot(r, z)
         d = z + (rz_new / rz) * d
         rz = rz_new
-    if np.sqrt(np.vdot(r, r).real) > 1e3 * rtol * bnorm:
-        _UNCONVERGED.append(float(np.sqrt(np.vdot(r, r).real) / bnorm))
+    if _norm(r) > 1e3 * rtol * bnorm:
+        _UNCONVERGED.append(_norm(r) / bnorm)
     return x
 
 
 def _note_unconverged(p: _Prepared) -> None:
     if _UNCONVERGED:
-        p.repairs.append(f"smoothing stopped after {_CG_MAXITER} iterations at a relative residual of "
+        p.repairs.append(f"smoothing stopped short of convergence at a relative residual of "
                          f"{max(_UNCONVERGED):.1e} (a very irregular mesh): the result is smoothed less evenly")
         del _UNCONVERGED[:]
 
 
-def _heat(values, p: _Prepared, edges, sigma, transport=None):
-    """Smooth a per-vertex field with the heat kernel of standard deviation ``sigma`` (normalised
-    units): ``HEAT_STEPS`` implicit steps of (M + tau L) u' = M u, t = sigma^2 / 2 (the heat
-    equation spreads a point into a Gaussian of variance 2t per axis), tau = t / HEAT_STEPS.
+# --- the multigrid preconditioner -------------------------------------------------------------------
 
-    M is the lumped (mixed) vertex area, L the clamped cotangent Laplacian; both converge to the
-    smooth surface's under refinement, so the result depends on sigma in mm, not on the mesh's
-    resolution (and boundaries are natural: no flux).  ``transport``, for a complex field of
-    doubled angles in per-vertex tangent frames: per edge (i, j), the unit factor that carries
-    the value at j into i's frame (the conjugate carries i into j's): the connection Laplacian.
-    """
-    eu, ev, w = edges
-    n = p.n
-    if sigma <= 0.0 or len(eu) == 0:
-        return values
-    tau = 0.5 * sigma * sigma / HEAT_STEPS
-    mass = np.where(p.has_face, p.a_mix, 1.0)
-    deg = np.bincount(eu, w, n) + np.bincount(ev, w, n)
-    diag = mass + tau * deg
-    complex_field = np.iscomplexobj(values)
+#: Strength of connection: i and j may share an aggregate when |A_ij| >= theta sqrt(A_ii A_jj).  Vertices
+#: with no strong neighbour (where tau / h^2 is small the mass dominates: Jacobi alone solves there) stay
+#: on the fine level only.
+_MG_THETA = 0.1
+#: Damping of the Jacobi smoother (the spectrum of D^-1 A lies in (0, 2) for these diagonally dominant
+#: matrices, coarse ones included: 2/3 damps its upper half by 3 or more).
+_MG_OMEGA = 2.0 / 3.0
+#: Coarsening stops at this many unknowns (solved there by a dense inverse).
+_MG_COARSEST = 300
+#: Matching rounds of the pairwise aggregation.
+_MG_ROUNDS = 3
+
+
+class _Level:
+    """A Hermitian positive definite matrix of a multigrid hierarchy: its upper off-diagonal entries
+    ``off`` at the edges (``eu`` < ``ev``), its diagonal, and the same in CSR form (``cols``, ``coef``
+    sorted by row, each row holding its diagonal, summed with reduceat); ``perm`` puts
+    [off, conj(off), diag] in CSR order (the complex field's hierarchy reuses it)."""
+
+    __slots__ = ("n", "eu", "ev", "off", "diag", "cols", "starts", "coef", "perm", "smooth", "dense")
+
+    def __init__(self, n, eu, ev, off, diag, perm=None):
+        self.n, self.eu, self.ev, self.off, self.diag = n, eu, ev, off, diag
+        ar = np.arange(n, dtype=np.int64)
+        if perm is None:
+            rows = np.concatenate([eu, ev, ar])
+            srows, perm = _sort_with_index(rows, max(int(n - 1).bit_length(), 1))
+            counts = np.bincount(srows, minlength=n)
+            del rows, srows
+        else:
+            counts = np.bincount(eu, minlength=n) + np.bincount(ev, minlength=n) + 1
+        self.perm = perm
+        self.starts = np.zeros(n, dtype=np.int64)
+        np.cumsum(counts[:-1], out=self.starts[1:])
+        self.cols = np.concatenate([ev, eu, ar])[perm]
+        self.coef = np.concatenate([off, np.conj(off), diag.astype(off.dtype)])[perm]
+        self.smooth = (_MG_OMEGA / diag).astype(off.dtype)
+        self.dense = None
+
+    def apply(self, x: np.ndarray) -> np.ndarray:
+        y = x[self.cols]
+        y *= self.coef
+        return np.add.reduceat(y, self.starts)
+
+    def rows(self) -> np.ndarray:
+        return np.repeat(np.arange(self.n, dtype=np.int64), np.diff(np.append(self.starts, len(self.cols))))
+
+
+class _Coarsening:
+    """How a level maps onto the next: ``agg`` (the aggregate of each unknown, -1 for those left out),
+    ``via`` (the CSR entry through which an unknown joined its aggregate, -1 for the representatives),
+    ``nc`` aggregates; per edge of the level, ``same`` (both ends in one aggregate), ``cross`` (in two),
+    and for those ``flip`` (the aggregates in decreasing order) and ``group`` (the coarse edge)."""
+
+    __slots__ = ("agg", "clip", "via", "nc", "kept", "same", "cross", "flip", "group", "ceu", "cev")
+
+
+def _aggregate(L: _Level) -> _Coarsening | None:
+    """Pairwise aggregation along the strongest connections (a matching in ``_MG_ROUNDS`` rounds: each
+    free unknown picks its strongest free neighbour, mutual picks pair up), the unmatched joining
+    their strongest aggregated neighbour; numbered by their smallest member (the fine level's
+    locality carries over).  None when it would not reduce the level by a fifth."""
+    n, cols = L.n, L.cols
+    rows = L.rows()
+    s = np.abs(L.coef)
+    s /= np.sqrt(L.diag[rows] * L.diag[cols])
+    s[rows == cols] = 0.0
+    s[s < _MG_THETA] = 0.0
+    rep = np.full(n, -1, dtype=np.int64)
+    via = np.full(n, -1, dtype=np.int64)
+    entries = np.arange(len(rows), dtype=np.int64)
+    for _ in range(_MG_ROUNDS):
+        free = rep < 0
+        sf = np.where(free[rows] & free[cols], s, 0.0)
+        best = np.maximum.reduceat(sf, L.starts)
+        pick = (sf > 0.0) & (sf >= best[rows])
+        chosen = np.full(n, -1, dtype=np.int64)
+        chosen[rows[pick]] = entries[pick]
+        i = np.flatnonzero(chosen >= 0)
+        if len(i) == 0:
+            break
+        j = cols[chosen[i]]
+        back = chosen[j]
+        mutual = (back >= 0) & (i < j)
+        mutual[mutual] = cols[back[mutual]] == i[mutual]
+        a, b = i[mutual], j[mutual]
+        rep[a] = a
+        rep[b] = a
+        via[b] = chosen[b]
+    free = rep < 0
+    sf = np.where(free[rows] & ~free[cols], s, 0.0)
+    best = np.maximum.reduceat(sf, L.starts)
+    pick = (sf > 0.0) & (sf >= best[rows])
+    chosen = np.full(n, -1, dtype=np.int64)
+    chosen[rows[pick]] = entries[pick]
+    k = np.flatnonzero(free & (chosen >= 0))
+    rep[k] = rep[cols[chosen[k]]]
+    via[k] = chosen[k]
+    # unknowns whose strong neighbours were all taken stay alone; those with none are left out
+    alone = np.flatnonzero((rep < 0) & (np.maximum.reduceat(s, L.starts) > 0.0))
+    rep[alone] = alone
+    del s, sf, best, pick, chosen, entries, rows
+    is_rep = np.zeros(n, dtype=bool)
+    is_rep[rep[rep >= 0]] = True
+    nc = int(is_rep.sum())
+    if nc == 0 or nc > 0.8 * n:
+        return None
+    newid = np.cumsum(is_rep) - 1
+    C = _Coarsening()
+    C.agg = np.where(rep >= 0, newid[np.maximum(rep, 0)], -1)
+    C.kept = None if (rep >= 0).all() else rep >= 0
+    C.clip = np.maximum(C.agg, 0)
+    C.via, C.nc = via, nc
+    I, J = C.agg[L.eu], C.agg[L.ev]
+    valid = (I >= 0) & (J >= 0)
+    C.same = valid & (I == J)
+    C.cross = valid & (I != J)
+    I, J = I[C.cross], J[C.cross]
+    C.flip = I > J
+    lo, hi = np.minimum(I, J), np.maximum(I, J)
+    lo *= nc
+    lo += hi
+    uniq, C.group = _unique_inverse(lo, max(2 * int(nc - 1).bit_length(), 1))
+    C.ceu, C.cev = uniq // nc, uniq % nc
+    return C
+
+
+def _phases(L: _Level, C: _Coarsening) -> np.ndarray | None:
+    """Per unknown, the factor carrying its aggregate's value into its own frame (the prolongation's
+    entry; 0 where it is left out).  Real fields: 1 (None when no unknown is left out).  Complex
+    (doubled-angle) fields: a representative's frame is the aggregate's; a member joined through the
+    entry A_ij takes -A_ij / |A_ij| times its partner's factor (the connection's transport from j to i,
+    the off-diagonal entries being -tau w T_ij)."""
+    if L.off.dtype.kind != "c":
+        return None if C.kept is None else C.kept.astype(np.float64)
+    ph = np.where(C.agg >= 0, 1.0 + 0.0j, 0.0j)
+    k = np.flatnonzero(C.via >= 0)
+    e = C.via[k]
+    c = L.coef[e]
+    t = -c / np.maximum(np.abs(c), 1e-300)
+    partner = L.cols[e]
+    for _ in range(2):  # partners that joined themselves (joiners of a pair) are set by the first pass
+        ph[k] = ph[partner] * t
+    return ph
+
+
+def _galerkin(L: _Level, C: _Coarsening, ph, perm=None) -> _Level:
+    """The coarse level P^H A P, P the aggregation with the factors ``ph``."""
+    off = L.off
+    if ph is not None and off.dtype.kind == "c":
+        off = np.conj(ph[L.eu]) * off * ph[L.ev]
+    keep = C.agg >= 0
+    diag = np.bincount(C.agg[keep], L.diag[keep], C.nc) + 2.0 * np.bincount(C.agg[L.eu[C.same]],
+                                                                            off[C.same].real, C.nc)
+    oc = off[C.cross]
+    if oc.dtype.kind == "c":
+        oc = np.where(C.flip, np.conj(oc), oc)
+        coarse = np.bincount(C.group, oc.real, len(C.ceu)) + 1j * np.bincount(C.group, oc.imag, len(C.ceu))
+    else:
+        coarse = np.bincount(C.group, oc, len(C.ceu))
+    return _Level(C.nc, C.ceu, C.cev, coarse, diag, perm)
+
+
+class _Multigrid:
+    """An aggregation multigrid hierarchy for (M + tau L): levels by pairwise aggregation along strong
+    connections, unsmoothed Galerkin coarse operators, Jacobi smoothing, a dense inverse at the
+    coarsest; as a preconditioner a K-cycle (two Krylov-accelerated visits of every second level:
+    Notay's AGMG) in flexible conjugate gradients.  Built from the real operator; a complex
+    (connection) operator with the same weights gets its hierarchy from the same aggregates
+    (:meth:`for_operator`), each unknown's prolongation factor transporting the aggregate's frame."""
+
+    def __init__(self, fine: _Level):
+        self.coarsenings, self.phases, self.levels = [], [], [fine]
+        while self.levels[-1].n > _MG_COARSEST and len(self.levels) < 40:
+            L = self.levels[-1]
+            C = _aggregate(L)
+            if C is None:
+                break
+            ph = _phases(L, C)
+            self.coarsenings.append(C)
+            self.phases.append(ph)
+            self.levels.append(_galerkin(L, C, ph))
+        _dense_coarsest(self.levels[-1])
+
+    def for_operator(self, fine: _Level) -> "_Multigrid":
+        """The hierarchy of another operator on the same graph with the same |entries| (the complex one)."""
+        other = object.__new__(_Multigrid)
+        other.coarsenings = self.coarsenings
+        other.levels, other.phases = [fine], []
+        for L0, C in zip(self.levels[1:], self.coarsenings):
+            L = other.levels[-1]
+            ph = _phases(L, C)
+            other.phases.append(ph)
+            other.levels.append(_galerkin(L, C, ph, L0.perm))
+        _dense_coarsest(other.levels[-1])
+        return other
+
+    def restrict(self, k: int, r: np.ndarray) -> np.ndarray:
+        C, ph = self.coarsenings[k], self.phases[k]
+        if ph is not None:
+            r = np.conj(ph) * r if ph.dtype.kind == "c" else ph * r
+        if r.dtype.kind == "c":
+            rv = r.view(np.float64)
+            return np.bincount(C.clip, rv[0::2], C.nc) + 1j * np.bincount(C.clip, rv[1::2], C.nc)
+        return np.bincount(C.clip, r, C.nc)
+
+    def prolong(self, k: int, xc: np.ndarray) -> np.ndarray:
+        e = xc[self.coarsenings[k].clip]
+        ph = self.phases[k]
+        if ph is not None:
+            e *= ph
+        return e
+
+    def cycle(self, k: int, b: np.ndarray) -> np.ndarray:
+        """Approximately A_k^-1 b: a V-cycle from level k (one Jacobi sweep before and after), the
+        next level visited by a K-cycle where it is an even one."""
+        L = self.levels[k]
+        if k == len(self.levels) - 1:
+            if L.dense is not None:
+                return np.einsum("ij,j->i", L.dense, b)
+            x = L.smooth * b
+            for _ in range(9):
+                x += L.smooth * (b - L.apply(x))
+            return x
+        x = L.smooth * b
+        rc = self.restrict(k, b - L.apply(x))
+        if (k + 1) % 2 == 0 and k + 2 < len(self.levels):
+            x += self.prolong(k, self.kcycle(k + 1, rc))
+        else:
+            x += self.prolong(k, self.cycle(k + 1, rc))
+        x += L.smooth * (b - L.apply(x))
+        return x
+
+    def kcycle(self, k: int, b: np.ndarray) -> np.ndarray:
+        """Two steps of flexible conjugate gradients on level k preconditioned by :meth:`cycle`."""
+        L = self.levels[k]
+        c = self.cycle(k, b)
+        v = L.apply(c)
+        rho1, a1 = _dot(c, v), _dot(c, b)
+        if not rho1 > 0.0:
+            return c
+        r = b - (a1 / rho1) * v
+        d = self.cycle(k, r)
+        w = L.apply(d)
+        gamma, beta, a2 = _dot(d, v), _dot(d, w), _dot(d, r)
+        rho2 = beta - gamma * gamma / rho1
+        if not rho2 > 0.0:
+            return (a1 / rho1) * c
+        return (a1 / rho1 - gamma * a2 / (rho1 * rho2)) * c + (a2 / rho2) * d
+
+
+def _dense_coarsest(L: _Level) -> None:
+    if L.n <= 4 * _MG_COARSEST:
+        a = np.zeros((L.n, L.n), dtype=L.coef.dtype)
+        a[L.rows(), L.cols] = L.coef
+        try:
+            L.dense = np.linalg.inv(a)
+        except np.linalg.LinAlgError:
+            L.dense = None
+
+
+def _fcg_steps(mg: _Multigrid, b, x0, mass, rtol, floor=0.0, maxiter=_MG_MAXITER):
+    """Flexible conjugate gradients on mg's finest level, preconditioned by its cycle, from ``x0`` or 0
+    (whichever leaves the smaller residual), until |r| <= rtol max(|M x|, floor): relative to the
+    solution, not to b (smoothing shrinks a rough right-hand side many times: an impulse's 2-norm by
+    the square root of the vertices it spreads over), ``floor`` for a field small beside another it
+    is used with.  A generator yielding the iteration count after each iteration, returning the
+    solution."""
+    A = mg.levels[0]
+    x = x0.copy()
+    r = b - A.apply(x)
+    rn, bn = _norm(r), _norm(b)
+    if bn < rn:
+        x[:] = 0.0
+        r, rn = b.copy(), bn
+    it = 0
+    while rn > rtol * max(_norm(mass * x), floor) and it < maxiter:
+        z = mg.cycle(0, r)
+        if it:
+            z -= (_dot(z, ad) / den) * d  # flexible: A-orthogonal to the last direction
+        d = z
+        ad = A.apply(d)
+        den = _dot(d, ad)
+        if not den > 0.0:
+            break
+        alpha = _dot(d, r) / den
+        x += alpha * d
+        r -= alpha * ad
+        rn = _norm(r)
+        it += 1
+        yield it
+    if rn > 1e3 * rtol * max(_norm(mass * x), floor):
+        _UNCONVERGED.append(rn / max(bn, 1e-300))
+    return x
+
+
+def _morton_order(x: np.ndarray) -> np.ndarray:
+    """A permutation putting points ``x`` (n, 3) in Morton (Z-curve) order on a 1024^3 grid of their bounding
+    box: neighbours on the surface end up near each other in memory, which roughly halves the time of a
+    gather over the edges on a mesh numbered as subdivision leaves it (vertex, edge, face points)."""
+    if len(x) == 0:
+        return np.zeros(0, dtype=np.int64)
+    lo = x.min(axis=0)
+    ext = float((x.max(axis=0) - lo).max())
+    q = ((x - lo) * (1023.999 / ext if ext > 0.0 else 0.0)).astype(np.int64)
+    np.clip(q, 0, 1023, out=q)
+    for shift, mask in ((16, 0x030000FF), (8, 0x0300F00F), (4, 0x030C30C3), (2, 0x09249249)):
+        q |= q << shift
+        q &= mask
+    code = q[:, 0] | (q[:, 1] << 1) | (q[:, 2] << 2)
+    return _sort_with_index(code, 30)[1]
+
+
+class _HeatSystem:
+    """What the heat steps of one mesh and one sigma share: tau, the mass, the operator's diagonal and
+    edges, and for the multigrid the same renumbered in Morton order (:func:`_morton_order`; the fields
+    are permuted in and out) with the hierarchy (built on first use)."""
+
+    def __init__(self, p: _Prepared, edges, sigma: float):
+        eu, ev, w = edges
+        n = p.n
+        self.n, self.eu, self.ev, self.w = n, eu, ev, w
+        self.tau = 0.5 * sigma * sigma / HEAT_STEPS
+        self.mass = np.where(p.has_face, p.a_mix, 1.0)
+        deg = np.bincount(eu, w, n) + np.bincount(ev, w, n)
+        self.diag = self.mass + self.tau * deg
+        self._x = p.x
+        self._order = None
+        self._fine = None
+        self._mg = None
+        self._linked_mass = 0.0
+
+    def _renumber(self) -> None:
+        """The multigrid's numbering: vertices in Morton order (``perm``: new -> old, ``inv``: old -> new),
+        edges sorted by their new ends (``edge_order``, ``flip`` where the ends swapped)."""
+        n = self.n
+        self.perm = _morton_order(self._x)
+        self.inv = np.empty(n, dtype=np.int64)
+        self.inv[self.perm] = np.arange(n, dtype=np.int64)
+        a, b = self.inv[self.eu], self.inv[self.ev]
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        key = lo * n + hi
+        key, self.edge_order = _sort_with_index(key, max(2 * int(n - 1).bit_length(), 1))
+        self.flip = (a > b)[self.edge_order]
+        del a, b, lo, hi
+        self.meu, self.mev = key // n, key % n
+        self.moff = (-self.tau * self.w)[self.edge_order]
+        self.mmass = self.mass[self.perm]
+        self.mdiag = self.diag[self.perm]
+        linked = (np.bincount(self.meu, minlength=n) + np.bincount(self.mev, minlength=n)) > 0
+        self.linked = None if linked.all() else linked
+        self._linked_mass = float(self.mmass.sum() if linked.all() else self.mmass[linked].sum())
+        self._order = True
+
+    def conserve(self, u: np.ndarray, b: np.ndarray) -> None:
+        """Shift ``u`` (a real solution of A u = b, multigrid numbering), on the vertices with edges, by
+        the constant that zeroes the sum of the residual: the area integral (sum M u = sum b, L's rows
+        summing to 0) is then kept to rounding, as by an exact solve, not to the solver's tolerance
+        (per connected component only to that tolerance: one constant serves them all)."""
+        r = b - self.level().apply(u)
+        if self._linked_mass > 0.0:
+            if self.linked is None:
+                u += float(r.sum()) / self._linked_mass
+            else:
+                u[self.linked] += float(r[self.linked].sum()) / self._linked_mass
+
+    def level(self, transport=None) -> _Level:
+        """The finest level in the multigrid numbering: M + tau L, or with ``transport`` (per edge, the
+        caller's order) the connection operator."""
+        if self._order is None:
+            self._renumber()
+        if self._fine is None:
+            self._fine = _Level(self.n, self.meu, self.mev, self.moff, self.mdiag)
+        if transport is None:
+            return self._fine
+        t = transport[self.edge_order]
+        np.conjugate(t, out=t, where=self.flip)
+        return _Level(self.n, self.meu, self.mev, self.moff * t, self.mdiag, self._fine.perm)
+
+    def multigrid(self, fine: _Level) -> _Multigrid:
+        """The hierarchy whose finest level is ``fine`` (from :meth:`level`)."""
+        if self._mg is None:
+            self._mg = _Multigrid(self.level())
+        return self._mg if fine is self._fine else self._mg.for_operator(fine)
+
+
+def _heat_steps(values, system: _HeatSystem, transport=None, scale=None, solver=None):
+    """:func:`_heat` as a generator: yields a fraction of the work done (0-1) between iterations,
+    returns the smoothed field."""
+    solver = HEAT_SOLVER if solver is None else solver
+    complex_field = np.iscomplexobj(values) or transport is not None
+    u = np.array(values, dtype=np.complex128 if complex_field else np.float64)
+    if len(system.eu) == 0:
+        return u
+    if solver == "jacobi":
+        eu, ev, w, n, tau, diag, mass = system.eu, system.ev, system.w, system.n, system.tau, system.diag, system.mass
+        apply = _jacobi_operator(eu, ev, w, n, tau, diag, transport, complex_field)
+        for step in range(HEAT_STEPS):
+            u = _pcg(apply, mass * u, diag, u)
+            yield (step + 1) / HEAT_STEPS
+        return u
+    if solver != "multigrid":
+        raise ValueError(f"unknown heat solver {solver!r}")
+    floor = 0.0 if scale is None else scale
+    fine = system.level(transport)
+    mass = system.mmass
+    u = u[system.perm]
+    mg = None
+    for step in range(HEAT_STEPS):
+        b = mass * u
+        if mg is None:  # the hierarchy is built when a solve first needs an iteration
+            if min(_norm(b - fine.apply(u)), _norm(b)) <= _MG_RTOL * max(_norm(b), floor):
+                continue
+            mg = system.multigrid(fine)
+            yield (step + 0.1) / HEAT_STEPS
+        u = yield from _fcg_progress(mg, b, u, mass, floor, step)
+        if not complex_field:
+            system.conserve(u, b)
+    return u[system.inv]
+
+
+def _fcg_progress(mg, b, u, mass, floor, step):
+    """Runs :func:`_fcg_steps`, yielding the heat steps' progress (an iteration taken for 1/10 of a step)."""
+    gen = _fcg_steps(mg, b, u, mass, _MG_RTOL, floor)
+    while True:
+        try:
+            it = next(gen)
+        except StopIteration as stop:
+            yield (step + 1) / HEAT_STEPS
+            return stop.value
+        yield (step + min(it, 9) / 10.0) / HEAT_STEPS
+
+
+def _jacobi_operator(eu, ev, w, n, tau, diag, transport, complex_field):
+    """The operator (M + tau L) u for the Jacobi path (as before the multigrid)."""
     if complex_field:
         # Rows sorted by vertex (both directions of every edge), summed by reduceat: one pass for
         # the real and imaginary parts together.  Every vertex with an edge has a row; the
@@ -619,11 +1096,37 @@ def _heat(values, p: _Prepared, edges, sigma, transport=None):
     else:
         def apply(u):
             return diag * u - tau * (np.bincount(eu, w * u[ev], n) + np.bincount(ev, w * u[eu], n))
+    return apply
 
-    u = values.astype(np.complex128 if complex_field else np.float64, copy=True)
-    for _ in range(HEAT_STEPS):
-        u = _pcg(apply, mass * u, diag, u)
-    return u
+
+def _run(gen):
+    """Drive a step generator to its end; its return value."""
+    while True:
+        try:
+            next(gen)
+        except StopIteration as stop:
+            return stop.value
+
+
+def _heat(values, p: _Prepared, edges, sigma, transport=None, *, system=None, scale=None, solver=None):
+    """Smooth a per-vertex field with the heat kernel of standard deviation ``sigma`` (normalised
+    units): ``HEAT_STEPS`` implicit steps of (M + tau L) u' = M u, t = sigma^2 / 2 (the heat
+    equation spreads a point into a Gaussian of variance 2t per axis), tau = t / HEAT_STEPS.
+
+    M is the lumped (mixed) vertex area, L the clamped cotangent Laplacian; both converge to the
+    smooth surface's under refinement, so the result depends on sigma in mm, not on the mesh's
+    resolution (and boundaries are natural: no flux).  ``transport``, for a complex field of
+    doubled angles in per-vertex tangent frames: per edge (i, j), the unit factor that carries
+    the value at j into i's frame (the conjugate carries i into j's): the connection Laplacian.
+
+    ``solver``: ``HEAT_SOLVER`` by default ("multigrid" or "jacobi", the same solution to their
+    tolerances); ``scale``: the multigrid's residual is stopped at ``_MG_RTOL * scale`` (default
+    |M values|); ``system``: a :class:`_HeatSystem` shared with another field of the same mesh and sigma.
+    """
+    if sigma <= 0.0 or len(edges[0]) == 0:
+        return values
+    system = _HeatSystem(p, edges, sigma) if system is None else system
+    return _run(_heat_steps(values, system, transport, scale, solver))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -831,8 +1334,13 @@ def principal_curvatures(vertices, faces, *, smoothing_mm: float = 0.0, mm_per_u
     if sigma > 0.0:
         edges = _smoothing_weights(p)
         del _UNCONVERGED[:]
-        h = _heat(p.density, p, edges, sigma)
-        z = _heat(z, p, edges, sigma, _transport(p, edges, t, b))
+        if len(edges[0]):
+            system = _HeatSystem(p, edges, sigma)
+            h = _heat(p.density, p, edges, sigma, system=system)
+            # the anisotropy is solved to the accuracy of the curvature, not of itself (on a sphere it
+            # is rounding noise)
+            z = _heat(z, p, edges, sigma, _transport(p, edges, t, b), system=system,
+                      scale=_norm(system.mass * h))
         _note_unconverged(p)
     _finish_repairs(p)
     a = np.abs(z)
