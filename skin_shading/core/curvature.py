@@ -126,7 +126,7 @@ import numpy as np
 __all__ = [
     "MEASURES", "SADDLE_RULES", "CurvatureWarning", "PrincipalCurvatures", "curvature_stats",
     "decode_direction", "encode_direction", "light_doubled_angle", "lut_curvature", "principal_curvatures",
-    "principal_from_encoded", "vertex_curvature",
+    "principal_curvatures_steps", "principal_from_encoded", "vertex_curvature", "vertex_curvature_steps",
 ]
 
 # A face is ignored when |(b - a) x (c - a)| <= _ZERO_AREA * (its longest edge)^2, i.e. when its
@@ -199,8 +199,13 @@ def _split_quads(x: np.ndarray, f: np.ndarray) -> np.ndarray:
 
 def _edges(f: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     """Sorted unique undirected edge keys (min * n + max) of the faces, and how many faces use each."""
-    a, b = f, np.roll(f, -1, axis=1)
-    keys = np.sort((np.minimum(a, b) * n + np.maximum(a, b)).ravel())
+    b = np.empty_like(f)
+    b[:, :-1] = f[:, 1:]
+    b[:, -1] = f[:, 0]
+    keys = np.minimum(f, b)
+    keys *= n
+    keys += np.maximum(f, b)
+    keys = np.sort(keys.ravel())
     if len(keys) == 0:
         return keys, np.zeros(0, dtype=np.int64)
     start = np.flatnonzero(np.concatenate([[True], keys[1:] != keys[:-1]]))
@@ -236,7 +241,13 @@ class _Prepared:
 def _prepare(vertices, faces) -> _Prepared:
     """Validate, normalise and repair the input, and compute the cotangent mean curvature ``h``
     (normalised units, boundary/non-manifold vertices filled from their neighbours)."""
-    v, f = _validate(vertices, faces)
+    return _run(_prepare_steps(*_validate(vertices, faces)))
+
+
+def _prepare_steps(v: np.ndarray, f: np.ndarray):
+    """:func:`_prepare` of validated input as a generator: yields its progress (0-1) between the
+    passes over the faces (none much over a second at 1.7 million triangles), returns the
+    :class:`_Prepared`."""
     p = _Prepared()
     p.n = len(v)
     p.repairs = []
@@ -247,13 +258,17 @@ def _prepare(vertices, faces) -> _Prepared:
     p.used_any[f.ravel()] = True
     # faces and topology: p.f with its edges, lengths and cross products; p.remap
     _keep_usable_faces(p, f)
+    yield 0.3
     keys, counts = _weld_seams(p)
     keys, counts = _drop_duplicate_faces(p, keys, counts)
     unreliable = _unreliable_vertices(p, keys, counts)
     p.eu, p.ev = keys // p.n, keys % p.n  # unique undirected edges of the kept faces
+    del keys, counts
+    yield 0.5
     # the cotangent estimate, then the vertices it does not reach
     p.c0, p.c1, p.c2 = _cotangents(p)
     a_use = _vertex_areas(p)
+    yield 0.7
     h, good, zero_normal = _mean_curvature(p, a_use, unreliable)
     _fill_from_neighbours(p, h, good)
     p.h, p.good = h, good & ~zero_normal
@@ -261,22 +276,39 @@ def _prepare(vertices, faces) -> _Prepared:
     return p
 
 
+def _dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot products of component-major (3, m) arrays (in the order x, y, z, as sum(1) of rows)."""
+    out = a[0] * b[0]
+    out += a[1] * b[1]
+    out += a[2] * b[2]
+    return out
+
+
+def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross products of component-major (3, m) arrays (np.cross's formulas)."""
+    return np.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def _face_geometry(x: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, ...]:
     """Per face: the edges e0, e1, e2 (e_k opposite corner k), their squared lengths l0, l1, l2,
-    the cross product cr (twice the area, along the face normal) and its length dbl."""
-    p0, p1, p2 = x[f[:, 0]], x[f[:, 1]], x[f[:, 2]]
+    the cross product cr (twice the area, along the face normal) and its length dbl.  Vectors are
+    component-major (3, m): numpy's row reductions and cross products of (m, 3) arrays are several
+    times slower than arithmetic on whole component rows."""
+    xt = np.ascontiguousarray(x.T)
+    p0, p1, p2 = (xt[:, f[:, k]] for k in range(3))
     e0, e1, e2 = p2 - p1, p0 - p2, p1 - p0  # e_k is the edge opposite corner k
     del p0, p1, p2
-    l0, l1, l2 = (e0 * e0).sum(1), (e1 * e1).sum(1), (e2 * e2).sum(1)
-    cr = np.cross(e1, e2)  # = (p1 - p0) x (p2 - p0): twice the area, along the face normal
-    dbl = np.sqrt((cr * cr).sum(1))
+    l0, l1, l2 = _dot3(e0, e0), _dot3(e1, e1), _dot3(e2, e2)
+    cr = _cross3(e1, e2)  # = (p1 - p0) x (p2 - p0): twice the area, along the face normal
+    dbl = np.sqrt(_dot3(cr, cr))
     return e0, e1, e2, l0, l1, l2, cr, dbl
 
 
 def _keep_faces(p: _Prepared, keep: np.ndarray) -> None:
     """Keep the faces ``keep`` selects (a mask) in ``p.f`` and in the per-face geometry."""
-    p.f, p.e0, p.e1, p.e2 = (a[keep] for a in (p.f, p.e0, p.e1, p.e2))
-    p.l0, p.l1, p.l2, p.cr, p.dbl = (a[keep] for a in (p.l0, p.l1, p.l2, p.cr, p.dbl))
+    p.f = p.f[keep]
+    p.e0, p.e1, p.e2, p.cr = (a[:, keep] for a in (p.e0, p.e1, p.e2, p.cr))
+    p.l0, p.l1, p.l2, p.dbl = (a[keep] for a in (p.l0, p.l1, p.l2, p.dbl))
 
 
 def _keep_usable_faces(p: _Prepared, f: np.ndarray) -> None:
@@ -368,9 +400,9 @@ def _unreliable_vertices(p: _Prepared, keys: np.ndarray, counts: np.ndarray) -> 
 def _cotangents(p: _Prepared) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The cotangent at each face's corners 0, 1, 2: (dot of the two edges leaving it) / |cross|."""
     e0, e1, e2, dbl = p.e0, p.e1, p.e2, p.dbl
-    c0 = -(e2 * e1).sum(1) / dbl
-    c1 = -(e0 * e2).sum(1) / dbl
-    c2 = -(e1 * e0).sum(1) / dbl
+    c0 = -_dot3(e2, e1) / dbl
+    c1 = -_dot3(e0, e2) / dbl
+    c2 = -_dot3(e1, e0) / dbl
     return c0, c1, c2
 
 
@@ -401,14 +433,10 @@ def _mean_curvature(p: _Prepared, a_use: np.ndarray, unreliable: np.ndarray
     idx = p.f.T.ravel()  # corner 0 of every face, then corner 1, then corner 2
     # K contributions per corner: c_opposite * (x_i - x_j) for its two edges.
     # (p0 - p1 = -e2, p0 - p2 = e1, p1 - p2 = -e0)
-    k0 = c1[:, None] * e1 - c2[:, None] * e2
-    k1 = c2[:, None] * e2 - c0[:, None] * e0
-    k2 = c0[:, None] * e0 - c1[:, None] * e1
-    kk = np.concatenate([k0, k1, k2])
-    K = np.stack([np.bincount(idx, kk[:, c], n) for c in range(3)], axis=1)
-    del kk, k0, k1, k2
-    N = np.stack([np.bincount(idx, np.tile(cr[:, c], 3), n) for c in range(3)], axis=1)
-    n_len = np.sqrt((N * N).sum(1))
+    K = np.stack([np.bincount(idx, np.concatenate([c1 * e1[c] - c2 * e2[c], c2 * e2[c] - c0 * e0[c],
+                                                   c0 * e0[c] - c1 * e1[c]]), n) for c in range(3)])
+    N = np.stack([np.bincount(idx, np.tile(cr[c], 3), n) for c in range(3)])
+    n_len = np.sqrt(_dot3(N, N))
     zero_normal = p.has_face & ~(n_len > 1e-9 * p.a_mix)
     if zero_normal.any():
         p.repairs.append(
@@ -416,7 +444,7 @@ def _mean_curvature(p: _Prepared, a_use: np.ndarray, unreliable: np.ndarray
         )
         unreliable |= zero_normal
     with np.errstate(divide="ignore", invalid="ignore"):
-        h = (K * N).sum(1) / (n_len * 4.0 * a_use)
+        h = _dot3(K, N) / (n_len * 4.0 * a_use)
     good = p.has_face & ~unreliable & np.isfinite(h)
     h = np.where(good, h, 0.0)
     return h, good, zero_normal
@@ -652,6 +680,9 @@ _MG_OMEGA = 2.0 / 3.0
 _MG_COARSEST = 300
 #: Matching rounds of the pairwise aggregation.
 _MG_ROUNDS = 3
+#: The cycle visits every _MG_STRIDE-th level; K-cycles at every _MG_KMOD-th visited one.
+_MG_STRIDE = 1
+_MG_KMOD = 2
 
 
 class _Level:
@@ -807,56 +838,97 @@ def _galerkin(L: _Level, C: _Coarsening, ph, perm=None) -> _Level:
 class _Multigrid:
     """An aggregation multigrid hierarchy for (M + tau L): levels by pairwise aggregation along strong
     connections, unsmoothed Galerkin coarse operators, Jacobi smoothing, a dense inverse at the
-    coarsest; as a preconditioner a K-cycle (two Krylov-accelerated visits of every second level:
-    Notay's AGMG) in flexible conjugate gradients.  Built from the real operator; a complex
-    (connection) operator with the same weights gets its hierarchy from the same aggregates
-    (:meth:`for_operator`), each unknown's prolongation factor transporting the aggregate's frame."""
+    coarsest.  The cycle visits every ``_MG_STRIDE``-th level (aggregates of about four unknowns:
+    the double pairwise aggregation of Notay's AGMG), each coarse one by a K-cycle (two
+    Krylov-accelerated visits), inside flexible conjugate gradients.  Built from the real operator;
+    a complex (connection) operator with the same weights gets its hierarchy from the same
+    aggregates (:meth:`for_operator`), each unknown's prolongation factor transporting the
+    aggregate's frame."""
 
     def __init__(self, fine: _Level):
-        self.coarsenings, self.phases, self.levels = [], [], [fine]
-        while self.levels[-1].n > _MG_COARSEST and len(self.levels) < 40:
-            L = self.levels[-1]
+        _run(self._build(fine))
+
+    @classmethod
+    def build_steps(cls, fine: _Level):
+        """The hierarchy of ``fine`` as a generator: yields the fraction of the setup done (a level's
+        aggregation and Galerkin product take about a third of a second at a million unknowns)
+        after each level, returns the :class:`_Multigrid`."""
+        mg = object.__new__(cls)
+        yield from mg._build(fine)
+        return mg
+
+    def _build(self, fine: _Level):
+        self.coarsenings, phases, levels = [], [], [fine]
+        while levels[-1].n > _MG_COARSEST and len(levels) < 40:
+            L = levels[-1]
             C = _aggregate(L)
             if C is None:
                 break
             ph = _phases(L, C)
             self.coarsenings.append(C)
-            self.phases.append(ph)
-            self.levels.append(_galerkin(L, C, ph))
+            phases.append(ph)
+            levels.append(_galerkin(L, C, ph))
+            yield 1.0 - levels[-1].n / fine.n
+        self.all_levels = levels
+        self._visit(levels, phases)
+
+    def _visit(self, levels, phases) -> None:
+        """The levels the cycle visits, and the composite aggregation (``clip``, ``nc``, factors) from each
+        to the next."""
+        last = len(levels) - 1
+        visited = list(range(0, last, _MG_STRIDE)) + [last]
+        self.levels = [levels[k] for k in visited]
+        self.maps = []
+        for a, b in zip(visited[:-1], visited[1:]):
+            agg, ph = self.coarsenings[a].agg, phases[a]
+            for m in range(a + 1, b):
+                C = self.coarsenings[m]
+                inner = np.maximum(agg, 0)
+                nxt = C.agg[inner]
+                pm = phases[m]
+                if pm is not None:
+                    ph = (np.where(agg >= 0, 1.0, 0.0) if ph is None else ph) * pm[inner]
+                else:
+                    ph = None if ph is None else ph
+                agg = np.where(agg >= 0, nxt, -1)
+                if ph is None and (agg < 0).any():
+                    ph = (agg >= 0).astype(np.float64)
+            self.maps.append((np.maximum(agg, 0), self.coarsenings[b - 1].nc, ph))
         _dense_coarsest(self.levels[-1])
 
     def for_operator(self, fine: _Level) -> "_Multigrid":
         """The hierarchy of another operator on the same graph with the same |entries| (the complex one)."""
         other = object.__new__(_Multigrid)
         other.coarsenings = self.coarsenings
-        other.levels, other.phases = [fine], []
-        for L0, C in zip(self.levels[1:], self.coarsenings):
-            L = other.levels[-1]
+        levels, phases = [fine], []
+        for L0, C in zip(self.all_levels[1:], self.coarsenings):
+            L = levels[-1]
             ph = _phases(L, C)
-            other.phases.append(ph)
-            other.levels.append(_galerkin(L, C, ph, L0.perm))
-        _dense_coarsest(other.levels[-1])
+            phases.append(ph)
+            levels.append(_galerkin(L, C, ph, L0.perm))
+        other.all_levels = levels
+        other._visit(levels, phases)
         return other
 
     def restrict(self, k: int, r: np.ndarray) -> np.ndarray:
-        C, ph = self.coarsenings[k], self.phases[k]
+        clip, nc, ph = self.maps[k]
         if ph is not None:
             r = np.conj(ph) * r if ph.dtype.kind == "c" else ph * r
         if r.dtype.kind == "c":
             rv = r.view(np.float64)
-            return np.bincount(C.clip, rv[0::2], C.nc) + 1j * np.bincount(C.clip, rv[1::2], C.nc)
-        return np.bincount(C.clip, r, C.nc)
+            return np.bincount(clip, rv[0::2], nc) + 1j * np.bincount(clip, rv[1::2], nc)
+        return np.bincount(clip, r, nc)
 
     def prolong(self, k: int, xc: np.ndarray) -> np.ndarray:
-        e = xc[self.coarsenings[k].clip]
-        ph = self.phases[k]
+        clip, _, ph = self.maps[k]
+        e = xc[clip]
         if ph is not None:
             e *= ph
         return e
 
     def cycle(self, k: int, b: np.ndarray) -> np.ndarray:
-        """Approximately A_k^-1 b: a V-cycle from level k (one Jacobi sweep before and after), the
-        next level visited by a K-cycle where it is an even one."""
+        """Approximately A_k^-1 b: a V-cycle from visited level k (one Jacobi sweep before and after),
+        the coarser levels visited by K-cycles."""
         L = self.levels[k]
         if k == len(self.levels) - 1:
             if L.dense is not None:
@@ -867,7 +939,7 @@ class _Multigrid:
             return x
         x = L.smooth * b
         rc = self.restrict(k, b - L.apply(x))
-        if (k + 1) % 2 == 0 and k + 2 < len(self.levels):
+        if k + 2 < len(self.levels) and (k + 1) % _MG_KMOD == 0:
             x += self.prolong(k, self.kcycle(k + 1, rc))
         else:
             x += self.prolong(k, self.cycle(k + 1, rc))
@@ -908,7 +980,7 @@ def _fcg_steps(mg: _Multigrid, b, x0, mass, rtol, floor=0.0, maxiter=_MG_MAXITER
     solution, not to b (smoothing shrinks a rough right-hand side many times: an impulse's 2-norm by
     the square root of the vertices it spreads over), ``floor`` for a field small beside another it
     is used with.  A generator yielding the iteration count after each iteration, returning the
-    solution."""
+    solution and its residual b - A x (recurred)."""
     A = mg.levels[0]
     x = x0.copy()
     r = b - A.apply(x)
@@ -934,7 +1006,7 @@ def _fcg_steps(mg: _Multigrid, b, x0, mass, rtol, floor=0.0, maxiter=_MG_MAXITER
         yield it
     if rn > 1e3 * rtol * max(_norm(mass * x), floor):
         _UNCONVERGED.append(rn / max(bn, 1e-300))
-    return x
+    return x, r
 
 
 def _morton_order(x: np.ndarray) -> np.ndarray:
@@ -995,17 +1067,30 @@ class _HeatSystem:
         self._linked_mass = float(self.mmass.sum() if linked.all() else self.mmass[linked].sum())
         self._order = True
 
-    def conserve(self, u: np.ndarray, b: np.ndarray) -> None:
-        """Shift ``u`` (a real solution of A u = b, multigrid numbering), on the vertices with edges, by
-        the constant that zeroes the sum of the residual: the area integral (sum M u = sum b, L's rows
-        summing to 0) is then kept to rounding, as by an exact solve, not to the solver's tolerance
-        (per connected component only to that tolerance: one constant serves them all)."""
-        r = b - self.level().apply(u)
+    def conserve(self, u: np.ndarray, r: np.ndarray) -> None:
+        """Shift ``u`` (a real solution of A u = b, multigrid numbering, with the residual r = b - A u),
+        on the vertices with edges, by the constant that zeroes the sum of the residual: the area
+        integral (sum M u = sum b, L's rows summing to 0) is then kept to rounding, as by an exact
+        solve, not to the solver's tolerance (per connected component only to that tolerance: one
+        constant serves them all)."""
         if self._linked_mass > 0.0:
             if self.linked is None:
                 u += float(r.sum()) / self._linked_mass
             else:
                 u[self.linked] += float(r[self.linked].sum()) / self._linked_mass
+
+    def residual(self, u: np.ndarray, b: np.ndarray, transport=None) -> np.ndarray:
+        """b - (M + tau L) u in the caller's numbering, by bincounts (no setup); ``transport`` for the
+        connection operator."""
+        eu, ev, n = self.eu, self.ev, self.n
+        if transport is None and u.dtype.kind != "c":
+            off = np.bincount(eu, self.w * u[ev], n) + np.bincount(ev, self.w * u[eu], n)
+        else:
+            wt = self.w if transport is None else self.w * transport
+            p, q = wt * u[ev], np.conj(wt) * u[eu]
+            off = (np.bincount(eu, p.real, n) + np.bincount(ev, q.real, n)) + 1j * (
+                np.bincount(eu, p.imag, n) + np.bincount(ev, q.imag, n))
+        return b - self.diag * u + self.tau * off
 
     def level(self, transport=None) -> _Level:
         """The finest level in the multigrid numbering: M + tau L, or with ``transport`` (per edge, the
@@ -1022,9 +1107,15 @@ class _HeatSystem:
 
     def multigrid(self, fine: _Level) -> _Multigrid:
         """The hierarchy whose finest level is ``fine`` (from :meth:`level`)."""
+        return _run(self.multigrid_steps(fine))
+
+    def multigrid_steps(self, fine: _Level):
+        """:meth:`multigrid` as a generator yielding the fraction of its setup done."""
         if self._mg is None:
-            self._mg = _Multigrid(self.level())
-        return self._mg if fine is self._fine else self._mg.for_operator(fine)
+            self._mg = yield from _Multigrid.build_steps(self.level())
+        if fine is self._fine:
+            return self._mg
+        return self._mg.for_operator(fine)
 
 
 def _heat_steps(values, system: _HeatSystem, transport=None, scale=None, solver=None):
@@ -1045,33 +1136,42 @@ def _heat_steps(values, system: _HeatSystem, transport=None, scale=None, solver=
     if solver != "multigrid":
         raise ValueError(f"unknown heat solver {solver!r}")
     floor = 0.0 if scale is None else scale
+    # Nothing to do (a field the operator leaves as it is, to the tolerance: a constant, or rounding
+    # noise beside the curvature's scale) costs one product, before any setup.
+    b = system.mass * u
+    if min(_norm(system.residual(u, b, transport)), _norm(b)) <= _MG_RTOL * max(_norm(b), floor):
+        return u
+    del b
     fine = system.level(transport)
     mass = system.mmass
     u = u[system.perm]
-    mg = None
+    setup = system.multigrid_steps(fine)
+    while True:
+        try:
+            done = next(setup)
+        except StopIteration as stop:
+            mg = stop.value
+            break
+        yield 0.1 * done
+    yield 0.1
     for step in range(HEAT_STEPS):
-        b = mass * u
-        if mg is None:  # the hierarchy is built when a solve first needs an iteration
-            if min(_norm(b - fine.apply(u)), _norm(b)) <= _MG_RTOL * max(_norm(b), floor):
-                continue
-            mg = system.multigrid(fine)
-            yield (step + 0.1) / HEAT_STEPS
-        u = yield from _fcg_progress(mg, b, u, mass, floor, step)
+        u, r = yield from _fcg_progress(mg, mass * u, u, mass, floor, step)
         if not complex_field:
-            system.conserve(u, b)
+            system.conserve(u, r)
     return u[system.inv]
 
 
 def _fcg_progress(mg, b, u, mass, floor, step):
-    """Runs :func:`_fcg_steps`, yielding the heat steps' progress (an iteration taken for 1/10 of a step)."""
+    """Runs :func:`_fcg_steps`, yielding the heat steps' progress after 0.1 for the setup (an
+    iteration taken for a tenth of a step)."""
     gen = _fcg_steps(mg, b, u, mass, _MG_RTOL, floor)
     while True:
         try:
             it = next(gen)
         except StopIteration as stop:
-            yield (step + 1) / HEAT_STEPS
+            yield 0.1 + 0.9 * (step + 1) / HEAT_STEPS
             return stop.value
-        yield (step + min(it, 9) / 10.0) / HEAT_STEPS
+        yield 0.1 + 0.9 * (step + min(it, 9) / 10.0) / HEAT_STEPS
 
 
 def _jacobi_operator(eu, ev, w, n, tau, diag, transport, complex_field):
@@ -1140,13 +1240,11 @@ def _max_normals(p: _Prepared) -> np.ndarray:
     f, cr, n = p.f, p.cr, p.n
     w = np.concatenate([1.0 / (p.l2 * p.l1), 1.0 / (p.l0 * p.l2), 1.0 / (p.l1 * p.l0)])
     idx = f.T.ravel()
-    crs = np.concatenate([cr, cr, cr])
-    nrm = np.stack([np.bincount(idx, w * crs[:, c], n) for c in range(3)], axis=1).astype(np.float64)  # int64 when empty
-    length = np.sqrt((nrm * nrm).sum(1))
+    nrm = np.stack([np.bincount(idx, w * np.tile(cr[c], 3), n) for c in range(3)]).astype(np.float64)  # int64 when empty
+    length = np.sqrt(_dot3(nrm, nrm))
     ok = length > 0.0
-    nrm[ok] /= length[ok, None]
-    nrm[~ok] = 0.0
-    return nrm
+    nrm = np.where(ok, nrm / np.where(ok, length, 1.0), 0.0)
+    return np.ascontiguousarray(nrm.T)
 
 
 def _frames(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -1156,26 +1254,36 @@ def _frames(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     helper = np.zeros((n, 3))
     ax = np.argmin(np.abs(normals), axis=1)
     helper[np.arange(n), ax] = 1.0
-    t = np.cross(helper, normals)
-    length = np.sqrt((t * t).sum(1))
+    nt = np.ascontiguousarray(normals.T)
+    t = _cross3(np.ascontiguousarray(helper.T), nt)
+    length = np.sqrt(_dot3(t, t))
     bad = ~(length > 1e-12)
-    t[~bad] /= length[~bad, None]
-    t[bad] = [1.0, 0.0, 0.0]
-    b = np.cross(normals, t)
-    b[bad] = [0.0, 1.0, 0.0]
-    return t, b
+    t = np.where(bad, np.array([[1.0], [0.0], [0.0]]), t / np.where(bad, 1.0, length))
+    b = _cross3(nt, t)
+    b[:, bad] = np.array([[0.0], [1.0], [0.0]])
+    return np.ascontiguousarray(t.T), np.ascontiguousarray(b.T)
 
 
 def _rotate_into(vec, src, dst):
-    """Rotate vectors ``vec`` by the smallest rotation taking unit ``src`` to unit ``dst`` (rows)."""
-    w = np.cross(src, dst)
-    c = (src * dst).sum(1)
-    wv = np.cross(w, vec)
+    """Rotate vectors ``vec`` by the smallest rotation taking unit ``src`` to unit ``dst``
+    (component-major (3, m) arrays)."""
+    w = _cross3(src, dst)
+    c = _dot3(src, dst)
+    wv = _cross3(w, vec)
     scale = np.where(c > -0.999999, 1.0 / (1.0 + np.maximum(c, -0.999999)), 0.0)
-    return vec + wv + np.cross(w, wv) * scale[:, None]
+    out = _cross3(w, wv)
+    out *= scale
+    out += vec
+    out += wv
+    return out
 
 
 def _anisotropy(p: _Prepared, normals, t, b) -> np.ndarray:
+    """:func:`_anisotropy_steps` run to its end."""
+    return _run(_anisotropy_steps(p, normals, t, b))
+
+
+def _anisotropy_steps(p: _Prepared, normals, t, b):
     """Per vertex, z = (k1 - k2) / 2 * exp(2 i psi) in the frame (t, b) (psi: the angle of the
     first principal direction from t), from Rusinkiewicz's per-face shape operator.
 
@@ -1185,74 +1293,102 @@ def _anisotropy(p: _Prepared, normals, t, b) -> np.ndarray:
     face's plane into the vertex's tangent plane (smallest rotation of the face normal onto the
     vertex normal) and accumulated as a world 3x3 tensor weighted by the corner's mixed area.
     Only the traceless part is used (the trace, i.e. the mean curvature, comes from the more
-    accurate cotangent formula)."""
+    accurate cotangent formula).  A generator: yields its progress (0-1) after the faces' forms and
+    after each corner, returns z."""
     f, n = p.f, p.n
-    if len(f) == 0:
+    m = len(f)
+    if m == 0:
         return np.zeros(n, dtype=np.complex128)
-    nf = p.cr / p.dbl[:, None]
-    u = p.e2 / np.sqrt(p.l2)[:, None]
-    v = np.cross(nf, u)
-    nv0, nv1, nv2 = normals[f[:, 0]], normals[f[:, 1]], normals[f[:, 2]]
-    m11 = np.zeros(len(f))
-    m12 = np.zeros(len(f))
-    m22 = np.zeros(len(f))
-    r = np.zeros((len(f), 3))
-    # Edges from -> to and the normal differences along them: p0->p1 (e2), p1->p2 (e0), p2->p0 (e1).
-    for e, dn in ((p.e2, nv1 - nv0), (p.e0, nv2 - nv1), (p.e1, nv0 - nv2)):
-        eu_ = (e * u).sum(1)
-        ev_ = (e * v).sum(1)
-        nu_ = (dn * u).sum(1)
-        nv_ = (dn * v).sum(1)
+    nf = p.cr / p.dbl
+    sl2 = np.sqrt(p.l2)
+    u = p.e2 / sl2
+    v = _cross3(nf, u)
+    nt = np.ascontiguousarray(normals.T)
+    nv = [nt[:, f[:, k]] for k in range(3)]
+    # The edges in the face frame (u along e2): p0->p1 (e2) = (|e2|, 0), p1->p2 (e0) = (a, c),
+    # p2->p0 (e1) = -(e0 + e2); the normals' differences along them from the normals' components.
+    a, c = _dot3(p.e0, u), _dot3(p.e0, v)
+    nu = [_dot3(x, u) for x in nv]
+    nw = [_dot3(x, v) for x in nv]
+    del v
+    m11 = np.zeros(m)
+    m12 = np.zeros(m)
+    m22 = np.zeros(m)
+    r0, r1, r2 = np.zeros(m), np.zeros(m), np.zeros(m)
+    for eu_, ev_, (i, j) in ((sl2, None, (1, 0)), (a, c, (2, 1)), (-(a + sl2), -c, (0, 2))):
+        du = nu[i] - nu[j]
+        dw = nw[i] - nw[j]
         m11 += eu_ * eu_
-        m12 += eu_ * ev_
-        m22 += ev_ * ev_
-        r[:, 0] += eu_ * nu_
-        r[:, 1] += ev_ * nu_ + eu_ * nv_
-        r[:, 2] += ev_ * nv_
-    # Normal equations [[m11, m12, 0], [m12, m11 + m22, m12], [0, m12, m22]] (A, B, C) = r.
-    mat = np.zeros((len(f), 3, 3))
-    mat[:, 0, 0] = m11
-    mat[:, 0, 1] = mat[:, 1, 0] = m12
-    mat[:, 1, 1] = m11 + m22
-    mat[:, 1, 2] = mat[:, 2, 1] = m12
-    mat[:, 2, 2] = m22
-    det = np.linalg.det(mat)
+        r0 += eu_ * du
+        r1 += eu_ * dw
+        if ev_ is not None:
+            m12 += eu_ * ev_
+            m22 += ev_ * ev_
+            r1 += ev_ * du
+            r2 += ev_ * dw
+    del nu, nw, a, c
+    # Normal equations [[m11, m12, 0], [m12, m11 + m22, m12], [0, m12, m22]] (A, B, C) = r, solved
+    # in closed form: det = (m11 + m22)(m11 m22 - m12^2); only B and D = (A - C) / 2 are needed.
+    s11 = m11 + m22
+    det = s11 * (m11 * m22 - m12 * m12)
     ok = np.isfinite(det) & (np.abs(det) > 1e-300)
-    abc = np.zeros((len(f), 3))
-    if ok.any():
-        abc[ok] = np.linalg.solve(mat[ok], r[ok][:, :, None])[:, :, 0]
-    A, B, C = abc[:, 0], abc[:, 1], abc[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        inv_det = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+        b2 = m12 * m12
+        B = (m11 * m22 * r1 - m12 * (m22 * r0 + m11 * r2)) * inv_det
+        D = 0.5 * ((s11 * m22 - 2.0 * b2) * r0 + m12 * (m11 - m22) * r1 - (m11 * s11 - 2.0 * b2) * r2) * inv_det
+    B = np.where(ok, B, 0.0)
+    D = np.where(ok, D, 0.0)
+    del m11, m12, m22, r0, r1, r2, s11, det, inv_det, b2
+    yield 0.4
     # Traceless part of the face form: [[D, B], [B, -D]], D = (A - C) / 2.
-    D = 0.5 * (A - C)
     idx = f.T.ravel()
     cw = np.maximum(np.where(np.tile(ok, 3), p.mixed, 0.0), 0.0)
     zr = np.zeros(n)
     zi = np.zeros(n)
     wsum = np.bincount(idx, cw, n)
-    for corner, nv in enumerate((nv0, nv1, nv2)):
-        ru = _rotate_into(u, nf, nv)  # (the rotated v is n x ru: only ru's angle is needed)
+    tt = np.ascontiguousarray(t.T)
+    bt = np.ascontiguousarray(b.T)
+    for corner in range(3):
+        ru = _rotate_into(u, nf, nv[corner])  # (the rotated v is n x ru: only ru's angle is needed)
         vid = f[:, corner]
-        tv, bv = t[vid], b[vid]
         # The rotated face frame in the vertex frame: ru = (cos g, sin g), rv = (-sin g, cos g).
-        cg = (ru * tv).sum(1)
-        sg = (ru * bv).sum(1)
-        # The traceless form D + iB (doubled angle, face frame) turned by 2g into the vertex frame.
-        zc = (D + 1j * B) * (cg + 1j * sg) ** 2 / np.maximum(cg * cg + sg * sg, 1e-300)
-        wc = cw[corner * len(f): (corner + 1) * len(f)]
-        zr += np.bincount(vid, wc * zc.real, n)
-        zi += np.bincount(vid, wc * zc.imag, n)
+        cg = _dot3(ru, tt[:, vid])
+        sg = _dot3(ru, bt[:, vid])
+        del ru
+        # The traceless form D + iB (doubled angle, face frame) turned by 2g into the vertex frame:
+        # (D + iB)(cg + i sg)^2 / (cg^2 + sg^2).
+        q = np.maximum(cg * cg + sg * sg, 1e-300)
+        c2 = (cg * cg - sg * sg) / q
+        s2 = 2.0 * cg * sg / q
+        wc = cw[corner * m: (corner + 1) * m]
+        zr += np.bincount(vid, wc * (D * c2 - B * s2), n)
+        zi += np.bincount(vid, wc * (D * s2 + B * c2), n)
+        yield 0.4 + 0.2 * (corner + 1)
     z = np.where(wsum > 0.0, (zr + 1j * zi) / np.where(wsum > 0.0, wsum, 1.0), 0.0)
     return z
 
 
 def _transport(p: _Prepared, edges, t, b) -> np.ndarray:
     """Per edge (i, j): exp(2i (theta_i - theta_j)), theta the angle of the edge vector in each
-    vertex's tangent frame: carries a doubled-angle value from j's frame into i's."""
+    vertex's tangent frame: carries a doubled-angle value from j's frame into i's.  Computed as
+    (c_i + i s_i)^2 (c_j - i s_j)^2 / |.|^2 (c, s the edge's components along t and b), without
+    trigonometry; 1 for an edge along a vertex normal (no angle)."""
     eu, ev, _ = edges
-    e = p.x[ev] - p.x[eu]
-    ti = np.arctan2((e * b[eu]).sum(1), (e * t[eu]).sum(1))
-    tj = np.arctan2((e * b[ev]).sum(1), (e * t[ev]).sum(1))
-    return np.exp(2j * (ti - tj))
+    xt = np.ascontiguousarray(p.x.T)
+    e = xt[:, ev] - xt[:, eu]
+    tt = np.ascontiguousarray(t.T)
+    bt = np.ascontiguousarray(b.T)
+    out = None
+    for vid, sign in ((eu, 1.0), (ev, -1.0)):
+        c = _dot3(e, tt[:, vid])
+        s_ = _dot3(e, bt[:, vid]) * sign
+        q = c * c + s_ * s_
+        ok = q > 0.0
+        q = np.where(ok, q, 1.0)
+        zc = np.where(ok, (c * c - s_ * s_) / q, 1.0) + 1j * np.where(ok, 2.0 * c * s_ / q, 0.0)
+        out = zc if out is None else out * zc
+    return out
 
 
 class PrincipalCurvatures:
@@ -1319,14 +1455,54 @@ def principal_curvatures(vertices, faces, *, smoothing_mm: float = 0.0, mm_per_u
     (one :class:`CurvatureWarning`); at boundary vertices the anisotropy is one-sided.
     """
     s_mm, mpu = _check_smoothing_mm(smoothing_mm, mm_per_unit)
-    p = _prepare(vertices, faces)
+    pc, p = _run(_principal_steps(*_validate(vertices, faces), s_mm, mpu))
+    _warn(p, "principal_curvatures")
+    return pc
+
+
+def principal_curvatures_steps(vertices, faces, *, smoothing_mm: float = 0.0, mm_per_unit: float = 1.0):
+    """:func:`principal_curvatures` in pieces, for a caller that stays responsive (a bake that
+    redraws its progress, checks for a cancel): a generator yielding ``(fraction, message)`` between
+    pieces (fraction of the work done, 0-1) and returning the :class:`PrincipalCurvatures`
+    (``result = yield from principal_curvatures_steps(...)``, or the ``value`` of its
+    StopIteration).  No piece takes much over a second at 1.7 million triangles (the longest:
+    a pass over the faces, a level of the multigrid's setup, one of its iterations).  The input is
+    checked at the call (ValueError as principal_curvatures); the warning comes at the end."""
+    s_mm, mpu = _check_smoothing_mm(smoothing_mm, mm_per_unit)
+    return _warned(_principal_steps(*_validate(vertices, faces), s_mm, mpu), "principal_curvatures")
+
+
+def _warned(gen, name):
+    """Run a generator of (result, prepared), re-yielding its pieces; warn (as ``name``) and return
+    the result."""
+    result, p = yield from gen
+    _warn(p, name, stacklevel=2)
+    return result
+
+
+def _within(gen, lo: float, hi: float, message: str):
+    """Re-yield a generator's fractions (0-1) mapped onto [lo, hi], as (fraction, message); its return
+    value."""
+    while True:
+        try:
+            done = next(gen)
+        except StopIteration as stop:
+            return stop.value
+        yield lo + (hi - lo) * min(max(float(done), 0.0), 1.0), message
+
+
+def _principal_steps(v, f, s_mm: float, mpu: float):
+    """The work of :func:`principal_curvatures` on validated input, as (fraction, message) pieces;
+    returns (PrincipalCurvatures, the prepared mesh) (the caller warns)."""
+    yield 0.0, "curvature: the mesh"
+    p = yield from _within(_prepare_steps(v, f), 0.0, 0.15, "curvature: the mesh")
     n = p.n
     if n == 0:
         e = np.zeros(0)
-        return PrincipalCurvatures(e, e, np.zeros((0, 3)), np.zeros((0, 3)))
+        return PrincipalCurvatures(e, e, np.zeros((0, 3)), np.zeros((0, 3))), p
     normals = _max_normals(p)
     t, b = _frames(normals)
-    z = _anisotropy(p, normals, t, b)
+    z = yield from _within(_anisotropy_steps(p, normals, t, b), 0.15, 0.3, "curvature: principal directions")
     zero = ~(np.abs(normals).sum(1) > 0.0)
     z[zero | ~p.has_face] = 0.0
     h = p.h
@@ -1336,11 +1512,16 @@ def principal_curvatures(vertices, faces, *, smoothing_mm: float = 0.0, mm_per_u
         del _UNCONVERGED[:]
         if len(edges[0]):
             system = _HeatSystem(p, edges, sigma)
-            h = _heat(p.density, p, edges, sigma, system=system)
+            message = f"curvature: smoothing over {s_mm:g} mm"
+            yield 0.32, message
+            h = yield from _within(_heat_steps(p.density, system), 0.32, 0.6, message)
+            transport = _transport(p, edges, t, b)
+            yield 0.62, message
             # the anisotropy is solved to the accuracy of the curvature, not of itself (on a sphere it
             # is rounding noise)
-            z = _heat(z, p, edges, sigma, _transport(p, edges, t, b), system=system,
-                      scale=_norm(system.mass * h))
+            z = yield from _within(_heat_steps(z, system, transport, scale=_norm(system.mass * h)), 0.62, 0.97,
+                                   message)
+            del system, transport
         _note_unconverged(p)
     _finish_repairs(p)
     a = np.abs(z)
@@ -1356,8 +1537,8 @@ def principal_curvatures(vertices, faces, *, smoothing_mm: float = 0.0, mm_per_u
     if bad.any():
         p.repairs.append(f"{int(bad.sum())} non-finite results (overflow) set to 0")
         k1[bad] = k2[bad] = 0.0
-    _warn(p, "principal_curvatures")
-    return PrincipalCurvatures(k1, k2, d1, normals)
+    yield 1.0, "curvature"
+    return PrincipalCurvatures(k1, k2, d1, normals), p
 
 
 MEASURES = ("mean", "max")
@@ -1394,13 +1575,33 @@ def vertex_curvature(vertices, faces, smoothing: int = 0, *, signed: bool = Fals
     Raises ValueError for malformed input: shapes, non-integer faces, out-of-range indices.
     """
     smoothing, s_mm, mpu = _curvature_arguments(smoothing, smoothing_mm, mm_per_unit, measure)
-    if measure == "max":
-        return _largest_principal(vertices, faces, s_mm, mpu, signed)
-    p = _prepare(vertices, faces)
+    out, p = _run(_vertex_steps(*_validate(vertices, faces), smoothing, s_mm, mpu, signed, measure))
+    _warn(p, "vertex_curvature")
+    return out
+
+
+def vertex_curvature_steps(vertices, faces, smoothing: int = 0, *, signed: bool = False, smoothing_mm=None,
+                           mm_per_unit: float = 1.0, measure: str = "mean"):
+    """:func:`vertex_curvature` in pieces, as :func:`principal_curvatures_steps`: a generator yielding
+    ``(fraction, message)`` and returning the curvature per vertex; arguments checked at the call."""
+    smoothing, s_mm, mpu = _curvature_arguments(smoothing, smoothing_mm, mm_per_unit, measure)
+    return _warned(_vertex_steps(*_validate(vertices, faces), smoothing, s_mm, mpu, signed, measure),
+                   "vertex_curvature")
+
+
+def _vertex_steps(v, f, smoothing, s_mm, mpu, signed, measure):
+    """The work of :func:`vertex_curvature` on validated input as (fraction, message) pieces; returns
+    (curvature, the prepared mesh)."""
+    if measure == "max":  # the principal curvature of largest magnitude
+        pc, p = yield from _principal_steps(v, f, s_mm, mpu)
+        out = pc.largest(signed)
+        return np.where(np.isfinite(out), out, 0.0), p
+    yield 0.0, "curvature: the mesh"
+    p = yield from _within(_prepare_steps(v, f), 0.0, 0.4, "curvature: the mesh")
     out = np.zeros(p.n, dtype=np.float64)
     if p.n == 0:
-        return out
-    h = _smoothed_mean(p, smoothing, s_mm, mpu)
+        return out, p
+    h = yield from _smoothed_mean_steps(p, smoothing, s_mm, mpu)
     _finish_repairs(p)
     with np.errstate(over="ignore"):
         h = np.ldexp(h, -p.exponent)
@@ -1413,8 +1614,8 @@ def vertex_curvature(vertices, faces, smoothing: int = 0, *, signed: bool = Fals
         p.repairs.append(f"{int(bad.sum())} non-finite results (overflow) set to 0")
         h[bad] = 0.0
     out[:] = h
-    _warn(p, "vertex_curvature")
-    return out
+    yield 1.0, "curvature"
+    return out, p
 
 
 def _curvature_arguments(smoothing, smoothing_mm, mm_per_unit, measure):
@@ -1435,22 +1636,14 @@ def _curvature_arguments(smoothing, smoothing_mm, mm_per_unit, measure):
     return smoothing, s_mm, mpu
 
 
-def _largest_principal(vertices, faces, s_mm, mpu, signed):
-    """vertex_curvature's ``measure="max"``: the principal curvature of largest magnitude, its warnings
-    named after vertex_curvature."""
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", CurvatureWarning)
-        pc = principal_curvatures(vertices, faces, smoothing_mm=s_mm, mm_per_unit=mpu)
-    for w in caught:
-        warnings.warn(CurvatureWarning(str(w.message).replace("principal_curvatures", "vertex_curvature")),
-                      stacklevel=3)
-    out = pc.largest(signed)
-    return np.where(np.isfinite(out), out, 0.0)
-
-
 def _smoothed_mean(p, smoothing, s_mm, mpu):
     """The signed mean curvature of the prepared mesh ``p`` (scaled units), smoothed by ``smoothing``
     1-ring iterations (deprecated) or by a heat kernel of ``s_mm`` mm."""
+    return _run(_smoothed_mean_steps(p, smoothing, s_mm, mpu))
+
+
+def _smoothed_mean_steps(p, smoothing, s_mm, mpu):
+    """:func:`_smoothed_mean` as (fraction, message) pieces from 0.4 to 1."""
     n, h, has_face, eu, ev = p.n, p.h, p.has_face, p.eu, p.ev
     if smoothing and len(eu):  # area-weighted 1-ring averages of the signed field
         w = np.where(has_face, p.a_mix, 0.0)
@@ -1462,7 +1655,13 @@ def _smoothed_mean(p, smoothing, s_mm, mpu):
     sigma = math.ldexp(s_mm / mpu, -p.exponent)  # a length on the surface, in the scaled units
     if sigma > 0.0:
         del _UNCONVERGED[:]
-        h = _heat(p.density, p, _smoothing_weights(p), sigma)
+        edges = _smoothing_weights(p)
+        if len(edges[0]):
+            message = f"curvature: smoothing over {s_mm:g} mm"
+            yield 0.42, message
+            h = yield from _within(_heat_steps(p.density, _HeatSystem(p, edges, sigma)), 0.42, 0.98, message)
+        else:
+            h = p.density
         _note_unconverged(p)
     return h
 
