@@ -57,10 +57,47 @@ def bench_thickness(n_triangles: int = 20_000, repeat: int = 3) -> dict:
     return {"seconds": float(np.median(times)), "triangles": len(f), "rays": result.rays, "max_rel_error": err}
 
 
-def synthetic_normal_map(size, seed=0):
-    """A synthetic normal map (float32 RGBA, as Blender's Image.pixels), island map and density."""
+def _pore_and_wrinkle_normals(s, seed, channels=4):
+    """(s, s, channels) float32 encoded normals of pores (fine noise) and wrinkles, built in bands of rows
+    so that an 8192^2 map needs no full-size float64 temporaries; alpha 1 for 4 channels."""
     rng = np.random.default_rng(seed)
+    noise = rng.standard_normal((s, s), dtype=np.float32)
+    fine = 0.5 * noise
+    fine += 0.25 * np.roll(noise, 1, 0)
+    fine += 0.25 * np.roll(noise, 1, 1)
+    del noise
+    out = np.ones((s, s, channels), dtype=np.float32)
+    x = np.arange(s, dtype=np.float32) / s
+    band = 512
+    for y0 in range(0, s, band):
+        y1 = min(y0 + band, s)
+        lo, hi = max(y0 - 1, 0), min(y1 + 1, s)
+        yy = (np.arange(lo, hi, dtype=np.float32) / s)[:, None]
+        height = 0.6 * fine[lo:hi] + 3.0 * np.sin(x[None, :] * 40.0) * np.cos(yy * 25.0)
+        gy = np.gradient(height, axis=0)[y0 - lo : y0 - lo + (y1 - y0)]
+        gx = np.gradient(height[y0 - lo : y0 - lo + (y1 - y0)], axis=1)
+        inv = 1.0 / np.sqrt(gx * gx + gy * gy + 1.0)
+        out[y0:y1, :, 0] = -gx * inv * 0.5 + 0.5
+        out[y0:y1, :, 1] = -gy * inv * 0.5 + 0.5
+        out[y0:y1, :, 2] = inv * 0.5 + 0.5
+    return out
+
+
+def synthetic_normal_map(size, seed=0, layout="three", channels=4):
+    """A synthetic normal map (float32, as Blender's Image.pixels: RGBA for ``channels=4``, RGB for 3),
+    island map (int32 (H, W), -1 off the islands) and density (float32 (H, W), mm per texel).
+
+    ``layout="three"``: three islands (a disc, two touching rectangles), 0.12-0.3 mm/texel at 2048^2.
+    ``layout="head"``: :func:`head_like_layout` (a head-like UV layout: one large island with a 2.5x
+    density range and per-triangle noise, and 40 small islands of different densities).  Densities
+    scale as 2048 / size (the same surface at any resolution).
+    """
     s = int(size)
+    if layout == "head":
+        island, density = head_like_layout(s, seed)
+        return _pore_and_wrinkle_normals(s, seed, channels), island, density
+    if layout != "three":
+        raise ValueError(f"layout must be 'three' or 'head', got {layout!r}")
     yy, xx = np.mgrid[0:s, 0:s].astype(np.float32) / s
     island = np.full((s, s), -1, dtype=np.int32)
     face = (xx - 0.35) ** 2 + (yy - 0.5) ** 2 < 0.3**2
@@ -72,27 +109,160 @@ def synthetic_normal_map(size, seed=0):
     radius = np.sqrt((xx - 0.35) ** 2 + (yy - 0.5) ** 2) / 0.3
     density = np.where(island == 0, 0.12 + 0.08 * radius, np.where(island == 1, 0.25 + 0.05 * (yy - 0.1) / 0.5, 0.18))
     density = (density * scale).astype(np.float32)
-    # Height field: pores (fine noise) and wrinkles; normal = normalize(-dh/dx, -dh/dy, 1).
-    noise = rng.standard_normal((s, s)).astype(np.float32)
-    fine = 0.5 * noise + 0.25 * (np.roll(noise, 1, 0) + np.roll(noise, 1, 1))
-    height = 0.6 * fine + 3.0 * np.sin(xx * 40.0) * np.cos(yy * 25.0)
-    gy, gx = np.gradient(height)
-    n = np.stack((-gx, -gy, np.ones_like(gx)), axis=-1)
-    n /= np.linalg.norm(n, axis=-1, keepdims=True)
-    rgba = np.ones((s, s, 4), dtype=np.float32)
-    rgba[..., :3] = n * 0.5 + 0.5
-    return rgba, island, density
+    del yy, xx, radius, face, right
+    return _pore_and_wrinkle_normals(s, seed, channels), island, density
 
 
-def bench_soften(size=2048, repeat=2, kernel="profile") -> dict:
-    """Time ``normalmap.soften`` on a synthetic size x size map: three islands (two touching), density
-    0.12-0.3 mm/texel at 2048^2 (scaled with the size), a pore-and-wrinkle normal map."""
-    pixels, island, density = synthetic_normal_map(size)
-    times, report = [], None
+def head_like_layout(size, seed=0):
+    """A head-like UV layout at ``size``^2: (island int32 (H, W), -1 in gutters; density float32 (H, W)
+    mm per texel, 0 in gutters).
+
+    Island 0, the head (an ellipse joined to a rectangle, about 40 % of the texels), has 0.09-0.22
+    mm/texel at 2048^2 (a smooth 2.5x range, as a scanned head's unwrap stretches) times per-triangle
+    noise (constant on blocks of about 6 texels at 4096^2, log-normal, sd 0.12, so neighbouring
+    triangles differ by ~15 %) and a few stretched triangles (blocks at 0.35x and 2.5x).  40 further
+    islands (rectangles and discs, 1-12 % of the size, some touching, ears, eyes, mouth bag, seams
+    chopped into charts) each get their own density, 0.08-0.6 mm/texel at 2048^2, with a gradient.
+    Densities scale as 2048 / size.
+    """
+    s = int(size)
+    rng = np.random.default_rng(1000 + seed)
+    scale = 2048.0 / s
+    island = np.full((s, s), -1, dtype=np.int32)
+    density = np.zeros((s, s), dtype=np.float32)
+    x = (np.arange(s, dtype=np.float32) + 0.5) / s
+    # The head: an ellipse joined to a rectangle below it, in the left 62 % of the map.
+    band = 1024
+    block = max(s // 680, 1)  # per-triangle blocks: ~6 texels at 4096^2
+    nb = -(-s // block)
+    noise = np.exp(rng.normal(0.0, 0.12, (nb, nb))).astype(np.float32)
+    outliers = rng.integers(0, nb, (max(nb * nb // 2000, 4), 2))
+    noise[outliers[: len(outliers) // 2, 0], outliers[: len(outliers) // 2, 1]] = 0.35
+    noise[outliers[len(outliers) // 2 :, 0], outliers[len(outliers) // 2 :, 1]] = 2.5
+    for y0 in range(0, s, band):
+        y1 = min(y0 + band, s)
+        yy = ((np.arange(y0, y1, dtype=np.float32) + 0.5) / s)[:, None]
+        inside = ((x[None, :] - 0.31) / 0.29) ** 2 + ((yy - 0.56) / 0.40) ** 2 < 1.0
+        inside |= (np.abs(x[None, :] - 0.31) < 0.17) & (yy > 0.03) & (yy < 0.5)
+        smooth = 0.09 + 0.13 * (0.5 + 0.5 * np.sin(6.0 * x[None, :] + 1.0) * np.cos(4.0 * yy))
+        tri = noise[np.arange(y0, y1)[:, None] // block, np.arange(s)[None, :] // block]
+        island[y0:y1][inside] = 0
+        density[y0:y1][inside] = (smooth * tri * scale)[inside]
+    # Small islands in the right 36 %: a grid of cells, each a rectangle or a disc, some touching.
+    label = 1
+    cols, rows = 5, 8
+    for i in range(rows):
+        for j in range(cols):
+            cx0, cy0 = 0.63 + j * 0.074, 0.01 + i * 0.123
+            w_rel = rng.uniform(0.02, 0.07)
+            h_rel = rng.uniform(0.02, 0.115)
+            if (i + j) % 7 == 3:  # some long thin seams
+                w_rel, h_rel = 0.01, 0.115
+            x0, y0 = int(cx0 * s), int(cy0 * s)
+            x1, y1 = min(x0 + max(int(w_rel * s), 2), s), min(y0 + max(int(h_rel * s), 2), s)
+            if j % 2 == 1 and i % 3 == 0:  # touching its left neighbour
+                x0 = max(int((cx0 - 0.074 + 0.07) * s) - 1, 0)
+            d0 = rng.uniform(0.08, 0.6)
+            grad = rng.uniform(-0.4, 0.4)
+            yy, xx = np.mgrid[y0:y1, x0:x1]
+            cell = np.ones((y1 - y0, x1 - x0), bool)
+            if (i * cols + j) % 3 == 1:  # a disc
+                ry, rx = (y1 - y0) / 2.0, (x1 - x0) / 2.0
+                cell = ((yy - y0 - ry + 0.5) / ry) ** 2 + ((xx - x0 - rx + 0.5) / rx) ** 2 < 1.0
+            free = island[y0:y1, x0:x1] < 0
+            cell &= free
+            ramp = 1.0 + grad * (xx - x0) / max(x1 - x0, 1)
+            island[y0:y1, x0:x1][cell] = label
+            density[y0:y1, x0:x1][cell] = (d0 * ramp * scale)[cell]
+            label += 1
+    return island, density
+
+
+def _peak_rss_mb():
+    import resource
+    import sys
+
+    kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return kb / 1024.0 if sys.platform != "darwin" else kb / 1024.0 / 1024.0
+
+
+def bench_soften(size=2048, repeat=2, kernel="profile", *, scatter_scale=1.0, layout="three", memory=False,
+                 out_dtype=None) -> dict:
+    """Time ``normalmap.soften`` on a synthetic size x size map (:func:`synthetic_normal_map`: ``layout``
+    "three" islands, or a "head"-like layout of 41), a pore-and-wrinkle normal map, profile
+    ``DEON_SKIN`` widened by ``scatter_scale`` (the bake's Scatter Scale; 1: the shipped width).
+
+    Returns ``size``, ``seconds`` (the best of ``repeat``), ``islands``, ``levels``, ``sigma_texels``,
+    ``gutter``, ``timing_s``, ``longest_step_s`` (the longest uninterrupted step of
+    ``normalmap.soften_steps``) and, with ``memory=True``, ``peak_mb`` (tracemalloc's peak of numpy's
+    allocations during the call, inputs, outputs and the working memory together), ``inputs_mb``
+    (the inputs' share: the RGB float32 map, island ids and density) and ``working_mb`` (peak minus
+    inputs minus the three output maps).  Run it in a fresh process (``python -m
+    evaluation.bench_core soften SIZE ...``) so that one benchmark's memory does not hide another's.
+    """
+    from skin_shading.core import profile as profile_mod
+
+    pixels, island, density = synthetic_normal_map(size, layout=layout, channels=3 if memory else 4)
+    prof = profile_mod.scaled(profile_mod.DEON_SKIN, scatter_scale) if scatter_scale != 1.0 else profile_mod.DEON_SKIN
+    kwargs = {} if out_dtype is None else {"out_dtype": out_dtype}
+    times, report, peak, longest = [], None, None, None
     for _ in range(max(int(repeat), 1)):
+        if memory:
+            import tracemalloc
+
+            tracemalloc.start()
+            tracemalloc.reset_peak()
+            base = tracemalloc.get_traced_memory()[0]
         t0 = time.perf_counter()
-        result = normalmap.soften(pixels, island, density, kernel=kernel)
+        if hasattr(normalmap, "soften_steps"):
+            gen = normalmap.soften_steps(pixels, island, density, prof, kernel=kernel, **kwargs)
+            step_t, longest = time.perf_counter(), 0.0
+            while True:
+                try:
+                    next(gen)
+                except StopIteration as stop:
+                    result = stop.value
+                    break
+                now = time.perf_counter()
+                longest, step_t = max(longest, now - step_t), now
+            longest = max(longest, time.perf_counter() - step_t)
+        else:
+            result = normalmap.soften(pixels, island, density, prof, kernel=kernel, **kwargs)
         times.append(time.perf_counter() - t0)
+        if memory:
+            peak = tracemalloc.get_traced_memory()[1] - base
+            tracemalloc.stop()
         report = result["report"]
-    return {"size": int(size), "seconds": min(times), "islands": report["islands"], "levels": report["levels"],
-            "sigma_texels": report["sigma_texels"], "gutter": report["gutter"], "timing_s": report["timing_s"]}
+        outputs = sum(result[c].nbytes for c in "RGB" if c in result)
+        outputs = outputs if len({id(result[c].base) for c in "RGB"}) > 1 or True else outputs
+        del result
+    inputs = pixels.nbytes + island.nbytes + density.nbytes
+    out = {"size": int(size), "scatter_scale": float(scatter_scale), "layout": layout, "seconds": min(times),
+           "islands": report["islands"], "levels": report["levels"], "sigma_texels": report["sigma_texels"],
+           "gutter": report["gutter"], "timing_s": report["timing_s"], "longest_step_s": longest}
+    if memory:
+        out.update(peak_mb=(peak + inputs) / 2**20, inputs_mb=inputs / 2**20, outputs_mb=outputs / 2**20,
+                   working_mb=(peak - outputs) / 2**20, rss_mb=_peak_rss_mb())
+    return out
+
+
+def main(argv=None):
+    """``python -m evaluation.bench_core soften SIZE [SCATTER_SCALE] [LAYOUT] [--memory]``: one softening
+    benchmark in this process, printed as JSON."""
+    import json
+    import sys
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    memory = "--memory" in args
+    args = [a for a in args if a != "--memory"]
+    if not args or args[0] != "soften":
+        raise SystemExit(main.__doc__)
+    size = int(args[1]) if len(args) > 1 else 2048
+    scatter = float(args[2]) if len(args) > 2 else 1.0
+    layout = args[3] if len(args) > 3 else "head"
+    result = bench_soften(size, repeat=1, scatter_scale=scatter, layout=layout, memory=memory)
+    print(json.dumps(result, default=float))
+
+
+if __name__ == "__main__":
+    main()

@@ -425,8 +425,17 @@ def test_degenerate_layouts():
     res = soften(px, np.zeros((12, 10), int), density)
     for k in "RGB":
         np.testing.assert_allclose(decoded(res[k]), n, atol=2e-6)
-    # Far too fine a density (mm given as m): sigma clamped, reported, still finite and unit.
+    # Far too fine a density (mm given as m): sigmas of millions of texels, not clamped (soften no
+    # longer clamps unless asked to): each Gaussian is flat over the 12 x 10 island, so every texel of
+    # every map is the island's mean normal.  The report gives the true sigma (2.72 mm / 1e-6 mm).
     res = soften(px, np.zeros((12, 10), int), 1e-6)
+    assert res["report"]["clamped"] == 0
+    assert res["report"]["sigma_texels"]["R"][1] == pytest.approx(np.sqrt(DEON_VARIANCES.max()) / 1e-6, rel=1e-6)
+    mean = unit(n.reshape(-1, 3).mean(0))
+    for k in "RGB":
+        np.testing.assert_allclose(decoded(res[k]), np.broadcast_to(mean, (12, 10, 3)), atol=2e-6)
+    # The clamp of the bakes before 2027 on request: sigmas clamped to MAX_SIGMA_TEXELS and counted.
+    res = soften(px, np.zeros((12, 10), int), 1e-6, max_sigma=MAX_SIGMA_TEXELS)
     assert res["report"]["clamped"] == 120
     assert res["report"]["sigma_texels"]["R"][1] == MAX_SIGMA_TEXELS
     for k in "RGB":

@@ -234,71 +234,175 @@ def _kernel_cached(sigma):
     return _sampled(0.5 * (lo + hi), r)[0]
 
 
+
+# --- separable blurs: banded matrix products ------------------------------------------------------
+
 _BAND_CACHE: dict = {}
 
 
-def _band(sigma, tile):
-    """Toeplitz block (tile, tile + 2r) float32 with the kernel on each row, and r."""
-    key = (float(sigma), tile)
+def _level_kernel(sigma, n):
+    """(taps float32 (2r + 1,), r) of a level's 1-D kernel for an axis of ``n`` pixels.
+
+    :func:`gaussian_kernel` (variance exactly sigma^2, truncated at 4 sigma) when its radius fits in
+    the axis; otherwise (sigma far wider than the array) the untruncated sampled Gaussian over every
+    offset the array holds, divided by sqrt(2 pi) sigma (its sum over all integers), so that levels
+    mix with the same total weight either way.
+    """
+    key = (float(sigma), int(n))
+    hit = _BAND_CACHE.get(("k",) + key)
+    if hit is not None:
+        return hit
+    r = max(1, int(math.ceil(_TRUNCATE * sigma)))
+    if r <= max(n - 1, 1):
+        k = _kernel_cached(float(sigma))
+    else:
+        r = max(n - 1, 1)
+        x = np.arange(-r, r + 1, dtype=np.float64)
+        k = np.exp(-0.5 * (x / sigma) ** 2) / (math.sqrt(2.0 * math.pi) * sigma)
+    hit = (k.astype(np.float32), (k.size - 1) // 2)
+    if len(_BAND_CACHE) > 512:
+        _BAND_CACHE.clear()
+    _BAND_CACHE[("k",) + key] = hit
+    return hit
+
+
+def _band(k, r, tile):
+    """Toeplitz block (tile, tile + 2r) float32 with the kernel ``k`` on each row."""
+    key = ("b", k.tobytes(), tile)
     hit = _BAND_CACHE.get(key)
     if hit is None:
-        k = _kernel_cached(float(sigma)).astype(np.float32)
-        r = (k.size - 1) // 2
         band = np.zeros((tile, tile + 2 * r), dtype=np.float32)
         rows = np.arange(tile)[:, None]
         band[rows, rows + np.arange(2 * r + 1)[None, :]] = k
-        if len(_BAND_CACHE) > 64:
+        if len(_BAND_CACHE) > 512:
             _BAND_CACHE.clear()
-        hit = _BAND_CACHE[key] = (band, r)
+        hit = _BAND_CACHE[key] = band
     return hit
 
 
 def _tile_for(r, n):
-    tile = 64 if r <= 16 else 128 if r <= 40 else 256
+    tile = 32 if r <= 6 else 64 if r <= 16 else 128 if r <= 40 else 256
     return max(1, min(tile, n))
 
 
-def _blur_rows(x, sigma):
-    """Blur (n, q) float32 along axis 0 (zero outside): banded matrix products, tile by tile."""
-    n = x.shape[0]
-    r = max(1, int(math.ceil(_TRUNCATE * sigma)))
-    tile = _tile_for(r, n)
-    band, r = _band(sigma, tile)
-    out = np.empty_like(x)
-    for i0 in range(0, n, tile):
-        i1 = min(i0 + tile, n)
-        lo, hi = max(i0 - r, 0), min(i1 + r, n)
-        np.matmul(band[: i1 - i0, lo - (i0 - r) : hi - (i0 - r)], x[lo:hi], out=out[i0:i1])
-    return out
+def _pass_rows(x, k, r, out_lo, n_out):
+    """y[i] = sum_d k[d + r] x[out_lo + i + d] (|d| <= r, x (n_in, q) float32 zero outside it): (n_out, q)."""
+    n_in = x.shape[0]
+    tile = _tile_for(r, n_out)
+    band = _band(k, r, tile)
+    y = np.empty((n_out, x.shape[1]), dtype=np.float32)
+    for i0 in range(0, n_out, tile):
+        i1 = min(i0 + tile, n_out)
+        g0 = out_lo + i0 - r  # the input row under the band's first column
+        lo, hi = max(g0, 0), min(out_lo + i1 + r, n_in)
+        if lo >= hi:
+            y[i0:i1] = 0.0
+        else:
+            np.matmul(band[: i1 - i0, lo - g0 : hi - g0], x[lo:hi], out=y[i0:i1])
+    return y
 
 
-def _blur_cols(x, sigma):
-    """Blur (q, n) float32 along axis 1 (zero outside)."""
-    n = x.shape[1]
-    r = max(1, int(math.ceil(_TRUNCATE * sigma)))
-    tile = _tile_for(r, n)
-    band, r = _band(sigma, tile)
-    out = np.empty_like(x)
-    for j0 in range(0, n, tile):
-        j1 = min(j0 + tile, n)
-        lo, hi = max(j0 - r, 0), min(j1 + r, n)
-        out[:, j0:j1] = x[:, lo:hi] @ band[: j1 - j0, lo - (j0 - r) : hi - (j0 - r)].T
-    return out
+def _pass_cols(x, k, r, out_lo, n_out):
+    """:func:`_pass_rows` along axis 1 of x (p, n_in): (p, n_out)."""
+    n_in = x.shape[1]
+    tile = _tile_for(r, n_out)
+    band = _band(k, r, tile)
+    y = np.empty((x.shape[0], n_out), dtype=np.float32)
+    for j0 in range(0, n_out, tile):
+        j1 = min(j0 + tile, n_out)
+        g0 = out_lo + j0 - r
+        lo, hi = max(g0, 0), min(out_lo + j1 + r, n_in)
+        if lo >= hi:
+            y[:, j0:j1] = 0.0
+        else:
+            y[:, j0:j1] = x[:, lo:hi] @ band[: j1 - j0, lo - g0 : hi - g0].T
+    return y
+
+
+def _blur_box(src, rows, cols, sigma, channels=4):
+    """Separable Gaussian blur of ``src[:, :channels, :]`` ((h, c, w) float32, zero outside the array) on
+    the output window ``rows`` = (r0, r1), ``cols`` = (c0, c1) in src's pixel coordinates (the window
+    may reach outside the array): (r1 - r0, channels, c1 - c0) float32.  sigma 0 is the identity."""
+    h, _, w = src.shape
+    (r0, r1), (c0, c1) = rows, cols
+    if sigma == 0:
+        out = np.zeros((r1 - r0, channels, c1 - c0), dtype=np.float32)
+        a0, a1, b0, b1 = max(r0, 0), min(r1, h), max(c0, 0), min(c1, w)
+        if a0 < a1 and b0 < b1:
+            out[a0 - r0 : a1 - r0, :, b0 - c0 : b1 - c0] = src[a0:a1, :channels, b0:b1]
+        return out
+    k_r, rr = _level_kernel(sigma, h)
+    k_c, rc = _level_kernel(sigma, w)
+    a0, a1 = min(max(r0 - rr, 0), h), max(min(r1 + rr, h), 0)
+    b0, b1 = min(max(c0 - rc, 0), w), max(min(c1 + rc, w), 0)
+    if a0 >= a1 or b0 >= b1:
+        return np.zeros((r1 - r0, channels, c1 - c0), dtype=np.float32)
+    x = np.ascontiguousarray(src[a0:a1, :channels, b0:b1])
+    y = _pass_rows(x.reshape(a1 - a0, -1), k_r, rr, r0 - a0, r1 - r0)
+    z = _pass_cols(y.reshape(-1, b1 - b0), k_c, rc, c0 - b0, c1 - c0)
+    return z.reshape(r1 - r0, channels, c1 - c0)
 
 
 def _blur(x, sigma):
-    """Separable Gaussian blur of (h, 3, w) float32 with zero padding; sigma 0 is the identity."""
+    """Separable Gaussian blur of (h, c, w) float32 with zero padding, same shape; sigma 0 is the identity."""
     if sigma == 0:
         return x
-    h, c, w = x.shape
-    y = _blur_rows(x.reshape(h, c * w), sigma).reshape(h, c, w)
-    return _blur_cols(y.reshape(h * c, w), sigma).reshape(h, c, w)
+    return _blur_box(x, (0, x.shape[0]), (0, x.shape[2]), sigma, channels=x.shape[1])
 
 
 def _kernel_variance(sigma):
     k = _kernel_cached(float(sigma))
     x = np.arange(k.size) - (k.size - 1) / 2
     return float(np.dot(k, x * x))
+
+
+# --- the ladder of levels and the pyramid of octaves -------------------------------------------------
+
+#: A level is blurred on the coarsest octave where its sigma is still at least this many of that
+#: octave's texels (finer octaves blur it on their own texels).
+_OCTAVE_SIGMA = 2.0
+#: The 2x2 reduction from one octave to the next is prefiltered with a Gaussian of this sigma (texels
+#: of the finer octave) against aliasing.
+_PREFILTER_SIGMA = 1.5
+#: Texels (of the finer octave, even) by which each coarser octave's array reaches past the finer one's
+#: on every side: the prefilter's radius (4 sigma), so nothing it spreads is cut off.
+_PAD = 6
+#: Variance (texels^2 of the finer octave, per axis) of the 2x upsampling (quadratic B-spline, phases
+#: +-1/4 of a coarse texel: weights 0.28125, 0.6875, 0.03125).
+_UPSAMPLE_VARIANCE = 1.0
+#: Variance (texels^2 of the finer octave, per axis) that one octave step adds to a level's kernel: the
+#: prefilter, the 2x2 mean (1/4) and the upsampling.
+_STEP_VARIANCE = _PREFILTER_SIGMA**2 + 0.25 + _UPSAMPLE_VARIANCE
+#: Octave-0 tiles (texels a side): the unit of work, and the extent over which a texel's levels are chosen.
+_TILE = 256
+#: An octave whose island array has at most this many texels is blurred whole, once per island;
+#: finer ones tile by tile.
+_WHOLE_TEXELS = 512 * 512
+#: Sigmas beyond this many island diagonals (in texels) are taken as that: the Gaussian is then flat
+#: over the island to 2e-6 (1 - exp(-1 / (2 * 512^2))), below 16-bit quantisation.
+_FLAT_DIAGONALS = 512.0
+#: soften_steps yields once this many seconds have passed since its last yield.
+_STEP_SECONDS = 0.3
+
+
+def _extra_variance(octave):
+    """Variance (texels^2 of octave 0, per axis) that blurring on ``octave`` adds to a level's own."""
+    return _STEP_VARIANCE * (4.0**octave - 1.0) / 3.0
+
+
+def _place_level(sigma, max_octave):
+    """(octave, sigma in that octave's texels) for a level of ``sigma`` octave-0 texels: the coarsest
+    octave (at most ``max_octave``) where the remaining sigma is >= ``_OCTAVE_SIGMA``; its variance
+    4^o s^2 plus :func:`_extra_variance` is sigma^2."""
+    if sigma <= 0:
+        return 0, 0.0
+    octave = 0
+    while octave < max_octave:
+        nxt = octave + 1
+        if (sigma * sigma - _extra_variance(nxt)) / 4.0**nxt < _OCTAVE_SIGMA**2:
+            break
+        octave = nxt
+    return octave, math.sqrt((sigma * sigma - _extra_variance(octave)) / 4.0**octave)
 
 
 def _levels(lo, hi, ratio):
@@ -315,123 +419,157 @@ def _levels(lo, hi, ratio):
     return out + [lo * (hi / lo) ** (i / (n - 1)) for i in range(n)]
 
 
-def _shared_levels(lo, hi, ratio):
-    """Per component, the levels of one ladder spanning all of [lo_j, hi_j] that bracket its range."""
-    lo_all, hi_all = float(np.min(lo)), float(np.max(hi))
-    # Twice as fine below _FINE_BELOW texels, where sampled kernels change shape fastest (and cost little).
-    split = min(max(lo_all, _FINE_BELOW), hi_all)
-    ladder = _levels(lo_all, split, math.sqrt(ratio))
-    if hi_all > split:
-        ladder += [x for x in _levels(split, hi_all, ratio) if x > split]
-    out = []
-    for a, b in zip(lo, hi):
-        if b <= _SIGMA_NEGLIGIBLE or len(ladder) == 1:
-            out.append([0.0] if b <= _SIGMA_NEGLIGIBLE else ladder)
-            continue
-        first = max(i for i, x in enumerate(ladder) if x <= max(a, ladder[0]))
-        last = min((i for i, x in enumerate(ladder) if x >= b * (1 - 1e-9)), default=len(ladder) - 1)
-        out.append(ladder[first:max(last, first) + 1])
-    return out
+def _component_levels(lo, hi, ratio):
+    """A component's levels (texels) for sigmas in [lo, hi]: :func:`_levels`, twice as fine below
+    ``_FINE_BELOW`` texels, where sampled kernels change shape fastest (and cost little)."""
+    if hi <= _SIGMA_NEGLIGIBLE or hi <= max(lo, _SIGMA_LOW) * _UNIFORM_RATIO or hi <= _FINE_BELOW \
+            or lo >= _FINE_BELOW:
+        return _levels(lo, hi, math.sqrt(ratio) if hi <= _FINE_BELOW else ratio)
+    fine = _levels(lo, _FINE_BELOW, math.sqrt(ratio))
+    return fine + [x for x in _levels(_FINE_BELOW, hi, ratio) if x > _FINE_BELOW * (1 + 1e-9)]
+
+
+class _Ladder(NamedTuple):
+    """One component's levels: sigma (octave-0 texels), variance, octave and sigma on that octave."""
+
+    sigma: tuple
+    variance: np.ndarray
+    octave: tuple
+    local_sigma: tuple
+
+
+def _ladder(lo, hi, ratio, max_octave):
+    sig = _component_levels(lo, hi, ratio)
+    placed = [_place_level(s, max_octave) for s in sig]
+    return _Ladder(tuple(sig), np.array([s * s for s in sig]), tuple(p[0] for p in placed),
+                   tuple(p[1] for p in placed))
+
+
+def _needed(ladder, vmin, vmax):
+    """Indices of the levels whose hat weight can be non-zero for target variances in [vmin, vmax]."""
+    var = ladder.variance
+    n = var.size
+    lo = min(max(int(np.searchsorted(var, vmin, side="right")) - 1, 0), n - 1)
+    hi = min(max(int(np.searchsorted(var, vmax, side="left")), lo), n - 1)
+    return range(lo, hi + 1)
 
 
 def _hat(var, levels_var, k):
-    """Weight (h, w) float32 of level k for target variances ``var``: piecewise linear in variance."""
-    v = levels_var
+    """Weight float32 of level k for target variances ``var``: piecewise linear in variance, the
+    levels' weights summing to 1 (variances outside the ladder go to its end levels)."""
+    v = [float(x) for x in levels_var]  # Python floats keep float32 arrays float32
     n = len(v)
     if n == 1:
-        return None
+        return np.ones_like(var, dtype=np.float32)
     if k == 0:
         w = (v[1] - var) * np.float32(1.0 / (v[1] - v[0]))
     elif k == n - 1:
         w = (var - v[k - 1]) * np.float32(1.0 / (v[k] - v[k - 1]))
     else:
-        w = np.minimum((var - v[k - 1]) * np.float32(1.0 / (v[k] - v[k - 1])), (v[k + 1] - var) * np.float32(1.0 / (v[k + 1] - v[k])))
+        w = np.minimum((var - v[k - 1]) * np.float32(1.0 / (v[k] - v[k - 1])),
+                       (v[k + 1] - var) * np.float32(1.0 / (v[k + 1] - v[k])))
     return np.clip(w, 0.0, 1.0, out=w)
 
 
-def _island_boxes(lab, n_labels):
-    """Per label (row0, row1, col0, col1) inclusive bounding boxes and texel counts (O(HW) bincounts)."""
-    h, w = lab.shape
-    r_idx, c_idx = np.nonzero(lab >= 0)
-    ids = lab[r_idx, c_idx]
-    counts = np.bincount(ids, minlength=n_labels)
-    rows_any = np.bincount(ids * h + r_idx, minlength=n_labels * h).reshape(n_labels, h) > 0
-    cols_any = np.bincount(ids * w + c_idx, minlength=n_labels * w).reshape(n_labels, w) > 0
-    r0 = np.argmax(rows_any, axis=1)
-    r1 = h - 1 - np.argmax(rows_any[:, ::-1], axis=1)
-    c0 = np.argmax(cols_any, axis=1)
-    c1 = w - 1 - np.argmax(cols_any[:, ::-1], axis=1)
-    return r0, r1, c0, c1, counts
+def _coarse_extent(n):
+    """Length of the next coarser octave's array along an axis of ``n`` texels."""
+    return (n + 2 * _PAD + n % 2) // 2
 
 
-def _down2(a):
-    """Sum of 2x2 blocks of (h, w, ...) (odd sizes padded with zeros)."""
-    if a.shape[0] % 2 or a.shape[1] % 2:
-        a = np.pad(a, ((0, a.shape[0] % 2), (0, a.shape[1] % 2)) + ((0, 0),) * (a.ndim - 2))
-    out = a[0::2, 0::2] + a[1::2, 0::2]
-    out += a[0::2, 1::2]
-    out += a[1::2, 1::2]
-    return out
+def _coarse_window(lo, hi):
+    """The coarser octave's pixels [a, b) that the upsampling of this octave's pixels [lo, hi) reads."""
+    return lo // 2 + _PAD // 2 - 1, (hi - 1) // 2 + _PAD // 2 + 2
 
 
-def _push2(fine, coarse, where):
-    """fine[y, x] = coarse[y // 2, x // 2] where ``where`` (H, W) holds, in place, no temporaries."""
-    for dy in (0, 1):
-        for dx in (0, 1):
-            sub = fine[dy::2, dx::2]
-            np.copyto(sub, coarse[: sub.shape[0], : sub.shape[1]], where=where[dy::2, dx::2, None])
+def _upsample_axis(c, lo, hi, axis):
+    """Quadratic B-spline 2x upsampling of ``c`` along ``axis`` (1: rows, 3: columns of (J, h, k, w)):
+    the finer octave's pixels [lo, hi), ``c`` holding exactly :func:`_coarse_window` (lo, hi)."""
+    n = hi - lo
+    i0 = lo // 2
+    m = (hi - 1) // 2 - i0 + 1  # coarse centres used
+    take = [slice(None)] * c.ndim
+
+    def sl(a):
+        take[axis] = slice(a, a + m)
+        return c[tuple(take)]
+
+    base = sl(1) * np.float32(0.6875)
+    side = sl(0) + sl(2)
+    side *= np.float32(0.15625)
+    base += side
+    delta = sl(0) - sl(2)
+    delta *= np.float32(0.125)
+    shape = list(c.shape)
+    shape[axis] = 2 * m
+    out = np.empty(shape, dtype=np.float32)
+    take[axis] = slice(0, None, 2)
+    np.add(base, delta, out=out[tuple(take)])  # even pixels: nearer the left centre
+    take[axis] = slice(1, None, 2)
+    np.subtract(base, delta, out=out[tuple(take)])
+    take[axis] = slice(lo - 2 * i0, lo - 2 * i0 + n)
+    return out[tuple(take)]
 
 
-def _unit_groups(a):
-    """Normalise (..., 3k) float32 in place, each consecutive 3 components a vector; 0 -> (0, 0, 1)."""
-    v = a.reshape(a.shape[:-1] + (-1, 3))
-    length = np.sqrt(np.einsum("...k,...k->...", v, v))
-    bad = ~(length > 1e-20)
-    if bad.any():
-        v[bad] = (0.0, 0.0, 1.0)
-        length[bad] = 1.0
-    v /= length[..., None]
-    return a
-
-
-def _fill_gutters(maps, valid, margin):
-    """Fill the texels outside ``valid`` of each (H, W, 3) float32 unit-vector map, in place.
-
-    The maps must be zero there.  The first ``margin`` rings by averaging dilation (as
-    ``uvraster.dilate``); the rest (``margin=None``: none) by pull-push: a pyramid of 2x2 sums of
-    the known texels, each unknown texel taking the mean of the finest coarser block that holds
-    known texels (nearest).  Every filled vector is renormalised.
-    """
-    h, w = valid.shape
-    _, known = _dilate_inplace(maps, valid, margin, return_mask=True)
-    ring = known & ~valid
-    if known.all():
-        rest = None
-    else:
-        rest = ~known
-        weights = [_down2(known.astype(np.float32))]
-        while weights[-1].shape[0] > 1 or weights[-1].shape[1] > 1:
-            weights.append(_down2(weights[-1]))
-    for img in maps:
-        if ring.any():
-            img[ring] = _unit_groups(img[ring])
-        if rest is None:
+def _upsample_into(acc, coarse, rows, cols):
+    """acc[j] += the upsampling of coarse[j] (both (h, 4, w) float32 lists, None for absent components)
+    onto this octave's pixels ``rows``, ``cols`` = (lo, hi); ``coarse`` covers their coarse windows."""
+    for j, c in enumerate(coarse):
+        if c is None:
             continue
-        # Pull (unknown texels are zero, so the sums need no masking).
-        sums = [_down2(img)]
-        while len(sums) < len(weights):
-            sums.append(_down2(sums[-1]))
-        # Push, coarse to fine.
-        value = sums[-1] / np.maximum(weights[-1], 1e-30)[..., None]
-        for k in range(len(sums) - 2, -1, -1):
-            have = weights[k] > 0
-            fine = np.empty_like(sums[k])
-            np.divide(sums[k], weights[k][..., None], out=fine, where=have[..., None])
-            _push2(fine, value, ~have)
-            value = fine
-        _unit_groups(value)
-        _push2(img, value, rest)
-    return maps
+        u = _upsample_axis(c[None], rows[0], rows[1], 1)
+        u = _upsample_axis(u, cols[0], cols[1], 3)[0]
+        if acc[j] is None:
+            acc[j] = np.ascontiguousarray(u)
+        else:
+            acc[j] += u
+
+
+def _reduce(fetch, h, w):
+    """The next coarser octave of an octave given by ``fetch(a, b)``: its rows [a, b) (0 <= a < b <= h) as
+    (normals x mask and mask, (b - a, 4, w); cell mask and cell mask x q^2, (b - a, 2, w)).
+
+    Returns (s (h', 5, w') float32: rows 0-3 the 4 rows prefiltered (``_PREFILTER_SIGMA``) and
+    averaged over 2x2 cells, row 4 the cells' mean q^2 over their island texels, NaN in cells without
+    any; p (h', 2, w'): the cells' mean mask and mean mask x q^2, unfiltered).  The coarse array is
+    padded by ``_PAD`` texels of the fine one in front and ``_PAD`` (+ 1 for odd sizes) behind, so
+    that nothing the prefilter spreads is cut off.  Built in bands of rows."""
+    hn, wn = _coarse_extent(h), _coarse_extent(w)
+    s_out = np.empty((hn, 5, wn), dtype=np.float32)
+    p_out = np.empty((hn, 2, wn), dtype=np.float32)
+    rp = int(math.ceil(_TRUNCATE * _PREFILTER_SIGMA))
+    band = max(16, (1 << 21) // max(wn * 6, 1))
+    for p0 in range(0, hn, band):
+        p1 = min(p0 + band, hn)
+        f0, f1 = 2 * p0 - _PAD, 2 * p1 - _PAD  # the fine rows the band's 2x2 means read
+        a, b = max(f0 - rp, 0), min(f1 + rp, h)
+        if a >= b:
+            s_out[p0:p1, :4] = 0.0
+            s_out[p0:p1, 4] = np.nan
+            p_out[p0:p1] = 0.0
+            continue
+        src, plain = fetch(a, b)
+        fine = _blur_box(src, (f0 - a, f1 - a), (-_PAD, 2 * wn - _PAD), _PREFILTER_SIGMA, 4)
+        s = fine[0::2, :, 0::2] + fine[1::2, :, 0::2]
+        s += fine[0::2, :, 1::2]
+        s += fine[1::2, :, 1::2]
+        s *= np.float32(0.25)
+        s_out[p0:p1, :4] = s
+        # Unfiltered cell means of the mask and mask x q^2.
+        cells = np.zeros((f1 - f0, 2, 2 * wn), dtype=np.float32)
+        g0, g1 = max(f0, a), min(f1, b)
+        if g0 < g1:
+            cells[g0 - f0 : g1 - f0, :, _PAD : _PAD + w] = plain[g0 - a : g1 - a]
+        q = cells[0::2, :, 0::2] + cells[1::2, :, 0::2]
+        q += cells[0::2, :, 1::2]
+        q += cells[1::2, :, 1::2]
+        q *= np.float32(0.25)
+        p_out[p0:p1] = q
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s_out[p0:p1, 4] = np.where(q[:, 0] > 0, q[:, 1] / q[:, 0], np.nan)
+    return s_out, p_out
+
+
+# --- inputs ------------------------------------------------------------------------------------------
 
 
 def _components(profile: Profile, kernel: str):
@@ -446,254 +584,829 @@ def _components(profile: Profile, kernel: str):
     raise ValueError(f"kernel must be one of {KERNELS}, got {kernel!r}")
 
 
-def _island_sum(normals, m, inv2, spread, weights, levels, max_sigma, need_mass, timing, report):
-    """Per channel, the (h, 3, w) float32 sum of the kernels' blurs of the island's normals (``m`` its
-    mask in the crop), before normalisation.  Component j's blur at a texel mixes the two levels
-    around its sigma (``_hat``); with several components per channel each is a normalised
-    convolution (divided by the blurred mask) so that the weights hold up to the island's border."""
-    src = normals.transpose(0, 2, 1) * m[:, None, :]  # (h, 3, w), zero off the island
-    if need_mass:
-        src = np.concatenate([src, m[:, None, :].astype(np.float32)], axis=1)  # the mask as a 4th row
-    level_var = [[_kernel_variance(x) for x in lv] for lv in levels]
-    var = [None if len(lv) == 1 else np.minimum(inv2 * np.float32(spread[j] ** 2), np.float32(max_sigma**2))
-           for j, lv in enumerate(levels)]
-    sums = [None] * len(levels)
-    t_blur = time.perf_counter()
-    for sigma in sorted({x for lv in levels for x in lv}):
-        t_b = time.perf_counter()
-        blurred = _blur(src, sigma)
-        timing["blur"] = timing.get("blur", 0.0) + time.perf_counter() - t_b
-        report["levels"] += 1
-        for j, lv in enumerate(levels):
-            if sigma not in lv:
-                continue
-            if var[j] is None:
-                sums[j] = blurred  # the only level: weight 1 (read only from here on)
-                continue
-            term = blurred * _hat(var[j], level_var[j], lv.index(sigma))[:, None, :]
-            if sums[j] is None:
-                sums[j] = term
-            else:
-                sums[j] += term
-    timing["levels"] = timing.get("levels", 0.0) + time.perf_counter() - t_blur
-    if not need_mass:  # one kernel per channel: its blur, whose direction is all that counts
-        return [sums[int(np.flatnonzero(weights[:, c])[0])] for c in range(3)]
-    acc = [None, None, None]
-    for j, total in enumerate(sums):
-        mass = np.maximum(total[:, 3:4, :], np.float32(1e-30))
-        mean = total[:, :3, :] / mass
-        for c in range(3):
-            if weights[j, c] > 0:
-                term = mean * np.float32(weights[j, c])
-                acc[c] = term if acc[c] is None else acc[c] + term
-    return acc
-
-
 def _checked_inputs(island, mask, mm_per_texel, shape):
-    """:func:`soften`'s island map and density, checked against the image's (H, W) ``shape``: (island ids
-    int64 (H, W), -1 in no island or outside ``mask``; mm per texel float64, scalar or (H, W))."""
+    """:func:`soften`'s island ids (the caller's integer array, not copied), mask (bool (H, W) or None)
+    and density (float, scalar or (H, W), not copied), checked against the image's (H, W) ``shape``."""
     h, w = shape
     lab = np.asarray(island)
     if lab.shape != (h, w):
         raise ValueError(f"island must be (H, W) = {(h, w)}, got {lab.shape}")
     if not np.issubdtype(lab.dtype, np.integer):
         raise ValueError("island must hold integer island ids (negative: no island)")
-    lab = lab.astype(np.int64)
     if mask is not None:
         mask = np.asarray(mask, dtype=bool)
         if mask.shape != (h, w):
             raise ValueError(f"mask must be (H, W) = {(h, w)}, got {mask.shape}")
-        lab = np.where(mask, lab, -1)
-    density = np.asarray(mm_per_texel, dtype=np.float64)
+    density = np.asarray(mm_per_texel)
+    if not (np.issubdtype(density.dtype, np.floating) or np.issubdtype(density.dtype, np.integer)):
+        density = density.astype(np.float64)
     if density.ndim not in (0, 2) or (density.ndim == 2 and density.shape != (h, w)):
         raise ValueError(f"mm_per_texel must be a scalar or (H, W) = {(h, w)}, got shape {density.shape}")
-    return lab, density
+    return lab, mask, density
 
 
-def _inverse_density_squared(density, shape):
-    """(H, W) float32 squared inverse density (1/mm^2 per texel^2); 0 where there is no valid density."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv2 = np.where(np.isfinite(density) & (density > 0), 1.0 / (density * density), 0.0)
-    return np.broadcast_to(np.where(np.isfinite(inv2), inv2, 0.0).astype(np.float32), shape)
+def _rows_chunk(w, per_texel=64):
+    """Rows per band for O(H W) passes: about 32 MB of ``per_texel`` bytes."""
+    return max(1, (1 << 25) // max(w * per_texel, 1))
 
 
-def _compact_labels(lab, valid):
-    """(island map, number of labels): sparse ids (far more ids than texels) renumbered 0, 1, ..."""
-    ids = lab[valid]
-    if ids.max() >= max(4 * ids.size, 1 << 16):  # sparse ids: compact them
-        _, inverse = np.unique(ids, return_inverse=True)
-        lab = np.full(lab.shape, -1, np.int64)
-        lab[valid] = inverse.reshape(-1)
-    return lab, int(lab.max()) + 1
+def _islands_of(lab, mask):
+    """Islands from runs of equal ids along rows, band by band (no full-size temporaries but a bool
+    map): (ids int64 (n,), boxes int64 (n, 4) inclusive row0, row1, col0, col1, texel counts (n,), the
+    (H, W) bool map of island texels)."""
+    h, w = lab.shape
+    valid = np.empty((h, w), dtype=bool)
+    runs = []
+    step = _rows_chunk(w, 24)
+    for y0 in range(0, h, step):
+        y1 = min(y0 + step, h)
+        ids = lab[y0:y1]
+        ok = ids >= 0
+        if mask is not None:
+            ok &= mask[y0:y1]
+        valid[y0:y1] = ok
+        if not ok.any():
+            continue
+        ids = np.where(ok, ids, -1).astype(np.int64, copy=False)
+        start = np.ones(ids.shape, dtype=bool)
+        start[:, 1:] = ids[:, 1:] != ids[:, :-1]
+        flat = np.flatnonzero(start)
+        run_id = ids.reshape(-1)[flat]
+        end = np.append(flat[1:], ids.size)
+        row, col0 = np.divmod(flat, w)
+        length = np.minimum(end, (row + 1) * w) - flat
+        keep = run_id >= 0
+        runs.append(np.stack((run_id[keep], row[keep] + y0, col0[keep], col0[keep] + length[keep] - 1,
+                              length[keep]), axis=1))
+    if not runs:
+        empty = np.zeros(0, np.int64)
+        return empty, np.zeros((0, 4), np.int64), empty, valid
+    runs = np.concatenate(runs)
+    order = np.argsort(runs[:, 0], kind="stable")
+    runs = runs[order]
+    ids, first = np.unique(runs[:, 0], return_index=True)
+    boxes = np.stack((np.minimum.reduceat(runs[:, 1], first), np.maximum.reduceat(runs[:, 1], first),
+                      np.minimum.reduceat(runs[:, 2], first), np.maximum.reduceat(runs[:, 3], first)), axis=1)
+    return ids, boxes, np.add.reduceat(runs[:, 4], first), valid
 
 
-def _island_sigmas(inv2_isl, spread, max_sigma):
-    """Per kernel component, the (lo, hi) sigma (texels, clamped to ``max_sigma``) over an island's texels
-    (their squared inverse densities ``inv2_isl``), and how many of them the widest component clamps."""
-    q_lo, q_hi = float(inv2_isl.min()), float(inv2_isl.max())
-    lo = np.minimum(spread * math.sqrt(q_lo), max_sigma)
-    hi = np.minimum(spread * math.sqrt(q_hi), max_sigma)
-    clamped = int(np.count_nonzero(spread.max() * np.sqrt(inv2_isl) > max_sigma))
-    return lo, hi, clamped
+def _q2(density, rows, cols, cap):
+    """Squared inverse density (texels^2 per mm^2, float32, at most ``cap``) on the window; 0 where the
+    density is not positive and finite (those texels are not blurred)."""
+    if density.ndim == 0:
+        d = float(density)
+        q = 1.0 / (d * d) if math.isfinite(d) and d > 0 else 0.0
+        q = min(q, cap) if math.isfinite(q) else cap
+        return np.full((rows[1] - rows[0], cols[1] - cols[0]), q, dtype=np.float32)
+    d = density[rows[0]:rows[1], cols[0]:cols[1]].astype(np.float64)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        q = 1.0 / (d * d)
+    q[~((d > 0) & np.isfinite(d))] = 0.0
+    np.minimum(q, cap, out=q)
+    return q.astype(np.float32)
 
 
-def _island_levels(lo, hi, kernel, level_ratio):
-    """Per kernel component, the blur levels (texels) bracketing its sigma range [lo, hi] on an island."""
-    if kernel == "profile":  # one ladder shared by the Gaussians: each level blurred once
-        return _shared_levels(lo, hi, level_ratio)
-    return [_levels(lo[j], hi[j], level_ratio) for j in range(len(lo))]
+class _Job(NamedTuple):
+    """What every island of one :func:`soften_steps` call shares."""
+
+    pixels: np.ndarray
+    conv: str
+    lab: np.ndarray
+    mask: object
+    density: np.ndarray
+    spread: np.ndarray  # (J,) mm
+    weights: np.ndarray  # (J, 3)
+    max_sigma: object  # None: no clamp
+    ratio: float
+    out: np.ndarray  # (3, H, W, 3) encoded, float32 or uint16
+    timing: dict
+    report: dict
 
 
-def _island_crop(levels, box, shape):
-    """The island's inclusive bounding ``box`` (row0, row1, col0, col1) grown by the widest level's
-    kernel radius and clipped to the image ``shape``: a pair of slices."""
-    h, w = shape
-    row0, row1, col0, col1 = box
-    r_max = max(1, int(math.ceil(_TRUNCATE * max(max(lv) for lv in levels))))
-    y0, y1 = max(int(row0) - r_max, 0), min(int(row1) + 1 + r_max, h)
-    x0, x1 = max(int(col0) - r_max, 0), min(int(col1) + 1 + r_max, w)
-    return (slice(y0, y1), slice(x0, x1))
+def _tick(timing, key, t0):
+    now = time.perf_counter()
+    timing[key] = timing.get(key, 0.0) + now - t0
+    return now
 
 
-def _store_island(out, acc, m, normals, crop):
-    """Normalise each channel's blur sum ``acc[c]`` ((h, 3, w), in place; channels may share one) and
-    copy it into ``out[c][crop]`` on the island's texels ``m``; ``normals`` is the decoded crop."""
-    done = {}
+def _source(job, label, rows, cols, cap, with_q2):
+    """Rows (h, 4 or 5, w) float32 of an island window (image coordinates, inside the image):
+    the decoded normals times the island's mask, the mask, and (``with_q2``) mask x q^2; and the mask,
+    q^2 and the decoded normals."""
+    (r0, r1), (c0, c1) = rows, cols
+    dec = decode(job.pixels[r0:r1, c0:c1], job.conv).normals  # (h, w, 3)
+    m = job.lab[r0:r1, c0:c1] == label
+    if job.mask is not None:
+        m &= job.mask[r0:r1, c0:c1]
+    q2 = _q2(job.density, rows, cols, cap)
+    src = np.empty((r1 - r0, 5 if with_q2 else 4, c1 - c0), dtype=np.float32)
+    mf = m.astype(np.float32)
+    np.multiply(dec.transpose(0, 2, 1), mf[:, None, :], out=src[:, :3, :])
+    src[:, 3, :] = mf
+    if with_q2:
+        np.multiply(mf, q2, out=src[:, 4, :])
+    return src, m, q2, dec
+
+
+class _Island:
+    """One island's levels, octave arrays and tiles (:func:`_island_steps`)."""
+
+    def __init__(self, job, label, box):
+        self.job, self.label = job, int(label)
+        r0, r1, c0, c1 = (int(v) for v in box)
+        self.y0, self.x0 = r0, c0
+        self.h0, self.w0 = r1 - r0 + 1, c1 - c0 + 1
+
+
+def _island_range(job, isl, cap):
+    """(min, max) of q^2 (capped at ``cap``) over the island's texels, band by band, and the max
+    uncapped (float64, for the report)."""
+    lo, hi, n = math.inf, 0.0, 0.0
+    step = _rows_chunk(isl.w0, 16)
+    cols = (isl.x0, isl.x0 + isl.w0)
+    for a in range(isl.y0, isl.y0 + isl.h0, step):
+        b = min(a + step, isl.y0 + isl.h0)
+        m = job.lab[a:b, cols[0]:cols[1]] == isl.label
+        if job.mask is not None:
+            m &= job.mask[a:b, cols[0]:cols[1]]
+        if not m.any():
+            continue
+        q2 = _q2(job.density, (a, b), cols, cap)[m]
+        lo, hi = min(lo, float(q2.min())), max(hi, float(q2.max()))
+        if job.density.ndim == 0:
+            d = float(job.density)
+        else:
+            d = job.density[a:b, cols[0]:cols[1]][m].astype(np.float64)
+            d = d[(d > 0) & np.isfinite(d)]
+            d = float(d.min()) if d.size else 0.0
+        if math.isfinite(d) and d > 0:
+            n = max(n, 1.0 / (d * d))
+    return lo, hi, n
+
+
+def _variance_caps(job, isl_sigma_top):
+    """Per component, the largest target variance (texels^2): the flat limit and ``max_sigma``."""
+    top = isl_sigma_top if job.max_sigma is None else min(isl_sigma_top, float(job.max_sigma))
+    return np.full(job.spread.size, top * top)
+
+
+def _target_variance(q2, s2, cap):
+    """s^2 q^2 (float32) capped at ``cap``."""
+    v = q2 * np.float32(s2)
+    np.minimum(v, np.float32(cap), out=v)
+    return v
+
+
+def _accumulate_levels(acc, src, window, offset, var_of, ladders, octave, select, timing, report, where=None):
+    """acc[j] (window-sized (h, 4, w), created if None) += hat x blur for the levels of every component
+    j on ``octave`` that ``select(j)`` needs.  ``window`` (rows, cols) in src's coordinates minus
+    ``offset``; ``var_of(j)`` the window's target variances; levels blurred only on the bounding box of
+    the texels where their weight is non-zero."""
+    (wr0, wr1), (wc0, wc1) = window
+    oy, ox = offset
+    for j, lad in enumerate(ladders):
+        wanted = [i for i in select(j) if lad.octave[i] == octave]
+        if not wanted:
+            continue
+        t0 = time.perf_counter()
+        v = var_of(j)
+        for i in wanted:
+            h = _hat(v, lad.variance, i)
+            if where is not None:
+                h *= where
+            nz = h > 0
+            rows_any = np.flatnonzero(nz.any(axis=1))
+            if rows_any.size == 0:
+                continue
+            cols_any = np.flatnonzero(nz.any(axis=0))
+            a, b = int(rows_any[0]), int(rows_any[-1]) + 1
+            c, d = int(cols_any[0]), int(cols_any[-1]) + 1
+            t0 = _tick(timing, "mix", t0)
+            blurred = _blur_box(src, (wr0 + a + oy, wr0 + b + oy), (wc0 + c + ox, wc0 + d + ox), lad.local_sigma[i])
+            report["levels"] += 1
+            t0 = _tick(timing, "blur", t0)
+            blurred *= h[a:b, None, c:d]
+            if acc[j] is None:
+                acc[j] = np.zeros((wr1 - wr0, 4, wc1 - wc0), dtype=np.float32)
+            acc[j][a:b, :, c:d] += blurred
+            t0 = _tick(timing, "mix", t0)
+
+
+def _coarse_q2(s, window, fill):
+    """q^2 (float32) on a window of an octave array: each cell's mean over its island texels; cells
+    without any (beside the island) take the mean of their neighbours that have one (three rings), then
+    the window's smallest value (``fill`` if the window holds none)."""
+    (a, b), (c, d) = window
+    q2 = s[a:b, 4, c:d].copy()
+    bad = np.isnan(q2)
+    if not bad.any():
+        return q2
+    if bad.all():
+        q2[:] = fill
+        return q2
+    for _ in range(3):
+        good = np.where(bad, 0.0, q2).astype(np.float32)
+        pad_v = np.pad(good, 1)
+        pad_n = np.pad((~bad).astype(np.float32), 1)
+        hh, ww = q2.shape
+        tot = np.zeros_like(good)
+        cnt = np.zeros_like(good)
+        for dy, dx in _NEIGHBOURS:
+            tot += pad_v[1 + dy : 1 + dy + hh, 1 + dx : 1 + dx + ww]
+            cnt += pad_n[1 + dy : 1 + dy + hh, 1 + dx : 1 + dx + ww]
+        grow = bad & (cnt > 0)
+        if not grow.any():
+            break
+        q2[grow] = tot[grow] / cnt[grow]
+        bad &= ~grow
+        if not bad.any():
+            return q2
+    q2[bad] = float(np.min(q2[~bad]))
+    return q2
+
+
+def _coarse_select(ladders, q2, caps, spread):
+    """Per component, the levels needed for the q^2 values of a coarse window (those with mass)."""
+    lo, hi = float(np.min(q2)), float(np.max(q2))
+    return [list(_needed(lad, min(lo * s * s, cap), min(hi * s * s, cap)))
+            for lad, s, cap in zip(ladders, spread, caps)]
+
+
+def _octave_window(s, window, ladders, caps, spread, octave, fill, acc, timing, report):
+    """The levels of ``octave`` on ``window`` of its array ``s``, added into ``acc``."""
+    t0 = time.perf_counter()
+    q2 = _coarse_q2(s, window, fill)
+    sel = _coarse_select(ladders, q2, caps, spread)
+    _tick(timing, "mix", t0)
+    _accumulate_levels(acc, s, window, (0, 0),
+                       lambda j: _target_variance(q2, spread[j] ** 2, caps[j]),
+                       ladders, octave, lambda j: sel[j], timing, report)
+
+
+def _finish_tile(job, acc, m, dec, rows, cols):
+    """Normalise each component's sum (numerator rows over its mass row), mix them per channel,
+    normalise, encode and store on the island's texels ``m`` of the tile (image ``rows``, ``cols``)."""
+    (r0, r1), (c0, c1) = rows, cols
+    th, tw = r1 - r0, c1 - c0
+    comps = [a for a in acc]
+    n = np.empty((len(comps), th, 3, tw), dtype=np.float32)
+    for j, a in enumerate(comps):
+        mass = a[:, 3:4, :]
+        np.maximum(mass, np.float32(1e-30), out=mass)
+        np.divide(a[:, :3, :], mass, out=n[j])
+    mix = np.tensordot(job.weights.T.astype(np.float32), n.reshape(len(comps), -1), axes=1)
+    mix = mix.reshape(3, th, 3, tw)
+    length = np.sqrt(np.einsum("chkw,chkw->chw", mix, mix))
+    tiny = ~(length > 1e-20) & m[None]
+    np.maximum(length, np.float32(1e-20), out=length)
+    mix /= length[:, :, None, :]
+    vec = mix.transpose(0, 1, 3, 2)  # (3, th, tw, 3)
+    if tiny.any():  # exact cancellation only (the texel's own weight is > 0): keep the texel's normal
+        for c in range(3):
+            vec[c][tiny[c]] = dec[tiny[c]]
+    _store_encoded(job, vec, m, rows, cols)
+
+
+def _store_encoded(job, vec, m, rows, cols):
+    """Encode unit vectors ``vec`` (3, h, w, 3) in ``job.conv`` into ``job.out`` on the texels ``m``."""
+    (r0, r1), (c0, c1) = rows, cols
+    enc = vec if vec.flags.writeable and vec.dtype == np.float32 else vec.astype(np.float32)
+    enc = np.ascontiguousarray(enc)
+    if job.conv == "DIRECTX":
+        enc[..., 1] *= -1.0
+    enc *= np.float32(0.5)
+    enc += np.float32(0.5)
+    np.clip(enc, 0.0, 1.0, out=enc)
+    if job.out.dtype == np.uint16:
+        enc *= np.float32(65535.0)
+        enc += np.float32(0.5)
+        enc = enc.astype(np.uint16)
     for c in range(3):
-        a = acc[c]
-        if id(a) not in done:
-            length = np.sqrt(np.einsum("ikj,ikj->ij", a, a))  # (h, w)
-            # Only exact cancellation gives 0 on island texels (the texel itself has weight > 0).
-            tiny = m & ~(length > 1e-30)
-            np.maximum(length, np.float32(1e-30), out=length)
-            a /= length[:, None, :]  # acc arrays are ours (src is not needed any more)
-            if tiny.any():
-                a.transpose(0, 2, 1)[tiny] = normals[tiny]
-            done[id(a)] = a
-        np.copyto(out[c][crop], a.transpose(0, 2, 1), where=m[..., None])
+        np.copyto(job.out[c, r0:r1, c0:c1], enc[c], where=m[..., None])
 
 
-def _soften_islands(out, normals, lab, valid, inv2, spread, weights, kernel, max_sigma, level_ratio, timing,
-                    report):
-    """Write every island's per-channel softened unit normals into ``out`` (3, H, W, 3) on its texels;
-    counts ``islands``, ``levels``, ``clamped`` and sets ``sigma_texels`` in ``report``."""
-    used = weights > 0  # (components, 3)
-    need_mass = bool((used.sum(axis=0) > 1).any())
-    lab, n_labels = _compact_labels(lab, valid)
-    r0, r1, c0, c1, counts = _island_boxes(lab, n_labels)
-    sig_lo, sig_hi = np.full(3, np.inf), np.zeros(3)
-    for label in np.flatnonzero(counts):
+def _island_steps(job, label, box):
+    """Generator: soften one island into ``job.out`` (its texels only), yielding the texels done."""
+    timing, report = job.timing, job.report
+    isl = _Island(job, label, box)
+    h, w = job.lab.shape
+    diag = math.hypot(isl.h0, isl.w0) + 1.0
+    sigma_top = _FLAT_DIAGONALS * diag
+    s_min = float(job.spread.min())
+    q2_cap = (sigma_top / s_min) ** 2
+    t0 = time.perf_counter()
+    q2_lo, q2_hi, q2_true = _island_range(job, isl, q2_cap)
+    caps = _variance_caps(job, sigma_top)
+    t0 = _tick(timing, "prepare", t0)
+    max_octave = max(0, int(math.floor(math.log2(max(max(isl.h0, isl.w0), 1) / 16.0))) if max(isl.h0, isl.w0) >= 32 else 0)
+    ladders = []
+    used = job.weights > 0
+    for j, s in enumerate(job.spread):
+        lo = min(s * math.sqrt(q2_lo), math.sqrt(caps[j]))
+        hi = min(s * math.sqrt(q2_hi), math.sqrt(caps[j]))
+        ladders.append(_ladder(lo, hi, job.ratio, max_octave))
+    if job.max_sigma is not None:
+        # Texels whose widest sigma exceeds the clamp (counted band by band).
+        widest = float(job.spread.max())
+        lim = (float(job.max_sigma) / widest) ** 2
+        step = _rows_chunk(isl.w0, 16)
+        for a in range(isl.y0, isl.y0 + isl.h0, step):
+            b = min(a + step, isl.y0 + isl.h0)
+            m = job.lab[a:b, isl.x0:isl.x0 + isl.w0] == isl.label
+            if job.mask is not None:
+                m &= job.mask[a:b, isl.x0:isl.x0 + isl.w0]
+            report["clamped"] += int(np.count_nonzero(_q2(job.density, (a, b), (isl.x0, isl.x0 + isl.w0), q2_cap)[m] > lim))
+    clamp = math.inf if job.max_sigma is None else float(job.max_sigma)
+    for c in range(3):  # reported: the true sigmas (only max_sigma clamps them)
+        lo_c = [min(s * math.sqrt(q2_lo), clamp) for j, s in enumerate(job.spread) if used[j, c]]
+        hi_c = [min(s * math.sqrt(max(q2_true, q2_hi)), clamp) for j, s in enumerate(job.spread) if used[j, c]]
+        old = report["sigma_texels"][CHANNELS[c]]
+        report["sigma_texels"][CHANNELS[c]] = (min(old[0], min(lo_c)), max(old[1], max(hi_c)))
+    top = max(max(lad.octave) for lad in ladders)
+    # Octave arrays 1..top, (h, 5, w): normals x mask, mask, mask x q^2 (means over each texel's cell).
+    octaves = [None]
+    dims = [(isl.h0, isl.w0)]
+    plain = None
+    for o in range(1, top + 1):
+        if o == 1:
+            def fetch(a, b, _isl=isl):
+                src = _source(job, _isl.label, (_isl.y0 + a, _isl.y0 + b), (_isl.x0, _isl.x0 + _isl.w0),
+                              q2_cap, True)[0]
+                return src[:, :4], src[:, 3:5]
+        else:
+            def fetch(a, b, _prev=octaves[-1], _plain=plain):
+                return _prev[a:b, :4], _plain[a:b]
+        s, plain = _reduce(fetch, dims[-1][0], dims[-1][1])
+        octaves.append(s)
+        dims.append(s.shape[::2])
+        t0 = _tick(timing, "pyramid", t0)
+        yield 0
+    del plain
+    # Octaves from ``whole`` up are blurred whole and collapsed onto ``whole``; finer ones tile by tile.
+    whole = next((o for o in range(1, top + 1) if dims[o][0] * dims[o][1] <= _WHOLE_TEXELS), top + 1)
+    fill = q2_lo
+    coarse = None  # per component, the whole ``whole`` octave's sum (h, 4, w), or None
+    for o in range(top, whole - 1, -1):
+        acc = [None] * len(ladders)
+        _octave_window(octaves[o], ((0, dims[o][0]), (0, dims[o][1])), ladders, caps, job.spread, o, fill, acc,
+                       timing, report)
+        if coarse is not None:
+            t0 = time.perf_counter()
+            (a, b), (c, d) = _coarse_window(0, dims[o][0]), _coarse_window(0, dims[o][1])
+            _upsample_into(acc, [None if x is None else x[a:b, :, c:d] for x in coarse], (0, dims[o][0]),
+                           (0, dims[o][1]))
+            _tick(timing, "collapse", t0)
+        coarse = acc
+        yield 0
+    # Octave-0 halo: the widest octave-0 level's radius.
+    r_halo = 1
+    for lad in ladders:
+        for i, o in enumerate(lad.octave):
+            if o == 0 and lad.sigma[i] > 0:
+                r_halo = max(r_halo, _level_kernel(lad.sigma[i], max(isl.h0, isl.w0))[1])
+    for ty in range(0, isl.h0, _TILE):
+        for tx in range(0, isl.w0, _TILE):
+            t0 = time.perf_counter()
+            rows = (isl.y0 + ty, isl.y0 + min(ty + _TILE, isl.h0))
+            cols = (isl.x0 + tx, isl.x0 + min(tx + _TILE, isl.w0))
+            m_tile = job.lab[rows[0]:rows[1], cols[0]:cols[1]] == isl.label
+            if job.mask is not None:
+                m_tile &= job.mask[rows[0]:rows[1], cols[0]:cols[1]]
+            if not m_tile.any():
+                continue
+            # Windows of octaves 1 .. whole - 1 that the upsampling chain reads, finest first.
+            windows = [((ty, ty + rows[1] - rows[0]), (tx, tx + cols[1] - cols[0]))]
+            for o in range(1, min(whole, top) + 1):
+                (a, b), (c, d) = windows[-1]
+                windows.append((_coarse_window(a, b), _coarse_window(c, d)))
+            upper = None
+            if coarse is not None and whole <= top:
+                (a, b), (c, d) = windows[whole]
+                upper = [None if x is None else x[a:b, :, c:d] for x in coarse]
+            t0 = _tick(timing, "prepare", t0)
+            for o in range(min(whole - 1, top), 0, -1):
+                acc = [None] * len(ladders)
+                _octave_window(octaves[o], windows[o], ladders, caps, job.spread, o, fill, acc, timing, report)
+                if upper is not None:
+                    t0 = time.perf_counter()
+                    _upsample_into(acc, upper, windows[o][0], windows[o][1])
+                    _tick(timing, "collapse", t0)
+                upper = acc
+            # Octave 0: the tile and its halo, decoded.
+            t0 = time.perf_counter()
+            hr = (max(rows[0] - r_halo, 0), min(rows[1] + r_halo, h))
+            hc = (max(cols[0] - r_halo, 0), min(cols[1] + r_halo, w))
+            src, m_src, q2_src, dec = _source(job, isl.label, hr, hc, q2_cap, False)
+            oy, ox = rows[0] - hr[0], cols[0] - hc[0]
+            q2_t = q2_src[oy:oy + rows[1] - rows[0], ox:ox + cols[1] - cols[0]]
+            q_isl = q2_t[m_tile]
+            t_lo, t_hi = float(q_isl.min()), float(q_isl.max())
+            q2_t = np.where(m_tile, q2_t, np.float32(t_lo))
+            t0 = _tick(timing, "decode", t0)
+            sel = [list(_needed(lad, min(t_lo * s * s, cap), min(t_hi * s * s, cap)))
+                   for lad, s, cap in zip(ladders, job.spread, caps)]
+            acc = [None] * len(ladders)
+            _accumulate_levels(acc, src, ((0, rows[1] - rows[0]), (0, cols[1] - cols[0])), (oy, ox),
+                               lambda j: _target_variance(q2_t, job.spread[j] ** 2, caps[j]),
+                               ladders, 0, lambda j: sel[j], timing, report, where=m_tile.astype(np.float32))
+            if upper is not None:
+                t0 = time.perf_counter()
+                _upsample_into(acc, upper, windows[0][0], windows[0][1])
+                _tick(timing, "collapse", t0)
+            t0 = time.perf_counter()
+            for j in range(len(acc)):
+                if acc[j] is None:  # cannot happen: every texel weighs 1 in each component
+                    acc[j] = np.zeros((rows[1] - rows[0], 4, cols[1] - cols[0]), np.float32)
+                    acc[j][:, 3, :] = 1.0
+            _finish_tile(job, acc, m_tile, dec[oy:oy + rows[1] - rows[0], ox:ox + cols[1] - cols[0]], rows, cols)
+            _tick(timing, "store", t0)
+            yield int(np.count_nonzero(m_tile))
+
+
+# --- gutters -----------------------------------------------------------------------------------------
+
+
+def _renormalise_encoded(out, index, conv):
+    """Renormalise, in place, the encoded vectors of ``out`` (3, H, W, 3) at flat texel ``index``."""
+    flat = out.reshape(3, -1, 3)
+    e = flat[:, index].astype(np.float32)
+    if out.dtype == np.uint16:
+        e *= np.float32(1.0 / 65535.0)
+    v = e * np.float32(2.0) - np.float32(1.0)
+    length = np.sqrt(np.einsum("...k,...k->...", v, v))
+    bad = ~(length > 1e-20)
+    v[bad] = (0.0, 0.0, 1.0)
+    length[bad] = 1.0
+    v /= length[..., None]
+    v *= np.float32(0.5)
+    v += np.float32(0.5)
+    np.clip(v, 0.0, 1.0, out=v)
+    if out.dtype == np.uint16:
+        v *= np.float32(65535.0)
+        v += np.float32(0.5)
+    flat[:, index] = v.astype(out.dtype)
+
+
+_NEIGHBOURS = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx]
+
+
+def _dilate_rings(out, valid, margin, conv):
+    """Generator: fill the first ``margin`` rings of gutter texels around ``valid`` (None: all) in
+    ``out`` (3, H, W, 3, encoded) by averaging dilation (each ring the mean of its already-filled
+    8-neighbours, as ``uvraster.dilate``), then renormalise them; returns the filled (H, W) mask."""
+    h, w = valid.shape
+    filled = valid.copy()
+    steps = math.inf if margin is None else int(margin)
+    if steps <= 0 or valid.all() or not valid.any():
+        return filled
+    flat = out.reshape(3, h * w, 3)
+    fflat = filled.reshape(-1)
+    pad = np.pad(valid, 1)
+    near = np.zeros_like(valid)
+    for dy, dx in _NEIGHBOURS:
+        near |= pad[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]
+    front = np.flatnonzero(near & ~valid)
+    del pad, near
+    offsets = np.array(_NEIGHBOURS)
+    rings = []
+    step = 0
+    while front.size and step < steps:
+        fy, fx = np.divmod(front, w)
+        ny = fy[:, None] + offsets[None, :, 0]
+        nx = fx[:, None] + offsets[None, :, 1]
+        inside = (ny >= 0) & (ny < h) & (nx >= 0) & (nx < w)
+        nidx = np.where(inside, ny * w + nx, 0)
+        weight = (inside & fflat[nidx]).astype(np.float32)
+        count = weight.sum(axis=1)
+        total = np.einsum("fn,cfnk->cfk", weight, flat[:, nidx].astype(np.float32))
+        total /= count[None, :, None]
+        if out.dtype == np.uint16:
+            total += np.float32(0.5)
+        flat[:, front] = total.astype(out.dtype)
+        fflat[front] = True
+        rings.append(front)
+        cand = nidx[inside & ~fflat[nidx]]
+        front = np.unique(cand)
+        step += 1
+        yield
+    if rings:
+        _renormalise_encoded(out, np.concatenate(rings), conv)
+    return filled
+
+
+def _down2(a):
+    """Sum of 2x2 blocks of (h, w, ...) float32 (odd sizes padded with zeros)."""
+    if a.shape[0] % 2 or a.shape[1] % 2:
+        a = np.pad(a, ((0, a.shape[0] % 2), (0, a.shape[1] % 2)) + ((0, 0),) * (a.ndim - 2))
+    out = a[0::2, 0::2] + a[1::2, 0::2]
+    out += a[0::2, 1::2]
+    out += a[1::2, 1::2]
+    return out
+
+
+def _down2_encoded(img, known):
+    """2x2 sums (float32 (ceil(H/2), ceil(W/2), 3)) of an encoded (H, W, 3) map over the ``known`` texels,
+    band by band (uint16 maps are converted a band at a time)."""
+    h, w = known.shape
+    out = np.zeros(((h + 1) // 2, (w + 1) // 2, 3), dtype=np.float32)
+    step = 2 * max(1, _rows_chunk(w, 48) // 2)
+    for y0 in range(0, h, step):
+        y1 = min(y0 + step, h)
+        e = img[y0:y1].astype(np.float32)
+        e *= known[y0:y1, :, None]
+        out[y0 // 2 : (y1 + 1) // 2] = _down2(e)
+    if img.dtype == np.uint16:
+        out *= np.float32(1.0 / 65535.0)
+    return out
+
+
+def _push2(fine, coarse, where):
+    """fine[y, x] = coarse[y // 2, x // 2] where ``where`` (H, W) holds, in place, no temporaries."""
+    for dy in (0, 1):
+        for dx in (0, 1):
+            sub = fine[dy::2, dx::2]
+            np.copyto(sub, coarse[: sub.shape[0], : sub.shape[1]], where=where[dy::2, dx::2, None])
+
+
+def _pull_push(out, known, conv):
+    """Generator: fill the texels of ``out`` (3, H, W, 3 encoded) outside ``known`` by pull-push: a
+    pyramid of 2x2 sums of the known texels, each unknown texel taking the (renormalised) mean of the
+    finest coarser block that holds known texels."""
+    h, w = known.shape
+    rest = ~known
+    weights = [_down2(known.astype(np.float32))]
+    while weights[-1].shape[0] > 1 or weights[-1].shape[1] > 1:
+        weights.append(_down2(weights[-1]))
+    yield
+    for c in range(3):
+        sums = [_down2_encoded(out[c], known)]
+        while len(sums) < len(weights):
+            sums.append(_down2(sums[-1]))
+        value = sums[-1] / np.maximum(weights[-1], 1e-30)[..., None]
+        for k in range(len(sums) - 2, -1, -1):
+            have = weights[k] > 0
+            fine = np.zeros_like(sums[k])
+            np.divide(sums[k], weights[k][..., None], out=fine, where=have[..., None])
+            _push2(fine, value, ~have)
+            value = fine
+        del sums
+        # value: mean encoded vectors of each 2x2 block: renormalise, re-encode, push to the texels.
+        v = value * np.float32(2.0) - np.float32(1.0)
+        length = np.sqrt(np.einsum("...k,...k->...", v, v))
+        bad = ~(length > 1e-20)
+        v[bad] = (0.0, 0.0, 1.0)
+        length[bad] = 1.0
+        v /= length[..., None]
+        v *= np.float32(0.5)
+        v += np.float32(0.5)
+        np.clip(v, 0.0, 1.0, out=v)
+        if out.dtype == np.uint16:
+            v *= np.float32(65535.0)
+            v += np.float32(0.5)
+        v = v.astype(out.dtype)
+        step = 2 * max(1, _rows_chunk(w, 24) // 2)
+        for y0 in range(0, h, step):
+            y1 = min(y0 + step, h)
+            _push2(out[c, y0:y1], v[y0 // 2 : (y1 + 1) // 2], rest[y0:y1])
+        yield
+
+
+def _gutter_steps(out, valid, margin, conv):
+    """Generator: fill every texel outside ``valid``: rings, then pull-push."""
+    known = yield from _dilate_rings(out, valid, margin, conv)
+    if not known.all():
+        yield from _pull_push(out, known, conv)
+
+
+def _input_steps(job, where):
+    """Generator: ``job.out`` = the decoded (repaired) input, re-encoded, on the texels ``where`` (H, W),
+    band by band."""
+    h, w = where.shape
+    step = _rows_chunk(w, 64)
+    for y0 in range(0, h, step):
+        y1 = min(y0 + step, h)
+        sel = where[y0:y1]
+        if not sel.any():
+            continue
+        enc = encode(decode(job.pixels[y0:y1], job.conv).normals, job.conv)
+        if job.out.dtype == np.uint16:
+            enc *= np.float32(65535.0)
+            enc += np.float32(0.5)
+            enc = enc.astype(np.uint16)
+        for c in range(3):
+            np.copyto(job.out[c, y0:y1], enc, where=sel[..., None])
+        yield
+
+
+def _count_repaired(pixels, conv):
+    """Generator: the number of pixels :func:`decode` repairs, counted band by band; returns it."""
+    h, w = pixels.shape[:2]
+    step = _rows_chunk(w, 64)
+    total = 0
+    for y0 in range(0, h, step):
+        total += decode(pixels[y0:y0 + step], conv).repaired
+        yield
+    return total
+
+
+# --- BLAS threads ------------------------------------------------------------------------------------
+
+
+class _BlasThreads:
+    """Best effort: numpy's OpenBLAS (the pip wheels', which Blender bundles) held to one thread while
+    :func:`soften_steps` works, restored at every yield and at the end.  The banded products here are
+    small (32-256 rows); OpenBLAS threads them anyway, and its threads spin-wait, so on a busy machine two
+    threads ran the softening 10x slower than one (25 s instead of 2.2 s at 1024^2, two cores shared
+    with other jobs).  A library without the OpenBLAS functions (Accelerate, MKL) is left alone."""
+
+    _functions = None  # (set, get) or () once looked for
+
+    def __init__(self):
+        self.saved = None
+
+    @classmethod
+    def _lookup(cls):
+        if cls._functions is not None:
+            return cls._functions
+        cls._functions = ()
+        try:
+            import ctypes
+            import glob
+            import os
+
+            base = os.path.dirname(np.__file__)
+            paths = []
+            for folder in (base + ".libs", os.path.join(base, ".libs"), os.path.join(base, ".dylibs")):
+                paths += sorted(glob.glob(os.path.join(folder, "*openblas*")))
+            for path in paths:
+                lib = ctypes.CDLL(path)
+                for name in ("scipy_openblas{}64_", "scipy_openblas{}", "openblas{}64_", "openblas{}"):
+                    try:
+                        setter = getattr(lib, name.format("_set_num_threads"))
+                        getter = getattr(lib, name.format("_get_num_threads"))
+                    except AttributeError:
+                        continue
+                    setter.argtypes, setter.restype = [ctypes.c_int], None
+                    getter.argtypes, getter.restype = [], ctypes.c_int
+                    cls._functions = (setter, getter)
+                    return cls._functions
+        except Exception:  # noqa: BLE001 - any failure: leave BLAS as it is
+            cls._functions = ()
+        return cls._functions
+
+    def enter(self):
+        f = self._lookup()
+        if f and self.saved is None:
+            try:
+                self.saved = int(f[1]())
+                if self.saved != 1:
+                    f[0](1)
+            except Exception:  # noqa: BLE001
+                self.saved = None
+
+    def exit(self):
+        f = self._lookup()
+        if f and self.saved is not None:
+            try:
+                if self.saved != 1:
+                    f[0](self.saved)
+            except Exception:  # noqa: BLE001
+                pass
+            self.saved = None
+
+
+# --- soften ------------------------------------------------------------------------------------------
+
+OUT_DTYPES = (np.float32, np.uint16)
+
+
+def soften_steps(normal_pixels, island, mm_per_texel, profile: Profile = DEON_SKIN, convention="OPENGL", mask=None,
+                 *, kernel="profile", max_sigma=None, level_ratio=LEVEL_RATIO, fill_gutters=True,
+                 gutter_margin=GUTTER_MARGIN, out_dtype=np.float32):
+    """:func:`soften` as a generator: yields ``(fraction done, message)`` between steps and returns what
+    :func:`soften` returns (``maps = yield from soften_steps(...)``).
+
+    The arguments are checked at once (``ValueError``, as :func:`soften`); the work starts at the first
+    ``next``.  Steps end at the first tile, octave, island, gutter ring or band boundary after
+    ``_STEP_SECONDS`` (0.3 s): the longest step is that plus one unit of work, about 0.5 s at 4096^2
+    on two cores.  Nothing is written but the arrays it returns, so closing it early (Esc) leaves no
+    trace.  numpy's OpenBLAS is held to one thread while it works (restored at every yield).
+    """
+    conv = _check_convention(convention)
+    px = np.asarray(normal_pixels)
+    if px.ndim != 3 or px.shape[2] not in (2, 3, 4):
+        raise ValueError(f"a normal map must be (H, W, 2|3|4), got shape {px.shape}")
+    if px.dtype == bool or not (np.issubdtype(px.dtype, np.integer) or np.issubdtype(px.dtype, np.floating)):
+        raise ValueError(f"unsupported pixel dtype {px.dtype}")
+    out_dtype = np.dtype(out_dtype)
+    if out_dtype not in [np.dtype(d) for d in OUT_DTYPES]:
+        raise ValueError(f"out_dtype must be float32 or uint16, got {out_dtype}")
+    h, w, _ = px.shape
+    lab, mask, density = _checked_inputs(island, mask, mm_per_texel, (h, w))
+    spread, weights = _components(profile, kernel)
+    if max_sigma is not None:
+        max_sigma = float(max_sigma)
+        if not max_sigma > 0:
+            raise ValueError(f"max_sigma must be > 0 texels or None, got {max_sigma}")
+    ratio = float(level_ratio)
+    if not ratio > 1.0:
+        raise ValueError(f"level_ratio must be > 1, got {level_ratio}")
+    return _with_one_blas_thread(_soften_work(px, conv, lab, mask, density, spread, weights, max_sigma, ratio,
+                                              bool(fill_gutters), gutter_margin, out_dtype))
+
+
+def _with_one_blas_thread(work):
+    """Run the generator ``work`` with one BLAS thread, restoring the setting around each yield."""
+    blas = _BlasThreads()
+    blas.enter()
+    try:
+        while True:
+            try:
+                item = next(work)
+            except StopIteration as done:
+                return done.value
+            blas.exit()
+            try:
+                yield item
+            finally:
+                blas.enter()
+    finally:
+        work.close()
+        blas.exit()
+
+
+def _soften_work(px, conv, lab, mask, density, spread, weights, max_sigma, ratio, fill_gutters, gutter_margin,
+                 out_dtype):
+    """:func:`soften_steps`'s generator."""
+    t_start = time.perf_counter()
+    h, w, _ = px.shape
+    timing = {}
+    report = {"repaired": 0, "islands": 0, "levels": 0, "sigma_texels": {c: (math.inf, 0.0) for c in CHANNELS},
+              "clamped": 0, "gutter": 0, "seconds": 0.0, "timing_s": timing}
+    last = [time.perf_counter()]
+
+    def due():
+        now = time.perf_counter()
+        if now - last[0] >= _STEP_SECONDS:
+            last[0] = now
+            return True
+        return False
+
+    t0 = time.perf_counter()
+    counting = _count_repaired(px, conv)
+    while True:
+        try:
+            next(counting)
+        except StopIteration as stop:
+            report["repaired"] = int(stop.value)
+            break
+        if due():
+            yield 0.02, "checking the normal map"
+    t0 = _tick(timing, "decode", t0)
+    ids, boxes, counts, valid = _islands_of(lab, mask)
+    t0 = _tick(timing, "prepare", t0)
+    out = np.zeros((3, h, w, 3), dtype=out_dtype)  # the R, G, B maps, encoded
+    job = _Job(px, conv, lab, mask, density, spread, weights, max_sigma, ratio, out, timing, report)
+    total = max(int(counts.sum()), 1)
+    done = 0
+    for n_isl, (label, box) in enumerate(zip(ids, boxes)):
         report["islands"] += 1
-        box = (slice(r0[label], r1[label] + 1), slice(c0[label], c1[label] + 1))
-        lo, hi, clamped = _island_sigmas(inv2[box][lab[box] == label], spread, max_sigma)
-        report["clamped"] += clamped
-        for c in range(3):
-            sig_lo[c] = min(sig_lo[c], float(lo[used[:, c]].min()))
-            sig_hi[c] = max(sig_hi[c], float(hi[used[:, c]].max()))
-        levels = _island_levels(lo, hi, kernel, level_ratio)
-        crop = _island_crop(levels, (r0[label], r1[label], c0[label], c1[label]), lab.shape)
-        m = lab[crop] == label
-        acc = _island_sum(normals[crop], m, inv2[crop], spread, weights, levels, max_sigma, need_mass,
-                          timing, report)
-        _store_island(out, acc, m, normals[crop], crop)
-    for c, name in enumerate(CHANNELS):
-        report["sigma_texels"][name] = (float(sig_lo[c]), float(sig_hi[c]))
-
-
-def _outside_islands(out, normals, valid, fill_gutters, gutter_margin, report):
-    """The gutters (texels in no island) of ``out``: filled from the islands (``fill_gutters``, counted in
-    ``report["gutter"]``) or the decoded input ``normals``."""
+        for texels in _island_steps(job, label, box):
+            done += texels
+            if due():
+                yield 0.05 + 0.8 * done / total, f"island {n_isl + 1} of {len(ids)}, {done * 100 // total} % of texels"
+    t_isl = time.perf_counter()
+    timing["islands"] = t_isl - t0
+    report["sigma_texels"] = {c: (0.0, 0.0) if lo == math.inf else (float(lo), float(hi))
+                              for c, (lo, hi) in report["sigma_texels"].items()}
     gutter = ~valid
-    if fill_gutters and gutter.any():
+    if ids.size and fill_gutters and gutter.any():
         report["gutter"] = int(np.count_nonzero(gutter))
-        _fill_gutters(list(out), valid, None if gutter_margin is None else int(gutter_margin))
+        steps = _gutter_steps(out, valid, gutter_margin, conv)
     elif gutter.any():
-        for c in range(3):
-            out[c][gutter] = normals[gutter]
-
-
-def _encoded_maps(out, conv):
-    """Encode the unit vectors ``out`` (3, H, W, 3) in place in convention ``conv``: {"R", "G", "B"} views."""
-    if conv == "DIRECTX":
-        out[..., 1] *= -1.0
-    out *= np.float32(0.5)
-    out += np.float32(0.5)
-    np.clip(out, 0.0, 1.0, out=out)
-    return {name: out[c] for c, name in enumerate(CHANNELS)}
+        steps = _input_steps(job, gutter)
+    else:
+        steps = iter(())
+    del gutter
+    for _ in steps:
+        if due():
+            yield 0.9, "filling the gutters"
+    timing["gutter"] = time.perf_counter() - t_isl
+    report["seconds"] = time.perf_counter() - t_start
+    maps = {name: out[c] for c, name in enumerate(CHANNELS)}
+    maps["report"] = report
+    return maps
 
 
 def soften(normal_pixels, island, mm_per_texel, profile: Profile = DEON_SKIN, convention="OPENGL", mask=None,
-           *, kernel="profile", max_sigma=MAX_SIGMA_TEXELS, level_ratio=LEVEL_RATIO, fill_gutters=True,
-           gutter_margin=GUTTER_MARGIN) -> dict:
-    """The three per-channel softened normal maps of a detailed tangent-space normal map.
-
-    ``normal_pixels`` (H, W, 2|3|4) encoded (see :func:`decode`); ``island`` (H, W) int: UV island
-    id per texel (``uvraster.island_map``), negative for texels in no island; ``mm_per_texel``
-    scalar or (H, W) (``uvraster.texel_density_mm``); ``mask`` optional (H, W) bool: texels outside
-    it count as in no island.
-
-    Returns ``{"R", "G", "B"}`` encoded float32 (H, W, 3) maps in ``convention`` plus ``"report"``
-    (a dict: ``repaired`` input pixels, ``islands``, ``levels`` blurred (summed over islands),
-    ``sigma_texels`` (min, max) per channel over island texels after clamping (over the channel's
-    Gaussians for the profile kernel), ``clamped`` island
-    texels whose widest sigma exceeded ``max_sigma`` (a density in the wrong unit, typically),
-    ``gutter`` texels filled, ``seconds`` and a ``timing_s`` breakdown).  The three maps are views
-    of one (3, H, W, 3) buffer, each C-contiguous.
-
-    Each island texel x of channel c gets normalize(sum over the island of K_c,x(y) N(y)), over
-    texels y of x's own island only: with ``kernel="profile"`` K_c,x is the channel's sum of the
-    profile's Gaussians, each of sigma_i(x) = sqrt(v_i) / mm_per_texel(x) texels and normalised over
-    the island; with ``kernel="variance"`` one Gaussian of sigma_c(x) = spread_c / mm_per_texel(x)
-    (see the module docstring), so nothing bleeds across island borders and a constant-normal
-    island stays exactly constant up to its border.  Sigmas above ``max_sigma`` texels are clamped;
-    texels with no valid density (0, NaN, Inf) are not blurred.  ``level_ratio``: ratio between the
-    blur levels (accuracy against speed, see the module docstring).
-
-    Texels in no island (gutters) are then all filled (``fill_gutters=True``): the first
-    ``gutter_margin`` rings (16, a usual bake margin; None: all) by averaging dilation from the
-    island edges (``uvraster.dilate``), the rest by a pull-push pyramid fill, all renormalised, so
-    bilinear and mip-mapped lookups near seams read island-like normals.  With
-    ``fill_gutters=False`` gutters keep the decoded input.  With no island texel at all, each map
-    is the decoded (repaired) input re-encoded.
-
-    Cost: per island, its bounding box grown by the kernel radius, times the number of levels
-    (about 3 per channel for a 1.5x density range, 1 per channel for a uniform density), times
-    about 2 x 2 (tile + 2r) flops per texel, plus ~10 elementwise passes; texels of other islands
-    inside a box are masked out, never looped over.  Gutter filling costs O(margin x island
-    perimeter) for the dilation and O(H W) for the pull-push.  On the 2-core development machine
-    (:func:`bench`: three islands, 0.12-0.3 mm/texel at 2048^2, half the image gutter) the variance
-    kernel takes about 0.35 s at 1024^2 and 1.5 s at 2048^2, the profile kernel (about 20 levels an
-    island, four rows each with the mask) 2.5-3x that; peak memory about 10 x the float32 RGB image
-    (14 x for the profile kernel).
-    """
-    t_start = time.perf_counter()
-    conv = _check_convention(convention)
-    dec = decode(normal_pixels, conv)
-    normals = dec.normals
-    timing = {"decode": time.perf_counter() - t_start}
-    h, w, _ = normals.shape
-    lab, density = _checked_inputs(island, mask, mm_per_texel, (h, w))
-    spread, weights = _components(profile, kernel)
-    max_sigma = float(max_sigma)
-    inv2 = _inverse_density_squared(density, (h, w))
-    valid = lab >= 0
-    report = {"repaired": dec.repaired, "islands": 0, "levels": 0, "sigma_texels": {c: (0.0, 0.0) for c in CHANNELS},
-              "clamped": 0, "gutter": 0, "seconds": 0.0, "timing_s": timing}
-    t_mark = time.perf_counter()
-    timing["prepare"] = t_mark - t_start - timing["decode"]
-    out = np.zeros((3, h, w, 3), dtype=np.float32)  # the R, G, B unit vectors, then encoded in place
-    if valid.any():
-        _soften_islands(out, normals, lab, valid, inv2, spread, weights, kernel, max_sigma, level_ratio,
-                        timing, report)
-        timing["islands"] = time.perf_counter() - t_mark
-        t_mark = time.perf_counter()
-        _outside_islands(out, normals, valid, fill_gutters, gutter_margin, report)
-    else:
-        out[:] = normals
-    timing["gutter"] = time.perf_counter() - t_mark
-    t_mark = time.perf_counter()
-    maps = _encoded_maps(out, conv)
-    timing["encode"] = time.perf_counter() - t_mark
-    report["seconds"] = time.perf_counter() - t_start
-    maps["report"] = report
-    return maps
+           *, kernel="profile", max_sigma=None, level_ratio=LEVEL_RATIO, fill_gutters=True,
+           gutter_margin=GUTTER_MARGIN, out_dtype=np.float32) -> dict:
+    """The three per-channel softened normal maps of a detailed tangent-space normal map."""
+    steps = soften_steps(normal_pixels, island, mm_per_texel, profile, convention, mask, kernel=kernel,
+                         max_sigma=max_sigma, level_ratio=level_ratio, fill_gutters=fill_gutters,
+                         gutter_margin=gutter_margin, out_dtype=out_dtype)
+    while True:
+        try:
+            next(steps)
+        except StopIteration as done:
+            return done.value
