@@ -119,8 +119,10 @@ def head_like_layout(size, seed=0):
 
     Island 0, the head (an ellipse joined to a rectangle, about 40 % of the texels), has 0.09-0.22
     mm/texel at 2048^2 (a smooth 2.5x range, as a scanned head's unwrap stretches) times per-triangle
-    noise (constant on blocks of about 6 texels at 4096^2, log-normal, sd 0.12, so neighbouring
-    triangles differ by ~15 %) and a few stretched triangles (blocks at 0.35x and 2.5x).  40 further
+    noise (constant on 680 x 680 blocks, about 6 texels at 4096^2; log-normal, sd 0.07) and 43
+    stretched triangles (40 at 1/4-4x, 3 at 1/17 or 17x).  That matches the scanned head of the
+    tests (Lee Perry-Smith's unwrap at 1024^2: over blocks of 1/16 of the map, max/min density has
+    median 1.6, 90th percentile 2.9, 99th 17).  40 further
     islands (rectangles and discs, 1-12 % of the size, some touching, ears, eyes, mouth bag, seams
     chopped into charts) each get their own density, 0.08-0.6 mm/texel at 2048^2, with a gradient.
     Densities scale as 2048 / size.
@@ -133,19 +135,23 @@ def head_like_layout(size, seed=0):
     x = (np.arange(s, dtype=np.float32) + 0.5) / s
     # The head: an ellipse joined to a rectangle below it, in the left 62 % of the map.
     band = 1024
-    block = max(s // 680, 1)  # per-triangle blocks: ~6 texels at 4096^2
-    nb = -(-s // block)
-    noise = np.exp(rng.normal(0.0, 0.12, (nb, nb))).astype(np.float32)
-    outliers = rng.integers(0, nb, (max(nb * nb // 2000, 4), 2))
-    noise[outliers[: len(outliers) // 2, 0], outliers[: len(outliers) // 2, 1]] = 0.35
-    noise[outliers[len(outliers) // 2 :, 0], outliers[len(outliers) // 2 :, 1]] = 2.5
+    nb = 680  # per-triangle blocks, the same triangles at any size
+    block = s / nb
+    noise = np.exp(rng.normal(0.0, 0.07, (nb, nb))).astype(np.float32)
+    # Stretched triangles inside the head: 40 at 1/4-4x (log-uniform), 3 at 1/17 or 17x.
+    centre = ((np.arange(nb) + 0.5) / nb - 0.31) / 0.25, ((np.arange(nb) + 0.5) / nb - 0.56) / 0.35
+    inside_blocks = np.argwhere(centre[0][None, :] ** 2 + centre[1][:, None] ** 2 < 1.0)
+    stretched = inside_blocks[rng.choice(len(inside_blocks), 43, replace=False)]
+    noise[stretched[:40, 0], stretched[:40, 1]] = np.exp(rng.uniform(-math.log(4.0), math.log(4.0), 40))
+    noise[stretched[40:, 0], stretched[40:, 1]] = (1.0 / 17.0, 17.0, 1.0 / 17.0)
     for y0 in range(0, s, band):
         y1 = min(y0 + band, s)
         yy = ((np.arange(y0, y1, dtype=np.float32) + 0.5) / s)[:, None]
         inside = ((x[None, :] - 0.31) / 0.29) ** 2 + ((yy - 0.56) / 0.40) ** 2 < 1.0
         inside |= (np.abs(x[None, :] - 0.31) < 0.17) & (yy > 0.03) & (yy < 0.5)
         smooth = 0.09 + 0.13 * (0.5 + 0.5 * np.sin(6.0 * x[None, :] + 1.0) * np.cos(4.0 * yy))
-        tri = noise[np.arange(y0, y1)[:, None] // block, np.arange(s)[None, :] // block]
+        tri = noise[(np.arange(y0, y1) // block).astype(np.int64)[:, None],
+                    (np.arange(s) // block).astype(np.int64)[None, :]]
         island[y0:y1][inside] = 0
         density[y0:y1][inside] = (smooth * tri * scale)[inside]
     # Small islands in the right 36 %: a grid of cells, each a rectangle or a disc, some touching.

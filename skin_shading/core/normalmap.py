@@ -89,7 +89,7 @@ _UNIFORM_RATIO = 1.02
 #: Kernels are truncated at this many sigmas.
 _TRUNCATE = 4.0
 # Below this sigma (texels) the profile kernel's shared ladder of levels is twice as fine.
-_FINE_BELOW = 2.0
+_FINE_BELOW = 1.0
 
 
 class Decoded(NamedTuple):
@@ -137,6 +137,16 @@ def decode(pixels, convention="OPENGL") -> Decoded:
         raise ValueError(f"a normal map must be (H, W, 2|3|4), got shape {px.shape}")
     if px.dtype == bool or not (np.issubdtype(px.dtype, np.integer) or np.issubdtype(px.dtype, np.floating)):
         raise ValueError(f"unsupported pixel dtype {px.dtype}")
+    n = _raw_normals(px)
+    if conv == "DIRECTX":
+        n[..., 1] *= -1.0
+    with np.errstate(all="ignore"):
+        n, bad = _unit(n)  # a NaN or Inf component makes the length non-finite
+    return Decoded(n, int(np.count_nonzero(bad)))
+
+
+def _raw_normals(px):
+    """n = 2 v - 1 (H, W, 3) float32 of checked pixels (C = 2: Z rebuilt), OpenGL, not normalised."""
     h, w, c = px.shape
     n = np.empty((h, w, 3), dtype=np.float32)
     if np.issubdtype(px.dtype, np.integer):
@@ -150,11 +160,15 @@ def decode(pixels, convention="OPENGL") -> Decoded:
     if c == 2:
         with np.errstate(all="ignore"):
             n[..., 2] = np.sqrt(np.maximum(1.0 - n[..., 0] ** 2 - n[..., 1] ** 2, 0.0))
-    if conv == "DIRECTX":
-        n[..., 1] *= -1.0
+    return n
+
+
+def _count_bad(px):
+    """How many pixels of checked ``px`` :func:`decode` repairs (the same test, nothing normalised)."""
+    n = _raw_normals(px)
     with np.errstate(all="ignore"):
-        n, bad = _unit(n)  # a NaN or Inf component makes the length non-finite
-    return Decoded(n, int(np.count_nonzero(bad)))
+        length = np.sqrt(np.einsum("...k,...k->...", n, n))
+        return int(np.count_nonzero(~(length >= MIN_LENGTH) | ~np.isfinite(length)))
 
 
 def encode(normals, convention="OPENGL") -> np.ndarray:
@@ -681,6 +695,7 @@ class _Job(NamedTuple):
     out: np.ndarray  # (3, H, W, 3) encoded, float32 or uint16
     timing: dict
     report: dict
+    pool: object  # a ThreadPoolExecutor, or None: everything in the calling thread
 
 
 def _tick(timing, key, t0):
@@ -848,41 +863,36 @@ def _finish_tile(job, acc, m, dec, rows, cols):
     normalise, encode and store on the island's texels ``m`` of the tile (image ``rows``, ``cols``)."""
     (r0, r1), (c0, c1) = rows, cols
     th, tw = r1 - r0, c1 - c0
-    comps = [a for a in acc]
-    n = np.empty((len(comps), th, 3, tw), dtype=np.float32)
-    for j, a in enumerate(comps):
-        mass = a[:, 3:4, :]
-        np.maximum(mass, np.float32(1e-30), out=mass)
-        np.divide(a[:, :3, :], mass, out=n[j])
-    mix = np.tensordot(job.weights.T.astype(np.float32), n.reshape(len(comps), -1), axes=1)
-    mix = mix.reshape(3, th, 3, tw)
+    n = np.empty((len(acc), th, 3, tw), dtype=np.float32)
+    for j, a in enumerate(acc):
+        inv = np.maximum(a[:, 3:4, :], np.float32(1e-30))
+        np.reciprocal(inv, out=inv)
+        np.multiply(a[:, :3, :], inv, out=n[j])
+    mix = np.tensordot(job.weights.T.astype(np.float32), n.reshape(len(acc), -1), axes=1).reshape(3, th, 3, tw)
+    del n
     length = np.sqrt(np.einsum("chkw,chkw->chw", mix, mix))
     tiny = ~(length > 1e-20) & m[None]
     np.maximum(length, np.float32(1e-20), out=length)
-    mix /= length[:, :, None, :]
-    vec = mix.transpose(0, 1, 3, 2)  # (3, th, tw, 3)
+    scale = np.float32(0.5) / length  # encode: n * 0.5 + 0.5
+    mix *= scale[:, :, None, :]
     if tiny.any():  # exact cancellation only (the texel's own weight is > 0): keep the texel's normal
         for c in range(3):
-            vec[c][tiny[c]] = dec[tiny[c]]
-    _store_encoded(job, vec, m, rows, cols)
-
-
-def _store_encoded(job, vec, m, rows, cols):
-    """Encode unit vectors ``vec`` (3, h, w, 3) in ``job.conv`` into ``job.out`` on the texels ``m``."""
-    (r0, r1), (c0, c1) = rows, cols
-    enc = vec if vec.flags.writeable and vec.dtype == np.float32 else vec.astype(np.float32)
-    enc = np.ascontiguousarray(enc)
+            mix[c].transpose(0, 2, 1)[tiny[c]] = dec[tiny[c]] * np.float32(0.5)
     if job.conv == "DIRECTX":
-        enc[..., 1] *= -1.0
-    enc *= np.float32(0.5)
-    enc += np.float32(0.5)
-    np.clip(enc, 0.0, 1.0, out=enc)
+        mix[:, :, 1, :] *= np.float32(-1.0)
+    mix += np.float32(0.5)
+    np.clip(mix, 0.0, 1.0, out=mix)
     if job.out.dtype == np.uint16:
-        enc *= np.float32(65535.0)
-        enc += np.float32(0.5)
-        enc = enc.astype(np.uint16)
+        mix *= np.float32(65535.0)
+        mix += np.float32(0.5)
+        mix = mix.astype(np.uint16)
+    full = bool(m.all())
     for c in range(3):
-        np.copyto(job.out[c, r0:r1, c0:c1], enc[c], where=m[..., None])
+        target = job.out[c, r0:r1, c0:c1]
+        if full:
+            target[...] = mix[c].transpose(0, 2, 1)
+        else:
+            np.copyto(target, mix[c].transpose(0, 2, 1), where=m[..., None])
 
 
 def _island_steps(job, label, box):
@@ -964,134 +974,192 @@ def _island_steps(job, label, box):
         for i, o in enumerate(lad.octave):
             if o == 0 and lad.sigma[i] > 0:
                 r_halo = max(r_halo, _level_kernel(lad.sigma[i], max(isl.h0, isl.w0))[1])
-    for ty in range(0, isl.h0, _TILE):
-        for tx in range(0, isl.w0, _TILE):
-            t0 = time.perf_counter()
-            rows = (isl.y0 + ty, isl.y0 + min(ty + _TILE, isl.h0))
-            cols = (isl.x0 + tx, isl.x0 + min(tx + _TILE, isl.w0))
-            m_tile = job.lab[rows[0]:rows[1], cols[0]:cols[1]] == isl.label
-            if job.mask is not None:
-                m_tile &= job.mask[rows[0]:rows[1], cols[0]:cols[1]]
-            if not m_tile.any():
-                continue
-            # Windows of octaves 1 .. whole - 1 that the upsampling chain reads, finest first.
-            windows = [((ty, ty + rows[1] - rows[0]), (tx, tx + cols[1] - cols[0]))]
-            for o in range(1, min(whole, top) + 1):
-                (a, b), (c, d) = windows[-1]
-                windows.append((_coarse_window(a, b), _coarse_window(c, d)))
-            upper = None
-            if coarse is not None and whole <= top:
-                (a, b), (c, d) = windows[whole]
-                upper = [None if x is None else x[a:b, :, c:d] for x in coarse]
-            t0 = _tick(timing, "prepare", t0)
-            for o in range(min(whole - 1, top), 0, -1):
-                acc = [None] * len(ladders)
-                _octave_window(octaves[o], windows[o], ladders, caps, job.spread, o, fill, acc, timing, report)
-                if upper is not None:
-                    t0 = time.perf_counter()
-                    _upsample_into(acc, upper, windows[o][0], windows[o][1])
-                    _tick(timing, "collapse", t0)
-                upper = acc
-            # Octave 0: the tile and its halo, decoded.
-            t0 = time.perf_counter()
-            hr = (max(rows[0] - r_halo, 0), min(rows[1] + r_halo, h))
-            hc = (max(cols[0] - r_halo, 0), min(cols[1] + r_halo, w))
-            src, m_src, q2_src, dec = _source(job, isl.label, hr, hc, q2_cap, False)
-            oy, ox = rows[0] - hr[0], cols[0] - hc[0]
-            q2_t = q2_src[oy:oy + rows[1] - rows[0], ox:ox + cols[1] - cols[0]]
-            q_isl = q2_t[m_tile]
-            t_lo, t_hi = float(q_isl.min()), float(q_isl.max())
-            q2_t = np.where(m_tile, q2_t, np.float32(t_lo))
-            t0 = _tick(timing, "decode", t0)
-            sel = [list(_needed(lad, min(t_lo * s * s, cap), min(t_hi * s * s, cap)))
-                   for lad, s, cap in zip(ladders, job.spread, caps)]
+    def tile(ty, tx):
+        """One octave-0 tile: (island texels done, levels blurred, timing)."""
+        timing_t, report_t = {}, {"levels": 0}
+        t0 = time.perf_counter()
+        rows = (isl.y0 + ty, isl.y0 + min(ty + _TILE, isl.h0))
+        cols = (isl.x0 + tx, isl.x0 + min(tx + _TILE, isl.w0))
+        m_tile = job.lab[rows[0]:rows[1], cols[0]:cols[1]] == isl.label
+        if job.mask is not None:
+            m_tile &= job.mask[rows[0]:rows[1], cols[0]:cols[1]]
+        if not m_tile.any():
+            return 0, 0, timing_t
+        # Windows of octaves 1 .. whole that the upsampling chain reads, finest first.
+        windows = [((ty, ty + rows[1] - rows[0]), (tx, tx + cols[1] - cols[0]))]
+        for _ in range(1, min(whole, top) + 1):
+            (a, b), (c, d) = windows[-1]
+            windows.append((_coarse_window(a, b), _coarse_window(c, d)))
+        upper = None
+        if coarse is not None and whole <= top:
+            (a, b), (c, d) = windows[whole]
+            upper = [None if x is None else x[a:b, :, c:d] for x in coarse]
+        t0 = _tick(timing_t, "prepare", t0)
+        for o in range(min(whole - 1, top), 0, -1):
             acc = [None] * len(ladders)
-            _accumulate_levels(acc, src, ((0, rows[1] - rows[0]), (0, cols[1] - cols[0])), (oy, ox),
-                               lambda j: _target_variance(q2_t, job.spread[j] ** 2, caps[j]),
-                               ladders, 0, lambda j: sel[j], timing, report, where=m_tile.astype(np.float32))
+            _octave_window(octaves[o], windows[o], ladders, caps, job.spread, o, fill, acc, timing_t, report_t)
             if upper is not None:
                 t0 = time.perf_counter()
-                _upsample_into(acc, upper, windows[0][0], windows[0][1])
-                _tick(timing, "collapse", t0)
+                _upsample_into(acc, upper, windows[o][0], windows[o][1])
+                _tick(timing_t, "collapse", t0)
+            upper = acc
+        # Octave 0: the tile and its halo, decoded.
+        t0 = time.perf_counter()
+        hr = (max(rows[0] - r_halo, 0), min(rows[1] + r_halo, h))
+        hc = (max(cols[0] - r_halo, 0), min(cols[1] + r_halo, w))
+        src, _, q2_src, dec = _source(job, isl.label, hr, hc, q2_cap, False)
+        oy, ox = rows[0] - hr[0], cols[0] - hc[0]
+        th, tw = rows[1] - rows[0], cols[1] - cols[0]
+        q2_t = q2_src[oy:oy + th, ox:ox + tw]
+        q_isl = q2_t[m_tile]
+        t_lo, t_hi = float(q_isl.min()), float(q_isl.max())
+        q2_t = np.where(m_tile, q2_t, np.float32(t_lo))
+        t0 = _tick(timing_t, "decode", t0)
+        sel = [list(_needed(lad, min(t_lo * s * s, cap), min(t_hi * s * s, cap)))
+               for lad, s, cap in zip(ladders, job.spread, caps)]
+        acc = [None] * len(ladders)
+        _accumulate_levels(acc, src, ((0, th), (0, tw)), (oy, ox),
+                           lambda j: _target_variance(q2_t, job.spread[j] ** 2, caps[j]),
+                           ladders, 0, lambda j: sel[j], timing_t, report_t, where=m_tile.astype(np.float32))
+        if upper is not None:
             t0 = time.perf_counter()
-            for j in range(len(acc)):
-                if acc[j] is None:  # cannot happen: every texel weighs 1 in each component
-                    acc[j] = np.zeros((rows[1] - rows[0], 4, cols[1] - cols[0]), np.float32)
-                    acc[j][:, 3, :] = 1.0
-            _finish_tile(job, acc, m_tile, dec[oy:oy + rows[1] - rows[0], ox:ox + cols[1] - cols[0]], rows, cols)
-            _tick(timing, "store", t0)
-            yield int(np.count_nonzero(m_tile))
+            _upsample_into(acc, upper, windows[0][0], windows[0][1])
+            _tick(timing_t, "collapse", t0)
+        t0 = time.perf_counter()
+        for j in range(len(acc)):
+            if acc[j] is None:  # cannot happen: every texel weighs 1 in each component
+                acc[j] = np.zeros((th, 4, tw), np.float32)
+                acc[j][:, 3, :] = 1.0
+        _finish_tile(job, acc, m_tile, dec[oy:oy + th, ox:ox + tw], rows, cols)
+        _tick(timing_t, "store", t0)
+        return int(np.count_nonzero(m_tile)), report_t["levels"], timing_t
+
+    def merge(result):
+        texels, levels, timing_t = result
+        report["levels"] += levels
+        for key, value in timing_t.items():
+            timing[key] = timing.get(key, 0.0) + value
+        return texels
+
+    origins = [(ty, tx) for ty in range(0, isl.h0, _TILE) for tx in range(0, isl.w0, _TILE)]
+    yield from _map_steps(job.pool, tile, origins, merge)
+
+
+def _map_steps(pool, func, args, merge):
+    """Generator: ``merge(func(*a))`` for each ``a`` of ``args``, yielding each merged value; on the
+    ``pool`` (a ThreadPoolExecutor, a few tasks ahead) or in this thread (None).  Closing the generator
+    cancels what has not started and waits for what has."""
+    if pool is None or len(args) <= 1:
+        for a in args:
+            yield merge(func(*a))
+        return
+    import concurrent.futures as cf
+
+    ahead = 2 * pool._max_workers
+    pending = []
+    it = iter(args)
+    try:
+        for a in it:
+            pending.append(pool.submit(func, *a))
+            if len(pending) >= ahead:
+                break
+        while pending:
+            done, _ = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
+            for f in [f for f in pending if f in done]:
+                pending.remove(f)
+                value = merge(f.result())
+                nxt = next(it, None)
+                if nxt is not None:
+                    pending.append(pool.submit(func, *nxt))
+                yield value
+    finally:
+        for f in pending:
+            f.cancel()
+        cf.wait(pending)
 
 
 # --- gutters -----------------------------------------------------------------------------------------
 
 
-def _renormalise_encoded(out, index, conv):
-    """Renormalise, in place, the encoded vectors of ``out`` (3, H, W, 3) at flat texel ``index``."""
-    flat = out.reshape(3, -1, 3)
-    e = flat[:, index].astype(np.float32)
-    if out.dtype == np.uint16:
-        e *= np.float32(1.0 / 65535.0)
+def _normalised_encoded(e, dtype):
+    """Encoded vectors e (..., 3) float32 in [0, 1] units, renormalised (zero -> (0, 0, 1)) and cast to
+    ``dtype`` (uint16: x 65535, rounded)."""
     v = e * np.float32(2.0) - np.float32(1.0)
     length = np.sqrt(np.einsum("...k,...k->...", v, v))
     bad = ~(length > 1e-20)
-    v[bad] = (0.0, 0.0, 1.0)
-    length[bad] = 1.0
+    if bad.any():
+        v[bad] = (0.0, 0.0, 1.0)
+        length[bad] = 1.0
     v /= length[..., None]
     v *= np.float32(0.5)
     v += np.float32(0.5)
     np.clip(v, 0.0, 1.0, out=v)
-    if out.dtype == np.uint16:
+    if dtype == np.uint16:
         v *= np.float32(65535.0)
         v += np.float32(0.5)
-    flat[:, index] = v.astype(out.dtype)
+    return v.astype(dtype, copy=False)
 
 
 _NEIGHBOURS = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx]
 
 
-def _dilate_rings(out, valid, margin, conv):
+def _dilate_rings(out, valid, margin):
     """Generator: fill the first ``margin`` rings of gutter texels around ``valid`` (None: all) in
-    ``out`` (3, H, W, 3, encoded) by averaging dilation (each ring the mean of its already-filled
-    8-neighbours, as ``uvraster.dilate``), then renormalise them; returns the filled (H, W) mask."""
+    ``out`` (3, H, W, 3, encoded) by averaging dilation (each ring the renormalised mean of its
+    already-filled 8-neighbours, as ``uvraster.dilate``); returns the filled (H, W) mask.  Works on
+    the rings' texels only (flat indices, a padded mask so that neighbours need no bounds checks)."""
     h, w = valid.shape
-    filled = valid.copy()
     steps = math.inf if margin is None else int(margin)
     if steps <= 0 or valid.all() or not valid.any():
-        return filled
+        return valid.copy()
+    wp = w + 2
+    filled = np.zeros((h + 2, wp), dtype=bool)
+    filled[1:-1, 1:-1] = valid
+    blocked = filled.copy()  # filled, or the padding
+    blocked[0, :] = blocked[-1, :] = blocked[:, 0] = blocked[:, -1] = True
+    fflat, bflat = filled.reshape(-1), blocked.reshape(-1)
+    off_p = np.array([dy * wp + dx for dy, dx in _NEIGHBOURS], dtype=np.int64)
+    off_u = np.array([dy * w + dx for dy, dx in _NEIGHBOURS], dtype=np.int64)
+    near = np.zeros((h + 2, wp), dtype=bool)
+    for o in off_p:  # gutter texels with a filled neighbour
+        if o > 0:
+            near.reshape(-1)[:-o] |= fflat[o:]
+        else:
+            near.reshape(-1)[-o:] |= fflat[: fflat.size + o]
+    front_p = np.flatnonzero(near & ~blocked)
+    del near
     flat = out.reshape(3, h * w, 3)
-    fflat = filled.reshape(-1)
-    pad = np.pad(valid, 1)
-    near = np.zeros_like(valid)
-    for dy, dx in _NEIGHBOURS:
-        near |= pad[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]
-    front = np.flatnonzero(near & ~valid)
-    del pad, near
-    offsets = np.array(_NEIGHBOURS)
-    rings = []
+    scale = np.float32(1.0 / 65535.0) if out.dtype == np.uint16 else None
     step = 0
-    while front.size and step < steps:
-        fy, fx = np.divmod(front, w)
-        ny = fy[:, None] + offsets[None, :, 0]
-        nx = fx[:, None] + offsets[None, :, 1]
-        inside = (ny >= 0) & (ny < h) & (nx >= 0) & (nx < w)
-        nidx = np.where(inside, ny * w + nx, 0)
-        weight = (inside & fflat[nidx]).astype(np.float32)
-        count = weight.sum(axis=1)
-        total = np.einsum("fn,cfnk->cfk", weight, flat[:, nidx].astype(np.float32))
+    while front_p.size and step < steps:
+        front_u = (front_p // wp - 1) * w + (front_p % wp - 1)
+        total = np.zeros((3, front_p.size, 3), dtype=np.float32)
+        count = np.zeros(front_p.size, dtype=np.float32)
+        last = h * w - 1
+        for k in range(8):
+            wk = fflat[front_p + off_p[k]]
+            if not wk.any():
+                continue
+            nb = front_u + off_u[k]
+            np.clip(nb, 0, last, out=nb)  # a neighbour off the image has weight 0
+            vals = np.take(flat, nb, axis=1)
+            if vals.dtype != np.float32:
+                vals = vals.astype(np.float32)
+            wf = wk.astype(np.float32)
+            vals *= wf[None, :, None]
+            total += vals
+            count += wf
         total /= count[None, :, None]
-        if out.dtype == np.uint16:
-            total += np.float32(0.5)
-        flat[:, front] = total.astype(out.dtype)
-        fflat[front] = True
-        rings.append(front)
-        cand = nidx[inside & ~fflat[nidx]]
-        front = np.unique(cand)
+        if scale is not None:
+            total *= scale
+        flat[:, front_u] = _normalised_encoded(total, out.dtype)
+        fflat[front_p] = True
+        bflat[front_p] = True
+        cand = (front_p[:, None] + off_p[None, :]).reshape(-1)
+        front_p = np.unique(cand[~bflat[cand]])
         step += 1
         yield
-    if rings:
-        _renormalise_encoded(out, np.concatenate(rings), conv)
-    return filled
+    return filled[1:-1, 1:-1].copy()
 
 
 def _down2(a):
@@ -1104,19 +1172,18 @@ def _down2(a):
     return out
 
 
-def _down2_encoded(img, known):
-    """2x2 sums (float32 (ceil(H/2), ceil(W/2), 3)) of an encoded (H, W, 3) map over the ``known`` texels,
-    band by band (uint16 maps are converted a band at a time)."""
-    h, w = known.shape
-    out = np.zeros(((h + 1) // 2, (w + 1) // 2, 3), dtype=np.float32)
+def _down2_map(img):
+    """2x2 sums (float32 (ceil(H/2), ceil(W/2), 3), in [0, 1] units) of an encoded (H, W, 3) map whose
+    unknown texels are zero, band by band (uint16 maps are converted a band at a time)."""
+    h, w = img.shape[:2]
+    if img.dtype != np.uint16:
+        return _down2(img)
+    out = np.empty(((h + 1) // 2, (w + 1) // 2, 3), dtype=np.float32)
     step = 2 * max(1, _rows_chunk(w, 48) // 2)
     for y0 in range(0, h, step):
         y1 = min(y0 + step, h)
-        e = img[y0:y1].astype(np.float32)
-        e *= known[y0:y1, :, None]
-        out[y0 // 2 : (y1 + 1) // 2] = _down2(e)
-    if img.dtype == np.uint16:
-        out *= np.float32(1.0 / 65535.0)
+        out[y0 // 2 : (y1 + 1) // 2] = _down2(img[y0:y1].astype(np.float32))
+    out *= np.float32(1.0 / 65535.0)
     return out
 
 
@@ -1128,54 +1195,46 @@ def _push2(fine, coarse, where):
             np.copyto(sub, coarse[: sub.shape[0], : sub.shape[1]], where=where[dy::2, dx::2, None])
 
 
-def _pull_push(out, known, conv):
-    """Generator: fill the texels of ``out`` (3, H, W, 3 encoded) outside ``known`` by pull-push: a
-    pyramid of 2x2 sums of the known texels, each unknown texel taking the (renormalised) mean of the
-    finest coarser block that holds known texels."""
+def _pull_push(out, known, pool):
+    """Generator: fill the texels of ``out`` (3, H, W, 3 encoded; zero there) outside ``known`` by
+    pull-push: a pyramid of 2x2 sums of the known texels, each unknown texel taking the (renormalised)
+    mean of the finest coarser block that holds known texels.  The three maps on the ``pool``."""
     h, w = known.shape
-    rest = ~known
-    weights = [_down2(known.astype(np.float32))]
+    weights = [_down2(known.astype(np.uint8)).astype(np.float32)]
     while weights[-1].shape[0] > 1 or weights[-1].shape[1] > 1:
         weights.append(_down2(weights[-1]))
+    rest = ~known
+    rows_rest = rest.any(axis=1)
     yield
-    for c in range(3):
-        sums = [_down2_encoded(out[c], known)]
+
+    def one_map(c):
+        sums = [_down2_map(out[c])]
         while len(sums) < len(weights):
             sums.append(_down2(sums[-1]))
         value = sums[-1] / np.maximum(weights[-1], 1e-30)[..., None]
         for k in range(len(sums) - 2, -1, -1):
             have = weights[k] > 0
-            fine = np.zeros_like(sums[k])
-            np.divide(sums[k], weights[k][..., None], out=fine, where=have[..., None])
+            fine = sums[k]
+            np.divide(fine, weights[k][..., None], out=fine, where=have[..., None])
             _push2(fine, value, ~have)
             value = fine
         del sums
-        # value: mean encoded vectors of each 2x2 block: renormalise, re-encode, push to the texels.
-        v = value * np.float32(2.0) - np.float32(1.0)
-        length = np.sqrt(np.einsum("...k,...k->...", v, v))
-        bad = ~(length > 1e-20)
-        v[bad] = (0.0, 0.0, 1.0)
-        length[bad] = 1.0
-        v /= length[..., None]
-        v *= np.float32(0.5)
-        v += np.float32(0.5)
-        np.clip(v, 0.0, 1.0, out=v)
-        if out.dtype == np.uint16:
-            v *= np.float32(65535.0)
-            v += np.float32(0.5)
-        v = v.astype(out.dtype)
+        value = _normalised_encoded(value, out.dtype)  # the blocks' mean vectors, renormalised
         step = 2 * max(1, _rows_chunk(w, 24) // 2)
         for y0 in range(0, h, step):
             y1 = min(y0 + step, h)
-            _push2(out[c, y0:y1], v[y0 // 2 : (y1 + 1) // 2], rest[y0:y1])
-        yield
+            if rows_rest[y0:y1].any():
+                _push2(out[c, y0:y1], value[y0 // 2 : (y1 + 1) // 2], rest[y0:y1])
+        return c
+
+    yield from _map_steps(pool, one_map, [(0,), (1,), (2,)], lambda c: c)
 
 
-def _gutter_steps(out, valid, margin, conv):
+def _gutter_steps(out, valid, margin, pool):
     """Generator: fill every texel outside ``valid``: rings, then pull-push."""
-    known = yield from _dilate_rings(out, valid, margin, conv)
+    known = yield from _dilate_rings(out, valid, margin)
     if not known.all():
-        yield from _pull_push(out, known, conv)
+        yield from _pull_push(out, known, pool)
 
 
 def _input_steps(job, where):
@@ -1198,15 +1257,19 @@ def _input_steps(job, where):
         yield
 
 
-def _count_repaired(pixels, conv):
+def _count_repaired(pixels, conv, pool):
     """Generator: the number of pixels :func:`decode` repairs, counted band by band; returns it."""
     h, w = pixels.shape[:2]
     step = _rows_chunk(w, 64)
-    total = 0
-    for y0 in range(0, h, step):
-        total += decode(pixels[y0:y0 + step], conv).repaired
-        yield
-    return total
+    total = [0]
+
+    def merge(n):
+        total[0] += n
+        return n
+
+    yield from _map_steps(pool, lambda y0: _count_bad(pixels[y0:y0 + step]),
+                          [(y0,) for y0 in range(0, h, step)], merge)
+    return total[0]
 
 
 # --- BLAS threads ------------------------------------------------------------------------------------
@@ -1282,7 +1345,7 @@ OUT_DTYPES = (np.float32, np.uint16)
 
 def soften_steps(normal_pixels, island, mm_per_texel, profile: Profile = DEON_SKIN, convention="OPENGL", mask=None,
                  *, kernel="profile", max_sigma=None, level_ratio=LEVEL_RATIO, fill_gutters=True,
-                 gutter_margin=GUTTER_MARGIN, out_dtype=np.float32):
+                 gutter_margin=GUTTER_MARGIN, out_dtype=np.float32, threads=None):
     """:func:`soften` as a generator: yields ``(fraction done, message)`` between steps and returns what
     :func:`soften` returns (``maps = yield from soften_steps(...)``).
 
@@ -1311,32 +1374,37 @@ def soften_steps(normal_pixels, island, mm_per_texel, profile: Profile = DEON_SK
     ratio = float(level_ratio)
     if not ratio > 1.0:
         raise ValueError(f"level_ratio must be > 1, got {level_ratio}")
+    threads = _threads(threads)
     return _with_one_blas_thread(_soften_work(px, conv, lab, mask, density, spread, weights, max_sigma, ratio,
-                                              bool(fill_gutters), gutter_margin, out_dtype))
+                                              bool(fill_gutters), gutter_margin, out_dtype, threads))
+
+
+def _threads(threads):
+    """Worker threads: ``threads``, or (None) the machine's cores, at most 4."""
+    if threads is None:
+        import os
+
+        return max(1, min(os.cpu_count() or 1, 4))
+    threads = int(threads)
+    if threads < 1:
+        raise ValueError(f"threads must be >= 1, got {threads}")
+    return threads
 
 
 def _with_one_blas_thread(work):
-    """Run the generator ``work`` with one BLAS thread, restoring the setting around each yield."""
+    """Run the generator ``work`` with numpy's BLAS held to one thread, from its first step to its end
+    or close (the worker threads keep computing tiles while it is suspended between steps)."""
     blas = _BlasThreads()
     blas.enter()
     try:
-        while True:
-            try:
-                item = next(work)
-            except StopIteration as done:
-                return done.value
-            blas.exit()
-            try:
-                yield item
-            finally:
-                blas.enter()
+        return (yield from work)
     finally:
         work.close()
         blas.exit()
 
 
 def _soften_work(px, conv, lab, mask, density, spread, weights, max_sigma, ratio, fill_gutters, gutter_margin,
-                 out_dtype):
+                 out_dtype, threads):
     """:func:`soften_steps`'s generator."""
     t_start = time.perf_counter()
     h, w, _ = px.shape
@@ -1352,8 +1420,26 @@ def _soften_work(px, conv, lab, mask, density, spread, weights, max_sigma, ratio
             return True
         return False
 
+    pool = None
+    if threads > 1:
+        import concurrent.futures as cf
+
+        pool = cf.ThreadPoolExecutor(max_workers=threads, thread_name_prefix="soften")
+    try:
+        return (yield from _soften_pooled(px, conv, lab, mask, density, spread, weights, max_sigma, ratio,
+                                          fill_gutters, gutter_margin, out_dtype, pool, t_start, due, timing,
+                                          report))
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _soften_pooled(px, conv, lab, mask, density, spread, weights, max_sigma, ratio, fill_gutters, gutter_margin,
+                   out_dtype, pool, t_start, due, timing, report):
+    """:func:`_soften_work` with its thread pool (or None)."""
+    h, w, _ = px.shape
     t0 = time.perf_counter()
-    counting = _count_repaired(px, conv)
+    counting = _count_repaired(px, conv, pool)
     while True:
         try:
             next(counting)
@@ -1366,7 +1452,7 @@ def _soften_work(px, conv, lab, mask, density, spread, weights, max_sigma, ratio
     ids, boxes, counts, valid = _islands_of(lab, mask)
     t0 = _tick(timing, "prepare", t0)
     out = np.zeros((3, h, w, 3), dtype=out_dtype)  # the R, G, B maps, encoded
-    job = _Job(px, conv, lab, mask, density, spread, weights, max_sigma, ratio, out, timing, report)
+    job = _Job(px, conv, lab, mask, density, spread, weights, max_sigma, ratio, out, timing, report, pool)
     total = max(int(counts.sum()), 1)
     done = 0
     for n_isl, (label, box) in enumerate(zip(ids, boxes)):
@@ -1382,7 +1468,7 @@ def _soften_work(px, conv, lab, mask, density, spread, weights, max_sigma, ratio
     gutter = ~valid
     if ids.size and fill_gutters and gutter.any():
         report["gutter"] = int(np.count_nonzero(gutter))
-        steps = _gutter_steps(out, valid, gutter_margin, conv)
+        steps = _gutter_steps(out, valid, gutter_margin, pool)
     elif gutter.any():
         steps = _input_steps(job, gutter)
     else:
@@ -1400,11 +1486,11 @@ def _soften_work(px, conv, lab, mask, density, spread, weights, max_sigma, ratio
 
 def soften(normal_pixels, island, mm_per_texel, profile: Profile = DEON_SKIN, convention="OPENGL", mask=None,
            *, kernel="profile", max_sigma=None, level_ratio=LEVEL_RATIO, fill_gutters=True,
-           gutter_margin=GUTTER_MARGIN, out_dtype=np.float32) -> dict:
+           gutter_margin=GUTTER_MARGIN, out_dtype=np.float32, threads=None) -> dict:
     """The three per-channel softened normal maps of a detailed tangent-space normal map."""
     steps = soften_steps(normal_pixels, island, mm_per_texel, profile, convention, mask, kernel=kernel,
                          max_sigma=max_sigma, level_ratio=level_ratio, fill_gutters=fill_gutters,
-                         gutter_margin=gutter_margin, out_dtype=out_dtype)
+                         gutter_margin=gutter_margin, out_dtype=out_dtype, threads=threads)
     while True:
         try:
             next(steps)
