@@ -274,10 +274,20 @@ def _level_kernel(sigma, n):
         x = np.arange(-r, r + 1, dtype=np.float64)
         k = np.exp(-0.5 * (x / sigma) ** 2) / (math.sqrt(2.0 * math.pi) * sigma)
     hit = (k.astype(np.float32), (k.size - 1) // 2)
-    if len(_BAND_CACHE) > 512:
-        _BAND_CACHE.clear()
+    _cache_room()
     _BAND_CACHE[("k",) + key] = hit
     return hit
+
+
+_BAND_CACHE_BYTES = [0]
+
+
+def _cache_room(nbytes=0):
+    """Empty the kernel and band cache once it would pass 32 MB or 1024 entries."""
+    if _BAND_CACHE_BYTES[0] + nbytes > (32 << 20) or len(_BAND_CACHE) > 1024:
+        _BAND_CACHE.clear()
+        _BAND_CACHE_BYTES[0] = 0
+    _BAND_CACHE_BYTES[0] += nbytes
 
 
 def _band(k, r, tile):
@@ -288,8 +298,7 @@ def _band(k, r, tile):
         band = np.zeros((tile, tile + 2 * r), dtype=np.float32)
         rows = np.arange(tile)[:, None]
         band[rows, rows + np.arange(2 * r + 1)[None, :]] = k
-        if len(_BAND_CACHE) > 512:
-            _BAND_CACHE.clear()
+        _cache_room(band.nbytes)
         hit = _BAND_CACHE[key] = band
     return hit
 
@@ -539,7 +548,7 @@ def _upsample_into(acc, coarse, rows, cols):
 
 
 def _reduce(fetch, h, w):
-    """The next coarser octave of an octave given by ``fetch(a, b)``: its rows [a, b) (0 <= a < b <= h) as
+    """Generator (yields 0 between bands) returning the next coarser octave of an octave given by ``fetch(a, b)``: its rows [a, b) (0 <= a < b <= h) as
     (normals x mask and mask, (b - a, 4, w); cell mask and cell mask x q^2, (b - a, 2, w)).
 
     Returns (s (h', 5, w') float32: rows 0-3 the 4 rows prefiltered (``_PREFILTER_SIGMA``) and
@@ -551,7 +560,7 @@ def _reduce(fetch, h, w):
     s_out = np.empty((hn, 5, wn), dtype=np.float32)
     p_out = np.empty((hn, 2, wn), dtype=np.float32)
     rp = int(math.ceil(_TRUNCATE * _PREFILTER_SIGMA))
-    band = max(16, (1 << 21) // max(wn * 6, 1))
+    band = max(4, (1 << 17) // max(w, 1))  # coarse rows: about 2^18 fine texels a band
     for p0 in range(0, hn, band):
         p1 = min(p0 + band, hn)
         f0, f1 = 2 * p0 - _PAD, 2 * p1 - _PAD  # the fine rows the band's 2x2 means read
@@ -580,6 +589,7 @@ def _reduce(fetch, h, w):
         p_out[p0:p1] = q
         with np.errstate(divide="ignore", invalid="ignore"):
             s_out[p0:p1, 4] = np.where(q[:, 0] > 0, q[:, 1] / q[:, 0], np.nan)
+        yield 0
     return s_out, p_out
 
 
@@ -620,14 +630,14 @@ def _checked_inputs(island, mask, mm_per_texel, shape):
 
 
 def _rows_chunk(w, per_texel=64):
-    """Rows per band for O(H W) passes: about 32 MB of ``per_texel`` bytes."""
-    return max(1, (1 << 25) // max(w * per_texel, 1))
+    """Rows per band for O(H W) passes: about 8 MB of ``per_texel`` bytes."""
+    return max(1, (1 << 23) // max(w * per_texel, 1))
 
 
 def _islands_of(lab, mask):
-    """Islands from runs of equal ids along rows, band by band (no full-size temporaries but a bool
-    map): (ids int64 (n,), boxes int64 (n, 4) inclusive row0, row1, col0, col1, texel counts (n,), the
-    (H, W) bool map of island texels)."""
+    """Generator (yields between bands) returning the islands, from runs of equal ids along rows (no
+    full-size temporaries but a bool map): (ids int64 (n,), boxes int64 (n, 4) inclusive row0, row1,
+    col0, col1, texel counts (n,), the (H, W) bool map of island texels)."""
     h, w = lab.shape
     valid = np.empty((h, w), dtype=bool)
     runs = []
@@ -652,6 +662,7 @@ def _islands_of(lab, mask):
         keep = run_id >= 0
         runs.append(np.stack((run_id[keep], row[keep] + y0, col0[keep], col0[keep] + length[keep] - 1,
                               length[keep]), axis=1))
+        yield
     if not runs:
         empty = np.zeros(0, np.int64)
         return empty, np.zeros((0, 4), np.int64), empty, valid
@@ -734,10 +745,10 @@ class _Island:
 
 
 def _island_range(job, isl, cap):
-    """(min, max) of q^2 (capped at ``cap``) over the island's texels, band by band, and the max
-    uncapped (float64, for the report)."""
+    """Generator (yields 0 between bands) returning (min, max) of q^2 (capped at ``cap``) over the
+    island's texels and the max uncapped (float64, for the report)."""
     lo, hi, n = math.inf, 0.0, 0.0
-    step = _rows_chunk(isl.w0, 16)
+    step = _rows_chunk(isl.w0, 48)
     cols = (isl.x0, isl.x0 + isl.w0)
     for a in range(isl.y0, isl.y0 + isl.h0, step):
         b = min(a + step, isl.y0 + isl.h0)
@@ -756,6 +767,7 @@ def _island_range(job, isl, cap):
             d = float(d.min()) if d.size else 0.0
         if math.isfinite(d) and d > 0:
             n = max(n, 1.0 / (d * d))
+        yield 0
     return lo, hi, n
 
 
@@ -799,6 +811,7 @@ def _accumulate_levels(acc, src, window, offset, var_of, ladders, octave, select
             t0 = _tick(timing, "mix", t0)
             blurred = _blur_box(src, (wr0 + a + oy, wr0 + b + oy), (wc0 + c + ox, wc0 + d + ox), lad.local_sigma[i])
             report["levels"] += 1
+            report["blurred_texels"] += (b - a) * (d - c)
             t0 = _tick(timing, "blur", t0)
             blurred *= h[a:b, None, c:d]
             if acc[j] is None:
@@ -905,7 +918,7 @@ def _island_steps(job, label, box):
     s_min = float(job.spread.min())
     q2_cap = (sigma_top / s_min) ** 2
     t0 = time.perf_counter()
-    q2_lo, q2_hi, q2_true = _island_range(job, isl, q2_cap)
+    q2_lo, q2_hi, q2_true = yield from _island_range(job, isl, q2_cap)
     caps = _variance_caps(job, sigma_top)
     t0 = _tick(timing, "prepare", t0)
     max_octave = max(0, int(math.floor(math.log2(max(max(isl.h0, isl.w0), 1) / 16.0))) if max(isl.h0, isl.w0) >= 32 else 0)
@@ -919,7 +932,7 @@ def _island_steps(job, label, box):
         # Texels whose widest sigma exceeds the clamp (counted band by band).
         widest = float(job.spread.max())
         lim = (float(job.max_sigma) / widest) ** 2
-        step = _rows_chunk(isl.w0, 16)
+        step = _rows_chunk(isl.w0, 48)
         for a in range(isl.y0, isl.y0 + isl.h0, step):
             b = min(a + step, isl.y0 + isl.h0)
             m = job.lab[a:b, isl.x0:isl.x0 + isl.w0] == isl.label
@@ -946,7 +959,7 @@ def _island_steps(job, label, box):
         else:
             def fetch(a, b, _prev=octaves[-1], _plain=plain):
                 return _prev[a:b, :4], _plain[a:b]
-        s, plain = _reduce(fetch, dims[-1][0], dims[-1][1])
+        s, plain = yield from _reduce(fetch, dims[-1][0], dims[-1][1])
         octaves.append(s)
         dims.append(s.shape[::2])
         t0 = _tick(timing, "pyramid", t0)
@@ -976,7 +989,7 @@ def _island_steps(job, label, box):
                 r_halo = max(r_halo, _level_kernel(lad.sigma[i], max(isl.h0, isl.w0))[1])
     def tile(ty, tx):
         """One octave-0 tile: (island texels done, levels blurred, timing)."""
-        timing_t, report_t = {}, {"levels": 0}
+        timing_t, report_t = {}, {"levels": 0, "blurred_texels": 0}
         t0 = time.perf_counter()
         rows = (isl.y0 + ty, isl.y0 + min(ty + _TILE, isl.h0))
         cols = (isl.x0 + tx, isl.x0 + min(tx + _TILE, isl.w0))
@@ -984,7 +997,7 @@ def _island_steps(job, label, box):
         if job.mask is not None:
             m_tile &= job.mask[rows[0]:rows[1], cols[0]:cols[1]]
         if not m_tile.any():
-            return 0, 0, timing_t
+            return 0, report_t, timing_t
         # Windows of octaves 1 .. whole that the upsampling chain reads, finest first.
         windows = [((ty, ty + rows[1] - rows[0]), (tx, tx + cols[1] - cols[0]))]
         for _ in range(1, min(whole, top) + 1):
@@ -1032,11 +1045,12 @@ def _island_steps(job, label, box):
                 acc[j][:, 3, :] = 1.0
         _finish_tile(job, acc, m_tile, dec[oy:oy + th, ox:ox + tw], rows, cols)
         _tick(timing_t, "store", t0)
-        return int(np.count_nonzero(m_tile)), report_t["levels"], timing_t
+        return int(np.count_nonzero(m_tile)), report_t, timing_t
 
     def merge(result):
-        texels, levels, timing_t = result
-        report["levels"] += levels
+        texels, report_t, timing_t = result
+        for key, value in report_t.items():
+            report[key] += value
         for key, value in timing_t.items():
             timing[key] = timing.get(key, 0.0) + value
         return texels
@@ -1172,21 +1186,6 @@ def _down2(a):
     return out
 
 
-def _down2_map(img):
-    """2x2 sums (float32 (ceil(H/2), ceil(W/2), 3), in [0, 1] units) of an encoded (H, W, 3) map whose
-    unknown texels are zero, band by band (uint16 maps are converted a band at a time)."""
-    h, w = img.shape[:2]
-    if img.dtype != np.uint16:
-        return _down2(img)
-    out = np.empty(((h + 1) // 2, (w + 1) // 2, 3), dtype=np.float32)
-    step = 2 * max(1, _rows_chunk(w, 48) // 2)
-    for y0 in range(0, h, step):
-        y1 = min(y0 + step, h)
-        out[y0 // 2 : (y1 + 1) // 2] = _down2(img[y0:y1].astype(np.float32))
-    out *= np.float32(1.0 / 65535.0)
-    return out
-
-
 def _push2(fine, coarse, where):
     """fine[y, x] = coarse[y // 2, x // 2] where ``where`` (H, W) holds, in place, no temporaries."""
     for dy in (0, 1):
@@ -1195,20 +1194,33 @@ def _push2(fine, coarse, where):
             np.copyto(sub, coarse[: sub.shape[0], : sub.shape[1]], where=where[dy::2, dx::2, None])
 
 
-def _pull_push(out, known, pool):
-    """Generator: fill the texels of ``out`` (3, H, W, 3 encoded; zero there) outside ``known`` by
-    pull-push: a pyramid of 2x2 sums of the known texels, each unknown texel taking the (renormalised)
-    mean of the finest coarser block that holds known texels.  The three maps on the ``pool``."""
+def _pull_push(out, known):
+    """Generator (yields between bands): fill the texels of ``out`` (3, H, W, 3 encoded; zero there)
+    outside ``known`` by pull-push: a pyramid of 2x2 sums of the known texels, each unknown texel
+    taking the renormalised mean of the finest coarser block that holds known texels.  One map at a
+    time, the full-size passes in bands: about 1.3 x a half-size float32 map of memory."""
     h, w = known.shape
-    weights = [_down2(known.astype(np.uint8)).astype(np.float32)]
+    band = 2 * max(1, _rows_chunk(w, 48) // 2)
+    hc, wc = (h + 1) // 2, (w + 1) // 2
+    weights = [np.empty((hc, wc), dtype=np.float32)]
+    rows_rest = np.zeros(h, dtype=bool)
+    for y0 in range(0, h, band):
+        k = known[y0:y0 + band]
+        weights[0][y0 // 2 : (y0 + k.shape[0] + 1) // 2] = _down2(k.astype(np.uint8))
+        rows_rest[y0:y0 + band] = ~k.all(axis=1)
     while weights[-1].shape[0] > 1 or weights[-1].shape[1] > 1:
         weights.append(_down2(weights[-1]))
-    rest = ~known
-    rows_rest = rest.any(axis=1)
     yield
-
-    def one_map(c):
-        sums = [_down2_map(out[c])]
+    scale = np.float32(1.0 / 65535.0) if out.dtype == np.uint16 else np.float32(1.0)
+    for c in range(3):
+        img = out[c]
+        sums = [np.empty((hc, wc, 3), dtype=np.float32)]
+        for y0 in range(0, h, band):
+            e = img[y0:y0 + band]
+            sums[0][y0 // 2 : (y0 + e.shape[0] + 1) // 2] = _down2(e.astype(np.float32, copy=False))
+        if scale != 1.0:
+            sums[0] *= scale
+        yield
         while len(sums) < len(weights):
             sums.append(_down2(sums[-1]))
         value = sums[-1] / np.maximum(weights[-1], 1e-30)[..., None]
@@ -1218,23 +1230,22 @@ def _pull_push(out, known, pool):
             np.divide(fine, weights[k][..., None], out=fine, where=have[..., None])
             _push2(fine, value, ~have)
             value = fine
-        del sums
-        value = _normalised_encoded(value, out.dtype)  # the blocks' mean vectors, renormalised
-        step = 2 * max(1, _rows_chunk(w, 24) // 2)
-        for y0 in range(0, h, step):
-            y1 = min(y0 + step, h)
+            sums[k] = None
+        yield
+        for y0 in range(0, h, band):
+            y1 = min(y0 + band, h)
             if rows_rest[y0:y1].any():
-                _push2(out[c, y0:y1], value[y0 // 2 : (y1 + 1) // 2], rest[y0:y1])
-        return c
+                block = _normalised_encoded(value[y0 // 2 : (y1 + 1) // 2], out.dtype)
+                _push2(img[y0:y1], block, ~known[y0:y1])
+                yield
+        del value
 
-    yield from _map_steps(pool, one_map, [(0,), (1,), (2,)], lambda c: c)
 
-
-def _gutter_steps(out, valid, margin, pool):
+def _gutter_steps(out, valid, margin):
     """Generator: fill every texel outside ``valid``: rings, then pull-push."""
     known = yield from _dilate_rings(out, valid, margin)
     if not known.all():
-        yield from _pull_push(out, known, pool)
+        yield from _pull_push(out, known)
 
 
 def _input_steps(job, where):
@@ -1409,7 +1420,8 @@ def _soften_work(px, conv, lab, mask, density, spread, weights, max_sigma, ratio
     t_start = time.perf_counter()
     h, w, _ = px.shape
     timing = {}
-    report = {"repaired": 0, "islands": 0, "levels": 0, "sigma_texels": {c: (math.inf, 0.0) for c in CHANNELS},
+    report = {"repaired": 0, "islands": 0, "levels": 0, "blurred_texels": 0,
+              "sigma_texels": {c: (math.inf, 0.0) for c in CHANNELS},
               "clamped": 0, "gutter": 0, "seconds": 0.0, "timing_s": timing}
     last = [time.perf_counter()]
 
@@ -1449,7 +1461,15 @@ def _soften_pooled(px, conv, lab, mask, density, spread, weights, max_sigma, rat
         if due():
             yield 0.02, "checking the normal map"
     t0 = _tick(timing, "decode", t0)
-    ids, boxes, counts, valid = _islands_of(lab, mask)
+    scan = _islands_of(lab, mask)
+    while True:
+        try:
+            next(scan)
+        except StopIteration as stop:
+            ids, boxes, counts, valid = stop.value
+            break
+        if due():
+            yield 0.04, "finding the islands"
     t0 = _tick(timing, "prepare", t0)
     out = np.zeros((3, h, w, 3), dtype=out_dtype)  # the R, G, B maps, encoded
     job = _Job(px, conv, lab, mask, density, spread, weights, max_sigma, ratio, out, timing, report, pool)
@@ -1468,7 +1488,7 @@ def _soften_pooled(px, conv, lab, mask, density, spread, weights, max_sigma, rat
     gutter = ~valid
     if ids.size and fill_gutters and gutter.any():
         report["gutter"] = int(np.count_nonzero(gutter))
-        steps = _gutter_steps(out, valid, gutter_margin, pool)
+        steps = _gutter_steps(out, valid, gutter_margin)
     elif gutter.any():
         steps = _input_steps(job, gutter)
     else:
