@@ -220,7 +220,8 @@ def test_density_gradient_matches_the_brute_force_blur(scale):
     along the island border, the normal step and the hole's edge.  The ladders' two-level mixtures and
     the coarse octaves' densities (cell means of 1/density^2, interpolated with the blurred levels)
     leave up to 3.4e-3 on unit normals (0.19 degree: the smooth field with its step; 1.7e-3 for noise),
-    rms 3.6e-4: tolerance 6e-3, rms 1e-3."""
+    rms 3.6e-4: tolerance 6e-3, rms 1e-3.  (The implementation before 2027, exact per texel but clamped
+    at 64 texels, passes at Scatter Scale 1 and is off by 1.8e-2 at 4.)"""
     noise, smooth = test_fields()
     island = two_islands_with_a_hole()
     xx = np.mgrid[0:200, 0:200][1]
@@ -253,10 +254,10 @@ def test_nothing_bleeds_across_island_borders_at_any_width():
 
 
 def test_tiles_and_threads_do_not_show(monkeypatch):
-    """Tiles are a partition of the work (levels chosen per tile, coarse windows around each): a 48-texel
-    tiling gives the 256-texel one's maps to float rounding (1e-6), and 1 or 3 worker threads give
-    bit-identical maps.  A tile whose coarse windows missed a level its border texels need, or were
-    misaligned by a texel, would differ by 1e-3 or more along the tile seams."""
+    """Tiles are a partition of the work (each with its halo, its own levels, coarse windows around it):
+    a 48-texel tiling gives the 256-texel one's maps to float rounding (1e-6; measured 2.4e-7), and 1
+    or 3 worker threads give bit-identical maps.  A halo shorter than the widest octave-0 kernel, or
+    levels chosen for less than the tile's range of densities, differ by 1e-3 or more at the seams."""
     px, island, density = synthetic_normal_map(384, layout="head")
     prof = profile_of(4)
     base = soften(px, island, density, prof, threads=1)
@@ -270,12 +271,13 @@ def test_tiles_and_threads_do_not_show(monkeypatch):
 
 
 def test_scatter_scale_4_costs_no_more_than_1():
-    """On a head-like layout (41 islands, a 2.5x smooth density range and per-triangle noise) the
-    texels blurred at Scatter Scale 4 are at most 1.2 x those at Scatter Scale 1 (deterministic, unlike
-    seconds): wide levels go to coarse octaves, 4x fewer texels each.  Blurring every level on the
-    full-resolution tile instead costs 3x as much at Scatter Scale 4."""
+    """On a head-like layout (41 islands, a 2.5x smooth density range and per-triangle noise) the blur's
+    multiply-adds at Scatter Scale 4 are at most 1.2 x those at Scatter Scale 1 (``report["blur_macs"]``,
+    deterministic, unlike seconds): wide levels go to coarse octaves, where each costs about the same
+    per texel whatever its sigma, on 4x fewer texels per octave.  Without the pyramid (every level on
+    the full-resolution tiles) Scatter Scale 4 costs several times Scatter Scale 1."""
     px, island, density = synthetic_normal_map(512, layout="head")
-    cost = {s: soften(px, island, density, profile_of(s))["report"]["blurred_texels"] for s in (1, 4)}
+    cost = {s: soften(px, island, density, profile_of(s))["report"]["blur_macs"] for s in (1, 4)}
     assert cost[4] <= 1.2 * cost[1], cost
 
 
@@ -323,16 +325,25 @@ def test_soften_steps_returns_what_soften_returns():
         soften_steps(px, island[:10], density)  # arguments are checked at the call, before any step
 
 
-def test_steps_are_short():
-    """No uninterrupted step of ``soften_steps`` takes more than 2 s (1024^2 head-like layout here;
-    0.3 s plus one tile, band or ring: well under 1 s at 4096^2 on two busy cores)."""
+def test_steps_are_short(monkeypatch):
+    """No uninterrupted step of ``soften_steps`` takes more than 2 s (here 1024^2, a head-like layout,
+    Scatter Scale 4; 0.3 s plus one unit of work: well under 1 s at 4096^2 on two busy cores).  With
+    ``_STEP_SECONDS = 0`` it yields after every unit (tile, octave, band, ring): there are hundreds,
+    the longest under 0.5 s, so a pass that forgot to yield shows however fast the machine is."""
     px, island, density = synthetic_normal_map(1024, layout="head")
-    steps = soften_steps(px, island, density, profile_of(4))
-    longest, last = 0.0, time.perf_counter()
-    for _ in steps:
-        now = time.perf_counter()
-        longest, last = max(longest, now - last), now
-    assert max(longest, time.perf_counter() - last) < 2.0
+
+    def longest_step(steps):
+        longest, count, last = 0.0, 0, time.perf_counter()
+        for _ in steps:
+            now = time.perf_counter()
+            longest, count, last = max(longest, now - last), count + 1, now
+        return max(longest, time.perf_counter() - last), count
+
+    longest, _ = longest_step(soften_steps(px, island, density, profile_of(4)))
+    assert longest < 2.0
+    monkeypatch.setattr(normalmap, "_STEP_SECONDS", 0.0)
+    longest, count = longest_step(soften_steps(px, island, density, profile_of(4)))
+    assert count > 100 and longest < 0.5, (count, longest)
 
 
 @pytest.mark.parametrize("convention", ["OPENGL", "DIRECTX"])
@@ -362,7 +373,7 @@ def test_working_memory_is_a_fraction_of_the_map():
     """At 1024^2 (head-like layout, uint16 outputs, two threads) the memory soften allocates beyond its
     outputs peaks below 64 MB, 5x the float32 RGB map (12 MB): the octave arrays and a tile's
     temporaries per thread, never a full-size float64 or (H, W, 3) float temporary.  The
-    implementation before 2027 peaked at about 14x the map beyond its outputs."""
+    implementation before 2027 peaked at 234 MB beyond its (float32) outputs here."""
     px, island, density = synthetic_normal_map(1024, layout="head", channels=3)
     tracemalloc.start()
     try:

@@ -342,7 +342,7 @@ def _pass_cols(x, k, r, out_lo, n_out):
     return y
 
 
-def _blur_box(src, rows, cols, sigma, channels=4):
+def _blur_box(src, rows, cols, sigma, channels=4, macs=None):
     """Separable Gaussian blur of ``src[:, :channels, :]`` ((h, c, w) float32, zero outside the array) on
     the output window ``rows`` = (r0, r1), ``cols`` = (c0, c1) in src's pixel coordinates (the window
     may reach outside the array): (r1 - r0, channels, c1 - c0) float32.  sigma 0 is the identity."""
@@ -363,6 +363,9 @@ def _blur_box(src, rows, cols, sigma, channels=4):
     x = np.ascontiguousarray(src[a0:a1, :channels, b0:b1])
     y = _pass_rows(x.reshape(a1 - a0, -1), k_r, rr, r0 - a0, r1 - r0)
     z = _pass_cols(y.reshape(-1, b1 - b0), k_c, rc, c0 - b0, c1 - c0)
+    if macs is not None:  # multiply-adds of the two banded products (a deterministic cost)
+        macs[0] += (r1 - r0) * channels * ((b1 - b0) * min(_tile_for(rr, r1 - r0) + 2 * rr, a1 - a0)
+                                           + (c1 - c0) * min(_tile_for(rc, c1 - c0) + 2 * rc, b1 - b0))
     return z.reshape(r1 - r0, channels, c1 - c0)
 
 
@@ -809,9 +812,11 @@ def _accumulate_levels(acc, src, window, offset, var_of, ladders, octave, select
             a, b = int(rows_any[0]), int(rows_any[-1]) + 1
             c, d = int(cols_any[0]), int(cols_any[-1]) + 1
             t0 = _tick(timing, "mix", t0)
-            blurred = _blur_box(src, (wr0 + a + oy, wr0 + b + oy), (wc0 + c + ox, wc0 + d + ox), lad.local_sigma[i])
+            macs = [0]
+            blurred = _blur_box(src, (wr0 + a + oy, wr0 + b + oy), (wc0 + c + ox, wc0 + d + ox), lad.local_sigma[i],
+                                macs=macs)
             report["levels"] += 1
-            report["blurred_texels"] += (b - a) * (d - c)
+            report["blur_macs"] += macs[0]
             t0 = _tick(timing, "blur", t0)
             blurred *= h[a:b, None, c:d]
             if acc[j] is None:
@@ -989,7 +994,7 @@ def _island_steps(job, label, box):
                 r_halo = max(r_halo, _level_kernel(lad.sigma[i], max(isl.h0, isl.w0))[1])
     def tile(ty, tx):
         """One octave-0 tile: (island texels done, levels blurred, timing)."""
-        timing_t, report_t = {}, {"levels": 0, "blurred_texels": 0}
+        timing_t, report_t = {}, {"levels": 0, "blur_macs": 0}
         t0 = time.perf_counter()
         rows = (isl.y0 + ty, isl.y0 + min(ty + _TILE, isl.h0))
         cols = (isl.x0 + tx, isl.x0 + min(tx + _TILE, isl.w0))
@@ -1420,7 +1425,7 @@ def _soften_work(px, conv, lab, mask, density, spread, weights, max_sigma, ratio
     t_start = time.perf_counter()
     h, w, _ = px.shape
     timing = {}
-    report = {"repaired": 0, "islands": 0, "levels": 0, "blurred_texels": 0,
+    report = {"repaired": 0, "islands": 0, "levels": 0, "blur_macs": 0,
               "sigma_texels": {c: (math.inf, 0.0) for c in CHANNELS},
               "clamped": 0, "gutter": 0, "seconds": 0.0, "timing_s": timing}
     last = [time.perf_counter()]
