@@ -57,6 +57,93 @@ def bench_thickness(n_triangles: int = 20_000, repeat: int = 3) -> dict:
     return {"seconds": float(np.median(times)), "triangles": len(f), "rays": result.rays, "max_rel_error": err}
 
 
+def _peak_rss_reset():
+    """Reset the process's peak resident size (Linux: /proc/self/clear_refs); False where unsupported."""
+    try:
+        with open("/proc/self/clear_refs", "w") as handle:
+            handle.write("5")
+        return True
+    except OSError:
+        return False
+
+
+def _peak_rss_mb():
+    """The process's peak resident size since the last reset, MB (Linux), else None."""
+    try:
+        with open("/proc/self/status") as handle:
+            for line in handle:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return None
+
+
+def bench_thickness_bpy(levels=(0, 1, 2, 3), folder=None, modes=("exact", "adaptive")) -> list:
+    """The bake's thickness stage (``skin_shading.blender.bake.vertex_thickness``: BVH tree and rays, not
+    the texture) on the scanned head subdivided ``levels`` times (Catmull-Clark, a SUBSURF modifier: 0 ->
+    17,684 triangles, 1 -> 106k, 2 -> 424k, 3 -> 1.7M), each of ``modes``: "exact" (every vertex cast)
+    and "adaptive" (the bake's default).  Needs bpy and the head (``folder``, default
+    ``evaluation.demo.assets_dir()``); raises SkinShadingError without it.
+
+    One dict per (level, mode): ``triangles``, ``vertices``, ``seconds`` (wall), ``cpu_seconds``,
+    ``peak_mb`` (peak resident size during the stage above what the process held before it, Linux;
+    None elsewhere), ``rays`` (vertices cast), ``longest_step_s`` (the longest stretch between two
+    progress steps of ``vertex_thickness_steps``); adaptive rows also the error against the exact
+    values, mm: ``max_error_mm``, ``p99_error_mm``, and where the exact value is below 10 mm (what
+    transmission reads) ``thin_max_error_mm``, ``thin_p99_error_mm``, plus ``hit_mismatch``."""
+    import bpy
+
+    from skin_shading.blender import bake
+
+    from . import demo
+
+    folder = demo.assets_dir() if folder is None else folder
+    rows = []
+    for level in levels:
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        head = demo.add_head(folder)
+        if level:
+            modifier = head.modifiers.new("Subdivision", "SUBSURF")
+            modifier.levels = modifier.render_levels = int(level)
+        arrays = bake.mesh_arrays(head, bpy.context.evaluated_depsgraph_get(), demo.HEAD_MM_PER_UNIT)
+        try:
+            exact = None
+            for mode in modes:
+                before = _peak_rss_mb() if _peak_rss_reset() else None
+                steps = bake.vertex_thickness_steps(head, arrays, adaptive=mode == "adaptive")
+                wall, cpu = time.perf_counter(), time.process_time()
+                longest, last = 0.0, wall
+                while True:
+                    try:
+                        next(steps)
+                    except StopIteration as stop:
+                        result = stop.value
+                        break
+                    now = time.perf_counter()
+                    longest, last = max(longest, now - last), now
+                now = time.perf_counter()
+                row = {"level": int(level), "mode": mode, "triangles": len(arrays.triangles),
+                       "vertices": len(arrays.vertices_mm), "seconds": now - wall,
+                       "cpu_seconds": time.process_time() - cpu, "rays": result.rays,
+                       "longest_step_s": max(longest, now - last)}
+                peak = _peak_rss_mb()
+                row["peak_mb"] = None if before is None or peak is None else peak - before
+                if mode == "exact":
+                    exact = result
+                elif exact is not None:
+                    err = np.abs(result.mm - exact.mm)
+                    thin = exact.mm < 10.0
+                    row.update(max_error_mm=float(err.max()), p99_error_mm=float(np.percentile(err, 99)),
+                               thin_max_error_mm=float(err[thin].max()) if thin.any() else 0.0,
+                               thin_p99_error_mm=float(np.percentile(err[thin], 99)) if thin.any() else 0.0,
+                               hit_mismatch=int((result.hit != exact.hit).sum()))
+                rows.append(row)
+        finally:
+            arrays.release()
+    return rows
+
+
 def synthetic_normal_map(size, seed=0):
     """A synthetic normal map (float32 RGBA, as Blender's Image.pixels), island map and density."""
     rng = np.random.default_rng(seed)

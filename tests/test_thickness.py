@@ -63,6 +63,76 @@ def _brute_force(vertices, triangles, origins, directions):
     return np.where(ok, t, np.inf).min(axis=1)
 
 
+def _box(sx, sy, sz, step=1.0, centre=(0.0, 0.0, 0.0)):
+    """Closed box sx x sy x sz (mm) centred at ``centre``, each face a grid of about ``step`` mm, welded,
+    wound outward."""
+    verts, faces = [], []
+
+    def face(origin, u, v, nu, nv):
+        base = sum(len(x) for x in verts)
+        i, j = np.meshgrid(np.arange(nu + 1), np.arange(nv + 1))
+        verts.append((origin + np.outer(i.ravel() / nu, u) + np.outer(j.ravel() / nv, v)))
+        for row in range(nv):
+            for col in range(nu):
+                a = base + row * (nu + 1) + col
+                faces.extend([(a, a + 1, a + nu + 2), (a, a + nu + 2, a + nu + 1)])
+
+    o = -np.array([sx, sy, sz], dtype=float) / 2
+    ex, ey, ez = np.array([sx, 0.0, 0.0]), np.array([0.0, sy, 0.0]), np.array([0.0, 0.0, sz])
+    k = {sx: max(1, round(sx / step)), sy: max(1, round(sy / step)), sz: max(1, round(sz / step))}
+    face(o, ey, ex, k[sy], k[sx])  # -z
+    face(o + ez, ex, ey, k[sx], k[sy])  # +z
+    face(o, ex, ez, k[sx], k[sz])  # -y
+    face(o + ey, ez, ex, k[sz], k[sx])  # +y
+    face(o, ez, ey, k[sz], k[sy])  # -x
+    face(o + ex, ey, ez, k[sy], k[sz])  # +x
+    v, f = meshgen.weld(np.vstack(verts), np.array(faces), decimals=9)
+    return v + np.asarray(centre, dtype=float), f
+
+
+def _join(*meshes):
+    offsets = np.cumsum([0] + [len(v) for v, _ in meshes[:-1]])
+    return np.vstack([v for v, _ in meshes]), np.vstack([f + o for (_, f), o in zip(meshes, offsets)])
+
+
+def _rotation(axis, angle):
+    axis = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + math.sin(angle) * k + (1 - math.cos(angle)) * k @ k
+
+
+def _ear(thickness=2.0, gap_mm=5.0):
+    """A body (box 30 x 30 x 16 mm, 1 mm grid) and an ear-like fin: a plate ``thickness`` mm thick,
+    16 x 16 mm (0.5 mm grid), hinged on the body's +x wall along its lower edge and leaning out to
+    ``gap_mm`` at the top, so that near the hinge the fin's outer face and the wall are within a voxel of
+    each other with the same normal; all turned by a generic rotation (no normal component is 0).
+    Returns (vertices, triangles, fin vertex ids whose rays cross the fin's thickness: its two big
+    faces, 1 mm in from their edges)."""
+    body = _box(30, 30, 16, 1.0)
+    fin, fin_f = _box(thickness, 16, 16, 0.5)
+    fin = fin + [thickness / 2, 0.0, 8.0]  # inner face at x = 0, lower edge at z = 0
+    local = fin.copy()
+    fin = fin @ _rotation([0, 1, 0], math.atan2(gap_mm, 16.0)).T + [15.0, 0.0, -8.0]
+    v, f = _join(body, (fin, fin_f))
+    faces = len(body[0]) + np.flatnonzero((np.abs(local[:, 1]) < 7.0) & (local[:, 2] > 1.0) & (local[:, 2] < 15.0)
+                                          & ((local[:, 0] < 1e-9) | (local[:, 0] > thickness - 1e-9)))
+    return v @ _rotation([1, 2, 3], 0.7).T, f, faces
+
+
+def _shell(outer=12.0, inner=10.0, bump=2.0):
+    """A thin closed shell: an icosphere of radius ``outer`` with a smooth bump of ``bump`` mm at +z (a
+    Gaussian of 0.3 rad) and, wound inward, one of radius ``inner``; the first len(...) // 2 vertices
+    are the outer ones."""
+    unit, f = meshgen.icosphere(1.0, 5)
+    angle = np.arccos(np.clip(unit[:, 2], -1.0, 1.0))
+    radius = outer + bump * np.exp(-angle**2 / (2 * 0.3**2))
+    return _join((unit * radius[:, None], f), (unit * inner, f[:, ::-1]))
+
+
+def _tolerance(mm):
+    return th.ADAPTIVE_TOLERANCE_MM + th.ADAPTIVE_TOLERANCE_REL * mm
+
+
 # ------------------------------------------------------------------------------ numpy core
 
 
@@ -253,6 +323,116 @@ def test_numpy_caster_keeps_walking_past_a_far_hit():
         _brute_force(v, f, np.array([[0.5, 0.0, 0.0]]), np.array([[1.0, 0.0, 0.0]]))[0])
 
 
+def test_numpy_caster_reports_the_triangle_hit():
+    v, f = meshgen.torus(3.0, 1.0, 24, 12)
+    rng = np.random.default_rng(5)
+    origins = rng.uniform(-5, 5, (400, 3))
+    directions = v[rng.integers(0, len(v), 400)] + rng.normal(0.0, 0.3, (400, 3)) - origins  # near the tube
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    t, tri = th.numpy_caster(v, f, indices=True)(origins, directions)
+    assert np.array_equal(t, th.numpy_caster(v, f)(origins, directions))
+    hit = np.isfinite(t)
+    assert hit.sum() > 200 and np.all(tri[~hit] == -1) and np.all(tri[hit] >= 0)
+    # The triangle reported is one the ray meets at that distance.
+    for i in np.flatnonzero(hit)[:50]:
+        assert _brute_force(v, f[tri[i]:tri[i] + 1], origins[i:i + 1], directions[i:i + 1])[0] == pytest.approx(t[i])
+
+
+def test_thickness_steps_yield_progress_and_return_the_result(monkeypatch):
+    v, f = meshgen.icosphere(10.0, 4)
+    monkeypatch.setattr(th, "CAST_CHUNK", 100)  # a step between every 100 rays
+    for adaptive in (False, True):
+        steps = th.thickness_steps(v, f, adaptive=adaptive)
+        fractions = []
+        while True:
+            try:
+                fraction, message = next(steps)
+            except StopIteration as stop:
+                result = stop.value
+                break
+            assert isinstance(message, str) and message.startswith("thickness")
+            fractions.append(fraction)
+        assert fractions == sorted(fractions) and 0.0 <= fractions[0] and fractions[-1] <= 1.0
+        assert len(fractions) > result.rays / 100 and fractions[-1] >= 0.99
+        assert np.array_equal(result.mm, th.thickness(v, f, adaptive=adaptive).mm)
+    with pytest.raises(ValueError, match="spacing_mm"):
+        th.thickness(v, f, adaptive=True, spacing_mm=0.0)
+    with pytest.raises(ValueError, match="tolerances"):
+        th.thickness(v, f, adaptive=True, tolerance_rel=-0.1)
+
+
+def test_adaptive_on_a_coarse_mesh_casts_every_vertex():
+    # Seeds would be most of the vertices: the adaptive path is the exact path.
+    v, f = meshgen.uv_sphere(10.0, 16, 8)
+    exact, adaptive = th.thickness(v, f), th.thickness(v, f, adaptive=True)
+    assert adaptive.rays == len(v) and adaptive.interpolated == 0 and adaptive.cast.all()
+    assert np.array_equal(adaptive.mm, exact.mm) and np.array_equal(adaptive.hit, exact.hit)
+
+
+@pytest.mark.parametrize("shape", ["sphere", "slab", "shell"])
+def test_adaptive_matches_the_exact_path(shape):
+    """On a sphere (2r), a slab of thickness d (d) and a thin shell with a bump, the adaptive path
+    predicts most vertices and stays within its tolerance of the exact path (mm) everywhere."""
+    if shape == "sphere":
+        v, f = meshgen.icosphere(10.0, 4)  # 1.2 mm edges
+        where, expected = np.arange(len(v)), 20.0
+    elif shape == "slab":
+        v, f = _box(40.0, 40.0, 5.0, 1.0)
+        where, expected = np.flatnonzero((np.abs(v[:, 0]) < 15) & (np.abs(v[:, 1]) < 15)), 5.0
+    else:
+        v, f = _shell()
+        outer = np.arange(len(v) // 2)
+        where, expected = outer[v[outer, 2] < 0], 2.0  # far from the bump: 2 mm of shell
+    exact, adaptive = th.thickness(v, f), th.thickness(v, f, adaptive=True)
+    err = np.abs(adaptive.mm - exact.mm)
+    print(f"{shape}: {adaptive.rays} of {len(v)} vertices cast; error max {err.max():.4f} mm, "
+          f"p99 {np.percentile(err, 99):.4f} mm")
+    assert adaptive.interpolated > 0.5 * len(v) and adaptive.rays + adaptive.interpolated == len(v)
+    assert np.all(err <= _tolerance(exact.mm)) and np.array_equal(adaptive.hit, exact.hit)
+    assert np.allclose(exact.mm[where], expected, rtol=0.01)
+    assert np.allclose(adaptive.mm[where], expected, rtol=0.0, atol=_tolerance(expected))
+    # The vertices cast read the exact path's values (a refinement ray whose first hit met its prediction
+    # keeps it without the turned copy: the two differ by what turning a ray by JITTER_RAD does).
+    cast = adaptive.cast
+    assert np.all(np.abs(adaptive.mm[cast] - exact.mm[cast]) <= 1e-3 + 2 * th.JITTER_RAD * exact.mm[cast])
+
+
+def test_adaptive_keeps_an_ear_its_own_thickness():
+    """An ear-like fin 2 mm thick hinged on a thick body: near the hinge the fin's outer face and the
+    body's wall fall in the same seed clusters, and the body's value (30 mm through it) is wrong for
+    the fin: the refinement must split them, so the fin's faces read 2 mm as on the exact path."""
+    v, f, fin = _ear()
+    exact, adaptive = th.thickness(v, f), th.thickness(v, f, adaptive=True)
+    err = np.abs(adaptive.mm - exact.mm)
+    print(f"ear: {adaptive.rays} of {len(v)} cast; error max {err.max():.4f} mm; fin faces "
+          f"{adaptive.mm[fin].min():.3f}-{adaptive.mm[fin].max():.3f} mm")
+    assert adaptive.interpolated > 0.5 * len(v)
+    assert np.allclose(exact.mm[fin], 2.0, atol=1e-6)
+    assert np.allclose(adaptive.mm[fin], 2.0, atol=_tolerance(2.0))
+    assert np.all(err <= _tolerance(exact.mm))
+
+
+def test_adaptive_casts_as_the_exact_path():
+    # A caster that lets every ray exactly along the (radial) normal slip through, as Blender's BVH tree
+    # does now and then at a vertex: the turned copies find the surface, for the seeds and for the rays
+    # of the refinement levels alike.
+    r = 10.0
+    v, f = meshgen.icosphere(r, 4)
+    calls = []
+
+    def slippery(origins, directions):
+        calls.append(len(origins))
+        b = np.einsum("ij,ij->i", origins, directions)
+        c = np.einsum("ij,ij->i", origins, origins) - r * r
+        t = -b + np.sqrt(b * b - c)
+        radial = np.linalg.norm(np.cross(origins, directions), axis=1) < 1e-9 * np.linalg.norm(origins, axis=1)
+        return np.where(radial, np.inf, t)
+
+    result = th.thickness(v, f, v / r, cast=slippery, adaptive=True)
+    assert result.interpolated > 0 and result.hit.all()
+    assert np.allclose(result.mm, 2 * r, rtol=1e-6)
+
+
 def test_stats():
     stats = th.thickness_stats(np.array([1.0, 2.0, 5.0, th.NO_HIT_MM]))
     assert stats["min"] == 1.0 and stats["median"] == 3.5 and stats["max"] == th.NO_HIT_MM
@@ -419,6 +599,113 @@ def test_scale_and_mirroring_are_included(scene, bpy_module):
     assert result.thickness_stats["no_hit_fraction"] == 0.0
 
 
+class _TreeSpy:
+    """Stands in for mathutils.bvhtree.BVHTree: records which constructor the bake used (and can make
+    FromObject fail, as it would on a mesh it cannot read)."""
+
+    def __init__(self, tree_type, object_fails=False):
+        self.tree_type, self.object_fails, self.used = tree_type, object_fails, []
+
+    def FromObject(self, *args, **kwargs):  # noqa: N802 (Blender's name)
+        self.used.append("FromObject")
+        if self.object_fails:
+            raise ValueError("no tree for you")
+        return self.tree_type.FromObject(*args, **kwargs)
+
+    def FromPolygons(self, *args, **kwargs):  # noqa: N802
+        self.used.append("FromPolygons")
+        return self.tree_type.FromPolygons(*args, **kwargs)
+
+
+def _tree_spy(monkeypatch, object_fails=False):
+    import mathutils.bvhtree
+
+    spy = _TreeSpy(mathutils.bvhtree.BVHTree, object_fails)
+    monkeypatch.setattr(mathutils.bvhtree, "BVHTree", spy)
+    return spy
+
+
+def test_vertex_thickness_is_in_world_mm_under_non_uniform_scale(scene, bpy_module, monkeypatch):
+    """A UV sphere of radius 1 scaled (1, 1, 3), moved and turned, at 10 mm per unit: an ellipsoid
+    through which the inward normal runs 60 mm at the poles and 20 mm at the equator.  The tree is built
+    in object space (FromObject): distances measured there would read 20 mm at the poles."""
+    from skin_shading.blender import bake
+
+    bpy = bpy_module
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=1.0, segments=64, ring_count=32)
+    obj = bpy.context.active_object
+    obj.scale, obj.location, obj.rotation_euler = (1.0, 1.0, 3.0), (2.0, -1.0, 0.5), (0.0, 0.0, 0.3)
+    arrays = bake.mesh_arrays(obj, bpy.context.evaluated_depsgraph_get(), 10.0)
+    try:
+        z = arrays.vertices_mm[:, 2] - 5.0
+        poles, equator = np.abs(z) > 29.99, np.abs(z) < 1e-6
+        assert poles.sum() == 2 and equator.sum() == 64
+        # The chord along the ellipsoid's own normal at each vertex (x^2 + y^2 + (z / 3)^2 = 10^2 in mm,
+        # about its centre, before the turn): p - t n is on the surface again at t = chord.
+        turn = np.array(obj.matrix_world.to_3x3().normalized(), dtype=np.float64)
+        p = (arrays.vertices_mm - [20.0, -10.0, 5.0]) @ turn  # back to the axes of the ellipsoid
+        w = np.array([1.0, 1.0, 1.0 / 9.0])
+        n = p * w
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        chord = 2.0 * np.einsum("ij,ij->i", p * w, n) / np.einsum("ij,ij->i", n * w, n)
+        middle = np.abs(z) < 30.0 * math.sin(math.radians(60.0))  # off the poles, where the mesh's normals are good
+        results = {}
+        for adaptive in (False, True):
+            spy = _tree_spy(monkeypatch)
+            results[adaptive] = bake.vertex_thickness(obj, arrays, adaptive=adaptive)
+            assert spy.used == ["FromObject"] and results[adaptive].hit.all()
+        exact = results[False].mm
+        assert np.allclose(exact[poles], 60.0, rtol=0.01) and np.allclose(exact[equator], 20.0, rtol=0.01)
+        assert np.allclose(exact[middle], chord[middle], rtol=0.02)  # along the world normals
+        assert np.all(np.abs(results[True].mm - exact) <= _tolerance(exact))
+        # The same values as the tree built on the world-mm arrays (FromPolygons, the fallback).
+        spy = _tree_spy(monkeypatch, object_fails=True)
+        fallback = bake.vertex_thickness(obj, arrays, adaptive=False)
+        assert spy.used == ["FromObject", "FromPolygons"]
+        assert np.allclose(results[False].mm, fallback.mm, rtol=0.0, atol=1e-4)
+    finally:
+        arrays.release()
+
+
+def test_vertex_thickness_builds_from_the_arrays_when_they_are_not_the_object(scene, bpy_module, monkeypatch):
+    # Arrays that are not the evaluated object's mesh (here moved 5 mm): the tree is built from them.
+    from skin_shading.blender import bake
+
+    bpy = bpy_module
+    obj = _sphere(bpy, 1.0)
+    arrays = bake.mesh_arrays(obj, bpy.context.evaluated_depsgraph_get(), 10.0)
+    try:
+        arrays.vertices_mm = arrays.vertices_mm + [5.0, 0.0, 0.0]
+        spy = _tree_spy(monkeypatch)
+        result = bake.vertex_thickness(obj, arrays, adaptive=False)
+        assert spy.used == ["FromPolygons"]
+        expected = th.thickness(arrays.vertices_mm, arrays.triangles)
+        assert np.allclose(result.mm, expected.mm, rtol=0.0, atol=1e-4) and np.allclose(result.mm, 20.0, rtol=0.02)
+    finally:
+        arrays.release()
+
+
+def test_vertex_thickness_steps(scene, bpy_module):
+    from skin_shading.blender import bake
+
+    bpy = bpy_module
+    obj = _sphere(bpy, 1.0)
+    arrays = bake.mesh_arrays(obj, bpy.context.evaluated_depsgraph_get(), 10.0)
+    try:
+        steps = bake.vertex_thickness_steps(obj, arrays, span=(0.2, 0.4))
+        fractions = []
+        while True:
+            try:
+                fractions.append(next(steps)[0])
+            except StopIteration as stop:
+                result = stop.value
+                break
+        assert fractions == sorted(fractions) and 0.2 <= fractions[0] and fractions[-1] <= 0.4 and len(fractions) > 2
+        assert np.array_equal(result.mm, bake.vertex_thickness(obj, arrays).mm)
+    finally:
+        arrays.release()
+
+
 def test_open_mesh_bake_notes_no_hits(scene, bpy_module):
     from skin_shading.blender import bake
 
@@ -560,3 +847,35 @@ def test_scanned_head_thickness(bpy_module, shared_assets):
     texels = texels[0::4]
     assert 0.005 < (texels[texels > 0] < 10.0).mean() < 0.1  # 2.5 % measured: ears, nose, lips, eyelids
     assert seconds < 20.0  # the target is 5 s (bench bake); generous here on a shared machine
+
+
+def test_scanned_head_subdivided_adaptive_against_exact(bpy_module, shared_assets):
+    """The scanned head subdivided twice (424k triangles): the bake's adaptive thickness against every
+    vertex cast, mm; the errors and times printed (evaluation.bench_core.bench_thickness_bpy times all
+    the levels)."""
+    from skin_shading.blender import bake
+    from evaluation import demo
+
+    bpy = bpy_module
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    head = demo.add_head(shared_assets)
+    modifier = head.modifiers.new("Subdivision", "SUBSURF")
+    modifier.levels = modifier.render_levels = 2
+    arrays = bake.mesh_arrays(head, bpy.context.evaluated_depsgraph_get(), demo.HEAD_MM_PER_UNIT)
+    try:
+        start = time.perf_counter()
+        exact = bake.vertex_thickness(head, arrays, adaptive=False)
+        middle = time.perf_counter()
+        adaptive = bake.vertex_thickness(head, arrays)
+        end = time.perf_counter()
+    finally:
+        arrays.release()
+    err = np.abs(adaptive.mm - exact.mm)
+    thin = exact.mm < 10.0
+    print(f"head x2: {len(err):,} vertices, exact {middle - start:.2f} s, adaptive {end - middle:.2f} s "
+          f"({adaptive.rays:,} cast); error max {err.max():.2f} mm, p99 {np.percentile(err, 99):.3f} mm; "
+          f"below 10 mm: max {err[thin].max():.2f} mm, p99 {np.percentile(err[thin], 99):.3f} mm")
+    assert adaptive.rays < 0.6 * len(err)
+    assert np.percentile(err, 99) < 0.6 and np.percentile(err[thin], 99) < 0.3
+    assert np.percentile(err[thin], 99.9) < 1.0 and (err > 5.0).mean() < 1e-3
+    assert (adaptive.hit != exact.hit).mean() < 1e-3

@@ -399,31 +399,87 @@ THICKNESS_DOC = (
     "or no hit (the ray left the mesh)")
 
 
-def vertex_thickness(obj, arrays: MeshArrays):
+def vertex_thickness(obj, arrays: MeshArrays, adaptive: bool = True):
     """core.thickness.thickness of the evaluated mesh (positions in mm, as the bake reads them: object
-    scale and modifiers included), its rays cast with Blender's BVH tree."""
+    scale and modifiers included), its rays cast with Blender's BVH tree; ``adaptive`` (default) casts
+    seeds and predicts the rest where that holds (core.thickness, "Adaptive"), else every vertex is
+    cast.  :func:`vertex_thickness_steps` run to its end."""
+    steps = vertex_thickness_steps(obj, arrays, adaptive)
+    while True:
+        try:
+            next(steps)
+        except StopIteration as stop:
+            return stop.value
+
+
+def vertex_thickness_steps(obj, arrays: MeshArrays, adaptive: bool = True, span=(0.0, 1.0)):
+    """:func:`vertex_thickness` as a generator of ``(fraction, message)`` between steps of at most about
+    a second (the fractions rise from ``span[0]`` to ``span[1]``: a bake passes its stage's share);
+    returns the ThicknessResult (``thick = yield from vertex_thickness_steps(...)``).
+
+    The tree: ``BVHTree.FromObject`` on the evaluated object (object space, built in C) when its mesh is
+    the one ``arrays`` was read from, the rays turned into object space and the distances back into
+    world mm (non-uniform scale included: a distance is measured along the world ray); else, or for a
+    mesh that does not match, ``FromPolygons`` on the world-mm arrays (slower: Python lists)."""
     from mathutils.bvhtree import BVHTree
 
     from ..core import thickness as thickness_core
 
     vertices, triangles = arrays.vertices_mm, arrays.triangles
-    normals = thickness_core.vertex_normals(vertices, triangles)
-    if np.linalg.det(np.array(obj.matrix_world, dtype=np.float64)[:3, :3]) < 0:
-        normals = -normals  # a mirroring transform turns the winding: keep the normals outward
-    finite = np.isfinite(vertices).all(axis=1)
-    bvh = BVHTree.FromPolygons(np.where(finite[:, None], vertices, 0.0).tolist(), triangles.tolist(),
-                               all_triangles=True)
-    ray_cast = bvh.ray_cast
+    matrix = np.array(obj.matrix_world, dtype=np.float64)
+    # A mirroring transform turns the winding in world space: reverse it, so the normals point outward.
+    wound = triangles[:, ::-1] if np.linalg.det(matrix[:3, :3]) < 0 else triangles
+    low, high = float(span[0]), float(span[1])
+    yield low, f"thickness: BVH tree of {len(triangles):,} triangles"
+    tree = None
+    try:
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+        mesh = obj.evaluated_get(depsgraph).data
+        if arrays.mesh is not None and len(mesh.vertices) == len(vertices) and len(mesh.loops) == len(arrays.mesh.loops):
+            co, co_read = np.empty(len(vertices) * 3, np.float32), np.empty(len(vertices) * 3, np.float32)
+            mesh.vertices.foreach_get("co", co)
+            arrays.mesh.vertices.foreach_get("co", co_read)
+            world = co.reshape(-1, 3).astype(np.float64) @ matrix[:3, :3].T + matrix[:3, 3]
+            mm_per_unit = float(np.vdot(world, vertices) / max(np.vdot(world, world), 1e-300))
+            if (np.array_equal(co, co_read) and mm_per_unit > 0
+                    and np.allclose(world * mm_per_unit, vertices, rtol=0.0, atol=1e-9 * max(np.abs(vertices).max(), 1.0))):
+                poly = np.empty(len(triangles), np.int64)
+                arrays.mesh.loop_triangles.foreach_get("polygon_index", poly)
+                first = np.full(len(arrays.mesh.polygons) + 1, -1, dtype=np.int64)  # a triangle of each face
+                first[poly[::-1]] = np.arange(len(poly))[::-1]
+                tree = BVHTree.FromObject(obj, depsgraph), np.linalg.inv(matrix), mm_per_unit, first
+    except (RuntimeError, ValueError, TypeError, AttributeError, ReferenceError):
+        tree = None
+    if tree is not None:
+        bvh, inverse, mm_per_unit, first = tree
+        ray_cast = bvh.ray_cast
 
-    def cast(origins, directions):  # no distance limit: a far hit is not a hole (no_hit_fraction)
-        out = np.full(len(origins), np.inf)
-        for i, (o, d) in enumerate(zip(origins.tolist(), directions.tolist())):
-            distance = ray_cast(o, d)[3]
-            if distance is not None:
-                out[i] = distance
-        return out
+        def cast(origins, directions):  # world mm -> object space; distances back along the world ray
+            o = (origins / mm_per_unit) @ inverse[:3, :3].T + inverse[:3, 3]
+            d = directions @ inverse[:3, :3].T
+            length = np.linalg.norm(d, axis=1)
+            hits = list(map(ray_cast, o.tolist(), (d / length[:, None]).tolist()))
+            t = np.array([h[3] if h[3] is not None else np.inf for h in hits])
+            face = np.array([h[2] if h[2] is not None else -1 for h in hits], dtype=np.int64)
+            return t / length * mm_per_unit, first[face]
+    else:
+        finite = np.isfinite(vertices).all(axis=1)
+        ray_cast = BVHTree.FromPolygons(np.where(finite[:, None], vertices, 0.0).tolist(), triangles.tolist(),
+                                        all_triangles=True).ray_cast
 
-    return thickness_core.thickness(vertices, triangles, normals, 1.0, cast)
+        def cast(origins, directions):  # no distance limit: a far hit is not a hole (no_hit_fraction)
+            hits = list(map(ray_cast, origins.tolist(), directions.tolist()))
+            return (np.array([h[3] if h[3] is not None else np.inf for h in hits]),
+                    np.array([h[2] if h[2] is not None else -1 for h in hits], dtype=np.int64))
+
+    yield low + 0.1 * (high - low), f"thickness: rays through {len(triangles):,} triangles"
+    steps = thickness_core.thickness_steps(vertices, wound, None, 1.0, cast, adaptive=adaptive)
+    while True:
+        try:
+            fraction, message = next(steps)
+        except StopIteration as stop:
+            return stop.value
+        yield low + (0.1 + 0.9 * fraction) * (high - low), message
 
 
 def _thickness_record(thick, texture, raster, arrays: MeshArrays, uv, tri_uv, notes) -> dict:

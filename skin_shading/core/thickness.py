@@ -74,6 +74,7 @@ __all__ = [
     "numpy_caster",
     "thickness",
     "thickness_stats",
+    "thickness_steps",
     "vertex_normals",
 ]
 
@@ -110,6 +111,8 @@ class ThicknessResult:
     degenerate_triangles: int = 0
     rays: int = 0
     seconds: float = 0.0
+    interpolated: int = 0
+    cast: np.ndarray | None = None
 
     @property
     def no_hit_fraction(self) -> float:
@@ -131,40 +134,61 @@ def _check(vertices, triangles):
     return v, f
 
 
-def _degenerate_triangles(v, f) -> np.ndarray:
-    """(m,) bool: zero-area or non-finite triangles."""
-    p = v[f]
+def _face_cross(v, f) -> np.ndarray:
+    """(m, 3) (p1 - p0) x (p2 - p0) per triangle, by components (the same floats as np.cross, faster)."""
+    x, y, z = np.ascontiguousarray(v.T)
+    i, j, k = f[:, 0], f[:, 1], f[:, 2]
     with np.errstate(invalid="ignore", over="ignore"):
-        area2 = np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+        ax, ay, az = x[i], y[i], z[i]
+        e1x, e1y, e1z = x[j] - ax, y[j] - ay, z[j] - az
+        e2x, e2y, e2z = x[k] - ax, y[k] - ay, z[k] - az
+        return np.stack([e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x], axis=1)
+
+
+def _degenerate_triangles(v, f, cross=None) -> np.ndarray:
+    """(m,) bool: zero-area or non-finite triangles (``cross``: :func:`_face_cross`, when at hand)."""
+    fn = _face_cross(v, f) if cross is None else cross
+    with np.errstate(invalid="ignore", over="ignore"):
+        area2 = np.sqrt(np.einsum("ij,ij->i", fn, fn))
     return ~(np.isfinite(area2) & (area2 > 0.0))
+
+
+def _accumulated_normals(f, cross, n_vertices) -> np.ndarray:
+    """(n, 3) unit sums of the finite face normals (area-weighted) around each vertex; 0 where none."""
+    fn = np.where(np.isfinite(cross).all(axis=1)[:, None], cross, 0.0)
+    corners = f.ravel()
+    n = np.stack([np.bincount(corners, np.repeat(fn[:, c], 3), n_vertices) for c in range(3)], axis=1)
+    return _unit(n)[0]
 
 
 def vertex_normals(vertices, triangles) -> np.ndarray:
     """(n, 3) unit area-weighted vertex normals (the faces' winding gives the side); zero where a
     vertex has no faces with area or its faces cancel.  Non-finite triangles are left out."""
     v, f = _check(vertices, triangles)
-    p = v[f]
-    with np.errstate(invalid="ignore", over="ignore"):
-        fn = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
-    fn[~np.isfinite(fn).all(axis=1)] = 0.0
-    n = np.stack([np.bincount(f.ravel(), np.repeat(fn[:, c], 3), len(v)) for c in range(3)], axis=1)
-    return _unit(n)[0]
+    return _accumulated_normals(f, _face_cross(v, f), len(v))
 
 
 def _unit(n):
     """(unit vectors, ok mask): rows that are zero-length or not finite become 0 and not ok."""
     with np.errstate(invalid="ignore", over="ignore"):
-        length = np.linalg.norm(n, axis=1)
-    ok = np.isfinite(length) & (length > 1e-300) & np.isfinite(n).all(axis=1)
+        length = np.sqrt(np.einsum("ij,ij->i", n, n))
+    ok = np.isfinite(length) & (length > 1e-300)
     out = np.zeros_like(n, dtype=np.float64)
     out[ok] = n[ok] / length[ok, None]
     return out, ok
 
 
+#: The offset's median edge is taken over at most this many triangles (evenly strided) on big meshes.
+_MEDIAN_TRIANGLES = 1 << 17
+
+
 def _median_edge(v, f, valid) -> float:
-    if not valid.any():
+    rows = np.flatnonzero(valid)
+    if rows.size == 0:
         return 0.0
-    p = v[f[valid]]
+    if rows.size > _MEDIAN_TRIANGLES:
+        rows = rows[::-(-rows.size // _MEDIAN_TRIANGLES)]
+    p = v[f[rows]]
     edges = np.linalg.norm(p - np.roll(p, 1, axis=1), axis=2).ravel()
     edges = edges[np.isfinite(edges) & (edges > 0)]
     return float(np.median(edges)) if edges.size else 0.0
@@ -173,9 +197,11 @@ def _median_edge(v, f, valid) -> float:
 # ------------------------------------------------------------------------------ numpy ray caster
 
 
-def numpy_caster(vertices, triangles, *, cells_per_triangle: float = 2.0):
+def numpy_caster(vertices, triangles, *, cells_per_triangle: float = 2.0, indices: bool = False):
     """``cast(origins, directions) -> distances`` on the mesh: nearest hit along each ray (t > 0, in
-    the vertices' units; ``inf`` where none), whichever side of a triangle it meets.
+    the vertices' units; ``inf`` where none), whichever side of a triangle it meets.  With
+    ``indices=True`` it returns ``(distances, triangle)``: also the index (into ``triangles``) of the
+    triangle hit, -1 where none (the form :func:`thickness` with ``adaptive=True`` makes use of).
 
     Möller-Trumbore on a uniform grid of about ``cells_per_triangle`` cells per triangle over the
     mesh's bounding box (triangles listed in every cell their bounding box touches); all rays walk the
@@ -183,11 +209,15 @@ def numpy_caster(vertices, triangles, *, cells_per_triangle: float = 2.0):
     hit nearer than the cell's far side.  Zero-area and non-finite triangles are skipped."""
     v, f = _check(vertices, triangles)
     good = ~_degenerate_triangles(v, f)
+    original = np.flatnonzero(good)
     p = v[f[good]]
     p0, e1, e2 = p[:, 0], p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
     n_tri = len(p0)
     if n_tri == 0:
-        return lambda origins, directions: np.full(len(np.asarray(origins)), np.inf)
+        def cast_nothing(origins, directions):
+            t = np.full(len(np.asarray(origins)), np.inf)
+            return (t, np.full(len(t), -1)) if indices else t
+        return cast_nothing
     lo, hi = p.min(axis=(0, 1)), p.max(axis=(0, 1))
     diag = float(np.linalg.norm(hi - lo))
     pad = 1e-6 * diag + 1e-300
@@ -244,6 +274,7 @@ def numpy_caster(vertices, triangles, *, cells_per_triangle: float = 2.0):
     def cast_chunk(o, d):
         n = len(o)
         best = np.full(n, np.inf)
+        best_tri = np.full(n, -1)
         with np.errstate(divide="ignore", invalid="ignore"):
             inv_d = 1.0 / d
             t_a, t_b = (lo - o) * inv_d, (hi - o) * inv_d
@@ -252,7 +283,7 @@ def numpy_caster(vertices, triangles, *, cells_per_triangle: float = 2.0):
         t_enter = np.maximum(t_near, 0.0)
         alive = np.flatnonzero(np.isfinite(t_enter) & (t_enter <= t_far))
         if alive.size == 0:
-            return best
+            return best, best_tri
         o, d, inv_d, t_enter = o[alive], d[alive], inv_d[alive], t_enter[alive]
         start = o + t_enter[:, None] * d
         c = np.clip(np.floor((start - lo) / h).astype(np.int64), 0, dims - 1)
@@ -273,6 +304,9 @@ def numpy_caster(vertices, triangles, *, cells_per_triangle: float = 2.0):
                 tri = cell_tris[cell_start[cid[has]].repeat(reps) + offs]
                 t = intersect(o[pair_ray], d[pair_ray], tri)
                 np.minimum.at(best, ray[pair_ray], t)
+                if indices:
+                    won = np.isfinite(t) & (t == best[ray[pair_ray]])
+                    best_tri[ray[pair_ray][won]] = tri[won]
             t_exit = t_max.min(axis=1)
             axis = t_max.argmin(axis=1)
             rows = np.arange(len(ray))
@@ -281,14 +315,17 @@ def numpy_caster(vertices, triangles, *, cells_per_triangle: float = 2.0):
             inside = ((c >= 0) & (c < dims)).all(axis=1)
             keep = np.flatnonzero(inside & (best[ray] > t_exit) & np.isfinite(t_exit))
             ray, o, d, c, step, t_max, t_delta = (x[keep] for x in (ray, o, d, c, step, t_max, t_delta))
-        return best
+        return best, best_tri
 
     def cast(origins, directions):
         o = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
         d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
         out = np.full(len(o), np.inf)
+        out_tri = np.full(len(o), -1)
         for s in range(0, len(o), _RAY_CHUNK):
-            out[s:s + _RAY_CHUNK] = cast_chunk(o[s:s + _RAY_CHUNK], d[s:s + _RAY_CHUNK])
+            out[s:s + _RAY_CHUNK], out_tri[s:s + _RAY_CHUNK] = cast_chunk(o[s:s + _RAY_CHUNK], d[s:s + _RAY_CHUNK])
+        if indices:
+            return out, np.where(out_tri >= 0, original[np.maximum(out_tri, 0)], -1)
         return out
 
     cast.grid = tuple(int(x) for x in dims)
@@ -298,14 +335,17 @@ def numpy_caster(vertices, triangles, *, cells_per_triangle: float = 2.0):
 # ------------------------------------------------------------------------------ thickness
 
 
-def _prepare(vertices, triangles, normals, mm_per_unit, cast, offset):
+def _prepare(vertices, triangles, normals, mm_per_unit, cast, offset, *, indices=False):
+    """Checked arrays, unit normals, the ok mask, the offset, the caster (default: the numpy one, with
+    triangle indices when asked) and the face cross products (:func:`_face_cross`)."""
     v, f = _check(vertices, triangles)
     mm_per_unit = float(mm_per_unit)
     if not (math.isfinite(mm_per_unit) and mm_per_unit > 0):
         raise ValueError(f"mm_per_unit must be positive and finite, got {mm_per_unit!r}")
-    bad_tri = _degenerate_triangles(v, f)
+    cross = _face_cross(v, f)
+    bad_tri = _degenerate_triangles(v, f, cross)
     if normals is None:
-        normals = vertex_normals(v, f)
+        normals = _accumulated_normals(f, cross, len(v))
     normals = np.asarray(normals, dtype=np.float64)
     if normals.shape != v.shape:
         raise ValueError(f"normals must be (n, 3) like the vertices, got shape {normals.shape}")
@@ -316,16 +356,27 @@ def _prepare(vertices, triangles, normals, mm_per_unit, cast, offset):
         if not offset > 0:
             offset = 1e-9
     if cast is None:
-        cast = numpy_caster(v, f)
-    return v, f, n, ok, mm_per_unit, cast, float(offset), int(bad_tri.sum())
+        cast = numpy_caster(v, f, indices=indices)
+    return v, f, n, ok, mm_per_unit, cast, float(offset), int(bad_tri.sum()), cross
 
 
 def _cast(cast, origins, directions):
-    t = np.asarray(cast(origins, directions), dtype=np.float64).reshape(-1)
+    """(t, triangle) of one call to the caster: t >= 0 or inf; triangle -1 where none or not given."""
+    out = cast(origins, directions)
+    tri = None
+    if isinstance(out, tuple):
+        out, tri = out
+    t = np.asarray(out, dtype=np.float64).reshape(-1)
     if t.shape[0] != len(origins):
         raise ValueError(f"the ray caster returned {t.shape[0]} distances for {len(origins)} rays")
     with np.errstate(invalid="ignore"):
-        return np.where(np.isfinite(t) & (t >= 0.0), t, np.inf)
+        t = np.where(np.isfinite(t) & (t >= 0.0), t, np.inf)
+    if tri is None:
+        return t, np.full(len(t), -1)
+    tri = np.asarray(tri).reshape(-1)
+    if tri.shape[0] != len(origins):
+        raise ValueError(f"the ray caster returned {tri.shape[0]} triangles for {len(origins)} rays")
+    return t, np.where(np.isfinite(t), tri.astype(np.int64, copy=False), -1)
 
 
 def _turned(directions, azimuth):
@@ -338,40 +389,305 @@ def _turned(directions, azimuth):
     return d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
-def _chords(cast, origins, directions, offset, mm_per_unit):
-    """(mm clamped to [0, NO_HIT_MM], hit at any distance) for rays started ``offset`` inside: the
-    nearest hit of each ray and its turned copy, misses retried (see JITTER_RAD)."""
+def _nearest_hits(cast, origins, directions, accept=None):
+    """(t, triangle, direction) for rays from ``origins``: the nearest hit of each ray and of its copy
+    turned by JITTER_RAD, a ray that misses both cast twice more turned to other sides.  t in the
+    vertices' units (inf: no hit), triangle the index of the one hit (-1: none, or the caster does not
+    tell), direction the unit direction of the cast that counted.  ``accept(t, rows) -> bool mask``, if
+    given, marks the rays whose first hit is kept as it is (no turned copy cast)."""
     if len(origins) == 0:
-        return np.zeros(0), np.zeros(0, dtype=bool)
-    t = np.minimum(_cast(cast, origins, directions), _cast(cast, origins, _turned(directions, 0.0)))
+        return np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+    t, tri = _cast(cast, origins, directions)
+    used = directions.copy()
+    rows = np.arange(len(t)) if accept is None else np.flatnonzero(~accept(t, np.arange(len(t))))
+    if rows.size:
+        turned = _turned(directions[rows], 0.0)
+        t2, tri2 = _cast(cast, origins[rows], turned)
+        second = t2 < t[rows]
+        t[rows[second]], tri[rows[second]] = t2[second], tri2[second]
+        used[rows[second]] = turned[second]
     for azimuth in (2.0 * math.pi / 3.0, 4.0 * math.pi / 3.0):
-        miss = np.flatnonzero(np.isinf(t))
+        miss = rows[np.isinf(t[rows])]
         if miss.size == 0:
             break
-        t[miss] = _cast(cast, origins[miss], _turned(directions[miss], azimuth))
+        d = _turned(directions[miss], azimuth)
+        t[miss], tri[miss] = _cast(cast, origins[miss], d)
+        used[miss] = d
+    return t, tri, used
+
+
+def _spatial_order(points) -> np.ndarray:
+    """Indices that sort the points along a Morton (Z-order) curve, 2^10 cells an axis: rays cast in
+    this order reuse the ray caster's memory (Blender's BVH tree: 1.5 to 2 times faster than in vertex
+    order on the subdivided head)."""
+    if len(points) < 2:
+        return np.arange(len(points))
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    q = ((points - lo) * (1023.0 / max(float((hi - lo).max()), 1e-300))).astype(np.int64)
+    code = np.zeros(len(points), dtype=np.int64)
+    for bit in range(10):
+        for axis in range(3):
+            code |= ((q[:, axis] >> bit) & 1) << (3 * bit + axis)
+    return np.argsort(code, kind="stable")
+
+
+def _to_mm(t, offset, mm_per_unit):
+    """(mm clamped to [0, NO_HIT_MM], hit) of distances t (vertex units from the offset origins)."""
     with np.errstate(invalid="ignore", over="ignore"):
         mm = (t + offset) * mm_per_unit
     hit = np.isfinite(mm)
     return np.where(hit, np.clip(mm, 0.0, NO_HIT_MM), NO_HIT_MM), hit
 
 
+def _chords(cast, origins, directions, offset, mm_per_unit):
+    """(mm clamped to [0, NO_HIT_MM], hit at any distance) for rays started ``offset`` inside: the
+    nearest hit of each ray and its turned copy, misses retried (see JITTER_RAD)."""
+    return _to_mm(_nearest_hits(cast, origins, directions)[0], offset, mm_per_unit)
+
+
+#: thickness(adaptive=True): the coarsest seed spacing (mm on the surface, as voxels of this size), and
+#: the tolerance a seed's prediction of its neighbouring seeds must meet, |error| <= TOLERANCE_MM +
+#: TOLERANCE_REL x thickness (0.2 mm at 0 mm, 0.7 mm at 10 mm: see the module docstring).
+ADAPTIVE_SPACING_MM = 4.0
+ADAPTIVE_TOLERANCE_MM = 0.2
+ADAPTIVE_TOLERANCE_REL = 0.05
+#: Rays per call to the caster between two steps of thickness_steps (about 0.3 s with Blender's BVH tree).
+CAST_CHUNK = 1 << 15
+#: Refinement levels (the spacing halves each): after the last one every vertex left is cast.
+_MAX_LEVELS = 14
+#: Where the seeds of a level would be more than this fraction of its vertices, every one of them is cast.
+_SEED_FRACTION = 0.5
+#: A prediction along a ray within this cosine of the far surface's plane is not trusted (the seed's value is taken).
+_GRAZING_COS = 0.05
+_SKIP_TURNED = True
+
+
+def _run(steps):
+    """Drive a generator of (fraction, message) steps to its end; its return value."""
+    while True:
+        try:
+            next(steps)
+        except StopIteration as stop:
+            return stop.value
+
+
 def thickness(vertices, triangles, normals=None, mm_per_unit: float = 1.0, cast=None, *,
-              offset: float | None = None) -> ThicknessResult:
+              offset: float | None = None, adaptive: bool = False, spacing_mm: float = ADAPTIVE_SPACING_MM,
+              tolerance_mm: float = ADAPTIVE_TOLERANCE_MM,
+              tolerance_rel: float = ADAPTIVE_TOLERANCE_REL) -> ThicknessResult:
     """Per-vertex distance through the mesh along the inward normal, mm (see the module docstring).
 
     ``vertices`` (n, 3) in Blender units (or any unit: ``mm_per_unit`` converts), ``triangles`` (m, 3)
     vertex indices, ``normals`` (n, 3) outward vertex normals (default: :func:`vertex_normals`),
     ``cast`` a ray caster on the same vertices (default: :func:`numpy_caster`), ``offset`` how far
     inside (vertex units) the rays start (default 1e-3 of the median edge).  Raises ValueError on
-    arrays of the wrong shape or a bad ``mm_per_unit``; bad geometry gives NO_HIT_MM and counts."""
+    arrays of the wrong shape or a bad ``mm_per_unit``; bad geometry gives NO_HIT_MM and counts.
+
+    ``adaptive=False`` (the exact path) casts every vertex.  ``adaptive=True`` casts seeds and
+    predicts the other vertices from them, casting where the predictions fail (the module docstring,
+    "Adaptive"); ``spacing_mm``, ``tolerance_mm`` and ``tolerance_rel`` tune it.  The same as running
+    :func:`thickness_steps` to its end."""
+    return _run(thickness_steps(vertices, triangles, normals, mm_per_unit, cast, offset=offset, adaptive=adaptive,
+                                spacing_mm=spacing_mm, tolerance_mm=tolerance_mm, tolerance_rel=tolerance_rel))
+
+
+def thickness_steps(vertices, triangles, normals=None, mm_per_unit: float = 1.0, cast=None, *,
+                    offset: float | None = None, adaptive: bool = False, spacing_mm: float = ADAPTIVE_SPACING_MM,
+                    tolerance_mm: float = ADAPTIVE_TOLERANCE_MM, tolerance_rel: float = ADAPTIVE_TOLERANCE_REL):
+    """:func:`thickness` as a generator: yields ``(fraction, message)`` (fraction in [0, 1], not
+    decreasing) between chunks of at most :data:`CAST_CHUNK` rays, so that a caller can keep a UI
+    responsive or stop; returns the ThicknessResult (``StopIteration.value``; ``yield from`` gives it).
+    Arguments as :func:`thickness`; the ValueErrors are raised at the first ``next``."""
     start = time.perf_counter()
-    v, f, n, ok, mm_per_unit, cast, offset, bad_tri = _prepare(vertices, triangles, normals, mm_per_unit,
-                                                               cast, offset)
-    mm = np.full(len(v), NO_HIT_MM)
-    hit = np.zeros(len(v), dtype=bool)
-    idx = np.flatnonzero(ok)
-    mm[idx], hit[idx] = _chords(cast, v[idx] - offset * n[idx], -n[idx], offset, mm_per_unit)
-    return ThicknessResult(mm, hit, int((~ok).sum()), bad_tri, len(idx), time.perf_counter() - start)
+    spacing_mm, tolerance_mm, tolerance_rel = float(spacing_mm), float(tolerance_mm), float(tolerance_rel)
+    if adaptive and not (math.isfinite(spacing_mm) and spacing_mm > 0):
+        raise ValueError(f"spacing_mm must be positive and finite, got {spacing_mm!r}")
+    if adaptive and not (tolerance_mm >= 0 and tolerance_rel >= 0):
+        raise ValueError(f"tolerances must be >= 0, got {tolerance_mm!r} mm and {tolerance_rel!r}")
+    v, f, n, ok, mm_per_unit, cast, offset, bad_tri, cross = _prepare(vertices, triangles, normals, mm_per_unit,
+                                                                      cast, offset, indices=adaptive)
+    state = _Rays(v, n, ok, offset, mm_per_unit, cast, cross)
+    yield 0.0, f"thickness: {int(ok.sum()):,} rays"
+    if adaptive:
+        yield from _adaptive_steps(state, f, spacing_mm, tolerance_mm, tolerance_rel)
+    else:
+        yield from state.cast_steps(np.flatnonzero(ok), 0.0, 1.0, "rays")
+    interpolated = int((ok & ~state.done).sum())
+    return ThicknessResult(state.mm, state.hit, int((~ok).sum()), bad_tri, int(state.done.sum()),
+                           time.perf_counter() - start, interpolated, state.done)
+
+
+class _Rays:
+    """The rays of the vertices (from ``offset`` inside along -N) and what casting them found."""
+
+    def __init__(self, v, n, ok, offset, mm_per_unit, cast, cross):
+        self.ok, self.offset, self.mm_per_unit, self.cast, self.cross = ok, offset, mm_per_unit, cast, cross
+        self.vertices = v
+        self.origins = v - offset * n
+        self.directions = -n
+        nv = len(v)
+        self.mm = np.full(nv, NO_HIT_MM)
+        self.hit = np.zeros(nv, dtype=bool)
+        self.done = np.zeros(nv, dtype=bool)  # cast (the exact value)
+        self.point = np.full((nv, 3), np.nan)  # where the ray that counted met the surface (vertex units)
+        self.plane = np.full((nv, 3), np.nan)  # the unit normal of the triangle it met (nan: unknown)
+        self.fraction = 0.0
+
+    def cast_steps(self, idx, low, high, what, expected=None, tolerance=None):
+        """Cast the vertices ``idx`` (as the exact path: _nearest_hits) in chunks, in spatial order,
+        yielding fractions from ``low`` to ``high``.  With ``expected`` (mm, hit) per vertex of idx and a
+        ``tolerance(a, b)`` in mm: a first hit that meets the expectation within it is kept without
+        casting the turned copy."""
+        total = len(idx)
+        order = _spatial_order(self.vertices[idx])
+        idx = idx[order]
+        if expected is not None:
+            expected = (expected[0][order], expected[1][order])
+        for s in range(0, total, CAST_CHUNK):
+            chunk = idx[s:s + CAST_CHUNK]
+            accept = None
+            if expected is not None:
+                want_mm, want_hit = expected[0][s:s + CAST_CHUNK], expected[1][s:s + CAST_CHUNK]
+
+                def accept(t, rows, want_mm=want_mm, want_hit=want_hit):
+                    got, hit = _to_mm(t, self.offset, self.mm_per_unit)
+                    return hit & want_hit[rows] & (np.abs(got - want_mm[rows]) <= tolerance(got, want_mm[rows]))
+            t, tri, used = _nearest_hits(self.cast, self.origins[chunk], self.directions[chunk], accept)
+            self.mm[chunk], self.hit[chunk] = _to_mm(t, self.offset, self.mm_per_unit)
+            self.done[chunk] = True
+            with np.errstate(invalid="ignore", over="ignore"):
+                self.point[chunk] = self.origins[chunk] + t[:, None] * used
+            known = tri >= 0
+            if known.any():
+                normal, good = _unit(self.cross[tri[known]])
+                self.plane[chunk[known]] = np.where(good[:, None], normal, np.nan)
+            self.fraction = max(self.fraction, low + (high - low) * min(s + len(chunk), total) / max(total, 1))
+            yield self.fraction, f"thickness: {min(s + len(chunk), total):,} of {total:,} {what}"
+
+    def predict(self, seed, x):
+        """(mm, hit) of the vertices ``x`` predicted from the hits of the cast vertices ``seed``: where
+        x's ray meets the plane of the triangle seed's ray met (clamped as the values), else seed's value."""
+        m = self.plane[seed]
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            den = np.einsum("ij,ij->i", self.directions[x], m)
+            t = np.einsum("ij,ij->i", self.point[seed] - self.origins[x], m) / den
+            mm = (t + self.offset) * self.mm_per_unit
+            good = self.hit[seed] & np.isfinite(mm) & (t > 0) & (np.abs(den) > _GRAZING_COS)
+        return np.where(good, np.clip(mm, 0.0, NO_HIT_MM), self.mm[seed]), self.hit[seed]
+
+
+def _normal_bins(n) -> np.ndarray:
+    """One of 24 bins per unit normal: the axis of its largest component and the signs of all three
+    (opposite normals always fall in different bins)."""
+    a = np.abs(n)
+    axis = np.where(a[:, 0] >= np.maximum(a[:, 1], a[:, 2]), 0, np.where(a[:, 1] >= a[:, 2], 1, 2))
+    return axis * 8 + (n[:, 0] > 0) * 4 + (n[:, 1] > 0) * 2 + (n[:, 2] > 0)
+
+
+def _clusters(p, bins, h, lo, prefer):
+    """Cluster the points ``p`` (mm) by voxels of side ``h`` and normal bin: (position of each point's
+    representative in ``p``, each point's cluster size), the representative being a ``prefer``-red point
+    when the cluster has one, else the point nearest the voxel's centre; None when the voxel grid is
+    too fine to index."""
+    cell = (p - lo) / h
+    q = np.floor(cell).astype(np.int64)
+    dims = q.max(axis=0) + 1 if len(q) else np.ones(3, dtype=np.int64)
+    if float(dims[0]) * float(dims[1]) * float(dims[2]) * 24.0 >= 2.0**62:
+        return None
+    key = ((q[:, 0] * dims[1] + q[:, 1]) * dims[2] + q[:, 2]) * 24 + bins
+    cell -= q
+    cell -= 0.5
+    rank = np.where(prefer, -1.0, np.einsum("ij,ij->i", cell, cell))
+    del cell, q
+    order = np.argsort(key)
+    sorted_key = key[order]
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = sorted_key[1:] != sorted_key[:-1]
+    del sorted_key, key
+    cluster = np.cumsum(first) - 1
+    starts = np.flatnonzero(first)
+    counts = np.diff(np.append(starts, len(order)))
+    ranked = rank[order]
+    best = np.flatnonzero(ranked == np.minimum.reduceat(ranked, starts)[cluster])
+    best = best[np.append(True, cluster[best[1:]] != cluster[best[:-1]])]
+    rep, size = np.empty(len(p), dtype=np.int64), np.empty(len(p), dtype=np.int64)
+    rep[order] = order[best][cluster]
+    size[order] = counts[cluster]
+    return rep, size
+
+
+def _adaptive_steps(rays: _Rays, f, spacing_mm, tolerance_mm, tolerance_rel):
+    """The adaptive path (module docstring, "Adaptive"): fills ``rays`` (cast vertices exact, the
+    others predicted from their seed)."""
+    ok = rays.ok
+    nv = len(ok)
+    total = int(ok.sum())
+    if total == 0:
+        return
+    # Each edge once (a < b; on a boundary half of the edges may be left out: their ends stay linked).
+    a, b = f.ravel(), f[:, [1, 2, 0]].ravel()
+    keep = (a < b) & ok[a] & ok[b]
+    edge_a, edge_b = a[keep], b[keep]
+    del a, b, keep
+    pm = rays.vertices * rays.mm_per_unit  # mm: the spacing is in mm
+    bins = _normal_bins(-rays.directions)
+    lo = pm[ok].min(axis=0)
+    group = np.arange(nv)  # the cast vertex each vertex takes its value from
+    size = np.ones(nv, dtype=np.int64)  # each seed's group size
+    active = ok.copy()
+    h = spacing_mm
+    for level in range(_MAX_LEVELS + 1):
+        idx = np.flatnonzero(active)
+        if idx.size == 0:
+            break
+        clusters = _clusters(pm[idx], bins[idx], h, lo, rays.done[idx]) if level < _MAX_LEVELS else None
+        if clusters is None:
+            rep, sizes = idx, np.ones(len(idx), dtype=np.int64)
+        else:
+            rep, sizes = idx[clusters[0]], clusters[1]
+            if np.count_nonzero(rep == idx) > _SEED_FRACTION * len(idx):
+                clusters = None  # seeds would be most of the vertices (a coarse mesh, or the last level)
+                rep, sizes = idx, np.ones(len(idx), dtype=np.int64)
+        is_seed = np.zeros(nv, dtype=bool)
+        is_seed[rep] = True
+        seeds = np.flatnonzero(is_seed & ~rays.done)
+        del is_seed
+        # Progress: the vertices settled before this level, and half of what is left for its rays.
+        low = max(rays.fraction, 1.0 - len(idx) / total)
+        yield low, f"thickness: {len(seeds):,} seeds at {h:.3g} mm for {len(idx):,} vertices"
+        expected = rays.predict(group[seeds], seeds) if level > 0 and _SKIP_TURNED else None
+        yield from rays.cast_steps(seeds, low, low + 0.5 * (1.0 - low), f"rays at {h:.3g} mm", expected,
+                                   lambda x, y: 0.5 * (tolerance_mm + tolerance_rel * np.minimum(x, y)))
+        group[idx] = rep
+        size[rep] = sizes
+        if clusters is None or (sizes == 1).all():
+            break
+        # Check every pair of neighbouring groups that touches the active region, both ways: a seed's
+        # plane must predict the other seed's exact value (and whether it hit); a group whose seed fails
+        # is split at half the spacing next level (a settled one is opened again).
+        touch = active[edge_a] | active[edge_b]
+        ga, gb = group[edge_a[touch]], group[edge_b[touch]]
+        cross = ga != gb
+        pair = np.sort(np.minimum(ga[cross], gb[cross]) * nv + np.maximum(ga[cross], gb[cross]))
+        pair = pair[np.append(True, pair[1:] != pair[:-1])] if pair.size else pair
+        ga, gb = pair // nv, pair % nv
+        del touch, cross, pair
+        marked = np.zeros(nv, dtype=bool)
+        for seed, other in ((ga, gb), (gb, ga)):  # a group of one vertex is exact: nothing to check
+            split = size[seed] > 1
+            seed, other = seed[split], other[split]
+            predicted, _ = rays.predict(seed, other)
+            value = rays.mm[other]
+            fail = (rays.hit[seed] != rays.hit[other]) | (
+                np.abs(predicted - value) > tolerance_mm + tolerance_rel * np.minimum(predicted, value))
+            marked[seed[fail]] = True
+        active = ok & marked[group]
+        h *= 0.5
+    rest = np.flatnonzero(ok & ~rays.done)
+    if rest.size:
+        rays.mm[rest], rays.hit[rest] = rays.predict(group[rest], rest)
+    rays.fraction = 1.0
+    yield 1.0, f"thickness: {int(rays.done.sum()):,} of {total:,} vertices cast, the others predicted"
 
 
 def cone_directions(n_rays: int = LOCAL_RAYS, cone_deg: float = LOCAL_CONE_DEG) -> np.ndarray:
@@ -398,8 +714,8 @@ def local_thickness(vertices, triangles, normals=None, mm_per_unit: float = 1.0,
     as NO_HIT_MM in the mean; ``hit`` is true where at least one ray met a surface.  The spiral is
     turned by a fixed per-vertex angle, so neighbouring vertices sample different directions."""
     start = time.perf_counter()
-    v, f, n, ok, mm_per_unit, cast, offset, bad_tri = _prepare(vertices, triangles, normals, mm_per_unit,
-                                                               cast, offset)
+    v, f, n, ok, mm_per_unit, cast, offset, bad_tri, _ = _prepare(vertices, triangles, normals, mm_per_unit,
+                                                                  cast, offset)
     local = cone_directions(n_rays, cone_deg)
     idx = np.flatnonzero(ok)
     axis = -n[idx]
