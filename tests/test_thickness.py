@@ -367,6 +367,11 @@ def test_adaptive_on_a_coarse_mesh_casts_every_vertex():
     exact, adaptive = th.thickness(v, f), th.thickness(v, f, adaptive=True)
     assert adaptive.rays == len(v) and adaptive.interpolated == 0 and adaptive.cast.all()
     assert np.array_equal(adaptive.mm, exact.mm) and np.array_equal(adaptive.hit, exact.hit)
+    # Two spheres 10 km apart: too far apart for the seeds' voxel grid (2^19 voxels across), all cast.
+    v, f = meshgen.icosphere(10.0, 2)
+    v, f = _join((v, f), (v + [1e7, 0.0, 0.0], f))
+    exact, adaptive = th.thickness(v, f), th.thickness(v, f, adaptive=True)
+    assert adaptive.rays == len(v) and np.array_equal(adaptive.mm, exact.mm)
 
 
 @pytest.mark.parametrize("shape", ["sphere", "slab", "shell"])

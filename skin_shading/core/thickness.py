@@ -48,11 +48,52 @@ Failure modes (none raises on bad geometry; every value stays finite):
 
 Ray casting.  Pass ``cast(origins, directions) -> distances`` (float arrays (n, 3), unit
 directions; distance to the first hit along the ray, ``inf`` or ``nan`` where none) to use another
-ray caster, e.g. Blender's ``mathutils.bvhtree.BVHTree.ray_cast``.  Without it :func:`numpy_caster`
-is used: Moller-Trumbore on a uniform grid, traversed by all rays at once (3-D DDA).  On 2 cores
-(``evaluation.bench_core.bench_thickness``, one ray per vertex of an icosphere) it takes about 0.2 s
-for 20,000 triangles, 1.1 s for 80,000 and 8 s for 330,000: enough for tests and small meshes; the
-bakes use Blender's BVH tree (about 0.1 s for the scanned head: 9,300 vertices, each ray cast twice).
+ray caster, e.g. Blender's ``mathutils.bvhtree.BVHTree.ray_cast``; it may return ``(distances,
+triangles)``, the index into ``triangles`` of the one hit (-1 where none), which the adaptive path
+uses (below).  Without it :func:`numpy_caster` is used: Moller-Trumbore on a uniform grid, traversed
+by all rays at once (3-D DDA).  On 2 cores (``evaluation.bench_core.bench_thickness``, one ray per
+vertex of an icosphere) it takes about 0.2 s for 20,000 triangles, 1.1 s for 80,000 and 8 s for
+330,000: enough for tests and small meshes; the bakes use Blender's BVH tree (about 0.1 s for the
+scanned head: 9,300 vertices, each ray cast twice).  The rays go to the caster in chunks of
+:data:`CAST_CHUNK`, each in Morton order of its vertices (Blender's tree answers rays that start near
+each other 1.5 to 2 times faster: on the head subdivided three times, 3.8 us a ray against 5 to 6.6 us
+in vertex order and 13 us for rays 4 mm apart).  :func:`thickness_steps` yields between chunks.
+
+Adaptive (``thickness(..., adaptive=True)``, what the bake uses).  Casting every vertex costs a BVH
+query per ray, twice (JITTER_RAD); on a mesh much finer than the thickness varies most of them are
+predictable from their neighbours.  The adaptive path casts seeds and predicts the rest:
+
+1. Seeds.  The vertices are clustered by voxels of ``spacing_mm`` (4 mm) and by normal (24 bins: the
+   axis of the largest component and the three signs, so the two sides of a thin part, an ear, never
+   share a cluster); each cluster's seed is its vertex nearest the voxel's centre, cast exactly as the
+   exact path casts (same offset, the turned copy, the retries).
+2. Prediction.  A vertex takes the distance at which its own ray meets the plane of the triangle its
+   seed's ray met (a first-order model of the far side: exact through a slab, off by r a^2 / 2 on a
+   sphere of radius r for seeds a radians apart), clamped as the values; the seed's value where that
+   plane is within 3 degrees of the ray or the caster gives no triangles; its seed's hit/no-hit.
+3. Check and refinement.  For every pair of clusters that share a mesh edge, each seed's plane must
+   predict the other seed's exact value within ``tolerance_mm + tolerance_rel * d`` (0.2 mm + 5 %: 0.45
+   mm at 5 mm, 0.7 mm at 10 mm, where transmission is read; 5 mm at 100 mm) and agree on whether it hit.
+   A cluster whose seed fails is split into voxels of half the size, with new seeds, next level (a
+   settled one next to it is opened again when its own seed fails a new one); down to 4 mm / 2^12,
+   or until a level's seeds would be most of its vertices, where every vertex left is cast.  So the
+   values are cast where the thickness varies faster than the tolerance at the local spacing (thin
+   parts' rims, the edges of what a ray meets inside) and predicted where it is smooth.  On a mesh too
+   coarse for the spacing (seeds would be half the vertices) every vertex is cast: the exact path.
+   A seed of a refinement level whose first hit meets its prediction (within the tolerance) keeps it
+   without the turned copy (a ray that slipped through an edge meets no prediction); it differs from
+   the exact path's value by what turning the ray by JITTER_RAD does (about 1e-4 of the distance).
+
+Failure modes of the adaptive path: a feature smaller than the local spacing that no seed's ray sees
+(a thin spot between seeds that agree with each other) takes its neighbours' values; a vertex whose
+predicted ray meets another surface than its seed's (an occluder between them) is wrong by the
+difference until a seed near it disagrees.  Against the exact path (``evaluation.bench_core.
+bench_thickness_bpy``, the scanned head subdivided three times, 852,272 vertices): 28 % cast; the
+99th percentile of the error 0.38 mm (0.16 mm where the exact value is below 10 mm, 0.32 mm for the
+99.9th), some 150 vertices (0.02 %) off by more than 5 mm, the worst 93 mm (a ray that grazes an edge
+inside); 30 vertices with another hit/no-hit.  Analytic shapes (tests/test_thickness.py): a sphere
+of radius 10 within 0.42 mm of the exact path (2r = 20 mm), a slab within 0.006 mm, a 2 mm shell with a
+bump within 0.15 mm, an ear-like fin 2 mm thick next to a 30 mm body exact on its faces.
 """
 
 from __future__ import annotations
@@ -103,7 +144,10 @@ class ThicknessResult:
 
     ``hit``: the vertex's ray met a surface, at any distance (local thickness: at least one of its
     rays did).  ``degenerate_vertices``: vertices that cast no ray (zero or non-finite normal or position).
-    ``degenerate_triangles``: zero-area or non-finite triangles (skipped by the numpy caster)."""
+    ``degenerate_triangles``: zero-area or non-finite triangles (skipped by the numpy caster).
+    ``rays``: the vertices cast (local thickness: the rays).  ``interpolated``: the vertices whose value
+    the adaptive path predicted instead (0 on the exact path); ``cast`` (bool per vertex, or None for
+    local thickness): which were cast."""
 
     mm: np.ndarray
     hit: np.ndarray
@@ -451,15 +495,22 @@ def _chords(cast, origins, directions, offset, mm_per_unit):
 ADAPTIVE_SPACING_MM = 4.0
 ADAPTIVE_TOLERANCE_MM = 0.2
 ADAPTIVE_TOLERANCE_REL = 0.05
-#: Rays per call to the caster between two steps of thickness_steps (about 0.3 s with Blender's BVH tree).
+#: Rays per call to the caster between two steps of thickness_steps (0.2 to 0.5 s with Blender's BVH tree).
 CAST_CHUNK = 1 << 15
 #: Refinement levels (the spacing halves each): after the last one every vertex left is cast.
-_MAX_LEVELS = 14
-#: Where the seeds of a level would be more than this fraction of its vertices, every one of them is cast.
-_SEED_FRACTION = 0.5
+_MAX_LEVELS = 12
+#: With no more than this many vertices (nor 5 % of them) left to settle after the first level, they are cast.
+_FEW = 2048
+#: Where the seeds of a level would be more than this fraction of its vertices, every one of them is cast
+#: (the first level: a mesh too coarse for the spacing is cast as on the exact path).
+_SEED_FRACTION = 0.9
+_FIRST_SEED_FRACTION = 0.5
 #: A prediction along a ray within this cosine of the far surface's plane is not trusted (the seed's value is taken).
 _GRAZING_COS = 0.05
+#: Seeds of the refinement levels keep a first hit that meets their prediction within this fraction of the
+#: tolerance, without casting the turned copy (False: every ray cast as on the exact path).
 _SKIP_TURNED = True
+_ACCEPT = 1.0
 
 
 def _run(steps):
@@ -584,36 +635,61 @@ def _normal_bins(n) -> np.ndarray:
     return axis * 8 + (n[:, 0] > 0) * 4 + (n[:, 1] > 0) * 2 + (n[:, 2] > 0)
 
 
-def _clusters(p, bins, h, lo, prefer):
-    """Cluster the points ``p`` (mm) by voxels of side ``h`` and normal bin: (position of each point's
-    representative in ``p``, each point's cluster size), the representative being a ``prefer``-red point
-    when the cluster has one, else the point nearest the voxel's centre; None when the voxel grid is
-    too fine to index."""
-    cell = (p - lo) / h
-    q = np.floor(cell).astype(np.int64)
-    dims = q.max(axis=0) + 1 if len(q) else np.ones(3, dtype=np.int64)
-    if float(dims[0]) * float(dims[1]) * float(dims[2]) * 24.0 >= 2.0**62:
-        return None
-    key = ((q[:, 0] * dims[1] + q[:, 1]) * dims[2] + q[:, 2]) * 24 + bins
-    cell -= q
-    cell -= 0.5
-    rank = np.where(prefer, -1.0, np.einsum("ij,ij->i", cell, cell))
-    del cell, q
-    order = np.argsort(key)
-    sorted_key = key[order]
-    first = np.ones(len(order), dtype=bool)
-    first[1:] = sorted_key[1:] != sorted_key[:-1]
-    del sorted_key, key
-    cluster = np.cumsum(first) - 1
-    starts = np.flatnonzero(first)
-    counts = np.diff(np.append(starts, len(order)))
-    ranked = rank[order]
-    best = np.flatnonzero(ranked == np.minimum.reduceat(ranked, starts)[cluster])
-    best = best[np.append(True, cluster[best[1:]] != cluster[best[:-1]])]
-    rep, size = np.empty(len(p), dtype=np.int64), np.empty(len(p), dtype=np.int64)
-    rep[order] = order[best][cluster]
-    size[order] = counts[cluster]
-    return rep, size
+def _spread_bits(x):
+    """The low 21 bits of each integer spread to every third bit (for a Morton code)."""
+    x = x & 0x1FFFFF
+    x = (x | (x << 32)) & 0x1F00000000FFFF
+    x = (x | (x << 16)) & 0x1F0000FF0000FF
+    x = (x | (x << 8)) & 0x100F00F00F00F00F
+    x = (x | (x << 4)) & 0x10C30C30C30C30C3
+    return (x | (x << 2)) & 0x1249249249249249
+
+
+class _Voxels:
+    """The vertices sorted once by normal bin and Morton code of a fine voxel grid, so that the clusters
+    of every level (voxels of side ``fine * 2^(levels - k)`` and normal bin) are runs of that order."""
+
+    #: Bits per axis of the fine grid (3 x 19 + 5 bits of normal bin fit an int64).
+    BITS = 19
+
+    def __init__(self, pm, bins, ok, spacing_mm, max_levels):
+        self.lo = pm[ok].min(axis=0)
+        extent = float((pm[ok].max(axis=0) - self.lo).max())
+        # The number of halvings the fine grid allows (0: only the first level, at spacing_mm).
+        room = (2**self.BITS - 1) * spacing_mm / max(extent, 1e-300)
+        self.levels = int(min(max_levels, math.floor(math.log2(room)))) if room >= 1.0 else -1
+        if self.levels < 0:
+            return
+        self.fine = spacing_mm / 2.0**self.levels
+        idx = np.flatnonzero(ok)
+        cells = (pm[idx] - self.lo) / self.fine  # in fine cells
+        q = np.minimum(cells.astype(np.int64), 2**self.BITS - 1)
+        code = (bins[idx].astype(np.int64) << (3 * self.BITS)) | _spread_bits(q[:, 0]) | (
+            _spread_bits(q[:, 1]) << 1) | (_spread_bits(q[:, 2]) << 2)
+        order = np.argsort(code)
+        self.vertex = idx[order]  # the ok vertices in the order
+        self.code = code[order]
+        self.cells = cells[order].astype(np.float32)  # only to rank a voxel's vertices: float32 will do
+
+    def clusters(self, in_play, level, prefer):
+        """For the vertices ``in_play`` (bool per vertex) at ``level``: (their ids, in the order; the
+        representative of each; its cluster's size), the representative a ``prefer``-red vertex where
+        its cluster has one, else the vertex nearest the voxel's centre."""
+        keep = np.flatnonzero(in_play[self.vertex])
+        ids = self.vertex[keep]
+        key = self.code[keep] >> (3 * (self.levels - level))
+        first = np.ones(len(keep), dtype=bool)
+        first[1:] = key[1:] != key[:-1]
+        cluster = np.cumsum(first) - 1
+        starts = np.flatnonzero(first)
+        counts = np.diff(np.append(starts, len(keep)))
+        cell = self.cells[keep] * np.float32(0.5 ** (self.levels - level))
+        cell -= np.floor(cell)
+        cell -= np.float32(0.5)
+        rank = np.where(prefer[ids], np.float32(-1.0), np.einsum("ij,ij->i", cell, cell))
+        best = np.flatnonzero(rank == np.minimum.reduceat(rank, starts)[cluster])
+        best = best[np.append(True, cluster[best[1:]] != cluster[best[:-1]])]
+        return ids, ids[best][cluster], counts[cluster]
 
 
 def _adaptive_steps(rays: _Rays, f, spacing_mm, tolerance_mm, tolerance_rel):
@@ -624,51 +700,54 @@ def _adaptive_steps(rays: _Rays, f, spacing_mm, tolerance_mm, tolerance_rel):
     total = int(ok.sum())
     if total == 0:
         return
+    index = np.int32 if nv < 2**31 else np.int64
     # Each edge once (a < b; on a boundary half of the edges may be left out: their ends stay linked).
     a, b = f.ravel(), f[:, [1, 2, 0]].ravel()
     keep = (a < b) & ok[a] & ok[b]
-    edge_a, edge_b = a[keep], b[keep]
+    edge_a, edge_b = a[keep].astype(index), b[keep].astype(index)
     del a, b, keep
-    pm = rays.vertices * rays.mm_per_unit  # mm: the spacing is in mm
-    bins = _normal_bins(-rays.directions)
-    lo = pm[ok].min(axis=0)
-    group = np.arange(nv)  # the cast vertex each vertex takes its value from
+    voxels = _Voxels(rays.vertices * rays.mm_per_unit, _normal_bins(-rays.directions), ok, spacing_mm, _MAX_LEVELS)
+    yield 0.0, f"thickness: seeds for {total:,} vertices"
+    group = np.arange(nv, dtype=index)  # the cast vertex each vertex takes its value from
     size = np.ones(nv, dtype=np.int64)  # each seed's group size
     active = ok.copy()
     h = spacing_mm
-    for level in range(_MAX_LEVELS + 1):
-        idx = np.flatnonzero(active)
-        if idx.size == 0:
+    for level in range(max(voxels.levels, 0) + 1):
+        count = int(active.sum())
+        if count == 0:
             break
-        clusters = _clusters(pm[idx], bins[idx], h, lo, rays.done[idx]) if level < _MAX_LEVELS else None
-        if clusters is None:
+        # The last level, what is left is few, or a mesh so large for the spacing that the grid cannot
+        # index it (more than 2^19 voxels across): every vertex left is cast.
+        final = level >= voxels.levels or (level > 0 and count <= min(_FEW, 0.05 * total))
+        if not final:
+            idx, rep, sizes = voxels.clusters(active, level, rays.done)
+            if np.count_nonzero(rep == idx) > (_SEED_FRACTION if level else _FIRST_SEED_FRACTION) * len(idx):
+                final = True  # seeds would be most of the vertices (a coarse mesh, or the last levels)
+        if final:
+            idx = np.flatnonzero(active)
             rep, sizes = idx, np.ones(len(idx), dtype=np.int64)
-        else:
-            rep, sizes = idx[clusters[0]], clusters[1]
-            if np.count_nonzero(rep == idx) > _SEED_FRACTION * len(idx):
-                clusters = None  # seeds would be most of the vertices (a coarse mesh, or the last level)
-                rep, sizes = idx, np.ones(len(idx), dtype=np.int64)
         is_seed = np.zeros(nv, dtype=bool)
         is_seed[rep] = True
         seeds = np.flatnonzero(is_seed & ~rays.done)
         del is_seed
         # Progress: the vertices settled before this level, and half of what is left for its rays.
-        low = max(rays.fraction, 1.0 - len(idx) / total)
-        yield low, f"thickness: {len(seeds):,} seeds at {h:.3g} mm for {len(idx):,} vertices"
+        low = max(rays.fraction, 1.0 - count / total)
+        yield low, f"thickness: {len(seeds):,} seeds at {h:.3g} mm for {count:,} vertices"
         expected = rays.predict(group[seeds], seeds) if level > 0 and _SKIP_TURNED else None
         yield from rays.cast_steps(seeds, low, low + 0.5 * (1.0 - low), f"rays at {h:.3g} mm", expected,
-                                   lambda x, y: 0.5 * (tolerance_mm + tolerance_rel * np.minimum(x, y)))
+                                   lambda x, y: _ACCEPT * (tolerance_mm + tolerance_rel * np.minimum(x, y)))
         group[idx] = rep
         size[rep] = sizes
-        if clusters is None or (sizes == 1).all():
+        if final:
             break
         # Check every pair of neighbouring groups that touches the active region, both ways: a seed's
         # plane must predict the other seed's exact value (and whether it hit); a group whose seed fails
         # is split at half the spacing next level (a settled one is opened again).
-        touch = active[edge_a] | active[edge_b]
+        touch = np.flatnonzero(active[edge_a] | active[edge_b])
         ga, gb = group[edge_a[touch]], group[edge_b[touch]]
         cross = ga != gb
-        pair = np.sort(np.minimum(ga[cross], gb[cross]) * nv + np.maximum(ga[cross], gb[cross]))
+        ga, gb = ga[cross].astype(np.int64), gb[cross].astype(np.int64)
+        pair = np.sort(np.minimum(ga, gb) * nv + np.maximum(ga, gb))
         pair = pair[np.append(True, pair[1:] != pair[:-1])] if pair.size else pair
         ga, gb = pair // nv, pair % nv
         del touch, cross, pair
