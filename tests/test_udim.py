@@ -198,10 +198,14 @@ def test_udim_tiles_bake_as_the_same_islands_in_single_images(scene, bpy_module,
             want = reference[f"Single_{stem}.exr"]
             covered = want.max(axis=2) > 0  # the island and its gutter
             assert covered.mean() > 0.3, stem
-            # Curvature and thickness: per-vertex values through the same UVs (1e-5 mm or 1e-5 of the
-            # LUT axis: the smoothing's solve is shared by both parts in the joined mesh, tolerance 1e-5).
             # Normals are kept as half floats: two float32 results may round to neighbouring halves (2^-11).
-            tol = 2.0**-11 if stem.startswith("normal") else 1e-5 * max(1.0, float(want.max()))
+            # Curvature: the smoothing's iterative solve stops at a relative residual of 1e-5 of its whole
+            # system, and the joined mesh is another system than one part alone: 1e-3 of the map's largest
+            # value (a tile read from the wrong island, or clipped, is off by the whole value).
+            # Thickness: the same rays, cast in Blender's single-precision BVH tree of each object (the
+            # two objects' coordinates differ): 1e-5 of the largest value.
+            tol = {"curvature": 1e-3, "thickness": 1e-5}.get(stem, 2.0**-11) * (1.0 if stem.startswith("normal")
+                                                                               else float(want.max()))
             assert np.abs(got - want).max() <= tol, (stem, tile, float(np.abs(got - want).max()))
         bpy.data.objects.remove(alone)
 

@@ -617,34 +617,51 @@ def _output_stems(obj, settings: BakeSettings):
     return stems, lut_stem
 
 
+def _caught_steps(steps, span, notes):
+    """Re-yield a core generator's ``(fraction, message)`` with the fraction mapped into ``span`` of the
+    bake's progress; its CurvatureWarnings become ``notes`` (caught around each step only, so nothing
+    else is filtered while the bake waits between steps).  Returns the generator's value."""
+    low, high = span
+    caught_all = []
+    while True:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", curvature_core.CurvatureWarning)
+            try:
+                fraction, message = next(steps)
+            except StopIteration as done:
+                value = done.value
+                fraction = None
+        caught_all += [str(w.message) for w in caught if issubclass(w.category, curvature_core.CurvatureWarning)]
+        if fraction is None:
+            notes.extend(m for m in dict.fromkeys(caught_all) if m not in notes)
+            return value
+        yield low + (high - low) * min(max(float(fraction), 0.0), 1.0), message
+
+
 def _vertex_curvature(arrays: MeshArrays, settings: BakeSettings, smoothing_mm, result, computed):
-    """(curvature per vertex, principal curvatures or None): the measure the settings ask for; its notes,
-    stats and time go to ``result``, the per-vertex attribute to ``computed`` (when the vertex count
-    allows)."""
+    """Steps of the curvature per vertex, the measure the settings ask for; returns (curvature, principal
+    curvatures or None).  Its notes, stats and time go to ``result``, the per-vertex attribute to
+    ``computed`` (when the vertex count allows)."""
     start = time.perf_counter()
     principal = None
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", curvature_core.CurvatureWarning)
-        if settings.smoothing is not None:  # deprecated iterations: the old bake, unchanged
-            kappa = curvature_core.vertex_curvature(arrays.vertices_mm, arrays.triangles,
-                                                     smoothing=settings.smoothing)
-            result.notes.append(
-                f"curvature smoothing given as {settings.smoothing} 1-ring iterations (deprecated: their "
-                "reach depends on the mesh's resolution); baked the mean curvature with them. Pass "
-                f"smoothing_mm (default {DEFAULT_SMOOTHING_MM:g} mm) instead")
-            if "curvature_direction" in settings.maps or settings.curvature_measure != "mean":
-                principal = curvature_core.principal_curvatures(arrays.vertices_mm, arrays.triangles,
-                                                                smoothing_mm=smoothing_mm)
-        elif settings.curvature_measure == "mean" and "curvature_direction" not in settings.maps:
-            kappa = curvature_core.vertex_curvature(arrays.vertices_mm, arrays.triangles,
-                                                     smoothing_mm=smoothing_mm)
-        else:
-            principal = curvature_core.principal_curvatures(arrays.vertices_mm, arrays.triangles,
-                                                            smoothing_mm=smoothing_mm)
-            kappa = (np.abs(principal.mean) if settings.curvature_measure == "mean"
-                     else principal.largest())
-    notes = dict.fromkeys(str(w.message) for w in caught if issubclass(w.category, curvature_core.CurvatureWarning))
-    result.notes.extend(notes)
+    v, f, span = arrays.vertices_mm, arrays.triangles, (0.10, 0.30)
+    if settings.smoothing is not None:  # deprecated iterations: the old bake, unchanged
+        kappa = yield from _caught_steps(curvature_core.vertex_curvature_steps(v, f, smoothing=settings.smoothing),
+                                         span, result.notes)
+        result.notes.append(
+            f"curvature smoothing given as {settings.smoothing} 1-ring iterations (deprecated: their "
+            "reach depends on the mesh's resolution); baked the mean curvature with them. Pass "
+            f"smoothing_mm (default {DEFAULT_SMOOTHING_MM:g} mm) instead")
+        if "curvature_direction" in settings.maps or settings.curvature_measure != "mean":
+            principal = yield from _caught_steps(
+                curvature_core.principal_curvatures_steps(v, f, smoothing_mm=smoothing_mm), span, result.notes)
+    elif settings.curvature_measure == "mean" and "curvature_direction" not in settings.maps:
+        kappa = yield from _caught_steps(curvature_core.vertex_curvature_steps(v, f, smoothing_mm=smoothing_mm),
+                                         span, result.notes)
+    else:
+        principal = yield from _caught_steps(curvature_core.principal_curvatures_steps(v, f, smoothing_mm=smoothing_mm),
+                                             span, result.notes)
+        kappa = np.abs(principal.mean) if settings.curvature_measure == "mean" else principal.largest()
     result.curvature_stats = curvature_core.curvature_stats(kappa)
     result.seconds["curvature"] = time.perf_counter() - start
     if len(kappa) == arrays.n_original_vertices:
@@ -652,14 +669,6 @@ def _vertex_curvature(arrays: MeshArrays, settings: BakeSettings, smoothing_mm, 
     else:
         result.notes.append("modifiers change the vertex count: no curvature attribute, texture only")
     return kappa, principal
-
-
-
-
-
-
-
-
 
 
 def _file_names(stems, store_keys, tiles, settings):
@@ -761,14 +770,14 @@ def _vertex_texture_steps(obj, arrays: MeshArrays, layout: BakeLayout, settings:
 def _curvature_values(arrays: MeshArrays, settings: BakeSettings, smoothing_mm, result, computed):
     """Steps of the curvature per vertex: returns (curvature, principal curvatures or None)."""
     yield 0.10, f"curvature of {len(arrays.triangles):,} triangles"
-    return _vertex_curvature(arrays, settings, smoothing_mm, result, computed)
+    return (yield from _vertex_curvature(arrays, settings, smoothing_mm, result, computed))
 
 
 def _thickness_values(obj, arrays: MeshArrays, result):
     """Steps of the thickness per vertex: returns the ThicknessResult."""
     yield 0.30, f"thickness: {len(arrays.vertices_mm):,} rays through '{obj.name}'"
     start = time.perf_counter()
-    thick = vertex_thickness(obj, arrays)
+    thick = yield from vertex_thickness_steps(obj, arrays, span=(0.30, 0.40))
     result.seconds["thickness"] = time.perf_counter() - start
     return thick
 
@@ -808,27 +817,31 @@ def _normal_steps(arrays: MeshArrays, normal_source, normal_layout, blur_profile
     n_tiles = len(tiles.faces)
     for k, (tile, faces) in enumerate(tiles.faces.items()):
         where = f" tile {tile}" if tiles.is_udim else ""
-        yield 0.55 + 0.3 * k / n_tiles, f"softening the normal map {label}{where} per channel"
+        low, high = 0.55 + 0.3 * k / n_tiles, 0.55 + 0.3 * (k + 1) / n_tiles
+        yield low, f"reading the normal map {label}{where}"
         if tile not in loaders:
             for c in "RGB":
                 store.put(f"normal_{c}", tile, _smooth_tile())
             continue
         pixels = loaders[tile]()[..., :3]
         height, width = pixels.shape[:2]
+        yield low, f"islands and texel density of the normal map{where} ({width}x{height})"
         shifted = nuv - np.asarray(udim.tile_origin(tile), dtype=np.float64)
         raster = uvraster.rasterize(shifted, ntri[faces], (width, height))
-        density = uvraster.texel_density_mm(arrays.vertices_mm, shifted, arrays.triangles[faces], ntri[faces],
-                                            (width, height))
         island_map = np.where(raster.mask, islands[faces][np.maximum(raster.face, 0)], -1)
         mask = raster.mask
         del raster
-        softened = normalmap.soften(pixels, island_map, density, blur_profile,
-                                    convention=settings.normal_convention, mask=mask,
-                                    kernel=settings.normal_kernel)
-        del pixels, island_map, density
+        density = uvraster.texel_density_mm(arrays.vertices_mm, shifted, arrays.triangles[faces], ntri[faces],
+                                            (width, height))
+        # 16-bit encoded maps out (half the memory of float32; finer than the half floats the store keeps).
+        steps = normalmap.soften_steps(pixels, island_map, density, blur_profile, convention=settings.normal_convention,
+                                       mask=mask, kernel=settings.normal_kernel, out_dtype=np.uint16)
+        softened = yield from _caught_steps(steps, (low, low + 0.9 * (high - low)), result.notes)
+        del pixels, island_map, density, mask
         for c in "RGB":
+            yield low + 0.9 * (high - low), f"keeping the {c} softened normals{where}"
             store.put(f"normal_{c}", tile, softened[c])
-        del softened
+            softened[c] = None
     result.normal_tiles = tiles.tiles
     result.seconds["normals"] = time.perf_counter() - start
 

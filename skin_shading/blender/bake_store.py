@@ -47,7 +47,10 @@ class MapStore:
         self._tiles: dict = {}  # key -> {tile: (path, (W, H))}
 
     def put(self, key: str, tile: int, pixels) -> None:
+        """Keep ``pixels`` (H, W, C): float, or uint16 holding [0, 1] x 65535 (the softened normals)."""
         pixels = np.asarray(pixels)
+        if pixels.dtype == np.uint16:
+            pixels = pixels.astype(np.float32) * np.float32(1.0 / 65535.0)
         half = key in HALF_MAPS
         path = self.folder / udim.tile_path(key, tile, "exr")
         imagefile.write_image(path, pixels, overwrite=True, bit_depth="half" if half else "float",
