@@ -830,9 +830,9 @@ def _normal_steps(arrays: MeshArrays, normal_source, normal_layout, blur_profile
         raster = uvraster.rasterize(shifted, ntri[faces], (width, height))
         island_map = np.where(raster.mask, islands[faces][np.maximum(raster.face, 0)], -1)
         mask = raster.mask
-        del raster
         density = uvraster.texel_density_mm(arrays.vertices_mm, shifted, arrays.triangles[faces], ntri[faces],
-                                            (width, height))
+                                            (width, height), raster=raster)
+        del raster
         # 16-bit encoded maps out (half the memory of float32; finer than the half floats the store keeps).
         steps = normalmap.soften_steps(pixels, island_map, density, blur_profile, convention=settings.normal_convention,
                                        mask=mask, kernel=settings.normal_kernel, out_dtype=np.uint16)

@@ -197,7 +197,9 @@ def _hits(uv, faces, w, h):
     thresh = np.where(owner, -_TINY, 0.0)
 
     # Tasks: (triangle, band origin, band size); large boxes are cut into row bands.
-    cw = _next_pow2(bw)
+    # Boxes grouped by size: exact sizes up to 16 texels (most triangles of a dense mesh: padding a
+    # 5-texel box to 8 would test 60 % more texels), powers of two above (fewer groups).
+    cw = np.where(bw <= 16, bw, _next_pow2(bw))
     max_rows = np.maximum(_CHUNK_TEXELS // cw, 1)
     n_bands = -(-bh // max_rows)
     t_idx = np.repeat(np.arange(tri.size), n_bands)
@@ -206,7 +208,7 @@ def _hits(uv, faces, w, h):
     t_y0 = y0[t_idx] + band * band_rows
     t_bh = np.minimum(bh[t_idx] - band * band_rows, band_rows)
     t_cw = cw[t_idx]
-    t_ch = _next_pow2(t_bh)
+    t_ch = np.where(t_bh <= 16, t_bh, _next_pow2(t_bh))
     key = t_cw * (1 << 32) + t_ch
     sort = np.argsort(key, kind="stable")
     t_idx, t_y0, t_bh, t_cw, t_ch, key = (a[sort] for a in (t_idx, t_y0, t_bh, t_cw, t_ch, key))
@@ -274,11 +276,16 @@ def rasterize(uv, faces, size, values=None) -> Raster:
     face_img = np.full(w * h, -1, dtype=np.int32)
     bary_img = np.zeros((w * h, 3), dtype=np.float32)
     if pix.size and count.max() > 1:
-        # Overlaps: keep the highest face index per texel (sort by texel, then face).
-        o = np.lexsort((face, pix))
-        pix, face, bary = pix[o], face[o], bary[o]
-        last = np.r_[pix[1:] != pix[:-1], True]
-        pix, face, bary = pix[last], face[last], bary[last]
+        # Overlaps: keep the highest face index per texel (sort those texels' hits by texel, then face).
+        shared = count[pix] > 1
+        sp, sf, sb = pix[shared], face[shared], bary[shared]
+        o = np.lexsort((sf, sp))
+        sp, sf, sb = sp[o], sf[o], sb[o]
+        last = np.r_[sp[1:] != sp[:-1], True]
+        alone = ~shared
+        pix = np.concatenate([pix[alone], sp[last]])
+        face = np.concatenate([face[alone], sf[last]])
+        bary = np.concatenate([bary[alone], sb[last]])
     face_img[pix] = face
     # Scatter whole 12-byte rows at once (about 3x faster than a (n, 3) fancy assignment).
     row = np.dtype((np.void, 12))
@@ -373,7 +380,7 @@ def has_overlaps(uv, faces, size, tolerance=0.001) -> bool:
     return overlap_fraction(uv, faces, size) > tolerance
 
 
-def texel_density_mm(vertices_mm, uv, faces_xyz, faces_uv, size) -> np.ndarray:
+def texel_density_mm(vertices_mm, uv, faces_xyz, faces_uv, size, raster=None) -> np.ndarray:
     """mm of surface per texel at every covered texel, (H, W) float32.
 
     Per face sqrt(area_3d (mm^2) / area_uv (texels^2)), with the UV area measured in texels of a
@@ -381,6 +388,7 @@ def texel_density_mm(vertices_mm, uv, faces_xyz, faces_uv, size) -> np.ndarray:
     rasterised through ``faces_uv``.  ``faces_xyz`` (m, 3) index ``vertices_mm`` (n, 3) and
     ``faces_uv`` (m, 3) index ``uv`` (k, 2), face by face.  Uncovered texels are 0, never NaN.
     Faces with zero UV area cover no texel (no inf); faces with zero or non-finite 3-D area give 0.
+    ``raster``: :func:`rasterize` of the same ``uv``, ``faces_uv`` and size, if the caller has it.
     """
     w, h = _check_size(size)
     uv, faces_uv = _check_mesh(uv, faces_uv)
@@ -395,7 +403,8 @@ def texel_density_mm(vertices_mm, uv, faces_xyz, faces_uv, size) -> np.ndarray:
         raise ValueError(f"faces_xyz {faces_xyz.shape} and faces_uv {faces_uv.shape} must match face by face")
     if faces_xyz.size and (faces_xyz.min() < 0 or faces_xyz.max() >= len(verts)):
         raise ValueError(f"faces_xyz indices must lie in [0, {len(verts)})")
-    raster = rasterize(uv, faces_uv, (w, h))
+    if raster is None:
+        raster = rasterize(uv, faces_uv, (w, h))
     if not faces_uv.size:
         return np.zeros((h, w), dtype=np.float32)
     p = verts[faces_xyz]
