@@ -9,6 +9,7 @@ uses the source checkout, and ``import evaluation`` (the evaluation package besi
 from __future__ import annotations
 
 import atexit
+import importlib
 import os
 import re
 import shutil
@@ -44,6 +45,45 @@ for _var, _sub in (
 
 if str(REPO_ROOT) not in sys.path:
     sys.path.insert(0, str(REPO_ROOT))
+
+
+# --- what ./run setup installs: under CI a missing one fails, never skips ---------------------------
+
+
+def under_ci() -> bool:
+    """Whether the suite runs under CI (``CI`` set, as .ci/run does), where the set-up installed everything."""
+    return bool(os.environ.get("CI"))
+
+
+def missing(reason: str):
+    """A test cannot run here for want of something ``./run setup`` installs (a Python package, node/npm):
+    skips locally, fails under CI, where a skip would hide a broken environment."""
+    if under_ci():
+        pytest.fail(f"{reason} (under CI this is a failure: ./run setup installs it)", pytrace=False)
+    pytest.skip(reason)
+
+
+def require(module: str, reason: str | None = None):
+    """``pytest.importorskip(module)`` locally; under CI a missing module fails instead (``missing``).
+    For module level (``oiio = require("OpenImageIO")``) and inside tests alike."""
+    try:
+        return importlib.import_module(module)
+    except ImportError as ex:
+        missing(reason or f"{module} is not importable in {sys.executable} ({ex}); ./run setup installs it")
+
+
+# Hypothesis: derandomised under CI (the same examples every run, no example database), so a CI failure
+# reproduces and a green CI is not luck; random locally, where new examples are the point.  The project's
+# own profile, whatever the installed Hypothesis does by itself under CI (recent ones load a "ci" profile).
+HYPOTHESIS_CI_PROFILE = "skin_shading_ci"
+try:
+    from hypothesis import settings as _hypothesis_settings
+except ImportError:  # the hypothesis tests then fail (CI) or skip through require()
+    _hypothesis_settings = None
+else:
+    _hypothesis_settings.register_profile(HYPOTHESIS_CI_PROFILE, derandomize=True, database=None, print_blob=True)
+    if under_ci():
+        _hypothesis_settings.load_profile(HYPOTHESIS_CI_PROFILE)
 
 
 #: Test files of the evaluation package (studies, the report, the demo, the Cycles calibration): they
@@ -106,9 +146,7 @@ def bpy_module():
             f"bpy is not importable in {sys.executable} ({ex}); "
             "run the suite with ./run test, which installs the tested versions (bpy 5.2, 4.2, 4.5, 5.0)"
         )
-        if os.environ.get("CI"):
-            pytest.fail(message)
-        pytest.skip(message)
+        missing(message)
     return bpy
 
 

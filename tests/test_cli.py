@@ -12,6 +12,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import pytest
+from conftest import require
 
 from skin_shading import cli
 
@@ -39,7 +40,7 @@ def _run_without_bpy(*args, cwd=REPO, root=REPO):
 
 
 def test_lut_without_bpy(tmp_path):
-    pytest.importorskip("OpenImageIO")
+    require("OpenImageIO")
     result = _run_without_bpy("lut", "--out", str(tmp_path), "--size", "8", "--model", "sphere")
     assert result.returncode == 0, result.stderr
     assert "skin_lut_sphere_8x8.exr" in result.stdout

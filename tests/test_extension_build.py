@@ -9,6 +9,7 @@ import zipfile
 from pathlib import Path
 
 import pytest
+from conftest import missing
 
 import tools.build as build_tool
 
@@ -17,10 +18,14 @@ EXTENSION_ID = "skin_shading"
 ADDON_MODULE = f"bl_ext.user_default.{EXTENSION_ID}"
 GROUP_NAME = "Skin Pre-Integrated"
 
-needs_bpy_wheel = pytest.mark.skipif(
-    importlib.util.find_spec("bpy") is None,
-    reason="bpy is not installed: blender_ext.py ships inside the bpy wheel (run ./run test)",
-)
+@pytest.fixture
+def bpy_wheel():
+    """Skips without bpy (fails under CI: ./run setup installs it): blender_ext.py ships inside its wheel."""
+    if importlib.util.find_spec("bpy") is None:
+        missing("bpy is not installed: blender_ext.py ships inside the bpy wheel (run ./run test)")
+
+
+needs_bpy_wheel = pytest.mark.usefixtures("bpy_wheel")
 
 
 def _wheel_platform(wheel_name: str) -> str:
@@ -47,7 +52,7 @@ def manifest() -> dict:
 def built_zips(tmp_path_factory) -> dict[str, Path]:
     """Build the zips once per module into a temporary folder: {platform: zip path}."""
     if importlib.util.find_spec("bpy") is None:
-        pytest.skip("bpy is not installed: blender_ext.py ships inside the bpy wheel (run ./run test)")
+        missing("bpy is not installed: blender_ext.py ships inside the bpy wheel (run ./run test)")
     out = tmp_path_factory.mktemp("dist")
     try:
         # Staged in a folder of its own: ./run test may build beside another Blender version's run.

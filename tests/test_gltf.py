@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import missing
 
 REPO = Path(__file__).resolve().parent.parent
 VALIDATE_JS = REPO / "tests" / "tools" / "gltf_validate.js"
@@ -372,9 +373,7 @@ def gltf_validator():
         problem = (f"the Khronos glTF validator is not installed at {VALIDATOR_PACKAGE}: run ./run setup "
                    "(npm install --prefix .venv/node gltf-validator), or set SKIN_GLTF_VALIDATOR to the package")
     if problem is not None:
-        if os.environ.get("CI"):
-            pytest.fail(problem)
-        pytest.skip(problem)
+        missing(problem)
 
     def validate(path):
         proc = subprocess.run([node, str(VALIDATE_JS), str(VALIDATOR_PACKAGE), str(path)], capture_output=True,

@@ -8,14 +8,15 @@ import math
 
 import numpy as np
 import pytest
+from conftest import require
 
 from evaluation import groundtruth as gt
 from evaluation import meshgen
 from skin_shading.core import lut
 from skin_shading.core.profile import DEON_SKIN
 
-scipy_integrate = pytest.importorskip("scipy.integrate")
-scipy_special = pytest.importorskip("scipy.special")
+scipy_integrate = require("scipy.integrate")
+scipy_special = require("scipy.special")
 
 
 @pytest.mark.parametrize("radius", [0.5, 1.0, 2.0, 5.0, 20.0, 100.0, 1e4])

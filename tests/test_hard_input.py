@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import missing
 from test_old_files import _pixels, diff, snapshot
 
 REPO = Path(__file__).resolve().parents[1]
@@ -438,7 +439,7 @@ def _oiio_or_skip():
             bpy.utils.expose_bundled_modules()
             import OpenImageIO  # noqa: F401
         except (ImportError, AttributeError):
-            pytest.skip("OpenImageIO is not importable here")
+            missing("OpenImageIO is not importable here")
 
 
 def test_lut_command_into_a_read_only_folder(tmp_path, monkeypatch, capsys):

@@ -10,11 +10,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 import pytest
+from conftest import require
 
 from skin_shading.core import imagefile
 from skin_shading.core.imagefile import ImageFileError, read_image, read_metadata, write_image
 
-oiio = pytest.importorskip("OpenImageIO")
+oiio = require("OpenImageIO")
 
 
 def _pixels(h=7, w=5, c=3, seed=0):

@@ -10,6 +10,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 import pytest
+from conftest import require
 
 from skin_shading.core import imagefile
 from skin_shading.core.lut import LutAxes, generate
@@ -18,7 +19,7 @@ from skin_shading.core.profile import DEON_SKIN, Profile
 LUT_DIR = Path(__file__).resolve().parents[1] / "luts"
 SIDECAR = LUT_DIR / "skin_lut_ring_256x256.json"
 
-pytest.importorskip("OpenImageIO")
+require("OpenImageIO")
 
 
 @pytest.fixture(scope="module")
