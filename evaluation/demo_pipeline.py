@@ -34,7 +34,7 @@ from mathutils import Vector
 from skin_shading.blender import bake, render
 from skin_shading.blender.material import apply_skin_material, plan_for
 
-from . import demo, references
+from . import demo_scene, references
 
 LOOKS = ("texture", "wrap", "pre_integrated", "eevee_subsurface", "cycles")
 TITLES = {
@@ -217,7 +217,7 @@ def run(subject="auto", out=Path("renders"), *, quick=False, size=None, crop=Non
     """The whole demo; returns what it wrote and measured (see ``main``)."""
     kind = subject
     if kind == "auto":
-        kind = "head" if (demo.assets_dir() / "LeePerrySmith.glb").is_file() else "suzanne"
+        kind = "head" if (demo_scene.assets_dir() / "LeePerrySmith.glb").is_file() else "suzanne"
     size = size or (96 if quick else 384)
     crop = crop or (64 if quick else 256)
     samples = samples or (1 if quick else 4)
@@ -227,12 +227,12 @@ def run(subject="auto", out=Path("renders"), *, quick=False, size=None, crop=Non
     out.mkdir(parents=True, exist_ok=True)
     timings = {}
     start = time.perf_counter()
-    scene, objects, sun = demo.build_scene([kind], size, samples)
+    scene, objects, sun = demo_scene.build_scene([kind], size, samples)
     # Transparent film: alpha tells the subject's pixels from the background's (the differences are
     # measured over those); frames are saved and shown over the world's colour.
     scene.render.film_transparent = True
     obj, curvature = objects[0]
-    mm_per_unit = demo.HEAD_MM_PER_UNIT if kind == "head" else 20.0
+    mm_per_unit = demo_scene.HEAD_MM_PER_UNIT if kind == "head" else 20.0
     scene.unit_settings.scale_length = mm_per_unit / 1000.0  # the bake and the material read mm from it
     if not obj.material_slots or obj.material_slots[0].material is None:
         obj.data.materials.clear()
@@ -372,7 +372,7 @@ def _backlit(scene, obj, material, sun, curvature, camera, close_up, size, crop,
     return out
 
 
-#: The demo world's colour (``demo.build_scene``'s plain world), behind the transparent film.
+#: The demo world's colour (``demo_scene.build_scene``'s plain world), behind the transparent film.
 WORLD_COLOR = (0.02, 0.02, 0.02)
 
 
@@ -488,8 +488,8 @@ def main(argv=None) -> int:
         args.out.mkdir(parents=True, exist_ok=True)
     except OSError as ex:
         parser.error(f"cannot create the output folder {args.out}: {ex}")
-    if args.subject == "auto" and not (demo.assets_dir() / "LeePerrySmith.glb").is_file():
-        print(f"scanned head not found at {demo.assets_dir()}: rendering Suzanne (set SKIN_SHADING_ASSETS)")
+    if args.subject == "auto" and not (demo_scene.assets_dir() / "LeePerrySmith.glb").is_file():
+        print(f"scanned head not found at {demo_scene.assets_dir()}: rendering Suzanne (set SKIN_SHADING_ASSETS)")
     start = time.perf_counter()
     result = run(args.subject, args.out, quick=args.quick, size=args.size, crop=args.crop, samples=args.samples,
                  bake_size=args.bake_size, cycles_samples=args.cycles_samples)

@@ -1,7 +1,10 @@
-"""The demo's scene and the paper's three looks (Figures 2-4), used by the reference frames and benches.
+"""The demo's scene and the paper's three looks (Figures 2-4), used by the demo, the reference frames,
+the studies and the benches.
 
 ``python -m skin_shading demo`` runs the whole pipeline of ``demo_pipeline`` (bake, looks, close-ups,
-contact sheet); this module keeps the scene builders it shares with the reference-frame tests.
+contact sheet; its entry point is ``demo.main``); this module keeps the scene builders it shares with the
+reference-frame tests, ``transmission_study`` and ``texture_truth_head``.  It imports neither ``demo`` nor
+``demo_pipeline``, so they can both import it (``demo`` re-exports its names).
 
 Looks: ``texture`` (texture mapping with plain Lambert lighting, Fig. 2), ``wrap``
 (Algorithm 1, Fig. 3) and ``pre_integrated`` (Algorithm 2, Fig. 4).  The subject is the
@@ -164,10 +167,3 @@ def render_looks(scene, objects, light, looks=tuple(LOOKS)):
         pixels = render.render_pixels(scene)
         frames[look] = (pixels, time.perf_counter() - start)
     return frames
-
-
-def main(argv=None) -> int:
-    """``python -m skin_shading demo``: the whole pipeline (``demo_pipeline``)."""
-    from . import demo_pipeline
-
-    return demo_pipeline.main(argv)

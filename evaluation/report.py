@@ -31,9 +31,9 @@ import bpy
 
 from skin_shading.core import lut as lut_core
 from skin_shading.blender import render
-from skin_shading.blender.material import apply_skin_material
 
 from . import accuracy, bench_render, bench_shading, groundtruth, references
+from .frames import _cycles_convergence, _errors, _heat, _save, _skin_look  # noqa: F401  (re-exported)
 
 #: look -> (model for apply_skin_material, overrides, group input values, LUT model); "DIFFUSE": a plain
 #: Diffuse BSDF (Lambert itself, not the skin material at Wrap 0), the baseline of the time ratios.
@@ -58,10 +58,6 @@ def _srgb(x):
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
 
 
-def _save(pixels, path, srgb=True):
-    render.save_png(pixels, path, srgb=srgb)
-
-
 def _sphere_scene(size, samples, radius_mm):
     scene, sphere = bench_render.build_scene(size, samples)
     render.plain_world(scene, (0.0, 0.0, 0.0))
@@ -77,17 +73,6 @@ def _sphere_scene(size, samples, radius_mm):
     camera.data.ortho_scale = 2.2  # the whole sphere in view for the frames
     bpy.context.view_layer.update()  # the sun's matrix_world, which the ground-truth frames read
     return scene, sphere, sun
-
-
-def _skin_look(obj, scene, base, model, overrides, inputs, **options):
-    """``obj`` given the skin material from its ``base`` material, the shading group's ``inputs`` set and
-    its specular off (the ground truth is diffuse only); returns the skin material."""
-    obj.material_slots[0].material = base
-    result = apply_skin_material(obj, model, scene=scene, overrides=overrides, specular="PAPER", **options)
-    group = result.material.node_tree.nodes["Skin Material"]  # the live controls
-    for name, value in {**inputs, "Specular Intensity": 0.0}.items():
-        group.inputs[name].default_value = value
-    return result.material
 
 
 def _apply_look(sphere, scene, look, radius_mm, lut_size):
@@ -117,22 +102,6 @@ def _truth_frame(size, radius_mm, sun, scale=2.2):
     return frame, inside
 
 
-def _errors(pixels, truth, mask):
-    """RMSE, maximum and mean CIEDE2000 of ``pixels`` against ``truth`` (linear RGB) over ``mask``."""
-    a, b = pixels[mask].astype(np.float64), truth[mask].astype(np.float64)
-    return {"rmse": accuracy.rmse(a, b), "max": accuracy.max_abs(a, b),
-            "de00": float(np.mean(accuracy.ciede2000(a, b)))}
-
-
-def _heat(pixels, truth, mask):
-    """Difference heat map: red from 0 to 0.1 (linear RGB, the largest channel), yellow above."""
-    diff = np.abs(pixels - truth).max(axis=2) * mask
-    heat = np.zeros_like(pixels)
-    heat[..., 0] = np.clip(diff / 0.1, 0, 1)
-    heat[..., 1] = np.clip(diff / 0.1 - 1, 0, 1)
-    return heat
-
-
 def _cycles_frames(scene, samples_list):
     """{samples: (pixels RGB, seconds)} of Cycles renders, each with its own seed (independent noise);
     the scene goes back to EEVEE afterwards."""
@@ -145,19 +114,6 @@ def _cycles_frames(scene, samples_list):
     scene.render.engine = eevee[0]
     scene.eevee.taa_render_samples = eevee[1]
     return out
-
-
-def _cycles_convergence(frames, truth, mask):
-    """Cycles' error at each sample count and the noise-free part, from RMSE^2 = bias^2 + noise^2 / N.
-
-    With N and 2N samples the extrapolation is sqrt(max(2 e_2N^2 - e_N^2, 0)); the largest two
-    counts are used.  Also returns the RMSE between the two largest counts (the noise left)."""
-    counts = sorted(frames)
-    errors = {n: _errors(frames[n][0], truth, mask) for n in counts}
-    a, b = counts[-2], counts[-1]
-    bias = math.sqrt(max(2 * errors[b]["rmse"] ** 2 - errors[a]["rmse"] ** 2, 0.0))
-    return {"errors": errors, "rmse_limit": bias, "rmse_between": accuracy.rmse(frames[a][0][mask], frames[b][0][mask]),
-            "seconds": {n: frames[n][1] for n in counts}}
 
 
 def rendered_sweep(radii, size, samples, lut_size, cycles_samples):
@@ -325,7 +281,7 @@ def _save_frames(scene, sphere, sun, materials, args, cycles_samples) -> list:
 def _head_study(args):
     """The scanned head with its normal map against the texture-space truth, or None (left out or absent)."""
     from . import texture_truth_head
-    from .demo import assets_dir
+    from .demo_scene import assets_dir
 
     if args.no_head:
         return None
@@ -433,7 +389,7 @@ def _sphere_lines(args, radii, rows, rendered, convergence, twins, cycles_sample
 def _head_lines(args, head) -> list:
     """The head's section, or a line saying why it is missing."""
     from . import texture_truth_head
-    from .demo import assets_dir
+    from .demo_scene import assets_dir
 
     if head is None:
         why = "left out (--no-head)" if args.no_head else f"the asset is not at `{assets_dir()}` (set SKIN_SHADING_ASSETS)"

@@ -48,9 +48,9 @@ from mathutils.bvhtree import BVHTree
 
 from skin_shading.blender import bake, render
 
-from . import demo, references
+from . import demo_scene, references
 from . import texture_truth as tt
-from .report import _cycles_convergence, _heat, _save, _skin_look
+from .frames import _cycles_convergence, _heat, _save, _skin_look
 
 #: Ray origins: this far along the smooth normal and towards the light (mm), off the faceted surface.
 RAY_OFFSET_MM = 0.5
@@ -192,7 +192,7 @@ def build_scene(folder: Path, settings: Settings):
     fine = settings.frame * settings.supersample
     render.configure_eevee(scene, fine, fine, settings.samples, fast=True)
     render.plain_world(scene, (0.0, 0.0, 0.0))
-    head = demo.add_head(folder)
+    head = demo_scene.add_head(folder)
     normal_image = next(
         n.image
         for n in head.active_material.node_tree.nodes
@@ -207,9 +207,9 @@ def build_scene(folder: Path, settings: Settings):
         modifier = head.modifiers.new("finer", "SUBSURF")
         modifier.levels = modifier.render_levels = 1
         bpy.ops.object.modifier_apply(modifier=modifier.name)
-    sun = demo.add_key_light(strength=math.pi)  # radiance 1 on a white surface facing it
+    sun = demo_scene.add_key_light(strength=math.pi)  # radiance 1 on a white surface facing it
     sun.data.angle = 0.0  # a hard light: ray casts are its exact shadows
-    demo.frame_camera(scene, [head], margin=1.05)
+    demo_scene.frame_camera(scene, [head], margin=1.05)
     camera = scene.camera
     # The face and skull, not the shoulders: the top 45 % of the bust (as report.head_study).
     z_min, z_max = (min(c[2] for c in head.bound_box), max(c[2] for c in head.bound_box))
@@ -673,7 +673,7 @@ def study(folder: Path, settings: Settings | None = None, out: Path | None = Non
         sun,
         normal_image,
         settings,
-        demo.HEAD_MM_PER_UNIT,
+        demo_scene.HEAD_MM_PER_UNIT,
         out=out,
         log=log,
         seconds={"scene": time.perf_counter() - clock},
@@ -1309,7 +1309,7 @@ def main(argv=None) -> int:
         if unknown:
             parser.error(f"unknown looks {sorted(unknown)}; known: {', '.join(LOOKS)}")
         settings = replace(settings, looks=tuple(args.looks.split(",")))
-    folder = args.assets or demo.assets_dir()
+    folder = args.assets or demo_scene.assets_dir()
     result = study(folder, settings, out=args.out)
     if result is None:
         print(f"the scanned head is not at {folder} (set SKIN_SHADING_ASSETS): nothing measured")

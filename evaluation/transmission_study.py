@@ -45,7 +45,7 @@ from skin_shading.core.profile import DEON_SKIN
 from skin_shading.blender import bake, render
 from skin_shading.blender.material import apply_skin_material
 
-from . import demo, references
+from . import demo_scene, references
 
 #: Slab thicknesses of the study (mm), and of ``--quick``.
 THICKNESSES_MM = (0.5, 1.0, 2.0, 3.0, 5.0, 10.0, 20.0)
@@ -338,16 +338,16 @@ def walk_transmission(thickness_mm: float, radius_factor: float = 1.0, *, walks:
 
 def head_scene(folder: Path, *, size: int = 96, samples: int = 1, bake_size: int = 256, albedo=(1.0, 1.0, 1.0),
                textured: bool = False, camera=HEAD_CAMERA, sun=HEAD_SUN):
-    """A fresh scene with the scanned head (``demo.add_head``), black world, its thickness and curvature
+    """A fresh scene with the scanned head (``demo_scene.add_head``), black world, its thickness and curvature
     baked; a sun behind it; an orthographic camera.  White (``albedo``, no normal map) unless
     ``textured`` (its own albedo and normal map, and the normal bake).  Returns (scene, head, sun)."""
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
     render.configure_eevee(scene, size, size, samples)
     render.plain_world(scene, (0.0, 0.0, 0.0))
-    head = demo.add_head(folder)
+    head = demo_scene.add_head(folder)
     # After the import: glTF's importer scales what it brings in by the scene's unit scale.
-    scene.unit_settings.scale_length = demo.HEAD_MM_PER_UNIT / 1000.0
+    scene.unit_settings.scale_length = demo_scene.HEAD_MM_PER_UNIT / 1000.0
     if not textured:
         head.data.materials.clear()
         head.data.materials.append(source_material("Head Source", albedo))
@@ -355,7 +355,7 @@ def head_scene(folder: Path, *, size: int = 96, samples: int = 1, bake_size: int
     light = add_sun(direction(*sun))
     maps = ("curvature", "thickness") + (("normals",) if textured else ())
     bpy.context.view_layer.objects.active = head
-    bake.bake(head, bake.BakeSettings(size=bake_size, mm_per_unit=demo.HEAD_MM_PER_UNIT, maps=maps), scene)
+    bake.bake(head, bake.BakeSettings(size=bake_size, mm_per_unit=demo_scene.HEAD_MM_PER_UNIT, maps=maps), scene)
     return scene, head, light
 
 
@@ -535,7 +535,7 @@ def head_study(folder: Path, *, size: int = 96, cycles_samples: int = 64, bake_s
                                                              for k, v in regions.items()}
         result["predicted"][f"walk x {factor:g}, max(-N.L, 0)"] = {k: region_means(walk * e_far[..., None], v)
                                                                   for k, v in regions.items()}
-        material = cycles_material(f"Head Cycles x{factor:g}", demo.HEAD_MM_PER_UNIT, factor)
+        material = cycles_material(f"Head Cycles x{factor:g}", demo_scene.HEAD_MM_PER_UNIT, factor)
         pixels, seconds = cycles_frame(scene, head, material, cycles_samples)
         bpy.data.materials.remove(material)
         result["cycles"][factor] = {k: region_means(pixels, v) for k, v in regions.items()}
@@ -710,7 +710,7 @@ def report(slabs, head, args, seconds) -> str:
     lines += ["", "Red, Cycles / T(d):", "", _table(["d (mm)"] + [f"Radius x {f:g}" for f in factors], rows)]
     lines += ["", "## 3. The scanned head, back-lit", ""]
     if head is None:
-        lines.append(f"Skipped: the scanned head is not at {demo.assets_dir()} (set SKIN_SHADING_ASSETS).")
+        lines.append(f"Skipped: the scanned head is not at {demo_scene.assets_dir()} (set SKIN_SHADING_ASSETS).")
     else:
         p, q, n = head["ear_thickness_mm"], head["filtered_thickness_mm"], head["pixels"]
         lines += [f"{head['size']}x{head['size']} px. Ear: {n['ear']} px (baked thickness 10 / 50 / 90 %: "
@@ -753,7 +753,7 @@ def main(argv=None) -> int:
     print(f"slab: {len(thicknesses)} thicknesses, Cycles radius x {', '.join(f'{f:g}' for f in factors)}")
     slabs = slab_study(thicknesses, size=args.size, cycles_samples=args.cycles_samples, walks=args.walks,
                        factors=factors)
-    folder = demo.assets_dir()
+    folder = demo_scene.assets_dir()
     head = None
     if (folder / "LeePerrySmith.glb").is_file():
         print("head: back-lit, EEVEE and Cycles")

@@ -2,16 +2,25 @@
 
 Each skin material owns its LUT images (``Skin LUT · <material>``, ``Skin Shadow LUT · <material>``):
 what they hold is tagged on the image (``skin_shading_lut``), and a new LUT (another profile, size or
-file) is written into the same image in place, so the material's nodes do not change.
+file) is written into the same image in place, so the material's nodes do not change
+(``refresh_profile``: after a profile change).  ``load_lut``: the table a material asks for, from a file
+or generated.
 """
 
 from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
 
 import bpy
 import numpy as np
 
 from ..core import lut as lut_core
+from ..core import profile as profile_core
 from ..errors import SkinShadingError
+from . import options as options_module
+from .surface import MATERIAL_MM_PER_UNIT_KEY, group_node
 
 #: Custom property on the image: the LUT's parameters, to find it again and reuse it.
 LUT_KEY = "skin_shading_lut"
@@ -20,8 +29,6 @@ LUT_KEY = "skin_shading_lut"
 def image_from_lut(lut: lut_core.Lut) -> bpy.types.Image:
     """An image of its own holding ``lut`` (named by its size and a digest of its pixels, reused when the
     same table is asked for again): for a group used by hand, outside a skin material."""
-    import hashlib
-
     height, width, _ = lut.data.shape
     digest = hashlib.sha256(np.ascontiguousarray(lut.data, dtype=np.float32).tobytes()).hexdigest()[:12]
     return owned_lut_image(f"Skin LUT {lut.model} {width}x{height} {digest[:8]}", lut.data, f"table:{digest}")
@@ -90,3 +97,96 @@ def load_lut_file(path) -> np.ndarray:
     if not np.all(np.isfinite(rgb)) or rgb.min() < 0 or rgb.max() > 1:
         raise SkinShadingError(f"{path} has values outside [0, 1] or NaN: not a diffusion LUT")
     return np.ascontiguousarray(rgb, dtype=np.float32)
+
+
+# -- the LUT a material asks for -----------------------------------------------------------------------
+
+def _digest(data) -> str:
+    return hashlib.sha256(data).hexdigest()[:16]
+
+
+def profile_digest(profile) -> str:
+    return _digest(json.dumps(profile.to_dict(), sort_keys=True).encode())
+
+
+def load_lut(lut_path=None, size=256, model="ring", min_radius_mm=1.0, profile=None) -> lut_core.Lut:
+    """The LUT from a file (with its JSON sidecar if present) or generated for ``profile``."""
+    profile = profile or profile_core.DEON_SKIN
+    if lut_path is None:
+        try:
+            return lut_core.generate(size, size, model=model, min_radius_mm=min_radius_mm, profile=profile)
+        except ValueError as ex:
+            raise SkinShadingError(str(ex)) from ex
+    path = Path(lut_path)
+    data = load_lut_file(path)
+    sidecar = path.with_suffix(".json")
+    if sidecar.is_file():
+        try:
+            meta = json.loads(sidecar.read_text())
+            min_radius_mm = float(meta["axes"]["min_radius_mm"])
+            model = meta.get("model", model)
+        except (ValueError, KeyError, TypeError) as ex:
+            raise SkinShadingError(f"the LUT sidecar {sidecar} is malformed: {ex}") from ex
+    height, width, _ = data.shape
+    try:
+        axes = lut_core.LutAxes(width, height, min_radius_mm)
+    except ValueError as ex:
+        raise SkinShadingError(f"{path}: {ex}") from ex
+    return lut_core.Lut(data=data, axes=axes, model=model, meta={"source": str(path), "digest": _digest(data.tobytes())})
+
+
+def lut_key(lut: lut_core.Lut, profile) -> str:
+    """What a LUT image holds: a file's pixels (by digest) or a generated table's parameters."""
+    axes = lut.axes
+    if "source" in lut.meta:
+        return f"file:{Path(lut.meta['source']).name}:{lut.meta['digest']}:r{axes.min_radius_mm:g}"
+    return f"{lut.model}:{axes.width}x{axes.height}:r{axes.min_radius_mm:g}:{profile_digest(profile)}"
+
+
+# -- a profile change ---------------------------------------------------------------------------------
+
+def refresh_profile(material) -> bool:
+    """After a profile change: the material's LUT images and Cycles radius updated in place (no node
+    changes, so EEVEE recompiles nothing).  Returns False when the material must be applied again
+    (its LUT comes from a file, or it has no group yet)."""
+    options = options_module.read(material)
+    group = group_node(material)
+    if options is None or group is None or group.node_tree is None:
+        return False
+    profile = options_module.profile_for(options)
+    inner = group.node_tree
+    if any(node.type == "GROUP" and node.name.startswith("Transmission ") for node in inner.nodes):
+        return False  # the transmission group holds the profile's Gaussians as constants: rebuild
+    if options.lut_sampling == "analytic":
+        return False  # the closed form's coefficients are fitted to the profile's LUT: rebuild
+    for node in _image_nodes(inner):
+        image = node.image
+        key = image.get(LUT_KEY, "") if image is not None else ""
+        if key.startswith("shadow:"):
+            owned_shadow_lut_image(image.name, lut_core.ShadowLutAxes(), profile, profile_digest(profile))
+        elif image is not None and key and not key.startswith("file:"):
+            width, height = image.size
+            lut = load_lut(None, width, options.lut_model, options.min_radius_mm, profile)
+            if (width, height) == (lut.axes.width, lut.axes.height):
+                owned_lut_image(image.name, lut.data, lut_key(lut, profile))
+    radius = inner.nodes.get("Profile Radius")
+    mm_per_unit = float(material.get(MATERIAL_MM_PER_UNIT_KEY, 1000.0))
+    if radius is not None:
+        for name, r in zip(("X", "Y", "Z"), profile.mean_distance_mm()):
+            radius.inputs[name].default_value = float(r) / mm_per_unit
+    return True
+
+
+def _image_nodes(tree, seen=None):
+    """Image Texture nodes in ``tree`` and the groups inside it."""
+    seen = seen if seen is not None else set()
+    if tree.as_pointer() in seen:
+        return []
+    seen.add(tree.as_pointer())
+    found = []
+    for node in tree.nodes:
+        if node.type == "TEX_IMAGE":
+            found.append(node)
+        elif node.type == "GROUP" and node.node_tree is not None:
+            found += _image_nodes(node.node_tree, seen)
+    return found

@@ -551,3 +551,19 @@ def _mirror(tree, node, spec: dict) -> None:
             tree.links.new(want, target)
         elif hasattr(source, "default_value") and target.type == source.type:
             target.default_value = source.default_value
+
+
+def node_count(material_or_tree) -> int:
+    """The material's nodes after inlining: every node of its tree and, for each group node, the nodes of
+    its group (nested groups too, once per instance), without the group nodes themselves, group inputs
+    and outputs, frames and reroutes.  Roughly what EEVEE turns into shader code."""
+    tree = getattr(material_or_tree, "node_tree", material_or_tree)
+    if tree is None:
+        return 0
+    count = 0
+    for node in tree.nodes:
+        if node.type == "GROUP":
+            count += node_count(node.node_tree) if node.node_tree is not None else 0
+        elif node.type not in ("GROUP_INPUT", "GROUP_OUTPUT", "FRAME", "REROUTE"):
+            count += 1
+    return count

@@ -1,8 +1,9 @@
 """What the bakes and the material both read off an object: its scale in millimetres, the record
-of its last bake, its textures (albedo, normal map, specular map) and whether its size is plausible.
+of its last bake, its textures (albedo, normal map, specular map), whether its size is plausible,
+whether it and its materials can take the skin material and which slots get it.
 
-Shared by ``bake.py`` (which writes the bake's record) and ``material.py`` (which reads it), so that
-neither imports the other.
+Shared by ``bake.py`` (which writes the bake's record), ``material.py`` and ``plan.py`` (which read it)
+and ``transmission.py``, so that none of them imports another for these.
 """
 
 from __future__ import annotations
@@ -22,6 +23,11 @@ MM_PER_UNIT_KEY = "skin_mm_per_unit"
 BAKE_KEY = "skin_shading_bake"
 #: Custom property on the skin material: the skin model it renders (WRAP or PRE_INTEGRATED).
 MODEL_KEY = "skin_shading_model"
+#: Custom property on the skin material: JSON list of its plan's lines (what is simulated and why).
+PLAN_KEY = "skin_shading_plan"
+#: Custom property on the skin material: the object's millimetres per unit when it was applied (for the
+#: Cycles radius; ``material.MM_PER_UNIT_KEY``).
+MATERIAL_MM_PER_UNIT_KEY = "skin_shading_mm_per_unit"
 #: The node of the skin material's group (``node_groups/skin_material.py``).
 GROUP_NODE = "Skin Material"
 #: Name prefix of the material's nodes for the baked per-channel normal maps.
@@ -230,3 +236,87 @@ def has_meaningful_alpha(image) -> bool:
     answer = bool(np.any(pixels[3::4] < 0.999))
     _ALPHA_CACHE[image.as_pointer()] = (state, answer)
     return answer
+
+
+# -- whether an object and its materials can take the skin material -------------------------------------------------------------------------------------------
+
+def _check_object(obj):
+    if obj is None:
+        raise SkinShadingError("No active object: select a mesh and apply the skin material again")
+    if obj.type != "MESH":
+        raise SkinShadingError(f"'{obj.name}' is a {obj.type.lower()}, not a mesh: select a mesh object")
+    mesh = obj.data
+    if len(mesh.polygons) == 0:
+        raise SkinShadingError(f"'{obj.name}' has no faces: the skin material needs a surface")
+    if len(mesh.uv_layers) == 0:
+        raise SkinShadingError(
+            f"'{obj.name}' has no UV map: add one (UV Editing > UV > Unwrap or Smart UV Project) "
+            "and apply again; the LUT and the skin textures are read through UVs"
+        )
+    for datablock, what in ((obj, "object"), (mesh, "mesh")):
+        if datablock.library is not None:
+            raise SkinShadingError(f"the {what} '{datablock.name}' is linked from {datablock.library.filepath}: "
+                                   "make it local (Object > Relations > Make Local) to give it a skin material")
+
+
+def _check_editable(material):
+    if material is None:
+        return
+    if material.library is not None:
+        raise SkinShadingError(
+            f"the material '{material.name}' is linked from {material.library.filepath}: make it local "
+            "(Object > Relations > Make Local > Materials) and apply again; a linked material cannot be changed")
+    if getattr(material, "override_library", None) is not None:
+        raise SkinShadingError(
+            f"the material '{material.name}' is a library override: make it local (Object > Library Override > "
+            "Make Local) and apply again; the skin material rebuilds nodes that an override cannot keep")
+
+
+def _looks_like_skin(material) -> bool:
+    """A skin material already, or a Principled BSDF with subsurface scattering (how skin is usually set up)."""
+    if material is None or material.node_tree is None:
+        return False
+    if is_skin(material):
+        return True
+    for node in material.node_tree.nodes:
+        if node.type == "BSDF_PRINCIPLED":
+            weight = node.inputs.get("Subsurface Weight") or node.inputs.get("Subsurface")
+            if weight is not None and (weight.is_linked or weight.default_value > 0):
+                return True
+    return False
+
+
+def skin_slots(obj, slots="SKIN") -> list[int]:
+    """The material slots to give the skin: "SKIN" (every slot whose material is skin-like, else the
+    active one), "ACTIVE", "ALL", or a list of slot indices."""
+    count = len(obj.material_slots)
+    if count == 0:
+        return [0]
+    if slots == "ACTIVE":
+        return [obj.active_material_index]
+    if slots == "ALL":
+        return list(range(count))
+    if slots == "SKIN":
+        found = [i for i, slot in enumerate(obj.material_slots) if _looks_like_skin(slot.material)]
+        return found or [obj.active_material_index]
+    try:
+        chosen = sorted({int(i) for i in slots})
+    except (TypeError, ValueError) as ex:
+        raise SkinShadingError(f"slots must be 'SKIN', 'ACTIVE', 'ALL' or slot indices, got {slots!r}") from ex
+    bad = [i for i in chosen if not 0 <= i < count]
+    if bad or not chosen:
+        raise SkinShadingError(f"'{obj.name}' has material slots 0-{count - 1}, not {bad or chosen}")
+    return chosen
+
+
+def _normal_map_colour_space(image) -> str | None:
+    """A normal map must be read as Non-Color data.  Changing an image's colour space makes Blender
+    reload it, which is safe for an unmodified file but would wipe a generated or painted one: those
+    are left as they are, with a note."""
+    if image.colorspace_settings.is_data:
+        return None
+    if image.source in ("FILE", "TILED") and not image.is_dirty and image.packed_file is None:
+        image.colorspace_settings.is_data = True
+        return f"the normal map '{image.name}' was read as colour: its Color Space is now Non-Color"
+    return (f"the normal map '{image.name}' is read as colour, not Non-Color data, so its normals are off; "
+            "set its Color Space to Non-Color (its pixels are unsaved, so it was not changed here)")

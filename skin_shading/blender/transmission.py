@@ -17,6 +17,8 @@ import json
 
 import bpy
 
+from .surface import PLAN_KEY
+
 #: Evenly spaced frames sampled across the scene's range when something moves, and the most frames
 #: looked at (evenly spaced and keyframes together).
 SAMPLED_FRAMES = 16
@@ -35,8 +37,6 @@ def thickness_image(record):
 
 def current_state(material):
     """Whether ``material`` simulates the transmission now (its stored plan), or None (new, or unknown)."""
-    from .material import PLAN_KEY
-
     if material is None or not material.get(PLAN_KEY):
         return None
     try:
