@@ -152,6 +152,106 @@ def test_plan_transmission_is_forced_either_way_and_keeps_its_size_hysteresis():
     assert _plan(pixels=10.0, current=True, hold=True)[0]  # held during playback and animation renders
 
 
+def test_thin_area_fraction_is_by_area_over_the_interpolated_thickness():
+    """``core.thickness.thin_area_fraction``: over a triangle the thickness is its corners' linear
+    interpolation, and the area below 3 mm is exact: corners (0, 6, 6) mm are under 3 mm where the first
+    corner's barycentric weight is over 1/2, the triangle at that corner halved (1/4 of the area); corners
+    (0, 0, 6) everywhere but the triangle at the third corner halved (3/4).  Triangles count by area: a small
+    thin one beside a large thick one is its share of the area, not half."""
+    from skin_shading.core.thickness import THIN_MM, thin_area_fraction
+
+    assert THIN_MM == 3.0
+    v = np.array([[0.0, 0.0, 0.0], [4.0, 0.0, 0.0], [0.0, 3.0, 0.0]])
+    tri = [[0, 1, 2]]
+    assert thin_area_fraction([0.0, 6.0, 6.0], v, tri) == pytest.approx(0.25, abs=1e-12)
+    assert thin_area_fraction([0.0, 0.0, 6.0], v, tri) == pytest.approx(0.75, abs=1e-12)
+    assert thin_area_fraction([6.0, 0.0, 6.0], v * 25.4, tri) == pytest.approx(0.25, abs=1e-12)  # any unit
+    assert thin_area_fraction([1.0, 2.0, 2.9], v, tri) == 1.0 and thin_area_fraction([3.0, 5.0, 90.0], v, tri) == 0.0
+    assert thin_area_fraction([1.0, 2.0, 3.0], v, tri, thin_mm=2.0) == pytest.approx(0.5, abs=1e-12)
+    # A thin triangle of area 1 beside a thick one of area 9 (and a zero-area one, which counts for nothing).
+    v2 = np.array([[0, 0, 0], [1, 0, 0], [0, 2, 0], [10, 0, 0], [13, 0, 0], [10, 6, 0], [20, 0, 0]], dtype=float)
+    mm = [1.0, 1.0, 1.0, 50.0, 50.0, 50.0, 1.0]
+    assert thin_area_fraction(mm, v2, [[0, 1, 2], [3, 4, 5], [0, 1, 6]]) == pytest.approx(0.1, abs=1e-12)
+    assert thin_area_fraction(mm, v2, [[0, 1, 6]]) is None  # no area to measure
+    assert thin_area_fraction(mm, v2, np.zeros((0, 3), dtype=int)) is None
+    with pytest.raises(ValueError):
+        thin_area_fraction([1.0, 2.0], v, tri)
+
+
+#: A 2 mm slab: every texel and all of its area under 3 mm.
+SLAB_STATS = {"min": 2.0, "median": 2.0, "max": 2.0, "fraction_below_3mm": 1.0, "thin_area_fraction": 1.0}
+#: A head: ears and eyelids a sliver of its surface (0.05 % by area), the rest thick.
+HEAD_STATS = {"min": 1.4, "median": 60.0, "max": 100.0, "fraction_below_3mm": 0.004, "thin_area_fraction": 0.0005}
+
+
+def test_plan_weighs_the_thin_parts_area_on_screen():
+    """The thin parts' area on screen decides (the thin share of the surface by area x the object's
+    projected area), not the object's diameter: a back-lit all-thin slab 94 px across (under the 96 px
+    level-of-detail size) gets the transmission, with the area in the reason; a head 200 px across whose
+    thin parts cover some 16 px^2 does not."""
+    on, effect = _plan((-0.6,), pixels=94.0, stats=SLAB_STATS)
+    area = math.pi / 4.0 * 94.0**2  # 6940 px^2
+    assert on and not effect.forced, effect.reason
+    assert f"{area:.0f} px^2 on screen" in effect.reason and "94 px across" in effect.reason
+    assert "100 % of the surface" in effect.reason and "lit from behind" in effect.reason
+    on, effect = _plan((-0.6,), pixels=200.0, stats=HEAD_STATS)
+    thin = 0.0005 * math.pi / 4.0 * 200.0**2  # 15.7 px^2
+    assert not on and f"about {thin:.0f} px^2 on screen" in effect.reason and "200 px across" in effect.reason
+    assert "< 144 px^2" in effect.reason and "too few pixels" in effect.reason
+    # The same head bigger on screen: its thin parts cover enough pixels.
+    on, effect = _plan((-0.6,), pixels=800.0, stats=HEAD_STATS)
+    assert on and f"about {0.0005 * math.pi / 4.0 * 800.0**2:.0f} px^2" in effect.reason
+    # The threshold follows the level-of-detail size: (96 / 8)^2 = 144 px^2, with its 20 % hysteresis.
+    px = math.sqrt(130.0 / (math.pi / 4.0))  # an all-thin object covering 130 px^2
+    assert _plan(pixels=px, stats=SLAB_STATS, current=True)[0]  # on: stays on above 0.8 x 144 = 115
+    assert not _plan(pixels=px, stats=SLAB_STATS, current=False)[0]  # off: needs 1.2 x 144 = 173
+    assert not _plan(pixels=px, stats=SLAB_STATS)[0]  # new: 144
+    assert _plan(pixels=math.sqrt(150.0 / (math.pi / 4.0)), stats=SLAB_STATS)[0]
+
+
+def test_plan_of_a_bake_without_the_thin_area_falls_back_to_the_objects_size():
+    """A bake recorded before the thin area was measured: the old rule (the object's diameter against the
+    level-of-detail size), and the reason says why."""
+    old = {k: v for k, v in SLAB_STATS.items() if k != "thin_area_fraction"}
+    on, effect = _plan((-0.6,), pixels=94.0, stats=old)
+    assert not on and "94 px on screen < 96 px" in effect.reason and "too few" in effect.reason
+    assert "records no thin area" in effect.reason and "bake the thickness again" in effect.reason
+    on, effect = _plan((-0.6,), pixels=200.0, stats={k: v for k, v in HEAD_STATS.items() if k != "thin_area_fraction"})
+    assert on and "records no thin area" in effect.reason and "lit from behind" in effect.reason
+    for garbage in (None, "n/a", float("nan"), -0.1, 1.5, True):
+        on, effect = _plan((-0.6,), pixels=94.0, stats={**SLAB_STATS, "thin_area_fraction": garbage})
+        assert not on and "records no thin area" in effect.reason, garbage
+
+
+def test_a_baked_slab_records_its_thin_area_and_gets_the_transmission_at_94_px(bpy_module, scene, addon):
+    """The bake's record carries ``thin_area_fraction`` (all of a 1 mm slab, none of a 10 mm one: every
+    vertex under or over 3 mm, the rim's slanted rays included); a back-lit 2 mm slab 94 px across on
+    screen gets the transmission from the plan, which reads the record."""
+    from evaluation import transmission_study as study
+    from skin_shading.blender import bake, surface
+    from skin_shading.blender.material import plan_for
+
+    bpy = bpy_module
+    fractions = {}
+    for thickness_mm in (1.0, 10.0, 2.0):
+        for ob in list(bpy.data.objects):
+            bpy.data.objects.remove(ob)
+        obj = study.slab_object(thickness_mm, width_mm=20.0, grid=4, name=f"Slab {thickness_mm:g}")
+        bake.bake(obj, bake.BakeSettings(size=32, mm_per_unit=study.SLAB_MM_PER_UNIT, maps=("thickness",)), scene)
+        fractions[thickness_mm] = surface.baked_record(obj)["thickness_stats"]["thin_area_fraction"]
+    assert fractions[1.0] == 1.0 and fractions[10.0] == 0.0
+    # The 2 mm slab, 94 px across: its bounding sphere's diameter on an orthographic camera of 64 px.
+    radius = float(np.linalg.norm(np.ptp(np.array([v.co for v in obj.data.vertices]), axis=0))) / 2.0
+    study.add_camera(scene, (0.0, 0.0, 0.0), (0.0, -1.0, 0.0), 2.0 * radius / 94.0 * SIZE, distance=2.0)
+    study.add_sun(study.direction(0.0, 0.0))  # straight behind the slab as the camera sees it
+    bpy.context.view_layer.update()
+    plan = plan_for(obj, scene)[0]
+    effect = plan.effects["transmission"]
+    assert plan["transmission"] and not effect.forced, effect.reason
+    assert "94 px across" in effect.reason and "lit from behind" in effect.reason, effect.reason
+    assert 0.0 < fractions[2.0] <= 1.0
+
+
 # --- the group, rendered by EEVEE ---------------------------------------------------------------------
 
 

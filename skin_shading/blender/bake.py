@@ -447,13 +447,17 @@ def vertex_thickness(obj, arrays: MeshArrays):
     return thickness_core.thickness(vertices, triangles, normals, 1.0, cast)
 
 
-def _thickness_record(thick, covered_mm, covered_no_hit, notes) -> dict:
+def _thickness_record(thick, covered_mm, covered_no_hit, notes, vertices_mm=None, triangles=None) -> dict:
     """The record's ``thickness_stats``: core.thickness.thickness_stats over the covered texels of every
-    tile (what the shader reads), the per-vertex no-hit fraction and the degenerate counts; notes for
-    open or inside-out meshes and degenerate geometry."""
+    tile (what the shader reads), the per-vertex no-hit fraction and the degenerate counts, and the thin
+    share of the surface by area (``thin_area_fraction``, core.thickness.thin_area_fraction over the mesh in
+    mm: what the plan weighs against the size on screen); notes for open or inside-out meshes and degenerate
+    geometry."""
     from ..core import thickness as thickness_core
 
     stats = thickness_core.thickness_stats(covered_mm, covered_no_hit)
+    if vertices_mm is not None and triangles is not None:
+        stats["thin_area_fraction"] = thickness_core.thin_area_fraction(thick.mm, vertices_mm, triangles)
     stats.update(vertex_no_hit_fraction=thick.no_hit_fraction, degenerate_vertices=thick.degenerate_vertices,
                  degenerate_triangles=thick.degenerate_triangles)
     if thick.no_hit_fraction > 0.5:
@@ -673,7 +677,7 @@ def _vertex_texture_steps(obj, arrays: MeshArrays, layout: BakeLayout, settings:
         del raster
     if thick is not None:
         result.thickness_stats = _thickness_record(thick, np.concatenate(covered_mm), np.concatenate(covered_no_hit),
-                                                   result.notes)
+                                                   result.notes, arrays.vertices_mm, arrays.triangles)
     result.seconds["textures"] = time.perf_counter() - start
 
 

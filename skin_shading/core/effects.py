@@ -25,6 +25,11 @@ CONSTANT_CURVATURE_SPREAD = 0.1
 #: (L towards the light, V towards the camera): the Skin Transmission group's wrap, below which a face
 #: turned to the camera (N = V) gets back-side light, E = saturate((-N.L + wrap) / (1 + wrap)) > 0.
 BACK_LIGHT_COS = 0.3
+#: The transmission shows when the thin parts cover at least a square this fraction of the level-of-detail
+#: size on a side (12 x 12 px = 144 px^2 at the default 96 px): their area on screen, not the object's size,
+#: decides (``_decide_transmission``).  Scaled with the level-of-detail size, so a smaller size (the panel's,
+#: or ``lod_pixels``) keeps the effect on smaller objects too, as it does the pre-integrated look.
+THIN_PATCH_LOD_FRACTION = 1.0 / 8.0
 
 #: How many lights the material scatters by default: the K strongest at the object (``select_lights``).
 #: Each scattered light costs the material ~115 nodes after inlining, and EEVEE compiles them all.
@@ -80,7 +85,8 @@ class SceneDescription:
     bsdf_specular: bool = False  # the material asks for the physical specular (GGX lobes), not the paper's
     world_uniform: bool = True  # the world is one constant colour (False: a texture or a node tree feeds it)
     has_thickness_map: bool = False  # the bake has a thickness map (mm)
-    thickness_stats: dict | None = None  # the bake's thickness statistics (min, median, max, fraction_below_3mm, ...)
+    # The bake's thickness statistics (min, median, max, fraction_below_3mm, thin_area_fraction, ...).
+    thickness_stats: dict | None = None
     light_frames: str = ""  # which frames the lights' view_cos were taken over ("" : the current frame)
     current_transmission: bool | None = None  # whether the material simulates transmission now (None: new)
     max_scattered: int = DEFAULT_MAX_SCATTERED  # K: the material scatters the K strongest lights
@@ -410,7 +416,14 @@ def _decide_bsdf_specular(scene: SceneDescription, everything: SceneDescription,
 
 def _decide_transmission(scene: SceneDescription, decide, lit: bool = True) -> None:
     """Light through thin parts: a thickness map with thin parts, a light that can reach the far side of
-    a part facing the camera, and the object large enough on screen for thin parts to cover pixels."""
+    a part facing the camera, and thin parts that cover enough pixels on screen to show it.
+
+    Their area on screen is estimated as the bake's ``thin_area_fraction`` (the share of the surface below
+    3 mm, by area: ``core.thickness.thin_area_fraction``) times the object's projected area, the disc of its
+    projected diameter (``projected_pixels``: pi/4 px^2, which the object's outline fills at most); it must
+    reach a square ``THIN_PATCH_LOD_FRACTION`` of the level-of-detail size on a side, with the level of
+    detail's 20 % hysteresis.  A bake recorded before that figure (no ``thin_area_fraction``) falls back to
+    the object's projected diameter against the level-of-detail size, and the reason says so."""
     from .transmission import thin_parts
 
     if not scene.has_thickness_map:
@@ -438,20 +451,53 @@ def _decide_transmission(scene: SceneDescription, decide, lit: bool = True) -> N
     px = scene.projected_pixels
     if px is not None:
         size, current = scene.lod_pixels, scene.current_transmission
+        hysteresis = {True: 1.0 - LOD_HYSTERESIS, False: 1.0 + LOD_HYSTERESIS, None: 1.0}[current]
+        fraction = thin_area_fraction(scene.thickness_stats)
+        if fraction is None:  # a bake from before the area-weighted figure: the object's size decides
+            seen = f"{px:.0f} px on screen"
+            note = ("; the bake records no thin area (made before it was measured), so the object's size "
+                    "decides: bake the thickness again")
+            threshold, short = size * hysteresis, px < size * hysteresis
+            low = f"{seen} < {threshold:.0f} px: thin parts cover too few pixels to show light through them{note}"
+        else:
+            object_px2 = math.pi / 4.0 * px * px
+            thin_px2 = fraction * object_px2
+            area = (f"about {thin_px2:.0f} px^2 on screen ({100.0 * fraction:.3g} % of the surface x "
+                    f"{object_px2:.0f} px^2, {px:.0f} px across)")
+            seen = f"thin parts cover {area}"
+            note = ""
+            threshold = (THIN_PATCH_LOD_FRACTION * size) ** 2 * hysteresis
+            short = thin_px2 < threshold
+            low = f"{seen} < {threshold:.0f} px^2: too few pixels to show light through them"
         if scene.hold_lod and current is not None:
-            decide("transmission", current, f"{px:.0f} px on screen, but the transmission is held during playback "
-                                            "and animation renders")
+            decide("transmission", current, f"{seen}, but the transmission is held during playback and animation "
+                                            f"renders{note}")
             return
-        threshold = {True: size * (1.0 - LOD_HYSTERESIS), False: size * (1.0 + LOD_HYSTERESIS), None: size}[current]
-        if px < threshold:
-            decide("transmission", False, f"{px:.0f} px on screen < {threshold:.0f} px: thin parts cover too few "
-                                          "pixels to show light through them")
+        if short:
+            decide("transmission", False, low)
             return
+        if fraction is not None:
+            thin_text = f"{thin_text}, covering {area}"
+        else:
+            thin_text = f"{thin_text}{note}"
     if behind:
         lit = ", ".join(f"{light.name} (L.V {light.view_cos:.2f})" for light in behind[:3])
         decide("transmission", True, f"{thin_text}; lit from behind{frames}: {lit}")
     else:
         decide("transmission", True, f"{thin_text}; no camera to tell the far side: every light may light it")
+
+
+def thin_area_fraction(stats) -> float | None:
+    """The bake's ``thin_area_fraction`` (0-1) from its thickness statistics, or None (an older bake, or not
+    a number)."""
+    value = stats.get("thin_area_fraction") if isinstance(stats, dict) else None
+    if isinstance(value, bool):
+        return None
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        return None
+    return value if math.isfinite(value) and 0.0 <= value <= 1.0 else None
 
 
 def _decide_level_of_detail(scene: SceneDescription, decide) -> None:

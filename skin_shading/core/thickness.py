@@ -441,3 +441,45 @@ def thickness_stats(mm, no_hit=None) -> dict:
                     f"fraction_below_{THIN_MM:g}mm": float((mm < THIN_MM).mean()),
                     "no_hit_fraction": float(no_hit.mean())})
     return out
+
+
+def thin_area_fraction(mm_per_vertex, vertices_mm, triangles, thin_mm: float = THIN_MM) -> float | None:
+    """The share of the surface's area where the thickness is below ``thin_mm``, by area, not by texel.
+
+    ``mm_per_vertex``: the thickness at each vertex (mm, e.g. ``ThicknessResult.mm``); ``vertices_mm``
+    (n, 3) in mm (any unit gives the same fraction); ``triangles`` (m, 3) vertex indices.  Over each
+    triangle the thickness is the linear interpolation of its corners' values (as the baked map holds
+    it), and the area where it is below ``thin_mm`` is exact: with the corners sorted a <= b <= c, the
+    fraction of the triangle below t is 0 for t <= a, (t - a)^2 / ((b - a)(c - a)) for a < t <= b,
+    1 - (c - t)^2 / ((c - a)(c - b)) for b < t < c and 1 for t >= c.  Those fractions are weighted by
+    the triangles' areas and divided by the whole area.  Triangles with a non-finite corner (position
+    or thickness) or zero area count for nothing.  Returns None when no triangle has an area (nothing
+    to measure)."""
+    mm = np.asarray(mm_per_vertex, dtype=np.float64).reshape(-1)
+    v = np.asarray(vertices_mm, dtype=np.float64).reshape(-1, 3)
+    f = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    if len(mm) != len(v):
+        raise ValueError(f"{len(mm)} thickness values for {len(v)} vertices")
+    if f.size and (f.min() < 0 or f.max() >= len(v)):
+        raise ValueError("triangle indices out of range")
+    if not f.size:
+        return None
+    corners = v[f]
+    area = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
+    values = np.sort(mm[f], axis=1)
+    ok = np.isfinite(area) & (area > 0) & np.isfinite(values).all(axis=1)
+    area, values = area[ok], values[ok]
+    total = float(area.sum())
+    if not total > 0:
+        return None
+    a, b, c = values[:, 0], values[:, 1], values[:, 2]
+    t = float(thin_mm)
+    below = np.zeros(len(area))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        low = (a < t) & (t <= b)  # b > a here
+        below[low] = ((t - a[low]) ** 2 / ((b[low] - a[low]) * (c[low] - a[low])))
+        high = (b < t) & (t < c)  # c > b >= a here
+        below[high] = 1.0 - (c[high] - t) ** 2 / ((c[high] - a[high]) * (c[high] - b[high]))
+    below[c < t] = 1.0
+    below[(c == t) & (a < t)] = 1.0  # all of it below t but the edge or corner at t
+    return float(np.clip((area * below).sum() / total, 0.0, 1.0))
