@@ -101,6 +101,7 @@ def pixels(name, channels):
 
 lut_name = f"Skin LUT · {material.name}"
 np.savez(out / "expected.npz", curvature=pixels(record["curvature_image"], 1), lut=pixels(lut_name, 3),
+         albedo=pixels(albedo.name, 3),
          **{c: pixels(n, 3) for c, n in zip(("red", "green", "blue"), record["normal_images"])})
 outputs = lambda: {n.name: [n.is_active_output, n.target] for n in material.node_tree.nodes if n.type == "OUTPUT_MATERIAL"}
 expected = {"material": material.name, "albedo": albedo.name, "normal": bumps.name,
@@ -230,6 +231,8 @@ def _check_pbr(gltf, expected):
     assert material["name"] == expected["material"]
     pbr = material["pbrMetallicRoughness"]
     assert _image_name(gltf, pbr["baseColorTexture"]) == expected["albedo"]
+    # The texture is the albedo: the factor that multiplies it is white (glTF's default when absent).
+    assert pbr.get("baseColorFactor", [1.0, 1.0, 1.0, 1.0]) == [1.0, 1.0, 1.0, 1.0], pbr
     assert "normalTexture" in material, material
     assert _image_name(gltf, material["normalTexture"]) == expected["normal"]
     assert "emissiveTexture" not in material
@@ -268,6 +271,35 @@ def test_material_is_standard_pbr(exported):
     # The material's internal JSON properties are replaced by the documented block.
     assert not [key for key in material["extras"] if key.startswith("skin_shading_")]
     assert exported["expected"]["main_report"]["errors"] == []
+
+
+def _glb_image(path: Path, gltf: dict, texture_info: dict) -> bytes:
+    """The bytes of the image a texture of a .glb points at (a bufferView of its BIN chunk)."""
+    data = path.read_bytes()
+    json_length = struct.unpack_from("<I", data, 12)[0]
+    bin_length, bin_type = struct.unpack_from("<I4s", data, 20 + json_length)
+    assert bin_type == b"BIN\x00"
+    binary = data[28 + json_length:28 + json_length + bin_length]
+    image = gltf["images"][gltf["textures"][texture_info["index"]]["source"]]
+    view = gltf["bufferViews"][image["bufferView"]]
+    return binary[view.get("byteOffset", 0):view.get("byteOffset", 0) + view["byteLength"]]
+
+
+def test_base_colour_is_the_albedo(exported, bpy_module, tmp_path):
+    """baseColorTexture holds the source albedo's pixels (8-bit sRGB, as Blender keeps them: to half a
+    step of 1/255), and baseColorFactor does not scale them (``_check_pbr``)."""
+    path = exported["out"] / "main" / "head.glb"
+    gltf = _glb_json(path)
+    pbr = gltf["materials"][0]["pbrMetallicRoughness"]
+    image = gltf["images"][gltf["textures"][pbr["baseColorTexture"]["index"]]["source"]]
+    assert image["mimeType"] == "image/png"
+    png = tmp_path / "base_colour.png"
+    png.write_bytes(_glb_image(path, gltf, pbr["baseColorTexture"]))
+    got = _read(bpy_module, png)[..., :3].astype(np.float64)
+    want = exported["pixels"]["albedo"].astype(np.float64)
+    assert got.shape == want.shape
+    assert np.abs(got - want).max() <= 0.5 / 255 + 1e-6
+    assert want.std() > 0.02  # a texture, not a flat colour: a flipped or shuffled one fails
 
 
 def test_skin_maps_travel_as_sidecars(exported, bpy_module):

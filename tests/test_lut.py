@@ -668,6 +668,28 @@ def test_shadow_scatter_reddens_the_dark_half_where_the_penumbra_is_as_wide_as_t
     assert np.all(np.abs(lut.shadow_scatter(s, 1e-4) - t0) < 1e-3)
 
 
+@pytest.mark.parametrize("axes_args", [{}, {"width": 9, "height": 7, "min_width_mm": 0.5, "max_width_mm": 20.0}])
+def test_shadow_lut_rows_sit_at_logarithmic_widths(axes_args):
+    """Row i of the penumbra LUT is shadow_scatter(s, w_i) at w_i = min (max / min)^(i / (H - 1)) (the
+    widths written out here, not read from ``width_at``), column j at s = j / (W - 1), to float32's
+    rounding; and ``row_coord`` (what the Skin Light Mix group's row lookup follows) puts w_i at row i.
+    Linear widths (min + (max - min) i / (H - 1)) are off by up to 0.03 in the middle rows."""
+    from skin_shading.core import lut
+
+    axes = lut.ShadowLutAxes(**axes_args)
+    table = lut.generate_shadow_lut(axes)
+    assert table.shape == (axes.height, axes.width, 3) and table.dtype == np.float32
+    lo, hi, rows = axes.min_width_mm, axes.max_width_mm, axes.height
+    s = np.arange(axes.width) / (axes.width - 1)
+    for i in sorted({0, 1, rows // 3, rows // 2, rows - 2, rows - 1}):
+        w = lo * (hi / lo) ** (i / (rows - 1))
+        want = lut.shadow_scatter(s, w)
+        assert np.abs(table[i] - want).max() <= 6e-8, (i, w)  # float32 holds values in [0, 1] to 2^-24
+        assert axes.row_coord(w) == pytest.approx(i / (rows - 1), abs=1e-12)
+    linear = lo + (hi - lo) * (rows // 2) / (rows - 1)
+    assert np.abs(table[rows // 2] - lut.shadow_scatter(s, linear)).max() > 1e-3  # the rows tell the two apart
+
+
 def test_shadow_lut_table():
     from skin_shading.core import lut
 

@@ -64,16 +64,36 @@ def _foreach(collection, attr, width, dtype=np.float64):
     return out
 
 
+#: How each attribute type's values are read: (property, values per element).  STRING is read element by
+#: element.  A type not listed (a newer Blender's) fails the snapshot: a digest it cannot compute must not
+#: compare equal to the next one.
+ATTRIBUTE_VALUES = {
+    "FLOAT": ("value", 1), "INT": ("value", 1), "BOOLEAN": ("value", 1), "INT8": ("value", 1),
+    "INT16_2D": ("value", 2), "INT32_2D": ("value", 2), "QUATERNION": ("value", 4), "FLOAT4X4": ("value", 16),
+    "FLOAT2": ("vector", 2), "FLOAT_VECTOR": ("vector", 3), "FLOAT4": ("vector", 4),
+    "FLOAT_COLOR": ("color", 4), "BYTE_COLOR": ("color", 4),
+}
+
+
+class UnreadableAttribute(AssertionError):
+    """An attribute whose values ``snapshot`` cannot read: an explicit failure, never a shared marker."""
+
+
 def _attribute_digest(attribute):
-    for attr in ("value", "vector", "color"):
-        try:
-            width = {"value": 1, "vector": 3, "color": 4}[attr]
-            if attr == "vector" and attribute.data_type == "FLOAT2":
-                width = 2
-            return _digest(_foreach(attribute.data, attr, width))
-        except (AttributeError, TypeError, RuntimeError):
-            continue
-    return "?"
+    data_type = attribute.data_type
+    if data_type == "STRING":
+        return _digest(np.frombuffer(b"\0".join(
+            v if isinstance(v, bytes) else str(v).encode("utf-8") for v in (d.value for d in attribute.data)),
+            dtype=np.uint8))
+    if data_type not in ATTRIBUTE_VALUES:
+        raise UnreadableAttribute(f"snapshot cannot read the attribute '{attribute.name}' of type {data_type}: "
+                                  "add its property and width to ATTRIBUTE_VALUES")
+    attr, width = ATTRIBUTE_VALUES[data_type]
+    try:
+        return _digest(_foreach(attribute.data, attr, width))
+    except (AttributeError, TypeError, RuntimeError, ValueError) as ex:
+        raise UnreadableAttribute(f"snapshot cannot read the attribute '{attribute.name}' ({data_type}, "
+                                  f"{attr} x {width}): {ex}") from ex
 
 
 def _mesh(mesh):
@@ -179,6 +199,46 @@ def diff(before: dict, after: dict) -> list:
         elif before[key] != after[key]:
             out.append(f"changed {key}")
     return out
+
+
+def test_snapshot_sees_a_change_in_every_attribute_type(bpy_module):
+    """Each attribute type this Blender has is digested by its values: one value changed, the snapshot
+    differs (before, several types got the digest "?", so their changes compared equal); a type
+    ``snapshot`` does not know fails it explicitly."""
+    bpy = bpy_module
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    mesh = bpy.data.meshes.new("Attributes")
+    mesh.from_pydata([(0, 0, 0), (1, 0, 0), (0, 1, 0)], [], [(0, 1, 2)])
+    types = [item.identifier for item in bpy.types.Attribute.bl_rna.properties["data_type"].enum_items]
+    for data_type in types:
+        mesh.attributes.new(f"a_{data_type}", data_type, "POINT")
+    before = snapshot(bpy)
+    assert {t for t in types if t != "STRING"} <= set(ATTRIBUTE_VALUES), "a type of this Blender is not read"
+    for data_type in types:
+        attribute = mesh.attributes[f"a_{data_type}"]
+        if data_type == "STRING":
+            attribute.data[1].value = b"changed"
+        else:
+            attr, width = ATTRIBUTE_VALUES[data_type]
+            values = _foreach(attribute.data, attr, width)
+            kind = {"BOOLEAN": bool, "INT": np.int32, "INT8": np.int32, "INT16_2D": np.int32,
+                    "INT32_2D": np.int32}.get(data_type, np.float32)
+            if kind is bool:
+                values[width] = 1.0 - values[width]
+            elif kind is np.int32:
+                values[width] += 1.0
+            else:  # in [0, 1] for the colours (a byte colour clamps)
+                values[width] = 0.25 if abs(values[width] - 0.5) < 0.1 else 0.5
+            attribute.data.foreach_set(attr, values.astype(kind))
+        after = snapshot(bpy)
+        assert diff(before, after) == ["changed ('mesh', 'Attributes')"], data_type
+        before = after
+
+    class Attribute:
+        name, data_type, data = "new", "SOMETHING_NEW", ()
+
+    with pytest.raises(UnreadableAttribute, match="SOMETHING_NEW"):
+        _attribute_digest(Attribute())
 
 
 # --- the scenario -----------------------------------------------------------------------------------
