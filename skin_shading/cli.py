@@ -313,7 +313,8 @@ def cmd_bench_material(args) -> int:
 # --------------------------------------------------------------------------------- demo, bake
 # ``demo`` (evaluation/demo.py, from the repository) and ``bake`` (skin_shading/blender/bake_cli.py)
 # import bpy, so they are imported only when they run.  Their ``main(argv)`` parses its own arguments:
-# it gets the words after the command's name, so ``demo --help`` shows the demo's own options.
+# it gets the words after the command's name, so ``demo --help`` shows the demo's own options.  They run
+# with Mesa's harmless "EGL Error (0x3009): EGL_BAD_MATCH" lines filtered out of stderr (``stderr_filter``).
 
 
 def _passthrough(name, qualified, help_text, importer):
@@ -328,7 +329,10 @@ def _passthrough(name, qualified, help_text, importer):
         p.set_defaults(func=run)
 
     def run(args) -> int:
-        return importer(module, name).main(list(args.rest))
+        from .stderr_filter import quiet_egl
+
+        with quiet_egl():
+            return importer(module, name).main(list(args.rest))
 
     return add, run
 
