@@ -27,7 +27,7 @@ from ..core import lut_fit
 from ..errors import SkinShadingError
 from . import images, lights, nodes, surface
 from . import options as options_module
-# Re-exported below (noqa: F401): scripts and older code import them from here.
+# The names below are used here and re-exported (noqa: F401): scripts and older code import them from here.
 from .images import _digest, _image_nodes, load_lut, lut_key, profile_digest, refresh_profile  # noqa: F401
 from .nodes import node_count  # noqa: F401
 from .plan import (  # noqa: F401
