@@ -494,8 +494,10 @@ def test_udim_textures_are_kept(bpy_module, scene, addon, tmp_path):
     bsdf = next(n for n in normal_material.node_tree.nodes if n.type == "BSDF_PRINCIPLED")
     normal_material.node_tree.links.new(nmap.outputs["Normal"], bsdf.inputs["Normal"])
     obj.material_slots[0].material = normal_material
-    with pytest.raises(addon.SkinShadingError, match="UDIM"):
-        bake.bake(obj, bake.BakeSettings(size=32, mm_per_unit=20.0, maps=("normals",)), scene)
+    # A UDIM normal map softens tile by tile (tests/test_udim.py): the softened maps are tiled too.
+    result = bake.bake(obj, bake.BakeSettings(size=32, mm_per_unit=20.0, maps=("normals",)), scene)
+    assert len(result.normal_images) == 3
+    assert all(bpy.data.images[name].source == "TILED" for name in result.normal_images)
 
 
 def test_linked_materials_are_refused(bpy_module, scene, addon, tmp_path):
