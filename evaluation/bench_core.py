@@ -184,89 +184,102 @@ def head_like_layout(size, seed=0):
     return island, density
 
 
-def _peak_rss_mb():
-    import resource
-    import sys
-
-    kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    return kb / 1024.0 if sys.platform != "darwin" else kb / 1024.0 / 1024.0
-
-
 def bench_soften(size=2048, repeat=2, kernel="profile", *, scatter_scale=1.0, layout="three", memory=False,
-                 out_dtype=None) -> dict:
-    """Time ``normalmap.soften`` on a synthetic size x size map (:func:`synthetic_normal_map`: ``layout``
-    "three" islands, or a "head"-like layout of 41), a pore-and-wrinkle normal map, profile
-    ``DEON_SKIN`` widened by ``scatter_scale`` (the bake's Scatter Scale; 1: the shipped width).
+                 out_dtype=None, threads=None) -> dict:
+    """Time ``normalmap.soften_steps`` run to the end on a synthetic size x size map
+    (:func:`synthetic_normal_map`: ``layout`` "three" islands, or a "head"-like layout of 41), a
+    pore-and-wrinkle normal map, the profile ``DEON_SKIN`` widened by ``scatter_scale`` (the bake's
+    Scatter Scale; 1: the shipped width); ``out_dtype`` and ``threads`` as ``soften``'s.
 
-    Returns ``size``, ``seconds`` (the best of ``repeat``), ``islands``, ``levels``, ``sigma_texels``,
-    ``gutter``, ``timing_s``, ``longest_step_s`` (the longest uninterrupted step of
-    ``normalmap.soften_steps``) and, with ``memory=True``, ``peak_mb`` (tracemalloc's peak of numpy's
-    allocations during the call, inputs, outputs and the working memory together), ``inputs_mb``
-    (the inputs' share: the RGB float32 map, island ids and density) and ``working_mb`` (peak minus
-    inputs minus the three output maps).  Run it in a fresh process (``python -m
-    evaluation.bench_core soften SIZE ...``) so that one benchmark's memory does not hide another's.
+    Returns ``size``, ``scatter_scale``, ``layout``, ``seconds`` (wall, the best of ``repeat``),
+    ``cpu_seconds`` (this process's CPU time in that run: BLAS and numpy threads included),
+    ``load`` (the 1-minute load average before it: the machine may be shared), ``islands``, ``levels``,
+    ``blur_macs``, ``sigma_texels``, ``gutter``, ``timing_s``, ``longest_step_s`` (the longest
+    uninterrupted step between two of soften_steps' yields) and, with ``memory=True``, ``peak_mb``
+    (tracemalloc's peak of numpy's allocations during the run plus the inputs: the bake's own share),
+    ``inputs_mb`` (RGB float32 map, island ids int32, density float32), ``outputs_mb`` and
+    ``working_mb`` (peak minus inputs minus outputs).  With ``memory`` the input map is RGB (H, W, 3)
+    float32, otherwise RGBA as Blender's pixels.  Run one size per process (``python -m
+    evaluation.bench_core soften ...``) so that one benchmark's memory does not hide another's.
     """
+    import os
+
     from skin_shading.core import profile as profile_mod
 
     pixels, island, density = synthetic_normal_map(size, layout=layout, channels=3 if memory else 4)
-    prof = profile_mod.scaled(profile_mod.DEON_SKIN, scatter_scale) if scatter_scale != 1.0 else profile_mod.DEON_SKIN
-    kwargs = {} if out_dtype is None else {"out_dtype": out_dtype}
-    times, report, peak, longest = [], None, None, None
+    prof = profile_mod.DEON_SKIN if scatter_scale == 1.0 else profile_mod.scaled(profile_mod.DEON_SKIN, scatter_scale)
+    kwargs = {"kernel": kernel, "threads": threads}
+    if out_dtype is not None:
+        kwargs["out_dtype"] = out_dtype
+    best = None
     for _ in range(max(int(repeat), 1)):
+        load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
         if memory:
             import tracemalloc
 
             tracemalloc.start()
             tracemalloc.reset_peak()
             base = tracemalloc.get_traced_memory()[0]
-        t0 = time.perf_counter()
-        if hasattr(normalmap, "soften_steps"):
-            gen = normalmap.soften_steps(pixels, island, density, prof, kernel=kernel, **kwargs)
-            step_t, longest = time.perf_counter(), 0.0
-            while True:
-                try:
-                    next(gen)
-                except StopIteration as stop:
-                    result = stop.value
-                    break
-                now = time.perf_counter()
-                longest, step_t = max(longest, now - step_t), now
-            longest = max(longest, time.perf_counter() - step_t)
-        else:
-            result = normalmap.soften(pixels, island, density, prof, kernel=kernel, **kwargs)
-        times.append(time.perf_counter() - t0)
+        t0, c0 = time.perf_counter(), time.process_time()
+        steps = normalmap.soften_steps(pixels, island, density, prof, **kwargs)
+        longest, last = 0.0, time.perf_counter()
+        while True:
+            try:
+                next(steps)
+            except StopIteration as stop:
+                result = stop.value
+                break
+            now = time.perf_counter()
+            longest, last = max(longest, now - last), now
+        seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
+        longest = max(longest, time.perf_counter() - last)
+        run = {"seconds": seconds, "cpu_seconds": cpu, "load": load, "longest_step_s": longest,
+               "report": result["report"], "outputs": sum(result[c].nbytes for c in "RGB")}
         if memory:
-            peak = tracemalloc.get_traced_memory()[1] - base
+            run["peak"] = tracemalloc.get_traced_memory()[1] - base
             tracemalloc.stop()
-        report = result["report"]
-        outputs = sum(result[c].nbytes for c in "RGB" if c in result)
-        outputs = outputs if len({id(result[c].base) for c in "RGB"}) > 1 or True else outputs
         del result
-    inputs = pixels.nbytes + island.nbytes + density.nbytes
-    out = {"size": int(size), "scatter_scale": float(scatter_scale), "layout": layout, "seconds": min(times),
-           "islands": report["islands"], "levels": report["levels"], "sigma_texels": report["sigma_texels"],
-           "gutter": report["gutter"], "timing_s": report["timing_s"], "longest_step_s": longest}
+        if best is None or run["seconds"] < best["seconds"]:
+            best = run
+    report = best["report"]
+    out = {"size": int(size), "scatter_scale": float(scatter_scale), "layout": layout, "seconds": best["seconds"],
+           "cpu_seconds": best["cpu_seconds"], "load": best["load"], "islands": report["islands"],
+           "levels": report["levels"], "blur_macs": report.get("blur_macs"), "sigma_texels": report["sigma_texels"],
+           "gutter": report["gutter"], "timing_s": report["timing_s"], "longest_step_s": best["longest_step_s"]}
     if memory:
-        out.update(peak_mb=(peak + inputs) / 2**20, inputs_mb=inputs / 2**20, outputs_mb=outputs / 2**20,
-                   working_mb=(peak - outputs) / 2**20, rss_mb=_peak_rss_mb())
+        inputs = pixels.nbytes + island.nbytes + density.nbytes
+        out.update(peak_mb=(best["peak"] + inputs) / 2**20, inputs_mb=inputs / 2**20, outputs_mb=best["outputs"] / 2**20,
+                   working_mb=(best["peak"] - best["outputs"]) / 2**20)
     return out
 
 
 def main(argv=None):
-    """``python -m evaluation.bench_core soften SIZE [SCATTER_SCALE] [LAYOUT] [--memory]``: one softening
-    benchmark in this process, printed as JSON."""
+    """``python -m evaluation.bench_core soften SIZE [SCATTER_SCALE] [LAYOUT] [--memory] [--uint16]
+    [--threads N] [--repeat N]``: one softening benchmark in this process (layout "head" by default),
+    printed as JSON."""
     import json
     import sys
 
     args = list(sys.argv[1:] if argv is None else argv)
-    memory = "--memory" in args
-    args = [a for a in args if a != "--memory"]
+    flags = {"--memory": False, "--uint16": False}
+    for f in flags:
+        if f in args:
+            flags[f] = True
+            args.remove(f)
+    opts = {"--threads": None, "--repeat": "1"}
+    for o in opts:
+        if o in args:
+            k = args.index(o)
+            opts[o] = args[k + 1]
+            del args[k : k + 2]
     if not args or args[0] != "soften":
         raise SystemExit(main.__doc__)
     size = int(args[1]) if len(args) > 1 else 2048
     scatter = float(args[2]) if len(args) > 2 else 1.0
     layout = args[3] if len(args) > 3 else "head"
-    result = bench_soften(size, repeat=1, scatter_scale=scatter, layout=layout, memory=memory)
+    result = bench_soften(size, repeat=int(opts["--repeat"]), scatter_scale=scatter, layout=layout,
+                          memory=flags["--memory"], out_dtype=np.uint16 if flags["--uint16"] else None,
+                          threads=None if opts["--threads"] is None else int(opts["--threads"]))
     print(json.dumps(result, default=float))
 
 

@@ -20,23 +20,46 @@ keeps (the texture-space truth, ``docs/texture_truth.md``).  ``kernel="variance"
 exp(-2 pi^2 sigma_c^2 f^2) removes the mid frequencies that the sum of Gaussians keeps through its
 narrow terms: for red at a 4 mm wavelength it keeps 0.18 of the slope where the profile keeps 0.50.
 
-Blur method (see :func:`soften`).  Normalised convolution per UV island, on
-the island's bounding box: each kernel's blur is sum_l w_l(x) G_l * (N m) /
-sum_l w_l(x) G_l * m, with m the island's mask and G_l a few fixed Gaussian
-levels (the per-texel mixture of two levels is exactly a normalised
-convolution with the mixture kernel).  With one kernel per channel the
-division is skipped: it is a positive factor per texel, and the result is
-renormalised.  The profile's kernels share one ladder of levels, so each level
-is blurred once for all of them (twice as fine below 2 texels).  Levels are a geometric
-ladder (ratio ``LEVEL_RATIO`` = 2^(1/4)) spanning the island's sigma range
-per channel; the two levels around a texel's sigma are mixed with weights that
-make the mixture's variance equal sigma^2.  Each level is a separable blur done
-as banded matrix products (BLAS; tiles of 64-256 rows), costing about
-2 (tile + 2r) flops per texel and axis whatever sigma, with zero padding
-outside the bounding box (outside the island, so no darkening at borders or at
-the image edge).  Kernels are sampled Gaussians truncated at 4 sigma and
-normalised, with their parameter adjusted so that the discrete variance is
-exactly sigma^2 (:func:`gaussian_kernel`).
+Blur method (see :func:`soften`).  Per UV island a normalised convolution: for each of the kernel's
+Gaussians j (the profile's six, or one per channel) mean_j(x) = G_j,x * (N m) / G_j,x * m, with m the
+island's mask and G_j,x of sigma s_j / mm_per_texel(x) texels at the texel x itself; the channel's map
+is normalize(sum_j w_cj mean_j).  Other islands and the gutter weigh nothing (m is 0 there), so nothing
+bleeds across a border and nothing darkens at borders or at the image edge.
+
+- Levels.  Each Gaussian has a ladder of levels spanning its sigmas on the island (geometric, ratio
+  ``LEVEL_RATIO`` = 2^(1/4), twice as fine below 1 texel; a single level at exactly its sigma where the
+  island's density is uniform).  A texel mixes the two levels around its sigma with weights that make
+  the mixture's variance sigma^2; numerators and masses are mixed alike and divided last, so the
+  result is exactly a normalised convolution with the mixture kernel.
+- Octaves.  A level is blurred on the coarsest octave o where its sigma is still at least
+  ``_OCTAVE_SIGMA`` = 2 texels of that octave: the island's rows (N m, m) are reduced 2x per octave
+  (prefiltered with a Gaussian of 1.5 texels against aliasing, 2x2 means), the level blurred with
+  sigma_o = sqrt((sigma^2 - E_o) / 4^o), E_o = 3.5 (4^o - 1) / 3 the variance that the prefilters, means
+  and upsamplings add (texels^2), and its numerator and mass brought back by 2x quadratic B-spline
+  upsamplings and divided only at full resolution.  A level thus costs about the same per texel of its
+  octave whatever its sigma, and octave o has 4^-o of the texels: wide sigmas are cheap (Scatter Scale 4
+  costs no more than 1) and no sigma is clamped; beyond 512 island diagonals a Gaussian is flat over the
+  island to 2e-6 and is taken as that.  On coarse octaves a level's weight follows the cells' mean
+  1 / density^2 (and is upsampled with it); at full resolution each texel's own.
+- Tiles.  Full resolution goes tile by tile (``_TILE`` = 256 texels, with a halo of its widest kernel),
+  each tile blurring only the levels its own texels need, on the bounding box of the texels that weigh
+  them, and octaves of more than 512^2 texels the same way on windows around the tile; smaller octaves
+  once per island.  Tiles run on a few threads (numpy and BLAS release the GIL) and each is one step of
+  :func:`soften_steps`.
+- Blurs are separable banded matrix products (BLAS; tiles of 32-256 rows, about (tile + 2r)
+  multiply-adds per texel and axis), zero outside the island's arrays.  Kernels are sampled Gaussians
+  truncated at 4 sigma and normalised, their parameter adjusted so that the discrete variance is exactly
+  sigma^2 (:func:`gaussian_kernel`).
+
+Accuracy against exact blurs (scipy for a uniform density, a texel-by-texel sum otherwise;
+``tests/test_normalmap_scale.py``), at Scatter Scale 1 and 4: <= 4e-5 on unit normals at a uniform
+density; a sinusoidal bump field keeps sum_i w_ci exp(-2 pi^2 v_i f^2) of its slope to 1.5e-4; a density
+falling 4x across an island <= 3.4e-3 (0.19 degree; the coarse octaves' weights follow the density over
+a cell and the levels' two-term mixtures differ slightly from one Gaussian).
+
+Memory beyond the inputs and the outputs (3 maps, (H, W, 3) float32, or uint16 with ``out_dtype``): one
+island's octave arrays (1.7 floats per texel of its box) and one tile's temporaries per thread, about
+170 MB at 4096^2; nothing full-size but bool masks.
 """
 
 from __future__ import annotations
@@ -49,7 +72,6 @@ from typing import NamedTuple
 import numpy as np
 
 from .profile import DEON_SKIN, Profile
-from .uvraster import _dilate_inplace
 
 __all__ = [
     "CONVENTIONS",
@@ -62,7 +84,9 @@ __all__ = [
     "decode",
     "encode",
     "gaussian_kernel",
+    "OUT_DTYPES",
     "soften",
+    "soften_steps",
 ]
 
 CONVENTIONS = ("OPENGL", "DIRECTX")
@@ -74,9 +98,10 @@ KERNELS = ("profile", "variance")
 #: Decoded vectors shorter than this (or not finite) are repaired to (0, 0, 1).  1/64 catches an
 #: 8-bit mid-grey pixel (128, 128, 128), length 0.0068, which encodes no direction.
 MIN_LENGTH = 1.0 / 64.0
-#: Ratio between consecutive sigma levels of the blur ladder.
+#: Ratio between consecutive sigma levels of a Gaussian's ladder.
 LEVEL_RATIO = 2.0**0.25
-#: Sigmas are clamped to this many texels (at that width the map is close to the island's mean).
+#: The clamp of the bakes before 2027 (texels): :func:`soften` clamps sigmas only when passed
+#: ``max_sigma`` (this, to reproduce them); by default every sigma is blurred exactly.
 MAX_SIGMA_TEXELS = 64.0
 #: Gutter rings filled by averaging dilation; farther gutter texels get a pull-push fill.
 GUTTER_MARGIN = 16
@@ -88,7 +113,7 @@ _SIGMA_NEGLIGIBLE = 0.02
 _UNIFORM_RATIO = 1.02
 #: Kernels are truncated at this many sigmas.
 _TRUNCATE = 4.0
-# Below this sigma (texels) the profile kernel's shared ladder of levels is twice as fine.
+#: Below this sigma (texels) a Gaussian's ladder is twice as fine (sampled kernels change shape fastest).
 _FINE_BELOW = 1.0
 
 
@@ -986,6 +1011,8 @@ def _island_steps(job, label, box):
             _tick(timing, "collapse", t0)
         coarse = acc
         yield 0
+    for o in range(whole, top + 1):  # only the tiles' octaves and ``coarse`` are read from here on
+        octaves[o] = None
     # Octave-0 halo: the widest octave-0 level's radius.
     r_halo = 1
     for lad in ladders:
@@ -1122,11 +1149,12 @@ def _normalised_encoded(e, dtype):
 _NEIGHBOURS = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx]
 
 
-def _dilate_rings(out, valid, margin):
+def _dilate_rings(out, valid, margin, pool=None):
     """Generator: fill the first ``margin`` rings of gutter texels around ``valid`` (None: all) in
     ``out`` (3, H, W, 3, encoded) by averaging dilation (each ring the renormalised mean of its
     already-filled 8-neighbours, as ``uvraster.dilate``); returns the filled (H, W) mask.  Works on
-    the rings' texels only (flat indices, a padded mask so that neighbours need no bounds checks)."""
+    the rings' texels only (flat indices, a padded mask so that neighbours need no bounds checks); the
+    three maps of a ring on the ``pool``."""
     h, w = valid.shape
     steps = math.inf if margin is None else int(margin)
     if steps <= 0 or valid.all() or not valid.any():
@@ -1147,37 +1175,42 @@ def _dilate_rings(out, valid, margin):
             near.reshape(-1)[-o:] |= fflat[: fflat.size + o]
     front_p = np.flatnonzero(near & ~blocked)
     del near
-    flat = out.reshape(3, h * w, 3)
     scale = np.float32(1.0 / 65535.0) if out.dtype == np.uint16 else None
+    last = h * w - 1
     step = 0
     while front_p.size and step < steps:
         front_u = (front_p // wp - 1) * w + (front_p % wp - 1)
-        total = np.zeros((3, front_p.size, 3), dtype=np.float32)
-        count = np.zeros(front_p.size, dtype=np.float32)
-        last = h * w - 1
+        weights, neighbours = [], []
         for k in range(8):
             wk = fflat[front_p + off_p[k]]
-            if not wk.any():
-                continue
-            nb = front_u + off_u[k]
-            np.clip(nb, 0, last, out=nb)  # a neighbour off the image has weight 0
-            vals = np.take(flat, nb, axis=1)
-            if vals.dtype != np.float32:
-                vals = vals.astype(np.float32)
-            wf = wk.astype(np.float32)
-            vals *= wf[None, :, None]
-            total += vals
-            count += wf
-        total /= count[None, :, None]
-        if scale is not None:
-            total *= scale
-        flat[:, front_u] = _normalised_encoded(total, out.dtype)
+            if wk.any():
+                nb = front_u + off_u[k]
+                np.clip(nb, 0, last, out=nb)  # a neighbour off the image has weight 0
+                weights.append(wk.astype(np.float32))
+                neighbours.append(nb)
+        count = np.sum(weights, axis=0)
+
+        def one_map(c, _front=front_u, _w=weights, _n=neighbours, _count=count):
+            flat = out[c].reshape(h * w, 3)
+            total = np.zeros((_front.size, 3), dtype=np.float32)
+            for wk, nb in zip(_w, _n):
+                vals = np.take(flat, nb, axis=0)
+                if vals.dtype != np.float32:
+                    vals = vals.astype(np.float32)
+                vals *= wk[:, None]
+                total += vals
+            total /= _count[:, None]
+            if scale is not None:
+                total *= scale
+            flat[_front] = _normalised_encoded(total, out.dtype)
+            return c
+
+        yield from _map_steps(pool, one_map, [(0,), (1,), (2,)], lambda c: c)
         fflat[front_p] = True
         bflat[front_p] = True
         cand = (front_p[:, None] + off_p[None, :]).reshape(-1)
         front_p = np.unique(cand[~bflat[cand]])
         step += 1
-        yield
     return filled[1:-1, 1:-1].copy()
 
 
@@ -1199,14 +1232,16 @@ def _push2(fine, coarse, where):
             np.copyto(sub, coarse[: sub.shape[0], : sub.shape[1]], where=where[dy::2, dx::2, None])
 
 
-def _pull_push(out, known):
+def _pull_push(out, known, pool=None):
     """Generator (yields between bands): fill the texels of ``out`` (3, H, W, 3 encoded; zero there)
     outside ``known`` by pull-push: a pyramid of 2x2 sums of the known texels, each unknown texel
     taking the renormalised mean of the finest coarser block that holds known texels.  One map at a
-    time, the full-size passes in bands: about 1.3 x a half-size float32 map of memory."""
+    time (about 1.3 x a half-size float32 map of memory), its full-size passes in bands on the
+    ``pool``."""
     h, w = known.shape
-    band = 2 * max(1, _rows_chunk(w, 48) // 2)
+    band = 2 * max(1, _rows_chunk(w, 12) // 2)
     hc, wc = (h + 1) // 2, (w + 1) // 2
+    bands = [(y0,) for y0 in range(0, h, band)]
     weights = [np.empty((hc, wc), dtype=np.float32)]
     rows_rest = np.zeros(h, dtype=bool)
     for y0 in range(0, h, band):
@@ -1220,12 +1255,15 @@ def _pull_push(out, known):
     for c in range(3):
         img = out[c]
         sums = [np.empty((hc, wc, 3), dtype=np.float32)]
-        for y0 in range(0, h, band):
-            e = img[y0:y0 + band]
-            sums[0][y0 // 2 : (y0 + e.shape[0] + 1) // 2] = _down2(e.astype(np.float32, copy=False))
-        if scale != 1.0:
-            sums[0] *= scale
-        yield
+
+        def pull(y0, _img=img, _s=sums[0]):
+            e = _img[y0:y0 + band]
+            s = _down2(e.astype(np.float32, copy=False))
+            if scale != 1.0:
+                s *= scale
+            _s[y0 // 2 : (y0 + e.shape[0] + 1) // 2] = s
+
+        yield from _map_steps(pool, pull, bands, lambda r: r)
         while len(sums) < len(weights):
             sums.append(_down2(sums[-1]))
         value = sums[-1] / np.maximum(weights[-1], 1e-30)[..., None]
@@ -1237,20 +1275,22 @@ def _pull_push(out, known):
             value = fine
             sums[k] = None
         yield
-        for y0 in range(0, h, band):
+
+        def push(y0, _img=img, _value=value):
             y1 = min(y0 + band, h)
             if rows_rest[y0:y1].any():
-                block = _normalised_encoded(value[y0 // 2 : (y1 + 1) // 2], out.dtype)
-                _push2(img[y0:y1], block, ~known[y0:y1])
-                yield
+                block = _normalised_encoded(_value[y0 // 2 : (y1 + 1) // 2], out.dtype)
+                _push2(_img[y0:y1], block, ~known[y0:y1])
+
+        yield from _map_steps(pool, push, bands, lambda r: r)
         del value
 
 
-def _gutter_steps(out, valid, margin):
-    """Generator: fill every texel outside ``valid``: rings, then pull-push."""
-    known = yield from _dilate_rings(out, valid, margin)
+def _gutter_steps(out, valid, margin, pool=None):
+    """Generator: fill every texel outside ``valid``: rings, then pull-push (on the ``pool``)."""
+    known = yield from _dilate_rings(out, valid, margin, pool)
     if not known.all():
-        yield from _pull_push(out, known)
+        yield from _pull_push(out, known, pool)
 
 
 def _input_steps(job, where):
@@ -1493,7 +1533,7 @@ def _soften_pooled(px, conv, lab, mask, density, spread, weights, max_sigma, rat
     gutter = ~valid
     if ids.size and fill_gutters and gutter.any():
         report["gutter"] = int(np.count_nonzero(gutter))
-        steps = _gutter_steps(out, valid, gutter_margin)
+        steps = _gutter_steps(out, valid, gutter_margin, pool)
     elif gutter.any():
         steps = _input_steps(job, gutter)
     else:
@@ -1512,7 +1552,57 @@ def _soften_pooled(px, conv, lab, mask, density, spread, weights, max_sigma, rat
 def soften(normal_pixels, island, mm_per_texel, profile: Profile = DEON_SKIN, convention="OPENGL", mask=None,
            *, kernel="profile", max_sigma=None, level_ratio=LEVEL_RATIO, fill_gutters=True,
            gutter_margin=GUTTER_MARGIN, out_dtype=np.float32, threads=None) -> dict:
-    """The three per-channel softened normal maps of a detailed tangent-space normal map."""
+    """The three per-channel softened normal maps of a detailed tangent-space normal map.
+
+    Inputs (not copied; nothing full-size is made from them):
+
+    - ``normal_pixels`` (H, W, 2|3|4) encoded (see :func:`decode`: uint8/uint16/float, alpha ignored).
+    - ``island`` (H, W) integer: UV island id per texel (``uvraster.island_map``), negative for texels in
+      no island; any ids (sparse, huge) and dtype.
+    - ``mm_per_texel``: mm of surface per texel, scalar or (H, W) (``uvraster.texel_density_mm``);
+      texels whose density is not positive and finite are not blurred.
+    - ``mask`` optional (H, W) bool: texels outside it count as in no island.
+    - ``profile``: the diffusion profile (widened by the Scatter Scale: ``profile.scaled``), in mm.
+    - ``kernel``: "profile" (each channel's sum of the profile's Gaussians) or "variance" (one Gaussian
+      of the channel's variance), see the module docstring.
+    - ``max_sigma`` (texels): None (default) blurs every sigma exactly, however wide; a number clamps
+      sigmas to it as the bakes before 2027 did (``MAX_SIGMA_TEXELS``), counting the texels clamped.
+    - ``level_ratio``: ratio between a Gaussian's levels (accuracy against speed).
+    - ``fill_gutters``, ``gutter_margin``: see below.
+    - ``out_dtype``: np.float32 (default) or np.uint16 (round(encoded x 65535), half the memory; on
+      island texels within 0.5 / 65535 = 7.6e-6 of the float32 maps, the 16-bit PNG's own
+      quantisation; gutters, filled from quantised texels, within 2.3e-5).
+    - ``threads``: worker threads for the tiles (None: the machine's cores, at most 4); the maps do not
+      depend on it.
+
+    Returns ``{"R", "G", "B"}`` encoded (H, W, 3) maps of ``out_dtype`` in ``convention``, views of one
+    (3, H, W, 3) buffer, each C-contiguous, plus ``"report"``: ``repaired`` input pixels, ``islands``,
+    ``levels`` blurred (summed over islands and tiles), ``blur_macs`` (the blurs' multiply-adds, a
+    deterministic cost), ``sigma_texels`` (min, max) per channel over island texels and the channel's
+    Gaussians (clamped only with ``max_sigma``), ``clamped`` island texels whose widest sigma exceeded
+    ``max_sigma`` (0 without it), ``gutter`` texels filled, ``seconds`` and ``timing_s`` (decode,
+    prepare, pyramid, blur, mix, collapse (upsampling), store, islands, gutter; the per-tile ones summed
+    over threads).
+
+    Each island texel x of channel c gets normalize(sum_j w_cj mean_j(x)), mean_j(x) the normalised
+    convolution over x's own island only with the kernel's Gaussian j at x's own sigma s_j /
+    mm_per_texel(x) texels (module docstring: levels, octaves, tiles), so nothing bleeds across island
+    borders and a constant-normal island stays exactly constant up to its border.
+
+    Texels in no island (gutters) are then all filled (``fill_gutters=True``): the first
+    ``gutter_margin`` rings (16, a usual bake margin; None: all) by averaging dilation from the island
+    edges (as ``uvraster.dilate``), the rest by a pull-push pyramid fill, all renormalised, so bilinear
+    and mip-mapped lookups near seams read island-like normals.  With ``fill_gutters=False`` gutters keep
+    the decoded input.  With no island texel at all, each map is the decoded (repaired) input re-encoded.
+
+    Raises ``ValueError`` for malformed arrays (shapes, dtypes), a convention, kernel or out_dtype not
+    known, ``max_sigma`` <= 0, ``level_ratio`` <= 1 or ``threads`` < 1.
+
+    Cost (2 shared cores, head-like layout of 41 islands, ``evaluation.bench_core.bench_soften``):
+    about 1.8 us of CPU per texel at 2048^2, ~0.5 us at 4096^2 and up, mostly full resolution (the
+    finest Gaussians' levels, the tiles' finishing and the gutters); Scatter Scale 4 costs less than 1.
+    Memory: see the module docstring.  :func:`soften_steps` is the same work in steps.
+    """
     steps = soften_steps(normal_pixels, island, mm_per_texel, profile, convention, mask, kernel=kernel,
                          max_sigma=max_sigma, level_ratio=level_ratio, fill_gutters=fill_gutters,
                          gutter_margin=gutter_margin, out_dtype=out_dtype, threads=threads)
