@@ -401,9 +401,10 @@ THICKNESS_DOC = (
 
 def vertex_thickness(obj, arrays: MeshArrays, adaptive: bool = True):
     """core.thickness.thickness of the evaluated mesh (positions in mm, as the bake reads them: object
-    scale and modifiers included), its rays cast with Blender's BVH tree; ``adaptive`` (default) casts
-    seeds and predicts the rest where that holds (core.thickness, "Adaptive"), else every vertex is
-    cast.  :func:`vertex_thickness_steps` run to its end."""
+    scale and modifiers included), its rays cast with Blender's BVH tree: a ThicknessResult in mm per
+    vertex of ``arrays``.  ``adaptive`` (default) casts seeds and predicts the rest where that holds
+    (core.thickness, "Adaptive": within 0.2 mm + 5 % of the exact value where the thickness is smooth),
+    else every vertex is cast (the exact path).  :func:`vertex_thickness_steps` run to its end."""
     steps = vertex_thickness_steps(obj, arrays, adaptive)
     while True:
         try:
@@ -417,10 +418,13 @@ def vertex_thickness_steps(obj, arrays: MeshArrays, adaptive: bool = True, span=
     a second (the fractions rise from ``span[0]`` to ``span[1]``: a bake passes its stage's share);
     returns the ThicknessResult (``thick = yield from vertex_thickness_steps(...)``).
 
-    The tree: ``BVHTree.FromObject`` on the evaluated object (object space, built in C) when its mesh is
-    the one ``arrays`` was read from, the rays turned into object space and the distances back into
-    world mm (non-uniform scale included: a distance is measured along the world ray); else, or for a
-    mesh that does not match, ``FromPolygons`` on the world-mm arrays (slower: Python lists)."""
+    The tree: ``BVHTree.FromObject`` on the object evaluated in the context's depsgraph (object space,
+    built in C) when its mesh is the one ``arrays`` was read from (same vertices at the same positions:
+    checked), the rays turned into object space and their distances measured back along the world ray
+    in mm (non-uniform scale and shear included); else (another depsgraph, a mesh that differs, a tree
+    that cannot be built) ``FromPolygons`` on the world-mm arrays, as before (slower: Python lists of
+    every vertex and triangle).  A mirroring transform is undone by reversing the winding, so the
+    normals point outward.  Non-finite vertices cast no ray (NO_HIT_MM, counted)."""
     from mathutils.bvhtree import BVHTree
 
     from ..core import thickness as thickness_core

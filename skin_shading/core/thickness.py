@@ -468,10 +468,7 @@ def _spatial_order(points) -> np.ndarray:
         return np.arange(len(points))
     lo, hi = points.min(axis=0), points.max(axis=0)
     q = ((points - lo) * (1023.0 / max(float((hi - lo).max()), 1e-300))).astype(np.int64)
-    code = np.zeros(len(points), dtype=np.int64)
-    for bit in range(10):
-        for axis in range(3):
-            code |= ((q[:, axis] >> bit) & 1) << (3 * bit + axis)
+    code = _spread_bits(q[:, 0]) | (_spread_bits(q[:, 1]) << 1) | (_spread_bits(q[:, 2]) << 2)
     return np.argsort(code, kind="stable")
 
 
@@ -580,8 +577,10 @@ class _Rays:
         self.mm = np.full(nv, NO_HIT_MM)
         self.hit = np.zeros(nv, dtype=bool)
         self.done = np.zeros(nv, dtype=bool)  # cast (the exact value)
-        self.point = np.full((nv, 3), np.nan)  # where the ray that counted met the surface (vertex units)
-        self.plane = np.full((nv, 3), np.nan)  # the unit normal of the triangle it met (nan: unknown)
+        # Where the ray that counted met the surface (vertex units) and the unit normal of the triangle
+        # there (nan: unknown), for the predictions: float32 will do (1e-7 of the size of the mesh).
+        self.point = np.full((nv, 3), np.nan, dtype=np.float32)
+        self.plane = np.full((nv, 3), np.nan, dtype=np.float32)
         self.fraction = 0.0
 
     def cast_steps(self, idx, low, high, what, expected=None, tolerance=None):
@@ -702,9 +701,12 @@ def _adaptive_steps(rays: _Rays, f, spacing_mm, tolerance_mm, tolerance_rel):
         return
     index = np.int32 if nv < 2**31 else np.int64
     # Each edge once (a < b; on a boundary half of the edges may be left out: their ends stay linked).
-    a, b = f.ravel(), f[:, [1, 2, 0]].ravel()
+    corners = f.astype(index)
+    a = np.concatenate([corners[:, 0], corners[:, 1], corners[:, 2]])
+    b = np.concatenate([corners[:, 1], corners[:, 2], corners[:, 0]])
+    del corners
     keep = (a < b) & ok[a] & ok[b]
-    edge_a, edge_b = a[keep].astype(index), b[keep].astype(index)
+    edge_a, edge_b = a[keep], b[keep]
     del a, b, keep
     voxels = _Voxels(rays.vertices * rays.mm_per_unit, _normal_bins(-rays.directions), ok, spacing_mm, _MAX_LEVELS)
     yield 0.0, f"thickness: seeds for {total:,} vertices"
