@@ -439,14 +439,16 @@ def vertex_thickness_steps(obj, arrays: MeshArrays, adaptive: bool = True, span=
     try:
         depsgraph = bpy.context.evaluated_depsgraph_get()
         mesh = obj.evaluated_get(depsgraph).data
-        if arrays.mesh is not None and len(mesh.vertices) == len(vertices) and len(mesh.loops) == len(arrays.mesh.loops):
+        if (arrays.mesh is not None and len(mesh.vertices) == len(vertices)
+                and len(mesh.loops) == len(arrays.mesh.loops)):
             co, co_read = np.empty(len(vertices) * 3, np.float32), np.empty(len(vertices) * 3, np.float32)
             mesh.vertices.foreach_get("co", co)
             arrays.mesh.vertices.foreach_get("co", co_read)
             world = co.reshape(-1, 3).astype(np.float64) @ matrix[:3, :3].T + matrix[:3, 3]
             mm_per_unit = float(np.vdot(world, vertices) / max(np.vdot(world, world), 1e-300))
+            scale = max(float(np.abs(vertices).max()), 1.0)
             if (np.array_equal(co, co_read) and mm_per_unit > 0
-                    and np.allclose(world * mm_per_unit, vertices, rtol=0.0, atol=1e-9 * max(np.abs(vertices).max(), 1.0))):
+                    and np.allclose(world * mm_per_unit, vertices, rtol=0.0, atol=1e-9 * scale)):
                 poly = np.empty(len(triangles), np.int64)
                 arrays.mesh.loop_triangles.foreach_get("polygon_index", poly)
                 first = np.full(len(arrays.mesh.polygons) + 1, -1, dtype=np.int64)  # a triangle of each face

@@ -94,6 +94,13 @@ bench_thickness_bpy``, the scanned head subdivided three times, 852,272 vertices
 inside); 30 vertices with another hit/no-hit.  Analytic shapes (tests/test_thickness.py): a sphere
 of radius 10 within 0.42 mm of the exact path (2r = 20 mm), a slab within 0.006 mm, a 2 mm shell with a
 bump within 0.15 mm, an ear-like fin 2 mm thick next to a 30 mm body exact on its faces.
+
+Cost of the bake's stage (tree and rays, 2 shared cores, 2026-12): the head subdivided three times
+(1.7M triangles) 6.0 s adaptive against 10.3 s for every vertex (11.5 s before the tree came from
+FromObject and the rays in Morton order); twice, 424k triangles, 1.6 s against 2.4 s; the ray casts
+are some 3 s of the 6 (Blender's tree: 8 to 12 us a ray for seeds millimetres apart), the numpy work
+the rest.  What the cost follows is the share of vertices cast, 28 % there: the vertices near an edge
+of the thickness field (rays grazing what they meet inside) more than the vertex count.
 """
 
 from __future__ import annotations
