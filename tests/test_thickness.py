@@ -884,3 +884,15 @@ def test_scanned_head_subdivided_adaptive_against_exact(bpy_module, shared_asset
     assert np.percentile(err, 99) < 0.6 and np.percentile(err[thin], 99) < 0.3
     assert np.percentile(err[thin], 99.9) < 1.0 and (err > 5.0).mean() < 1e-3
     assert (adaptive.hit != exact.hit).mean() < 1e-3
+
+
+def test_bench_thickness_bpy_runs(bpy_module, shared_assets):
+    from evaluation.bench_core import bench_thickness_bpy
+
+    rows = bench_thickness_bpy((0,), shared_assets)
+    assert [row["mode"] for row in rows] == ["exact", "adaptive"]
+    exact, adaptive = rows
+    assert exact["triangles"] == adaptive["triangles"] == 17_684 and exact["rays"] == exact["vertices"]
+    # The unsubdivided head is too coarse for the 4 mm seeds: every vertex is cast, as on the exact path.
+    assert adaptive["rays"] == adaptive["vertices"] and adaptive["max_error_mm"] == 0.0
+    assert adaptive["seconds"] > 0 and adaptive["longest_step_s"] <= adaptive["seconds"] + 1e-9
