@@ -197,20 +197,29 @@ def _split_quads(x: np.ndarray, f: np.ndarray) -> np.ndarray:
     return np.concatenate([t1, t2])
 
 
-def _edges(f: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Sorted unique undirected edge keys (min * n + max) of the faces, and how many faces use each."""
+def _edges(f: np.ndarray, n: int, p: "_Prepared | None" = None) -> tuple[np.ndarray, np.ndarray]:
+    """Sorted unique undirected edge keys (min * n + max) of the faces, and how many faces use each;
+    with ``p``, sets ``p.half_edge``: the edge of each face's side k (from corner k to k + 1, faces
+    row by row)."""
     b = np.empty_like(f)
     b[:, :-1] = f[:, 1:]
     b[:, -1] = f[:, 0]
     keys = np.minimum(f, b)
     keys *= n
     keys += np.maximum(f, b)
-    keys = np.sort(keys.ravel())
+    keys = keys.ravel()
+    del b
     if len(keys) == 0:
+        if p is not None:
+            p.half_edge = np.zeros(0, dtype=np.int64)
         return keys, np.zeros(0, dtype=np.int64)
-    start = np.flatnonzero(np.concatenate([[True], keys[1:] != keys[:-1]]))
-    counts = np.diff(np.append(start, len(keys)))
-    return keys[start], counts
+    if p is None:
+        keys = np.sort(keys)
+        start = np.flatnonzero(np.concatenate([[True], keys[1:] != keys[:-1]]))
+        counts = np.diff(np.append(start, len(keys)))
+        return keys[start], counts
+    uniq, p.half_edge = _unique_inverse(keys, max(2 * int(n - 1).bit_length(), 1))
+    return uniq, np.bincount(p.half_edge, minlength=len(uniq))
 
 
 def _weld_boundary(x: np.ndarray, f: np.ndarray, bverts: np.ndarray) -> np.ndarray | None:
@@ -235,7 +244,7 @@ class _Prepared:
 
     __slots__ = ("n", "x", "exponent", "finite", "used_any", "f", "e0", "e1", "e2", "l0", "l1", "l2", "cr",
                  "dbl", "c0", "c1", "c2", "mixed", "a_mix", "has_face", "eu", "ev", "h", "good", "remap",
-                 "repairs", "density")
+                 "repairs", "density", "half_edge")
 
 
 def _prepare(vertices, faces) -> _Prepared:
@@ -270,6 +279,8 @@ def _prepare_steps(v: np.ndarray, f: np.ndarray):
     a_use = _vertex_areas(p)
     yield 0.7
     h, good, zero_normal = _mean_curvature(p, a_use, unreliable)
+    p.e1 = None  # (what follows needs e0, e2, cr and the lengths)
+    yield 0.9
     _fill_from_neighbours(p, h, good)
     p.h, p.good = h, good & ~zero_normal
     p.density = _curvature_density(p, h, good, a_use)
@@ -302,6 +313,13 @@ def _face_geometry(x: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, ...]:
     cr = _cross3(e1, e2)  # = (p1 - p0) x (p2 - p0): twice the area, along the face normal
     dbl = np.sqrt(_dot3(cr, cr))
     return e0, e1, e2, l0, l1, l2, cr, dbl
+
+
+def _drop_face_geometry(p: _Prepared) -> None:
+    """Free the per-face arrays (a third of a gigabyte at 1.7 million triangles) once the estimates
+    that need them are done: the smoothing needs only the vertices' and edges'."""
+    p.e0 = p.e1 = p.e2 = p.cr = p.l0 = p.l1 = p.l2 = p.dbl = p.c0 = p.c1 = p.c2 = p.mixed = None
+    p.half_edge = p.f = None
 
 
 def _keep_faces(p: _Prepared, keep: np.ndarray) -> None:
@@ -349,7 +367,7 @@ def _weld_seams(p: _Prepared) -> tuple[np.ndarray, np.ndarray]:
     (None when nothing merged) and renumbers ``p.f``; returns :func:`_edges` of the faces."""
     n = p.n
     p.remap = None
-    keys, counts = _edges(p.f, n)
+    keys, counts = _edges(p.f, n, p)
     if (counts == 1).any():
         bk = keys[counts == 1]
         p.remap = _weld_boundary(p.x, p.f, np.unique(np.concatenate([bk // n, bk % n])))
@@ -357,7 +375,7 @@ def _weld_seams(p: _Prepared) -> tuple[np.ndarray, np.ndarray]:
             n_merged = int((p.remap != np.arange(n)).sum())
             p.repairs.append(f"{n_merged} boundary vertices at the same position as another merged")
             p.f = p.remap[p.f]
-            keys, counts = _edges(p.f, n)
+            keys, counts = _edges(p.f, n, p)
     return keys, counts
 
 
@@ -375,7 +393,7 @@ def _drop_duplicate_faces(p: _Prepared, keys: np.ndarray, counts: np.ndarray
     if dup.any():
         p.repairs.append(f"{int(dup.sum())} duplicate faces (same three vertices) ignored")
         _keep_faces(p, ~dup)
-        keys, counts = _edges(p.f, p.n)
+        keys, counts = _edges(p.f, p.n, p)
     return keys, counts
 
 
@@ -571,6 +589,12 @@ def _smoothing_weights(p: _Prepared):
     if len(f) == 0:
         z = np.zeros(0, dtype=np.int64)
         return z, z, np.zeros(0)
+    if getattr(p, "half_edge", None) is not None and len(p.half_edge) == 3 * len(f):
+        # side k of a face (corner k to k + 1) is opposite corner k + 2
+        w = np.stack([p.c2, p.c0, p.c1], axis=1).ravel()
+        np.minimum(w, _COT_CAP, out=w)
+        w *= 0.5
+        return p.eu, p.ev, np.maximum(np.bincount(p.half_edge, w, len(p.eu)), 0.0)
     a = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
     b = np.concatenate([f[:, 2], f[:, 0], f[:, 1]])
     w = 0.5 * np.minimum(np.concatenate([p.c0, p.c1, p.c2]), _COT_CAP)
@@ -678,6 +702,8 @@ _MG_THETA = 0.1
 _MG_OMEGA = 2.0 / 3.0
 #: Coarsening stops at this many unknowns (solved there by a dense inverse).
 _MG_COARSEST = 300
+#: Entries per block of a level's matrix-vector product (:meth:`_Level.apply`).
+_APPLY_BLOCK = 1 << 17
 #: Matching rounds of the pairwise aggregation.
 _MG_ROUNDS = 3
 #: The cycle visits every _MG_STRIDE-th level; K-cycles at every _MG_KMOD-th visited one.
@@ -688,33 +714,66 @@ _MG_KMOD = 2
 class _Level:
     """A Hermitian positive definite matrix of a multigrid hierarchy: its upper off-diagonal entries
     ``off`` at the edges (``eu`` < ``ev``), its diagonal, and the same in CSR form (``cols``, ``coef``
-    sorted by row, each row holding its diagonal, summed with reduceat); ``perm`` puts
-    [off, conj(off), diag] in CSR order (the complex field's hierarchy reuses it)."""
+    sorted by row, each row holding its diagonal, summed with reduceat); ``perm`` gives the CSR
+    position of each entry of [off, conj(off), diag].  ``like``: a level of the same graph (the real
+    operator's, for the complex one) whose CSR structure is shared."""
 
-    __slots__ = ("n", "eu", "ev", "off", "diag", "cols", "starts", "coef", "perm", "smooth", "dense")
+    __slots__ = ("n", "eu", "ev", "off", "diag", "cols", "starts", "coef", "perm", "smooth", "dense", "blocks")
 
-    def __init__(self, n, eu, ev, off, diag, perm=None):
+    def __init__(self, n, eu, ev, off, diag, like: "_Level | None" = None):
         self.n, self.eu, self.ev, self.off, self.diag = n, eu, ev, off, diag
-        ar = np.arange(n, dtype=np.int64)
-        if perm is None:
+        if like is None:
+            ar = np.arange(n, dtype=np.int64)
             rows = np.concatenate([eu, ev, ar])
-            srows, perm = _sort_with_index(rows, max(int(n - 1).bit_length(), 1))
+            srows, order = _sort_with_index(rows, max(int(n - 1).bit_length(), 1))
             counts = np.bincount(srows, minlength=n)
             del rows, srows
+            # (int32 where it fits: it is kept for the complex field's level, and only scattered with)
+            self.perm = np.empty(len(order), dtype=np.int32 if len(order) < 2**31 else np.int64)
+            self.perm[order] = np.arange(len(order), dtype=self.perm.dtype)
+            del order
+            self.starts = np.zeros(n, dtype=np.int64)
+            np.cumsum(counts[:-1], out=self.starts[1:])
+            self.cols = self._scatter(ev, eu, ar)
+            self.blocks = None
+            if len(self.cols) > _APPLY_BLOCK:  # (first row, first entry) of each block, and (n, nnz)
+                rows = np.unique(np.searchsorted(self.starts, np.arange(0, len(self.cols), _APPLY_BLOCK)))
+                self.blocks = [(int(r), int(self.starts[r])) for r in rows] + [(n, len(self.cols))]
         else:
-            counts = np.bincount(eu, minlength=n) + np.bincount(ev, minlength=n) + 1
-        self.perm = perm
-        self.starts = np.zeros(n, dtype=np.int64)
-        np.cumsum(counts[:-1], out=self.starts[1:])
-        self.cols = np.concatenate([ev, eu, ar])[perm]
-        self.coef = np.concatenate([off, np.conj(off), diag.astype(off.dtype)])[perm]
-        self.smooth = (_MG_OMEGA / diag).astype(off.dtype)
+            self.perm, self.starts, self.cols, self.blocks = like.perm, like.starts, like.cols, like.blocks
+        self.coef = self._scatter(off, None, diag)
+        self.smooth = _MG_OMEGA / diag
         self.dense = None
 
+    def _scatter(self, upper, lower, diag) -> np.ndarray:
+        """[upper, lower, diag] put in CSR order (by ``perm``, without concatenating them); ``lower``
+        None: the conjugate of ``upper``."""
+        m = len(upper)
+        out = np.empty(len(self.perm), dtype=np.result_type(upper, diag))
+        out[self.perm[:m]] = upper
+        if lower is not None:
+            out[self.perm[m:2 * m]] = lower
+        else:
+            for lo in range(0, m, 4 * _APPLY_BLOCK):
+                hi = min(lo + 4 * _APPLY_BLOCK, m)
+                out[self.perm[m + lo:m + hi]] = np.conj(upper[lo:hi])
+        out[self.perm[2 * m:]] = diag
+        return out
+
     def apply(self, x: np.ndarray) -> np.ndarray:
-        y = x[self.cols]
-        y *= self.coef
-        return np.add.reduceat(y, self.starts)
+        """A x, by blocks of rows of about ``_APPLY_BLOCK`` entries: the products' temporary stays in
+        the cache (twice as fast for a complex field at 1.7 million triangles as one pass, and 2 MB
+        instead of 100 MB)."""
+        if self.blocks is None:
+            y = x[self.cols]
+            y *= self.coef
+            return np.add.reduceat(y, self.starts)
+        out = np.empty(self.n, dtype=np.result_type(x, self.coef))
+        for (r0, e0), (r1, e1) in zip(self.blocks[:-1], self.blocks[1:]):
+            y = x[self.cols[e0:e1]]
+            y *= self.coef[e0:e1]
+            out[r0:r1] = np.add.reduceat(y, self.starts[r0:r1] - e0)
+        return out
 
     def rows(self) -> np.ndarray:
         return np.repeat(np.arange(self.n, dtype=np.int64), np.diff(np.append(self.starts, len(self.cols))))
@@ -726,7 +785,7 @@ class _Coarsening:
     ``nc`` aggregates; per edge of the level, ``same`` (both ends in one aggregate), ``cross`` (in two),
     and for those ``flip`` (the aggregates in decreasing order) and ``group`` (the coarse edge)."""
 
-    __slots__ = ("agg", "clip", "via", "nc", "kept", "same", "cross", "flip", "group", "ceu", "cev")
+    __slots__ = ("agg", "via", "nc", "same", "cross", "flip", "group", "ceu", "cev")
 
 
 def _aggregate(L: _Level) -> _Coarsening | None:
@@ -782,8 +841,6 @@ def _aggregate(L: _Level) -> _Coarsening | None:
     newid = np.cumsum(is_rep) - 1
     C = _Coarsening()
     C.agg = np.where(rep >= 0, newid[np.maximum(rep, 0)], -1)
-    C.kept = None if (rep >= 0).all() else rep >= 0
-    C.clip = np.maximum(C.agg, 0)
     C.via, C.nc = via, nc
     I, J = C.agg[L.eu], C.agg[L.ev]
     valid = (I >= 0) & (J >= 0)
@@ -801,12 +858,12 @@ def _aggregate(L: _Level) -> _Coarsening | None:
 
 def _phases(L: _Level, C: _Coarsening) -> np.ndarray | None:
     """Per unknown, the factor carrying its aggregate's value into its own frame (the prolongation's
-    entry; 0 where it is left out).  Real fields: 1 (None when no unknown is left out).  Complex
+    entry; 0 where it is left out).  Real fields: 1 (None).  Complex
     (doubled-angle) fields: a representative's frame is the aggregate's; a member joined through the
     entry A_ij takes -A_ij / |A_ij| times its partner's factor (the connection's transport from j to i,
     the off-diagonal entries being -tau w T_ij)."""
     if L.off.dtype.kind != "c":
-        return None if C.kept is None else C.kept.astype(np.float64)
+        return None
     ph = np.where(C.agg >= 0, 1.0 + 0.0j, 0.0j)
     k = np.flatnonzero(C.via >= 0)
     e = C.via[k]
@@ -818,21 +875,34 @@ def _phases(L: _Level, C: _Coarsening) -> np.ndarray | None:
     return ph
 
 
-def _galerkin(L: _Level, C: _Coarsening, ph, perm=None) -> _Level:
-    """The coarse level P^H A P, P the aggregation with the factors ``ph``."""
-    off = L.off
-    if ph is not None and off.dtype.kind == "c":
-        off = np.conj(ph[L.eu]) * off * ph[L.ev]
+def _galerkin(L: _Level, C: _Coarsening, ph, like=None) -> _Level:
+    """The coarse level P^H A P, P the aggregation with the factors ``ph`` (edges in blocks: the
+    temporaries of a complex field stay small)."""
     keep = C.agg >= 0
-    diag = np.bincount(C.agg[keep], L.diag[keep], C.nc) + 2.0 * np.bincount(C.agg[L.eu[C.same]],
-                                                                            off[C.same].real, C.nc)
-    oc = off[C.cross]
-    if oc.dtype.kind == "c":
-        oc = np.where(C.flip, np.conj(oc), oc)
-        coarse = np.bincount(C.group, oc.real, len(C.ceu)) + 1j * np.bincount(C.group, oc.imag, len(C.ceu))
-    else:
-        coarse = np.bincount(C.group, oc, len(C.ceu))
-    return _Level(C.nc, C.ceu, C.cev, coarse, diag, perm)
+    diag = np.bincount(C.agg[keep], L.diag[keep], C.nc)
+    ne = len(C.ceu)
+    complex_field = L.off.dtype.kind == "c"
+    coarse = np.zeros(ne, dtype=L.off.dtype)
+    done = 0  # cross edges before the block
+    step = 4 * _APPLY_BLOCK
+    for lo in range(0, len(L.off), step):
+        sl = slice(lo, lo + step)
+        off, same, cross = L.off[sl], C.same[sl], C.cross[sl]
+        if ph is not None and complex_field:
+            off = np.conj(ph[L.eu[sl]]) * off * ph[L.ev[sl]]
+        diag += 2.0 * np.bincount(C.agg[L.eu[sl][same]], off[same].real, C.nc)
+        oc = off[cross]
+        k = len(oc)
+        group = C.group[done:done + k]
+        if complex_field:
+            np.conjugate(oc, out=oc, where=C.flip[done:done + k])
+            ov = oc.view(np.float64)
+            coarse.real += np.bincount(group, ov[0::2], ne)
+            coarse.imag += np.bincount(group, ov[1::2], ne)
+        else:
+            coarse += np.bincount(group, oc, ne)
+        done += k
+    return _Level(C.nc, C.ceu, C.cev, coarse, diag, like)
 
 
 class _Multigrid:
@@ -873,8 +943,9 @@ class _Multigrid:
         self._visit(levels, phases)
 
     def _visit(self, levels, phases) -> None:
-        """The levels the cycle visits, and the composite aggregation (``clip``, ``nc``, factors) from each
-        to the next."""
+        """The levels the cycle visits, and the composite aggregation from each to the next:
+        (``index``, ``nc``, factors), ``index`` the aggregate of each unknown, ``nc`` (a bin that the
+        restriction drops and the prolongation fills with 0) for those left out."""
         last = len(levels) - 1
         visited = list(range(0, last, _MG_STRIDE)) + [last]
         self.levels = [levels[k] for k in visited]
@@ -882,46 +953,64 @@ class _Multigrid:
         for a, b in zip(visited[:-1], visited[1:]):
             agg, ph = self.coarsenings[a].agg, phases[a]
             for m in range(a + 1, b):
-                C = self.coarsenings[m]
                 inner = np.maximum(agg, 0)
-                nxt = C.agg[inner]
-                pm = phases[m]
-                if pm is not None:
-                    ph = (np.where(agg >= 0, 1.0, 0.0) if ph is None else ph) * pm[inner]
-                else:
-                    ph = None if ph is None else ph
-                agg = np.where(agg >= 0, nxt, -1)
-                if ph is None and (agg < 0).any():
-                    ph = (agg >= 0).astype(np.float64)
-            self.maps.append((np.maximum(agg, 0), self.coarsenings[b - 1].nc, ph))
+                if phases[m] is not None:
+                    ph = phases[m][inner] * ph
+                agg = np.where(agg >= 0, self.coarsenings[m].agg[inner], -1)
+            nc = self.coarsenings[b - 1].nc
+            self.maps.append((np.where(agg >= 0, agg, nc), nc, ph))
         _dense_coarsest(self.levels[-1])
 
-    def for_operator(self, fine: _Level) -> "_Multigrid":
-        """The hierarchy of another operator on the same graph with the same |entries| (the complex one)."""
+    def for_operator(self, fine: _Level, consume: bool = False) -> "_Multigrid":
+        """The hierarchy of another operator on the same graph with the same |entries| (the complex
+        one).  ``consume``: this hierarchy is not used again; it is taken apart level by level as the
+        other is built (the two are never whole at once), and the other keeps only what its cycle
+        needs."""
+        return _run(self.for_operator_steps(fine, consume))
+
+    def for_operator_steps(self, fine: _Level, consume: bool = False):
+        """:meth:`for_operator` as a generator yielding the fraction done after each level."""
         other = object.__new__(_Multigrid)
         other.coarsenings = self.coarsenings
         levels, phases = [fine], []
-        for L0, C in zip(self.all_levels[1:], self.coarsenings):
+        for k, C in enumerate(self.coarsenings):
             L = levels[-1]
             ph = _phases(L, C)
             phases.append(ph)
-            levels.append(_galerkin(L, C, ph, L0.perm))
+            levels.append(_galerkin(L, C, ph, self.all_levels[k + 1]))
+            if consume:
+                R = self.all_levels[k]
+                R.coef = R.off = R.perm = R.eu = R.ev = R.smooth = R.dense = None
+                L.perm = L.eu = L.ev = L.off = None
+                C.via = C.same = C.cross = C.flip = C.group = C.ceu = C.cev = None
+            yield 1.0 - levels[-1].n / fine.n
         other.all_levels = levels
         other._visit(levels, phases)
+        if consume:
+            other.release()
+            self.levels = self.all_levels = self.coarsenings = self.maps = None
         return other
 
+    def release(self) -> None:
+        """Drop what only building a hierarchy (this one's or one from it by :meth:`for_operator`)
+        needs: the edge lists and the CSR permutations; the cycle needs the CSR form only."""
+        for L in self.all_levels:
+            L.perm = L.eu = L.ev = L.off = None
+        self.all_levels = None
+        self.coarsenings = None
+
     def restrict(self, k: int, r: np.ndarray) -> np.ndarray:
-        clip, nc, ph = self.maps[k]
+        index, nc, ph = self.maps[k]
         if ph is not None:
-            r = np.conj(ph) * r if ph.dtype.kind == "c" else ph * r
+            r = np.conj(ph) * r
         if r.dtype.kind == "c":
             rv = r.view(np.float64)
-            return np.bincount(clip, rv[0::2], nc) + 1j * np.bincount(clip, rv[1::2], nc)
-        return np.bincount(clip, r, nc)
+            return np.bincount(index, rv[0::2], nc + 1)[:nc] + 1j * np.bincount(index, rv[1::2], nc + 1)[:nc]
+        return np.bincount(index, r, nc + 1)[:nc]
 
     def prolong(self, k: int, xc: np.ndarray) -> np.ndarray:
-        clip, _, ph = self.maps[k]
-        e = xc[clip]
+        index, _, ph = self.maps[k]
+        e = np.append(xc, 0.0)[index]
         if ph is not None:
             e *= ph
         return e
@@ -1035,6 +1124,10 @@ class _HeatSystem:
         eu, ev, w = edges
         n = p.n
         self.n, self.eu, self.ev, self.w = n, eu, ev, w
+        self.n_edges = len(eu)
+        # True: the edges in the caller's numbering are freed once renumbered (the caller then gives
+        # transports in the multigrid's order, :meth:`multigrid_pairs`; no Jacobi path after that)
+        self.drop_after_renumbering = False
         self.tau = 0.5 * sigma * sigma / HEAT_STEPS
         self.mass = np.where(p.has_face, p.a_mix, 1.0)
         deg = np.bincount(eu, w, n) + np.bincount(ev, w, n)
@@ -1050,6 +1143,7 @@ class _HeatSystem:
         edges sorted by their new ends (``edge_order``, ``flip`` where the ends swapped)."""
         n = self.n
         self.perm = _morton_order(self._x)
+        self._x = None
         self.inv = np.empty(n, dtype=np.int64)
         self.inv[self.perm] = np.arange(n, dtype=np.int64)
         a, b = self.inv[self.eu], self.inv[self.ev]
@@ -1066,6 +1160,22 @@ class _HeatSystem:
         self.linked = None if linked.all() else linked
         self._linked_mass = float(self.mmass.sum() if linked.all() else self.mmass[linked].sum())
         self._order = True
+        if self.drop_after_renumbering:  # (edge_order and flip go with the first transport)
+            self.eu = self.ev = self.w = None
+
+    def drop_original(self) -> None:
+        """Free the edges in the caller's numbering (renumbered: later transports come in the
+        multigrid's order, :meth:`multigrid_pairs`; the Jacobi path is no longer available)."""
+        self.eu = self.ev = self.w = self.edge_order = self.flip = None
+
+    @property
+    def renumbered(self) -> bool:
+        return self._order is not None
+
+    def multigrid_pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        """The edges in the multigrid's order as pairs of the caller's vertex indices (i < j not
+        implied): a per-edge quantity computed for them needs no permuting."""
+        return self.perm[self.meu], self.perm[self.mev]
 
     def conserve(self, u: np.ndarray, r: np.ndarray) -> None:
         """Shift ``u`` (a real solution of A u = b, multigrid numbering, with the residual r = b - A u),
@@ -1079,52 +1189,86 @@ class _HeatSystem:
             else:
                 u[self.linked] += float(r[self.linked].sum()) / self._linked_mass
 
-    def residual(self, u: np.ndarray, b: np.ndarray, transport=None) -> np.ndarray:
-        """b - (M + tau L) u in the caller's numbering, by bincounts (no setup); ``transport`` for the
-        connection operator."""
-        eu, ev, n = self.eu, self.ev, self.n
-        if transport is None and u.dtype.kind != "c":
-            off = np.bincount(eu, self.w * u[ev], n) + np.bincount(ev, self.w * u[eu], n)
+    def residual(self, u: np.ndarray, b: np.ndarray, transport=None, numbered: bool = False) -> np.ndarray:
+        """b - (M + tau L) u by bincounts (no setup); ``transport`` for the connection operator; in the
+        caller's numbering, or with ``numbered`` in the multigrid's (u, b, transport)."""
+        n = self.n
+        if numbered:
+            eus, evs, ws, diag, tau = self.meu, self.mev, self.moff, self.mdiag, -1.0
         else:
-            wt = self.w if transport is None else self.w * transport
-            p, q = wt * u[ev], np.conj(wt) * u[eu]
-            off = (np.bincount(eu, p.real, n) + np.bincount(ev, q.real, n)) + 1j * (
-                np.bincount(eu, p.imag, n) + np.bincount(ev, q.imag, n))
-        return b - self.diag * u + self.tau * off
+            eus, evs, ws, diag, tau = self.eu, self.ev, self.w, self.diag, self.tau
+        off = np.zeros(n, dtype=u.dtype if transport is None else np.complex128)
+        for lo in range(0, len(eus), _APPLY_BLOCK * 4):  # blocks of edges: small temporaries
+            eu, ev = eus[lo:lo + _APPLY_BLOCK * 4], evs[lo:lo + _APPLY_BLOCK * 4]
+            w = ws[lo:lo + _APPLY_BLOCK * 4]
+            if off.dtype.kind != "c":
+                off += np.bincount(eu, w * u[ev], n)
+                off += np.bincount(ev, w * u[eu], n)
+                continue
+            wt = w if transport is None else w * transport[lo:lo + _APPLY_BLOCK * 4]
+            for rows, prod in ((eu, wt * u[ev]), (ev, np.conj(wt) * u[eu])):
+                pv = prod.view(np.float64)
+                off.real += np.bincount(rows, pv[0::2], n)
+                off.imag += np.bincount(rows, pv[1::2], n)
+        return b - diag * u + tau * off
 
-    def level(self, transport=None) -> _Level:
+    def level(self, transport=None, numbered: bool = False) -> _Level:
         """The finest level in the multigrid numbering: M + tau L, or with ``transport`` (per edge, the
-        caller's order) the connection operator."""
+        caller's order, or with ``numbered`` the multigrid's) the connection operator."""
         if self._order is None:
             self._renumber()
         if self._fine is None:
             self._fine = _Level(self.n, self.meu, self.mev, self.moff, self.mdiag)
         if transport is None:
             return self._fine
-        t = transport[self.edge_order]
-        np.conjugate(t, out=t, where=self.flip)
-        return _Level(self.n, self.meu, self.mev, self.moff * t, self.mdiag, self._fine.perm)
+        if numbered:
+            t = transport * self.moff
+        else:
+            t = transport[self.edge_order]
+            np.conjugate(t, out=t, where=self.flip)
+            t *= self.moff
+        if self.drop_after_renumbering:
+            self.drop_original()
+        return _Level(self.n, self.meu, self.mev, t, self.mdiag, self._fine)
 
     def multigrid(self, fine: _Level) -> _Multigrid:
         """The hierarchy whose finest level is ``fine`` (from :meth:`level`)."""
         return _run(self.multigrid_steps(fine))
 
-    def multigrid_steps(self, fine: _Level):
-        """:meth:`multigrid` as a generator yielding the fraction of its setup done."""
+    def multigrid_steps(self, fine: _Level, last: bool = False):
+        """:meth:`multigrid` as a generator yielding the fraction of its setup done.  ``last``: no
+        other hierarchy will be asked for (what only building another needs is freed)."""
         if self._mg is None:
             self._mg = yield from _Multigrid.build_steps(self.level())
         if fine is self._fine:
             return self._mg
-        return self._mg.for_operator(fine)
+        mg = yield from self._mg.for_operator_steps(fine, consume=last)
+        if last:
+            self.release()
+        return mg
+
+    def shed_real_operator(self) -> None:
+        """Drop the real hierarchy's matrices, keeping its structure (what the complex hierarchy is
+        built from): for the last field, before its operator is built."""
+        if self._mg is not None and self._mg.all_levels is not None:
+            for L in self._mg.all_levels:
+                L.coef = L.off = L.smooth = L.dense = None
+
+    def release(self) -> None:
+        """Drop the real hierarchy and the edge lists (both numberings): after the last field's
+        hierarchy is built, its solve needs only that (and the mass and permutations)."""
+        self._mg = self._fine = None
+        self.eu = self.ev = self.w = self.meu = self.mev = self.moff = self.edge_order = self.flip = None
 
 
-def _heat_steps(values, system: _HeatSystem, transport=None, scale=None, solver=None):
+def _heat_steps(values, system: _HeatSystem, transport=None, scale=None, solver=None, numbered: bool = False):
     """:func:`_heat` as a generator: yields a fraction of the work done (0-1) between iterations,
-    returns the smoothed field."""
+    returns the smoothed field.  ``numbered``: ``transport`` is in the multigrid's edge order
+    (:meth:`_HeatSystem.multigrid_pairs`; the system is renumbered)."""
     solver = HEAT_SOLVER if solver is None else solver
     complex_field = np.iscomplexobj(values) or transport is not None
     u = np.array(values, dtype=np.complex128 if complex_field else np.float64)
-    if len(system.eu) == 0:
+    if system.n_edges == 0:
         return u
     if solver == "jacobi":
         eu, ev, w, n, tau, diag, mass = system.eu, system.ev, system.w, system.n, system.tau, system.diag, system.mass
@@ -1138,14 +1282,22 @@ def _heat_steps(values, system: _HeatSystem, transport=None, scale=None, solver=
     floor = 0.0 if scale is None else scale
     # Nothing to do (a field the operator leaves as it is, to the tolerance: a constant, or rounding
     # noise beside the curvature's scale) costs one product, before any setup.
-    b = system.mass * u
-    if min(_norm(system.residual(u, b, transport)), _norm(b)) <= _MG_RTOL * max(_norm(b), floor):
-        return u
+    if numbered:
+        u = u[system.perm]
+        b = system.mmass * u
+    else:
+        b = system.mass * u
+    if min(_norm(system.residual(u, b, transport, numbered)), _norm(b)) <= _MG_RTOL * max(_norm(b), floor):
+        return u[system.inv] if numbered else u
     del b
-    fine = system.level(transport)
+    if complex_field:
+        system.shed_real_operator()
+    fine = system.level(transport, numbered)
+    transport = None
     mass = system.mmass
-    u = u[system.perm]
-    setup = system.multigrid_steps(fine)
+    if not numbered:
+        u = u[system.perm]
+    setup = system.multigrid_steps(fine, last=complex_field)
     while True:
         try:
             done = next(setup)
@@ -1283,6 +1435,10 @@ def _anisotropy(p: _Prepared, normals, t, b) -> np.ndarray:
     return _run(_anisotropy_steps(p, normals, t, b))
 
 
+#: Faces per block of :func:`_anisotropy_steps` (its temporaries: some 25 arrays of this length).
+_FACE_BLOCK = 1 << 18
+
+
 def _anisotropy_steps(p: _Prepared, normals, t, b):
     """Per vertex, z = (k1 - k2) / 2 * exp(2 i psi) in the frame (t, b) (psi: the angle of the
     first principal direction from t), from Rusinkiewicz's per-face shape operator.
@@ -1293,24 +1449,45 @@ def _anisotropy_steps(p: _Prepared, normals, t, b):
     face's plane into the vertex's tangent plane (smallest rotation of the face normal onto the
     vertex normal) and accumulated as a world 3x3 tensor weighted by the corner's mixed area.
     Only the traceless part is used (the trace, i.e. the mean curvature, comes from the more
-    accurate cotangent formula).  A generator: yields its progress (0-1) after the faces' forms and
-    after each corner, returns z."""
+    accurate cotangent formula).  Faces go in blocks of ``_FACE_BLOCK`` (bounded temporaries); a
+    generator yielding its progress (0-1) after each block, returning z."""
     f, n = p.f, p.n
     m = len(f)
     if m == 0:
         return np.zeros(n, dtype=np.complex128)
-    nf = p.cr / p.dbl
-    sl2 = np.sqrt(p.l2)
-    u = p.e2 / sl2
-    v = _cross3(nf, u)
     nt = np.ascontiguousarray(normals.T)
-    nv = [nt[:, f[:, k]] for k in range(3)]
+    tt = np.ascontiguousarray(t.T)
+    bt = np.ascontiguousarray(b.T)
+    zr = np.zeros(n)
+    zi = np.zeros(n)
+    wsum = np.zeros(n)
+    for lo in range(0, m, _FACE_BLOCK):
+        hi = min(lo + _FACE_BLOCK, m)
+        mixed = [p.mixed[k * m + lo: k * m + hi] for k in range(3)]
+        _anisotropy_block(f[lo:hi], p.e0[:, lo:hi], p.e2[:, lo:hi], p.cr[:, lo:hi], p.dbl[lo:hi], p.l2[lo:hi],
+                          mixed, nt, tt, bt, zr, zi, wsum)
+        yield hi / m
+    return np.where(wsum > 0.0, (zr + 1j * zi) / np.where(wsum > 0.0, wsum, 1.0), 0.0)
+
+
+def _anisotropy_block(f, e0, e2, cr, dbl, l2, mixed, nt, tt, bt, zr, zi, wsum) -> None:
+    """:func:`_anisotropy_steps` for one block of faces: adds each corner's weighted doubled-angle form
+    to ``zr``, ``zi`` and its weight to ``wsum`` (per vertex, in place)."""
+    n, m = len(zr), len(f)
+    nf = cr / dbl
+    sl2 = np.sqrt(l2)
+    u = e2 / sl2
+    v = _cross3(nf, u)
+    fk = [np.ascontiguousarray(f[:, k]) for k in range(3)]
     # The edges in the face frame (u along e2): p0->p1 (e2) = (|e2|, 0), p1->p2 (e0) = (a, c),
     # p2->p0 (e1) = -(e0 + e2); the normals' differences along them from the normals' components.
-    a, c = _dot3(p.e0, u), _dot3(p.e0, v)
-    nu = [_dot3(x, u) for x in nv]
-    nw = [_dot3(x, v) for x in nv]
-    del v
+    a, c = _dot3(e0, u), _dot3(e0, v)
+    nu, nw = [], []
+    for k in range(3):
+        nvk = nt[:, fk[k]]
+        nu.append(_dot3(nvk, u))
+        nw.append(_dot3(nvk, v))
+    del v, nvk
     m11 = np.zeros(m)
     m12 = np.zeros(m)
     m22 = np.zeros(m)
@@ -1326,7 +1503,7 @@ def _anisotropy_steps(p: _Prepared, normals, t, b):
             m22 += ev_ * ev_
             r1 += ev_ * du
             r2 += ev_ * dw
-    del nu, nw, a, c
+    del nu, nw, a, c, du, dw
     # Normal equations [[m11, m12, 0], [m12, m11 + m22, m12], [0, m12, m22]] (A, B, C) = r, solved
     # in closed form: det = (m11 + m22)(m11 m22 - m12^2); only B and D = (A - C) / 2 are needed.
     s11 = m11 + m22
@@ -1337,21 +1514,13 @@ def _anisotropy_steps(p: _Prepared, normals, t, b):
         b2 = m12 * m12
         B = (m11 * m22 * r1 - m12 * (m22 * r0 + m11 * r2)) * inv_det
         D = 0.5 * ((s11 * m22 - 2.0 * b2) * r0 + m12 * (m11 - m22) * r1 - (m11 * s11 - 2.0 * b2) * r2) * inv_det
+    # Traceless part of the face form: [[D, B], [B, -D]], D = (A - C) / 2.
     B = np.where(ok, B, 0.0)
     D = np.where(ok, D, 0.0)
     del m11, m12, m22, r0, r1, r2, s11, det, inv_det, b2
-    yield 0.4
-    # Traceless part of the face form: [[D, B], [B, -D]], D = (A - C) / 2.
-    idx = f.T.ravel()
-    cw = np.maximum(np.where(np.tile(ok, 3), p.mixed, 0.0), 0.0)
-    zr = np.zeros(n)
-    zi = np.zeros(n)
-    wsum = np.bincount(idx, cw, n)
-    tt = np.ascontiguousarray(t.T)
-    bt = np.ascontiguousarray(b.T)
     for corner in range(3):
-        ru = _rotate_into(u, nf, nv[corner])  # (the rotated v is n x ru: only ru's angle is needed)
-        vid = f[:, corner]
+        vid = fk[corner]
+        ru = _rotate_into(u, nf, nt[:, vid])  # (the rotated v is n x ru: only ru's angle is needed)
         # The rotated face frame in the vertex frame: ru = (cos g, sin g), rv = (-sin g, cos g).
         cg = _dot3(ru, tt[:, vid])
         sg = _dot3(ru, bt[:, vid])
@@ -1361,12 +1530,10 @@ def _anisotropy_steps(p: _Prepared, normals, t, b):
         q = np.maximum(cg * cg + sg * sg, 1e-300)
         c2 = (cg * cg - sg * sg) / q
         s2 = 2.0 * cg * sg / q
-        wc = cw[corner * m: (corner + 1) * m]
+        wc = np.maximum(np.where(ok, mixed[corner], 0.0), 0.0)
         zr += np.bincount(vid, wc * (D * c2 - B * s2), n)
         zi += np.bincount(vid, wc * (D * s2 + B * c2), n)
-        yield 0.4 + 0.2 * (corner + 1)
-    z = np.where(wsum > 0.0, (zr + 1j * zi) / np.where(wsum > 0.0, wsum, 1.0), 0.0)
-    return z
+        wsum += np.bincount(vid, wc, n)
 
 
 def _transport(p: _Prepared, edges, t, b) -> np.ndarray:
@@ -1374,20 +1541,27 @@ def _transport(p: _Prepared, edges, t, b) -> np.ndarray:
     vertex's tangent frame: carries a doubled-angle value from j's frame into i's.  Computed as
     (c_i + i s_i)^2 (c_j - i s_j)^2 / |.|^2 (c, s the edge's components along t and b), without
     trigonometry; 1 for an edge along a vertex normal (no angle)."""
-    eu, ev, _ = edges
-    xt = np.ascontiguousarray(p.x.T)
-    e = xt[:, ev] - xt[:, eu]
-    tt = np.ascontiguousarray(t.T)
-    bt = np.ascontiguousarray(b.T)
-    out = None
-    for vid, sign in ((eu, 1.0), (ev, -1.0)):
-        c = _dot3(e, tt[:, vid])
-        s_ = _dot3(e, bt[:, vid]) * sign
-        q = c * c + s_ * s_
-        ok = q > 0.0
-        q = np.where(ok, q, 1.0)
-        zc = np.where(ok, (c * c - s_ * s_) / q, 1.0) + 1j * np.where(ok, 2.0 * c * s_ / q, 0.0)
-        out = zc if out is None else out * zc
+    return _transport_pairs(p.x, t, b, edges[0], edges[1])
+
+
+def _transport_pairs(x, t, b, eu, ev) -> np.ndarray:
+    """:func:`_transport` for the vertex pairs (eu, ev) (any order), in blocks of ``_FACE_BLOCK``
+    edges (bounded temporaries)."""
+    xt, tt, bt = x.T, t.T, b.T  # (component views: no copies of the whole arrays)
+    out = np.empty(len(eu), dtype=np.complex128)
+    for lo in range(0, len(eu), _FACE_BLOCK):
+        i, j = eu[lo:lo + _FACE_BLOCK], ev[lo:lo + _FACE_BLOCK]
+        e = np.stack([xt[c][j] - xt[c][i] for c in range(3)])
+        prod = None
+        for vid, sign in ((i, 1.0), (j, -1.0)):
+            c = _dot3(e, [tt[k][vid] for k in range(3)])
+            s_ = _dot3(e, [bt[k][vid] for k in range(3)]) * sign
+            q = c * c + s_ * s_
+            ok = q > 0.0
+            q = np.where(ok, q, 1.0)
+            zc = np.where(ok, (c * c - s_ * s_) / q, 1.0) + 1j * np.where(ok, 2.0 * c * s_ / q, 0.0)
+            prod = zc if prod is None else prod * zc
+        out[lo:lo + _FACE_BLOCK] = prod
     return out
 
 
@@ -1502,26 +1676,35 @@ def _principal_steps(v, f, s_mm: float, mpu: float):
         return PrincipalCurvatures(e, e, np.zeros((0, 3)), np.zeros((0, 3))), p
     normals = _max_normals(p)
     t, b = _frames(normals)
-    z = yield from _within(_anisotropy_steps(p, normals, t, b), 0.15, 0.3, "curvature: principal directions")
+    yield 0.17, "curvature: principal directions"
+    z = yield from _within(_anisotropy_steps(p, normals, t, b), 0.17, 0.3, "curvature: principal directions")
     zero = ~(np.abs(normals).sum(1) > 0.0)
     z[zero | ~p.has_face] = 0.0
     h = p.h
     sigma = math.ldexp(s_mm / mpu, -p.exponent)
     if sigma > 0.0:
         edges = _smoothing_weights(p)
+        _drop_face_geometry(p)
         del _UNCONVERGED[:]
         if len(edges[0]):
             system = _HeatSystem(p, edges, sigma)
+            system.drop_after_renumbering = True  # (the transport below comes in the multigrid's order)
+            p.eu = p.ev = edges = None
             message = f"curvature: smoothing over {s_mm:g} mm"
             yield 0.32, message
             h = yield from _within(_heat_steps(p.density, system), 0.32, 0.6, message)
-            transport = _transport(p, edges, t, b)
-            yield 0.62, message
+            yield 0.6, message
             # the anisotropy is solved to the accuracy of the curvature, not of itself (on a sphere it
             # is rounding noise)
-            z = yield from _within(_heat_steps(z, system, transport, scale=_norm(system.mass * h)), 0.62, 0.97,
-                                   message)
-            del system, transport
+            scale = _norm(system.mass * h)
+            if system.renumbered:
+                steps = _heat_steps(z, system, _transport_pairs(p.x, t, b, *system.multigrid_pairs()),
+                                    scale=scale, numbered=True)
+            else:
+                steps = _heat_steps(z, system, _transport_pairs(p.x, t, b, system.eu, system.ev), scale=scale)
+            p.x = None
+            z = yield from _within(steps, 0.62, 0.97, message)
+            del system, steps
         _note_unconverged(p)
     _finish_repairs(p)
     a = np.abs(z)
