@@ -797,21 +797,31 @@ def _aggregate(L: _Level) -> _Coarsening | None:
     rows = L.rows()
     s = np.abs(L.coef)
     s /= np.sqrt(L.diag[rows] * L.diag[cols])
-    s[rows == cols] = 0.0
-    s[s < _MG_THETA] = 0.0
+    e = np.flatnonzero((s >= _MG_THETA) & (rows != cols))  # the strong entries (CSR order: by row)
+    r, c, w = rows[e], cols[e], s[e]
+    del rows, s
+    has_strong = np.zeros(n, dtype=bool)
+    has_strong[r] = True
     rep = np.full(n, -1, dtype=np.int64)
     via = np.full(n, -1, dtype=np.int64)
-    entries = np.arange(len(rows), dtype=np.int64)
+
+    def strongest(r, w):
+        """Which entries of row-sorted (r, w) hold their row's largest w."""
+        heads = np.flatnonzero(np.concatenate([[True], r[1:] != r[:-1]]))
+        best = np.maximum.reduceat(w, heads)
+        return w >= np.repeat(best, np.diff(np.append(heads, len(r))))
+
+    er, rr, cr, wr = e, r, c, w
     for _ in range(_MG_ROUNDS):
         free = rep < 0
-        sf = np.where(free[rows] & free[cols], s, 0.0)
-        best = np.maximum.reduceat(sf, L.starts)
-        pick = (sf > 0.0) & (sf >= best[rows])
-        chosen = np.full(n, -1, dtype=np.int64)
-        chosen[rows[pick]] = entries[pick]
-        i = np.flatnonzero(chosen >= 0)
-        if len(i) == 0:
+        keep = free[rr] & free[cr]  # the entries between free unknowns, fewer every round
+        er, rr, cr, wr = er[keep], rr[keep], cr[keep], wr[keep]
+        if len(rr) == 0:
             break
+        pick = strongest(rr, wr)
+        chosen = np.full(n, -1, dtype=np.int64)
+        chosen[rr[pick]] = er[pick]
+        i = np.flatnonzero(chosen >= 0)
         j = cols[chosen[i]]
         back = chosen[j]
         mutual = (back >= 0) & (i < j)
@@ -820,19 +830,21 @@ def _aggregate(L: _Level) -> _Coarsening | None:
         rep[a] = a
         rep[b] = a
         via[b] = chosen[b]
+    del er, rr, cr, wr
     free = rep < 0
-    sf = np.where(free[rows] & ~free[cols], s, 0.0)
-    best = np.maximum.reduceat(sf, L.starts)
-    pick = (sf > 0.0) & (sf >= best[rows])
-    chosen = np.full(n, -1, dtype=np.int64)
-    chosen[rows[pick]] = entries[pick]
-    k = np.flatnonzero(free & (chosen >= 0))
-    rep[k] = rep[cols[chosen[k]]]
-    via[k] = chosen[k]
+    keep = free[r] & ~free[c]
+    e, r, c, w = e[keep], r[keep], c[keep], w[keep]
+    if len(r):
+        pick = strongest(r, w)
+        chosen = np.full(n, -1, dtype=np.int64)
+        chosen[r[pick]] = e[pick]
+        k = np.flatnonzero(free & (chosen >= 0))
+        rep[k] = rep[cols[chosen[k]]]
+        via[k] = chosen[k]
     # unknowns whose strong neighbours were all taken stay alone; those with none are left out
-    alone = np.flatnonzero((rep < 0) & (np.maximum.reduceat(s, L.starts) > 0.0))
+    alone = np.flatnonzero((rep < 0) & has_strong)
     rep[alone] = alone
-    del s, sf, best, pick, chosen, entries, rows
+    del e, r, c, w, has_strong
     is_rep = np.zeros(n, dtype=bool)
     is_rep[rep[rep >= 0]] = True
     nc = int(is_rep.sum())
