@@ -207,7 +207,9 @@ def bench_soften(size=2048, repeat=2, kernel="profile", *, scatter_scale=1.0, la
     from skin_shading.core import profile as profile_mod
 
     pixels, island, density = synthetic_normal_map(size, layout=layout, channels=3 if memory else 4)
-    prof = profile_mod.DEON_SKIN if scatter_scale == 1.0 else profile_mod.scaled(profile_mod.DEON_SKIN, scatter_scale)
+    prof = profile_mod.DEON_SKIN
+    if scatter_scale != 1.0:
+        prof = profile_mod.scaled(prof, scatter_scale)
     kwargs = {"kernel": kernel, "threads": threads}
     if out_dtype is not None:
         kwargs["out_dtype"] = out_dtype
@@ -242,14 +244,15 @@ def bench_soften(size=2048, repeat=2, kernel="profile", *, scatter_scale=1.0, la
         if best is None or run["seconds"] < best["seconds"]:
             best = run
     report = best["report"]
-    out = {"size": int(size), "scatter_scale": float(scatter_scale), "layout": layout, "seconds": best["seconds"],
-           "cpu_seconds": best["cpu_seconds"], "load": best["load"], "islands": report["islands"],
-           "levels": report["levels"], "blur_macs": report.get("blur_macs"), "sigma_texels": report["sigma_texels"],
-           "gutter": report["gutter"], "timing_s": report["timing_s"], "longest_step_s": best["longest_step_s"]}
+    out = {"size": int(size), "scatter_scale": float(scatter_scale), "layout": layout,
+           "seconds": best["seconds"], "cpu_seconds": best["cpu_seconds"], "load": best["load"],
+           "islands": report["islands"], "levels": report["levels"], "blur_macs": report.get("blur_macs"),
+           "sigma_texels": report["sigma_texels"], "gutter": report["gutter"], "timing_s": report["timing_s"],
+           "longest_step_s": best["longest_step_s"]}
     if memory:
         inputs = pixels.nbytes + island.nbytes + density.nbytes
-        out.update(peak_mb=(best["peak"] + inputs) / 2**20, inputs_mb=inputs / 2**20, outputs_mb=best["outputs"] / 2**20,
-                   working_mb=(best["peak"] - best["outputs"]) / 2**20)
+        out.update(peak_mb=(best["peak"] + inputs) / 2**20, inputs_mb=inputs / 2**20,
+                   outputs_mb=best["outputs"] / 2**20, working_mb=(best["peak"] - best["outputs"]) / 2**20)
     return out
 
 

@@ -430,7 +430,8 @@ def test_degenerate_layouts():
     # every map is the island's mean normal.  The report gives the true sigma (2.72 mm / 1e-6 mm).
     res = soften(px, np.zeros((12, 10), int), 1e-6)
     assert res["report"]["clamped"] == 0
-    assert res["report"]["sigma_texels"]["R"][1] == pytest.approx(np.sqrt(DEON_VARIANCES.max()) / 1e-6, rel=1e-6)
+    widest = np.sqrt(DEON_VARIANCES.max()) / 1e-6
+    assert res["report"]["sigma_texels"]["R"][1] == pytest.approx(widest, rel=1e-6)
     mean = unit(n.reshape(-1, 3).mean(0))
     for k in "RGB":
         np.testing.assert_allclose(decoded(res[k]), np.broadcast_to(mean, (12, 10, 3)), atol=2e-6)

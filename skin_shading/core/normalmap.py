@@ -58,8 +58,8 @@ falling 4x across an island <= 3.4e-3 (0.19 degree; the coarse octaves' weights 
 a cell and the levels' two-term mixtures differ slightly from one Gaussian).
 
 Memory beyond the inputs and the outputs (3 maps, (H, W, 3) float32, or uint16 with ``out_dtype``): one
-island's octave arrays (1.7 floats per texel of its box) and one tile's temporaries per thread, about
-170 MB at 4096^2; nothing full-size but bool masks.
+island's octave arrays (1.7 floats per texel of its box), one tile's temporaries per thread, and for the
+gutters bool masks and one map's half-size pull-push pyramid: 172 MB at 4096^2, 680 MB at 8192^2.
 """
 
 from __future__ import annotations
@@ -394,19 +394,6 @@ def _blur_box(src, rows, cols, sigma, channels=4, macs=None):
     return z.reshape(r1 - r0, channels, c1 - c0)
 
 
-def _blur(x, sigma):
-    """Separable Gaussian blur of (h, c, w) float32 with zero padding, same shape; sigma 0 is the identity."""
-    if sigma == 0:
-        return x
-    return _blur_box(x, (0, x.shape[0]), (0, x.shape[2]), sigma, channels=x.shape[1])
-
-
-def _kernel_variance(sigma):
-    k = _kernel_cached(float(sigma))
-    x = np.arange(k.size) - (k.size - 1) / 2
-    return float(np.dot(k, x * x))
-
-
 # --- the ladder of levels and the pyramid of octaves -------------------------------------------------
 
 #: A level is blurred on the coarsest octave where its sigma is still at least this many of that
@@ -576,7 +563,8 @@ def _upsample_into(acc, coarse, rows, cols):
 
 
 def _reduce(fetch, h, w):
-    """Generator (yields 0 between bands) returning the next coarser octave of an octave given by ``fetch(a, b)``: its rows [a, b) (0 <= a < b <= h) as
+    """Generator (yields 0 between bands) returning the next coarser octave of an octave given by
+    ``fetch(a, b)``: its rows [a, b) (0 <= a < b <= h) as
     (normals x mask and mask, (b - a, 4, w); cell mask and cell mask x q^2, (b - a, 2, w)).
 
     Returns (s (h', 5, w') float32: rows 0-3 the 4 rows prefiltered (``_PREFILTER_SIGMA``) and
@@ -838,8 +826,8 @@ def _accumulate_levels(acc, src, window, offset, var_of, ladders, octave, select
             c, d = int(cols_any[0]), int(cols_any[-1]) + 1
             t0 = _tick(timing, "mix", t0)
             macs = [0]
-            blurred = _blur_box(src, (wr0 + a + oy, wr0 + b + oy), (wc0 + c + ox, wc0 + d + ox), lad.local_sigma[i],
-                                macs=macs)
+            blurred = _blur_box(src, (wr0 + a + oy, wr0 + b + oy), (wc0 + c + ox, wc0 + d + ox),
+                                lad.local_sigma[i], macs=macs)
             report["levels"] += 1
             report["blur_macs"] += macs[0]
             t0 = _tick(timing, "blur", t0)
@@ -911,7 +899,8 @@ def _finish_tile(job, acc, m, dec, rows, cols):
         inv = np.maximum(a[:, 3:4, :], np.float32(1e-30))
         np.reciprocal(inv, out=inv)
         np.multiply(a[:, :3, :], inv, out=n[j])
-    mix = np.tensordot(job.weights.T.astype(np.float32), n.reshape(len(acc), -1), axes=1).reshape(3, th, 3, tw)
+    mix = np.tensordot(job.weights.T.astype(np.float32), n.reshape(len(acc), -1), axes=1)
+    mix = mix.reshape(3, th, 3, tw)
     del n
     length = np.sqrt(np.einsum("chkw,chkw->chw", mix, mix))
     tiny = ~(length > 1e-20) & m[None]
@@ -951,7 +940,8 @@ def _island_steps(job, label, box):
     q2_lo, q2_hi, q2_true = yield from _island_range(job, isl, q2_cap)
     caps = _variance_caps(job, sigma_top)
     t0 = _tick(timing, "prepare", t0)
-    max_octave = max(0, int(math.floor(math.log2(max(max(isl.h0, isl.w0), 1) / 16.0))) if max(isl.h0, isl.w0) >= 32 else 0)
+    longest = max(isl.h0, isl.w0)  # octaves while the island's array keeps >= 16 texels a side
+    max_octave = int(math.floor(math.log2(longest / 16.0))) if longest >= 32 else 0
     ladders = []
     used = job.weights > 0
     for j, s in enumerate(job.spread):
@@ -968,11 +958,13 @@ def _island_steps(job, label, box):
             m = job.lab[a:b, isl.x0:isl.x0 + isl.w0] == isl.label
             if job.mask is not None:
                 m &= job.mask[a:b, isl.x0:isl.x0 + isl.w0]
-            report["clamped"] += int(np.count_nonzero(_q2(job.density, (a, b), (isl.x0, isl.x0 + isl.w0), q2_cap)[m] > lim))
+            q2 = _q2(job.density, (a, b), (isl.x0, isl.x0 + isl.w0), q2_cap)
+            report["clamped"] += int(np.count_nonzero(q2[m] > lim))
     clamp = math.inf if job.max_sigma is None else float(job.max_sigma)
     for c in range(3):  # reported: the true sigmas (only max_sigma clamps them)
         lo_c = [min(s * math.sqrt(q2_lo), clamp) for j, s in enumerate(job.spread) if used[j, c]]
-        hi_c = [min(s * math.sqrt(max(q2_true, q2_hi)), clamp) for j, s in enumerate(job.spread) if used[j, c]]
+        hi_c = [min(s * math.sqrt(max(q2_true, q2_hi)), clamp) for j, s in enumerate(job.spread)
+                if used[j, c]]
         old = report["sigma_texels"][CHANNELS[c]]
         report["sigma_texels"][CHANNELS[c]] = (min(old[0], min(lo_c)), max(old[1], max(hi_c)))
     top = max(max(lad.octave) for lad in ladders)
@@ -1001,8 +993,8 @@ def _island_steps(job, label, box):
     coarse = None  # per component, the whole ``whole`` octave's sum (h, 4, w), or None
     for o in range(top, whole - 1, -1):
         acc = [None] * len(ladders)
-        _octave_window(octaves[o], ((0, dims[o][0]), (0, dims[o][1])), ladders, caps, job.spread, o, fill, acc,
-                       timing, report)
+        _octave_window(octaves[o], ((0, dims[o][0]), (0, dims[o][1])), ladders, caps, job.spread, o, fill,
+                       acc, timing, report)
         if coarse is not None:
             t0 = time.perf_counter()
             (a, b), (c, d) = _coarse_window(0, dims[o][0]), _coarse_window(0, dims[o][1])
@@ -1042,7 +1034,8 @@ def _island_steps(job, label, box):
         t0 = _tick(timing_t, "prepare", t0)
         for o in range(min(whole - 1, top), 0, -1):
             acc = [None] * len(ladders)
-            _octave_window(octaves[o], windows[o], ladders, caps, job.spread, o, fill, acc, timing_t, report_t)
+            _octave_window(octaves[o], windows[o], ladders, caps, job.spread, o, fill, acc, timing_t,
+                           report_t)
             if upper is not None:
                 t0 = time.perf_counter()
                 _upsample_into(acc, upper, windows[o][0], windows[o][1])
@@ -1406,10 +1399,12 @@ def soften_steps(normal_pixels, island, mm_per_texel, profile: Profile = DEON_SK
     :func:`soften` returns (``maps = yield from soften_steps(...)``).
 
     The arguments are checked at once (``ValueError``, as :func:`soften`); the work starts at the first
-    ``next``.  Steps end at the first tile, octave, island, gutter ring or band boundary after
-    ``_STEP_SECONDS`` (0.3 s): the longest step is that plus one unit of work, about 0.5 s at 4096^2
-    on two cores.  Nothing is written but the arrays it returns, so closing it early (Esc) leaves no
-    trace.  numpy's OpenBLAS is held to one thread while it works (restored at every yield).
+    ``next``.  Steps end at the first tile, octave, island, band or gutter ring after ``_STEP_SECONDS``
+    (0.3 s): the longest step is that plus one unit of work, measured 0.4-0.8 s at 4096^2 and 1.1-1.5 s
+    at 8192^2 on two shared cores.  Worker threads go on with the next tiles while the generator is
+    suspended between steps.  Nothing is written but the arrays it returns, so closing it early (Esc)
+    leaves no trace: the threads are joined.  numpy's OpenBLAS is held to one thread from the first step
+    to the end or close (``_BlasThreads``: its threads spin on the small banded products).
     """
     conv = _check_convention(convention)
     px = np.asarray(normal_pixels)
@@ -1525,7 +1520,8 @@ def _soften_pooled(px, conv, lab, mask, density, spread, weights, max_sigma, rat
         for texels in _island_steps(job, label, box):
             done += texels
             if due():
-                yield 0.05 + 0.8 * done / total, f"island {n_isl + 1} of {len(ids)}, {done * 100 // total} % of texels"
+                yield (0.05 + 0.8 * done / total,
+                       f"island {n_isl + 1} of {len(ids)}, {done * 100 // total} % of texels")
     t_isl = time.perf_counter()
     timing["islands"] = t_isl - t0
     report["sigma_texels"] = {c: (0.0, 0.0) if lo == math.inf else (float(lo), float(hi))
@@ -1598,10 +1594,12 @@ def soften(normal_pixels, island, mm_per_texel, profile: Profile = DEON_SKIN, co
     Raises ``ValueError`` for malformed arrays (shapes, dtypes), a convention, kernel or out_dtype not
     known, ``max_sigma`` <= 0, ``level_ratio`` <= 1 or ``threads`` < 1.
 
-    Cost (2 shared cores, head-like layout of 41 islands, ``evaluation.bench_core.bench_soften``):
-    about 1.8 us of CPU per texel at 2048^2, ~0.5 us at 4096^2 and up, mostly full resolution (the
-    finest Gaussians' levels, the tiles' finishing and the gutters); Scatter Scale 4 costs less than 1.
-    Memory: see the module docstring.  :func:`soften_steps` is the same work in steps.
+    Cost (``evaluation.bench_core.bench_soften``, head-like layout of 41 islands, two cores shared with
+    other jobs, load 2-3): 2048^2 2.9 CPU-s (4.6 s), 4096^2 8.4 CPU-s (8.5 s; 6.5 s when a core is
+    free), 8192^2 33 CPU-s (37 s); Scatter Scale 4 costs 0.75-0.9 x Scatter Scale 1.  The time goes to
+    full resolution: the finest Gaussians' levels (their count follows the density's spread within a
+    tile), the tiles' finishing and the gutters.  Memory beyond inputs and outputs: 63 MB at 2048^2,
+    172 MB at 4096^2, 680 MB at 8192^2.  :func:`soften_steps` is the same work in steps.
     """
     steps = soften_steps(normal_pixels, island, mm_per_texel, profile, convention, mask, kernel=kernel,
                          max_sigma=max_sigma, level_ratio=level_ratio, fill_gutters=fill_gutters,
