@@ -63,9 +63,11 @@ RETAINED_BYTES_PER_TRIANGLE = 550
 #: its direction 765 MiB).
 BYTES_PER_LAYOUT_TEXEL = 95
 BYTES_PER_MAP_TEXEL = {"curvature": 25, "curvature_direction": 80, "thickness": 25}
-#: Bytes per texel of the detailed normal map when the normals are softened (1024^2: 340 MiB, 2048^2:
-#: 1296 MiB).
-BYTES_PER_NORMAL_TEXEL = 350
+#: Bytes per texel of the detailed normal map when the normals are softened: the map read (float32 RGB), its
+#: raster and island map, the pyramid softening's working set and its 16-bit outputs (2026-12-25, after the
+#: pyramid: the scanned head subdivided 3 times, whole bake at 4096^2, 2019 MiB above the start in all;
+#: ``normalmap.soften`` alone at 8192^2, 3.1 GB; before it, 350 bytes: 1024^2 340 MiB, 2048^2 1296 MiB).
+BYTES_PER_NORMAL_TEXEL = 110
 #: Fixed overheads: the LUT (256^2), imports, OpenImageIO's buffers.
 FIXED_BYTES = 32 * 2**20
 
