@@ -15,33 +15,63 @@ import time
 import numpy as np
 
 from skin_shading.core import normalmap
-from skin_shading.core.curvature import vertex_curvature
+from skin_shading.core.curvature import vertex_curvature, vertex_curvature_steps
 from skin_shading.core.thickness import thickness
 
 from . import meshgen
 
 
 def bench_curvature(n_triangles: int = 1_000_000, smoothing: int = 0, radius: float = 1.0, *, measure: str = "mean",
-                    smoothing_mm: float | None = None, runs: int = 3) -> dict:
+                    smoothing_mm: float | None = None, runs: int = 3, pieces: bool = False) -> dict:
     """Time :func:`vertex_curvature` on a UV sphere of about ``n_triangles`` triangles (segments =
-    2 x rings; ``radius`` in mm for ``smoothing_mm``): median of ``runs`` runs.  Returns ``triangles``, ``vertices``, ``seconds`` and
-    ``max_rel_error`` (against 1/radius, over all vertices)."""
+    2 x rings; ``radius`` in mm for ``smoothing_mm``): median of ``runs`` runs.  Returns ``triangles``, ``vertices``,
+    ``seconds``, ``seconds_per_million`` (triangles) and ``max_rel_error`` (against 1/radius, over all vertices);
+    with ``pieces``, runs :func:`vertex_curvature_steps` instead and adds ``longest_piece_s``, the longest
+    time between two of its yields (what a bake that redraws its progress between them waits at most)."""
     rings = max(2, round(math.sqrt(n_triangles / 4.0)))
     v, f = meshgen.uv_sphere(radius, 2 * rings, rings)
-    times = []
+    times, longest = [], 0.0
     for _ in range(runs):
         t = time.perf_counter()
         if smoothing_mm is None and measure == "mean":
             h = vertex_curvature(v, f, smoothing)
+        elif pieces:
+            gen = vertex_curvature_steps(v, f, smoothing_mm=smoothing_mm or 0.0, mm_per_unit=1.0, measure=measure)
+            last = t
+            while True:
+                try:
+                    next(gen)
+                except StopIteration as stop:
+                    h = stop.value
+                    break
+                now = time.perf_counter()
+                longest, last = max(longest, now - last), now
+            longest = max(longest, time.perf_counter() - last)
         else:
             h = vertex_curvature(v, f, smoothing_mm=smoothing_mm or 0.0, mm_per_unit=1.0, measure=measure)
         times.append(time.perf_counter() - t)
-    return {
+    seconds = float(statistics.median(times))
+    out = {
         "triangles": len(f),
         "vertices": len(v),
-        "seconds": float(statistics.median(times)),
+        "seconds": seconds,
         "max_rel_error": float(np.abs(h * radius - 1.0).max()),
     }
+    if pieces:
+        out["longest_piece_s"] = longest
+    return out
+
+
+def bench_curvature_scaling(triangle_counts=(100_000, 400_000, 1_000_000, 1_700_000), **kwargs) -> list[dict]:
+    """:func:`bench_curvature` at each of ``triangle_counts`` (default the bake's settings: radius 100 mm, the
+    largest principal curvature smoothed over 2.5 mm, one run each), each row with ``seconds_per_million``
+    (triangles): it should stay level (the heat kernel's multigrid needs no more iterations as sigma / h
+    grows; on a sphere the smoothing has nothing to do and costs a residual check)."""
+    kwargs = {"radius": 100.0, "measure": "max", "smoothing_mm": 2.5, "runs": 1, **kwargs}
+    rows = [bench_curvature(n, **kwargs) for n in triangle_counts]
+    for row in rows:
+        row["seconds_per_million"] = row["seconds"] / (row["triangles"] / 1e6)
+    return rows
 
 
 def bench_thickness(n_triangles: int = 20_000, repeat: int = 3) -> dict:

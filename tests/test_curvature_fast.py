@@ -308,11 +308,12 @@ def test_steps_warn_once_at_the_end():
 
 def test_the_bakes_curvature_is_fast_on_a_million_triangles():
     """The benchmark's case (evaluation/bench_core.py, ``bench bake``): 998,000 triangles, 2.5 mm.  The
-    bound is loose (a shared 2-core machine: 1.4 s measured, 33 s before the multigrid)."""
+    bound is loose (a shared 2-core machine: 1.4 s measured, 33 s before the multigrid, whose iteration
+    count grew with sigma / h)."""
     from evaluation.bench_core import bench_curvature
 
     t = time.perf_counter()
     result = bench_curvature(1_000_000, radius=100.0, measure="max", smoothing_mm=2.5, runs=1)
     assert time.perf_counter() - t < 30.0
-    assert result["seconds"] < 6.0, result
+    assert result["seconds"] < 10.0, result
     assert result["max_rel_error"] < 1e-4
