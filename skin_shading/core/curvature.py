@@ -4,7 +4,9 @@ Pure numpy and the standard library (Blender's Python has numpy but no scipy); n
 
 Public API: :func:`vertex_curvature` (the mean curvature, or with ``measure="max"`` the largest
 principal curvature), :func:`principal_curvatures` (k1 >= k2 and the first principal direction),
-smoothing as a length in mm on the surface (``smoothing_mm``, a heat kernel), the doubled-angle
+both also in pieces for a responsive caller (:func:`vertex_curvature_steps`,
+:func:`principal_curvatures_steps`: generators of (fraction, message)), smoothing as a length in mm
+on the surface (``smoothing_mm``, a heat kernel; ``HEAT_SOLVER`` picks its solver), the doubled-angle
 direction encoding for a bake and a shader (:func:`encode_direction`, :func:`decode_direction`,
 :func:`light_doubled_angle`, :func:`principal_from_encoded`), the LUT's rule for negative
 (concave, saddle) directional curvature (:func:`lut_curvature`), :class:`CurvatureWarning` and
@@ -42,19 +44,47 @@ Smoothing
 ``smoothing_mm`` is the standard deviation, in mm on the surface, of a heat kernel:
 ``HEAT_STEPS`` implicit steps of (M + tau L) u' = M u with t = sigma^2 / 2 (a point spreads into a
 Gaussian of variance sigma^2 per axis), M the mixed vertex areas, L the cotangent Laplacian
-(cotangents capped at 10, weights clamped >= 0: an M-matrix, no overshoot), solved by Jacobi-
-preconditioned conjugate gradients (relative residual 1e-5).  It follows the surface (a lip does
-not leak into the other lip across the mouth) and does not depend on the mesh's resolution: the
-same surface after Catmull-Clark subdivision gives the same smoothed curvature (within 0.3 % on a
-bumpy sphere; on the scanned head, which subdivision itself rounds, see docs/curvature.md).  H is
-smoothed as the integrated curvature K.n / 4 over the mixed area (the quantity whose area integral
-is the total mean curvature); the doubled-angle field with a connection Laplacian (each edge carries
-the value between the two vertices' tangent frames), so a direction field that turns with the
-surface, around a cylinder, is not shrunk.  Cost: conjugate-gradient iterations grow with
-sigma / (the smallest edges), one real solve per step for H and one complex one for the
-direction: on the scanned head at sigma = 2.5 mm, 0.03 s (H) and 0.09 s (principal) at its
-8,844 vertices, 4 s and 11 s twice subdivided (212,210 vertices; 2 busy cores).  ``smoothing`` (an iteration count of 1-ring averages) is kept for old callers; its
-reach shrinks by two with every subdivision level.
+(cotangents capped at 10, weights clamped >= 0: an M-matrix, no overshoot).  It follows the surface
+(a lip does not leak into the other lip across the mouth) and does not depend on the mesh's
+resolution: the same surface after Catmull-Clark subdivision gives the same smoothed curvature
+(within 0.3 % on a bumpy sphere; on the scanned head, which subdivision itself rounds, see
+docs/curvature.md).  H is smoothed as the integrated curvature K.n / 4 over the mixed area (the
+quantity whose area integral is the total mean curvature); the doubled-angle field with a
+connection Laplacian (each edge carries the value between the two vertices' tangent frames), so a
+direction field that turns with the surface, around a cylinder, is not shrunk.  ``smoothing`` (an
+iteration count of 1-ring averages) is kept for old callers; its reach shrinks by two with every
+subdivision level.
+
+The linear systems (``HEAT_SOLVER``).  ``"multigrid"`` (the default): flexible conjugate gradients
+preconditioned by an aggregation multigrid built from the operator itself (:class:`_Multigrid`:
+pairwise aggregation along strong couplings, Galerkin coarse operators, Jacobi smoothing, K-cycles
+at every second level, a dense inverse at a few hundred unknowns; the doubled-angle field's levels
+from the same aggregates, each member carrying its aggregate's frame).  It converges to the same
+solution as an exact solve, to its tolerance: each solve stops at |b - A u| <= 1e-4 |M u|
+(``_MG_RTOL``), the anisotropy's at 1e-4 of the smoothed H's scale (it is solved to the
+curvature's accuracy, not its own: on a sphere it is rounding noise and takes no iteration), and
+the area integral is kept exactly (a constant correction per step).  Its iterations do not grow
+with sigma / h (5 to 10 per step from sigma / h = 1.6 to 8), so its cost grows with the mesh's size
+only.  ``"jacobi"``: the Jacobi-preconditioned conjugate gradients it replaced, to a relative
+residual of 1e-5 per solve (``_CG_RTOL``), kept as the reference: its iterations grow as sigma / h,
+its cost as (sigma / h) times the vertex count.
+
+Fast against exact (Jacobi at 1e-10; tests/test_curvature_fast.py asserts 2e-3), the largest
+difference of k1, k2 and the mean relative to the largest |k| (the LUT's axis runs from 0 to it):
+cylinder r = 3 mm at 5 mm 5e-6; bumpy sphere 4.5e-4; noisy torus 7e-5; noisy icosphere 2.3e-4
+(2.7e-3 of its small range of smoothed values); a sphere with a sliver in every face 7e-5; the
+scanned head once and twice subdivided 4e-4 and 9e-5; d1 within 0.13 degree where the anisotropy
+exceeds 5 % of the largest |k|.  The bake's settings (largest principal curvature, 2.5 mm) on 2 busy
+cores: a UV sphere of radius 100 mm at 100k / 400k / 1M / 1.7M triangles in 0.11 / 0.60 / 1.1 / 2.4 s
+(before: 2.4 / 14 / 48 / 86 s), 0.31 / 0.46 GB above the input at 1M / 1.7M (before 0.91 / 1.44);
+the scanned head subdivided three times (849k vertices, 1.7M triangles) in 16 s, 0.73 GB (the two
+fields' 54 iterations take two thirds of it).  :func:`principal_curvatures_steps` and
+:func:`vertex_curvature_steps` give the same results in pieces (the longest 1.6 s there) for a
+caller that must stay responsive.  Failure modes: where the aggregation finds no strong couplings
+(sigma far below the edges) the hierarchy is shallow and the solver converges like Jacobi's, cheaply
+there; a solve still far from its tolerance after 300 iterations stops and is reported in the
+:class:`CurvatureWarning`, as the Jacobi path's after 2000; per connected component the area
+integral is kept only to the tolerance (one constant corrects them all).
 
 Estimator
 ---------
@@ -554,13 +584,11 @@ def _check_smoothing_mm(smoothing_mm, mm_per_unit) -> tuple[float, float]:
 #: in the limit; m = 3 is within a few per cent of it and has no singularity at the centre (m = 1
 #: would be the logarithmically peaked screened-Poisson kernel, which depends on the resolution).
 HEAT_STEPS = 3
-#: How the heat steps' linear systems are solved.  ``"multigrid"`` (the default): conjugate gradients
-#: preconditioned by an aggregation multigrid cycle (:class:`_Multigrid`), whose iteration count does
-#: not grow with sigma / h, stopped at a residual of ``_MG_RTOL`` times the scale of the fields smoothed
-#: together.  ``"jacobi"``: Jacobi-preconditioned conjugate gradients to a relative residual of
-#: ``_CG_RTOL`` per solve (the reference the tests compare with; its iterations grow with sigma / h,
-#: so its cost with the mesh's size faster than linearly: 33 s at a million triangles for the bake's
-#: 2.5 mm against 1 s).  Both converge to the same solution.
+#: How the heat steps' linear systems are solved (module docstring, "The linear systems"):
+#: ``"multigrid"`` (the default: multigrid-preconditioned conjugate gradients, whose iterations do not
+#: grow with sigma / h) or ``"jacobi"`` (the Jacobi-preconditioned conjugate gradients it replaced, to
+#: ``_CG_RTOL`` per solve: the reference the tests compare with; 33 s at a million triangles for the
+#: bake's 2.5 mm, against 1 s).  Both converge to the same solution.
 HEAT_SOLVER = "multigrid"
 #: Jacobi path: relative residual at which each conjugate-gradient solve stops.
 _CG_RTOL = 1e-5
@@ -569,11 +597,11 @@ _CG_RTOL = 1e-5
 #: converge; capping only weakens the coupling across slivers.
 _COT_CAP = 10.0
 _CG_MAXITER = 2000
-#: Multigrid path: each solve stops where |b - A u| <= _MG_RTOL |M u0| (2-norms), u0 the field(s) before
-#: smoothing; for principal curvatures u0 is H and the doubled-angle field together, so the anisotropy
-#: is solved to the curvature's scale, not to its own (on a sphere it is rounding noise, solved in 0
-#: iterations).  Measured difference from the Jacobi path at 1e-10 (tests/test_curvature_fast.py):
-#: below 1e-3 of the curvature's range.
+#: Multigrid path: each solve stops where |b - A u| <= _MG_RTOL max(|M u|, floor) (2-norms, u the
+#: current iterate: relative to the solution, as smoothing shrinks a rough right-hand side), the floor
+#: being for the anisotropy the smoothed H's |M h| (it is solved to the curvature's accuracy, not to its
+#: own: on a sphere it is rounding noise, solved in 0 iterations).  Measured difference from the Jacobi
+#: path at 1e-10 (tests/test_curvature_fast.py): below 5e-4 of the largest |k|.
 _MG_RTOL = 1e-4
 _MG_MAXITER = 300
 
@@ -640,6 +668,8 @@ def _dot(a: np.ndarray, b: np.ndarray) -> float:
     """Re <a, b> (a conjugated), summed without BLAS: its threaded dot products stall for milliseconds on
     a busy machine (a 2-core laptop running Blender), 20x the arithmetic."""
     if a.dtype.kind == "c":
+        if not (a.flags.c_contiguous and b.flags.c_contiguous and b.dtype.kind == "c"):
+            return float(np.vdot(a, b).real)
         return float(np.einsum("i,i->", a.view(np.float64), b.view(np.float64)))
     return float(np.einsum("i,i->", a, b))
 
@@ -946,6 +976,7 @@ class _Multigrid:
             C = _aggregate(L)
             if C is None:
                 break
+            yield 1.0 - (L.n + C.nc) / (2 * fine.n)
             ph = _phases(L, C)
             self.coarsenings.append(C)
             phases.append(ph)
@@ -1639,6 +1670,10 @@ def principal_curvatures(vertices, faces, *, smoothing_mm: float = 0.0, mm_per_u
     R = 10 mm at 0.25 mm: k1 = -k2 = 1/R within 1 % at the origin, d1 along y.
     Degenerate faces, boundaries and the other repairs are those of :func:`vertex_curvature`
     (one :class:`CurvatureWarning`); at boundary vertices the anisotropy is one-sided.
+
+    Cost (module docstring, "The linear systems"): linear in the mesh's size; 1.1 s at a million
+    triangles on a sphere (the smoothing has nothing to do there), 16 s for the scanned head at 1.7
+    million (2 busy cores).  :func:`principal_curvatures_steps` is the same in pieces.
     """
     s_mm, mpu = _check_smoothing_mm(smoothing_mm, mm_per_unit)
     pc, p = _run(_principal_steps(*_validate(vertices, faces), s_mm, mpu))
