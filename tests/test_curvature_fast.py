@@ -4,7 +4,7 @@ exact one (the Jacobi-preconditioned conjugate gradients it replaced, run to a r
 
 Accuracy is measured against the largest |k| of the exact result (the LUT reads curvature from 0 to
 its largest value, so this is the error in the LUT's coordinate); 2e-3 is the bound asserted.  The
-measured differences are 5e-6 to 5e-4 of it (module docstring of curvature.py lists them per shape),
+measured differences are 5e-6 to 7.2e-4 of it (module docstring of curvature.py lists them per shape),
 the solver stopping at a residual of 1e-4 of the field's scale; 2e-3 stays below the 0.3 % by which
 the exact smoothing itself moves when the same surface is subdivided (test_curvature_measures.py), so
 the fast path changes the bake by less than the mesh's resolution does.  A wrong operator (sigma off

@@ -71,10 +71,10 @@ its cost as (sigma / h) times the vertex count.
 
 Fast against exact (Jacobi at 1e-10; tests/test_curvature_fast.py asserts 2e-3), the largest
 difference of k1, k2 and the mean relative to the largest |k| (the LUT's axis runs from 0 to it):
-cylinder r = 3 mm at 5 mm 5e-6; bumpy sphere 4.5e-4; noisy torus 7e-5; noisy icosphere 2.3e-4
-(2.7e-3 of its small range of smoothed values); a sphere with a sliver in every face 7e-5; the
-scanned head once and twice subdivided 4e-4 and 9e-5; d1 within 0.13 degree where the anisotropy
-exceeds 5 % of the largest |k|.  The bake's settings (largest principal curvature, 2.5 mm) on 2 busy
+cylinder r = 3 mm at 5 mm 5e-6; bumpy sphere 4.8e-4; noisy torus 7e-5; noisy icosphere 2.3e-4
+(3.2e-3 of its small range of smoothed values); a sphere with a sliver in every face 7e-5; the
+scanned head once and twice subdivided 7.2e-4 and 1.6e-4 (3.7e-4 and 8.5e-5 of its range); d1
+within 0.1 degree where the anisotropy exceeds 5 % of the largest |k|.  The bake's settings (largest principal curvature, 2.5 mm) on 2 busy
 cores: a UV sphere of radius 100 mm at 100k / 400k / 1M / 1.7M triangles in 0.11 / 0.60 / 1.1 / 2.4 s
 (before: 2.4 / 14 / 48 / 86 s), 0.31 / 0.46 GB above the input at 1M / 1.7M (before 0.91 / 1.44);
 the scanned head subdivided three times (849k vertices, 1.7M triangles) in 16 s, 0.73 GB (the two
@@ -601,7 +601,7 @@ _CG_MAXITER = 2000
 #: current iterate: relative to the solution, as smoothing shrinks a rough right-hand side), the floor
 #: being for the anisotropy the smoothed H's |M h| (it is solved to the curvature's accuracy, not to its
 #: own: on a sphere it is rounding noise, solved in 0 iterations).  Measured difference from the Jacobi
-#: path at 1e-10 (tests/test_curvature_fast.py): below 5e-4 of the largest |k|.
+#: path at 1e-10 (tests/test_curvature_fast.py): below 1e-3 of the largest |k|.
 _MG_RTOL = 1e-4
 _MG_MAXITER = 300
 
