@@ -7,8 +7,12 @@ its largest value, so this is the error in the LUT's coordinate); 2e-3 is the bo
 measured differences are 5e-6 to 7.2e-4 of it (module docstring of curvature.py lists them per shape),
 the solver stopping at a residual of 1e-4 of the field's scale; 2e-3 stays below the 0.3 % by which
 the exact smoothing itself moves when the same surface is subdivided (test_curvature_measures.py), so
-the fast path changes the bake by less than the mesh's resolution does.  A wrong operator (sigma off
-by 2, the mass matrix dropped from the right-hand side) moves the result by more than 1e-2 and fails.
+the fast path changes the bake by less than the mesh's resolution does.  A wrong operator in the fast
+path fails: sigma twice too large moves the result by 3 % to 50 % of the largest |k| (all shapes but
+the cylinder, whose smoothed field is nearly uniform), the mass matrix dropped from the right-hand
+side by orders of magnitude.  A wrong preconditioner (coarse levels for the wrong sigma, no coarse
+correction, the direction field's coarse levels without their frames) leaves the result right, as it
+should, and fails the iteration-count tests instead.
 """
 
 from __future__ import annotations
