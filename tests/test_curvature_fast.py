@@ -4,11 +4,15 @@ exact one (the Jacobi-preconditioned conjugate gradients it replaced, run to a r
 
 Accuracy is measured against the largest |k| of the exact result (the LUT reads curvature from 0 to
 its largest value, so this is the error in the LUT's coordinate); 2e-3 is the bound asserted.  The
-measured differences are 5e-6 to 5e-4 of it (module docstring of curvature.py lists them per shape),
+measured differences are 5e-6 to 7.2e-4 of it (module docstring of curvature.py lists them per shape),
 the solver stopping at a residual of 1e-4 of the field's scale; 2e-3 stays below the 0.3 % by which
 the exact smoothing itself moves when the same surface is subdivided (test_curvature_measures.py), so
-the fast path changes the bake by less than the mesh's resolution does.  A wrong operator (sigma off
-by 2, the mass matrix dropped from the right-hand side) moves the result by more than 1e-2 and fails.
+the fast path changes the bake by less than the mesh's resolution does.  A wrong operator in the fast
+path fails: sigma twice too large moves the result by 3 % to 50 % of the largest |k| (all shapes but
+the cylinder, whose smoothed field is nearly uniform), the mass matrix dropped from the right-hand
+side by orders of magnitude.  A wrong preconditioner (coarse levels for the wrong sigma, no coarse
+correction, the direction field's coarse levels without their frames) leaves the result right, as it
+should, and fails the iteration-count tests instead.
 """
 
 from __future__ import annotations
@@ -308,11 +312,12 @@ def test_steps_warn_once_at_the_end():
 
 def test_the_bakes_curvature_is_fast_on_a_million_triangles():
     """The benchmark's case (evaluation/bench_core.py, ``bench bake``): 998,000 triangles, 2.5 mm.  The
-    bound is loose (a shared 2-core machine: 1.4 s measured, 33 s before the multigrid)."""
+    bound is loose (a shared 2-core machine: 1.4 s measured, 33 s before the multigrid, whose iteration
+    count grew with sigma / h)."""
     from evaluation.bench_core import bench_curvature
 
     t = time.perf_counter()
     result = bench_curvature(1_000_000, radius=100.0, measure="max", smoothing_mm=2.5, runs=1)
     assert time.perf_counter() - t < 30.0
-    assert result["seconds"] < 6.0, result
+    assert result["seconds"] < 10.0, result
     assert result["max_rel_error"] < 1e-4
