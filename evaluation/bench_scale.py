@@ -48,24 +48,6 @@ def parse_case(text: str) -> dict:
             "maps": ("normals",) if match.group(4) else MAPS}
 
 
-def _status_kb(field: str) -> int | None:
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith(field + ":"):
-                return int(line.split()[1])
-    except OSError:
-        return None
-    return None
-
-
-def _reset_peak() -> bool:
-    try:
-        Path("/proc/self/clear_refs").write_text("5")
-        return True
-    except OSError:
-        return False
-
-
 def _subdivided_head(levels: int):
     import bpy
 
@@ -121,7 +103,7 @@ def run_one(case: dict) -> dict:
 
     from skin_shading.blender import bake
 
-    from . import demo
+    from . import bake_memory, demo
 
     head = _subdivided_head(case["levels"])
     if case["tiles"] == 4:
@@ -132,8 +114,8 @@ def run_one(case: dict) -> dict:
                                      normal_map_path=normal_path)
         triangles = sum(len(p.vertices) - 2 for p in head.data.polygons)
         gc.collect()
-        exact_peak = _reset_peak()
-        before_kb = _status_kb("VmRSS")
+        exact_peak = bake_memory._reset_peak()
+        before_kb = bake_memory._status_kib("VmRSS") if exact_peak else None
         start = last = time.perf_counter()
         longest, longest_step = 0.0, ""
         steps = bake.bake_steps(head, settings, bpy.context.scene)
@@ -149,7 +131,7 @@ def run_one(case: dict) -> dict:
                 longest, longest_step = now - last, message
             last, message = now, next_message
         total = time.perf_counter() - start
-        peak_kb = _status_kb("VmHWM") if exact_peak else None
+        peak_kb = bake_memory._status_kib("VmHWM") if exact_peak else None
         if peak_kb is None:
             import resource
 
