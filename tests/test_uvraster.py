@@ -311,3 +311,28 @@ def test_dilate_rings_average_and_keep_covered():
     np.testing.assert_array_equal(dilate(img, np.zeros((7, 7), bool), 3), img)
     filled, reached = dilate(img, mask, 2, return_mask=True)
     assert reached.sum() == 25
+
+
+def test_rasterize_steps_yield_between_chunks_and_give_the_same_raster(monkeypatch):
+    """The bake's rasterisation yields between chunks (Esc and Ctrl-C wait at most one step): with no
+    time allowed a step, every chunk boundary is a step, fractions rise to 1, and the raster is
+    rasterize's, texel for texel (a generator that did the work in one go, or skipped a chunk, fails)."""
+    from skin_shading.core import uvraster as U
+
+    rng = np.random.default_rng(7)
+    uv = rng.random((3000, 2))
+    faces = rng.integers(0, len(uv), (4000, 3))
+    monkeypatch.setattr(U, "_CHUNK_TEXELS", 1 << 12)
+    monkeypatch.setattr(U, "_STEP_SECONDS", 0.0)
+    steps = U.rasterize_steps(uv, faces, (128, 128))
+    fractions = []
+    while True:
+        try:
+            fractions.append(next(steps)[0])
+        except StopIteration as done:
+            raster = done.value
+            break
+    assert len(fractions) > 10 and fractions == sorted(fractions) and fractions[-1] == 1.0
+    reference = U.rasterize(uv, faces, (128, 128))
+    assert np.array_equal(raster.face, reference.face) and np.array_equal(raster.bary, reference.bary)
+    assert np.array_equal(raster.count, reference.count)

@@ -725,12 +725,14 @@ def _texture(per_uv, raster):
     return uvraster.dilate(texture, raster.mask, GUTTER_TEXELS)
 
 
-def _tile_raster(uv, tri_uv, tile, faces, size):
-    """The raster of the ``faces`` of ``tile``: the layout moved so the tile is [0, 1]^2 (the rasteriser
-    writes only texels inside it, so a face across a border is clipped into each tile it covers)."""
+def _tile_raster_steps(uv, tri_uv, tile, faces, size):
+    """Steps of the raster of the ``faces`` of ``tile``: the layout moved so the tile is [0, 1]^2 (the
+    rasteriser writes only texels inside it, so a face across a border is clipped into each tile it
+    covers); returns the Raster."""
     from ..core import uvraster
 
-    return uvraster.rasterize(uv - np.asarray(udim.tile_origin(tile), dtype=np.float64), tri_uv[faces], size)
+    shifted = uv - np.asarray(udim.tile_origin(tile), dtype=np.float64)
+    return (yield from uvraster.rasterize_steps(shifted, tri_uv[faces], size))
 
 
 def _vertex_texture_steps(obj, arrays: MeshArrays, layout: BakeLayout, settings: BakeSettings, kappa,
@@ -758,7 +760,9 @@ def _vertex_texture_steps(obj, arrays: MeshArrays, layout: BakeLayout, settings:
         where = f" tile {tile}" if layout.tiles.is_udim else ""
         fraction = 0.40 + 0.12 * k / n_tiles
         yield fraction, f"rasterising{where} {size[0]}x{size[1]} through '{layout.uv_name}'"
-        raster = _tile_raster(layout.uv, layout.tri_uv, tile, faces, size)
+        raster = yield from _caught_steps(_tile_raster_steps(layout.uv, layout.tri_uv, tile, faces, size),
+                                          (fraction, fraction + 0.06 / n_tiles), result.notes)
+        fraction += 0.06 / n_tiles
         for key in ("curvature", "curvature_direction"):
             if key in per_uv:
                 yield fraction, f"{key.replace('_', ' ')} texture{where}"
@@ -837,7 +841,8 @@ def _normal_steps(arrays: MeshArrays, normal_source, normal_layout, blur_profile
         height, width = pixels.shape[:2]
         yield low, f"islands and texel density of the normal map{where} ({width}x{height})"
         shifted = nuv - np.asarray(udim.tile_origin(tile), dtype=np.float64)
-        raster = uvraster.rasterize(shifted, ntri[faces], (width, height))
+        raster = yield from _caught_steps(uvraster.rasterize_steps(shifted, ntri[faces], (width, height)),
+                                          (low, low + 0.2 * (high - low)), result.notes)
         island_map = np.where(raster.mask, islands[faces][np.maximum(raster.face, 0)], -1)
         mask = raster.mask
         density = uvraster.texel_density_mm(arrays.vertices_mm, shifted, arrays.triangles[faces], ntri[faces],
@@ -846,7 +851,8 @@ def _normal_steps(arrays: MeshArrays, normal_source, normal_layout, blur_profile
         # 16-bit encoded maps out (half the memory of float32; finer than the half floats the store keeps).
         steps = normalmap.soften_steps(pixels, island_map, density, blur_profile, convention=settings.normal_convention,
                                        mask=mask, kernel=settings.normal_kernel, out_dtype=np.uint16)
-        softened = yield from _caught_steps(steps, (low, low + 0.9 * (high - low)), result.notes)
+        softened = yield from _caught_steps(steps, (low + 0.2 * (high - low), low + 0.9 * (high - low)),
+                                            result.notes)
         del pixels, island_map, density, mask
         for c in "RGB":
             yield low + 0.9 * (high - low), f"keeping the {c} softened normals{where}"

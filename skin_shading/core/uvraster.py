@@ -36,6 +36,7 @@ covering 92 % of the texture take about 0.18 s at 1024^2 and 0.65 s at
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,6 +49,7 @@ __all__ = [
     "island_map",
     "overlap_fraction",
     "rasterize",
+    "rasterize_steps",
     "texel_density_mm",
     "uv_islands",
 ]
@@ -145,6 +147,25 @@ def _hits(uv, faces, w, h):
     Returns flat texel indices (int64), face indices (int64) and barycentrics (n, 3) float32 in the
     face's own corner order (computed in float64).
     """
+    return _run(_hits_steps(uv, faces, w, h))
+
+
+def _run(steps):
+    """Run a generator of progress steps to its end; its value."""
+    while True:
+        try:
+            next(steps)
+        except StopIteration as done:
+            return done.value
+
+
+#: A rasteriser step ends at the first chunk boundary after this many seconds.
+_STEP_SECONDS = 0.3
+
+
+def _hits_steps(uv, faces, w, h):
+    """:func:`_hits` as a generator: yields (fraction of the candidate texels tested, message) at chunk
+    boundaries, at most every ``_STEP_SECONDS``; returns what :func:`_hits` returns."""
     m = len(faces)
     empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3), np.float32))
     if m == 0:
@@ -216,10 +237,15 @@ def _hits(uv, faces, w, h):
     ends = np.r_[starts[1:], key.size]
 
     out_pix, out_face, out_bary = [], [], []
+    work = np.cumsum(t_cw * t_ch)  # candidate texels tested once a task is done
+    last = time.perf_counter()
     for s, e in zip(starts, ends):
         ccw, cch = int(t_cw[s]), int(t_ch[s])
         per = max(_CHUNK_TEXELS // (ccw * cch), 1)
         for c0 in range(s, e, per):
+            if time.perf_counter() - last > _STEP_SECONDS:
+                yield float(work[c0 - 1] / work[-1]) if c0 else 0.0, "rasterising"
+                last = time.perf_counter()
             c1 = min(c0 + per, e)
             ti = t_idx[c0:c1]
             gx = x0[ti][:, None] + np.arange(ccw)[None, :]  # (n, cw) absolute texel columns
@@ -269,9 +295,17 @@ def rasterize(uv, faces, size, values=None) -> Raster:
     UV vertices), interpolated barycentrically at the texel centres into ``Raster.values``
     (H, W, C) float32, zero where uncovered.  See the module docstring for the fill rule.
     """
+    return _run(rasterize_steps(uv, faces, size, values))
+
+
+def rasterize_steps(uv, faces, size, values=None):
+    """:func:`rasterize` as a generator of (fraction, message) between steps of about ``_STEP_SECONDS``
+    (a bake stays responsive); returns the :class:`Raster` (``raster = yield from rasterize_steps(...)``).
+    The arguments are checked at the first ``next``."""
     w, h = _check_size(size)
     uv, faces = _check_mesh(uv, faces)
-    pix, face, bary = _hits(uv, faces, w, h)
+    pix, face, bary = yield from _hits_steps(uv, faces, w, h)
+    yield 1.0, "rasterising: the texels"
     count = np.bincount(pix, minlength=w * h).astype(np.int32)
     face_img = np.full(w * h, -1, dtype=np.int32)
     bary_img = np.zeros((w * h, 3), dtype=np.float32)
