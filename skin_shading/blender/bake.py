@@ -143,6 +143,13 @@ class MeshArrays:
             cache[name] = (unique, inverse[self.loops])
         return cache[name]
 
+    def tiles(self, name):
+        """The UDIM tiles (``core.udim.tile_layout``) of the UV map ``name`` (computed once and kept)."""
+        cache = self.__dict__.setdefault("_tile_cache", {})
+        if name not in cache:
+            cache[name] = udim.tile_layout(*self.uv(name))
+        return cache[name]
+
     def release(self):
         if self.owner is not None and self.mesh is not None:
             self.owner.to_mesh_clear()
@@ -256,7 +263,7 @@ def _choose_uv_map(obj, arrays: MeshArrays, size: int, notes: list):
         name = None
     if name is not None and name in arrays.uv_names:
         uv, tri_uv = arrays.uv(name)
-        tiles = udim.tile_layout(uv, tri_uv)
+        tiles = arrays.tiles(name)
         check = (min(size, 1024), min(size, 1024))
         if tiles.is_udim:
             for tile, faces in tiles.faces.items():
@@ -423,9 +430,10 @@ def _bake_layout(obj, arrays: MeshArrays, size, result) -> BakeLayout:
     if new_uv is not None:
         uv = new_uv[arrays.loops].reshape(-1, 2)  # one UV vertex per corner
         tri_uv = np.arange(uv.shape[0]).reshape(-1, 3)
+        tiles = udim.tile_layout(uv, tri_uv)
     else:
         uv, tri_uv = arrays.uv(uv_name)
-    tiles = udim.tile_layout(uv, tri_uv)
+        tiles = arrays.tiles(uv_name)
     _tile_notes(tiles, uv_name, result.notes)
     result.uv_map = uv_name
     result.tiles = tiles.tiles
@@ -807,7 +815,7 @@ def _normal_layout(arrays: MeshArrays, normal_source, result):
     if normal_uv_name not in arrays.uv_names:
         raise SkinShadingError(f"the normal map's UV map '{normal_uv_name}' is not on the evaluated mesh")
     nuv, ntri = arrays.uv(normal_uv_name)
-    tiles = udim.tile_layout(nuv, ntri)
+    tiles = arrays.tiles(normal_uv_name)
     if normal_uv_name != result.uv_map:
         _tile_notes(tiles, normal_uv_name, result.notes)
     return nuv, ntri, tiles, tiled_source or tiles.is_udim
@@ -874,7 +882,14 @@ def _compute_maps(obj, arrays: MeshArrays, settings: BakeSettings, smoothing_mm,
     if "normals" in settings.maps:
         normal_source = _normal_source(obj, settings)
     if per_vertex:
-        yield 0.05, "UV layout"
+        yield 0.04, "UV layout: the corners' UVs"
+        for name in (BAKE_UV_MAP, getattr(obj.data.uv_layers.active, "name", None)):
+            if name in arrays.uv_names:
+                arrays.uv(name)  # kept: the layout below reads it
+                yield 0.045, f"UV layout: the tiles of '{name}'"
+                arrays.tiles(name)
+                break
+        yield 0.05, "UV layout: overlaps"
         layout = _bake_layout(obj, arrays, settings.size, result)
         tiled.update(dict.fromkeys(per_vertex, layout.tiles.is_udim))
     # Every file name is known now: refuse to overwrite before the work starts.
@@ -885,6 +900,8 @@ def _compute_maps(obj, arrays: MeshArrays, settings: BakeSettings, smoothing_mm,
             names[f"normal_{c}"] = normal_layout[2].tiles if normal_layout[3] else None
             tiled[f"normal_{c}"] = normal_layout[3]
     _check_outputs(settings, _file_names(stems, list(names), names, settings))
+    yield 0.06, "memory check"
+    memory.check_bake(obj, arrays, settings, result.notes)  # refuses what cannot fit in memory, before the work
     kappa = principal = thick = None
     if "curvature" in settings.maps or "curvature_direction" in settings.maps:
         kappa, principal = yield from _curvature_values(arrays, settings, smoothing_mm, result, computed)
@@ -983,7 +1000,6 @@ def bake_steps(obj, settings: BakeSettings, scene=None, depsgraph=None):
     result.pose = settings.pose
     with bake_store.MapStore() as store:
         try:
-            memory.check_bake(obj, arrays, settings, result.notes)  # refuses what cannot fit in memory, up front
             computed, new_uv, tiled = yield from _compute_maps(obj, arrays, settings, smoothing_mm, blur_profile,
                                                                result, stems, store)
         except ValueError as ex:  # bad data met by the numerical cores reaches the user as a message

@@ -7,7 +7,7 @@ fits, and the file is left as it was.
 
 from __future__ import annotations
 
-from ..core import budget, udim
+from ..core import budget
 from ..errors import SkinShadingError
 from .surface import find_normal_map
 
@@ -50,8 +50,7 @@ def uv_tiles(obj, arrays) -> int:
     name = _BAKE_UV_MAP if _BAKE_UV_MAP in arrays.uv_names else (active.name if active is not None else None)
     if name is None or name not in arrays.uv_names or arrays.mesh is None:
         return 1
-    uv, tri_uv = arrays.uv(name)  # kept by MeshArrays: the bake reads the same
-    return max(1, len(udim.tile_layout(uv, tri_uv).tiles))
+    return max(1, len(arrays.tiles(name).tiles))  # kept by MeshArrays: the bake reads the same
 
 
 def bake_estimate(obj, arrays, settings) -> budget.Estimate:
