@@ -774,10 +774,14 @@ def _vertex_texture_steps(obj, arrays: MeshArrays, layout: BakeLayout, settings:
         for key in ("curvature", "curvature_direction"):
             if key in per_uv:
                 yield fraction, f"{key.replace('_', ' ')} texture{where}"
-                store.put(key, tile, _texture(per_uv[key], raster))
+                texture = _texture(per_uv[key], raster)
+                yield fraction, f"keeping the {key.replace('_', ' ')} texture{where}"
+                store.put(key, tile, texture)
+                del texture
         if thick is not None:
             yield fraction, f"thickness texture{where}"
             texture = np.clip(_texture(per_uv["thickness"], raster), 0.0, thickness_core.NO_HIT_MM)
+            yield fraction, f"keeping the thickness texture{where}"
             store.put("thickness", tile, texture)
             covered_mm.append(texture[..., 0][raster.mask])
             covered_no_hit.append(raster.sample(hit_uv)[raster.mask] < 0.5)  # no-hit where the hit weight < 1/2
