@@ -788,6 +788,7 @@ def _vertex_texture_steps(obj, arrays: MeshArrays, layout: BakeLayout, settings:
             del texture
         del raster
     if thick is not None:
+        yield fraction, "thickness statistics"
         result.thickness_stats = _thickness_record(thick, np.concatenate(covered_mm), np.concatenate(covered_no_hit),
                                                    result.notes, arrays.vertices_mm, arrays.triangles)
     result.seconds["textures"] = time.perf_counter() - start
