@@ -73,10 +73,10 @@ def _noise_normals(size, seed):
     return (np.round((normals * 0.5 + 0.5) * 65535) / 65535).astype(np.float32)
 
 
-def _ellipsoid(bpy, name, location, scale, uv_shift):
+def _ellipsoid(bpy, name, location, scale, uv_shift, segments=24):
     """A UV sphere stretched into an ellipsoid (so its curvature varies over the texels), its UVs
     moved by ``uv_shift`` tiles."""
-    bpy.ops.mesh.primitive_uv_sphere_add(radius=1.0, segments=24, ring_count=12, location=location)
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=1.0, segments=segments, ring_count=segments // 2, location=location)
     obj = bpy.context.active_object
     obj.name = name
     obj.scale = scale
@@ -159,14 +159,15 @@ def _files(folder):
 def test_udim_tiles_bake_as_the_same_islands_in_single_images(scene, bpy_module, tmp_path):
     """Two ellipsoids, one in tile 1001 and one in 1002, with a two-tile normal map: each tile's maps
     equal a single-image bake of that ellipsoid alone with its UVs in [0, 1] (clipping tile 1002's
-    faces, or reading the normal map's first tile for both, fails)."""
+    faces, reading the normal map's first tile for both, or softening a tile's normals through another
+    tile's raster, fails: the two layouts differ)."""
     from skin_shading.blender import bake
 
     bpy = bpy_module
     normals = {1001: _noise_normals(SIZE, 1), 1002: _noise_normals(SIZE, 2)}
     tiled = _tiled_image(bpy, tmp_path, "bumps", normals)
     parts = [_ellipsoid(bpy, "A", (0, 0, 0), (1.0, 1.3, 0.8), (0, 0)),
-             _ellipsoid(bpy, "B", (10, 0, 0), (2.0, 1.0, 1.5), (1, 0))]
+             _ellipsoid(bpy, "B", (10, 0, 0), (2.0, 1.0, 1.5), (1, 0), segments=16)]  # another layout
     head = _join(bpy, parts, "Head")
     _with_normal_map(bpy, head, tiled)
     udim_out = tmp_path / "udim"
@@ -183,9 +184,9 @@ def test_udim_tiles_bake_as_the_same_islands_in_single_images(scene, bpy_module,
     udim_files = _files(udim_out)
     assert "Head_curvature.1002.exr" in udim_files and "Head_normal_R.1001.exr" in udim_files
 
-    for tile, (part, shift, location, scale) in {1001: ("A", (0, 0), (0, 0, 0), (1.0, 1.3, 0.8)),
-                                                 1002: ("B", (0, 0), (10, 0, 0), (2.0, 1.0, 1.5))}.items():
-        alone = _ellipsoid(bpy, f"{part} alone", location, scale, shift)
+    for tile, (part, shift, location, scale, segments) in {1001: ("A", (0, 0), (0, 0, 0), (1.0, 1.3, 0.8), 24),
+                                                           1002: ("B", (0, 0), (10, 0, 0), (2.0, 1.0, 1.5), 16)}.items():
+        alone = _ellipsoid(bpy, f"{part} alone", location, scale, shift, segments)
         alone.name = "Single"
         _with_normal_map(bpy, alone, _single_image(bpy, f"bumps {tile}", normals[tile]))
         out = tmp_path / f"single{tile}"

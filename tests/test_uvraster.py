@@ -336,3 +336,28 @@ def test_rasterize_steps_yield_between_chunks_and_give_the_same_raster(monkeypat
     reference = U.rasterize(uv, faces, (128, 128))
     assert np.array_equal(raster.face, reference.face) and np.array_equal(raster.bary, reference.bary)
     assert np.array_equal(raster.count, reference.count)
+
+
+def test_coverage_only_raster_and_sampling_many_maps_at_once():
+    """``barycentrics=False`` (what the softened normals and the overlap check use) covers the same texels
+    with the same faces and counts as the full raster, overlaps included; ``sample_many`` gives each
+    array what ``sample`` gives it alone (a sample_many that shared one output, or mixed up the
+    arrays' order, fails), and a coverage-only raster refuses to sample."""
+    from skin_shading.core import uvraster as U
+
+    rng = np.random.default_rng(11)
+    uv = rng.random((400, 2))
+    faces = rng.integers(0, len(uv), (600, 3))  # random triangles: many overlap
+    full = U.rasterize(uv, faces, (96, 64))
+    cover = U.rasterize(uv, faces, (96, 64), barycentrics=False)
+    assert full.count.max() > 1
+    assert cover.bary is None
+    assert np.array_equal(cover.face, full.face) and np.array_equal(cover.count, full.count)
+    assert np.array_equal(cover.mask, full.mask)
+    scalar, vector = rng.random(len(uv)), rng.random((len(uv), 2))
+    many = full.sample_many([scalar, vector, -scalar])
+    np.testing.assert_array_equal(many[0], full.sample(scalar))
+    np.testing.assert_array_equal(many[1], full.sample(vector))
+    np.testing.assert_array_equal(many[2], full.sample(-scalar))
+    with pytest.raises(ValueError, match="barycentrics"):
+        cover.sample(scalar)

@@ -722,11 +722,12 @@ def _per_uv(values, arrays: MeshArrays, layout: BakeLayout) -> np.ndarray:
     return per_uv
 
 
-def _texture(per_uv, raster):
-    """(H, W, C) float32: per-UV-vertex values interpolated over ``raster``, the gutter filled."""
+def _texture(per_uv, raster, sampled=None):
+    """(H, W, C) float32: per-UV-vertex values interpolated over ``raster`` (or ``sampled``, that
+    interpolation made already), the gutter filled."""
     from ..core import uvraster
 
-    texture = raster.sample(per_uv)
+    texture = raster.sample(per_uv) if sampled is None else sampled
     if texture.ndim == 2:
         texture = texture[..., None]
     texture[~raster.mask] = 0.0
@@ -744,10 +745,13 @@ def _tile_raster_steps(uv, tri_uv, tile, faces, size):
 
 
 def _vertex_texture_steps(obj, arrays: MeshArrays, layout: BakeLayout, settings: BakeSettings, kappa,
-                          principal, thick, result, store):
+                          principal, thick, result, store, coverage=None):
     """Steps writing the per-vertex maps asked for (curvature, its direction, thickness) tile by tile
-    through ``layout`` into ``store``; one raster a tile, dropped after it."""
+    through ``layout`` into ``store``; one raster a tile, dropped after it.  ``coverage``: a dict that
+    gets each tile's face-per-texel image ``{tile: Raster without barycentrics}`` for the softened
+    normals, when they are baked through the same UV map at the same size (one rasterisation, not two)."""
     from ..core import thickness as thickness_core
+    from ..core import uvraster
 
     start = time.perf_counter()
     per_uv = {}
@@ -771,21 +775,30 @@ def _vertex_texture_steps(obj, arrays: MeshArrays, layout: BakeLayout, settings:
         raster = yield from _caught_steps(_tile_raster_steps(layout.uv, layout.tri_uv, tile, faces, size),
                                           (fraction, fraction + 0.06 / n_tiles), result.notes)
         fraction += 0.06 / n_tiles
+        yield fraction, f"interpolating the textures{where}"
+        # Every map at once: the texels' corners and barycentrics are gathered once.
+        keys = list(per_uv) + (["hit"] if thick is not None else [])
+        sampled = dict(zip(keys, raster.sample_many([per_uv[k] for k in per_uv] + ([hit_uv] if thick is not None else []))))
         for key in ("curvature", "curvature_direction"):
             if key in per_uv:
                 yield fraction, f"{key.replace('_', ' ')} texture{where}"
-                texture = _texture(per_uv[key], raster)
+                texture = _texture(per_uv[key], raster, sampled.pop(key))
                 yield fraction, f"keeping the {key.replace('_', ' ')} texture{where}"
                 store.put(key, tile, texture)
                 del texture
         if thick is not None:
             yield fraction, f"thickness texture{where}"
-            texture = np.clip(_texture(per_uv["thickness"], raster), 0.0, thickness_core.NO_HIT_MM)
+            texture = np.clip(_texture(per_uv["thickness"], raster, sampled.pop("thickness")), 0.0,
+                              thickness_core.NO_HIT_MM)
             yield fraction, f"keeping the thickness texture{where}"
             store.put("thickness", tile, texture)
             covered_mm.append(texture[..., 0][raster.mask])
-            covered_no_hit.append(raster.sample(hit_uv)[raster.mask] < 0.5)  # no-hit where the hit weight < 1/2
+            covered_no_hit.append(sampled.pop("hit")[raster.mask] < 0.5)  # no-hit where the hit weight < 1/2
             del texture
+        del sampled
+        if coverage is not None:
+            coverage[tile] = uvraster.Raster(face=raster.face, bary=None, mask=raster.mask, count=None,
+                                             faces=raster.faces, size=raster.size)
         del raster
     if thick is not None:
         yield fraction, "thickness statistics"
@@ -827,10 +840,11 @@ def _normal_layout(arrays: MeshArrays, normal_source, result):
 
 
 def _normal_steps(arrays: MeshArrays, normal_source, normal_layout, blur_profile, settings: BakeSettings, result,
-                  store):
+                  store, coverage=None):
     """Steps of ``normalmap.soften``'s per-channel maps of the detailed normal map, tile by tile over the
     UDIM tiles of its UV map (``_normal_layout``; each tile at its own size, islands blurred per tile);
-    a tile without a normal-map tile gets the smooth normal and a note."""
+    a tile without a normal-map tile gets the smooth normal and a note.  ``coverage``: the per-vertex
+    maps' rasters of the same UV map (``_vertex_texture_steps``), used where a tile's size matches."""
     from ..core import normalmap, uvraster
 
     loaders, _, label, _ = normal_source
@@ -854,8 +868,11 @@ def _normal_steps(arrays: MeshArrays, normal_source, normal_layout, blur_profile
         height, width = pixels.shape[:2]
         yield low, f"islands and texel density of the normal map{where} ({width}x{height})"
         shifted = nuv - np.asarray(udim.tile_origin(tile), dtype=np.float64)
-        raster = yield from _caught_steps(uvraster.rasterize_steps(shifted, ntri[faces], (width, height)),
-                                          (low, low + 0.2 * (high - low)), result.notes)
+        raster = (coverage or {}).pop(tile, None)
+        if raster is None or raster.size != (width, height):
+            raster = yield from _caught_steps(uvraster.rasterize_steps(shifted, ntri[faces], (width, height),
+                                                                       barycentrics=False),
+                                              (low, low + 0.2 * (high - low)), result.notes)
         island_map = np.where(raster.mask, islands[faces][np.maximum(raster.face, 0)], -1)
         mask = raster.mask
         density = uvraster.texel_density_mm(arrays.vertices_mm, shifted, arrays.triangles[faces], ntri[faces],
@@ -912,10 +929,17 @@ def _compute_maps(obj, arrays: MeshArrays, settings: BakeSettings, smoothing_mm,
         kappa, principal = yield from _curvature_values(arrays, settings, smoothing_mm, result, computed)
     if "thickness" in settings.maps:
         thick = yield from _thickness_values(obj, arrays, result)
+    # The normals reuse the per-vertex maps' rasters when both go through one UV map (the same arrays).
+    coverage = None
+    if per_vertex and normal_source is not None and layout.new_uv is None and normal_source[1] == layout.uv_name:
+        coverage = {}
     if per_vertex:
-        yield from _vertex_texture_steps(obj, arrays, layout, settings, kappa, principal, thick, result, store)
+        yield from _vertex_texture_steps(obj, arrays, layout, settings, kappa, principal, thick, result, store,
+                                         coverage)
     if normal_source is not None:
-        yield from _normal_steps(arrays, normal_source, normal_layout, blur_profile, settings, result, store)
+        yield from _normal_steps(arrays, normal_source, normal_layout, blur_profile, settings, result, store,
+                                 coverage)
+    del coverage
     if "lut" in settings.maps:
         yield 0.85, "LUT"
         computed["lut"] = lut_core.generate(settings.lut_size, settings.lut_size,

@@ -22,7 +22,9 @@ evaluated from the edge's endpoints in a canonical order, so the two
 triangles on either side of an edge get exactly opposite values: the rule
 holds in floating point, not only on paper.  Mirrored (clockwise) UV
 triangles are rasterised like the others.  Triangles with zero or non-finite
-UV area cover nothing.
+UV area cover nothing.  The corners are first rounded to float32 texel
+coordinates (at most 2.4e-4 texel at 4096, 4.9e-4 at 8192) and the edge
+tests run in float32; the rule above holds exactly for the rounded corners.
 
 Cost.  Triangles are grouped by the size of their texel bounding box (powers
 of two per axis) and each group is tested in numpy chunks of about 2^19
@@ -58,6 +60,7 @@ __all__ = [
 _CHUNK_TEXELS = 1 << 19
 #: E >= 0 is written as E > -_TINY: the smallest subnormal, so -0.0 passes and any negative fails.
 _TINY = float(np.nextafter(0.0, 1.0))
+_TINY32 = np.nextafter(np.float32(0.0), np.float32(1.0))
 
 
 @dataclass
@@ -70,6 +73,7 @@ class Raster:
     zero where uncovered; they sum to 1.  ``mask`` (H, W) bool: covered.  ``count`` (H, W) int32:
     how many faces cover the texel centre (0, 1, or more where the layout overlaps).
     ``values`` (H, W, C) float32 or None: the ``values`` given to :func:`rasterize`, interpolated.
+    ``bary`` is None for a raster made with ``barycentrics=False`` (coverage only).
     ``faces`` (m, 3) int64 and ``size`` (W, H) are kept for :meth:`sample`.
     """
 
@@ -87,27 +91,38 @@ class Raster:
         Uses the stored barycentrics, so no second rasterisation.  Returns float32 (H, W) or
         (H, W, C); uncovered texels get ``fill``.
         """
-        vals = np.asarray(per_vertex_values, dtype=np.float64)
-        scalar = vals.ndim == 1
-        if scalar:
-            vals = vals[:, None]
-        if vals.ndim != 2:
-            raise ValueError(f"per-vertex values must be (k,) or (k, C), got shape {vals.shape}")
+        return self.sample_many([per_vertex_values], fill)[0]
+
+    def sample_many(self, arrays, fill=0.0) -> list:
+        """:meth:`sample` of each per-UV-vertex array in ``arrays``, the texels' corners and
+        barycentrics gathered once for all of them."""
+        if self.bary is None:
+            raise ValueError("this raster holds no barycentrics (made with barycentrics=False)")
         n_uv = int(self.faces.max()) + 1 if self.faces.size else 0
-        if vals.shape[0] < n_uv:
-            raise ValueError(f"need values for {n_uv} UV vertices, got {vals.shape[0]}")
+        columns, scalars = [], []
+        for values in arrays:
+            vals = np.asarray(values, dtype=np.float64)
+            scalars.append(vals.ndim == 1)
+            vals = vals[:, None] if vals.ndim == 1 else vals
+            if vals.ndim != 2:
+                raise ValueError(f"per-vertex values must be (k,) or (k, C), got shape {vals.shape}")
+            if vals.shape[0] < n_uv:
+                raise ValueError(f"need values for {n_uv} UV vertices, got {vals.shape[0]}")
+            columns.append(vals)
         h, w = self.mask.shape
-        out = np.full((h, w, vals.shape[1]), fill, dtype=np.float32)
-        flat_out, face, bary_img = out.reshape(-1, vals.shape[1]), self.face.reshape(-1), self.bary.reshape(-1, 3)
+        outs = [np.full((h, w, vals.shape[1]), fill, dtype=np.float32) for vals in columns]
+        flat_outs = [out.reshape(-1, out.shape[-1]) for out in outs]
+        face, bary_img, mask = self.face.reshape(-1), self.bary.reshape(-1, 3), self.mask.reshape(-1)
         # Row bands of about _CHUNK_TEXELS texels: the temporaries stay small at 8192^2.
         step = max(_CHUNK_TEXELS, w)
         for start in range(0, h * w, step):
-            idx = start + np.flatnonzero(self.mask.reshape(-1)[start:start + step])
+            idx = start + np.flatnonzero(mask[start:start + step])
             if idx.size:
                 corners = self.faces[face[idx]]
                 bary = bary_img[idx].astype(np.float64)
-                flat_out[idx] = np.einsum("nk,nkc->nc", bary, vals[corners])
-        return out[..., 0] if scalar else out
+                for vals, flat_out in zip(columns, flat_outs):
+                    flat_out[idx] = np.einsum("nk,nkc->nc", bary, vals[corners])
+        return [out[..., 0] if scalar else out for out, scalar in zip(outs, scalars)]
 
 
 def _check_size(size) -> tuple[int, int]:
@@ -141,13 +156,13 @@ def _next_pow2(n):
     return np.left_shift(1, np.ceil(np.log2(np.maximum(n, 1))).astype(np.int64))
 
 
-def _hits(uv, faces, w, h):
+def _hits(uv, faces, w, h, barycentrics=True):
     """Every (texel, face) pair whose texel centre is inside the face, under the fill rule.
 
-    Returns flat texel indices (int64), face indices (int64) and barycentrics (n, 3) float32 in the
-    face's own corner order (computed in float64).
+    Returns flat texel indices and face indices (int32, or int64 past 2^31) and barycentrics (n, 3)
+    float32 in the face's own corner order (None with ``barycentrics=False``).
     """
-    return _run(_hits_steps(uv, faces, w, h))
+    return _run(_hits_steps(uv, faces, w, h, barycentrics))
 
 
 def _run(steps):
@@ -163,16 +178,21 @@ def _run(steps):
 _STEP_SECONDS = 0.3
 
 
-def _hits_steps(uv, faces, w, h):
+def _hits_steps(uv, faces, w, h, barycentrics=True):
     """:func:`_hits` as a generator: yields (fraction of the candidate texels tested, message) at chunk
     boundaries, at most every ``_STEP_SECONDS``; returns what :func:`_hits` returns."""
     m = len(faces)
-    empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3), np.float32))
+    # Compact indices: at 4096^2 and 1.7M triangles the hits are 15M rows, kept until the end.
+    pix_type = np.int32 if w * h < 2**31 else np.int64
+    face_type = np.int32 if m < 2**31 else np.int64
+    empty = (np.zeros(0, pix_type), np.zeros(0, face_type), np.zeros((0, 3), np.float32) if barycentrics else None)
     if m == 0:
         return empty
-    # Texel-centre coordinates: texel (i, j) sits at integer point (i, j).
-    px = uv[:, 0] * w - 0.5
-    py = uv[:, 1] * h - 0.5
+    # Texel-centre coordinates: texel (i, j) sits at integer point (i, j).  Rounded to float32 once per
+    # UV vertex: the edge tests below run in float32 (half the memory traffic of float64), and every
+    # triangle sees the same rounded corners, so shared edges stay exact.
+    px = (uv[:, 0] * w - 0.5).astype(np.float32).astype(np.float64)
+    py = (uv[:, 1] * h - 0.5).astype(np.float32).astype(np.float64)
     x = px[faces]
     y = py[faces]
     area2 = (x[:, 1] - x[:, 0]) * (y[:, 2] - y[:, 0]) - (x[:, 2] - x[:, 0]) * (y[:, 1] - y[:, 0])
@@ -189,6 +209,7 @@ def _hits_steps(uv, faces, w, h):
         y1 = np.floor(y.max(1))
     ok &= (x1 >= 0) & (y1 >= 0) & (x0 <= w - 1) & (y0 <= h - 1)
     tri = np.flatnonzero(ok)
+    del ok, area2
     if tri.size == 0:
         return empty
     x0 = np.clip(x0[tri], 0, w - 1).astype(np.int64)
@@ -197,25 +218,34 @@ def _hits_steps(uv, faces, w, h):
     y1 = np.clip(y1[tri], 0, h - 1).astype(np.int64)
     x, y = x[tri], y[tri]
     flipped = (order[tri, 1] == 2)
+    del order
     bw = x1 - x0 + 1
     bh = y1 - y0 + 1
+    del x1, y1
     keep = (bw > 0) & (bh > 0)
     tri, x0, y0, bw, bh, x, y, flipped = (a[keep] for a in (tri, x0, y0, bw, bh, x, y, flipped))
     if tri.size == 0:
         return empty
 
-    # Edges k = corner k -> corner k+1.  Canonical endpoint order (lexicographic in (x, y)) and the
-    # sign that turns the canonical edge function into this triangle's.
-    ax, ay = x, y
+    # Edges k = corner k -> corner k+1, this triangle's direction (dx, dy), and the canonical endpoint
+    # (lexicographically smaller in (x, y)) the edge function is measured from.  The two triangles of an
+    # edge have exactly opposite directions and the same canonical endpoint, so the same edge function
+    # up to its (exact) sign.  Factors kept in float32 (exact for the rounded corners; the products and
+    # differences are the same float32 operations in both triangles); the float64 temporaries are
+    # dropped as they go (1.7M triangles: 41 MB each).
     bx, by = np.roll(x, -1, axis=1), np.roll(y, -1, axis=1)
-    swap = (bx < ax) | ((bx == ax) & (by < ay))
-    cax, cay = np.where(swap, bx, ax), np.where(swap, by, ay)
-    cbx, cby = np.where(swap, ax, bx), np.where(swap, ay, by)
-    sign = np.where(swap, -1.0, 1.0)
-    ddx, ddy = cbx - cax, cby - cay  # canonical direction
-    dx, dy = sign * ddx, sign * ddy  # this triangle's direction
+    swap = (bx < x) | ((bx == x) & (by < y))
+    cax32 = np.where(swap, bx, x).astype(np.float32)
+    cay32 = np.where(swap, by, y).astype(np.float32)
+    del swap
+    dx, dy = bx - x, by - y
+    del bx, by, x, y
     owner = (dy < 0) | ((dy == 0) & (dx > 0))
-    thresh = np.where(owner, -_TINY, 0.0)
+    thresh = np.where(owner, -_TINY32, np.float32(0.0)).astype(np.float32)
+    del owner
+    row_k = dx.astype(np.float32)
+    col_k = dy.astype(np.float32)
+    del dx, dy
 
     # Tasks: (triangle, band origin, band size); large boxes are cut into row bands.
     # Boxes grouped by size: exact sizes up to 16 texels (most triangles of a dense mesh: padding a
@@ -233,6 +263,7 @@ def _hits_steps(uv, faces, w, h):
     key = t_cw * (1 << 32) + t_ch
     sort = np.argsort(key, kind="stable")
     t_idx, t_y0, t_bh, t_cw, t_ch, key = (a[sort] for a in (t_idx, t_y0, t_bh, t_cw, t_ch, key))
+    del cw, max_rows, n_bands, band, band_rows, sort, bw, bh
     starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
     ends = np.r_[starts[1:], key.size]
 
@@ -252,15 +283,14 @@ def _hits_steps(uv, faces, w, h):
             gy = t_y0[c0:c1][:, None] + np.arange(cch)[None, :]  # (n, ch) absolute texel rows
             inside = (gx < w)[:, None, :] & (np.arange(cch)[None, :] < t_bh[c0:c1][:, None])[:, :, None]
             inside &= (gy < h)[:, :, None]
-            gxf = gx.astype(np.float64)
-            gyf = gy.astype(np.float64)
+            gxf = gx.astype(np.float32)
+            gyf = gy.astype(np.float32)
             edge = []
             for k in range(3):
                 # Canonical E = ddx * (py - ay) - ddy * (px - ax), as a difference of a row term and a
                 # column term, identical in the two triangles of an edge up to the (exact) sign.
-                sg = sign[ti, k][:, None]
-                row_term = (sg * ddx[ti, k][:, None]) * (gyf - cay[ti, k][:, None])
-                col_term = (sg * ddy[ti, k][:, None]) * (gxf - cax[ti, k][:, None])
+                row_term = row_k[ti, k][:, None] * (gyf - cay32[ti, k][:, None])
+                col_term = col_k[ti, k][:, None] * (gxf - cax32[ti, k][:, None])
                 ek = row_term[:, :, None] - col_term[:, None, :]
                 inside &= ek > thresh[ti, k][:, None, None]
                 edge.append(ek.reshape(-1))
@@ -269,6 +299,10 @@ def _hits_steps(uv, faces, w, h):
                 continue
             n_i, rem = np.divmod(flat, cch * ccw)
             r_i, c_i = np.divmod(rem, ccw)
+            out_pix.append(((t_y0[c0:c1][n_i] + r_i) * w + x0[ti[n_i]] + c_i).astype(pix_type))
+            out_face.append(tri[ti[n_i]].astype(face_type))
+            if not barycentrics:
+                continue
             e0, e1, e2 = (ek[flat] for ek in edge)
             inv = 1.0 / (e0 + e1 + e2)
             # Barycentric of corner 0 is the edge opposite it (1 -> 2), etc.; clockwise faces had
@@ -279,51 +313,74 @@ def _hits_steps(uv, faces, w, h):
             bary[:, 0] = b0
             bary[:, 1] = np.where(flip, b2, b1)
             bary[:, 2] = np.where(flip, b1, b2)
-            out_pix.append((t_y0[c0:c1][n_i] + r_i) * w + x0[ti[n_i]] + c_i)
-            out_face.append(tri[ti[n_i]])
             out_bary.append(bary)
+    # The tasks' arrays (about 200 bytes a triangle) go before the hits are joined.
+    del t_idx, t_y0, t_bh, t_cw, t_ch, key, work, x0, y0, tri, flipped, row_k, col_k, cay32, cax32, thresh
     if not out_pix:
         return empty
-    return np.concatenate(out_pix), np.concatenate(out_face), np.concatenate(out_bary)
+    return _joined(out_pix), _joined(out_face), _joined(out_bary) if barycentrics else None
 
 
-def rasterize(uv, faces, size, values=None) -> Raster:
+def _joined(parts: list) -> np.ndarray:
+    """np.concatenate(parts), emptying ``parts`` as it goes (the pieces and the whole are not all held)."""
+    out = np.empty((sum(len(p) for p in parts),) + parts[0].shape[1:], dtype=parts[0].dtype)
+    at = 0
+    parts.reverse()
+    while parts:
+        piece = parts.pop()
+        out[at:at + len(piece)] = piece
+        at += len(piece)
+    return out
+
+
+def rasterize(uv, faces, size, values=None, barycentrics=True) -> Raster:
     """Rasterise triangles ``faces`` (m, 3) of UV coordinates ``uv`` (k, 2) into a ``size`` = (W, H) grid.
 
     ``values``: optional per-UV-vertex values, (k,) or (k, C) (indexed like ``uv``, i.e. one value
     per deduplicated UV vertex; per-corner data can always be expressed this way by duplicating
     UV vertices), interpolated barycentrically at the texel centres into ``Raster.values``
     (H, W, C) float32, zero where uncovered.  See the module docstring for the fill rule.
+    ``barycentrics=False``: coverage only (``face``, ``mask``, ``count``; ``bary`` None), half the
+    time and memory, for what needs no interpolation (islands, texel density, overlaps).
     """
-    return _run(rasterize_steps(uv, faces, size, values))
+    return _run(rasterize_steps(uv, faces, size, values, barycentrics))
 
 
-def rasterize_steps(uv, faces, size, values=None):
+def rasterize_steps(uv, faces, size, values=None, barycentrics=True):
     """:func:`rasterize` as a generator of (fraction, message) between steps of about ``_STEP_SECONDS``
     (a bake stays responsive); returns the :class:`Raster` (``raster = yield from rasterize_steps(...)``).
     The arguments are checked at the first ``next``."""
     w, h = _check_size(size)
     uv, faces = _check_mesh(uv, faces)
-    pix, face, bary = yield from _hits_steps(uv, faces, w, h)
+    if values is not None and not barycentrics:
+        raise ValueError("values are interpolated with the barycentrics: pass barycentrics=True")
+    pix, face, bary = yield from _hits_steps(uv, faces, w, h, barycentrics)
     yield 1.0, "rasterising: the texels"
     count = np.bincount(pix, minlength=w * h).astype(np.int32)
-    face_img = np.full(w * h, -1, dtype=np.int32)
-    bary_img = np.zeros((w * h, 3), dtype=np.float32)
     if pix.size and count.max() > 1:
         # Overlaps: keep the highest face index per texel (sort those texels' hits by texel, then face).
         shared = count[pix] > 1
-        sp, sf, sb = pix[shared], face[shared], bary[shared]
+        sp, sf = pix[shared], face[shared]
         o = np.lexsort((sf, sp))
-        sp, sf, sb = sp[o], sf[o], sb[o]
+        sp, sf = sp[o], sf[o]
         last = np.r_[sp[1:] != sp[:-1], True]
         alone = ~shared
+        if barycentrics:
+            bary = np.concatenate([bary[alone], bary[shared][o][last]])
         pix = np.concatenate([pix[alone], sp[last]])
         face = np.concatenate([face[alone], sf[last]])
-        bary = np.concatenate([bary[alone], sb[last]])
+    # Each image made once the hits it needs are the last ones held (the peak at 4096^2: hits of 20 bytes
+    # and the images' 16, not both whole at once).
+    bary_img = None
+    if barycentrics:
+        bary_img = np.zeros((w * h, 3), dtype=np.float32)
+        # Scatter whole 12-byte rows at once (about 3x faster than a (n, 3) fancy assignment).
+        row = np.dtype((np.void, 12))
+        bary_img.view(row).reshape(-1)[pix] = np.ascontiguousarray(bary, dtype=np.float32).view(row).reshape(-1)
+    del bary
+    face_img = np.full(w * h, -1, dtype=np.int32)
     face_img[pix] = face
-    # Scatter whole 12-byte rows at once (about 3x faster than a (n, 3) fancy assignment).
-    row = np.dtype((np.void, 12))
-    bary_img.view(row).reshape(-1)[pix] = np.ascontiguousarray(bary, dtype=np.float32).view(row).reshape(-1)
+    del pix, face
     mask = face_img >= 0
     result_values = None
     if values is not None:
@@ -338,7 +395,7 @@ def rasterize_steps(uv, faces, size, values=None):
         result_values = out.reshape(h, w) if scalar else out.reshape(h, w, -1)
     return Raster(
         face=face_img.reshape(h, w),
-        bary=bary_img.reshape(h, w, 3),
+        bary=None if bary_img is None else bary_img.reshape(h, w, 3),
         mask=mask.reshape(h, w),
         count=count.reshape(h, w),
         faces=faces,
@@ -402,7 +459,7 @@ def overlap_fraction(uv, faces, size) -> float:
     """
     w, h = _check_size(size)
     uv, faces = _check_mesh(uv, faces)
-    pix, _, _ = _hits(uv, faces, w, h)
+    pix, _, _ = _hits(uv, faces, w, h, barycentrics=False)
     if pix.size == 0:
         return 0.0
     covered = int(np.count_nonzero(np.bincount(pix)))
@@ -438,7 +495,7 @@ def texel_density_mm(vertices_mm, uv, faces_xyz, faces_uv, size, raster=None) ->
     if faces_xyz.size and (faces_xyz.min() < 0 or faces_xyz.max() >= len(verts)):
         raise ValueError(f"faces_xyz indices must lie in [0, {len(verts)})")
     if raster is None:
-        raster = rasterize(uv, faces_uv, (w, h))
+        raster = rasterize(uv, faces_uv, (w, h), barycentrics=False)
     if not faces_uv.size:
         return np.zeros((h, w), dtype=np.float32)
     p = verts[faces_xyz]
