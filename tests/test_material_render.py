@@ -475,13 +475,26 @@ def _eevee_inputs(bpy, scene, obj):
     return position, normal, view, _lambert(bpy, scene, obj), lut
 
 
-def _lights_at(lights, position):
-    from skin_shading.blender.lights import RADIANCE_CONSTANT
+#: The radiance a white Lambertian surface reflects per unit of colour x power, from the units Blender's
+#: API documents (bpy.types.*Light.energy), not from the add-on: a Lambertian surface of albedo 1 under
+#: irradiance E reflects the radiance E / pi.
+#: - SUN: "Sunlight strength in watts per meter squared (W/m²)", the irradiance E on a surface facing it.
+#: - POINT: "Light energy emitted over the entire area of the light in all directions, in units of radiant
+#:   power (W)": P over 4 pi sr, the intensity P / (4 pi) W/sr and E = P / (4 pi d²) at distance d.
+#: - SPOT: "The energy this light would emit over its entire area if it wasn't limited by the spot angle":
+#:   inside the cone, the point light's P / (4 pi d²).
+#: - AREA: P emitted over the area A in all directions of one side, a Lambertian emitter: radiance
+#:   P / (pi A), intensity along its axis P / pi, E = P / (pi d²) on the axis at d (A << d²).
+#: Per unit of d⁻² for the lights at a distance.
+DOCUMENTED_RADIANCE = {"SUN": 1.0 / math.pi, "POINT": 1.0 / (4.0 * math.pi) / math.pi,
+                       "SPOT": 1.0 / (4.0 * math.pi) / math.pi, "AREA": 1.0 / math.pi / math.pi}
 
+
+def _lights_at(lights, position):
     out = []
     for ob in lights:
         data = ob.data
-        color = np.array(data.color) * data.energy * RADIANCE_CONSTANT[data.type]
+        color = np.array(data.color) * data.energy * DOCUMENTED_RADIANCE[data.type]
         if data.type == "SUN":
             axis = np.array(ob.matrix_world.col[2][:3])
             out.append((np.broadcast_to(axis, position.shape), np.broadcast_to(color, position.shape), True))
@@ -490,6 +503,66 @@ def _lights_at(lights, position):
             d2 = np.sum(to_light**2, axis=-1, keepdims=True)
             out.append((to_light / np.sqrt(d2), color / d2, bool(data.use_shadow)))
     return out
+
+
+def test_the_light_units_are_blenders_documented_ones(bpy_module, scene, addon):
+    """The constant that turns a light's colour x power into radiance (``lights.RADIANCE_CONSTANT``, read
+    by the material's drivers and the light selection) is the one Blender's documented units give
+    (``DOCUMENTED_RADIANCE``) for every light type, and EEVEE renders a white Diffuse BSDF plane under a
+    sun, a point and a spot light as those units say, per pixel (cosine and distance falloff included).
+    A constant 10 % off fails (tried)."""
+    from skin_shading.blender import lights as lights_module
+    from skin_shading.blender import render
+
+    bpy = bpy_module
+    assert set(lights_module.RADIANCE_CONSTANT) == set(DOCUMENTED_RADIANCE)
+    for kind, constant in lights_module.RADIANCE_CONSTANT.items():
+        assert constant == pytest.approx(DOCUMENTED_RADIANCE[kind], rel=1e-12), kind
+
+    size, height = 16, 2.0
+    render.configure_eevee(scene, size, size, 1)
+    _camera(bpy, scene, scale=2.0)
+    bpy.ops.mesh.primitive_plane_add(size=2.0)
+    plane = bpy.context.active_object
+    white = bpy.data.materials.new("white diffuse")
+    if bpy.app.version < (5, 0, 0):
+        white.use_nodes = True
+    tree = white.node_tree
+    tree.nodes.clear()
+    diffuse = tree.nodes.new("ShaderNodeBsdfDiffuse")
+    diffuse.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+    tree.links.new(diffuse.outputs[0], tree.nodes.new("ShaderNodeOutputMaterial").inputs["Surface"])
+    plane.data.materials.append(white)
+    # The sun straight down, the point and spot light straight above the plane's centre (the spot pointing
+    # down, its cone wider than the plane's corners, 35 degrees off its axis).
+    sun = _light(bpy, "SUN", energy=1.2, shadow=False)
+    sun.data.angle = 0.0
+    point = _light(bpy, "POINT", location=(0.0, 0.0, height), energy=60.0, shadow=False)
+    spot = _light(bpy, "SPOT", location=(0.0, 0.0, height), energy=60.0, shadow=False)
+    spot.data.spot_size, spot.data.spot_blend = math.radians(150), 0.0
+    x = (np.arange(size) + 0.5) / size * 2 - 1  # pixel centres on the plane (symmetric: no row order)
+    xx, yy = np.meshgrid(x, x)
+    d2 = xx**2 + yy**2 + height**2
+    # E at each pixel: the sun's strength; the point and spot light's intensity P / (4 pi) x cos / d².
+    point_irradiance = point.data.energy / (4 * math.pi) * (height / np.sqrt(d2)) / d2
+    irradiance = {sun.name: np.full_like(xx, sun.data.energy), point.name: point_irradiance,
+                  spot.name: spot.data.energy / point.data.energy * point_irradiance}
+    # The sun's frame is exact to the film's half floats (relative rounding 2^-12, 2.4e-4): 1e-3.  EEVEE
+    # lights with a point or spot light as a small sphere through its LTC tables, an approximation: 0.8 %
+    # under the documented value at the centre, 1.9 % at the corners (bpy 5.2.4 and 4.2.23), where Cycles,
+    # which integrates exactly, agrees within its noise at 16 samples.  5 % for them: above that
+    # approximation, half the smallest wrong constant this must catch (x 1.1; a unit mistake: pi or 4).
+    tolerance = {"SUN": 1e-3, "POINT": 5e-2, "SPOT": 5e-2}
+    lamps = (sun, point, spot)
+    errors = {}
+    for lamp in lamps:
+        for other in lamps:
+            other.hide_render = other is not lamp
+        radiance = irradiance[lamp.name] / math.pi  # a white Lambertian surface's, Blender's convention
+        errors[lamp.data.type] = np.abs(_render(scene) / radiance[..., None] - 1.0).max()
+    print("white Lambertian radiance against the documented units, max relative error:", errors)
+    for kind, error in errors.items():
+        assert error < tolerance[kind], (kind, errors)
 
 
 def test_the_whole_composition_matches_numpy(bpy_module, scene, addon):
@@ -539,8 +612,10 @@ def test_the_whole_composition_matches_numpy(bpy_module, scene, addon):
         errors[name] = np.abs(skin - expected)[inside].max()
     print("composition max errors:", errors)
     assert errors["intact"] <= 1e-3, errors
-    # Each break must show beyond twice the tolerance the intact material passes at.
-    assert errors["no pre-integration"] > 2e-3 and errors["no shadow-edge scattering"] > 2e-3, errors
+    # Each break must show beyond the tolerance the intact material passes at: the LUT's by ten times it
+    # (0.059 measured), the shadow LUT's by twice (0.0061-0.0063 measured: the 4 mm penumbra is narrow),
+    # as docs/hard_cases.md states.
+    assert errors["no pre-integration"] > 1e-2 and errors["no shadow-edge scattering"] > 2e-3, errors
 
 
 def _light(bpy, kind, location=(0.0, 0.0, 0.0), rotation=(0.0, 0.0, 0.0), energy=1.0, shadow=True):
@@ -796,4 +871,165 @@ def test_the_composition_with_a_normal_map_matches_numpy(bpy_module, scene, addo
               "red reads the detailed normal": np.abs(skin - twin((0.0, 0.22, 0.14)))[inside].max()}
     print("normal-map composition max errors:", errors)
     assert errors["intact"] <= 1e-3, errors
-    assert errors["red reads the detailed normal"] > 2e-3, errors
+    assert errors["red reads the detailed normal"] > 1e-2, errors  # ten times the tolerance (0.053 measured)
+
+
+# --- the whole material with a bake's textures --------------------------------------------------------
+
+
+BAKE_UV = "Skin Bake UV"
+#: The bake's LUT scale (its record's min_radius_mm): the curvature texture holds s = curvature x r_min,
+#: here with an r_min other than the LUT's 1 mm, so that the material must divide by the bake's.
+BAKE_MIN_RADIUS_MM = 2.0
+#: Each channel's softened normal in tangent space, as slopes (dh/du, dh/dv) over the UV square
+#: a, b in [-1, 1]: three different tilts, so that any two swapped change N.L.
+CHANNEL_SLOPES = {"R": lambda a, b: (0.7 * a, 0.2), "G": lambda a, b: (-0.5 * b, 0.4 * a),
+                  "B": lambda a, b: (0.3, -0.6 * a * b)}
+
+
+def _texel_grid(size):
+    a = (np.arange(size) + 0.5) / size * 2 - 1
+    return np.meshgrid(a, a)  # row 0 first, as the maps are written (row 0 at the bottom)
+
+
+def _baked_plane(bpy, texels=32):
+    """A 2 x 2 plane filling the frame, with two UV maps (UVMap, active, for the normal maps; ``BAKE_UV``, the
+    same square turned by 90 degrees, for the curvature) and a bake's record of a curvature map and three
+    softened normal maps, stored as the bake stores them (``bake_store``: float EXR, Non-Color, packed; the
+    normals as half floats).  Both UV maps span [0.1, 0.9]: no lookup reaches a texture's edge.
+    Returns (plane, images, texels): each keyed "curvature", "R", "G", "B"; the texels as written (H, W, C),
+    row 0 at v = 0, at the precision the store keeps (``bake_store.HALF_MAPS`` as half floats)."""
+    from skin_shading.blender import bake_store, surface
+    from skin_shading.core import curvature as curvature_core
+
+    bpy.ops.mesh.primitive_plane_add(size=2.0)
+    plane = bpy.context.active_object
+    material = bpy.data.materials.new("Source")
+    if bpy.app.version < (5, 0, 0):
+        material.use_nodes = True
+    bsdf = next(n for n in material.node_tree.nodes if n.type == "BSDF_PRINCIPLED")
+    bsdf.inputs["Base Color"].default_value = (0.8, 0.6, 0.5, 1.0)
+    plane.data.materials.append(material)
+    mesh = plane.data
+    corners = np.array([tuple(mesh.vertices[loop.vertex_index].co)[:2] for loop in mesh.loops])
+    uv = 0.5 + 0.4 * corners  # u along +x, v along +y: the tangent frame is the world's x, y, z
+    mesh.uv_layers["UVMap"].data.foreach_set("uv", uv.ravel())
+    bake_layer = mesh.uv_layers.new(name=BAKE_UV)
+    bake_layer.data.foreach_set("uv", np.column_stack([uv[:, 1], 1.0 - uv[:, 0]]).ravel())
+    mesh.uv_layers.active = mesh.uv_layers["UVMap"]
+    a, b = _texel_grid(texels)
+    s = 0.6 + 0.3 * a + 0.1 * b  # s = curvature x r_min in [0.2, 1]: 0.1 to 0.5 /mm
+    maps = {"curvature": s[..., None]}
+    for channel, slopes in CHANNEL_SLOPES.items():
+        du, dv = slopes(a, b)
+        normal = np.dstack(np.broadcast_arrays(-du, -dv, 1.0))
+        maps[f"normal_{channel}"] = normal / np.linalg.norm(normal, axis=-1, keepdims=True) * 0.5 + 0.5
+    with bake_store.MapStore() as store:
+        for key, pixels in maps.items():
+            store.put(key, 1001, pixels.astype(np.float32))
+        images = {key.removeprefix("normal_"): bake_store.store_image(f"Plane {key}", store, key, tiled=False)
+                  for key in maps}
+    kept = {key.removeprefix("normal_"): pixels.astype(np.float16 if key in bake_store.HALF_MAPS
+                                                        else np.float32) for key, pixels in maps.items()}
+    plane[surface.BAKE_KEY] = json.dumps({
+        "uv_map": BAKE_UV, "curvature_image": images["curvature"].name, "min_radius_mm": BAKE_MIN_RADIUS_MM,
+        "normal_images": [images[c].name for c in "RGB"],
+        "curvature_stats": curvature_core.curvature_stats(s / BAKE_MIN_RADIUS_MM)})
+    return plane, images, kept
+
+
+def _bilinear(texels, uv):
+    """``texels`` (H, W, C), row 0 at v = 0, looked up at ``uv`` (..., 2) as a GPU's linear filter does
+    (texel centres at (i + 0.5) / n; ``uv`` inside the centres): (..., C)."""
+    pixels = np.asarray(texels, dtype=np.float64)
+    height, width = pixels.shape[:2]
+    x, y = uv[..., 0] * width - 0.5, uv[..., 1] * height - 0.5
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    fx, fy = (x - x0)[..., None], (y - y0)[..., None]
+    bottom = pixels[y0, x0] * (1 - fx) + pixels[y0, x0 + 1] * fx
+    top = pixels[y0 + 1, x0] * (1 - fx) + pixels[y0 + 1, x0 + 1] * fx
+    return bottom * (1 - fy) + top * fy
+
+
+def _tangent_normal_map(tree, image, uv_map):
+    texture = tree.nodes.new("ShaderNodeTexImage")
+    texture.image = image
+    coordinates = tree.nodes.new("ShaderNodeUVMap")
+    coordinates.uv_map = uv_map
+    tree.links.new(coordinates.outputs["UV"], texture.inputs["Vector"])
+    normal_map = tree.nodes.new("ShaderNodeNormalMap")
+    normal_map.uv_map = uv_map
+    tree.links.new(texture.outputs["Color"], normal_map.inputs["Color"])
+    return normal_map.outputs["Normal"]
+
+
+def test_the_material_with_a_bakes_textures_matches_numpy(bpy_module, scene, addon):
+    """A plane with a bake's record: a curvature texture (through the bake's UV map, not the active one,
+    at a min_radius_mm of 2) and three different softened normal textures (through the normal map's UV
+    map), stored as the bake stores them; a low, shadow-casting sun.  The material's EEVEE output against
+    ``shading.skin_material`` (normals "baked") fed the same textures, looked up in numpy at EEVEE's own
+    UV coordinates, with EEVEE's Lambert lighting of the green normal as S: <= 1e-3 per pixel.  The twin
+    with the red and green textures swapped, with the constant curvature the material falls back to, or
+    with the curvature read through the active UV map misses by more than 1e-2."""
+    from skin_shading.blender import render
+    from skin_shading.core import lut as lut_core
+    from skin_shading.core import shading
+
+    bpy = bpy_module
+    size = 48
+    render.configure_eevee(scene, size, size, 1)
+    render.plain_world(scene, (0.0, 0.0, 0.0))
+    # The twin's lookups are bilinear: llvmpipe's anisotropic filtering (Blender's default 2x) reads a
+    # Linear texture through an elliptical footprint even magnified, up to 1/8 texel off
+    # (tests/test_shading_variants.py).  5.2 takes the level from the scene, earlier versions from the
+    # Preferences (reset by the addon fixture).
+    owner = scene.render if hasattr(scene.render, "anisotropic_filter") else bpy.context.preferences.system
+    owner.anisotropic_filter = "FILTER_0"
+    _camera(bpy, scene, scale=2.0)
+    plane, images, texels = _baked_plane(bpy)
+    # 25 degrees above the horizon: the tilts take N.L from -0.2 to 0.9, across the terminator.
+    sun = _light(bpy, "SUN", rotation=(math.radians(-10), math.radians(65), 0.0), energy=1.5)
+    bpy.context.view_layer.objects.active = plane
+    bpy.context.view_layer.update()
+    result = addon.apply_skin_material(plane, "PRE_INTEGRATED", scene=scene, specular="PAPER")
+    plan = result.plan
+    assert plan["channel_normals"] and plan["curvature_texture"] and plan["shadows"], plan
+    group = result.material.node_tree.nodes["Skin Material"]
+    fallback_curvature = group.inputs["Curvature"].default_value  # what an unlinked Curvature reads
+    penumbra_mm = group.inputs["Penumbra Width"].default_value
+    skin = _render(scene)
+
+    # EEVEE's own UV coordinates of each pixel (UVMap; non-negative: one render); the bake's follow.
+    _emit(bpy, plane, lambda tree: tree.nodes.new("ShaderNodeUVMap").outputs["UV"])
+    uv = _render(scene)[..., :2]
+    bake_uv = np.stack([uv[..., 1], 1.0 - uv[..., 0]], axis=-1)
+    # The texels the bake wrote, not the images' pixels: a map read as colour (sRGB) must show.  On this
+    # plane the tangent frame is x, y, z: a tangent-space normal map gives normalize(2 c - 1).
+    channel = {c: 2.0 * _bilinear(texels[c], uv) - 1.0 for c in "RGB"}
+    curvature = _bilinear(texels["curvature"], bake_uv)[..., 0] / BAKE_MIN_RADIUS_MM
+    lambert = _lambert(bpy, scene, plane, lambda tree: _tangent_normal_map(tree, images["G"], "UVMap"))
+    flat = np.broadcast_to((0.0, 0.0, 1.0), uv.shape[:2] + (3,))
+    lut = lut_core.Lut(lut_core.generate(256, 256).data, lut_core.LutAxes(256, 256, 1.0))
+    shadow_axes = lut_core.ShadowLutAxes()
+    shadow_lut = (lut_core.generate_shadow_lut(shadow_axes), shadow_axes) if plan["shadow_scatter"] else None
+
+    def twin(normals, curvature_per_mm):
+        return shading.skin_material(_lights_at([sun], flat), albedo=(0.8, 0.6, 0.5), normal=flat,
+                                     smooth_normal=flat, view=flat, lut=lut,
+                                     curvature_per_mm=curvature_per_mm, normals="baked",
+                                     channel_normals=[channel[c] for c in normals], eevee_lighting=lambert,
+                                     shadows=True, shadow_lut=shadow_lut, penumbra_mm=penumbra_mm,
+                                     specular="PAPER")["final"]
+
+    wrong_uv_curvature = _bilinear(texels["curvature"], uv)[..., 0] / BAKE_MIN_RADIUS_MM
+    errors = {name: np.abs(skin - twin(normals, c)).max() for name, normals, c in (
+        ("intact", "RGB", curvature), ("red and green swapped", "GRB", curvature),
+        ("constant curvature", "RGB", fallback_curvature),
+        ("curvature through UVMap", "RGB", wrong_uv_curvature))}
+    print("baked-texture composition max errors:", errors)
+    # What the film's half floats leave: the frame and S rounded to 2^-12 relative (1e-4 at their 0.3), the UV
+    # to 2.4e-4 (1/130 texel: N.L off by up to 4e-4, the radiance by 2e-4); 1e-3, as the tests above, is
+    # above twice that.  A break must show beyond ten times it (docs/hard_cases.md).
+    assert errors["intact"] <= 1e-3, errors
+    for name in ("red and green swapped", "constant curvature", "curvature through UVMap"):
+        assert errors[name] > 1e-2, (name, errors)
