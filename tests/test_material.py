@@ -222,26 +222,91 @@ def _bumpy_scene(bpy, scene, addon, **options):
     return obj, addon.apply_skin_material(obj, "PRE_INTEGRATED", scene=scene, curvature_per_mm=0.3, **options)
 
 
-#: Each live control and a value that must change the bumpy sphere's render.
-CONTROLS = [("Scatter Scale", 3.0), ("Curvature", 0.9), ("Red Softening", 0.0), ("Green Softening", 1.0),
-            ("Specular Intensity", 4.0), ("Specular Roughness", 0.1), ("Lobe Split", 1.0), ("Ambient Amount", 0.5)]
+#: A value for each live control that changes the render of ``_live_controls_scene`` from its baseline.  The
+#: test holds these keys equal to the panel's own list (``ui.panel.LIVE``), so a new control fails it until
+#: it is given a value here (and, where needed, a scene where it matters).
+CHANGED = {"Scatter Scale": 3.0, "Curvature": 0.9, "Red Softening": 0.0, "Green Softening": 1.0, "Blue Softening": 1.0,
+           "Penumbra Width": 0.5, "Specular Intensity": 4.0, "Specular Roughness": 0.1, "Lobe Split": 1.0,
+           "Ambient Color": (0.6, 0.1, 0.6, 1.0), "Ambient Amount": 0.8, "Wrap": 0.0, "Scatter Width": 1.0,
+           "Scatter Color": (0.0, 0.4, 0.4, 1.0)}
+#: Where a control's default would hide another: at Ambient Amount 0 the Ambient Color does nothing.
+BASELINE = {"Ambient Amount": 0.3}
+#: Controls a model's EEVEE look does not read, and the engine they must change instead: the wrap look keeps
+#: the paper's Blinn-Phong (exponent 40), so its Specular Roughness drives Cycles' BSDF only (docs/blender.md).
+CYCLES_ONLY = {"WRAP": {"Specular Roughness"}}
+#: Controls that need the occluder's soft shadow edge to matter; the others render without shadows, which
+#: saves EEVEE its shadow pass (about half of a frame here).
+NEEDS_SHADOW_EDGE = {"Penumbra Width"}
+#: A pixel change a control must exceed: EEVEE and Cycles (fixed seed) render the same frame twice
+#: identically (a control cut off from the graph changes no pixel at all, seen by cutting them), so 0.01
+#: (2.5/255) is a change one sees, not noise.
+SEEN = 0.01
+
+
+def _live_controls_scene(bpy, scene, addon):
+    """The bumpy sphere, its sun 8 degrees wide, and a box between them (hidden from the camera) whose
+    soft-edged shadow crosses the lit side: the penumbra LUT has fractional shadows to act on."""
+    obj, _ = _bumpy_scene(bpy, scene, addon)
+    bpy.data.objects["Sun"].data.angle = math.radians(8)
+    bpy.ops.mesh.primitive_cube_add(size=0.6, location=(1.5, 0.35, 1.3))
+    bpy.context.active_object.visible_camera = False
+    bpy.context.view_layer.objects.active = obj
+    return obj
+
+
+def _render_with(scene, engine):
+    kept = scene.render.engine
+    if engine == "CYCLES":
+        scene.render.engine = "CYCLES"
+        scene.cycles.samples = 4
+        scene.cycles.seed = 1
+    try:
+        return _render(scene)
+    finally:
+        scene.render.engine = kept
 
 
 def test_live_controls_change_the_render_not_the_tree(bpy_module, scene, addon):
-    """One render per control (each set, then put back): the frame changes, the tree does not."""
+    """Each model's live controls, as the panel lists them, one render each (set, then put back): the frame
+    changes by more than ``SEEN`` somewhere, the tree does not.  Some ambient (for Ambient Color) throughout;
+    the occluder's shadow edge for the controls that need it, shadows off for the others."""
+    from skin_shading.ui import panel
+
     bpy = bpy_module
-    obj, result = _bumpy_scene(bpy, scene, addon)
-    assert result.plan["channel_normals"]
-    group = _group(result.material)
-    before = _render(scene)
-    structure = _structure(result.material)
-    for control, value in CONTROLS:
-        kept = group.inputs[control].default_value
-        group.inputs[control].default_value = value
-        after = _render(scene)
-        group.inputs[control].default_value = kept
-        assert _structure(result.material) == structure, control  # a value, not a topology, changed
-        assert np.abs(after - before).max() > 0.01, control
+    assert set(CHANGED) == {name for names in panel.LIVE.values() for name in names}
+    obj = _live_controls_scene(bpy, scene, addon)
+    unchanged, changes = [], {}
+    for model, controls in panel.LIVE.items():
+        for shadowed in (True, False):
+            chosen = [control for control in controls if (control in NEEDS_SHADOW_EDGE) == shadowed]
+            if not chosen:
+                continue
+            scene.eevee.use_shadows = shadowed
+            result = addon.apply_skin_material(obj, model, scene=scene)
+            assert result.plan["pre_integrated"] == (model == "PRE_INTEGRATED")
+            assert result.plan["shadow_scatter"] == shadowed
+            if model == "PRE_INTEGRATED":
+                assert result.plan["channel_normals"]
+            group = _group(result.material)
+            for control, value in BASELINE.items():
+                group.inputs[control].default_value = value
+            before = {}
+            structure = _structure(result.material)
+            for control in chosen:
+                engine = "CYCLES" if control in CYCLES_ONLY.get(model, ()) else "EEVEE"
+                if engine not in before:
+                    before[engine] = _render_with(scene, engine)
+                socket = group.inputs[control]
+                kept = tuple(socket.default_value) if socket.type == "RGBA" else socket.default_value
+                socket.default_value = CHANGED[control]
+                after = _render_with(scene, engine)
+                socket.default_value = kept
+                assert _structure(result.material) == structure, control  # a value, not a topology, changed
+                changes[model, control] = round(float(np.abs(after - before[engine]).max()), 4)
+                if changes[model, control] <= SEEN:
+                    unchanged.append(f"{control} ({model}, {engine})")
+    print("live controls, largest change of a pixel:", changes)
+    assert not unchanged, f"live controls that do not change the render: {unchanged}"
 
 
 def test_scatter_scale_is_exactly_a_curvature_scale(bpy_module, scene, addon):

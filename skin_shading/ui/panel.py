@@ -8,12 +8,14 @@ from ..blender import surface
 from ..blender.options import read as read_options
 from .props import FORCEABLE, forced_lights
 
-#: The group inputs shown as live controls, by model (values only: changing one never rebuilds).
+#: The group inputs shown as live controls, by model (values only: changing one never rebuilds).  Each
+#: changes that model's render (``tests/test_material.py``): the wrap look keeps the paper's Blinn-Phong, so
+#: its Specular Roughness reaches Cycles only, and Lobe Split (the physical lobes) nothing: not shown there.
 LIVE = {
     "PRE_INTEGRATED": ("Scatter Scale", "Curvature", "Red Softening", "Green Softening", "Blue Softening",
                        "Penumbra Width", "Specular Intensity", "Specular Roughness", "Lobe Split", "Ambient Color",
                        "Ambient Amount"),
-    "WRAP": ("Wrap", "Scatter Width", "Scatter Color", "Specular Intensity", "Specular Roughness", "Lobe Split",
+    "WRAP": ("Wrap", "Scatter Width", "Scatter Color", "Specular Intensity", "Specular Roughness",
              "Ambient Color", "Ambient Amount"),
 }
 
