@@ -543,6 +543,64 @@ def test_the_whole_composition_matches_numpy(bpy_module, scene, addon):
     assert errors["no pre-integration"] > 2e-3 and errors["no shadow-edge scattering"] > 2e-3, errors
 
 
+def test_scatter_scale_is_the_profile_widened_across_a_shadow_edge(bpy_module, scene, addon):
+    """Scatter Scale k claims to be exact: the profile k times wider.  A sphere under a sun 15 degrees wide
+    whose occluder casts a soft shadow edge across the lit skin, at k = 4: the material against the twin at
+    scale 1 fed the diffusion LUT and the penumbra LUT generated for ``profile.scaled(d'Eon, 4)`` (the tables
+    a 4x wider profile has; nothing of the graph's division), at the material's own curvature and penumbra
+    width, <= 1e-3 a pixel.  The twins of a material whose penumbra lookup, or LUT lookup, ignores k (the
+    shipped profile's table at the unscaled width, or curvature) must miss by more than 4e-3 and 1e-2."""
+    from skin_shading.core import lut as lut_core
+    from skin_shading.core import profile as profile_core
+    from skin_shading.core import shading
+
+    bpy = bpy_module
+    k, curvature, penumbra = 4.0, 0.2, 8.0  # the LUT row at k x 0.2 = 0.8 / mm and a penumbra 8 / 4 = 2 mm,
+    # where the red shadow ramp of the two widths differs most (by 0.024 in the shadow value)
+    obj, sun = _composition_scene(bpy, scene, 0.0, (0.8, 0.6, 0.5, 1.0), (math.radians(-20), math.radians(55), 0.0), 2.0)
+    sun.data.angle = math.radians(15)  # a penumbra several pixels wide
+    scene.eevee.shadow_ray_count = 4  # fractional shadows in each sample: the penumbra LUT acts
+    bpy.ops.mesh.primitive_cube_add(size=0.5, location=(1.4, 0.0, 1.6))  # its shadow's edge crosses the lit side
+    bpy.context.active_object.visible_camera = False
+    bpy.context.view_layer.objects.active = obj
+    bpy.context.view_layer.update()
+    result = addon.apply_skin_material(obj, "PRE_INTEGRATED", scene=scene, specular="PAPER", curvature_per_mm=curvature)
+    assert result.plan["shadows"] and result.plan["shadow_scatter"]
+    group = result.material.node_tree.nodes["Skin Material"]
+    group.inputs["Scatter Scale"].default_value = k
+    group.inputs["Penumbra Width"].default_value = penumbra
+    skin = _render(scene)
+    normal = _geometry(bpy, scene, obj, "Normal")
+    view = np.broadcast_to((0.0, 0.0, 1.0), normal.shape)  # orthographic, looking down -Z
+    lambert = _lambert(bpy, scene, obj)
+    shipped, wider = profile_core.DEON_SKIN, profile_core.scaled(profile_core.DEON_SKIN, k)
+    shadow_axes = lut_core.ShadowLutAxes()
+
+    def tables(profile):
+        return (lut_core.Lut(lut_core.generate(256, 256, profile=profile).data, lut_core.LutAxes(256, 256, 1.0)),
+                (lut_core.generate_shadow_lut(shadow_axes, profile=profile), shadow_axes))
+
+    (wide_lut, wide_shadow), (lut, shadow) = tables(wider), tables(shipped)
+    inside = _disc(48, margin=0.97)
+    errors = {}
+    for name, table, shadow_table in (("intact", wide_lut, wide_shadow), ("penumbra ignores k", wide_lut, shadow),
+                                      ("LUT ignores k", lut, wide_shadow)):
+        expected = shading.skin_material(
+            _lights_at([sun], normal), albedo=(0.8, 0.6, 0.5), normal=normal, smooth_normal=normal, view=view,
+            lut=table, curvature_per_mm=curvature, eevee_lighting=lambert, shadows=True, shadow_lut=shadow_table,
+            penumbra_mm=penumbra, specular="PAPER")["final"]
+        errors[name] = np.abs(skin - expected)[inside].max()
+    print("Scatter Scale across a shadow edge, max errors:", errors)
+    # 1e-3: the whole material's bound against its twin (half-float film, EEVEE's own geometry); the two
+    # tables of the wider profile and of the shipped one read at k x the curvature, width / k differ by
+    # 4e-5 at most (bilinear on different grids: the penumbra LUT's rows are 1.16 x apart).
+    assert errors["intact"] <= 1e-3, errors
+    # Reading the penumbra LUT at 8 mm instead of 2 mm changes the red shadow value by at most 0.024, times
+    # the sun's 2 / pi, D and the albedo's 0.8 in the penumbra: under 1e-2 in a frame kept below 0.5 for the
+    # half-float film (measured 6.8e-3).  4e-3 is four times the tolerance.
+    assert errors["penumbra ignores k"] > 4e-3 and errors["LUT ignores k"] > 1e-2, errors
+
+
 def _light(bpy, kind, location=(0.0, 0.0, 0.0), rotation=(0.0, 0.0, 0.0), energy=1.0, shadow=True):
     bpy.ops.object.light_add(type=kind, location=location, rotation=rotation)
     ob = bpy.context.active_object

@@ -474,6 +474,44 @@ def test_back_lit_thin_skin_gets_the_transmission_and_front_lit_none(bpy_module,
     assert _transmission_nodes(front.material) == set()
 
 
+def test_scatter_scale_widens_the_profile_the_light_crosses(bpy_module, scene, addon):
+    """Scatter Scale k claims to be exact for the light through thin parts too: the back-lit plane (0-8 mm)
+    at k = 2, rendered with the transmission and forced without, differs by albedo x T_k(d) x E x radiance,
+    T_k the transmittance of ``profile.scaled(d'Eon, 2)`` (variances x k^2: nothing of the graph's d / k).
+    The twin of a material that leaves the thickness undivided (T of the shipped profile at d) must miss by
+    more than 1e-2."""
+    import sweeps
+    from skin_shading.blender import render
+    from skin_shading.core import profile, transmission
+
+    bpy = bpy_module
+    k = 2.0
+    plane, _ = _thin_plane(bpy, scene)
+    towards = np.array([0.3, 0.0, -1.0]) / math.hypot(0.3, 1.0)  # behind the plane, as seen from the camera
+    _sun(bpy, towards)
+    frames = {}
+    for name, on in (("on", None), ("off", False)):
+        result = addon.apply_skin_material(plane, "PRE_INTEGRATED", lod_pixels=LOD, specular="PAPER",
+                                           overrides={"transmission": on})
+        assert result.plan["transmission"] == (name == "on")
+        # Both frames at k: the front's scattering (the LUT at k x the curvature) cancels in the difference.
+        result.material.node_tree.nodes["Skin Material"].inputs["Scatter Scale"].default_value = k
+        frames[name] = render.render_pixels(scene)[..., :3].astype(np.float64)
+    x, _ = sweeps.pixel_centres(SIZE, SIZE)
+    thickness = _thickness_of((x + 1.0) / 2.0)
+    radiance = 3.0 / math.pi * np.ones(3)  # a white sun of strength 3
+    errors = {}
+    wider = profile.scaled(profile.DEON_SKIN, k)  # T_k(d) = T(d / k): what the material must render
+    for name, through in (("intact", wider), ("thickness not divided", profile.DEON_SKIN)):
+        want = transmission.transmission(thickness, np.array([0.0, 0.0, 1.0]), towards, radiance,
+                                         profile=through)["transmission"] * np.array(ALBEDO[:3])
+        # Not the image's first and last columns, which EEVEE's texture filtering reads off (see above).
+        errors[name] = np.abs((frames["on"] - frames["off"]) - want)[:, 1:-1].max()
+    print("Scatter Scale through thin parts, max errors:", errors)
+    assert errors["intact"] <= TOLERANCE, errors  # the Skin Transmission group's bound against its twin
+    assert errors["thickness not divided"] > 1e-2, errors
+
+
 def test_no_thickness_map_means_no_transmission(bpy_module, scene, addon):
     from skin_shading.blender import surface
 
