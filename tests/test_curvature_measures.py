@@ -308,7 +308,10 @@ def test_smoothing_mm_is_in_mm_whatever_the_mesh_unit():
     for fn in (cv.vertex_curvature, lambda *a, **k: cv.principal_curvatures(*a, **k).k1):
         in_mm = quiet(fn, v, f, smoothing_mm=3.0)
         in_m = quiet(fn, v / 1000.0, f, smoothing_mm=3.0, mm_per_unit=1000.0) / 1000.0  # 1/m -> 1/mm
-        np.testing.assert_allclose(in_m, in_mm, rtol=1e-6)
+        # The multigrid's cycle runs in float32: the two solves agree to their convergence, not to the last
+        # bit.  1e-6 of the peak is 100x tighter than the solves' tolerance (_MG_RTOL); a unit mistake
+        # (mm read as m, or the smoothing's reach off by 1000) changes values by the peak's order.
+        np.testing.assert_allclose(in_m, in_mm, rtol=1e-6, atol=1e-6 * np.abs(in_mm).max())
         assert np.abs(in_mm - quiet(fn, v, f, smoothing_mm=1.0)).max() > 0.01 * np.abs(in_mm).max()
 
 

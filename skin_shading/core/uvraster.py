@@ -156,13 +156,21 @@ def _next_pow2(n):
     return np.left_shift(1, np.ceil(np.log2(np.maximum(n, 1))).astype(np.int64))
 
 
-def _hits(uv, faces, w, h, barycentrics=True):
+def _hits(uv, faces, w, h):
     """Every (texel, face) pair whose texel centre is inside the face, under the fill rule.
 
-    Returns flat texel indices and face indices (int32, or int64 past 2^31) and barycentrics (n, 3)
-    float32 in the face's own corner order (None with ``barycentrics=False``).
+    Returns flat texel indices and face indices (int32, or int64 past 2^31).
     """
-    return _run(_hits_steps(uv, faces, w, h, barycentrics))
+    return _run(_hits_steps(uv, faces, w, h))
+
+
+def _texel_coords(uv, w, h):
+    """UV vertices in texel-centre coordinates (texel (i, j) at the integer point (i, j)), rounded to float32
+    once per vertex: the edge tests run in float32 (half the memory traffic of float64), and every triangle
+    sees the same rounded corners, so shared edges stay exact."""
+    px = (uv[:, 0] * w - 0.5).astype(np.float32).astype(np.float64)
+    py = (uv[:, 1] * h - 0.5).astype(np.float32).astype(np.float64)
+    return px, py
 
 
 def _run(steps):
@@ -178,21 +186,17 @@ def _run(steps):
 _STEP_SECONDS = 0.3
 
 
-def _hits_steps(uv, faces, w, h, barycentrics=True):
+def _hits_steps(uv, faces, w, h):
     """:func:`_hits` as a generator: yields (fraction of the candidate texels tested, message) at chunk
     boundaries, at most every ``_STEP_SECONDS``; returns what :func:`_hits` returns."""
     m = len(faces)
     # Compact indices: at 4096^2 and 1.7M triangles the hits are 15M rows, kept until the end.
     pix_type = np.int32 if w * h < 2**31 else np.int64
     face_type = np.int32 if m < 2**31 else np.int64
-    empty = (np.zeros(0, pix_type), np.zeros(0, face_type), np.zeros((0, 3), np.float32) if barycentrics else None)
+    empty = (np.zeros(0, pix_type), np.zeros(0, face_type))
     if m == 0:
         return empty
-    # Texel-centre coordinates: texel (i, j) sits at integer point (i, j).  Rounded to float32 once per
-    # UV vertex: the edge tests below run in float32 (half the memory traffic of float64), and every
-    # triangle sees the same rounded corners, so shared edges stay exact.
-    px = (uv[:, 0] * w - 0.5).astype(np.float32).astype(np.float64)
-    py = (uv[:, 1] * h - 0.5).astype(np.float32).astype(np.float64)
+    px, py = _texel_coords(uv, w, h)
     x = px[faces]
     y = py[faces]
     area2 = (x[:, 1] - x[:, 0]) * (y[:, 2] - y[:, 0]) - (x[:, 2] - x[:, 0]) * (y[:, 1] - y[:, 0])
@@ -217,13 +221,12 @@ def _hits_steps(uv, faces, w, h, barycentrics=True):
     y0 = np.clip(y0[tri], 0, h - 1).astype(np.int64)
     y1 = np.clip(y1[tri], 0, h - 1).astype(np.int64)
     x, y = x[tri], y[tri]
-    flipped = (order[tri, 1] == 2)
     del order
     bw = x1 - x0 + 1
     bh = y1 - y0 + 1
     del x1, y1
     keep = (bw > 0) & (bh > 0)
-    tri, x0, y0, bw, bh, x, y, flipped = (a[keep] for a in (tri, x0, y0, bw, bh, x, y, flipped))
+    tri, x0, y0, bw, bh, x, y = (a[keep] for a in (tri, x0, y0, bw, bh, x, y))
     if tri.size == 0:
         return empty
 
@@ -267,7 +270,7 @@ def _hits_steps(uv, faces, w, h, barycentrics=True):
     starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
     ends = np.r_[starts[1:], key.size]
 
-    out_pix, out_face, out_bary = [], [], []
+    out_pix, out_face = [], []
     work = np.cumsum(t_cw * t_ch)  # candidate texels tested once a task is done
     last = time.perf_counter()
     for s, e in zip(starts, ends):
@@ -285,7 +288,6 @@ def _hits_steps(uv, faces, w, h, barycentrics=True):
             inside &= (gy < h)[:, :, None]
             gxf = gx.astype(np.float32)
             gyf = gy.astype(np.float32)
-            edge = []
             for k in range(3):
                 # Canonical E = ddx * (py - ay) - ddy * (px - ax), as a difference of a row term and a
                 # column term, identical in the two triangles of an edge up to the (exact) sign.
@@ -293,7 +295,6 @@ def _hits_steps(uv, faces, w, h, barycentrics=True):
                 col_term = col_k[ti, k][:, None] * (gxf - cax32[ti, k][:, None])
                 ek = row_term[:, :, None] - col_term[:, None, :]
                 inside &= ek > thresh[ti, k][:, None, None]
-                edge.append(ek.reshape(-1))
             flat = np.flatnonzero(inside)
             if flat.size == 0:
                 continue
@@ -301,24 +302,11 @@ def _hits_steps(uv, faces, w, h, barycentrics=True):
             r_i, c_i = np.divmod(rem, ccw)
             out_pix.append(((t_y0[c0:c1][n_i] + r_i) * w + x0[ti[n_i]] + c_i).astype(pix_type))
             out_face.append(tri[ti[n_i]].astype(face_type))
-            if not barycentrics:
-                continue
-            e0, e1, e2 = (ek[flat] for ek in edge)
-            inv = 1.0 / (e0 + e1 + e2)
-            # Barycentric of corner 0 is the edge opposite it (1 -> 2), etc.; clockwise faces had
-            # corners 1 and 2 swapped.
-            b0, b1, b2 = e1 * inv, e2 * inv, e0 * inv
-            flip = flipped[ti[n_i]]
-            bary = np.empty((flat.size, 3), dtype=np.float32)
-            bary[:, 0] = b0
-            bary[:, 1] = np.where(flip, b2, b1)
-            bary[:, 2] = np.where(flip, b1, b2)
-            out_bary.append(bary)
     # The tasks' arrays (about 200 bytes a triangle) go before the hits are joined.
-    del t_idx, t_y0, t_bh, t_cw, t_ch, key, work, x0, y0, tri, flipped, row_k, col_k, cay32, cax32, thresh
+    del t_idx, t_y0, t_bh, t_cw, t_ch, key, work, x0, y0, tri, row_k, col_k, cay32, cax32, thresh
     if not out_pix:
         return empty
-    return _joined(out_pix), _joined(out_face), _joined(out_bary) if barycentrics else None
+    return _joined(out_pix), _joined(out_face)
 
 
 def _joined(parts: list) -> np.ndarray:
@@ -331,6 +319,35 @@ def _joined(parts: list) -> np.ndarray:
         out[at:at + len(piece)] = piece
         at += len(piece)
     return out
+
+
+def _barycentrics_steps(uv, faces, face_img, mask, w, h):
+    """(w h, 3) float32 barycentrics of every covered texel centre in its face (``face_img``), the corners in
+    the face's own order, computed in float64 from :func:`_texel_coords`; row bands of about
+    ``_CHUNK_TEXELS`` texels, a step every ``_STEP_SECONDS``."""
+    px, py = _texel_coords(uv, w, h)
+    bary_img = np.zeros((w * h, 3), dtype=np.float32)
+    step = max(_CHUNK_TEXELS, w)
+    last = time.perf_counter()
+    for start in range(0, w * h, step):
+        if time.perf_counter() - last > _STEP_SECONDS:
+            yield 1.0, "rasterising: barycentrics"
+            last = time.perf_counter()
+        idx = start + np.flatnonzero(mask[start:start + step])
+        if not idx.size:
+            continue
+        corners = faces[face_img[idx]]
+        ax, ay = px[corners[:, 0]], py[corners[:, 0]]
+        ux, uy = px[corners[:, 1]] - ax, py[corners[:, 1]] - ay
+        vx, vy = px[corners[:, 2]] - ax, py[corners[:, 2]] - ay
+        qx, qy = (idx % w) - ax, (idx // w) - ay
+        inv = 1.0 / (ux * vy - uy * vx)  # twice the signed area: never 0 for a covering face
+        b1 = (qx * vy - qy * vx) * inv
+        b2 = (ux * qy - uy * qx) * inv
+        bary_img[idx, 0] = 1.0 - b1 - b2
+        bary_img[idx, 1] = b1
+        bary_img[idx, 2] = b2
+    return bary_img
 
 
 def rasterize(uv, faces, size, values=None, barycentrics=True) -> Raster:
@@ -354,7 +371,7 @@ def rasterize_steps(uv, faces, size, values=None, barycentrics=True):
     uv, faces = _check_mesh(uv, faces)
     if values is not None and not barycentrics:
         raise ValueError("values are interpolated with the barycentrics: pass barycentrics=True")
-    pix, face, bary = yield from _hits_steps(uv, faces, w, h, barycentrics)
+    pix, face = yield from _hits_steps(uv, faces, w, h)
     yield 1.0, "rasterising: the texels"
     count = np.bincount(pix, minlength=w * h).astype(np.int32)
     if pix.size and count.max() > 1:
@@ -365,23 +382,15 @@ def rasterize_steps(uv, faces, size, values=None, barycentrics=True):
         sp, sf = sp[o], sf[o]
         last = np.r_[sp[1:] != sp[:-1], True]
         alone = ~shared
-        if barycentrics:
-            bary = np.concatenate([bary[alone], bary[shared][o][last]])
         pix = np.concatenate([pix[alone], sp[last]])
         face = np.concatenate([face[alone], sf[last]])
-    # Each image made once the hits it needs are the last ones held (the peak at 4096^2: hits of 20 bytes
-    # and the images' 16, not both whole at once).
-    bary_img = None
-    if barycentrics:
-        bary_img = np.zeros((w * h, 3), dtype=np.float32)
-        # Scatter whole 12-byte rows at once (about 3x faster than a (n, 3) fancy assignment).
-        row = np.dtype((np.void, 12))
-        bary_img.view(row).reshape(-1)[pix] = np.ascontiguousarray(bary, dtype=np.float32).view(row).reshape(-1)
-    del bary
     face_img = np.full(w * h, -1, dtype=np.int32)
     face_img[pix] = face
     del pix, face
     mask = face_img >= 0
+    bary_img = None
+    if barycentrics:  # of the face each texel kept, from the same rounded corners as the coverage
+        bary_img = yield from _barycentrics_steps(uv, faces, face_img, mask, w, h)
     result_values = None
     if values is not None:
         vals = np.asarray(values, dtype=np.float64)
@@ -459,7 +468,7 @@ def overlap_fraction(uv, faces, size) -> float:
     """
     w, h = _check_size(size)
     uv, faces = _check_mesh(uv, faces)
-    pix, _, _ = _hits(uv, faces, w, h, barycentrics=False)
+    pix, _ = _hits(uv, faces, w, h)
     if pix.size == 0:
         return 0.0
     covered = int(np.count_nonzero(np.bincount(pix)))
