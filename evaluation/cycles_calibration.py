@@ -399,6 +399,77 @@ def model_ratio(setup: Setup, ndotv, *, walks: int = 4000, seed: int = 0) -> np.
     return np.interp(np.clip(ndotv, 0.0, 1.0), _MU_NODES, r) / setup.albedo
 
 
+def entry_directions(normal, view, setup: Setup, rng) -> np.ndarray:
+    """First-flight directions (unit, world space) of walks started where a camera ray along ``-view``
+    meets a surface of outward ``normal`` (rows): the view refracted through the rough entry, and for
+    Skin half of the walks cosine-distributed instead, as :func:`entry_cosines` (which keeps only the
+    cosine); the refracted walks keep the view's azimuth, which matters when the first flight is a
+    sizeable part of the spread."""
+    normal = np.asarray(normal, dtype=np.float64)
+    view = np.broadcast_to(np.asarray(view, dtype=np.float64), normal.shape)
+    n = normal.shape[0]
+    mu_v = np.clip((normal * view).sum(axis=1), 0.0, 1.0)
+    tangent = view - mu_v[:, None] * normal
+    length = np.linalg.norm(tangent, axis=1, keepdims=True)
+    helper = np.where(np.abs(normal[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    fallback = np.cross(normal, helper)
+    tangent = np.where(length > 1e-9, tangent / np.maximum(length, 1e-12),
+                       fallback / np.linalg.norm(fallback, axis=1, keepdims=True))
+    bitangent = np.cross(normal, tangent)
+    wi = np.stack([np.sqrt(np.maximum(1.0 - mu_v**2, 0.0)), np.zeros(n), mu_v], axis=1)
+    h = _ggx_vndf(wi, setup.entry_alpha, rng.random(n), rng.random(n))
+    neta = 1.0 / setup.entry_ior
+    cos_hi = (h * wi).sum(axis=1)
+    nk = neta * cos_hi - np.maximum(np.sqrt(np.maximum(1.0 - neta**2 * (1.0 - cos_hi**2), 0.0)), 1e-7)
+    local = -neta * wi + nk[:, None] * h  # the refracted direction, z along the outward normal
+    if setup.method == "RANDOM_WALK_SKIN":
+        diffuse = rng.random(n) < 0.5
+        mu0, phi = np.sqrt(rng.random(n)), rng.uniform(0.0, 2.0 * math.pi, n)
+        sin = np.sqrt(1.0 - mu0**2)
+        cosine = np.stack([sin * np.cos(phi), sin * np.sin(phi), -mu0], axis=1)
+        local = np.where(diffuse[:, None], cosine, local)
+    local /= np.linalg.norm(local, axis=1, keepdims=True)
+    return local[:, :1] * tangent + local[:, 1:2] * bitangent + local[:, 2:] * normal
+
+
+def sphere_walk_light(normal, view, light, radius_mm: float, sphere_mm: float, setup: Setup, *,
+                      walks: int, seed: int = 0, max_bounces: int = MAX_BOUNCES):
+    """Cycles' Random Walk in a sphere of radius ``sphere_mm`` under a sun of unit radiance from a
+    white Lambertian surface (strength pi) along ``light``: for walks started at each ``normal`` (the
+    camera hit points, seen along ``-view``), the mean of the weight each carries out x max(N.L, 0) at
+    its exit (where Cycles' plain diffuse BSDF takes the light).  The same walk as
+    :func:`walk_weights` (albedo fit, mean free path for ``radius_mm``, 256-flight cap), in the sphere
+    instead of a half-space: it sees the curvature.  Returns (mean per start point, standard error of
+    the overall mean)."""
+    rng = np.random.default_rng(seed)
+    normal = np.repeat(np.asarray(normal, dtype=np.float64), walks, axis=0)
+    base = setup.base_color
+    w = float(chiang_albedo(min(base, 1.0), setup.anisotropy))
+    free_path = mean_free_path_factor(setup, base) * radius_mm
+    direction = entry_directions(normal, view, setup, rng)
+    out = np.zeros(normal.shape[0])
+    alive = np.flatnonzero((direction * normal).sum(axis=1) < 0.0)  # the others Cycles gives up
+    position, direction = sphere_mm * normal[alive], direction[alive]
+    weight = 1.0
+    light = np.asarray(light, dtype=np.float64)
+    for _ in range(int(max_bounces)):
+        if alive.size == 0 or weight < 1e-6:  # Cycles' VOLUME_THROUGHPUT_EPSILON
+            break
+        flight = -np.log1p(-rng.random(alive.size)) * free_path
+        along = (position * direction).sum(axis=1)
+        to_surface = -along + np.sqrt(np.maximum(along**2 - (position**2).sum(axis=1) + sphere_mm**2, 0.0))
+        leaving = to_surface <= flight
+        exit_normal = (position[leaving] + to_surface[leaving, None] * direction[leaving]) / sphere_mm
+        out[alive[leaving]] = weight * np.maximum(exit_normal @ light, 0.0)
+        keep = ~leaving
+        alive = alive[keep]
+        position = position[keep] + flight[keep, None] * direction[keep]
+        weight *= w
+        isotropic = rng.normal(size=(alive.size, 3))
+        direction = isotropic / np.linalg.norm(isotropic, axis=1, keepdims=True)
+    return out.reshape(-1, walks).mean(axis=1), float(out.std() / math.sqrt(out.size))
+
+
 # ---------------------------------------------------------------------------------------------
 # Blender: the scene
 # ---------------------------------------------------------------------------------------------

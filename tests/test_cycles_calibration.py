@@ -75,6 +75,26 @@ def test_walk_mean_exit_distance_is_the_radius_mapping():
     assert cc.recommended(mapped=True).radius_factor == pytest.approx(12.3, abs=0.6)
 
 
+def test_the_sphere_walk_is_the_half_space_walk_on_a_large_sphere():
+    """``sphere_walk_light`` on a sphere 10^4 radii across, lit along the normal, carries out the
+    half-space walk's directional albedo (``directional_albedo``) at a straight and an oblique view, and
+    its entry directions have ``entry_cosines``'s cosines: a walk that drops a bounce's albedo or skips
+    the refraction fails it.  (The render test of the skin in Cycles holds the curved case.)"""
+    setup = replace(cc.SHIPPED, base_color=0.8)
+    for mu_v in (1.0, 0.5):
+        view = np.array([math.sqrt(1.0 - mu_v**2), 0.0, mu_v])
+        normal = np.array([[0.0, 0.0, 1.0]])
+        per_point, error = cc.sphere_walk_light(normal, view, (0.0, 0.0, 1.0), 1.0, 1e4, setup,
+                                                walks=20000, seed=4)
+        half_space = cc.directional_albedo([mu_v], setup, walks=20000, seed=5)[0]
+        # Two independent estimates of one albedo (each walk's weight is at most 1: error < 0.004).
+        assert abs(per_point[0] - half_space) < 4 * math.hypot(error, error), (mu_v, per_point, half_space)
+        rng = np.random.default_rng(6)
+        cosines = -cc.entry_directions(np.repeat(normal, 20000, axis=0), view, setup, rng)[:, 2]
+        expected = cc.entry_cosines(np.full(20000, mu_v), setup, np.random.default_rng(7))
+        assert abs(cosines.mean() - expected.mean()) < 4 * math.sqrt(2 * expected.var() / 20000), mu_v
+
+
 # --- Blender ---------------------------------------------------------------------------------
 
 def test_diffuse_scene_reproduces_lambert(bpy_module):

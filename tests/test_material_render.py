@@ -109,14 +109,104 @@ def test_cycles_renders_the_skin_as_bright_as_eevee(bpy_module, scene, addon):
     assert principled.subsurface_method == "RANDOM_WALK_SKIN"
 
 
+def test_cycles_scatters_light_past_the_terminator_as_far_as_the_profiles_radius(bpy_module, scene, addon):
+    """At skin scale (a sphere of radius 2 mm, lit from the side) the Cycles output carries light past
+    the terminator, where a plain diffuse sphere is black, and as much per channel as Cycles' own walk
+    with the profile's mean scattering distance as its radius predicts
+    (``evaluation.cycles_calibration.sphere_walk_light``: Cycles' albedo fit, Skin's radius remap and
+    bounce cap, walked in the sphere).  Subsurface Weight 0, or the radius in units of 1000 mm (mm per
+    unit ignored), leaves the band black; a radius x 10 or x 3 puts 5-100 times the light there, / 3 a
+    tenth or less."""
+    from evaluation import cycles_calibration as walk_model
+    from skin_shading.blender.surface import MM_PER_UNIT_KEY, group_node
+    from skin_shading.core.profile import DEON_SKIN
+
+    bpy = bpy_module
+    size, sphere_mm, albedo = 48, 2.0, (0.8, 0.6, 0.5, 1.0)
+    _camera(bpy, scene)
+    obj = _sphere(bpy, albedo=albedo)
+    obj[MM_PER_UNIT_KEY] = sphere_mm  # the unit sphere is 2 mm in radius: red's 1.1 mm radius matters
+    sun = _sun(bpy, rotation=(0.0, math.radians(90), 0.0), energy=math.pi)  # light along +x
+    sun.data.angle = 0.0  # a delta light: a white Lambertian surface facing it has radiance 1
+    result = addon.apply_skin_material(obj, "PRE_INTEGRATED", scene=scene, profile="DEON")
+    # The walk model has no specular layer: at Specular Intensity 0 the Principled BSDF builds none.
+    group_node(result.material).inputs["Specular Intensity"].default_value = 0.0
+    scene.render.resolution_x = scene.render.resolution_y = size
+    scene.render.engine = "CYCLES"
+    cycles = scene.cycles
+    cycles.device = "CPU"
+    cycles.use_adaptive_sampling = False
+    cycles.use_denoising = False
+    cycles.filter_width = 0.01  # every sample at the pixel's centre, whose normal is computed below
+    cycles.sample_clamp_direct = cycles.sample_clamp_indirect = 0.0
+    cycles.samples = 64
+
+    # The band just past the terminator (-0.25 < N.L < 0) and the lit band beside it, from the pixel
+    # centres of the orthographic view (the sphere's normal is its position), away from the limb.
+    x = ((np.arange(size) + 0.5) / size * 2 - 1) * 2.4 / 2
+    xx, yy = np.meshgrid(x, x)
+    inner = xx**2 + yy**2 < 0.9
+    normals = np.stack([xx, yy, np.sqrt(np.maximum(1.0 - xx**2 - yy**2, 0.0))], axis=-1)
+    unlit = inner & (xx > -0.25) & (xx < 0.0)
+    lit = inner & (xx > 0.0) & (xx < 0.25)
+
+    # Two seeds far apart in their bits (docs/cycles.md: near seeds correlate): their mean is the
+    # measurement, their difference its noise, per pixel, so the standard error of the band's mean.
+    frames = []
+    for seed in (1000, 31337):
+        cycles.seed = seed
+        frames.append(_render(scene))
+    skin = 0.5 * (frames[0] + frames[1])[unlit].mean(axis=0)
+    skin_error = np.sqrt(((frames[0] - frames[1])[unlit] ** 2).sum(axis=0) / 4.0) / unlit.sum()
+
+    # The alternative, rendered: a plain Diffuse BSDF of the same albedo is black past the terminator,
+    # and its lit band gives the unit the walk model is in (albedo x N.L; a wrong sun would show here).
+    plain = bpy.data.materials.new("Plain Diffuse")
+    if bpy.app.version < (5, 0, 0):
+        plain.use_nodes = True
+    plain.node_tree.nodes.clear()
+    diffuse = plain.node_tree.nodes.new("ShaderNodeBsdfDiffuse")
+    diffuse.inputs["Color"].default_value = albedo
+    output = plain.node_tree.nodes.new("ShaderNodeOutputMaterial")
+    plain.node_tree.links.new(diffuse.outputs["BSDF"], output.inputs["Surface"])
+    obj.material_slots[0].material = plain
+    cycles.samples = 1  # a delta sun on a diffuse surface, sampled at pixel centres: no noise
+    reference = _render(scene)
+    lambert = np.asarray(albedo[:3]) * xx[lit].mean()
+    unit = reference[lit].mean(axis=0) / lambert
+    assert unit == pytest.approx(1.0, abs=0.01), unit
+    assert np.all(reference[unlit].mean(axis=0) < 1e-6)
+    assert np.all(skin > 5 * skin_error), (skin, skin_error)  # light past the terminator, not noise
+
+    predicted, model_error = [], []
+    for channel, radius_mm in enumerate(DEON_SKIN.mean_distance_mm()):
+        setup = walk_model.Setup("shipped, one channel", base_color=albedo[channel])
+        per_pixel, error = walk_model.sphere_walk_light(normals[unlit], (0.0, 0.0, 1.0), (1.0, 0.0, 0.0),
+                                                        radius_mm, sphere_mm, setup, walks=300, seed=3)
+        predicted.append(per_pixel.mean())
+        model_error.append(error)
+    predicted = np.asarray(predicted) * unit
+    # Both sides are Monte Carlo estimates of the same walk: within 4 standard errors of their
+    # difference (34 / 17 / 18 % of R / G / B here).  Measured on 5.2: the shipped radius renders 1.00 /
+    # 0.96 / 1.01 x the model; x 10 renders 11 / 67 / 104 x, x 3 4.8 / 10 / 12 x, / 3 0.10 / 0.06 / 0.05 x.
+    tolerance = 4.0 * np.hypot(skin_error, np.asarray(model_error) * unit)
+    assert np.all(np.abs(skin - predicted) < tolerance), (skin, predicted, tolerance)
+    # Red goes furthest: the band's red is the largest share of its lit neighbour's.
+    share = skin / reference[lit].mean(axis=0)
+    assert share[0] > share[1] > share[2], share
+
+
 # --- passes -------------------------------------------------------------------------------------------
 
 
 def test_aovs_hold_the_skins_diffuse_and_specular(bpy_module, scene, addon):
-    """The group's Diffuse and Specular outputs (what the AOV Output nodes write) make up the frame; with
-    the AOVs in the view layer the plan renders Dithered, and the AOV passes hold them."""
+    """The group's Diffuse and Specular outputs make up the frame; with the AOVs in the view layer the
+    plan renders Dithered, and the AOV passes hold them (read from the render on every version: the
+    multilayer EXR on 4.x, a compositor File Output node on 5.x).  An AOV Output node fed the wrong
+    output, or none, fails it."""
     from skin_shading.blender import material as material_module
     from skin_shading.blender import render
+    from skin_shading.blender.surface import group_node
 
     bpy = bpy_module
     _camera(bpy, scene)
@@ -130,9 +220,11 @@ def test_aovs_hold_the_skins_diffuse_and_specular(bpy_module, scene, addon):
     aovs = {node.aov_name: node for node in tree.nodes if node.type == "OUTPUT_AOV"}
     assert sorted(aovs) == sorted(material_module.AOVS)
     parts = {}
-    for name, node in aovs.items():  # what each AOV node receives, rendered through an Emission
+    group = group_node(material)
+    for name, output_name in (("skin_diffuse", "Diffuse"), ("skin_specular", "Specular")):
+        # The group's output itself (not what the AOV node happens to receive), through an Emission.
         probe = tree.nodes.new("ShaderNodeEmission")
-        tree.links.new(node.inputs["Color"].links[0].from_socket, probe.inputs["Color"])
+        tree.links.new(group.outputs[output_name], probe.inputs["Color"])
         output = tree.nodes["Skin Output EEVEE"]
         kept = output.inputs["Surface"].links[0].from_socket
         tree.links.new(probe.outputs[0], output.inputs["Surface"])
@@ -149,9 +241,10 @@ def test_aovs_hold_the_skins_diffuse_and_specular(bpy_module, scene, addon):
     reason = material["skin_shading_plan"]
     assert "AOV skin_diffuse" in reason and "write no passes" in reason
     passes = render.render_passes(scene, ["Combined", *material_module.AOVS])
-    if "skin_diffuse" not in passes:
-        pytest.skip(f"bpy {bpy.app.version_string} writes only Combined to a still's multilayer EXR here; "
-                    "the passes themselves are checked on 4.2")
+    assert sorted(passes) == sorted(["Combined", *material_module.AOVS]), sorted(passes)
+    # Dithered at 1 sample renders the same pixels as Blended here (one opaque surface): the passes
+    # agree with the Emission frames as closely as those agree with each other (2e-3, above).
+    assert np.abs(passes["Combined"][..., :3] - combined)[disc].max() < 2e-3
     for name in material_module.AOVS:
         assert np.abs(passes[name][..., :3] - parts[name])[disc].max() < 2e-3, name
 

@@ -8,6 +8,7 @@ node group can be checked numerically against numpy.
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 
 import bpy
@@ -110,39 +111,103 @@ def plain_world(scene, color=(0.02, 0.02, 0.02), name="Skin Plain World"):
 
 
 def render_passes(scene, names) -> dict:
-    """Render ``scene`` to a multilayer EXR and return {pass name: float32 (H, W, C)}, row 0 at the bottom
-    (as ``render_pixels``): "Combined" and the view layer's AOVs by name."""
+    """Render ``scene`` and return {pass name: float32 (H, W, C)}, row 0 at the bottom (as
+    ``render_pixels``): "Combined" and the view layer's AOVs by name; a name the render lacks is left out.
+
+    Blender 4.x writes the passes into the still's multilayer EXR.  5.x (5.2.4 checked) writes only
+    Combined there, and its File Output node in multilayer mode only its first input, so on 5.x a
+    compositor File Output node writes one EXR per pass (in a node group of its own; the scene's own
+    compositing is restored afterwards)."""
     from .images import expose_openimageio
 
     expose_openimageio()
     import OpenImageIO as oiio
 
+    def read(path):
+        source = oiio.ImageInput.open(path)
+        if source is None:
+            raise RuntimeError(f"cannot read {path}: {oiio.geterror()}")
+        try:
+            spec = source.spec()
+            return source.read_image(0, 0, 0, spec.nchannels, "float")[::-1], list(spec.channelnames)
+        finally:
+            source.close()
+
+    folder = tempfile.mkdtemp(prefix="skin_passes_")
+    out = {}
+    try:
+        if hasattr(scene, "compositing_node_group"):
+            for name, stem in _write_passes_through_the_compositor(scene, names, folder).items():
+                written = [f for f in os.listdir(folder) if f.startswith(stem) and f.endswith(".exr")]
+                if len(written) != 1:
+                    raise RuntimeError(f"expected one EXR of pass {name} in {folder}, found {written}")
+                pixels, _ = read(os.path.join(folder, written[0]))
+                out[name] = np.ascontiguousarray(pixels)
+        else:
+            path = os.path.join(folder, "passes.exr")
+            _write_multilayer_still(scene, path)
+            pixels, channels = read(path)
+            for name in names:
+                picked = [i for i, channel in enumerate(channels) if channel.split(".")[-2:-1] == [name]]
+                if picked:
+                    out[name] = np.ascontiguousarray(pixels[:, :, picked])
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+    return out
+
+
+def _write_multilayer_still(scene, path) -> None:
     settings = scene.render.image_settings
     old = settings.file_format
     old_media = getattr(settings, "media_type", None)
-    fd, path = tempfile.mkstemp(suffix=".exr", prefix="skin_passes_")
-    os.close(fd)
     try:
         if old_media is not None:  # 5.0: the multilayer format is a media type
             settings.media_type = "MULTI_LAYER_IMAGE"
         settings.file_format = "OPEN_EXR_MULTILAYER"
         scene.render.filepath = path
         bpy.ops.render.render(write_still=True, scene=scene.name)
-        source = oiio.ImageInput.open(path)
-        try:
-            spec = source.spec()
-            pixels = source.read_image(0, 0, 0, spec.nchannels, "float")
-        finally:
-            source.close()
     finally:
         if old_media is not None:
             settings.media_type = old_media
         settings.file_format = old
-        os.unlink(path)
-    channels = list(spec.channelnames)
-    out = {}
-    for name in names:
-        picked = [i for i, channel in enumerate(channels) if channel.split(".")[-2:-1] == [name]]
-        if picked:
-            out[name] = np.ascontiguousarray(pixels[::-1, :, picked])
-    return out
+
+
+#: Render Layers output types -> File Output item types (5.x).
+_FILE_ITEM_TYPES = {"RGBA": "RGBA", "VALUE": "FLOAT", "VECTOR": "VECTOR"}
+
+
+def _write_passes_through_the_compositor(scene, names, folder) -> dict:
+    """Render ``scene`` with a File Output node writing each of ``names`` the render has to a 32-bit
+    EXR in ``folder``; returns {name: its file's name stem}."""
+    tree = bpy.data.node_groups.new("Skin Passes", "CompositorNodeTree")
+    kept_group, kept_compositing = scene.compositing_node_group, scene.render.use_compositing
+    kept_device = scene.render.compositor_device
+    stems = {}
+    try:
+        layers = tree.nodes.new("CompositorNodeRLayers")
+        layers.scene = scene
+        writer = tree.nodes.new("CompositorNodeOutputFile")
+        writer.directory = folder
+        writer.file_name = "pass_"
+        writer.format.media_type = "IMAGE"
+        writer.format.file_format = "OPEN_EXR"
+        writer.format.color_depth = "32"
+        writer.format.color_mode = "RGBA"
+        for index, name in enumerate(names):
+            socket = layers.outputs.get("Image" if name == "Combined" else name)
+            if socket is None or not socket.enabled:
+                continue
+            item = f"p{index}_"  # the file is named after the item: keep pass names out of paths
+            writer.file_output_items.new(_FILE_ITEM_TYPES.get(socket.type, "RGBA"), item)
+            tree.links.new(socket, writer.inputs[item])
+            stems[name] = f"pass_{item}"
+        scene.compositing_node_group = tree
+        scene.render.use_compositing = True
+        scene.render.compositor_device = "CPU"  # copying passes: no GPU shaders to compile for it
+        bpy.ops.render.render(write_still=False, scene=scene.name)
+    finally:
+        scene.compositing_node_group = kept_group
+        scene.render.use_compositing = kept_compositing
+        scene.render.compositor_device = kept_device
+        bpy.data.node_groups.remove(tree)
+    return stems
