@@ -242,8 +242,8 @@ def test_aovs_hold_the_skins_diffuse_and_specular(bpy_module, scene, addon):
     assert "AOV skin_diffuse" in reason and "write no passes" in reason
     passes = render.render_passes(scene, ["Combined", *material_module.AOVS])
     assert sorted(passes) == sorted(["Combined", *material_module.AOVS]), sorted(passes)
-    # Dithered at 1 sample renders the same pixels as Blended here (one opaque surface): the passes
-    # agree with the Emission frames as closely as those agree with each other (2e-3, above).
+    # The EEVEE output is an Emission here (paper specular), so Dithered renders Blended's pixels: the
+    # passes agree with the Emission frames as closely as those agree with each other (2e-3, above).
     assert np.abs(passes["Combined"][..., :3] - combined)[disc].max() < 2e-3
     for name in material_module.AOVS:
         assert np.abs(passes[name][..., :3] - parts[name])[disc].max() < 2e-3, name
