@@ -361,3 +361,14 @@ def test_coverage_only_raster_and_sampling_many_maps_at_once():
     np.testing.assert_array_equal(many[2], full.sample(-scalar))
     with pytest.raises(ValueError, match="barycentrics"):
         cover.sample(scalar)
+    # Two copies of a triangle and, as the highest index, a smaller one inside them (rasterised first: its
+    # box is smaller): texels count the faces over them and keep the highest index (a count of the hits
+    # a texel kept, or the last hit's face, fails).
+    big = np.array([[0.05, 0.05], [0.95, 0.1], [0.4, 0.95]])
+    small = np.array([[0.3, 0.3], [0.6, 0.3], [0.45, 0.6]])
+    layers = U.rasterize(np.vstack([big, small]), [[0, 1, 2], [0, 1, 2], [3, 4, 5]], (32, 32))
+    inner = U.rasterize(small, [[0, 1, 2]], (32, 32)).mask
+    outer = U.rasterize(big, [[0, 1, 2]], (32, 32)).mask & ~inner
+    assert inner.sum() > 20 and outer.sum() > 100
+    assert (layers.count[inner] == 3).all() and (layers.face[inner] == 2).all()
+    assert (layers.count[outer] == 2).all() and (layers.face[outer] == 1).all()

@@ -802,8 +802,11 @@ def _vertex_texture_steps(obj, arrays: MeshArrays, layout: BakeLayout, settings:
         del raster
     if thick is not None:
         yield fraction, "thickness statistics"
-        result.thickness_stats = _thickness_record(thick, np.concatenate(covered_mm), np.concatenate(covered_no_hit),
-                                                   result.notes, arrays.vertices_mm, arrays.triangles)
+        covered_mm, covered_no_hit = np.concatenate(covered_mm), np.concatenate(covered_no_hit)
+        yield fraction, "thickness statistics"
+        result.thickness_stats = _thickness_record(thick, covered_mm, covered_no_hit, result.notes,
+                                                   arrays.vertices_mm, arrays.triangles)
+        del covered_mm, covered_no_hit
     result.seconds["textures"] = time.perf_counter() - start
 
 
@@ -875,6 +878,7 @@ def _normal_steps(arrays: MeshArrays, normal_source, normal_layout, blur_profile
                                               (low, low + 0.2 * (high - low)), result.notes)
         island_map = np.where(raster.mask, islands[faces][np.maximum(raster.face, 0)], -1)
         mask = raster.mask
+        yield low + 0.2 * (high - low), f"texel density of the normal map{where}"
         density = uvraster.texel_density_mm(arrays.vertices_mm, shifted, arrays.triangles[faces], ntri[faces],
                                             (width, height), raster=raster)
         del raster
@@ -902,6 +906,7 @@ def _compute_maps(obj, arrays: MeshArrays, settings: BakeSettings, smoothing_mm,
     layout = normal_source = None
     tiled = {}
     if "normals" in settings.maps:
+        yield 0.03, "reading the normal map"
         normal_source = _normal_source(obj, settings)
     if per_vertex:
         yield 0.04, "UV layout: the corners' UVs"

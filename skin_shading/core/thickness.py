@@ -836,7 +836,9 @@ def thickness_stats(mm, no_hit=None) -> dict:
     "count"; the figures are None when there are no values."""
     if isinstance(mm, ThicknessResult):
         mm, no_hit = mm.mm, ~mm.hit
-    mm = np.asarray(mm, dtype=np.float64).reshape(-1)
+    mm = np.asarray(mm).reshape(-1)
+    if mm.dtype.kind != "f":
+        mm = mm.astype(np.float64)  # float32 texels stay float32 (four 4096^2 tiles: 64M of them)
     no_hit = mm >= NO_HIT_MM if no_hit is None else np.asarray(no_hit, dtype=bool).reshape(-1)
     out = {"min": None, "median": None, "max": None, f"fraction_below_{THIN_MM:g}mm": None,
            "no_hit_fraction": None, "no_hit_mm": NO_HIT_MM, "count": int(mm.size)}

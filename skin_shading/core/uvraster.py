@@ -182,6 +182,8 @@ def _run(steps):
             return done.value
 
 
+#: Hits per step when they are counted and scattered into the images.
+_HITS_PIECE = 1 << 23
 #: A rasteriser step ends at the first chunk boundary after this many seconds.
 _STEP_SECONDS = 0.3
 
@@ -216,6 +218,7 @@ def _hits_steps(uv, faces, w, h):
     del ok, area2
     if tri.size == 0:
         return empty
+    yield 0.0, "rasterising: the triangles' boxes"
     x0 = np.clip(x0[tri], 0, w - 1).astype(np.int64)
     x1 = np.clip(x1[tri], 0, w - 1).astype(np.int64)
     y0 = np.clip(y0[tri], 0, h - 1).astype(np.int64)
@@ -250,6 +253,7 @@ def _hits_steps(uv, faces, w, h):
     col_k = dy.astype(np.float32)
     del dx, dy
 
+    yield 0.0, "rasterising: the tasks"
     # Tasks: (triangle, band origin, band size); large boxes are cut into row bands.
     # Boxes grouped by size: exact sizes up to 16 texels (most triangles of a dense mesh: padding a
     # 5-texel box to 8 would test 60 % more texels), powers of two above (fewer groups).
@@ -267,6 +271,7 @@ def _hits_steps(uv, faces, w, h):
     sort = np.argsort(key, kind="stable")
     t_idx, t_y0, t_bh, t_cw, t_ch, key = (a[sort] for a in (t_idx, t_y0, t_bh, t_cw, t_ch, key))
     del cw, max_rows, n_bands, band, band_rows, sort, bw, bh
+    yield 0.0, "rasterising"
     starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
     ends = np.r_[starts[1:], key.size]
 
@@ -372,22 +377,44 @@ def rasterize_steps(uv, faces, size, values=None, barycentrics=True):
     if values is not None and not barycentrics:
         raise ValueError("values are interpolated with the barycentrics: pass barycentrics=True")
     pix, face = yield from _hits_steps(uv, faces, w, h)
+    # Every pass over the hits goes in pieces of _HITS_PIECE, a step each (at 8192^2 the hits are 60M,
+    # scattered over 67M texels), and nothing the size of the image is made per piece.
     yield 1.0, "rasterising: the texels"
-    count = np.bincount(pix, minlength=w * h).astype(np.int32)
-    if pix.size and count.max() > 1:
-        # Overlaps: keep the highest face index per texel (sort those texels' hits by texel, then face).
-        shared = count[pix] > 1
-        sp, sf = pix[shared], face[shared]
-        o = np.lexsort((sf, sp))
-        sp, sf = sp[o], sf[o]
-        last = np.r_[sp[1:] != sp[:-1], True]
-        alone = ~shared
-        pix = np.concatenate([pix[alone], sp[last]])
-        face = np.concatenate([face[alone], sf[last]])
-    face_img = np.full(w * h, -1, dtype=np.int32)
-    face_img[pix] = face
-    del pix, face
-    mask = face_img >= 0
+    n = pix.size
+    if n >= 2**31:
+        raise ValueError(f"{n} texel hits: more than this rasteriser indexes (2^31); rasterise a smaller size")
+    img = np.full(w * h, -1, dtype=np.int32)  # the last hit at each texel; then its face
+    for start in range(0, n, _HITS_PIECE):
+        img[pix[start:start + _HITS_PIECE]] = np.arange(start, min(start + _HITS_PIECE, n), dtype=img.dtype)
+        yield 1.0, "rasterising: the texels"
+    # Overlaps: the hits another hit of their texel overwrote; where there are any, the texel keeps the
+    # face of highest index among them and the last hit.
+    lost = []
+    for start in range(0, n, _HITS_PIECE):
+        piece = img[pix[start:start + _HITS_PIECE]]
+        lost.append(start + np.flatnonzero(piece != np.arange(start, start + len(piece), dtype=img.dtype)))
+        yield 1.0, "rasterising: overlaps"
+    lost = np.concatenate(lost) if lost else np.zeros(0, np.int64)
+    mask = img >= 0
+    count = mask.astype(np.int32)
+    if lost.size:
+        np.add.at(count, pix[lost], 1)
+        hits = np.concatenate([lost, img[pix[lost]]])
+        hp, hf = pix[hits], face[hits]
+        o = np.lexsort((hf, hp))
+        hp, hits = hp[o], hits[o]
+        last = np.r_[hp[1:] != hp[:-1], True]
+        img[hp[last]] = hits[last]
+        del hits, hp, hf, o, last
+    del lost
+    yield 1.0, "rasterising: the faces"
+    for start in range(0, w * h, _HITS_PIECE):  # hit index -> face index, in place
+        part = img[start:start + _HITS_PIECE]
+        idx = np.flatnonzero(mask[start:start + _HITS_PIECE])
+        part[idx] = face[part[idx]]
+        yield 1.0, "rasterising: the faces"
+    face_img = img
+    del img, pix, face
     bary_img = None
     if barycentrics:  # of the face each texel kept, from the same rounded corners as the coverage
         bary_img = yield from _barycentrics_steps(uv, faces, face_img, mask, w, h)
