@@ -333,3 +333,31 @@ def test_missing_openimageio_message(monkeypatch):
         imagefile._oiio()
     with pytest.raises(RuntimeError, match="pip install openimageio"):
         read_image(__file__)
+
+
+def test_writing_in_steps_gives_the_same_file_and_stopping_leaves_none(tmp_path, monkeypatch):
+    """write_image_steps yields between bands of rows and writes what write_image writes (half floats
+    included, converted band by band); closed before its end it leaves neither the file nor a temporary
+    (a generator that wrote the file before its first step, or kept its temporary, fails)."""
+    monkeypatch.setattr(imagefile, "_BAND_ROWS", 8)
+    rng = np.random.default_rng(3)
+    pixels = rng.random((37, 21, 3)).astype(np.float32)
+    whole = write_image(tmp_path / "whole.exr", pixels, bit_depth="half")
+    steps = imagefile.write_image_steps(tmp_path / "steps.exr", pixels, bit_depth="half")
+    fractions = list(_drain(steps))
+    assert len(fractions) == 5 and fractions[-1] == 1.0
+    np.testing.assert_array_equal(read_image(tmp_path / "steps.exr"), read_image(whole))
+    np.testing.assert_array_equal(read_image(whole), pixels.astype(np.float16).astype(np.float32))
+    stopped = imagefile.write_image_steps(tmp_path / "stopped.exr", pixels)
+    next(stopped)
+    next(stopped)
+    stopped.close()
+    assert not (tmp_path / "stopped.exr").exists() and _leftovers(tmp_path) == []
+
+
+def _drain(steps):
+    while True:
+        try:
+            yield next(steps)
+        except StopIteration:
+            return

@@ -26,6 +26,7 @@ import numpy as np
 import bpy
 
 from ..core import curvature as curvature_core
+from ..core import imagefile
 from ..core import lut as lut_core
 from ..core import udim
 from ..core.profile import DEON_SKIN
@@ -291,17 +292,20 @@ BAKED_IMAGE_KEY = bake_store.BAKED_IMAGE_KEY
 
 
 
-def _normal_source(obj, settings):
-    """({tile: loader of float (H, W, 3+) pixels in [0, 1]}, UV map name, label, tiled) of the detailed
-    normal map: a file (``<UDIM>`` in its path for tiles), or the material's image (a UDIM image's
-    tiles read from their files or packed data)."""
+def _normal_source_steps(obj, settings):
+    """Steps returning ({tile: loader of float (H, W, 3+) pixels in [0, 1]}, UV map name, label, tiled) of
+    the detailed normal map: a file (``<UDIM>`` in its path for tiles; a single file is read now, band by
+    band), or the material's image (a UDIM image's tiles read from their files or packed data)."""
     if settings.normal_map_path:
         uv_name = obj.data.uv_layers.active.name if obj.data.uv_layers.active else None
         path = str(settings.normal_map_path)
         tiles = bake_store.file_tiles(path)
         if "<UDIM>" not in path:
             # Read now: a missing or corrupt file is refused before anything is computed.
-            pixels = tiles[udim.FIRST_TILE]()
+            try:
+                pixels = yield from imagefile.read_image_steps(path)
+            except Exception as ex:
+                raise SkinShadingError(f"cannot read the normal map {path}: {ex}") from ex
             tiles = {udim.FIRST_TILE: lambda: pixels}
         return tiles, uv_name, path, "<UDIM>" in path
     image, uv_name = find_normal_map(obj)
@@ -734,6 +738,13 @@ def _texture(per_uv, raster, sampled=None):
     return uvraster.dilate(texture, raster.mask, GUTTER_TEXELS)
 
 
+def _keep(store, key, tile, pixels, fraction, message):
+    """Steps of ``store.put_steps``: the map written to the store's file band by band."""
+    yield fraction, message
+    for _ in store.put_steps(key, tile, pixels):
+        yield fraction, message
+
+
 def _tile_raster_steps(uv, tri_uv, tile, faces, size):
     """Steps of the raster of the ``faces`` of ``tile``: the layout moved so the tile is [0, 1]^2 (the
     rasteriser writes only texels inside it, so a face across a border is clipped into each tile it
@@ -777,21 +788,21 @@ def _vertex_texture_steps(obj, arrays: MeshArrays, layout: BakeLayout, settings:
         fraction += 0.06 / n_tiles
         yield fraction, f"interpolating the textures{where}"
         # Every map at once: the texels' corners and barycentrics are gathered once.
-        keys = list(per_uv) + (["hit"] if thick is not None else [])
-        sampled = dict(zip(keys, raster.sample_many([per_uv[k] for k in per_uv] + ([hit_uv] if thick is not None else []))))
+        arrays_uv = {**per_uv, **({"hit": hit_uv} if thick is not None else {})}
+        sampled = dict(zip(arrays_uv, raster.sample_many(list(arrays_uv.values()))))
+        del arrays_uv
         for key in ("curvature", "curvature_direction"):
             if key in per_uv:
                 yield fraction, f"{key.replace('_', ' ')} texture{where}"
                 texture = _texture(per_uv[key], raster, sampled.pop(key))
-                yield fraction, f"keeping the {key.replace('_', ' ')} texture{where}"
-                store.put(key, tile, texture)
+                message = f"keeping the {key.replace('_', ' ')} texture{where}"
+                yield from _keep(store, key, tile, texture, fraction, message)
                 del texture
         if thick is not None:
             yield fraction, f"thickness texture{where}"
             texture = np.clip(_texture(per_uv["thickness"], raster, sampled.pop("thickness")), 0.0,
                               thickness_core.NO_HIT_MM)
-            yield fraction, f"keeping the thickness texture{where}"
-            store.put("thickness", tile, texture)
+            yield from _keep(store, "thickness", tile, texture, fraction, f"keeping the thickness texture{where}")
             covered_mm.append(texture[..., 0][raster.mask])
             covered_no_hit.append(sampled.pop("hit")[raster.mask] < 0.5)  # no-hit where the hit weight < 1/2
             del texture
@@ -889,8 +900,8 @@ def _normal_steps(arrays: MeshArrays, normal_source, normal_layout, blur_profile
                                             result.notes)
         del pixels, island_map, density, mask
         for c in "RGB":
-            yield low + 0.9 * (high - low), f"keeping the {c} softened normals{where}"
-            store.put(f"normal_{c}", tile, softened[c])
+            yield from _keep(store, f"normal_{c}", tile, softened[c], low + 0.9 * (high - low),
+                             f"keeping the {c} softened normals{where}")
             softened[c] = None
     result.normal_tiles = tiles.tiles
     result.seconds["normals"] = time.perf_counter() - start
@@ -907,7 +918,14 @@ def _compute_maps(obj, arrays: MeshArrays, settings: BakeSettings, smoothing_mm,
     tiled = {}
     if "normals" in settings.maps:
         yield 0.03, "reading the normal map"
-        normal_source = _normal_source(obj, settings)
+        steps = _normal_source_steps(obj, settings)
+        while True:
+            try:
+                next(steps)
+            except StopIteration as done:
+                normal_source = done.value
+                break
+            yield 0.03, "reading the normal map"
     if per_vertex:
         yield 0.04, "UV layout: the corners' UVs"
         for name in (BAKE_UV_MAP, getattr(obj.data.uv_layers.active, "name", None)):

@@ -48,13 +48,23 @@ class MapStore:
 
     def put(self, key: str, tile: int, pixels) -> None:
         """Keep ``pixels`` (H, W, C): float, or uint16 holding [0, 1] x 65535 (the softened normals)."""
+        for _ in self.put_steps(key, tile, pixels):
+            pass
+
+    def put_steps(self, key: str, tile: int, pixels):
+        """:meth:`put` as a generator yielding the fraction written (an 8192^2 map takes seconds)."""
         pixels = np.asarray(pixels)
-        if pixels.dtype == np.uint16:
-            pixels = pixels.astype(np.float32) * np.float32(1.0 / 65535.0)
         half = key in HALF_MAPS
+        if pixels.dtype == np.uint16:  # converted band by band, straight to what the file holds
+            encoded = pixels
+            pixels = np.empty(encoded.shape, dtype=np.float16 if half else np.float32)
+            for y0 in range(0, len(encoded), 512):
+                pixels[y0:y0 + 512] = encoded[y0:y0 + 512] * np.float32(1.0 / 65535.0)
+            del encoded
         path = self.folder / udim.tile_path(key, tile, "exr")
-        imagefile.write_image(path, pixels, overwrite=True, bit_depth="half" if half else "float",
-                              compression="piz" if half else "rle")
+        yield from imagefile.write_image_steps(path, pixels, overwrite=True,
+                                               bit_depth="half" if half else "float",
+                                               compression="piz" if half else "rle")
         self._tiles.setdefault(key, {})[int(tile)] = (path, (pixels.shape[1], pixels.shape[0]))
 
     def __contains__(self, key) -> bool:

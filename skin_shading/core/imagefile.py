@@ -60,8 +60,10 @@ __all__ = [
     "SUPPORTED_EXTENSIONS",
     "ImageFileError",
     "read_image",
+    "read_image_steps",
     "read_metadata",
     "write_image",
+    "write_image_steps",
     "write_text",
 ]
 
@@ -168,6 +170,27 @@ def _new_mode(path: Path) -> int:
 
 def _atomic_write(path: Path, overwrite: bool, write_to) -> Path:
     """Call ``write_to(tmp_path)`` on a temporary next to ``path``, then move it into place."""
+
+    def steps(tmp):
+        write_to(tmp)
+        return
+        yield
+
+    return _run(_atomic_write_steps(path, overwrite, steps))
+
+
+def _run(steps):
+    """Run a generator to its end; its value."""
+    while True:
+        try:
+            next(steps)
+        except StopIteration as done:
+            return done.value
+
+
+def _atomic_write_steps(path: Path, overwrite: bool, write_steps):
+    """:func:`_atomic_write` with ``write_steps(tmp_path)`` a generator, whose steps this yields; the
+    temporary is removed when the writing fails or the generator is closed before its end."""
     _check_target(path, overwrite)
     try:
         fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp" + path.suffix)
@@ -176,7 +199,7 @@ def _atomic_write(path: Path, overwrite: bool, write_to) -> Path:
     os.close(fd)
     tmp = Path(tmp_name)
     try:
-        write_to(tmp)
+        yield from write_steps(tmp)
         os.chmod(tmp, _new_mode(path))
         if overwrite:
             os.replace(tmp, path)
@@ -222,6 +245,7 @@ def write_image(
     path, pixels, *, overwrite=False, colorspace="Non-Color", bit_depth=None, metadata=None, compression="zip"
 ) -> Path:
     """Write float ``pixels`` (H, W, C), row 0 at the bottom, to ``path``; returns the path.
+    :func:`write_image_steps` is the same as a generator.
 
     The format follows the extension (``.exr`` float32, ``.png`` 16-bit,
     ``.tif``/``.tiff`` 16-bit or ``bit_depth="float"``).  ``metadata`` is a
@@ -233,6 +257,17 @@ def write_image(
     or infinite pixels, a bad shape, an unknown extension or bit depth,
     ``ImageFileError`` (an ``OSError``) if OpenImageIO fails.
     """
+    return _run(write_image_steps(path, pixels, overwrite=overwrite, colorspace=colorspace,
+                                  bit_depth=bit_depth, metadata=metadata, compression=compression))
+
+
+def write_image_steps(
+    path, pixels, *, overwrite=False, colorspace="Non-Color", bit_depth=None, metadata=None, compression="zip"
+):
+    """:func:`write_image` as a generator: yields the fraction of the rows written after each band of
+    ``_BAND_ROWS`` rows (a bake keeps the file in steps: an 8192^2 map takes seconds), returns the path.
+    Each band is converted to the file's type on its own: no copy of the whole image is made (float
+    and half-float pixels are written as they are).  Closed before its end, it leaves no file."""
     path = Path(path)
     fmt_name, default_depth, allowed = _format_for(path)
     depth = default_depth if bit_depth is None else _normalise_bit_depth(bit_depth)
@@ -250,26 +285,34 @@ def write_image(
         raise ValueError(f"pixels must be real numbers, got dtype {data.dtype}")
     if not np.issubdtype(data.dtype, np.floating):
         data = data.astype(np.float64)
-    if not np.all(np.isfinite(data)):
-        bad = int(np.count_nonzero(~np.isfinite(data)))
+    height, width, channels = data.shape
+    bad = sum(int(np.count_nonzero(~np.isfinite(data[y0:y0 + _BAND_ROWS])))
+              for y0 in range(0, height, _BAND_ROWS))
+    if bad:
         raise ValueError(f"refusing to write {path.name}: {bad} pixel values are NaN or infinite")
     if not isinstance(colorspace, str) or not colorspace:
         raise ValueError("colorspace must be a non-empty string, e.g. 'Non-Color'")
 
-    height, width, channels = data.shape
     rows = data[::-1]  # files store the top row first
     if depth == "float":
-        typedesc, out_pixels = "float", np.ascontiguousarray(rows, dtype=np.float32)
+        typedesc = "float"
     elif depth == "half":
-        typedesc, out_pixels = "half", np.ascontiguousarray(rows, dtype=np.float16)
-        if not np.all(np.isfinite(out_pixels)):
-            raise ValueError(f"refusing to write {path.name}: values overflow half float")
+        typedesc = "half"
+        with np.errstate(over="ignore"):
+            if any(not np.all(np.isfinite(rows[y0:y0 + _BAND_ROWS].astype(np.float16)))
+                   for y0 in range(0, height, _BAND_ROWS)):
+                raise ValueError(f"refusing to write {path.name}: values overflow half float")
     else:
         top = 2**depth - 1
         typedesc = "uint16" if depth == 16 else "uint8"
-        out_pixels = np.ascontiguousarray(
-            np.rint(np.clip(rows, 0.0, 1.0) * top), dtype=np.uint16 if depth == 16 else np.uint8
-        )
+
+    def band(y0, y1):
+        if depth == "float":
+            return np.ascontiguousarray(rows[y0:y1], dtype=np.float32)
+        if depth == "half":
+            return np.ascontiguousarray(rows[y0:y1], dtype=np.float16)
+        return np.ascontiguousarray(np.rint(np.clip(rows[y0:y1], 0.0, 1.0) * top),
+                                    dtype=np.uint16 if depth == 16 else np.uint8)
 
     attributes = {_COLORSPACE_KEY: colorspace}
     for key, value in (metadata or {}).items():
@@ -279,7 +322,7 @@ def write_image(
 
     oiio = _oiio()
 
-    def write_to(tmp: Path):
+    def write_steps(tmp: Path):
         out = oiio.ImageOutput.create(fmt_name)
         if out is None:
             raise ImageFileError(f"OpenImageIO cannot write {fmt_name} files: {oiio.geterror()}")
@@ -297,14 +340,15 @@ def write_image(
             # In bands of rows: a signal (Ctrl-C) is handled between two, not after a whole 8K image.
             for y0 in range(0, height, _BAND_ROWS):
                 y1 = min(y0 + _BAND_ROWS, height)
-                if not out.write_scanlines(y0, y1, 0, out_pixels[y0:y1]):
+                if not out.write_scanlines(y0, y1, 0, band(y0, y1)):
                     raise ImageFileError(f"cannot write {path}: {out.geterror() or oiio.geterror()}")
+                yield y1 / height
         finally:
             closed = out.close()
         if not closed:
             raise ImageFileError(f"cannot finish writing {path}: {out.geterror() or oiio.geterror()}")
 
-    return _atomic_write(path, overwrite, write_to)
+    return (yield from _atomic_write_steps(path, overwrite, write_steps))
 
 
 def _open_input(path: Path):
@@ -326,27 +370,34 @@ def read_image(path) -> np.ndarray:
 
     Integer formats are scaled to [0, 1].  Raises ``FileNotFoundError`` for a
     missing file and ``ImageFileError`` (an ``OSError``) for an unreadable,
-    truncated or corrupt one.
+    truncated or corrupt one.  :func:`read_image_steps` is the same as a generator.
     """
+    return _run(read_image_steps(path))
+
+
+def read_image_steps(path):
+    """:func:`read_image` as a generator: yields the fraction of the rows read after each band of
+    ``_BAND_ROWS`` rows (an 8192^2 map takes seconds to decode), returns the pixels."""
     path = Path(path)
     oiio, inp = _open_input(path)
     try:
         spec = inp.spec()
-        pixels = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
-        error = inp.geterror()
+        height, width, channels = spec.height, spec.width, spec.nchannels
+        pixels = np.empty((height, width, channels), dtype=np.float32)
+        for y0 in range(0, height, _BAND_ROWS):
+            y1 = min(y0 + _BAND_ROWS, height)
+            band = inp.read_scanlines(spec.y + y0, spec.y + y1, spec.z, 0, channels, oiio.FLOAT)
+            error = inp.geterror()
+            if band is None or error:
+                reason = error or oiio.geterror() or "truncated or corrupt file"
+                raise ImageFileError(f"cannot read the pixels of {path}: {reason}")
+            # The file's top row first: its rows y0..y1 are rows height-y1..height-y0 here, flipped.
+            band = np.asarray(band, dtype=np.float32).reshape(y1 - y0, width, channels)
+            pixels[height - y1:height - y0] = band[::-1]
+            yield y1 / height
     finally:
         inp.close()
-    if pixels is None or error:
-        raise ImageFileError(
-            f"cannot read the pixels of {path}: {error or oiio.geterror() or 'truncated or corrupt file'}"
-        )
-    pixels = np.asarray(pixels, dtype=np.float32)
-    if pixels.ndim == 2:
-        pixels = pixels[..., None]
-    expected = (spec.height, spec.width, spec.nchannels)
-    if pixels.shape != expected:
-        pixels = pixels.reshape(expected)
-    return np.ascontiguousarray(pixels[::-1])
+    return pixels
 
 
 def read_metadata(path) -> dict:

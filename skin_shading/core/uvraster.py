@@ -382,7 +382,8 @@ def rasterize_steps(uv, faces, size, values=None, barycentrics=True):
     yield 1.0, "rasterising: the texels"
     n = pix.size
     if n >= 2**31:
-        raise ValueError(f"{n} texel hits: more than this rasteriser indexes (2^31); rasterise a smaller size")
+        raise ValueError(f"{n} texel hits: more than this rasteriser indexes (2^31); "
+                         "rasterise a smaller size")
     img = np.full(w * h, -1, dtype=np.int32)  # the last hit at each texel; then its face
     for start in range(0, n, _HITS_PIECE):
         img[pix[start:start + _HITS_PIECE]] = np.arange(start, min(start + _HITS_PIECE, n), dtype=img.dtype)
