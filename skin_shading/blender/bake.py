@@ -940,6 +940,10 @@ def _compute_maps(obj, arrays: MeshArrays, settings: BakeSettings, smoothing_mm,
     # Every file name is known now: refuse to overwrite before the work starts.
     names = {key: (layout.tiles.tiles if layout.tiles.is_udim else None) for key in per_vertex}
     if normal_source is not None:
+        if normal_source[1] in arrays.uv_names:  # each a step (about a second each at 1.7M triangles)
+            yield 0.05, "UV layout of the normal map: the corners' UVs"
+            arrays.uv(normal_source[1])
+            yield 0.055, "UV layout of the normal map: the tiles"
         normal_layout = _normal_layout(arrays, normal_source, result)
         for c in "RGB":
             names[f"normal_{c}"] = normal_layout[2].tiles if normal_layout[3] else None
