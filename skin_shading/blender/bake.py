@@ -133,14 +133,27 @@ class MeshArrays:
     def uv(self, name):
         """(uv (k, 2), triangle uv indices (m, 3)) for the UV map ``name``: loops deduplicated by vertex and UV
         (computed once per map and kept)."""
+        steps = self.uv_steps(name)
+        while True:
+            try:
+                next(steps)
+            except StopIteration as done:
+                return done.value
+
+    def uv_steps(self, name):
+        """:meth:`uv` as a generator with a step between reading the corners and deduplicating them (at
+        1.7M triangles each takes about a second)."""
         cache = self.__dict__.setdefault("_uv_cache", {})
         if name not in cache:
             layer = self.mesh.uv_layers[name]
-            loop_uv = np.empty(len(self.mesh.loops) * 2, dtype=np.float64)
+            # float32 and int32 buffers: what Blender stores, read without a per-item conversion
+            loop_uv = np.empty(len(self.mesh.loops) * 2, dtype=np.float32)
             layer.data.foreach_get("uv", loop_uv)
-            loop_vertex = np.empty(len(self.mesh.loops), dtype=np.int64)
+            loop_vertex = np.empty(len(self.mesh.loops), dtype=np.int32)
             self.mesh.loops.foreach_get("vertex_index", loop_vertex)
-            unique, inverse = dedupe_corners(loop_vertex, loop_uv.reshape(-1, 2))
+            yield
+            loop_uv = loop_uv.reshape(-1, 2).astype(np.float64)
+            unique, inverse = dedupe_corners(loop_vertex.astype(np.int64), loop_uv)
             cache[name] = (unique, inverse[self.loops])
         return cache[name]
 
@@ -930,7 +943,8 @@ def _compute_maps(obj, arrays: MeshArrays, settings: BakeSettings, smoothing_mm,
         yield 0.04, "UV layout: the corners' UVs"
         for name in (BAKE_UV_MAP, getattr(obj.data.uv_layers.active, "name", None)):
             if name in arrays.uv_names:
-                arrays.uv(name)  # kept: the layout below reads it
+                for _ in arrays.uv_steps(name):  # kept: the layout below reads it
+                    yield 0.04, "UV layout: the corners' UVs"
                 yield 0.045, f"UV layout: the tiles of '{name}'"
                 arrays.tiles(name)
                 break
@@ -942,7 +956,8 @@ def _compute_maps(obj, arrays: MeshArrays, settings: BakeSettings, smoothing_mm,
     if normal_source is not None:
         if normal_source[1] in arrays.uv_names:  # each a step (about a second each at 1.7M triangles)
             yield 0.05, "UV layout of the normal map: the corners' UVs"
-            arrays.uv(normal_source[1])
+            for _ in arrays.uv_steps(normal_source[1]):
+                yield 0.05, "UV layout of the normal map: the corners' UVs"
             yield 0.055, "UV layout of the normal map: the tiles"
         normal_layout = _normal_layout(arrays, normal_source, result)
         for c in "RGB":
