@@ -199,6 +199,7 @@ def test_cycles_scatters_light_past_the_terminator_as_far_as_the_profiles_radius
 # --- passes -------------------------------------------------------------------------------------------
 
 
+@pytest.mark.smoke  # the passes are read another way on 5.x (render.render_passes): every version checks them
 def test_aovs_hold_the_skins_diffuse_and_specular(bpy_module, scene, addon):
     """The group's Diffuse and Specular outputs make up the frame; with the AOVs in the view layer the
     plan renders Dithered, and the AOV passes hold them (read from the render on every version: the
