@@ -32,7 +32,11 @@ candidate texels; large triangles are split into row bands.  The work is
 proportional to the sum of the rounded bounding-box areas (about 2-4 times
 the covered area), with a few numpy calls per chunk: 20,000 triangles
 covering 92 % of the texture take about 0.18 s at 1024^2 and 0.65 s at
-2048^2 on a 2-core machine (:func:`bench`).
+2048^2 on a 2-core machine (:func:`bench`); the scanned head subdivided to
+1.7M triangles, 2.8 s at 4096^2 (CPU time) with a peak of 612 MiB above
+the start.  Memory: the hits are 8 bytes each (texel, face); barycentrics
+are computed afterwards for the texels only, and every pass over the hits
+goes in pieces (a step each), so no image-sized temporary is made per pass.
 """
 
 from __future__ import annotations
