@@ -368,7 +368,9 @@ def test_estimate_grows_with_every_input():
     # Large enough inputs dominate: 10x the triangles, or 4x the texels, cost more.
     assert budget.estimate(**{**base, "triangles": 10**7, "vertices": 5 * 10**6}).total > 5 * reference
     assert budget.estimate(**{**base, "size": 8192}).total > 3 * reference
-    assert budget.estimate(**{**base, "tiles": 8}).total > 2 * reference
+    # Tiles are baked one at a time: each adds what is kept across tiles (the normals' raster, the
+    # thickness statistics), so many tiles, not a few, double the estimate.
+    assert budget.estimate(**{**base, "tiles": 40}).total > 2 * reference
     assert budget.estimate(**{**base, "normal_size": 8192}).total > 3 * reference
 
 
@@ -376,12 +378,12 @@ def test_refusal_names_the_estimate_and_a_size_that_fits():
     from skin_shading.core import budget
 
     est = budget.estimate(1_697_664, 852_272, 8192, tiles=4, maps=("curvature", "thickness"))
-    message = budget.refusal(est, 6_100_000_000)
+    message = budget.refusal(est, 4_000_000_000)
     assert message.startswith(f"this bake needs about {budget.format_bytes(est.total)} (1.7M triangles, 8192² x 4 "
-                              "tiles, curvature, thickness) but 6.1 GB is available: bake at ")
+                              "tiles, curvature, thickness) but 4.0 GB is available: bake at ")
     size = int(message.split("bake at ")[1].split()[0].rstrip(","))
-    assert budget.estimate(1_697_664, 852_272, size, tiles=4, maps=("curvature", "thickness")).total <= 6.1e9
-    assert budget.estimate(1_697_664, 852_272, 2 * size, tiles=4, maps=("curvature", "thickness")).total > 6.1e9
+    assert budget.estimate(1_697_664, 852_272, size, tiles=4, maps=("curvature", "thickness")).total <= 4.0e9
+    assert budget.estimate(1_697_664, 852_272, 2 * size, tiles=4, maps=("curvature", "thickness")).total > 4.0e9
     assert budget.refusal(est, None) is None and budget.refusal(est, est.total) is None
     huge = budget.estimate(50_000_000, 25_000_000, 1024, maps=("curvature",))
     assert "the mesh alone needs" in budget.refusal(huge, 8 * 10**9)

@@ -11,39 +11,45 @@ The bake's stages run one after the other, so its peak is the largest of three (
 overestimates a bake of curvature, normals and thickness by 2.5 times):
 
 - the mesh stage: the arrays read from the mesh, the curvature (sparse Laplacian, heat-kernel smoothing,
-  principal curvatures) or the thickness (the BVH and its rays), per triangle and vertex;
+  principal curvatures; their direction per corner when asked) or the thickness (the BVH and its rays),
+  per triangle and vertex;
 - the texture stage: what the mesh stage leaves behind (the arrays, the mesh's copy, the heap the
-  allocator keeps) and, per texel and tile, the bake layout's raster (face index, barycentric weights,
-  mask), the interpolation and the gutter's dilation, and each per-vertex map's float result and
-  Blender image (RGBA float, packed);
-- the normals stage: what the mesh stage leaves behind and, per texel of the detailed normal map (its own
-  size, not the bake's), the map read as float, the per-channel blurs in float64, the three softened
-  RGB maps and their images.
+  allocator keeps) and, per texel of the tile being baked (tiles go one at a time, each map written to
+  a temporary file), its raster, the interpolated maps and the gutter's dilation; per texel of every
+  tile, what is kept across tiles (the face per texel the normals reuse, the thickness statistics'
+  texels);
+- the normals stage: what the mesh stage leaves behind and, per texel of the detailed normal map's tile
+  being softened (its own size, not the bake's), the map read as float, the pyramid softening's working
+  set and the three 16-bit outputs; and what the texture stage kept.
 
-The constants are measured, not derived: ``python -m evaluation.bake_memory`` bakes the scanned head (17,684
-triangles, 9,279 vertices) and its Subdivision Surface at levels 2 and 3 (424,416 and 1,697,664 triangles)
-in fresh processes and reads the peak resident memory each bake adds (VmHWM after ``/proc/self/clear_refs``:
-what ``ru_maxrss`` counts, from the bake's start).  Measured on bpy 5.2 (numpy 2, Linux x86-64),
-2026-12-24, with the bake before the speed work (MiB added):
+The constants are measured, not derived: ``python -m evaluation.bake_memory --sweep`` bakes the scanned head
+(17,684 triangles, 9,279 vertices) and its Subdivision Surface at levels 2 and 3 (424,416 and 1,697,664
+triangles) in fresh processes and reads the peak resident memory each bake adds (VmHWM after
+``/proc/self/clear_refs``: what ``ru_maxrss`` counts, from the bake's start).  Measured on bpy 5.2 (numpy 2,
+Linux x86-64), 2026-12-25, the bake after the raster's and the files' memory work (MiB added; the last
+three rows from ``python -m skin_shading bench bake --scale``, their range over three runs):
 
-    triangles   size   maps                              added   estimate
-       17,684   1024   curvature                           117      161
-       17,684   2048   curvature                           463      521
-       17,684   2048   thickness                           485      521
-       17,684   2048   curvature, thickness                477      621
-       17,684   2048   curvature, curvature_direction      765      841
-       17,684    512   normals (normal map 1024^2)         340      391
-       17,684    512   normals (normal map 2048^2)        1296     1441
-      424,416   1024   curvature                           413      478
-      424,416   2048   curvature, normals, thickness       657      835
-      424,416     64   curvature, curvature_direction      413      478
-    1,697,664     64   curvature                          1718     1814
-    1,697,664   2048   curvature                          1718     1814
-    1,697,664     64   thickness                           810     1814
+    triangles   size       maps                              added        estimate
+       17,684   1024       curvature                           108          136
+       17,684   2048       curvature                           234          289
+       17,684   2048       thickness                           238          289
+       17,684   2048       curvature, thickness                234          321
+       17,684   2048       curvature, curvature_direction      266          353
+       17,684    512       normals (normal map 1024^2)         131          145
+       17,684    512       normals (normal map 2048^2)         283          325
+      424,416   1024       curvature                           240          339 (mesh)
+      424,416   2048       curvature, normals, thickness       309          429
+      424,416     64       curvature, curvature_direction      384          493 (mesh)
+    1,697,664     64       curvature                           973         1117 (mesh)
+    1,697,664   2048       curvature                           952         1117 (mesh)
+    1,697,664     64       thickness                           742         1117 (mesh)
+    1,697,664   4096       curvature, normals, thickness  1280-1367         1573
+    1,697,664   4096 x 4   curvature, normals, thickness  1474-1629         1813
+    1,697,664   8192       normals (normal map 8192^2)    3922-3993         4373
 
-Each constant is rounded up so that the estimate is above every measured bake (by 6-38 %; 124 % for a
-thickness-only bake of a large mesh, whose rays need about half of the curvature's memory).  They are to
-be measured again when the bake's code changes.
+Each constant is rounded up so that the estimate is above every measured bake (by 10-41 %; 51 % for a
+thickness-only bake of a large mesh, whose rays need less than the curvature).  They are to be measured
+again when the bake's code changes.
 """
 
 from __future__ import annotations
@@ -51,25 +57,29 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 
-#: Bytes per triangle and per vertex of the mesh stage (1,697,664 triangles and 852,272 vertices: 1718 MiB;
-#: 424,416 and 213,932: 413 MiB, the texture stage's 1024^2 under it).
-BYTES_PER_TRIANGLE = 900
-BYTES_PER_VERTEX = 400
-#: Bytes per triangle the mesh stage leaves for the stages after it (424,416 triangles baked at 2048^2 with
-#: curvature, normals and thickness: 657 MiB, of which the textures' 466 MB).
-RETAINED_BYTES_PER_TRIANGLE = 550
-#: Bytes per texel (per tile) of the bake's UV layout when any per-vertex map is baked, and of each such
-#: map on top of it (the head at 2048^2: curvature 463 MiB, thickness 485 MiB, both 477 MiB, curvature and
-#: its direction 765 MiB).
-BYTES_PER_LAYOUT_TEXEL = 95
-BYTES_PER_MAP_TEXEL = {"curvature": 25, "curvature_direction": 80, "thickness": 25}
-#: Bytes per texel of the detailed normal map when the normals are softened: the map read (float32 RGB), its
-#: raster and island map, the pyramid softening's working set and its 16-bit outputs (2026-12-25, after the
-#: pyramid: the scanned head subdivided 3 times, whole bake at 4096^2, 2019 MiB above the start in all;
-#: ``normalmap.soften`` alone at 8192^2, 3.1 GB; before it, 350 bytes: 1024^2 340 MiB, 2048^2 1296 MiB).
-BYTES_PER_NORMAL_TEXEL = 110
-#: Fixed overheads: the LUT (256^2), imports, OpenImageIO's buffers.
-FIXED_BYTES = 32 * 2**20
+#: Bytes per triangle and per vertex of the mesh stage (1,697,664 triangles and 852,272 vertices: 973 MiB;
+#: 424,416 and 213,932: 240 MiB), and per triangle more when the curvature's direction is baked (its
+#: per-corner frames: 424,416 triangles 384 MiB).
+BYTES_PER_TRIANGLE = 520
+BYTES_PER_VERTEX = 240
+BYTES_PER_TRIANGLE_DIRECTION = 380
+#: Bytes per triangle the mesh stage leaves for the stages after it (the 1.7M-triangle head baked at
+#: 4096^2 with curvature, normals and thickness: 1280-1367 MiB, of which the textures' 54 bytes a texel).
+RETAINED_BYTES_PER_TRIANGLE = 280
+#: Bytes per texel of the tile being baked, for the bake's UV layout when any per-vertex map is baked, and
+#: for each such map on top of it (the head at 1024^2 and 2048^2: curvature 108 and 234 MiB, thickness 238,
+#: both 234, curvature and its direction 266).
+BYTES_PER_LAYOUT_TEXEL = 38
+BYTES_PER_MAP_TEXEL = {"curvature": 8, "curvature_direction": 16, "thickness": 8}
+#: Bytes per texel of every tile kept until the bake's end: the face per texel the normals reuse and the
+#: thickness statistics' texels (four 4096^2 tiles: 1474-1629 MiB against one's 1280-1367).
+BYTES_PER_KEPT_TEXEL = 5
+#: Bytes per texel of the detailed normal map's tile being softened: the map read (float32 RGB), its island
+#: map and texel density, the pyramid softening's working set and its 16-bit outputs (normal maps of 1024^2
+#: and 2048^2: 131 and 283 MiB; 8192^2 for the 1.7M-triangle head: 3922-3993 MiB).
+BYTES_PER_NORMAL_TEXEL = 60
+#: Fixed overheads: the LUT (256^2), imports, OpenImageIO's buffers, the allocator's first arenas.
+FIXED_BYTES = 80 * 2**20
 
 #: The per-vertex maps (baked through the bake's UV layout, at the bake size).
 LAYOUT_MAPS = tuple(BYTES_PER_MAP_TEXEL)
@@ -132,14 +142,17 @@ def estimate(triangles: int, vertices: int, size: int, tiles: int = 1, maps=("cu
     maps = tuple(maps)
     normal = _normal_size(normal_size) if "normals" in maps else None
     retained = RETAINED_BYTES_PER_TRIANGLE * triangles
-    texels = size * size * tiles
     layout_maps = [m for m in maps if m in BYTES_PER_MAP_TEXEL]
     per_texel = BYTES_PER_LAYOUT_TEXEL + sum(BYTES_PER_MAP_TEXEL[m] for m in layout_maps) if layout_maps else 0
-    textures = per_texel * texels
-    normals = BYTES_PER_NORMAL_TEXEL * normal[0] * normal[1] if normal is not None else 0
-    stages = {"mesh": BYTES_PER_TRIANGLE * triangles + BYTES_PER_VERTEX * vertices,
+    kept = BYTES_PER_KEPT_TEXEL * size * size * tiles if layout_maps else 0  # every tile's, to the end
+    textures = per_texel * size * size + kept  # one tile at a time
+    normals = BYTES_PER_NORMAL_TEXEL * normal[0] * normal[1] if normal is not None else 0  # one tile at a time
+    mesh = BYTES_PER_TRIANGLE * triangles + BYTES_PER_VERTEX * vertices
+    if "curvature_direction" in maps:
+        mesh += BYTES_PER_TRIANGLE_DIRECTION * triangles
+    stages = {"mesh": mesh,
               "textures": retained + textures if layout_maps else 0,
-              "normals": retained + normals if normal is not None else 0}
+              "normals": retained + kept + normals if normal is not None else 0}
     parts = {"fixed": FIXED_BYTES, **stages, "peak": max(stages, key=stages.get)}
     return Estimate(int(FIXED_BYTES + max(stages.values())), triangles, vertices, size, tiles, maps, normal, parts)
 
