@@ -98,3 +98,55 @@ def irradiance_at(light_object, obj, sphere=None) -> float:
         light_position=tuple(matrix.translation), light_axis=tuple(matrix.col[2][:3]),
         spot_size=float(getattr(data, "spot_size", 0.785398)), spot_blend=float(getattr(data, "spot_blend", 0.15)),
         centre=tuple(centre), radius=radius)
+
+
+def _light_size(data) -> float:
+    """The size ``core.effects.soft_light_size`` speaks of: a sun's angle, a point's or spot's radius, an
+    area's side (a rectangle's or ellipse's smaller one, which bounds the penumbra across it)."""
+    if data.type == "SUN":
+        return float(data.angle)
+    if data.type == "AREA":
+        return float(min(data.size, data.size_y) if data.shape in ("RECTANGLE", "ELLIPSE") else data.size)
+    return float(data.shadow_soft_size)
+
+
+def soft_size(light_object, obj=None, material=None) -> tuple[float, float]:
+    """(its size now, the size whose penumbra on ``obj`` is as wide as the red scattering): the red width of
+    ``material``'s profile at its Scatter Scale (d'Eon skin at scale 1 without a skin material), the light's
+    distance to ``obj``'s centre (Blender units; a sun needs no object)."""
+    from ..core.effects import red_scatter_width_mm, soft_light_size
+    from ..core.profile import DEON_SKIN
+    from . import options as skin_options
+    from .surface import group_node, is_skin
+
+    profile, scale = DEON_SKIN, 1.0
+    if is_skin(material):
+        stored = skin_options.read(material)
+        profile = skin_options.profile_for(stored) if stored is not None else DEON_SKIN
+        group = group_node(material)
+        if group is not None and "Scatter Scale" in group.inputs:
+            scale = float(group.inputs["Scatter Scale"].default_value)
+    width = red_scatter_width_mm(profile.per_axis_sigma_mm()[0] * scale)
+    data = light_object.data
+    distance = 0.0
+    if data.type != "SUN":
+        if obj is None:
+            raise ValueError(f"a {data.type.lower()} light's size depends on its distance: give the skin object")
+        distance = (light_object.matrix_world.translation - bounding_sphere(obj)[0]).length
+    return _light_size(data), soft_light_size(data.type, distance, width)
+
+
+def set_light_size(light_object, size: float) -> None:
+    """Give ``light_object`` the size ``_light_size`` reads (an area rectangle keeps its aspect)."""
+    data = light_object.data
+    if data.type == "SUN":
+        data.angle = size
+    elif data.type == "AREA":
+        if data.shape in ("RECTANGLE", "ELLIPSE"):
+            smaller = min(data.size, data.size_y)
+            factor = size / smaller if smaller > 0 else None
+            data.size, data.size_y = (data.size * factor, data.size_y * factor) if factor else (size, size)
+        else:
+            data.size = size
+    else:
+        data.shadow_soft_size = size

@@ -41,6 +41,53 @@ SCATTER_HYSTERESIS = 0.2
 #: Rec. 709 luminance of a linear RGB colour (Blender's scene linear).
 LUMINANCE = (0.2126, 0.7152, 0.0722)
 
+#: The occluder-to-skin distance a softened light is sized for: the nose's shadow on the cheek (mm).
+NOSE_SHADOW_MM = 25.0
+#: EEVEE's 10-90 % penumbra width under a disc source of angular diameter theta is 0.49 h theta at an
+#: occluder h above the surface (measured, TECHNICAL.md "EEVEE's penumbra is geometric").
+PENUMBRA_10_90_PER_H_THETA = 0.49
+#: A Gaussian edge response's 10-90 % width is 2 x 1.2816 sigma (the normal distribution's 90 % quantile).
+GAUSSIAN_10_90_PER_SIGMA = 2.0 * 1.2815516
+#: Shadow rays a sample that make each sample's shadow fractional, so that the penumbra LUT can act.
+SOFT_SHADOW_RAYS = 2
+
+
+def red_scatter_width_mm(red_sigma_mm: float) -> float:
+    """The 10-90 % width (mm) of a shadow edge blurred by the red profile, taken as one Gaussian of the
+    profile's red per-axis spread (``Profile.per_axis_sigma_mm()[0]``; d'Eon skin: 1.18 mm -> 3.0 mm)."""
+    return GAUSSIAN_10_90_PER_SIGMA * float(red_sigma_mm)
+
+
+def soft_light_size(light_type: str, distance: float = 0.0, scatter_width_mm: float = 3.0,
+                    occluder_mm: float = NOSE_SHADOW_MM) -> float:
+    """The light size whose penumbra at the skin is as wide (10-90 %) as the red scattering.
+
+    A disc light of angular diameter theta, seen from an occluder h above the skin, casts a penumbra of
+    10-90 % width 0.49 h theta (EEVEE, measured), so theta = scatter_width / (0.49 h): h and the width in
+    mm, theta in radians, independent of scene units.  A sun's ``angle`` is theta itself (returned in
+    radians, at most pi, Blender's limit).  A point or spot light of radius R at ``distance`` D from the
+    object subtends theta = 2 atan(R / D): R = D tan(theta / 2) (``shadow_soft_size``, in D's units, Blender
+    units for the operator; D = 0 gives 0).  An area light of side s subtends about the same as a disc of
+    diameter s: s = 2 D tan(theta / 2).  ``ValueError`` for an unknown type, a negative or non-finite
+    distance or width, an occluder height <= 0, or a point/spot/area light that would have to fill a
+    half-sphere (theta >= pi).
+    """
+    for value, what in ((distance, "distance"), (scatter_width_mm, "scatter width")):
+        if not (math.isfinite(value) and value >= 0):
+            raise ValueError(f"the {what} must be finite and >= 0, got {value}")
+    if not (math.isfinite(occluder_mm) and occluder_mm > 0):
+        raise ValueError(f"the occluder's height must be finite and > 0 (mm), got {occluder_mm}")
+    theta = scatter_width_mm / (PENUMBRA_10_90_PER_H_THETA * occluder_mm)
+    if light_type == "SUN":
+        return min(theta, math.pi)
+    if light_type not in ("POINT", "SPOT", "AREA"):
+        raise ValueError(f"unknown light type {light_type!r}")
+    if theta >= math.pi:
+        raise ValueError(f"an occluder {occluder_mm:g} mm above the skin needs a light wider than a half-sphere")
+    radius = distance * math.tan(theta / 2)
+    return 2 * radius if light_type == "AREA" else radius
+
+
 EFFECTS = ("pre_integrated", "channel_normals", "curvature_texture", "shadows", "shadow_scatter", "transmission",
            "world_light", "specular_map", "bsdf_specular", "dithered")
 

@@ -231,5 +231,73 @@ class SKIN_SHADING_OT_add_aovs(bpy.types.Operator):
         return {"FINISHED"}
 
 
+class SKIN_SHADING_OT_soften_light(bpy.types.Operator):
+    """Make the chosen light large enough that its shadow edges on the skin are as wide as red light
+    scatters, so they can turn red (the effects plan never changes a light by itself)"""
+
+    bl_idname = "skin_shading.soften_light"
+    bl_label = "Soften Light for Skin"
+    bl_options = {"REGISTER", "UNDO"}
+
+    light: bpy.props.StringProperty(name="Light", description="The light to soften (empty: the active object)")
+    shadow_rays: bpy.props.BoolProperty(
+        name="Shadow Rays", default=False,
+        description="Also set the scene's EEVEE shadow rays to at least 2, so that each sample's shadow is "
+                    "fractional and the shadow-edge scattering can act")
+    # What execute set, for the redo panel (not an input).
+    result: bpy.props.StringProperty(options={"HIDDEN", "SKIP_SAVE"})
+
+    @staticmethod
+    def _light(context, name):
+        ob = bpy.data.objects.get(name) if name else context.active_object
+        return ob if ob is not None and ob.type == "LIGHT" else None
+
+    @classmethod
+    def poll(cls, context):
+        if cls._light(context, "") is not None:
+            return True
+        # The skin panel names the light (``light``) while the mesh is active.
+        obj = context.active_object
+        if obj is not None and obj.type == "MESH" and any(ob.type == "LIGHT" for ob in context.scene.objects):
+            return True
+        cls.poll_message_set("Choose a light: make a light the active object")
+        return False
+
+    def execute(self, context):
+        from ..blender.lights import set_light_size, soft_size
+
+        light = self._light(context, self.light)
+        if light is None:
+            self.report({"ERROR"}, f"'{self.light}' is not a light" if self.light else "The active object is not a light")
+            return {"CANCELLED"}
+        # The skin the penumbra falls on: the active mesh (the panel's), else a selected one.
+        meshes = [ob for ob in (context.active_object, *context.selected_objects) if ob is not None and ob.type == "MESH"]
+        obj = meshes[0] if meshes else None
+        try:
+            now, needed = soft_size(light, obj, obj.active_material if obj is not None else None)
+        except ValueError as ex:
+            self.report({"ERROR"}, str(ex))
+            return {"CANCELLED"}
+        size = max(now, needed)  # never harden a light that is already soft enough
+        set_light_size(light, size)
+        unit = "rad" if light.data.type == "SUN" else "units"
+        self.result = f"{light.name}: {size:.4g} {unit} (was {now:.4g})"
+        if self.shadow_rays:
+            eevee = context.scene.eevee
+            from ..core.effects import SOFT_SHADOW_RAYS
+
+            eevee.shadow_ray_count = max(eevee.shadow_ray_count, SOFT_SHADOW_RAYS)
+            self.result += f", {eevee.shadow_ray_count} shadow rays"
+        self.report({"INFO"}, self.result)
+        return {"FINISHED"}
+
+    def draw(self, context):
+        layout = self.layout
+        layout.prop(self, "light")
+        layout.prop(self, "shadow_rays")
+        if self.result:
+            layout.label(text=self.result, icon="LIGHT")
+
+
 CLASSES = (SKIN_SHADING_OT_apply_material, SKIN_SHADING_OT_add_aovs, SKIN_SHADING_OT_bake, SKIN_SHADING_OT_set_mm_per_unit,
-           SKIN_SHADING_OT_sync_lights)
+           SKIN_SHADING_OT_sync_lights, SKIN_SHADING_OT_soften_light)

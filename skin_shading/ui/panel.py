@@ -1,6 +1,7 @@
 """The Skin Shading panel in the material properties: the active material's skin."""
 
 import json
+import math
 
 import bpy
 
@@ -128,6 +129,7 @@ def _draw_skin(layout, context, material):
     box.label(text="What is simulated and why:")
     for line in json.loads(material.get("skin_shading_plan", "[]")):
         box.label(text=line, icon="CHECKBOX_HLT" if line.startswith("on") else "CHECKBOX_DEHLT")
+    _draw_hard_lights(box, context, material)
     row = box.row()
     row.operator("skin_shading.apply_material", text="Apply Again", icon="FILE_REFRESH").model = settings.model
     row.operator("skin_shading.sync_lights", icon="LIGHT")
@@ -135,6 +137,32 @@ def _draw_skin(layout, context, material):
     options = read_options(material)
     if options is not None and options.lut_path:
         box.label(text=f"LUT file: {options.lut_path}", icon="IMAGE_DATA")
+
+
+def _draw_hard_lights(box, context, material):
+    """For shadow-casting lights too hard for shadow edges to scatter: the size that would let them, and
+    Soften Light for Skin (the plan only says so; it never changes a light)."""
+    from ..blender import lights
+    from ..core.effects import SOFT_SHADOW_RAYS
+
+    obj = context.active_object
+    rays = int(getattr(context.scene.eevee, "shadow_ray_count", 1))
+    hard = []
+    for light in lights.lights_reaching(context.scene, obj):
+        if not lights.casts_shadow(light):
+            continue
+        now, needed = lights.soft_size(light, obj, material)
+        if now < 0.99 * needed:
+            hard.append((light, needed))
+    for light, needed in hard[:3]:
+        what = "angle" if light.data.type == "SUN" else ("side" if light.data.type == "AREA" else "radius")
+        value = f"{math.degrees(needed):.3g}°" if light.data.type == "SUN" else f"{needed:.3g}"
+        row = box.row()
+        row.label(text=f"{light.name}: {what} {value} would let shadow edges scatter", icon="LIGHT")
+        row.operator("skin_shading.soften_light", text="Soften").light = light.name
+    if rays < SOFT_SHADOW_RAYS:
+        box.label(text=f"The scene traces {rays} shadow ray a sample: {SOFT_SHADOW_RAYS}+ let edges scatter "
+                       "(Soften's Shadow Rays, or Render > Shadows > Rays)", icon="INFO")
 
 
 def _draw_bake(layout, context, obj, material):
