@@ -131,7 +131,8 @@ def soft_size(light_object, obj=None, material=None) -> tuple[float, float]:
     distance = 0.0
     if data.type != "SUN":
         if obj is None:
-            raise ValueError(f"a {data.type.lower()} light's size depends on its distance: give the skin object")
+            raise ValueError(f"a {data.type.lower()} light's size depends on its distance: "
+                             "give the skin object")
         distance = (light_object.matrix_world.translation - bounding_sphere(obj)[0]).length
     return _light_size(data), soft_light_size(data.type, distance, width)
 

@@ -83,7 +83,8 @@ def soft_light_size(light_type: str, distance: float = 0.0, scatter_width_mm: fl
     if light_type not in ("POINT", "SPOT", "AREA"):
         raise ValueError(f"unknown light type {light_type!r}")
     if theta >= math.pi:
-        raise ValueError(f"an occluder {occluder_mm:g} mm above the skin needs a light wider than a half-sphere")
+        raise ValueError(f"an occluder {occluder_mm:g} mm above the skin needs a light wider than "
+                         "a half-sphere")
     radius = distance * math.tan(theta / 2)
     return 2 * radius if light_type == "AREA" else radius
 

@@ -239,7 +239,8 @@ class SKIN_SHADING_OT_soften_light(bpy.types.Operator):
     bl_label = "Soften Light for Skin"
     bl_options = {"REGISTER", "UNDO"}
 
-    light: bpy.props.StringProperty(name="Light", description="The light to soften (empty: the active object)")
+    light: bpy.props.StringProperty(name="Light",
+                                    description="The light to soften (empty: the active object)")
     shadow_rays: bpy.props.BoolProperty(
         name="Shadow Rays", default=False,
         description="Also set the scene's EEVEE shadow rays to at least 2, so that each sample's shadow is "
@@ -268,10 +269,12 @@ class SKIN_SHADING_OT_soften_light(bpy.types.Operator):
 
         light = self._light(context, self.light)
         if light is None:
-            self.report({"ERROR"}, f"'{self.light}' is not a light" if self.light else "The active object is not a light")
+            self.report({"ERROR"}, f"'{self.light}' is not a light" if self.light
+                        else "The active object is not a light")
             return {"CANCELLED"}
         # The skin the penumbra falls on: the active mesh (the panel's), else a selected one.
-        meshes = [ob for ob in (context.active_object, *context.selected_objects) if ob is not None and ob.type == "MESH"]
+        meshes = [ob for ob in (context.active_object, *context.selected_objects)
+                  if ob is not None and ob.type == "MESH"]
         obj = meshes[0] if meshes else None
         try:
             now, needed = soft_size(light, obj, obj.active_material if obj is not None else None)
