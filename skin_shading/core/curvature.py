@@ -60,8 +60,9 @@ preconditioned by an aggregation multigrid built from the operator itself (:clas
 pairwise aggregation along strong couplings, Galerkin coarse operators, Jacobi smoothing, K-cycles
 at every second level, a dense inverse at a few hundred unknowns; the doubled-angle field's levels
 from the same aggregates, each member carrying its aggregate's frame; the cycle in single precision,
-the conjugate gradients in double: same iterations, 10-20 % less time at 1.7M triangles, results within
-2e-10 of the double-precision cycle's).  It converges to the same solution as an exact solve, to its
+the conjugate gradients in double: same iterations, results within 3e-10 of the double-precision
+cycle's; its matrices in a hybrid column layout, :meth:`_Level.single`: the 1.7M-triangle head's
+curvature 13.6 s against 16.4-20.0 s with reduceat over CSR rows).  It converges to the same solution as an exact solve, to its
 tolerance: each solve stops at |b - A u| <= 1e-4 |M u|
 (``_MG_RTOL``), the anisotropy's at 1e-4 of the smoothed H's scale (it is solved to the
 curvature's accuracy, not its own: on a sphere it is rounding noise and takes no iteration), and
@@ -751,7 +752,7 @@ class _Level:
     operator's, for the complex one) whose CSR structure is shared."""
 
     __slots__ = ("n", "eu", "ev", "off", "diag", "cols", "starts", "coef", "perm", "smooth", "dense", "blocks",
-                 "pcoef", "psmooth")
+                 "pcoef", "psmooth", "ell")
 
     def __init__(self, n, eu, ev, off, diag, like: "_Level | None" = None):
         self.n, self.eu, self.ev, self.off, self.diag = n, eu, ev, off, diag
@@ -777,14 +778,32 @@ class _Level:
         self.coef = self._scatter(off, None, diag)
         self.smooth = _MG_OMEGA / diag
         self.dense = None
-        self.pcoef = self.psmooth = None
+        self.pcoef = self.psmooth = self.ell = None
 
     def single(self) -> None:
         """Single-precision copies of the matrix and the smoother for the cycle (``papply``): the
         preconditioner needs no more than float32's 1e-7 for solves to ``_MG_RTOL``, and its products,
-        which are most of a solve's time, move a third less memory."""
+        which are most of a solve's time, move a third less memory.  The matrix is kept in a hybrid
+        layout: each row's first ``w`` entries (``w`` the median row length: 7 on a triangle mesh, the
+        vertex and its six neighbours) as ``w`` full-length columns, padded with zeros, the rest of the
+        longer rows in CSR.  A product is then ``w`` gathers and multiply-adds over whole arrays and a small
+        reduceat, 2-2.5x faster than reduceat over all of the entries (the 1.7M-triangle head's levels)."""
         self.pcoef = self.coef.astype(np.complex64 if self.coef.dtype.kind == "c" else np.float32)
         self.psmooth = self.smooth.astype(np.float32)
+        counts = np.diff(np.append(self.starts, len(self.cols)))
+        if self.n == 0 or len(self.cols) == 0:
+            return
+        width = int(np.median(counts))
+        rows = self.rows()
+        position = np.arange(len(self.cols)) - self.starts[rows]
+        head = position < width
+        cols = np.tile(np.arange(self.n, dtype=np.int64), (width, 1))  # padding: the row's own x, times 0
+        coef = np.zeros((width, self.n), dtype=self.pcoef.dtype)
+        cols[position[head], rows[head]] = self.cols[head]
+        coef[position[head], rows[head]] = self.pcoef[head]
+        tail = ~head
+        tail_rows, first = np.unique(rows[tail], return_index=True)
+        self.ell = (cols, coef, tail_rows, first, self.cols[tail], self.pcoef[tail])
 
     def _scatter(self, upper, lower, diag) -> np.ndarray:
         """[upper, lower, diag] put in CSR order (by ``perm``, without concatenating them); ``lower``
@@ -818,8 +837,16 @@ class _Level:
         return out
 
     def papply(self, x: np.ndarray) -> np.ndarray:
-        """A x in single precision (``x`` float32 or complex64), for the cycle."""
-        return self.apply(x, self.pcoef)
+        """A x in single precision (``x`` float32 or complex64), for the cycle (the layout of :meth:`single`)."""
+        if self.ell is None:
+            return self.apply(x, self.pcoef)
+        cols, coef, tail_rows, first, tail_cols, tail_coef = self.ell
+        out = coef[0] * x[cols[0]]
+        for j in range(1, len(cols)):
+            out += coef[j] * x[cols[j]]
+        if len(tail_rows):
+            out[tail_rows] += np.add.reduceat(x[tail_cols] * tail_coef, first)
+        return out
 
     def rows(self) -> np.ndarray:
         return np.repeat(np.arange(self.n, dtype=np.int64), np.diff(np.append(self.starts, len(self.cols))))
@@ -1041,7 +1068,7 @@ class _Multigrid:
             levels.append(_galerkin(L, C, ph, self.all_levels[k + 1]))
             if consume:
                 R = self.all_levels[k]
-                R.coef = R.off = R.perm = R.eu = R.ev = R.smooth = R.dense = R.pcoef = R.psmooth = None
+                R.coef = R.off = R.perm = R.eu = R.ev = R.smooth = R.dense = R.pcoef = R.psmooth = R.ell = None
                 L.perm = L.eu = L.ev = L.off = None
                 C.via = C.same = C.cross = C.flip = C.group = C.ceu = C.cev = None
             yield 1.0 - levels[-1].n / fine.n
@@ -1322,7 +1349,7 @@ class _HeatSystem:
         built from): for the last field, before its operator is built."""
         if self._mg is not None and self._mg.all_levels is not None:
             for L in self._mg.all_levels:
-                L.coef = L.off = L.smooth = L.dense = L.pcoef = L.psmooth = None
+                L.coef = L.off = L.smooth = L.dense = L.pcoef = L.psmooth = L.ell = None
 
     def release(self) -> None:
         """Drop the real hierarchy and the edge lists (both numberings): after the last field's
