@@ -900,12 +900,20 @@ def _normal_steps(arrays: MeshArrays, normal_source, normal_layout, blur_profile
             raster = yield from _caught_steps(uvraster.rasterize_steps(shifted, ntri[faces], (width, height),
                                                                        barycentrics=False),
                                               (low, low + 0.2 * (high - low)), result.notes)
-        island_map = np.where(raster.mask, islands[faces][np.maximum(raster.face, 0)], -1)
         mask = raster.mask
         yield low + 0.2 * (high - low), f"texel density of the normal map{where}"
-        density = uvraster.texel_density_mm(arrays.vertices_mm, shifted, arrays.triangles[faces], ntri[faces],
-                                            (width, height), raster=raster)
-        del raster
+        per_face = uvraster.face_density_mm(arrays.vertices_mm, shifted, arrays.triangles[faces], ntri[faces],
+                                            (width, height))
+        island_map = np.full(mask.shape, -1, dtype=np.int64)
+        density = np.zeros(mask.shape, dtype=np.float32)
+        face_islands = islands[faces]
+        for start in range(0, mask.size, 1 << 23):  # in pieces, a step each (8192^2: 67M texels)
+            covered = mask.reshape(-1)[start:start + (1 << 23)]
+            face = raster.face.reshape(-1)[start:start + (1 << 23)][covered]
+            island_map.reshape(-1)[start:start + (1 << 23)][covered] = face_islands[face]
+            density.reshape(-1)[start:start + (1 << 23)][covered] = per_face[face]
+            yield low + 0.2 * (high - low), f"texel density of the normal map{where}"
+        del raster, per_face, face_islands
         # 16-bit encoded maps out (half the memory of float32; finer than the half floats the store keeps).
         steps = normalmap.soften_steps(pixels, island_map, density, blur_profile, convention=settings.normal_convention,
                                        mask=mask, kernel=settings.normal_kernel, out_dtype=np.uint16)

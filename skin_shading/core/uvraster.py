@@ -539,6 +539,25 @@ def texel_density_mm(vertices_mm, uv, faces_xyz, faces_uv, size, raster=None) ->
         raster = rasterize(uv, faces_uv, (w, h), barycentrics=False)
     if not faces_uv.size:
         return np.zeros((h, w), dtype=np.float32)
+    density = _face_density(verts, uv, faces_xyz, faces_uv, w, h)
+    out = np.zeros((h, w), dtype=np.float32)
+    out[raster.mask] = density[raster.face[raster.mask]]
+    return out
+
+
+def face_density_mm(vertices_mm, uv, faces_xyz, faces_uv, size) -> np.ndarray:
+    """:func:`texel_density_mm` per face, (m,) float64 (0 where it is not finite): for a caller that fills
+    the texels itself (in pieces, between steps)."""
+    w, h = _check_size(size)
+    uv, faces_uv = _check_mesh(uv, faces_uv)
+    verts = np.asarray(vertices_mm, dtype=np.float64)
+    faces_xyz = np.asarray(faces_xyz).reshape(-1, 3).astype(np.int64)
+    if faces_xyz.shape != faces_uv.shape:
+        raise ValueError(f"faces_xyz {faces_xyz.shape} and faces_uv {faces_uv.shape} must match face by face")
+    return _face_density(verts, uv, faces_xyz, faces_uv, w, h)
+
+
+def _face_density(verts, uv, faces_xyz, faces_uv, w, h) -> np.ndarray:
     p = verts[faces_xyz]
     area3 = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
     t = uv[faces_uv] * np.array([w, h], dtype=np.float64)
@@ -547,9 +566,7 @@ def texel_density_mm(vertices_mm, uv, faces_xyz, faces_uv, size, raster=None) ->
     with np.errstate(divide="ignore", invalid="ignore"):
         density = np.sqrt(area3 / area_uv)
     density[~np.isfinite(density)] = 0.0
-    out = np.zeros((h, w), dtype=np.float32)
-    out[raster.mask] = density[raster.face[raster.mask]]
-    return out
+    return density
 
 
 _NEIGHBOURS = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx]
