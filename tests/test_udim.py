@@ -174,6 +174,9 @@ def test_udim_tiles_bake_as_the_same_islands_in_single_images(scene, bpy_module,
     udim_out.mkdir()
     result = bake.bake(head, _settings(out_dir=str(udim_out)), scene)
     assert result.tiles == [1001, 1002] and result.normal_tiles == [1001, 1002]
+    # Each stage's seconds lie in [0, the whole bake's] (a stage timer overwritten by a loop variable fails).
+    assert {"curvature", "thickness", "textures", "normals", "total"} <= set(result.seconds)
+    assert all(0.0 <= v <= result.seconds["total"] for v in result.seconds.values()), result.seconds
     record = json.loads(head[bake.BAKE_KEY])
     assert record["tiles"] == [1001, 1002] and record["normal_tiles"] == [1001, 1002]
     assert record["tile_faces"]["crossing"] == 0

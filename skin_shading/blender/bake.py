@@ -907,11 +907,12 @@ def _normal_steps(arrays: MeshArrays, normal_source, normal_layout, blur_profile
         island_map = np.full(mask.shape, -1, dtype=np.int64)
         density = np.zeros(mask.shape, dtype=np.float32)
         face_islands = islands[faces]
-        for start in range(0, mask.size, 1 << 23):  # in pieces, a step each (8192^2: 67M texels)
-            covered = mask.reshape(-1)[start:start + (1 << 23)]
-            face = raster.face.reshape(-1)[start:start + (1 << 23)][covered]
-            island_map.reshape(-1)[start:start + (1 << 23)][covered] = face_islands[face]
-            density.reshape(-1)[start:start + (1 << 23)][covered] = per_face[face]
+        for first in range(0, mask.size, 1 << 23):  # in pieces, a step each (8192^2: 67M texels)
+            piece = slice(first, first + (1 << 23))
+            covered = mask.reshape(-1)[piece]
+            face = raster.face.reshape(-1)[piece][covered]
+            island_map.reshape(-1)[piece][covered] = face_islands[face]
+            density.reshape(-1)[piece][covered] = per_face[face]
             yield low + 0.2 * (high - low), f"texel density of the normal map{where}"
         del raster, per_face, face_islands
         # 16-bit encoded maps out (half the memory of float32; finer than the half floats the store keeps).
