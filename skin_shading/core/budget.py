@@ -43,9 +43,9 @@ three rows from ``python -m skin_shading bench bake --scale``, their range over 
     1,697,664     64       curvature                           973         1117 (mesh)
     1,697,664   2048       curvature                           952         1117 (mesh)
     1,697,664     64       thickness                           742         1117 (mesh)
-    1,697,664   4096       curvature, normals, thickness  1280-1367         1573
+    1,697,664   4096       curvature, normals, thickness  1280-1380         1573
     1,697,664   4096 x 4   curvature, normals, thickness  1474-1629         1813
-    1,697,664   8192       normals (normal map 8192^2)    3922-3993         4373
+    1,697,664   8192       normals (normal map 8192^2)    3922-4053         4373
 
 Each constant is rounded up so that the estimate is above every measured bake (by 10-41 %; 51 % for a
 thickness-only bake of a large mesh, whose rays need less than the curvature).  They are to be measured
@@ -64,7 +64,7 @@ BYTES_PER_TRIANGLE = 520
 BYTES_PER_VERTEX = 240
 BYTES_PER_TRIANGLE_DIRECTION = 380
 #: Bytes per triangle the mesh stage leaves for the stages after it (the 1.7M-triangle head baked at
-#: 4096^2 with curvature, normals and thickness: 1280-1367 MiB, of which the textures' 54 bytes a texel).
+#: 4096^2 with curvature, normals and thickness: 1280-1380 MiB, of which the textures' 54 bytes a texel).
 RETAINED_BYTES_PER_TRIANGLE = 280
 #: Bytes per texel of the tile being baked, for the bake's UV layout when any per-vertex map is baked, and
 #: for each such map on top of it (the head at 1024^2 and 2048^2: curvature 108 and 234 MiB, thickness 238,
@@ -72,11 +72,11 @@ RETAINED_BYTES_PER_TRIANGLE = 280
 BYTES_PER_LAYOUT_TEXEL = 38
 BYTES_PER_MAP_TEXEL = {"curvature": 8, "curvature_direction": 16, "thickness": 8}
 #: Bytes per texel of every tile kept until the bake's end: the face per texel the normals reuse and the
-#: thickness statistics' texels (four 4096^2 tiles: 1474-1629 MiB against one's 1280-1367).
+#: thickness statistics' texels (four 4096^2 tiles: 1474-1629 MiB against one's 1280-1380).
 BYTES_PER_KEPT_TEXEL = 5
 #: Bytes per texel of the detailed normal map's tile being softened: the map read (float32 RGB), its island
 #: map and texel density, the pyramid softening's working set and its 16-bit outputs (normal maps of 1024^2
-#: and 2048^2: 131 and 283 MiB; 8192^2 for the 1.7M-triangle head: 3922-3993 MiB).
+#: and 2048^2: 131 and 283 MiB; 8192^2 for the 1.7M-triangle head: 3922-4053 MiB).
 BYTES_PER_NORMAL_TEXEL = 60
 #: Fixed overheads: the LUT (256^2), imports, OpenImageIO's buffers, the allocator's first arenas.
 FIXED_BYTES = 80 * 2**20
