@@ -28,6 +28,7 @@ import bpy
 from ..core import curvature as curvature_core
 from ..core import imagefile
 from ..core import lut as lut_core
+from ..core import steps as steps_core
 from ..core import udim
 from ..core.profile import DEON_SKIN
 from ..errors import SkinShadingError
@@ -133,12 +134,7 @@ class MeshArrays:
     def uv(self, name):
         """(uv (k, 2), triangle uv indices (m, 3)) for the UV map ``name``: loops deduplicated by vertex and UV
         (computed once per map and kept)."""
-        steps = self.uv_steps(name)
-        while True:
-            try:
-                next(steps)
-            except StopIteration as done:
-                return done.value
+        return steps_core.run(self.uv_steps(name))
 
     def uv_steps(self, name):
         """:meth:`uv` as a generator with a step between reading the corners and deduplicating them (at
@@ -474,12 +470,7 @@ def vertex_thickness(obj, arrays: MeshArrays, adaptive: bool = True):
     vertex of ``arrays``.  ``adaptive`` (default) casts seeds and predicts the rest where that holds
     (core.thickness, "Adaptive": within 0.2 mm + 5 % of the exact value where the thickness is smooth),
     else every vertex is cast (the exact path).  :func:`vertex_thickness_steps` run to its end."""
-    steps = vertex_thickness_steps(obj, arrays, adaptive)
-    while True:
-        try:
-            next(steps)
-        except StopIteration as stop:
-            return stop.value
+    return steps_core.run(vertex_thickness_steps(obj, arrays, adaptive))
 
 
 def vertex_thickness_steps(obj, arrays: MeshArrays, adaptive: bool = True, span=(0.0, 1.0)):
@@ -751,11 +742,21 @@ def _texture(per_uv, raster, sampled=None):
     return uvraster.dilate(texture, raster.mask, GUTTER_TEXELS)
 
 
+def _as_steps(steps, fraction, message):
+    """Each step of ``steps`` (a generator yielding anything) as the bake's (``fraction``, ``message``);
+    returns its value."""
+    while True:
+        try:
+            next(steps)
+        except StopIteration as done:
+            return done.value
+        yield fraction, message
+
+
 def _keep(store, key, tile, pixels, fraction, message):
     """Steps of ``store.put_steps``: the map written to the store's file band by band."""
     yield fraction, message
-    for _ in store.put_steps(key, tile, pixels):
-        yield fraction, message
+    yield from _as_steps(store.put_steps(key, tile, pixels), fraction, message)
 
 
 def _tile_raster_steps(uv, tri_uv, tile, faces, size):
@@ -940,14 +941,7 @@ def _compute_maps(obj, arrays: MeshArrays, settings: BakeSettings, smoothing_mm,
     tiled = {}
     if "normals" in settings.maps:
         yield 0.03, "reading the normal map"
-        steps = _normal_source_steps(obj, settings)
-        while True:
-            try:
-                next(steps)
-            except StopIteration as done:
-                normal_source = done.value
-                break
-            yield 0.03, "reading the normal map"
+        normal_source = yield from _as_steps(_normal_source_steps(obj, settings), 0.03, "reading the normal map")
     if per_vertex:
         yield 0.04, "UV layout: the corners' UVs"
         for name in (BAKE_UV_MAP, getattr(obj.data.uv_layers.active, "name", None)):

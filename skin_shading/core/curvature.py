@@ -156,6 +156,8 @@ import warnings
 
 import numpy as np
 
+from .steps import run as _run
+
 __all__ = [
     "MEASURES", "SADDLE_RULES", "CurvatureWarning", "PrincipalCurvatures", "curvature_stats",
     "decode_direction", "encode_direction", "light_doubled_angle", "lut_curvature", "principal_curvatures",
@@ -1448,13 +1450,6 @@ def _jacobi_operator(eu, ev, w, n, tau, diag, transport, complex_field):
     return apply
 
 
-def _run(gen):
-    """Drive a step generator to its end; its return value."""
-    while True:
-        try:
-            next(gen)
-        except StopIteration as stop:
-            return stop.value
 
 
 def _heat(values, p: _Prepared, edges, sigma, transport=None, *, system=None, scale=None, solver=None):

@@ -56,6 +56,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .steps import run as _run
+
 __all__ = [
     "SUPPORTED_EXTENSIONS",
     "ImageFileError",
@@ -179,13 +181,6 @@ def _atomic_write(path: Path, overwrite: bool, write_to) -> Path:
     return _run(_atomic_write_steps(path, overwrite, steps))
 
 
-def _run(steps):
-    """Run a generator to its end; its value."""
-    while True:
-        try:
-            next(steps)
-        except StopIteration as done:
-            return done.value
 
 
 def _atomic_write_steps(path: Path, overwrite: bool, write_steps):

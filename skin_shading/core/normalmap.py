@@ -72,6 +72,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .profile import DEON_SKIN, Profile
+from .steps import run as run_steps
 
 __all__ = [
     "CONVENTIONS",
@@ -1604,8 +1605,4 @@ def soften(normal_pixels, island, mm_per_texel, profile: Profile = DEON_SKIN, co
     steps = soften_steps(normal_pixels, island, mm_per_texel, profile, convention, mask, kernel=kernel,
                          max_sigma=max_sigma, level_ratio=level_ratio, fill_gutters=fill_gutters,
                          gutter_margin=gutter_margin, out_dtype=out_dtype, threads=threads)
-    while True:
-        try:
-            next(steps)
-        except StopIteration as done:
-            return done.value
+    return run_steps(steps)

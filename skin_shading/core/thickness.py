@@ -111,6 +111,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .steps import run as _run
+
 __all__ = [
     "LOCAL_CONE_DEG",
     "LOCAL_RAYS",
@@ -517,13 +519,6 @@ _SKIP_TURNED = True
 _ACCEPT = 1.0
 
 
-def _run(steps):
-    """Drive a generator of (fraction, message) steps to its end; its return value."""
-    while True:
-        try:
-            next(steps)
-        except StopIteration as stop:
-            return stop.value
 
 
 def thickness(vertices, triangles, normals=None, mm_per_unit: float = 1.0, cast=None, *,

@@ -47,6 +47,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .steps import run as _run
+
 __all__ = [
     "Raster",
     "bench",
@@ -177,13 +179,6 @@ def _texel_coords(uv, w, h):
     return px, py
 
 
-def _run(steps):
-    """Run a generator of progress steps to its end; its value."""
-    while True:
-        try:
-            next(steps)
-        except StopIteration as done:
-            return done.value
 
 
 #: Hits per step when they are counted and scattered into the images.
