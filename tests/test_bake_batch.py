@@ -257,6 +257,44 @@ FARM = textwrap.dedent("""
 """)
 
 
+# The frame the farm must render: the same bake and material made with the extension, in a fresh
+# process as the farm's is: rendered in the test's own process, after other files' tests on the same
+# worker, it once differed from the farm's frame by up to 0.77 in 6 % of the pixels on Blender 4.2.23
+# in CI, which the file run alone never reproduced (state from earlier tests, not the saved file).
+WITH_EXTENSION = textwrap.dedent("""
+    import os, sys
+    import bpy
+    from skin_shading.blender import bake, render
+    from skin_shading.blender.material import apply_skin_material
+    blend, frame = sys.argv[1], sys.argv[2]
+    bpy.ops.wm.open_mainfile(filepath=blend)
+    obj = bpy.data.objects["Skin"]
+    bake.bake(obj, bake.bake_settings_for(obj, size=64, maps=("curvature", "normals", "thickness"),
+                                          mm_per_unit=50.0), bpy.context.scene)
+    apply_skin_material(obj, "AUTO", scene=bpy.context.scene)
+    bpy.context.scene.render.filepath = frame
+    bpy.ops.render.render(write_still=True)
+    os._exit(0)
+""")
+
+
+def _render_with_extension(blend, frame, cwd):
+    script = cwd / "with_extension.py"
+    script.write_text(WITH_EXTENSION)
+    proc = subprocess.run([sys.executable, str(script), str(blend), str(frame)], cwd=cwd, capture_output=True,
+                          text=True, timeout=600, env={**os.environ, **ENV})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+
+
+def _load_frame(bpy, path):
+    image = bpy.data.images.load(str(path), check_existing=False)
+    width, height = image.size
+    pixels = np.empty(width * height * 4, dtype=np.float32)
+    image.pixels.foreach_get(pixels)
+    bpy.data.images.remove(image)
+    return pixels.reshape(height, width, 4)
+
+
 def _farm_render(blend, frame, cwd):
     script = cwd / "farm.py"
     script.write_text(FARM)
@@ -308,9 +346,6 @@ def test_saved_blend_renders_without_the_extension(bpy_module, tmp_path):
     """``--apply --save``: the .blend opened where the extension is not installed (scripts not trusted)
     needs none of it (no handlers, no custom nodes, no Python drivers, every image packed) and renders the
     frame the extension renders: not the missing-texture magenta, not black."""
-    from skin_shading.blender import bake, render
-    from skin_shading.blender.material import apply_skin_material
-
     bpy = bpy_module
     _skin_scene(bpy)
     source = tmp_path / "source.blend"
@@ -331,15 +366,8 @@ def test_saved_blend_renders_without_the_extension(bpy_module, tmp_path):
         assert info["packed"] or (info["source"] == "FILE" and info["file"]), (name, info)
 
     assert any("Curvature" in name for name in report["images"]) and any("Normal R" in n for n in report["images"])
-    farm = bpy.data.images.load(str(tmp_path / "farm.exr"))
-    pixels = np.array(farm.pixels[:], dtype=np.float32).reshape(128, 128, 4)
-    # The same bake and material here, with the extension: the frame the farm must render.
-    bpy.ops.wm.open_mainfile(filepath=str(source))
-    obj = bpy.data.objects["Skin"]
-    bake.bake(obj, bake.bake_settings_for(obj, size=64, maps=("curvature", "normals", "thickness"),
-                                          mm_per_unit=50.0), bpy.context.scene)
-    apply_skin_material(obj, "AUTO", scene=bpy.context.scene)
-    expected = render.render_pixels(bpy.context.scene)
+    _render_with_extension(source, tmp_path / "expected.exr", tmp_path)
+    pixels, expected = (_load_frame(bpy, tmp_path / name) for name in ("farm.exr", "expected.exr"))
     centre = pixels[64, 64, :3]
     assert centre[0] > 0.05, centre  # lit skin, not black
     assert not (centre[0] > 0.8 and centre[1] < 0.2 and centre[2] > 0.8), centre  # not magenta
