@@ -25,6 +25,8 @@ VALIDATE_JS = REPO / "tests" / "tools" / "gltf_validate.js"
 #: Installed by ./run setup (npm install --prefix .venv/node gltf-validator@<pinned>).
 VALIDATOR_PACKAGE = Path(os.environ.get("SKIN_GLTF_VALIDATOR") or REPO / ".venv" / "node" / "node_modules"
                          / "gltf-validator")
+MM_PER_UNIT = 5.0  # the bake's: the ellipsoid is 15 x 15 x 7.5 mm across (with OBJECT_SCALE), all of it
+OBJECT_SCALE = 1.5  # below VOLUME_MAX_MM thick, so no texel of the volume's thickness is clamped
 ROUGHNESS = 0.37  # set on the group, away from its default 0.45 and from glTF's default 1.0
 INTENSITY = 0.8  # the group's Specular Intensity: KHR_materials_specular's specularFactor
 QUANTUM = 1.0 / 65535.0  # 16-bit PNG
@@ -60,6 +62,12 @@ bumps = image("skin bumps", 32, normals * 0.5 + 0.5, True)
 bpy.ops.mesh.primitive_uv_sphere_add(radius=1.0, segments=32, ring_count=16)
 obj = bpy.context.active_object
 obj.name = "Head"
+# An ellipsoid (its thickness varies: 2 x 0.5 units through the poles, 2 units across the equator) on
+# a scaled object: the volume's thickness must come out in the mesh's own units.
+co = np.empty(len(obj.data.vertices) * 3)
+obj.data.vertices.foreach_get("co", co)
+obj.data.vertices.foreach_set("co", (co.reshape(-1, 3) * [1.0, 1.0, 0.5]).ravel())
+obj.scale = (args["object_scale"],) * 3
 bpy.ops.object.shade_smooth()
 source = bpy.data.materials.new("Skin Source")
 if bpy.app.version < (5, 0, 0):
@@ -81,9 +89,11 @@ bpy.context.view_layer.objects.active = obj
 import skin_shading
 from skin_shading.blender import bake, gltf
 from skin_shading.core import imagefile
+from skin_shading.core.profile import DEON_SKIN
 
 skin_shading.apply_skin_material(obj, "PRE_INTEGRATED")
-bake.bake(obj, bake.BakeSettings(size=32, mm_per_unit=20), scene)
+bake.bake(obj, bake.BakeSettings(size=32, mm_per_unit=args["mm_per_unit"],
+                                 maps=("curvature", "normals", "thickness")), scene)
 # A sphere's curvature is nearly constant, so the plan would use a constant: force the texture.
 skin_shading.apply_skin_material(obj, None, overrides={"curvature_texture": True})
 material = obj.active_material
@@ -100,15 +110,43 @@ def pixels(name, channels):
     return data.reshape(h, w, 4)[..., :channels]
 
 lut_name = f"Skin LUT · {material.name}"
+# Blender's MikkTSpace tangents of the mesh, per corner, with what identifies a glTF vertex.
+mesh = obj.data
+mesh.calc_tangents()
+corners = len(mesh.loops)
+def corner_array(collection, name, width):
+    data = np.empty(corners * width, dtype=np.float64)
+    collection.foreach_get(name, data)
+    return data.reshape(corners, width)
+vertex_of = corner_array(mesh.loops, "vertex_index", 1)[:, 0].astype(int)
+co = np.empty(len(mesh.vertices) * 3)
+mesh.vertices.foreach_get("co", co)
 np.savez(out / "expected.npz", curvature=pixels(record["curvature_image"], 1), lut=pixels(lut_name, 3),
-         albedo=pixels(albedo.name, 3),
+         albedo=pixels(albedo.name, 3), thickness=pixels(record["thickness_image"], 1),
+         corner_position=co.reshape(-1, 3)[vertex_of], corner_normal=corner_array(mesh.loops, "normal", 3),
+         corner_uv=corner_array(mesh.uv_layers.active.data, "uv", 2),
+         corner_tangent=corner_array(mesh.loops, "tangent", 3),
+         corner_sign=corner_array(mesh.loops, "bitangent_sign", 1)[:, 0],
          **{c: pixels(n, 3) for c, n in zip(("red", "green", "blue"), record["normal_images"])})
+mesh.free_tangents()
+
+# The scene's camera: the viewer starts from it.
+bpy.ops.object.camera_add(location=(0.3, -7.0, 0.5), rotation=(1.5, 0.0, 0.05))
+camera = bpy.context.active_object
+camera.data.lens = 70.0
+scene.camera = camera
+scene.render.resolution_x, scene.render.resolution_y = 640, 480
+bpy.context.view_layer.objects.active = obj
 outputs = lambda: {n.name: [n.is_active_output, n.target] for n in material.node_tree.nodes if n.type == "OUTPUT_MATERIAL"}
 expected = {"material": material.name, "albedo": albedo.name, "normal": bumps.name,
             "curvature_node": material.node_tree.nodes["Skin Curvature"].type,
             "bake_min_radius_mm": record["min_radius_mm"], "normal_convention": record["normal_convention"],
             "lut_size": list(bpy.data.images[lut_name].size),
-            "options_min_radius_mm": json.loads(material["skin_shading_options"])["min_radius_mm"]}
+            "options_min_radius_mm": json.loads(material["skin_shading_options"])["min_radius_mm"],
+            "mm_per_unit": record["mm_per_unit"], "thickness_encoding": record.get("thickness_encoding"),
+            "camera": {"angle_x": camera.data.angle_x, "sensor_fit": camera.data.sensor_fit,
+                       "location": list(camera.matrix_world.translation), "lens": camera.data.lens},
+            "profile_mean_mm": [float(v) for v in DEON_SKIN.mean_distance_mm()]}
 
 # The extension enabled, as after installing it: the exporter asks enabled add-ons for its hook.
 addon = bpy.context.preferences.addons.new()
@@ -156,7 +194,7 @@ material.node_tree.nodes["Skin Output Cycles"].is_active_output = True
 bpy.context.preferences.addons.remove(addon)
 (out / "separate").mkdir()
 try:
-    report = gltf.export_gltf(out / "separate" / "head.gltf", [obj], maps_format="exr")
+    report = gltf.export_gltf(out / "separate" / "head.gltf", [obj, camera], maps_format="exr")
     files, error = report.files, None
 except Exception as ex:
     files, error = None, repr(ex)
@@ -181,6 +219,25 @@ except Exception as ex:
 imagefile.write_image = real_write
 expected["failing"] = {"error": error, "calls": len(calls), "files": sorted(p.name for p in (out / "failing").iterdir())}
 
+# The thickness map as the bake stores it from now on (a branch changes it): the code exp(-d / 4 mm),
+# 0 where no ray hit, and the record saying so.  The export writes what the record says.
+thickness_image = bpy.data.images[record["thickness_image"]]
+w, h = thickness_image.size
+mm = np.empty(w * h * 4, dtype=np.float32)
+thickness_image.pixels.foreach_get(mm)
+code = np.where(mm >= 100.0, 0.0, np.exp(-np.maximum(mm, 0.0) / 4.0)).astype(np.float32)
+code[3::4] = 1.0
+thickness_image.pixels.foreach_set(code)
+obj["skin_shading_bake"] = json.dumps({**record, "thickness_encoding": "exp(-d/4mm)"})
+(out / "code").mkdir()
+try:
+    report = gltf.export_gltf(out / "code" / "head.glb", [obj, camera])
+    expected["code"] = {"files": report.files, "warnings": report.warnings, "error": None}
+except Exception as ex:
+    expected["code"] = {"error": repr(ex)}
+thickness_image.pixels.foreach_set(mm)
+obj["skin_shading_bake"] = json.dumps(record)
+
 (out / "expected.json").write_text(json.dumps(expected, indent=1))
 sys.stdout.flush()
 os._exit(0)  # skip the interpreter teardown that crashes the bpy 4.2 module after the exporter ran
@@ -201,7 +258,8 @@ def _glb_json(path: Path) -> dict:
 def exported(bpy_module, tmp_path_factory):
     """Runs EXPORT_SCRIPT once: {out folder, expected values, expected pixels}."""
     out = tmp_path_factory.mktemp("gltf")
-    args = {"repo": str(REPO), "out": str(out), "roughness": ROUGHNESS, "intensity": INTENSITY}
+    args = {"repo": str(REPO), "out": str(out), "roughness": ROUGHNESS, "intensity": INTENSITY,
+            "mm_per_unit": MM_PER_UNIT, "object_scale": OBJECT_SCALE}
     proc = subprocess.run([sys.executable, "-c", EXPORT_SCRIPT, json.dumps(args)], capture_output=True, text=True,
                           timeout=600, env={**os.environ, "PYTHONPATH": str(REPO)})
     assert proc.returncode == 0 and (out / "expected.json").is_file(), proc.stdout[-4000:] + proc.stderr[-4000:]
@@ -307,7 +365,7 @@ def test_skin_maps_travel_as_sidecars(exported, bpy_module):
 
     out, expected, pixels = exported["out"] / "main", exported["expected"], exported["pixels"]
     extras = _glb_json(out / "head.glb")["materials"][0]["extras"]["skin_shading"]
-    assert extras["version"] == 1 and extras["model"] == "PRE_INTEGRATED"
+    assert extras["version"] == 2 and extras["model"] == "PRE_INTEGRATED"
     assert extras["scatter_scale"] == 1.0 and extras["profile"]["preset"] == "DEON"
     assert extras["controls"]["Specular Roughness"] == pytest.approx(ROUGHNESS)
     assert extras["files"]["format"] == "png16"
@@ -336,7 +394,8 @@ def test_skin_maps_travel_as_sidecars(exported, bpy_module):
     assert data.shape == pixels["lut"].shape == (height, width, 3)
     np.testing.assert_allclose(data, pixels["lut"], atol=QUANTUM, rtol=0)
 
-    named = {curvature["uri"], lut["uri"], extras["shadow_lut"]["uri"], *(softened[c] for c in ("red", "green", "blue"))}
+    named = {curvature["uri"], lut["uri"], extras["shadow_lut"]["uri"], extras["thickness"]["uri"],
+             *(softened[c] for c in ("red", "green", "blue"))}
     assert named <= {p.name for p in out.iterdir()}
     assert sorted(Path(p).name for p in expected["main_report"]["files"]) == sorted(named)
 
@@ -381,7 +440,7 @@ def test_export_gltf_separate_exr(exported, bpy_module):
     assert extras["files"]["format"] == "exr" and extras["lut"]["uri"].endswith(".exr")
     np.testing.assert_array_equal(_read(bpy_module, out / extras["lut"]["uri"]), pixels["lut"])
     np.testing.assert_array_equal(_read(bpy_module, out / extras["curvature"]["uri"]), pixels["curvature"])
-    assert len(separate["files"]) == 6
+    assert len(separate["files"]) == 7  # six maps and the thickness
 
 
 def test_failed_sidecar_leaves_no_dangling_names(exported):
@@ -391,6 +450,194 @@ def test_failed_sidecar_leaves_no_dangling_names(exported):
     material = _glb_json(exported["out"] / "failing" / "head.glb")["materials"][0]
     assert "skin_shading" not in (material.get("extras") or {})
     assert material["pbrMetallicRoughness"]["roughnessFactor"] == pytest.approx(ROUGHNESS, abs=1e-6)
+
+
+# -- schema 2: thickness, the standard volume, tangents, the camera ----------------------------------
+
+#: Every key of schema 1 (the module docstring of PR 25's gltf.py), by section: schema 2 keeps them all.
+SCHEMA_1_KEYS = {
+    None: {"version", "model", "specular_model", "scatter_scale", "profile", "controls", "files", "curvature",
+           "softened_normals", "lut", "shadow_lut"},
+    "profile": {"preset", "name", "variances_mm2", "weights_rgb", "mean_distance_mm"},
+    "files": {"format", "colorspace", "row_order"},
+    "curvature": {"uri", "encoding", "decode", "min_radius_mm", "texCoord", "uv_map", "material_uses", "channels"},
+    "softened_normals": {"red", "green", "blue", "space", "convention", "encoding", "texCoord", "uv_map"},
+    "lut": {"uri", "model", "axes", "channels", "lookup", "row_order"},
+    "shadow_lut": {"uri", "axes", "channels", "row_order"},
+}
+#: The code the test writes in EXPORT_SCRIPT for the new bakes (c = exp(-d / 4 mm)).
+CODE_ENCODING, CODE_MM = "exp(-d/4mm)", 4.0
+NO_HIT_MM = 100.0
+VOLUME_MAX_MM = 20.0  # gltf.VOLUME_MAX_MM: the clamp the module docstring states
+BYTE = 1.0 / 255.0  # 8-bit PNG
+
+
+def _extras(path: Path) -> dict:
+    return _glb_json(path)["materials"][0]["extras"]["skin_shading"]
+
+
+def test_schema_1_keys_are_kept(exported):
+    """A schema 1 reader finds every key it knows, with the same kind of value, in a schema 2 block."""
+    for name in ("main/head.glb", "code/head.glb"):
+        extras = _extras(exported["out"] / name)
+        assert extras["version"] == 2
+        for section, keys in SCHEMA_1_KEYS.items():
+            block = extras if section is None else extras[section]
+            assert keys <= set(block), (name, section, sorted(keys - set(block)))
+        assert isinstance(extras["curvature"]["min_radius_mm"], float) and extras["files"]["format"] == "png16"
+        assert extras["curvature"]["encoding"] == "s = clamp(curvature_per_mm * r_min, 0, 1)"
+
+
+def _decode_thickness(texels, entry):
+    """d in mm from the sidecar's texels, as the entry says (the decode a reader does; not the module's)."""
+    if entry["encoding"] == "mm":
+        return texels.astype(np.float64)
+    c = texels.astype(np.float64)
+    with np.errstate(divide="ignore"):
+        return np.where(c > 0, np.minimum(-entry["code_mm"] * np.log(np.maximum(c, 1e-300)), entry["no_hit_mm"]),
+                        entry["no_hit_mm"])
+
+
+def test_thickness_sidecar_decodes_to_the_baked_thickness(exported, bpy_module):
+    """The thickness sidecar holds what the bake's record says: millimetres as float EXR (this branch's
+    bake), or the code exp(-d / 4 mm) as 16-bit PNG (the bake being merged); decoded as its entry says,
+    both give the baked thickness."""
+    baked = exported["pixels"]["thickness"][..., 0].astype(np.float64)
+    assert exported["expected"]["thickness_encoding"] is None  # this branch's bake: an "mm" map
+    assert np.ptp(baked[baked > 0]) > 1.0  # the ellipsoid's thickness varies by millimetres
+    for name, encoding, suffix in (("main", "mm", ".exr"), ("code", CODE_ENCODING, ".png")):
+        entry = _extras(exported["out"] / name / "head.glb")["thickness"]
+        assert entry["encoding"] == encoding and entry["no_hit_mm"] == NO_HIT_MM, entry
+        assert entry["code_mm"] == (None if encoding == "mm" else CODE_MM)
+        assert entry["uri"] == f"head_Head_Skin_thickness{suffix}" and entry["texCoord"] == 0
+        assert entry["format"] == ("exr" if encoding == "mm" else "png16")
+        texels = _read(bpy_module, exported["out"] / name / entry["uri"])[..., 0]
+        got = _decode_thickness(texels, entry)
+        assert got.shape == baked.shape
+        if encoding == "mm":  # float32 written as float32
+            np.testing.assert_array_equal(got, baked)
+        else:  # c in 16 bits (half a step 0.5/65535 off at most): d = -d0 ln c moves by d0 * step / c
+            c = np.exp(-baked / CODE_MM)
+            bound = CODE_MM * (0.5 * QUANTUM) / np.maximum(c - 0.5 * QUANTUM, 1e-300) + 1e-9
+            assert np.all(np.abs(got - baked) <= bound), float(np.max(np.abs(got - baked) - bound))
+    code = exported["expected"]["code"]
+    assert code["error"] is None and len(code["files"]) == 7, code
+
+
+def _glb_chunks(path: Path):
+    data = path.read_bytes()
+    json_length = struct.unpack_from("<I", data, 12)[0]
+    gltf = json.loads(data[20:20 + json_length])
+    bin_length = struct.unpack_from("<I", data, 20 + json_length)[0]
+    return gltf, data[28 + json_length:28 + json_length + bin_length]
+
+
+def _accessor(gltf, binary, index) -> np.ndarray:
+    """A float accessor of a .glb as (count, components) float64."""
+    accessor = gltf["accessors"][index]
+    assert accessor["componentType"] == 5126 and "sparse" not in accessor, accessor  # FLOAT
+    width = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}[accessor["type"]]
+    view = gltf["bufferViews"][accessor["bufferView"]]
+    stride = view.get("byteStride", 4 * width)
+    start = view.get("byteOffset", 0) + accessor.get("byteOffset", 0)
+    rows = [np.frombuffer(binary, dtype="<f4", count=width, offset=start + i * stride)
+            for i in range(accessor["count"])]
+    return np.array(rows, dtype=np.float64)
+
+
+def test_volume_thickness_is_in_local_units(exported, bpy_module, tmp_path):
+    """KHR_materials_volume: thicknessFactor x the thickness texture's G is the baked thickness (world
+    mm) in the mesh's local units, mm / (mm per unit x the object's scale), for either encoding of the
+    map; the attenuation makes exp(-d / l_c) with l_c the profile's mean distance per channel; the
+    diffuse transmission's colour is the albedo texture; both extensions used, neither required."""
+    baked = exported["pixels"]["thickness"][..., 0].astype(np.float64)
+    assert baked.max() < VOLUME_MAX_MM  # no texel clamped: every one shows the conversion
+    expected_local = baked / (MM_PER_UNIT * OBJECT_SCALE)
+    lengths = np.array(exported["expected"]["profile_mean_mm"])  # Scatter Scale 1
+    for name in ("main", "code"):
+        path = exported["out"] / name / "head.glb"
+        gltf, binary = _glb_chunks(path)
+        assert gltf["nodes"][[n for n in range(len(gltf["nodes"])) if "mesh" in gltf["nodes"][n]][0]]["scale"] \
+            == pytest.approx([OBJECT_SCALE] * 3)  # the scale stays on the node: the mesh is in local units
+        material = gltf["materials"][0]
+        volume = material["extensions"]["KHR_materials_volume"]
+        png = tmp_path / f"{name}_volume.png"
+        png.write_bytes(_glb_image(path, gltf, volume["thicknessTexture"]))
+        texture = _read(bpy_module, png)
+        green = texture[..., 1] if texture.shape[2] >= 3 else texture[..., 0]  # a grey PNG reads as RGB
+        got = volume["thicknessFactor"] * green.astype(np.float64)
+        # 8 bits over the factor: half a step, plus float32's rounding of the factor
+        bound = volume["thicknessFactor"] * (0.5 * BYTE) + 1e-6
+        assert got.shape == expected_local.shape
+        assert np.all(np.abs(got - expected_local) <= bound), (name, float(np.max(np.abs(got - expected_local))))
+        assert volume["thicknessTexture"].get("texCoord", 0) == 0
+        assert volume["attenuationDistance"] == pytest.approx(lengths.max() / MM_PER_UNIT, rel=1e-6)
+        assert volume["attenuationColor"] == pytest.approx(np.exp(-lengths.max() / lengths), rel=1e-6)
+        through = material["extensions"]["KHR_materials_diffuse_transmission"]
+        assert 0.0 < through["diffuseTransmissionFactor"] <= 1.0
+        base = material["pbrMetallicRoughness"]["baseColorTexture"]
+        assert through["diffuseTransmissionColorTexture"]["index"] == base["index"]
+        assert {"KHR_materials_volume", "KHR_materials_diffuse_transmission"} <= set(gltf["extensionsUsed"])
+        assert not {"KHR_materials_volume", "KHR_materials_diffuse_transmission"} & set(
+            gltf.get("extensionsRequired", []))
+
+
+def _blender_to_gltf(v):
+    """Blender's Z-up axes to glTF's Y-up (the exporter's default): (x, y, z) -> (x, z, -y)."""
+    v = np.asarray(v, dtype=np.float64)
+    return np.stack([v[..., 0], v[..., 2], -v[..., 1]], axis=-1)
+
+
+def test_tangents_are_blender_mikktspace(exported):
+    """export_gltf writes the TANGENT attribute, and it is Blender's MikkTSpace (mesh.calc_tangents(),
+    the frame EEVEE shades the normal maps in) at every vertex: xyz in glTF's axes, w the bitangent sign.
+    File > Export without tangents logs a warning."""
+    pixels = exported["pixels"]
+    gltf, binary = _glb_chunks(exported["out"] / "code" / "head.glb")
+    primitive = next(m for m in gltf["meshes"])["primitives"][0]
+    assert "TANGENT" in primitive["attributes"], primitive["attributes"]
+    position = _accessor(gltf, binary, primitive["attributes"]["POSITION"])
+    normal = _accessor(gltf, binary, primitive["attributes"]["NORMAL"])
+    uv = _accessor(gltf, binary, primitive["attributes"]["TEXCOORD_0"])
+    tangent = _accessor(gltf, binary, primitive["attributes"]["TANGENT"])
+    corner_position = _blender_to_gltf(pixels["corner_position"])
+    corner_normal = _blender_to_gltf(pixels["corner_normal"])
+    corner_uv = np.stack([pixels["corner_uv"][:, 0], 1.0 - pixels["corner_uv"][:, 1]], axis=1)  # V flipped
+    corner_tangent = np.concatenate([_blender_to_gltf(pixels["corner_tangent"]), pixels["corner_sign"][:, None]],
+                                    axis=1)
+    # The exporter rounds normals and tangents to 4 decimals (io_scene_gltf2's ROUNDING_DIGIT), then
+    # normalises: each component moves by at most 5e-5 (the rounding) + sqrt(3) x 5e-5 (the length's
+    # change), plus float32 storage (1e-6 covers a few ulps of 1).  Positions and UVs are float32 as read.
+    rounded = 5e-5 * (1.0 + np.sqrt(3.0)) + 1e-6
+    same = 1e-6
+    worst = 0.0
+    for i in range(len(position)):
+        match = ((np.abs(corner_position - position[i]).max(axis=1) <= same)
+                 & (np.abs(corner_uv - uv[i]).max(axis=1) <= same)
+                 & (np.abs(corner_normal - normal[i]).max(axis=1) <= rounded))
+        assert match.any(), i  # every vertex is some corner of the mesh
+        worst = max(worst, float(np.abs(corner_tangent[match] - tangent[i]).max(axis=1).min()))
+    assert worst <= rounded, worst
+    assert len(position) > 100 and set(tangent[:, 3]) <= {-1.0, 1.0}
+    assert any("tangents" in w for w in exported["expected"]["main_report"]["warnings"])  # bpy.ops without them
+    assert not any("tangents" in w for w in exported["expected"]["code"]["warnings"])
+
+
+def test_camera_is_exported(exported):
+    """export_gltf exports the scene camera: the viewer starts from it (glTF's yfov from Blender's
+    horizontal angle at the render's 640 x 480, its position in glTF's axes)."""
+    camera = exported["expected"]["camera"]
+    assert camera["sensor_fit"] == "AUTO"  # the wider side (width here) takes the angle
+    for name in ("code/head.glb", "separate/head.gltf"):
+        path = exported["out"] / name
+        gltf = _glb_json(path) if path.suffix == ".glb" else json.loads(path.read_text())
+        assert len(gltf.get("cameras", [])) == 1, name
+        perspective = gltf["cameras"][0]["perspective"]
+        assert perspective["yfov"] == pytest.approx(2 * np.arctan(np.tan(camera["angle_x"] / 2) * 480 / 640), rel=1e-5)
+        assert perspective["aspectRatio"] == pytest.approx(640 / 480, rel=1e-5)
+        node = next(n for n in gltf["nodes"] if "camera" in n or any("camera" in gltf["nodes"][c]
+                                                                      for c in n.get("children", [])))
+        assert node["translation"] == pytest.approx(_blender_to_gltf(camera["location"]).tolist(), abs=1e-5)
 
 
 @pytest.fixture(scope="session")
@@ -416,7 +663,7 @@ def gltf_validator():
     return validate
 
 
-@pytest.mark.parametrize("name", ["main/head.glb", "eevee/head.glb", "separate/head.gltf"])
+@pytest.mark.parametrize("name", ["main/head.glb", "eevee/head.glb", "separate/head.gltf", "code/head.glb"])
 def test_khronos_validator(exported, gltf_validator, name):
     report = gltf_validator(exported["out"] / name)
     issues = report["issues"]
@@ -426,4 +673,5 @@ def test_khronos_validator(exported, gltf_validator, name):
         print(f"  {message['severity']} {message['code']} {message.get('pointer', '')}: {message['message']}")
     errors = [m for m in issues["messages"] if m["severity"] == 0]
     assert issues["numErrors"] == 0, errors
-    assert {"KHR_materials_specular", "KHR_materials_ior"} <= set(report["info"].get("extensionsUsed", []))
+    assert {"KHR_materials_specular", "KHR_materials_ior", "KHR_materials_volume",
+            "KHR_materials_diffuse_transmission"} <= set(report["info"].get("extensionsUsed", []))

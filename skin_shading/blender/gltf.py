@@ -42,13 +42,15 @@ For every skin material (``material["skin_shading_model"]``) the hook:
   by one documented ``extras["skin_shading"]`` object, below; the user's own custom properties stay;
 * writes the skin's maps as sidecar files beside the .glb / .gltf and names them in the extras.
 
-``extras["skin_shading"]`` (schema version 1)
+``extras["skin_shading"]`` (schema version 2)
 ---------------------------------------------
 Written for every skin material, whatever the exporter's "Custom Properties" option says (the maps
-are what this extension exports).  Keys whose map the material lacks are left out::
+are what this extension exports).  Keys whose map the material lacks are left out.  Version 2 is
+version 1 with the ``thickness`` section added: every key of version 1 is kept as it was, so a
+reader of version 1 reads a version 2 block unchanged::
 
     {
-      "version": 1,
+      "version": 2,
       "model": "PRE_INTEGRATED" | "WRAP",          # material["skin_shading_model"]
       "specular_model": "PHYSICAL" | "PAPER",
       "scatter_scale": 1.0,                         # the group's Scatter Scale (profile width factor k)
@@ -78,8 +80,49 @@ are what this extension exports).  Keys whose map the material lacks are left ou
         "lookup": "...",                            # with the Scatter Scale
         "row_order": "..."
       },
-      "shadow_lut": {"uri": ..., "axes": {...}}     # Penner's penumbra LUT, when shadows scatter
+      "shadow_lut": {"uri": ..., "axes": {...}},    # Penner's penumbra LUT, when shadows scatter
+      "thickness": {                                # version 2: the bake's thickness map, when it has one
+        "uri": "<stem>_<material>_thickness.exr",   # single channel (R)
+        "encoding": "mm" | "exp(-d/4mm)",           # the bake record's thickness_encoding ("mm" without one)
+        "code_mm": null | 4.0,                      # d0 of the code c = exp(-d / d0)
+        "no_hit_mm": 100.0,                         # what a ray that left the mesh reads
+        "decode": "...",                            # d (mm) from the texel, per encoding
+        "format": "exr" | "png16",                  # "mm" is float EXR whatever maps_format says
+        "texCoord": 0, "uv_map": "UVMap", "channels": "R",
+        "material_uses": "texture" | "none"         # whether the material's transmission reads it now
+      }
     }
+
+Encoding "mm": the texel is the thickness d in mm through the mesh along the inward normal (100 =
+no hit or 100 mm and more), written as float EXR.  Encoding "exp(-d/4mm)": the texel is
+c = exp(-d / code_mm) in [0, 1] (0 = no hit), written like the other [0, 1] maps; d = -code_mm ln c.
+
+Standard fields for engines (version 2)
+---------------------------------------
+A skin material whose bake has a thickness map also gets two Khronos extensions (in
+``extensionsUsed``, never ``extensionsRequired``: an engine without them still shows the PBR part):
+
+* ``KHR_materials_volume``: ``thicknessTexture`` (a texture embedded in the glTF, 8-bit greyscale PNG,
+  so its G channel reads the value) holds min(d, VOLUME_MAX_MM) / VOLUME_MAX_MM, and ``thicknessFactor``
+  is VOLUME_MAX_MM converted to the mesh's local units: mm / (mm per unit x the object's world scale);
+  G x thicknessFactor is the baked thickness in the mesh's coordinates, as the extension defines it.
+  No hit (and anything thicker) is clamped to VOLUME_MAX_MM.  ``attenuationColor`` and
+  ``attenuationDistance`` (world units, as the extension defines it) make the volume's Beer-Lambert
+  transmittance exp(-d / l_c) per channel, with l_c the profile's mean distance per channel times the
+  Scatter Scale: attenuationDistance = max(l_c), attenuationColor_c = exp(-max(l) / l_c).  An
+  approximation of the material's transmittance T(d) (docs/gltf.md compares them).
+* ``KHR_materials_diffuse_transmission``: ``diffuseTransmissionFactor`` DIFFUSE_TRANSMISSION_FACTOR
+  and ``diffuseTransmissionColorTexture`` the albedo (the base colour texture; else the colour factor
+  is the constant albedo).  Approximate: the material adds the light through thin parts to the
+  diffuse light (T(d) x the back's irradiance x albedo), while the extension moves that share of the
+  diffuse light from reflection to transmission (docs/gltf.md).
+
+Tangents and camera (version 2)
+-------------------------------
+The softened normals and the normal map are tangent-space maps in Blender's MikkTSpace frame, the
+one EEVEE shades with: ``export_gltf`` exports the mesh's ``TANGENT`` attribute (``export_tangents``)
+and the scene's cameras (``export_cameras``) by default; from File > Export tick Data > Mesh >
+Tangents and Include > Cameras (the export's log warns when a skin material goes out without tangents).
 
 The pixel files are 16-bit PNG (value = code / 65535) by default, or float32 EXR
 (``export_gltf(..., maps_format="exr")``), linear Non-Color data (no sRGB transfer), the top row
@@ -116,10 +159,19 @@ from ..core import lut as lut_core
 from ..errors import SkinShadingError
 from . import images, surface
 from . import options as options_module
+from . import transmission as transmission_module
 
 #: The key of the material's extras.
 EXTRAS_KEY = "skin_shading"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+#: What the thickness map reads where its ray left the mesh (core.thickness.NO_HIT_MM), mm.
+NO_HIT_MM = 100.0
+#: KHR_materials_volume's thickness is clamped here (mm): beyond it the volume's red transmittance
+#: exp(-d / l) is below 1/255 for any diffusion length l up to 3.6 mm (d'Eon's skin: l = 1.12 mm, up to a
+#: Scatter Scale of 3), so a thicker part looks the same; an 8-bit texel over 0..20 mm steps by 0.08 mm.
+VOLUME_MAX_MM = 20.0
+#: KHR_materials_diffuse_transmission's factor: the share of the diffuse light sent through (docs/gltf.md).
+DIFFUSE_TRANSMISSION_FACTOR = 0.25
 #: File attribute marking a sidecar this module wrote (JSON: gltf, material, map).
 SIDECAR_MARK = "skin_shading:gltf_sidecar"
 MAPS_FORMATS = {"png": (".png", "png16"), "exr": (".exr", "exr")}
@@ -134,6 +186,8 @@ CURVATURE_ENCODING = "s = clamp(curvature_per_mm * r_min, 0, 1)"
 COLORSPACE = "Non-Color data: linear values, no sRGB transfer"
 FILE_ROWS = ("image files store the top row first; the maps are sampled with the glTF texture coordinates "
              "like the material's textures")
+THICKNESS_DECODE = {"mm": "d_mm = texel (no_hit_mm where the ray left the mesh)",
+                    "code": "d_mm = -code_mm * ln(texel); texel 0 = no hit (no_hit_mm)"}
 LUT_ROWS = ("row 0 of the table (v = 0; for the LUT s = 0, flat) is the file's bottom row: with a top-left "
             "texture origin sample at (u, 1 - v)")
 
@@ -315,6 +369,18 @@ def describe(material) -> SkinMaterialInfo | None:
         maps.append(("curvature", curvature_image, 1, "curvature", "uri"))
     extras["curvature"] = curvature
 
+    thickness_image = transmission_module.thickness_image(record)
+    if thickness_image is not None:
+        encoding = str(record.get("thickness_encoding") or "mm")
+        thickness = {"encoding": encoding, "code_mm": _code_length_mm(encoding), "no_hit_mm": NO_HIT_MM,
+                     "decode": THICKNESS_DECODE.get("mm" if encoding == "mm" else "code",
+                                                    "unknown encoding: see the bake that wrote it"),
+                     "uv_map": record.get("uv_map"), "texCoord": _uv_index(material, record.get("uv_map")),
+                     "channels": "R",
+                     "material_uses": "texture" if transmission_module.current_state(material) else "none"}
+        extras["thickness"] = thickness
+        maps.append(("thickness", thickness_image, 1, "thickness", "uri"))
+
     softened = {}
     uv_name = None
     for channel in ("Red", "Green", "Blue"):
@@ -371,6 +437,29 @@ def describe(material) -> SkinMaterialInfo | None:
                             ior=ior, albedo=albedo, extras=extras, maps=maps)
 
 
+def _code_length_mm(encoding: str):
+    """d0 (mm) of a thickness code ``exp(-d/<d0>mm)``; None for "mm" or an encoding not of that form."""
+    found = re.fullmatch(r"exp\(-d/([0-9.]+)mm\)", encoding.replace(" ", ""))
+    try:
+        return float(found.group(1)) if found else None
+    except ValueError:
+        return None
+
+
+def thickness_mm(texels, encoding: str):
+    """The thickness in mm (float64) of thickness-map ``texels`` written in ``encoding`` ("mm", or the
+    code exp(-d/<d0>mm): d = -d0 ln c, c <= 0 reads NO_HIT_MM); None for an encoding not known here."""
+    values = np.asarray(texels, dtype=np.float64)
+    if encoding == "mm":
+        return values
+    code_mm = _code_length_mm(encoding)
+    if code_mm is None:
+        return None
+    with np.errstate(divide="ignore"):
+        d = -code_mm * np.log(np.clip(values, 0.0, 1.0))
+    return np.where(values > 0.0, np.minimum(d, NO_HIT_MM), NO_HIT_MM)
+
+
 def _bake_record(material):
     """(object, record) of the bake behind ``material``'s maps, else the first user's, else (None, None)."""
     names = {image.name for image in _tree_images(material.node_tree)}
@@ -379,7 +468,8 @@ def _bake_record(material):
         record = surface.baked_record(ob)
         if record is None:
             continue
-        if names & set([record.get("curvature_image")] + list(record.get("normal_images") or [])):
+        if names & set([record.get("curvature_image"), record.get("thickness_image")]
+                       + list(record.get("normal_images") or [])):
             return ob, record
         fallback = fallback if fallback[0] is not None else (ob, record)
     return fallback
@@ -406,6 +496,7 @@ class SkinGltfExtension:
         self._finished = False
         self._planned = []  # dicts: path, pixels, mode, mark, gltf_material, section
         self._names = set()
+        self._tangents_warned = False
 
     # The first hook the exporter calls: 5.0 calls pre_export_hook; 4.2 has none, gather_asset_hook
     # comes first there (the asset is gathered before any material).
@@ -460,10 +551,16 @@ class SkinGltfExtension:
         block = json.loads(json.dumps(info.extras))  # a copy: the maps' entries are filled in below
         extras[EXTRAS_KEY] = block
         gltf_material.extras = extras
+        self._add_volume(gltf_material, info, blender_material, export_settings)
+        if not export_settings.get("gltf_tangents", True) and not self._tangents_warned:
+            self._tangents_warned = True
+            self._warn(export_settings, "the export has no tangents: the normal map and the softened normals are "
+                                        "tangent-space maps in Blender's MikkTSpace frame, so an engine that makes "
+                                        "its own tangents shades them differently; tick Data > Mesh > Tangents")
         if self.request.write_maps:
             self._plan_maps(gltf_material, block, info, blender_material, export_settings)
         else:
-            for section in ("softened_normals", "lut", "shadow_lut"):
+            for section in ("softened_normals", "lut", "shadow_lut", "thickness"):
                 block.pop(section, None)
             for key in ("uv_map", "texCoord", "channels"):
                 block["curvature"].pop(key, None)
@@ -506,6 +603,54 @@ class SkinGltfExtension:
             extensions["KHR_materials_specular"] = _extension("KHR_materials_specular", data)
             extensions["KHR_materials_ior"] = _extension("KHR_materials_ior", {"ior": float(info.ior)})
         gltf_material.extensions = extensions or None
+
+    def _add_volume(self, gltf_material, info, blender_material, export_settings):
+        """KHR_materials_volume and KHR_materials_diffuse_transmission from the thickness map (the
+        module docstring); nothing, with a warning, when the map cannot be read."""
+        entry = info.extras.get("thickness")
+        image = next((image for kind, image, *_ in info.maps if kind == "thickness"), None)
+        if entry is None or image is None:
+            return
+        owner, record = _bake_record(blender_material)
+        volume = volume_fields(image, entry, record, owner, info.extras.get("profile"),
+                               info.extras.get("scatter_scale", 1.0))
+        if isinstance(volume, str):
+            self._warn(export_settings, f"'{blender_material.name}': no KHR_materials_volume: {volume}")
+            return
+        for note in volume["notes"]:
+            self._warn(export_settings, f"'{blender_material.name}': {note}")
+        from io_scene_gltf2.io.com import gltf2_io
+
+        texture = gltf2_io.Texture(extensions=None, extras=None, name=None, sampler=None,
+                                   source=_embedded_png(volume["png"], f"{_safe(blender_material.name)}_volume_thickness",
+                                                        export_settings))
+        extensions = gltf_material.extensions if isinstance(gltf_material.extensions, dict) else {}
+        # Blender's exporter drops KHR_materials_volume from a material without KHR_materials_transmission
+        # (its __check_volume, after every hook); the extension allows diffuse transmission instead, but the
+        # exporter does not know that.  transmissionFactor 0 says what skin is: no refraction through it.
+        # (The exporter may have gathered an empty one from the Cycles BSDF's Transmission Weight 0, which
+        # it then drops as empty.)
+        old = getattr(extensions.get("KHR_materials_transmission"), "extension", None)
+        data = dict(old) if isinstance(old, dict) else {}
+        data.setdefault("transmissionFactor", 0.0)
+        extensions["KHR_materials_transmission"] = _extension("KHR_materials_transmission", data)
+        extensions["KHR_materials_volume"] = _extension("KHR_materials_volume", {
+            "thicknessFactor": volume["thickness_factor"],
+            "thicknessTexture": gltf2_io.TextureInfo(extensions=None, extras=None, index=texture,
+                                                     tex_coord=entry["texCoord"] or None),
+            "attenuationDistance": volume["attenuation_distance"],
+            "attenuationColor": volume["attenuation_color"]})
+        transmission = {"diffuseTransmissionFactor": DIFFUSE_TRANSMISSION_FACTOR}
+        pbr = gltf_material.pbr_metallic_roughness
+        if pbr is not None and pbr.base_color_texture is not None:
+            albedo = pbr.base_color_texture  # the same texture object: one texture in the file
+            transmission["diffuseTransmissionColorTexture"] = gltf2_io.TextureInfo(
+                extensions=None, extras=None, index=albedo.index, tex_coord=albedo.tex_coord)
+        if pbr is not None and pbr.base_color_factor is not None:
+            transmission["diffuseTransmissionColorFactor"] = [float(c) for c in pbr.base_color_factor[:3]]
+        extensions["KHR_materials_diffuse_transmission"] = _extension("KHR_materials_diffuse_transmission",
+                                                                      transmission)
+        gltf_material.extensions = extensions
 
     def _warn(self, export_settings, message):
         self.report.warnings.append(message)
@@ -554,7 +699,11 @@ class SkinGltfExtension:
                 continue
             mark = {"gltf": gltf_path.name, "material": blender_material.name, "map": kind}
             base = f"{gltf_path.stem}_{_safe(blender_material.name)}_{kind}"
-            path, mode = self._choose_path(folder, base, ext, gltf_path.name, export_settings)
+            map_ext = ext
+            if section == "thickness":
+                # Millimetres up to 100 are no [0, 1] value: float EXR whatever the other maps are.
+                map_ext, entry["format"] = MAPS_FORMATS["exr"] if entry.get("encoding") == "mm" else (ext, label)
+            path, mode = self._choose_path(folder, base, map_ext, gltf_path.name, export_settings)
             entry[key] = path.name
             self._planned.append({"path": path, "pixels": pixels, "mode": mode, "mark": mark,
                                   "gltf_material": gltf_material, "section": section})
@@ -627,6 +776,80 @@ class SkinGltfExtension:
                                          "were exported without them")
 
 
+def volume_fields(image, entry, record, owner, profile, scatter_scale):
+    """KHR_materials_volume's values for the thickness map ``image`` (its extras ``entry``): a dict
+    (``png`` bytes of the thickness texture, ``thickness_factor`` in the mesh's local units,
+    ``attenuation_distance`` in world units, ``attenuation_color``, ``g`` the texture's values in [0, 1]
+    with row 0 at the bottom, ``notes``), or a string saying why there is none."""
+    pixels = _pixels(image, 1)
+    if pixels is None or not np.all(np.isfinite(pixels)):
+        return f"the thickness image '{image.name}' has no usable pixels"
+    d_mm = thickness_mm(pixels[..., 0], entry["encoding"])
+    if d_mm is None:
+        return f"the thickness map's encoding {entry['encoding']!r} is not one this version reads"
+    mm_per_unit = float((record or {}).get("mm_per_unit") or 0.0)
+    if not (np.isfinite(mm_per_unit) and mm_per_unit > 0):
+        return "the bake records no millimetres per unit"
+    notes = []
+    # The bake measured d in world mm (world coordinates x mm per unit): the mesh's local units are
+    # world units over the object's scale (its world matrix: parents included).
+    scale = np.abs(np.array(owner.matrix_world.to_scale(), dtype=np.float64)) if owner is not None else np.ones(3)
+    mean_scale = float(np.prod(scale) ** (1.0 / 3.0))
+    if not mean_scale > 0:
+        return "the object's scale is zero"
+    if np.ptp(scale) > 1e-6 * mean_scale:
+        notes.append(f"'{owner.name}' is scaled unevenly ({', '.join(f'{v:g}' for v in scale)}): "
+                     f"KHR_materials_volume's thickness uses the mean scale {mean_scale:g}")
+    g = np.clip(d_mm, 0.0, VOLUME_MAX_MM) / VOLUME_MAX_MM
+    lengths = np.array((profile or {}).get("mean_distance_mm") or (1.0, 1.0, 1.0), dtype=np.float64)
+    lengths = lengths * max(float(scatter_scale or 1.0), 1e-3)
+    longest = float(lengths.max())
+    return {"png": _png_grey8(g), "g": g, "thickness_factor": VOLUME_MAX_MM / (mm_per_unit * mean_scale),
+            "attenuation_distance": longest / mm_per_unit,
+            "attenuation_color": [float(np.exp(-longest / length)) for length in lengths], "notes": notes}
+
+
+def _png_grey8(values) -> bytes:
+    """An 8-bit greyscale PNG of ``values`` in [0, 1] (H, W), row 0 at the bottom (as Blender's pixels):
+    the file's top row is the last."""
+    import struct
+    import zlib
+
+    codes = np.round(np.clip(np.asarray(values, dtype=np.float64), 0.0, 1.0) * 255.0).astype(np.uint8)[::-1]
+    height, width = codes.shape
+    raw = b"".join(b"\x00" + row.tobytes() for row in codes)  # filter type 0 (none) on every row
+
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    header = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)  # 8 bits, greyscale, no interlace
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(raw, 9))
+            + chunk(b"IEND", b""))
+
+
+def _embedded_png(data: bytes, name: str, export_settings):
+    """A glTF image of the PNG ``data``: in the binary buffer of a .glb, a file beside a .gltf (the
+    exporter's own classes, named differently from 5.0 on)."""
+    from io_scene_gltf2.io.com import gltf2_io
+
+    try:
+        from io_scene_gltf2.io.exp import binary_data, image_data
+    except ImportError:  # 4.2
+        from io_scene_gltf2.io.exp import gltf2_io_binary_data as binary_data, gltf2_io_image_data as image_data
+    if export_settings.get("gltf_format") == "GLTF_SEPARATE":
+        image = image_data.ImageData(data=data, mime_type="image/png", name=name)
+        try:  # 5.x names the file when the image is gathered (4.2 when it is written)
+            from io_scene_gltf2.blender.exp.material.image import set_real_uri
+        except ImportError:
+            set_real_uri = None
+        if set_real_uri is not None:
+            set_real_uri(image, export_settings)
+        return gltf2_io.Image(buffer_view=None, extensions=None, extras=None, mime_type="image/png", name=name,
+                              uri=image)
+    return gltf2_io.Image(buffer_view=binary_data.BinaryData(data=data), extensions=None, extras=None,
+                          mime_type="image/png", name=name, uri=None)
+
+
 def _is_own_sidecar(path: Path, gltf_name: str) -> bool:
     """Whether ``path`` carries this module's mark for the glTF file ``gltf_name``."""
     from ..core import imagefile
@@ -646,9 +869,10 @@ def export_gltf(path, objects=None, *, maps_format="png", overwrite_maps=False, 
     """Export ``objects`` (default: the whole scene) to ``path`` (.glb binary, .gltf with separate
     files) with the skin materials as the module docstring describes; returns the hook's report.
 
-    ``exporter_options`` go to ``bpy.ops.export_scene.gltf`` (``export_extras`` and ``export_tangents``
-    default to True: the normal map and the softened normals are tangent-space maps, and with the
-    mesh's own tangents an engine need not regenerate them);
+    ``exporter_options`` go to ``bpy.ops.export_scene.gltf`` (``export_extras``, ``export_tangents``
+    and ``export_cameras`` default to True: the normal map and the softened normals are tangent-space
+    maps in Blender's MikkTSpace frame, which the mesh's own tangents carry, and the viewer starts from
+    the scene's camera);
     ``maps_format`` 'png' (16-bit) or 'exr'; ``overwrite_maps`` replaces any file with a sidecar's
     name.  The glTF add-on is enabled if needed, and the hook is used even when this package was
     imported as a plain module rather than enabled as an add-on.  Raises ``SkinShadingError`` when
@@ -664,7 +888,8 @@ def export_gltf(path, objects=None, *, maps_format="png", overwrite_maps=False, 
     if not path.parent.is_dir():
         raise SkinShadingError(f"cannot export {path}: the folder {path.parent} does not exist")
     options = {"export_format": "GLB" if path.suffix.lower() == ".glb" else "GLTF_SEPARATE",
-               "export_extras": True, "export_tangents": True, **exporter_options, "filepath": str(path)}
+               "export_extras": True, "export_tangents": True, "export_cameras": True, **exporter_options,
+               "filepath": str(path)}
     prefs = bpy.context.preferences
     if "io_scene_gltf2" not in prefs.addons:
         addon_utils.enable("io_scene_gltf2", default_set=False)
