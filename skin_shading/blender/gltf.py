@@ -781,6 +781,8 @@ def volume_fields(image, entry, record, owner, profile, scatter_scale):
     (``png`` bytes of the thickness texture, ``thickness_factor`` in the mesh's local units,
     ``attenuation_distance`` in world units, ``attenuation_color``, ``g`` the texture's values in [0, 1]
     with row 0 at the bottom, ``notes``), or a string saying why there is none."""
+    if image.source == "TILED":  # Blender's Python reaches only the first tile of a UDIM image
+        return f"the thickness image '{image.name}' is a UDIM image, and a glTF texture is one image"
     pixels = _pixels(image, 1)
     if pixels is None or not np.all(np.isfinite(pixels)):
         return f"the thickness image '{image.name}' has no usable pixels"
