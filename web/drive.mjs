@@ -1,0 +1,35 @@
+// Runs one check in headless Chromium (puppeteer-core, /usr/bin/chromium): node drive.mjs URL JOB.json OUT.json
+// JOB: {"call": "renderCase" | "probe", "args": {...}}; prints nothing, writes the page's answer to OUT.
+import fs from 'node:fs';
+import puppeteer from 'puppeteer-core';
+
+const [ url, jobPath, outPath ] = process.argv.slice( 2 );
+const jobs = JSON.parse( fs.readFileSync( jobPath, 'utf8' ) );
+const browser = await puppeteer.launch( {
+	executablePath: process.env.SKIN_CHROMIUM || '/usr/bin/chromium',
+	headless: true,
+	args: [ '--no-sandbox', '--use-angle=swiftshader', '--enable-unsafe-swiftshader', '--ignore-gpu-blocklist' ],
+} );
+const messages = [];
+try {
+	const page = await browser.newPage();
+	page.on( 'console', ( m ) => messages.push( `${m.type()}: ${m.text()}` ) );
+	page.on( 'pageerror', ( e ) => messages.push( `pageerror: ${e.message}` ) );
+	await page.goto( url, { waitUntil: 'load' } );
+	await page.waitForFunction( 'window.checkReady === true', { timeout: 60000 } );
+	const results = [];
+	for ( const job of jobs ) {
+		results.push( await page.evaluate( ( call, args ) => window[ call ]( args ), job.call, job.args ) );
+	}
+	const info = await page.evaluate( () => {
+		const gl = document.createElement( 'canvas' ).getContext( 'webgl2' );
+		const debug = gl.getExtension( 'WEBGL_debug_renderer_info' );
+		return { renderer: debug ? gl.getParameter( debug.UNMASKED_RENDERER_WEBGL ) : gl.getParameter( gl.RENDERER ), userAgent: navigator.userAgent };
+	} );
+	fs.writeFileSync( outPath, JSON.stringify( { results, info, messages } ) );
+} catch ( error ) {
+	fs.writeFileSync( outPath, JSON.stringify( { error: String( error.stack || error ), messages } ) );
+	process.exitCode = 1;
+} finally {
+	await browser.close();
+}

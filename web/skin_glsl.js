@@ -1,0 +1,150 @@
+// The skin's shading in GLSL ES 3.00: the same lines as node_groups/*.py and their numpy twins in
+// skin_shading/core (shading.py, lut.py, transmission.py).  Kept in its own module so that a test page can
+// evaluate these functions alone at given inputs (tests/test_web.py compares them with numpy).
+//
+// Units: lengths in mm where a name says so; radiances are what a white Lambertian surface facing the light
+// reflects (a Blender sun of strength S gives S / pi); angles in radians.
+
+export const SKIN_GLSL_FUNCTIONS = /* glsl */ `
+// Skin's reflectance at normal incidence (IOR 1.4).
+const float SKIN_F0 = 0.027777777777777776;
+const vec3 PAPER_SPECULAR = vec3( 0.094, 0.114, 0.173 );
+
+// Hermite smoothstep; equal edges give 0 (Blender's Map Range), reversed edges mirror it.
+float skinSmoothstep( float edge0, float edge1, float x ) {
+	float span = edge1 - edge0;
+	if ( span == 0.0 ) return 0.0;
+	float t = clamp( ( x - edge0 ) / span, 0.0, 1.0 );
+	return t * t * ( 3.0 - 2.0 * t );
+}
+
+// (first texel, blend weight) of an explicit bilinear lookup at grid coordinate coord in [0, 1] over size
+// texel centres, the last pair serving coord = 1 (Graph.texel).
+vec2 skinTexel( float coord, float size ) {
+	float position = coord * ( size - 1.0 );
+	float first = floor( min( position, size - 2.0 ) );
+	return vec2( first, position - first );
+}
+
+// The pre-integrated LUT (RGB D(N.L, curvature)) read at one channel's N.L, as the node group reads it: four
+// texel fetches and an explicit bilinear filter (no sampler filtering, so no filtering precision and no
+// mipmaps).  The table's row 0 (s = 0, flat) is texel row 0.  lutSize: (width, height) in texels.
+// row: (row0, row weight) from skinLutRow.
+vec3 skinLutTaps( sampler2D lut, vec2 lutSize, float ndotl, vec2 row ) {
+	vec2 column = skinTexel( clamp( ndotl, -1.0, 1.0 ) * 0.5 + 0.5, lutSize.x );
+	ivec2 c0 = ivec2( int( column.x ), int( row.x ) );
+	vec3 t00 = texelFetch( lut, c0, 0 ).rgb;
+	vec3 t10 = texelFetch( lut, c0 + ivec2( 1, 0 ), 0 ).rgb;
+	vec3 t01 = texelFetch( lut, c0 + ivec2( 0, 1 ), 0 ).rgb;
+	vec3 t11 = texelFetch( lut, c0 + ivec2( 1, 1 ), 0 ).rgb;
+	return mix( mix( t00, t10, column.y ), mix( t01, t11, column.y ), row.y );
+}
+
+// The LUT's row (first row, weight) for a curvature (1/mm, Scatter Scale included): s = clamp(k r_min, 0, 1).
+vec2 skinLutRow( float curvaturePerMm, float minRadiusMm, float lutHeight ) {
+	return skinTexel( clamp( curvaturePerMm * minRadiusMm, 0.0, 1.0 ), lutHeight );
+}
+
+// The penumbra LUT: visibility column, log-width row (node_groups/skin_light_mix.py), explicit bilinear.
+// axes: (min width mm, max width mm); size: (width, height) texels.
+vec3 skinShadowLut( sampler2D table, vec2 size, vec2 axes, float visibility, float penumbraMm ) {
+	float w = clamp( penumbraMm, axes.x, axes.y );
+	float rowCoord = clamp( log( w / axes.x ) / log( axes.y / axes.x ), 0.0, 1.0 );
+	vec2 row = skinTexel( rowCoord, size.y );
+	vec2 column = skinTexel( clamp( visibility, 0.0, 1.0 ), size.x );
+	ivec2 c0 = ivec2( int( column.x ), int( row.x ) );
+	vec3 t00 = texelFetch( table, c0, 0 ).rgb;
+	vec3 t10 = texelFetch( table, c0 + ivec2( 1, 0 ), 0 ).rgb;
+	vec3 t01 = texelFetch( table, c0 + ivec2( 0, 1 ), 0 ).rgb;
+	vec3 t11 = texelFetch( table, c0 + ivec2( 1, 1 ), 0 ).rgb;
+	return mix( mix( t00, t10, column.y ), mix( t01, t11, column.y ), row.y );
+}
+
+// Algorithm 1 (Green's wrap lighting, node_groups/skin_wrap_lighting.py): the diffuse colour per unit light
+// (before the albedo), max(wrapped, 0) + the terminator tint.
+vec3 skinWrapDiffuse( float ndotl, float wrap, float scatterWidth, vec3 scatterColor ) {
+	float wrapped = ( ndotl + wrap ) / ( wrap + 1.0 );
+	float scatter = skinSmoothstep( 0.0, scatterWidth, wrapped ) * skinSmoothstep( scatterWidth * 2.0, scatterWidth, wrapped );
+	return vec3( max( wrapped, 0.0 ) ) + scatter * scatterColor;
+}
+
+// Schlick's Fresnel at skin's F0.
+float skinSchlick( float cosine ) {
+	float m = 1.0 - clamp( cosine, 0.0, 1.0 );
+	float m2 = m * m;
+	return SKIN_F0 + ( 1.0 - SKIN_F0 ) * m2 * m2 * m;
+}
+
+// One GGX lobe per unit radiance, Fresnel not included: pi D Vis saturate(N.L) (core.shading.ggx), alpha =
+// roughness^2 widened by half the light's angular radius (radians), clamped to [1e-3, 1].
+float skinGgx( float nl, float nv, float nh, float roughness, float angularRadius ) {
+	float alpha = clamp( roughness * roughness + 0.5 * angularRadius, 1e-3, 1.0 );
+	float a2 = alpha * alpha;
+	nl = clamp( nl, 0.0, 1.0 );
+	nv = clamp( nv, 1e-4, 1.0 );
+	nh = clamp( nh, 0.0, 1.0 );
+	float den = nh * nh * ( a2 - 1.0 ) + 1.0;
+	float lv = sqrt( nv * nv * ( 1.0 - a2 ) + a2 );
+	float ll = sqrt( nl * nl * ( 1.0 - a2 ) + a2 );
+	float bottom = ( 2.0 * nl * lv + 2.0 * nv * ll ) * den * den;
+	return bottom > 0.0 ? a2 * nl / bottom : 0.0;
+}
+
+// The two lobes' roughness (x, y) and the second's weight (z) at Lobe Split t (core.shading.lobe_roughnesses).
+vec3 skinLobes( float roughness, float lobeSplit ) {
+	return vec3( min( roughness * ( 1.0 + ( 0.75 - 1.0 ) * lobeSplit ), 1.0 ),
+		min( roughness * ( 1.0 + ( 1.3 - 1.0 ) * lobeSplit ), 1.0 ), 0.15 * lobeSplit );
+}
+
+// The physical specular of one light per unit radiance (core.shading.physical_specular): the lobes mixed,
+// times intensity x Schlick(V.H), clamped to 1.  Unit vectors.
+float skinPhysicalSpecular( vec3 n, vec3 v, vec3 l, float roughness, float lobeSplit, float intensity, float angularRadius ) {
+	vec3 h = normalize( v + l );
+	float nl = dot( n, l ), nv = dot( n, v ), nh = dot( n, h );
+	vec3 lobes = skinLobes( roughness, lobeSplit );
+	float mixed = mix( skinGgx( nl, nv, nh, lobes.x, angularRadius ), skinGgx( nl, nv, nh, lobes.y, angularRadius ), lobes.z );
+	float fresnel = clamp( skinSchlick( dot( v, h ) ) * intensity, 0.0, 1.0 );
+	return mixed * fresnel;
+}
+
+// Karis's fit of the split sum (A, B) (core.shading.environment_brdf).
+vec2 skinEnvironmentBrdf( float roughness, float nv ) {
+	nv = clamp( nv, 0.0, 1.0 );
+	float r0 = 1.0 - roughness, r1 = -0.0275 * roughness + 0.0425;
+	float r2 = -0.572 * roughness + 1.04, r3 = 0.022 * roughness - 0.04;
+	float a004 = min( r0 * r0, exp2( -9.28 * nv ) ) * r0 + r1;
+	return vec2( -1.04 * a004 + r2, 1.04 * a004 + r3 );
+}
+
+// A uniform world's reflection in the two lobes per unit world radiance (core.shading.world_specular).
+float skinWorldSpecular( float nv, float roughness, float lobeSplit, float intensity ) {
+	vec3 lobes = skinLobes( roughness, lobeSplit );
+	vec2 ab0 = skinEnvironmentBrdf( lobes.x, nv ), ab1 = skinEnvironmentBrdf( lobes.y, nv );
+	float mixed = mix( min( SKIN_F0 * ab0.x + ab0.y, 1.0 ), min( SKIN_F0 * ab1.x + ab1.y, 1.0 ), lobes.z );
+	return mixed * intensity;
+}
+
+// The paper's Blinn-Phong: pow(saturate(N.H), 40 x 128 x shininess map) (Algorithm 2).
+float skinPaperSpecular( vec3 n, vec3 v, vec3 l, float shininessMap ) {
+	float nh = clamp( dot( n, normalize( v + l ) ), 0.0, 1.0 );
+	return pow( nh, 40.0 * 128.0 * shininessMap );
+}
+
+// Light through a thin part (core.transmission): T(d) = sum_i w_i exp(-d^2 / 2 v_i) per channel, times the
+// far side's irradiance saturate((wrap - N.L) / (1 + wrap)).  Up to 8 Gaussians: variances (mm^2) and
+// weights (RGB rows); thickness in mm (already over Scatter Scale).
+#define SKIN_MAX_GAUSSIANS 8
+vec3 skinTransmittance( float thicknessMm, float variances[ SKIN_MAX_GAUSSIANS ], vec3 weights[ SKIN_MAX_GAUSSIANS ], int count ) {
+	float d = max( thicknessMm, 0.0 );
+	vec3 total = vec3( 0.0 );
+	for ( int i = 0; i < SKIN_MAX_GAUSSIANS; i ++ ) {
+		if ( i >= count ) break;
+		total += weights[ i ] * exp( - d * d * 0.5 / variances[ i ] );
+	}
+	return total;
+}
+
+float skinBackIrradiance( float ndotl, float wrap ) {
+	return clamp( ( wrap - ndotl ) / ( 1.0 + wrap ), 0.0, 1.0 );
+}
+`;
