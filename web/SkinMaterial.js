@@ -18,6 +18,7 @@
 
 import * as THREE from 'three';
 import { SKIN_GLSL_FUNCTIONS } from './skin_glsl.js';
+import { decodePng } from './png16.js';
 
 export const SCHEMA_VERSIONS = [ 1, 2 ];
 export const MODELS = { PRE_INTEGRATED: 0, WRAP: 1, TEXTURE_ONLY: 2 };
@@ -94,8 +95,8 @@ export function blenderWorld( radiance ) {
 
 // -- sidecar files ------------------------------------------------------------------------------------
 
-// A data image (16-bit PNG or float EXR) as a float texture.  PNGs go to WebGL as an <img> uploaded into
-// RGBA32F, which keeps the file's 16 bits (three's default unsigned-byte textures would keep 8); no colour
+// A data image (16-bit PNG or float EXR) as an RGBA32F texture: PNGs decoded here (png16.js) to keep
+// their 16 bits (three's default unsigned-byte textures keep 8, Chromium's <img> upload 11); no colour
 // conversion, no premultiplication.  `table`: a LUT, whose row 0 is the file's bottom row (flipY) and which
 // is read with texelFetch (nearest, no mipmaps).
 export async function loadDataTexture( url, { table = false } = {} ) {
@@ -105,21 +106,21 @@ export async function loadDataTexture( url, { table = false } = {} ) {
 		const loader = new EXRLoader();
 		loader.setDataType( THREE.FloatType );
 		texture = await loader.loadAsync( url );
-		// EXRLoader's DataTexture keeps the file's first row at texel row 0... then flips: make it explicit.
-		texture.flipY = ! table ? false : true;
-	} else {
-		const image = await new Promise( ( resolve, reject ) => {
-			const img = new Image();
-			img.crossOrigin = 'anonymous';
-			img.onload = () => resolve( img );
-			img.onerror = () => reject( new Error( `cannot load ${url}` ) );
-			img.src = url;
-		} );
-		texture = new THREE.Texture( image );
-		texture.format = THREE.RGBAFormat;
-		texture.type = THREE.FloatType;
-		texture.internalFormat = 'RGBA32F';
+		// Not checked by the tests (they export PNG): EXRLoader's rows are taken as the file's, top first.
 		texture.flipY = table;
+	} else {
+		const response = await fetch( url );
+		if ( ! response.ok ) throw new Error( `cannot load ${url} (HTTP ${response.status})` );
+		const { width, height, pixels } = await decodePng( await response.arrayBuffer() );
+		let rows = pixels;
+		if ( table ) { // row 0 of the table is the file's bottom row
+			rows = new Float32Array( pixels.length );
+			for ( let y = 0; y < height; y ++ ) rows.set( pixels.subarray( ( height - 1 - y ) * width * 4, ( height - y ) * width * 4 ), y * width * 4 );
+		}
+		// Data textures are not flipped: texel row 0 is the file's top row (a map, sampled with the glTF
+		// coordinates as the loader's own textures) or the table's row 0.
+		texture = new THREE.DataTexture( rows, width, height, THREE.RGBAFormat, THREE.FloatType );
+		texture.flipY = false;
 	}
 	texture.colorSpace = THREE.NoColorSpace;
 	texture.premultiplyAlpha = false;

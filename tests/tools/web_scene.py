@@ -84,7 +84,9 @@ else:
     tree.links.new(texture.outputs["Color"], normal_map.inputs["Color"])
     tree.links.new(normal_map.outputs["Normal"], bsdf.inputs["Normal"])
     obj.data.materials.append(source)
-    mm_per_unit = 20.0  # a 20 mm sphere: curvature 0.05 /mm, where the LUT differs from Lambert
+    # A 6 mm sphere (curvature 1/6 /mm, an ear's rim or a nostril's wing): there the LUT is far from Lambert,
+    # so a lookup replaced by saturate(N.L) shows (at 20 mm it stays below 1/255 on average).
+    mm_per_unit = 6.0
     bake_size = 64
 
 # The sun, and a box between it and the subject that casts the shadow of the "shadow" case.
@@ -96,7 +98,7 @@ sun.data.energy = SUN_STRENGTH
 centre = obj.matrix_world @ (sum((Vector(c) for c in obj.bound_box), Vector()) / 8.0)
 extent = max(obj.dimensions) / 2.0
 # The box sits on the ray from the subject's sun-facing side: its shadow falls on the lit side.
-bpy.ops.mesh.primitive_cube_add(size=0.35 * extent,
+bpy.ops.mesh.primitive_cube_add(size=0.6 * extent,
                                 location=centre + SUN_TOWARDS * (1.9 * extent) + Vector((0.0, 0.0, 0.25 * extent)))
 occluder = bpy.context.active_object
 occluder.name = "Occluder"
