@@ -42,6 +42,7 @@ from mathutils import Vector
 
 from skin_shading.core import transmission as model
 from skin_shading.core.profile import DEON_SKIN
+from skin_shading.core.thickness import decode_thickness
 from skin_shading.blender import bake, render
 from skin_shading.blender.material import apply_skin_material
 
@@ -209,6 +210,7 @@ def _seen_texels(baked, bake_size: int) -> np.ndarray:
     pixels = np.empty(image.size[0] * image.size[1] * 4, dtype=np.float32)
     image.pixels.foreach_get(pixels)
     red = pixels.reshape(image.size[1], image.size[0], 4)[..., 0]
+    red = decode_thickness(red)  # the bake stores exp(-d / 4 mm) (THICKNESS_ENCODING)
     half = 0.5 * SLAB_VIEW_MM / SLAB_WIDTH_MM * 0.58  # UV half-width of the view on the front face
     centre = 0.02 + 0.29
     texels = (np.arange(bake_size) + 0.5) / bake_size
@@ -220,7 +222,7 @@ def _seen_texels(baked, bake_size: int) -> np.ndarray:
 def slab_expected(slab: Slab, albedo=SLAB_ALBEDO, thickness_mm=None) -> np.ndarray:
     """albedo x T(d) x E x R (R = 1) for the slab's front face: what the EEVEE frame should hold."""
     d = slab.thickness_mm if thickness_mm is None else thickness_mm
-    term = model.transmission(d, slab.normal, slab.light, np.ones(3))["transmission"]
+    term = model.transmission(d, slab.normal, slab.light, np.ones(3), albedo=albedo[:3])["transmission"]
     return term * np.asarray(albedo[:3])
 
 
@@ -247,10 +249,11 @@ def eevee_slab(slab: Slab, *, lod_pixels: float = 1.0) -> dict:
             "plan_off": plans[False]["transmission"]}
 
 
-def _slope(d_mm: float) -> np.ndarray:
-    """|dT/dd| per channel at ``d_mm`` (per mm)."""
-    v, w = DEON_SKIN.variance_array, DEON_SKIN.weight_array
-    return np.abs((d_mm / v * np.exp(-d_mm * d_mm / (2.0 * v))) @ w)
+def _slope(d_mm: float, albedo=SLAB_ALBEDO) -> np.ndarray:
+    """|dT/dd| per channel at ``d_mm`` (per mm): a central difference of the model over 1e-3 mm."""
+    h = 5e-4
+    return np.abs(model.transmittance(d_mm + h, albedo=albedo[:3])
+                  - model.transmittance(max(d_mm - h, 0.0), albedo=albedo[:3])) / (2 * h)
 
 
 def cycles_radius_factor() -> float:

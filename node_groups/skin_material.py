@@ -39,7 +39,7 @@ S is EEVEE's own diffuse lighting of a white surface with the Lambert normal (Sh
 only when the plan needs shadows or world light; see node_groups/skin_light_mix.py.  T(d / k) E_i is
 the light through thin parts (node_groups/skin_transmission.py: the profile's transmittance at the
 baked thickness d over Scatter Scale k, times the far side's irradiance), only when the plan
-simulates transmission; the group then has a Thickness input (mm), fed from the thickness map.
+simulates transmission; the group then has a Thickness Code input (exp(-d / 4 mm)), fed from the thickness map.
 
 ``params``: ``lights`` [{name, type, shadowed, scatter}], ``shading`` (PRE_INTEGRATED or WRAP),
 ``normals`` (baked, blend or single), ``eevee_lambert``, ``shadows``, ``shadow_scatter``, ``transmission``,
@@ -172,9 +172,9 @@ def build(g, params):
     eevee_lambert = bool(params.get("eevee_lambert")) or bool(params.get("shadows"))
     thickness = None
     if params.get("transmission"):  # an input only then: without it the interface is as before
-        thickness = g.input("Thickness", "FLOAT", 1000.0, min=0.0, max=1.0e6,
-                            description="Thickness of the part, mm (the baked thickness map): light through thin "
-                                        "parts (Skin Transmission)")
+        thickness = g.input("Thickness Code", "FLOAT", 0.0, min=0.0, max=1.0,
+                            description="The baked thickness map's code exp(-d / 4 mm), filtered (0: nothing "
+                                        "crosses): light through thin parts (Skin Transmission)")
 
     geometry = g.node("ShaderNodeNewGeometry", "Geometry")
     position = g.socket(geometry, "Position", "VECTOR")
@@ -184,8 +184,6 @@ def build(g, params):
     scale = g.maximum(inputs["Scatter Scale"], 1e-3, label="Scale > 0")
     curvature = g.math("MULTIPLY", inputs["Curvature"], scale, label="Curvature x Scale")
     penumbra = g.math("DIVIDE", inputs["Penumbra Width"], scale, label="Penumbra / Scale")
-    if thickness is not None:  # a profile k times wider: T_k(d) = T(d / k)
-        thickness = g.math("DIVIDE", thickness, scale, label="Thickness / Scale")
     intensity = g.math("MULTIPLY", inputs["Specular Intensity"], inputs["specular_map"], label="Specular Level")
     lobe_roughness = _lobe_roughness(g, inputs) if lobes_in_nodes else None
     view_terms = _view_terms(g, detailed, view, lobe_roughness) if lobes_in_nodes else None
@@ -285,7 +283,8 @@ def build(g, params):
         scatter.append(mix["Scatter"])
         if thickness is not None:  # light through thin parts: no shadow (see node_groups/skin_transmission.py)
             through = g.group(f"Transmission {light['name']}", "transmission", interfaces["transmission"],
-                              {"Thickness": thickness, "Normal": smooth, "Light Direction": light_node["Direction"],
+                              {"Thickness Code": thickness, "Albedo": inputs["albedo"], "Scatter Scale": scale,
+                               "Normal": smooth, "Light Direction": light_node["Direction"],
                                "Radiance": light_node["Radiance"]})
             scatter.append(g.vmath("SCALE", through["Transmission"], scale=diffuse_factor,
                                    label=f"Transmission x Factor {light['name']}"))
@@ -546,7 +545,14 @@ def build_tree(g, params):
     if baked.get("thickness_image"):
         thickness_uv = g.node("ShaderNodeUVMap", "Skin Thickness UV", {"uv_map": baked["thickness_uv"]})
         texture = g.image(g.socket(thickness_uv, "UV", "VECTOR"), "thickness", label="Skin Thickness")
-        group_inputs["Thickness"] = g.separate_color(texture, label="Skin Thickness mm")[0]  # mm, in red
+        red = g.separate_color(texture, label="Skin Thickness Red")[0]
+        if baked.get("thickness_encoding") == "code":  # exp(-d / d0), filtered as a transmittance is
+            group_inputs["Thickness Code"] = red
+        else:  # an older bake: d in mm (filtered linearly, as before), encoded here; no hit (>= 100 mm) is 0
+            code = g.math("EXPONENT", g.math("MULTIPLY", red, -1.0 / float(baked["thickness_code_mm"]),
+                                             label="-d / d0"), label="exp(-d / d0)")
+            hit = g.math("LESS_THAN", red, float(baked["thickness_no_hit_mm"]) - 1e-3, label="Hit")
+            group_inputs["Thickness Code"] = g.math("MULTIPLY", code, hit, label="Skin Thickness Code")
     material = g.group(GROUP_NODE, "material_group", params["interface"], group_inputs,
                        extra={"keep_values": True, "values": group_values})
     eevee = g.node("ShaderNodeOutputMaterial", "Skin Output EEVEE", {"target": "EEVEE"})

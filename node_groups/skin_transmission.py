@@ -1,58 +1,83 @@
 """Skin Transmission: one light's light through a thin part (an ear, a nostril's wing, an eyelid).
 
-Light entering the far face of a slab of thickness d and leaving anywhere on the near face is, for a
-sum-of-Gaussians profile R(r) = sum_i w_i G(v_i, r) read at the straight distance through the slab
-(d'Eon & Luebke, GPU Gems 3 ch. 14),
+Diffusion across a slab of thickness d (``skin_shading.core.transmission``, TECHNICAL.md "Transmission"),
+per channel, with l the diffusion length and u = exp(-d / l):
 
-    T(d) = sum_i w_i exp(-d^2 / (2 v_i))          (d in mm, v_i in mm^2; T(0) = 1 per channel)
+    T = min(C1 u / (1 - C2 u^2), 1)          (= sinh((z0 + zb) / l) / sinh((d + 2 zb) / l))
 
-(TECHNICAL.md, "Transmission", derives it).  The far face's irradiance is taken from the near face's
-smooth normal with a wrap, E = saturate((-N.L + wrap) / (1 + wrap)): 1 for a light straight behind,
-0 from N.L = wrap on, so the term fades in past the terminator instead of switching on at it.  The
-group outputs T(d) x E x Radiance; the material adds it to the diffuse light (before the albedo).
-EEVEE's shadows cannot say whether the far face is lit (the near face is turned away from the
-light, and a node cannot query the entry point), so the term ignores occluders: the thickness bounds
-it.
+C1, C2 and m / l (m the profile's mean scattering distance, mm) are quartic fits in the material's albedo
+A (clamped to [0.5, 0.9]) of Cycles' calibrated walk.  The thickness arrives as the baked map's code
+c = exp(-d / d0) (d0 = ``code_mm``), filtered by the texture lookup as a transmittance is, so
+u = c^(d0 (m / l) / (m k)), k the Scatter Scale (a live control: every length scales with it); a texel
+whose ray hit nothing is c = 0, so u = 0 and T = 0 at every scale.
 
-``params``: ``variances_mm2`` (the profile's Gaussians, mm^2) and ``weights_rgb`` (one (R, G, B)
-row per Gaussian, each channel summing to 1), ``owner`` (the material: the group is per material,
-since it carries the material's profile as constants).  ``skin_shading.core.transmission
-.transmission`` is its numpy twin.
+The far face's irradiance is taken from the near face's smooth normal with a wrap, E = saturate((-N.L +
+wrap) / (1 + wrap)): 1 for a light straight behind, 0 from N.L = wrap on.  The group outputs T x E x
+Radiance; the material adds it to the diffuse light (before the albedo).  EEVEE's shadows cannot say
+whether the far face is lit, so the term ignores occluders: the thickness bounds it.
+
+``params``: ``mean_distance_mm`` (R, G, B), ``fits`` ({"inverse_length", "c1", "c2"}: polynomial
+coefficients, highest power first), ``albedo_range`` (min, max), ``code_mm`` (d0), ``owner`` (the
+material: the group is per material, since it carries the material's profile as constants).
+``skin_shading.core.transmission.transmission`` is its numpy twin.
 """
 
+import struct
+
 NAME = "Skin Transmission"
-VERSION = 1
-DESCRIPTION = "One light's light through a thin part: the profile's transmittance T(d) x the far side's irradiance"
+VERSION = 2
+DESCRIPTION = "One light's light through a thin part: diffusion's slab transmittance T(d) x the far side's irradiance"
 
 #: The far side's irradiance wrap (the Wrap input's default).
 WRAP = 0.3
 
 
+def _polynomial(g, x, coeffs, name):
+    """sum_j c_j x^(n-j) per channel by Horner's rule: one Vector Math Multiply Add a power."""
+    # Rounded to float32 here, as the node stores them, so that the tree reads back as its source.
+    coeffs = [struct.unpack("f", struct.pack("f", float(c)))[0] for c in coeffs]
+    value = None
+    for index, c in enumerate(coeffs[1:], start=1):
+        first = (coeffs[0],) * 3 if value is None else value
+        node = g.node("ShaderNodeVectorMath", f"{name} Horner {index}", {"operation": "MULTIPLY_ADD"},
+                      {"Vector": x, "Vector_001": first, "Vector_002": (c,) * 3})
+        value = g.socket(node, "Vector", "VECTOR")
+    return value
+
+
 def build(g, params):
-    variances = [float(v) for v in params["variances_mm2"]]
-    weights = [[float(w) for w in row] for row in params["weights_rgb"]]
-    if len(variances) != len(weights) or not variances:
-        raise ValueError("Skin Transmission needs one (R, G, B) weight row per Gaussian variance")
-    thickness = g.input("Thickness", "FLOAT", 10.0, min=0.0, max=1.0e6,
-                        description="Thickness of the part at the point, mm (the baked thickness map / Scatter Scale)")
+    m = [float(v) for v in params["mean_distance_mm"]]
+    fits = params["fits"]
+    low, high = (float(v) for v in params["albedo_range"])
+    code_mm = float(params["code_mm"])
+    if len(m) != 3 or min(m) <= 0:
+        raise ValueError("Skin Transmission needs the profile's three positive mean distances (mm)")
+    code = g.input("Thickness Code", "FLOAT", 0.0, min=0.0, max=1.0,
+                   description=f"The baked thickness map's code exp(-d / {code_mm:g} mm), filtered (0: no hit)")
+    albedo = g.input("Albedo", "COLOR", (0.8, 0.8, 0.8, 1.0), description="The material's albedo (the tail's length follows it)")
+    scale = g.input("Scatter Scale", "FLOAT", 1.0, min=1e-3, max=1.0e3,
+                    description="The profile's scale k: every length of the slab's diffusion scales with it")
     normal = g.input("Normal", "VECTOR", (0.0, 0.0, 1.0), hide_value=True,
                      description="Smooth geometric normal of the near (seen) face, world space")
     light = g.input("Light Direction", "VECTOR", (0.0, 0.0, 1.0), description="Unit vector towards the light")
     radiance = g.input("Radiance", "COLOR", (1.0, 1.0, 1.0, 1.0), description="The light's radiance (Skin Light)")
     wrap = g.input("Wrap", "FLOAT", WRAP, min=0.0, max=1.0,
                    description="How far past the terminator the far side's light reaches (N.L below which it shows)")
-    d = g.maximum(thickness, 0.0, label="d >= 0")
-    d2 = g.math("MULTIPLY", d, d, label="d^2")
-    total = None
-    for index, (v, row) in enumerate(zip(variances, weights)):
-        if not any(row):
-            continue
-        falloff = g.math("EXPONENT", g.math("MULTIPLY", d2, -0.5 / v, label=f"-d^2 / 2v{index + 1}"),
-                         label=f"exp(-d^2 / 2v{index + 1})")
-        term = g.vmath("SCALE", tuple(row), scale=falloff, label=f"w{index + 1} exp(-d^2 / 2v{index + 1})")
-        total = term if total is None else g.vmath("ADD", total, term, label=f"T sum {index + 1}")
-    if total is None:
-        raise ValueError("Skin Transmission needs a Gaussian with a non-zero weight")
+    a = g.vmath("MAXIMUM", g.vmath("MINIMUM", albedo, (high,) * 3, label="A <= max"), (low,) * 3, label="A clamped")
+    inverse_length = _polynomial(g, a, fits["inverse_length"], "m / l")
+    c1 = _polynomial(g, a, fits["c1"], "C1")
+    c2 = _polynomial(g, a, fits["c2"], "C2")
+    # u = c^(d0 / (k l)) per channel: Vector Math has no power in 4.2, so three Math Power nodes.
+    per_scale = g.math("DIVIDE", 1.0, g.maximum(scale, 1e-3, label="k > 0"), label="1 / k")
+    exponent = g.vmath("SCALE", g.vmath("MULTIPLY", inverse_length, tuple(code_mm / v for v in m), label="d0 / l"),
+                       scale=per_scale, label="d0 / (k l)")
+    parts = g.separate_color(exponent, label="Exponent RGB")
+    code = g.saturate(code, label="c in [0, 1]")
+    u = g.combine_xyz(*(g.power(code, e, label=f"u {ch}") for ch, e in zip("RGB", parts)), label="u = exp(-d / kl)")
+    denominator = g.vmath("SUBTRACT", (1.0, 1.0, 1.0), g.vmath("MULTIPLY", c2, g.vmath("MULTIPLY", u, u, label="u^2"),
+                                                               label="C2 u^2"), label="1 - C2 u^2")
+    total = g.vmath("MINIMUM", g.vmath("DIVIDE", g.vmath("MULTIPLY", c1, u, label="C1 u"), denominator,
+                                       label="C1 u / (1 - C2 u^2)"), (1.0, 1.0, 1.0), label="T")
     cosine = g.dot(g.normalize(normal, label="N"), light, label="N.L")
     irradiance = g.saturate(g.math("DIVIDE", g.math("SUBTRACT", wrap, cosine, label="wrap - N.L"),
                                    g.math("ADD", wrap, 1.0, label="1 + wrap"), label="(wrap - N.L) / (1 + wrap)"),

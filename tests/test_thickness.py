@@ -482,11 +482,15 @@ def _settings(**kw):
 
 
 def _pixels(bpy, name):
+    """The baked thickness map's texels, decoded to mm (the map stores exp(-d / 4 mm); texels outside
+    every island, code 0, read NO_HIT_MM)."""
+    from skin_shading.core.thickness import decode_thickness
+
     image = bpy.data.images[name]
     width, height = image.size
     pixels = np.empty(width * height * 4, dtype=np.float32)
     image.pixels.foreach_get(pixels)
-    return pixels.reshape(height, width, 4)
+    return decode_thickness(pixels.reshape(height, width, 4))
 
 
 def _covered(bpy, obj, uv_name, size):
@@ -524,15 +528,22 @@ def test_bake_thickness_of_a_sphere(scene, bpy_module, tmp_path):
     assert np.allclose(texels, 40.0, rtol=0.02)
     record = json.loads(obj[bake.BAKE_KEY])
     assert record["thickness_image"] == result.thickness_image
+    # The map holds the code exp(-d / 4 mm), and the record says so (an older record, without it, holds mm).
+    assert record["thickness_encoding"] == "exp(-d/4mm)"
+    raw = np.empty(SIZE * SIZE * 4, dtype=np.float32)
+    image.pixels.foreach_get(raw)
+    assert np.allclose(raw.reshape(SIZE, SIZE, 4)[..., 0][mask], math.exp(-40.0 / 4.0), rtol=0.02 * 10)
     stats = record["thickness_stats"]
     for key in ("min", "median", "max", "fraction_below_3mm", "no_hit_fraction"):
         assert key in stats
     assert stats["median"] == pytest.approx(40.0, rel=0.02) and stats["no_hit_fraction"] == 0.0
     assert stats["fraction_below_3mm"] == 0.0 and stats["min"] <= stats["median"] <= stats["max"]
-    # Written as float EXR whatever the formats: mm do not fit a PNG's [0, 1].
+    # Written as float EXR whatever the formats: the code goes down to exp(-25), below a PNG's steps.
     assert [p.name for p in tmp_path.iterdir()] == ["Sphere_thickness.exr"]
+    from skin_shading.core.thickness import decode_thickness
+
     exported = imagefile.read_image(tmp_path / "Sphere_thickness.exr")
-    assert np.allclose(exported[..., 0][mask], 40.0, rtol=0.02)
+    assert np.allclose(decode_thickness(exported[..., 0][mask]), 40.0, rtol=0.02)
     # Nothing else was baked.
     assert "skin_curvature" not in obj.data.attributes and record["curvature_image"] is None
 
@@ -849,8 +860,11 @@ def test_scanned_head_thickness(bpy_module, shared_assets):
     assert stats["min"] < 3.0 and stats["max"] == pytest.approx(100.0)
     texels = np.empty(1024 * 1024 * 4, dtype=np.float32)
     bpy.data.images[result.thickness_image].pixels.foreach_get(texels)
-    texels = texels[0::4]
-    assert 0.005 < (texels[texels > 0] < 10.0).mean() < 0.1  # 2.5 % measured: ears, nose, lips, eyelids
+    codes = texels[0::4]
+    from skin_shading.core.thickness import decode_thickness
+
+    texels = decode_thickness(codes[codes > 0])  # the covered texels, mm
+    assert 0.005 < (texels < 10.0).mean() < 0.1  # 2.5 % measured: ears, nose, lips, eyelids
     assert seconds < 20.0  # the target is 5 s (bench bake); generous here on a shared machine
 
 

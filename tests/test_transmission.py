@@ -31,7 +31,7 @@ def test_all_light_crosses_zero_thickness():
 
 
 def test_transmittance_falls_with_thickness_and_red_crosses_most():
-    from skin_shading.core.transmission import transmittance
+    from skin_shading.core.transmission import gaussian_transmittance as transmittance
 
     d = np.linspace(0.0, 30.0, 3001)
     t = transmittance(d)
@@ -58,7 +58,7 @@ def test_transmittance_is_the_slab_integral_of_the_3d_gaussians(d):
     from scipy.integrate import quad
 
     from skin_shading.core.profile import DEON_SKIN
-    from skin_shading.core.transmission import transmittance
+    from skin_shading.core.transmission import gaussian_transmittance as transmittance
 
     v, w = DEON_SKIN.variance_array, DEON_SKIN.weight_array
     expected = transmittance(d)
@@ -93,11 +93,13 @@ def test_back_irradiance_wraps_past_the_terminator():
 
 
 def test_thin_parts_reads_incomplete_statistics():
-    from skin_shading.core.transmission import thin_parts
+    from skin_shading.core.transmission import thin_parts, visible_thickness_mm, TAIL_ALBEDO_MAX
 
+    visible = visible_thickness_mm(albedo=TAIL_ALBEDO_MAX)
     assert thin_parts({"min": 1.1, "median": 9.0, "max": 80.0, "fraction_below_3mm": 0.02})[0] is True
-    assert thin_parts({"min": 3.5, "fraction_below_3mm": 0.0})[0] is False  # the fraction decides first
-    assert thin_parts({"min": 3.5})[0] is True and thin_parts({"min": 4.5})[0] is False
+    assert thin_parts({"min": 5.0, "fraction_below_3mm": 0.0})[0] is True  # the minimum decides first
+    assert thin_parts({"min": visible - 0.1})[0] is True and thin_parts({"min": visible + 0.1})[0] is False
+    assert thin_parts({"fraction_below_3mm": 0.0})[0] is False and thin_parts({"fraction_below_3mm": 0.1})[0]
     for unknown in (None, {}, {"min": None}, {"min": "n/a"}, {"min": float("nan")}, "garbage"):
         assert thin_parts(unknown)[0] is None, unknown
     assert "1.1 mm" in thin_parts({"min": 1.1, "fraction_below_3mm": 0.02})[1]
@@ -120,7 +122,7 @@ def _plan(view_cos=(-0.6,), *, pixels=400.0, stats=None, thickness=True, overrid
 def test_plan_turns_transmission_on_only_where_the_scene_calls_for_it():
     on, effect = _plan((0.9, -0.6))  # a key light at the camera and a rim light behind
     assert on and "lit from behind" in effect.reason and "Light1" in effect.reason and "Light0" not in effect.reason
-    assert "thin parts" in effect.reason and "3 % below 3 mm" in effect.reason
+    assert "thin parts" in effect.reason and "light shows through up to 28.2 mm" in effect.reason
     on, effect = _plan((0.9, 0.5))  # front-lit
     assert not on and "camera's side" in effect.reason and "0.90" in effect.reason
     on, effect = _plan((0.29,))  # just past the wrap: a face turned to the camera gets back light
@@ -129,7 +131,7 @@ def test_plan_turns_transmission_on_only_where_the_scene_calls_for_it():
     assert not on and "30 px" in effect.reason and "too few" in effect.reason
     on, effect = _plan((-0.6,), thickness=False)
     assert not on and "no baked thickness" in effect.reason
-    on, effect = _plan((-0.6,), stats={"min": 6.0, "median": 20.0, "fraction_below_3mm": 0.0})
+    on, effect = _plan((-0.6,), stats={"min": 40.0, "median": 60.0, "fraction_below_3mm": 0.0})
     assert not on and "no thin parts" in effect.reason
     on, effect = _plan((-0.6,), stats={})  # the bake wrote no statistics: assume thin parts
     assert on and "taken as thin" in effect.reason
@@ -257,6 +259,9 @@ def test_a_baked_slab_records_its_thin_area_and_gets_the_transmission_at_94_px(b
 
 WIRING_THICKNESS_MM = 4.0  # x in [-1, 1] -> 0 ... 8 mm
 GROUP_CASES = {"wrap 0.3": {}, "wrap 0": {"Wrap": 0.0}}
+#: The sweep's albedo (one channel in the clamped range's top, one inside it, one below it) and scale.
+GROUP_ALBEDO = (0.95, 0.7, 0.4, 1.0)
+GROUP_SCALE = 1.5
 
 
 @pytest.mark.parametrize("case", ["wrap 0.3", pytest.param("wrap 0", marks=pytest.mark.repeat_case)])
@@ -272,17 +277,21 @@ def test_transmission_group_matches_numpy(bpy_module, case, output_dir):
 
     bpy = bpy_module
     scene, plane = sweeps.make_sweep_scene(bpy, SIZE)
-    params = {"variances_mm2": list(DEON_SKIN.variances_mm2), "weights_rgb": [list(r) for r in DEON_SKIN.weights],
-              "owner": "sweep"}
+    params = {"mean_distance_mm": [float(v) for v in DEON_SKIN.mean_distance_mm()],
+              "fits": {k: list(v) for k, v in transmission.TAIL_FITS.items()},
+              "albedo_range": [transmission.TAIL_ALBEDO_MIN, transmission.TAIL_ALBEDO_MAX],
+              "code_mm": transmission.THICKNESS_CODE_MM, "owner": "sweep"}
     graph = nodes.record("TRANSMISSION", params)
     group = nodes.ensure_group(graph)
     from skin_shading.core.nodegraph import Graph
 
     assert Graph.rounded(nodes.dump(group, graph)) == Graph.rounded(graph.to_data())  # read back as its source
-    constants = {"Light Direction": (0.0, 0.0, 1.0), "Radiance": (0.9, 0.8, 0.7, 1.0), **GROUP_CASES[case]}
+    constants = {"Light Direction": (0.0, 0.0, 1.0), "Radiance": (0.9, 0.8, 0.7, 1.0), "Albedo": GROUP_ALBEDO,
+                 "Scatter Scale": GROUP_SCALE, **GROUP_CASES[case]}
 
-    def wiring(b, x, y):
-        return {"Thickness": b.math("MULTIPLY", b.math("ADD", x, 1.0), WIRING_THICKNESS_MM),
+    def wiring(b, x, y):  # the code of d = (x + 1) x 4 mm, as the map stores it
+        d = b.math("MULTIPLY", b.math("ADD", x, 1.0), WIRING_THICKNESS_MM)
+        return {"Thickness Code": b.math("EXPONENT", b.math("MULTIPLY", d, -1.0 / transmission.THICKNESS_CODE_MM)),
                 "Normal": sweeps.angle_normal(b, y, math.pi)}
 
     material, node, emission = sweeps.sweep_material(bpy, plane, group, constants, wiring)
@@ -291,7 +300,8 @@ def test_transmission_group_matches_numpy(bpy_module, case, output_dir):
     normal = np.stack([np.sin(np.pi * y), 0 * y, np.cos(np.pi * y)], axis=-1)
     light = np.broadcast_to((0.0, 0.0, 1.0), normal.shape)
     wrap = constants.get("Wrap", transmission.DEFAULT_WRAP)
-    want = transmission.transmission(thickness, normal, light, constants["Radiance"][:3], wrap=wrap)
+    want = transmission.transmission(thickness, normal, light, constants["Radiance"][:3], wrap=wrap,
+                                     albedo=GROUP_ALBEDO[:3], scale=GROUP_SCALE)
     for output, key in (("Transmission", "transmission"), ("Transmittance", "transmittance")):
         sweeps.emit(material, node, emission, output)
         rendered = render.render_pixels(scene)[..., :3].astype(np.float64)
@@ -303,7 +313,7 @@ def test_transmission_group_matches_numpy(bpy_module, case, output_dir):
         assert np.all(np.isfinite(rendered)) and rendered.min() >= 0.0
         assert error.max() <= TOLERANCE, f"{case} {output}: max error {error.max():.2e}"
         if key == "transmittance":
-            other = np.exp(-(thickness[..., None] ** 2) / DEON_SKIN.variance_array) @ DEON_SKIN.weight_array
+            other = transmission.gaussian_transmittance(thickness / GROUP_SCALE)  # the earlier, Gaussian tail
             assert np.abs(rendered - other).max() > 10 * TOLERANCE
 
 
@@ -451,7 +461,7 @@ def test_back_lit_thin_skin_gets_the_transmission_and_front_lit_none(bpy_module,
     x, _ = sweeps.pixel_centres(SIZE, SIZE)
     radiance = 3.0 / math.pi * np.ones(3)  # a white sun of strength 3
     want = transmission.transmission(_thickness_of((x + 1.0) / 2.0), np.array([0.0, 0.0, 1.0]), towards,
-                                     radiance)["transmission"] * np.array(ALBEDO[:3])
+                                     radiance, albedo=ALBEDO[:3])["transmission"] * np.array(ALBEDO[:3])
     # Not the image's first and last columns: EEVEE's texture filtering reads them off (0.178 mm for the
     # first texel's 0.125 with this plane filling the frame; an Emission of the texture alone does the same).
     error = np.abs((lit - dark) - want)[:, 1:-1]
@@ -504,7 +514,7 @@ def test_scatter_scale_widens_the_profile_the_light_crosses(bpy_module, scene, a
     wider = profile.scaled(profile.DEON_SKIN, k)  # T_k(d) = T(d / k): what the material must render
     for name, through in (("intact", wider), ("thickness not divided", profile.DEON_SKIN)):
         want = transmission.transmission(thickness, np.array([0.0, 0.0, 1.0]), towards, radiance,
-                                         profile=through)["transmission"] * np.array(ALBEDO[:3])
+                                         profile=through, albedo=ALBEDO[:3])["transmission"] * np.array(ALBEDO[:3])
         # Not the image's first and last columns, which EEVEE's texture filtering reads off (see above).
         errors[name] = np.abs((frames["on"] - frames["off"]) - want)[:, 1:-1].max()
     print("Scatter Scale through thin parts, max errors:", errors)
@@ -590,7 +600,107 @@ def test_a_profile_change_rebuilds_the_transmission_constants(bpy_module, scene,
     group = result.material_group.nodes[f"Transmission {sun.name}"].node_tree
     result.material.skin_shading.profile = "JENSEN_SKIN1"
     jensen = profile.PRESETS["JENSEN_SKIN1"]
-    graph = nodes.record("TRANSMISSION", {"variances_mm2": list(jensen.variances_mm2),
-                                          "weights_rgb": [list(r) for r in jensen.weights],
-                                          "owner": result.material.name})
+    from skin_shading.core import transmission
+
+    graph = nodes.record("TRANSMISSION", {"mean_distance_mm": [float(v) for v in jensen.mean_distance_mm()],
+                                          "fits": {k: list(v) for k, v in transmission.TAIL_FITS.items()},
+                                          "albedo_range": [transmission.TAIL_ALBEDO_MIN, transmission.TAIL_ALBEDO_MAX],
+                                          "code_mm": transmission.THICKNESS_CODE_MM, "owner": result.material.name})
     assert group.get(nodes.STAMP_KEY, "").startswith(graph.stamp())
+
+
+# --- issue 25: the diffusion tail, the filtered code, the plan for a few millimetres -----------------
+
+
+def _slab_diffusion(d_mm, length, z0, zb, cells=20000):
+    """The share of the light leaving the near face of a slab d thick, by a finite-difference solve of
+    the 1-D diffusion equation phi'' = phi / l^2 on [-zb, d + zb] with phi = 0 at both ends and a unit
+    source at depth z0 (flux -D phi' out of the near end over the source's strength), independent of the
+    closed form."""
+    from scipy.linalg import solve_banded
+
+    x = np.linspace(-zb, d_mm + zb, cells + 1)
+    h = x[1] - x[0]
+    inner = x[1:-1]
+    n = inner.size
+    ab = np.zeros((3, n))
+    ab[0, 1:] = 1.0 / h**2
+    ab[1, :] = -2.0 / h**2 - 1.0 / length**2
+    ab[2, :-1] = 1.0 / h**2
+    source = np.zeros(n)
+    # The source between the two nodes around z0, split linearly (second order in h).
+    j = int(np.searchsorted(inner, z0)) - 1
+    t = (z0 - inner[j]) / h
+    source[j], source[j + 1] = -(1.0 - t) / h, -t / h
+    phi = solve_banded((1, 1), ab, source)
+    return phi[-1] / h  # -phi'(end) with phi(end) = 0, D = 1 (it cancels against the source)
+
+
+@pytest.mark.parametrize("albedo", [0.8, 0.9])
+def test_transmittance_is_diffusion_through_the_slab(albedo):
+    """T(d) (the shader's closed form C1 u / (1 - C2 u^2)) against a finite-difference solve of the slab
+    diffusion it stands for (``tail_geometry``'s l, z0, zb), d = 1 ... 20 mm, red, green and blue.
+    The solve's error is O(h^2) with h = (d + 2 zb) / 20000: < 1e-6 relative; 1e-4 allows the float64
+    closed form's rounding with a margin.  The earlier Gaussian tail (sum w_i exp(-d^2 / 2 v_i)) is
+    5x too dark at 5 mm in red and fails."""
+    from skin_shading.core import transmission
+
+    geometry = transmission.tail_geometry(albedo)
+    for d in (1.0, 2.0, 3.0, 5.0, 10.0, 20.0):
+        got = transmission.transmittance(d, albedo=albedo)
+        want = np.array([_slab_diffusion(d, geometry["length"][c], geometry["z0"][c], geometry["zb"][c])
+                         for c in range(3)])
+        assert got == pytest.approx(want, rel=1e-4, abs=1e-300), (albedo, d)
+        if d >= 3.0:
+            gaussian = transmission.gaussian_transmittance(d)
+            assert abs(gaussian[0] - want[0]) > 0.5 * want[0], (d, gaussian, want)
+    # Exponential, not Gaussian: past a few diffusion lengths each mm divides T by the same exp(1 / l).
+    l_red = geometry["length"][0]
+    ratio = transmission.transmittance(12.0, albedo=albedo)[0] / transmission.transmittance(10.0, albedo=albedo)[0]
+    assert ratio == pytest.approx(math.exp(-2.0 / l_red), rel=0.02 if albedo == 0.8 else 0.06)
+
+
+def test_no_hit_stays_dark_at_any_scatter_scale():
+    """A texel whose ray hit nothing (NO_HIT_MM) encodes as 0 and transmits exactly 0 at Scatter Scale
+    10, where a thickness of 100 mm read as a thickness would send 1.4 % of the red through (albedo 0.9)."""
+    from skin_shading.core import thickness, transmission
+
+    code = thickness.encode_thickness(np.array([thickness.NO_HIT_MM, 150.0]))
+    assert np.all(code == 0.0)
+    assert np.all(transmission.transmittance_from_code(code, albedo=0.9, scale=10.0) == 0.0)
+    near = transmission.transmittance(thickness.NO_HIT_MM - 1.0, albedo=0.9, scale=10.0)[0]
+    assert near > 0.01  # what a plain exponential read would give the no-hit texels
+
+
+def test_filtered_code_keeps_a_checker_of_thin_texels_their_light():
+    """A checker of thin (3 mm) and thick (60 mm) texels, averaged as a mip level or a bilinear footprint
+    averages it: the right light is the mean of T over the texels, ~ T(3 mm) / 2.  Read through the
+    averaged code c = exp(-d / d0), T_read / T_mean = f^(d0 / l - 1) x (the near-field factor) for a thin
+    share f = 1/2 (T = C1 u / (1 - C2 u^2), u = c^(d0 / l)): with l in [2.9, 7.8] mm (red at albedo 0.8 ...
+    0.9) and d0 = 4 mm that is 0.5^-0.38 ... 0.5^0.49, i.e. within [0.70, 1.31], padded to [0.65, 1.4]
+    for the near-field factor (< 4 % here).  Millimetres averaged linearly read 31.5 mm, which transmits
+    under a tenth of it, and fail."""
+    from skin_shading.core import thickness, transmission
+
+    texels = np.array([[3.0, 60.0], [60.0, 3.0]])
+    for albedo in (0.8, 0.9):
+        mean_t = transmission.transmittance(texels, albedo=albedo).mean(axis=(0, 1))[0]
+        code = thickness.encode_thickness(texels).mean()
+        read = transmission.transmittance_from_code(code, albedo=albedo)[0]
+        assert 0.65 <= read / mean_t <= 1.4, (albedo, read, mean_t)
+        linear_mm = transmission.transmittance(texels.mean(), albedo=albedo)[0]
+        assert linear_mm / mean_t < 0.1, (albedo, linear_mm, mean_t)
+
+
+def test_plan_turns_transmission_on_for_a_back_lit_5mm_slab():
+    """The thin-part test follows the model: a 5 mm slab (every texel 5 mm: no texel or area under 3 mm)
+    lit from behind gets the transmission, since red T(5 mm) = 0.08-0.10 is far above the visible 1/255;
+    a 60 mm one (T < 1/255 at every albedo up to 0.9) does not.  The earlier test (texels under 3 mm)
+    turned the 5 mm slab off."""
+    from skin_shading.core.thickness import thickness_stats
+
+    for d, want in ((5.0, True), (60.0, False)):
+        stats = thickness_stats(np.full(64, d))
+        stats["thin_area_fraction"] = 0.0  # none of it under 3 mm by area either
+        on, effect = _plan((-0.9,), stats=stats, pixels=400.0)
+        assert on is want, (d, effect.reason)

@@ -28,7 +28,7 @@ def study(bpy_module):
 
 
 # (thickness mm, sun turned from straight behind, degrees): E = 1, and N.L = -0.6 (E = 0.9 / 1.3).
-SLABS = [(1.0, 0.0), (3.0, 0.0), (2.0, 53.13)]
+SLABS = [(1.0, 0.0), (3.0, 0.0), (2.0, 53.13), (5.0, 0.0)]
 
 
 @pytest.mark.parametrize("thickness, tilt", SLABS)
@@ -53,10 +53,10 @@ def test_slab_in_eevee_matches_the_model(study, thickness, tilt):
     albedo = np.asarray(study.SLAB_ALBEDO)
     e = float(study.model.back_irradiance(slab.normal, slab.light))
     assert e == pytest.approx(1.0 if tilt == 0.0 else 0.9 / 1.3, abs=1e-4)
-    wrong = albedo * (np.exp(-thickness**2 / DEON_SKIN.variance_array) @ DEON_SKIN.weight_array) * e
+    wrong = albedo * study.model.gaussian_transmittance(thickness) * e  # the earlier, Gaussian tail
     assert np.abs(result["on"] - wrong).max() > 10 * result["tolerance"]
     if e < 1.0:  # the wrap matters: the far face's plain Lambert max(-N.L, 0) would be 0.6, not 0.69
-        no_wrap = albedo * study.model.transmittance(thickness) * max(0.0, -float(slab.normal @ slab.light))
+        no_wrap = albedo * study.model.transmittance(thickness, albedo=albedo) * max(0.0, -float(slab.normal @ slab.light))
         assert np.abs(result["on"] - no_wrap).max() > 10 * result["tolerance"]
 
 
@@ -70,7 +70,10 @@ def test_cycles_through_the_slab_is_the_walk_model_not_the_profile(study):
     assert factor == pytest.approx(12.4, abs=0.2)
     mapped = study.cycles_slab(slab, factor, 128)
     walk = study.walk_transmission(3.0, factor, walks=20000)
-    t = study.model.transmittance(3.0)
+    t = study.model.gaussian_transmittance(3.0)  # the profile's Gaussian tail
+    # The shipped model (diffusion through the slab at albedo 0.9) is within issue 25's 25 % of Cycles.
+    model = study.model.transmittance(3.0, albedo=0.9)
+    assert abs(model[0] / mapped["mean"][0] - 1.0) < 0.25
     print(f"Cycles red {mapped['mean'][0]:.4f} +- {mapped['stderr'][0]:.4f}, walk {walk[0]:.4f}, T {t[0]:.4f}")
     assert abs(mapped["mean"][0] - walk[0]) < 4 * mapped["stderr"][0] + 0.03 * walk[0]
     assert mapped["mean"][0] > 1.6 * t[0]
@@ -85,7 +88,7 @@ def test_walk_model_cap_and_thickness(study):
     walks = [study.walk_transmission(d, factor, walks=20000, seed=3)[0] for d in (1.0, 3.0, 10.0)]
     assert walks[0] > walks[1] > walks[2] > 0.0
     assert study.walk_transmission(10.0, factor, walks=4000, max_bounces=100000)[0] > walks[2]
-    assert walks[0] == pytest.approx(study.model.transmittance(1.0)[0], rel=0.03)
+    assert walks[0] == pytest.approx(study.model.gaussian_transmittance(1.0)[0], rel=0.03)
 
 
 @pytest.mark.assets

@@ -459,9 +459,9 @@ def _bake_layout(obj, arrays: MeshArrays, size, result) -> BakeLayout:
 
 #: What the thickness map holds (its file's metadata, and the docs).
 THICKNESS_DOC = (
-    "thickness: mm through the mesh from the surface along the inward vertex normal to the first surface "
-    "met (core.thickness.thickness), linear, per vertex interpolated over the texels; 100 = 100 mm or more, "
-    "or no hit (the ray left the mesh)")
+    "thickness code exp(-d / 4 mm) (core.thickness.encode_thickness), d the mm through the mesh from the "
+    "surface along the inward vertex normal to the first surface met (core.thickness.thickness), per vertex "
+    "interpolated over the texels in mm, then encoded; 0 = no hit (the ray left the mesh) or 100 mm or more")
 
 
 def vertex_thickness(obj, arrays: MeshArrays, adaptive: bool = True):
@@ -816,8 +816,11 @@ def _vertex_texture_steps(obj, arrays: MeshArrays, layout: BakeLayout, settings:
             yield fraction, f"thickness texture{where}"
             texture = np.clip(_texture(per_uv["thickness"], raster, sampled.pop("thickness")), 0.0,
                               thickness_core.NO_HIT_MM)
-            yield from _keep(store, "thickness", tile, texture, fraction, f"keeping the thickness texture{where}")
             covered_mm.append(texture[..., 0][raster.mask])
+            # The map holds the code (it filters as T does); no hit and the texels outside every island (0 mm)
+            # are 0, so that no filter footprint brings light in from them.
+            texture = thickness_core.encode_thickness(texture, (texture >= thickness_core.NO_HIT_MM) | (texture <= 0.0))
+            yield from _keep(store, "thickness", tile, texture, fraction, f"keeping the thickness texture{where}")
             covered_no_hit.append(sampled.pop("hit")[raster.mask] < 0.5)  # no-hit where the hit weight < 1/2
             del texture
         del sampled
@@ -1028,6 +1031,8 @@ def _store_maps(obj, computed, store, tiled, result):
 
 def _bake_record(settings: BakeSettings, result: BakeResult, smoothing_mm) -> dict:
     """The record stored on the object (``BAKE_KEY``, read by ``apply_skin_material``)."""
+    from ..core.thickness import THICKNESS_ENCODING
+
     return {"uv_map": result.uv_map, "curvature_image": result.curvature_image,
             "profile": settings.profile.name, "scatter_scale": float(settings.scatter_scale),
             "normal_images": list(result.normal_images), "mm_per_unit": result.mm_per_unit,
@@ -1038,6 +1043,7 @@ def _bake_record(settings: BakeSettings, result: BakeResult, smoothing_mm) -> di
             "curvature_smoothing_iterations": settings.smoothing,
             "curvature_direction_image": result.curvature_direction_image,
             "thickness_image": result.thickness_image, "thickness_stats": result.thickness_stats or None,
+            "thickness_encoding": THICKNESS_ENCODING if result.thickness_image else None,
             "tiles": list(result.tiles) or None, "normal_tiles": list(result.normal_tiles) or None,
             "tile_faces": result.tile_faces or None, "pose": result.pose}
 

@@ -224,9 +224,14 @@ def _build_groups(t, material, plan, scene_lights, scattered, lut, profile, mode
         graph = nodes.record("LIGHT_MIX", params)
         bound["mix_shadowed"] = t.group(graph, mix_bound)
         interfaces["mix_shadowed"] = graph
-    if plan["transmission"]:  # per material: it carries the profile's Gaussians as constants
-        graph = nodes.record("TRANSMISSION", {"variances_mm2": list(profile.variances_mm2),
-                                              "weights_rgb": [list(row) for row in profile.weights], "owner": owner})
+    if plan["transmission"]:  # per material: it carries the profile's mean distances as constants
+        from ..core import transmission as transmission_core
+
+        graph = nodes.record("TRANSMISSION", {
+            "mean_distance_mm": [float(v) for v in profile.mean_distance_mm()],
+            "fits": {k: list(v) for k, v in transmission_core.TAIL_FITS.items()},
+            "albedo_range": [transmission_core.TAIL_ALBEDO_MIN, transmission_core.TAIL_ALBEDO_MAX],
+            "code_mm": transmission_core.THICKNESS_CODE_MM, "owner": owner})
         bound["transmission"] = t.group(graph)
         interfaces["transmission"] = graph
     for ob in scene_lights:
@@ -267,7 +272,16 @@ def _tree_params(material, obj, plan, textures, baked, inner_graph, values):
     elif record and record.get("curvature_stats") and not plan.effects["curvature_texture"].forced:
         baked_params["curvature_constant"] = plan.curvature_per_mm  # the bake's nearly constant value
     if plan["transmission"] and record.get("thickness_image"):
-        baked_params.update(thickness_image=True, thickness_uv=record.get("uv_map") or uv_name)
+        # The map's encoding: a bake that records none is older and holds d in mm (read, then encoded).
+        from ..core.thickness import THICKNESS_CODE_MM, THICKNESS_ENCODING, NO_HIT_MM
+
+        encoding = record.get("thickness_encoding")
+        if encoding not in (None, THICKNESS_ENCODING):
+            raise SkinShadingError(f"the thickness map's encoding {encoding!r} is not one this version reads "
+                                   f"({THICKNESS_ENCODING!r}, or millimetres): bake the thickness again")
+        baked_params.update(thickness_image=True, thickness_uv=record.get("uv_map") or uv_name,
+                            thickness_encoding="code" if encoding else "mm", thickness_code_mm=THICKNESS_CODE_MM,
+                            thickness_no_hit_mm=NO_HIT_MM)
     if plan["channel_normals"] and record.get("normal_images"):
         _, normal_uv = find_normal_map(obj)
         baked_params.update(normal_images=True, normal_uv=normal_uv or uv_name)

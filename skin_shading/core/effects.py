@@ -472,7 +472,7 @@ def _decide_transmission(scene: SceneDescription, decide, lit: bool = True) -> N
     reach a square ``THIN_PATCH_LOD_FRACTION`` of the level-of-detail size on a side, with the level of
     detail's 20 % hysteresis.  A bake recorded before that figure (no ``thin_area_fraction``) falls back to
     the object's projected diameter against the level-of-detail size, and the reason says so."""
-    from .transmission import thin_parts
+    from .transmission import thin_parts, visible_texel_fraction
 
     if not scene.has_thickness_map:
         decide("transmission", False, "no baked thickness: nothing says where the skin is thin (bake the "
@@ -501,6 +501,11 @@ def _decide_transmission(scene: SceneDescription, decide, lit: bool = True) -> N
         size, current = scene.lod_pixels, scene.current_transmission
         hysteresis = {True: 1.0 - LOD_HYSTERESIS, False: 1.0 + LOD_HYSTERESIS, None: 1.0}[current]
         fraction = thin_area_fraction(scene.thickness_stats)
+        # The thin parts are those a back light visibly crosses (thin_parts): by texel below that thickness,
+        # where the bake recorded it; the area below 3 mm is a floor (the by-texel share is a UV proxy).
+        texels = visible_texel_fraction(scene.thickness_stats)
+        if fraction is not None and texels is not None:
+            fraction = max(fraction, texels)
         if fraction is None:  # a bake from before the area-weighted figure: the object's size decides
             seen = f"{px:.0f} px on screen"
             note = ("; the bake records no thin area (made before it was measured), so the object's size "

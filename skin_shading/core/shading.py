@@ -301,8 +301,8 @@ def skin_material(lights, *, albedo, normal, smooth_normal, view, lut=None, curv
             from . import transmission as transmission_core
 
             through = transmission_core.transmission(
-                np.asarray(thickness_mm, dtype=np.float64) / scale, smooth, l_dir, radiance,
-                profile=profile or transmission_core.DEON_SKIN,
+                np.asarray(thickness_mm, dtype=np.float64), smooth, l_dir, radiance,
+                profile=profile or transmission_core.DEON_SKIN, albedo=albedo, scale=scale,
                 wrap=transmission_core.DEFAULT_WRAP if transmission_wrap is None else transmission_wrap)
             diffuse_light += diffuse_factor * through["transmission"]
     if eevee_lighting is not None:

@@ -117,9 +117,13 @@ __all__ = [
     "LOCAL_CONE_DEG",
     "LOCAL_RAYS",
     "NO_HIT_MM",
+    "THICKNESS_CODE_MM",
+    "THICKNESS_ENCODING",
     "THIN_MM",
     "ThicknessResult",
     "cone_directions",
+    "decode_thickness",
+    "encode_thickness",
     "local_thickness",
     "numpy_caster",
     "thickness",
@@ -133,6 +137,18 @@ __all__ = [
 NO_HIT_MM = 100.0
 #: "Thin" in the statistics: below this many mm light visibly comes through skin.
 THIN_MM = 3.0
+#: The thickness map stores the code c = exp(-d / THICKNESS_CODE_MM), not d: texture filtering then
+#: averages what a transmittance averages (a thin texel beside thick ones keeps its share of the light
+#: instead of reading a mixed, thick d), and a ray that hit nothing (d = NO_HIT_MM) is c = 0, which no
+#: power of c (the Scatter Scale, the tail's length) lifts.  4 mm is of the order of skin's red diffusion
+#: length (Jensen et al.'s skin 1: 3.7 mm; the calibrated walk at albedo 0.8: 2.9 mm), where the filtered
+#: code is the filtered transmittance exactly; float32 holds c down to d = 87 x 4 mm (348 mm).
+THICKNESS_CODE_MM = 4.0
+#: The bake record's ``thickness_encoding`` (and the image's custom property of that name) for such a
+#: map; a record without it is an older bake whose map holds d in mm (read as before, then encoded).
+THICKNESS_ENCODING = "exp(-d/4mm)"
+#: Texel thresholds (mm) of the statistics' ``fraction_below_mm`` (the plan's thin-part test).
+FRACTION_THRESHOLDS_MM = (3.0, 5.0, 10.0, 20.0, 40.0)
 #: Local thickness: half-angle of the cone of rays around the inward normal (degrees), and its ray count.
 LOCAL_CONE_DEG = 45.0
 LOCAL_RAYS = 12
@@ -821,6 +837,26 @@ def local_thickness(vertices, triangles, normals=None, mm_per_unit: float = 1.0,
     return ThicknessResult(mm, hit, int((~ok).sum()), bad_tri, len(origins), time.perf_counter() - start)
 
 
+def encode_thickness(mm, no_hit=None) -> np.ndarray:
+    """The map's code exp(-d / THICKNESS_CODE_MM) of thicknesses ``mm`` (float32 in, float32 out; else
+    float64), 0 where ``no_hit`` (bool, same shape) or, without it, where d >= NO_HIT_MM: the ray left the
+    mesh, so no light crosses there.  Negative d is taken as 0 (code 1)."""
+    d = np.asarray(mm)
+    if d.dtype != np.float32:
+        d = d.astype(np.float64)
+    code = np.exp(-np.maximum(d, 0) / d.dtype.type(THICKNESS_CODE_MM))
+    gone = (d >= NO_HIT_MM) if no_hit is None else np.asarray(no_hit, dtype=bool)
+    return np.where(gone | np.isnan(d), d.dtype.type(0), code)
+
+
+def decode_thickness(code) -> np.ndarray:
+    """d = -THICKNESS_CODE_MM ln c (mm) of map codes ``code``; c <= 0 (no hit) reads NO_HIT_MM."""
+    c = np.asarray(code, dtype=np.float64)
+    with np.errstate(divide="ignore"):
+        d = -THICKNESS_CODE_MM * np.log(np.clip(c, 0.0, 1.0))
+    return np.where(c > 0, np.minimum(d, NO_HIT_MM), NO_HIT_MM)
+
+
 def thickness_stats(mm, no_hit=None) -> dict:
     """What a bake records about a thickness map (the keys ``core.transmission.thin_parts`` reads).
 
@@ -836,11 +872,13 @@ def thickness_stats(mm, no_hit=None) -> dict:
         mm = mm.astype(np.float64)  # float32 texels stay float32 (four 4096^2 tiles: 64M of them)
     no_hit = mm >= NO_HIT_MM if no_hit is None else np.asarray(no_hit, dtype=bool).reshape(-1)
     out = {"min": None, "median": None, "max": None, f"fraction_below_{THIN_MM:g}mm": None,
-           "no_hit_fraction": None, "no_hit_mm": NO_HIT_MM, "count": int(mm.size)}
+           "no_hit_fraction": None, "no_hit_mm": NO_HIT_MM, "count": int(mm.size), "fraction_below_mm": None}
     if mm.size:
         out.update({"min": float(mm.min()), "median": float(np.median(mm)), "max": float(mm.max()),
                     f"fraction_below_{THIN_MM:g}mm": float((mm < THIN_MM).mean()),
-                    "no_hit_fraction": float(no_hit.mean())})
+                    "no_hit_fraction": float(no_hit.mean()),
+                    # By texel: the plan's thin-part test reads the share below the visible thickness.
+                    "fraction_below_mm": {f"{t:g}": float((mm < t).mean()) for t in FRACTION_THRESHOLDS_MM}})
     return out
 
 
