@@ -42,7 +42,7 @@ from mathutils import Vector
 
 from skin_shading.core import transmission as model
 from skin_shading.core.profile import DEON_SKIN
-from skin_shading.core.thickness import decode_thickness
+from skin_shading.core.thickness import decode_thickness, encode_thickness
 from skin_shading.blender import bake, render
 from skin_shading.blender.material import apply_skin_material
 
@@ -77,6 +77,8 @@ HEAD_CAMERA = (200.0, 10.0)
 HEAD_SUN = (15.0, 0.0)
 HEAD_CENTRE = (-0.3, 0.0, 1.35)
 HEAD_ORTHO = 4.2
+#: The head's albedo in the study (white, so that Cycles' base 0.9 divides out; the term clamps it to 0.9).
+HEAD_ALBEDO = (1.0, 1.0, 1.0)
 
 
 def direction(azimuth_deg: float, elevation_deg: float) -> Vector:
@@ -264,10 +266,20 @@ def cycles_radius_factor() -> float:
     return round(calibration.radius_factor_for(calibration.recommended()), 2)
 
 
-def cycles_material(name: str, mm_per_unit: float, radius_factor: float = 1.0):
-    """``references.subsurface_material`` at ``CYCLES_REFERENCE_ALBEDO`` (docs/cycles.md), its Radius x
-    ``radius_factor``, Subsurface IOR 1.4 set explicitly."""
-    material = references.subsurface_material(name, mm_per_unit, albedo=(references.CYCLES_REFERENCE_ALBEDO,) * 3)
+def cycles_radius_factor_at(base_color: float) -> float:
+    """The same mapping at another base colour (x 5.75 at 0.8): 1 / the walk's mean exit distance per unit
+    Radius of Random Walk (Skin) at ``base_color``, Subsurface IOR 1.4 (``cycles_calibration``)."""
+    from . import cycles_calibration as calibration
+
+    return round(calibration.radius_factor_for(calibration.Setup(f"Skin, base {base_color:g}",
+                                                                 base_color=float(base_color))), 2)
+
+
+def cycles_material(name: str, mm_per_unit: float, radius_factor: float = 1.0,
+                    base_color: float = references.CYCLES_REFERENCE_ALBEDO):
+    """``references.subsurface_material`` at ``base_color`` (default ``CYCLES_REFERENCE_ALBEDO``,
+    docs/cycles.md), its Radius x ``radius_factor``, Subsurface IOR 1.4 set explicitly."""
+    material = references.subsurface_material(name, mm_per_unit, albedo=(float(base_color),) * 3)
     bsdf = next(n for n in material.node_tree.nodes if n.type == "BSDF_PRINCIPLED")
     bsdf.inputs["Subsurface IOR"].default_value = 1.4
     radius = bsdf.inputs["Subsurface Radius"].default_value
@@ -275,9 +287,10 @@ def cycles_material(name: str, mm_per_unit: float, radius_factor: float = 1.0):
     return material
 
 
-def cycles_frame(scene, obj, material, samples: int, seed: int = 1000):
-    """(Cycles frame / CYCLES_REFERENCE_ALBEDO (H, W, 4), seconds) of ``obj`` with ``material``; the object
-    keeps its material and the scene its engine afterwards."""
+def cycles_frame(scene, obj, material, samples: int, seed: int = 1000,
+                 base_color: float = references.CYCLES_REFERENCE_ALBEDO):
+    """(Cycles frame / ``base_color`` (H, W, 4), seconds) of ``obj`` with ``material``; the object keeps its
+    material and the scene its engine afterwards."""
     kept, engine = obj.material_slots[0].material, scene.render.engine
     obj.material_slots[0].material = material
     references.configure_cycles(scene, samples, seed)
@@ -287,15 +300,16 @@ def cycles_frame(scene, obj, material, samples: int, seed: int = 1000):
         obj.material_slots[0].material = kept
         scene.render.engine = engine
     pixels = pixels.astype(np.float64)
-    pixels[..., :3] /= references.CYCLES_REFERENCE_ALBEDO
+    pixels[..., :3] /= float(base_color)
     return pixels, seconds
 
 
-def cycles_slab(slab: Slab, radius_factor: float, samples: int) -> dict:
-    """Cycles' transmitted radiance through the slab / 0.9: per-channel mean over the frame and its
-    standard error (pixels are independent: the pixel filter is 0.01 px wide)."""
-    material = cycles_material(f"Slab Cycles x{radius_factor:g}", SLAB_MM_PER_UNIT, radius_factor)
-    pixels, seconds = cycles_frame(slab.scene, slab.obj, material, samples)
+def cycles_slab(slab: Slab, radius_factor: float, samples: int,
+                base_color: float = references.CYCLES_REFERENCE_ALBEDO) -> dict:
+    """Cycles' transmitted radiance through the slab / ``base_color``: per-channel mean over the frame and
+    its standard error (pixels are independent: the pixel filter is 0.01 px wide)."""
+    material = cycles_material(f"Slab Cycles x{radius_factor:g}", SLAB_MM_PER_UNIT, radius_factor, base_color)
+    pixels, seconds = cycles_frame(slab.scene, slab.obj, material, samples, base_color=base_color)
     bpy.data.materials.remove(material)
     rgb = pixels[..., :3].reshape(-1, 3)
     return {"mean": rgb.mean(axis=0), "stderr": rgb.std(axis=0, ddof=1) / math.sqrt(len(rgb)), "seconds": seconds}
@@ -334,6 +348,161 @@ def walk_transmission(thickness_mm: float, radius_factor: float = 1.0, *, walks:
             mu = rng.uniform(-1.0, 1.0, alive.size)
         out[channel] = through / walks
     return out / setup.base_color
+
+
+def fit_tail(albedos=tuple(0.5 + 0.025 * i for i in range(17)), *, walks: int = 200000, degree: int = 4) -> dict:
+    """The model's constants again (``core.transmission.TAIL_FITS``), from ``cycles_calibration``: per
+    base colour A, Random Walk (Skin) at IOR 1.4 with the radius mapped (x ``radius_factor_for``, so the
+    walk's mean exit distance is the profile's m) has the mean free path p(A) m and the diffusion length
+    l = q(A) m (``mean_free_path_factor``, ``diffusion_length_factor``: Chiang's albedo fit).  The slab's
+    diffusion (z0 = p m, zb = 2/3 p m; ``core.transmission``) gives C1 = exp((z0 - zb) / l) - exp(-(z0 +
+    3 zb) / l), C2 = exp(-4 zb / l), both functions of p / q only.  Returns {"albedos", "inverse_length": 1
+    / q, "c1", "c2" (the values), "fits": {key: coefficients, highest power first}, "max_rel_error": {key:
+    the fit's}}: weighted least squares (weights 1 / value: relative error)."""
+    from . import cycles_calibration as calibration
+
+    values = {"inverse_length": [], "c1": [], "c2": []}
+    for a in albedos:
+        setup = calibration.Setup(f"Skin, base {a:g}", base_color=float(a))
+        factor = calibration.radius_factor_for(setup, walks=walks)
+        q = calibration.diffusion_length_factor(setup) * factor
+        p = calibration.mean_free_path_factor(setup) * factor
+        z0, zb = p, 2.0 * p / 3.0
+        values["inverse_length"].append(1.0 / q)
+        values["c1"].append(math.exp((z0 - zb) / q) - math.exp(-(z0 + 3.0 * zb) / q))
+        values["c2"].append(math.exp(-4.0 * zb / q))
+    x = np.asarray(albedos, dtype=np.float64)
+    out = {"albedos": list(map(float, x)), "fits": {}, "max_rel_error": {}}
+    for key, v in values.items():
+        v = np.asarray(v)
+        coeffs = np.polyfit(x, v, degree, w=1.0 / v)
+        out[key] = v
+        out["fits"][key] = tuple(float(f"{c:.6g}") for c in coeffs)
+        out["max_rel_error"][key] = float(np.abs(np.polyval(coeffs, x) / v - 1.0).max())
+    return out
+
+
+#: Issue 25's goal: through a baked slab, red T(d) within 25 % of calibrated Cycles at these thicknesses
+#: (mm) and base colours; green and blue only where Cycles' standard error is under 5 % of its mean.
+GOAL_THICKNESSES_MM = (1.0, 2.0, 3.0, 5.0)
+GOAL_BASE_COLORS = (0.8, 0.9)
+GOAL_RATIO = 0.25
+GOAL_MAX_STDERR = 0.05
+
+
+def cycles_goal(thicknesses=GOAL_THICKNESSES_MM, base_colors=GOAL_BASE_COLORS, *, size: int = 16,
+                samples: int = 256, log=print) -> list[dict]:
+    """Per base colour A and thickness d: a slab of albedo A (grey) baked by the shipped bake; EEVEE with
+    the transmission forced on (frame / A: the term's T through the baked map, E = 1, radiance 1), the
+    model's T(d) at A, and Cycles' Random Walk (Skin) at base A with the radius mapped at A (docs/cycles.md:
+    the walk's mean exit distance = the profile's; x 5.75 at 0.8, x 12.38 at 0.9), frame / A, mean and
+    standard error over the ``size``^2 independent pixels.  Returns rows {"base", "d", "factor", "eevee",
+    "model", "cycles", "stderr", "seconds"} (per channel arrays)."""
+    rows = []
+    for base in base_colors:
+        factor = cycles_radius_factor_at(base)
+        for d in thicknesses:
+            start = time.perf_counter()
+            slab = slab_scene(d, size=size, albedo=(base,) * 3)
+            apply_skin_material(slab.obj, "PRE_INTEGRATED", scene=slab.scene, curvature_per_mm=0.0, lod_pixels=1.0,
+                                specular="PAPER", overrides={"transmission": True})
+            eevee = render.render_pixels(slab.scene)[..., :3].astype(np.float64).reshape(-1, 3).mean(axis=0) / base
+            cycles = cycles_slab(slab, factor, samples, base_color=base)
+            rows.append({"base": base, "d": d, "factor": factor, "eevee": eevee,
+                         "model": model.transmittance(d, albedo=base), "cycles": cycles["mean"],
+                         "stderr": cycles["stderr"], "seconds": time.perf_counter() - start})
+            r = rows[-1]
+            log(f"  base {base:g}, {d:g} mm: Cycles red {r['cycles'][0]:.4g} +- {r['stderr'][0]:.2g}, model "
+                f"{r['model'][0]:.4g}, EEVEE {r['eevee'][0]:.4g} ({r['seconds']:.0f} s)")
+    return rows
+
+
+def goal_table(rows) -> str:
+    """The goal's table: per base colour and d, Cycles +- its standard error, the model, EEVEE, EEVEE /
+    Cycles per channel ("-" where Cycles' standard error is 5 % of its mean or more: not measured)."""
+    out = []
+    for r in rows:
+        ratio = []
+        for c in range(3):
+            measured = r["cycles"][c] > 0 and r["stderr"][c] < GOAL_MAX_STDERR * r["cycles"][c]
+            ratio.append(f"{r['eevee'][c] / r['cycles'][c]:.3f}" if measured else "-")
+        out.append([f"{r['base']:g} (x {r['factor']:g})", f"{r['d']:g}",
+                    " / ".join(f"{m:.3g}±{e:.1g}" for m, e in zip(r["cycles"], r["stderr"])),
+                    _rgb(r["model"]), _rgb(r["eevee"]), " / ".join(ratio)])
+    return _table(["base colour (radius x)", "d (mm)", "Cycles R / G / B (± se)", "model T(d)", "EEVEE / albedo",
+                   "EEVEE / Cycles"], out)
+
+
+def goal_met(rows) -> bool:
+    """Whether every row's red, and green and blue where measured, is within GOAL_RATIO of Cycles."""
+    for r in rows:
+        for c in range(3):
+            if c and not (r["cycles"][c] > 0 and r["stderr"][c] < GOAL_MAX_STDERR * r["cycles"][c]):
+                continue
+            if not r["cycles"][c] > 0 or abs(r["eevee"][c] / r["cycles"][c] - 1.0) > GOAL_RATIO:
+                return False
+    return True
+
+
+def plot_goal(rows, path) -> None:
+    """The slab curves as a PNG: per base colour, the model's red T(d) over 0-6 mm (a line), EEVEE through
+    the baked slab (dots) and Cycles +- 2 standard errors (bars), log scale; green and blue lighter."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(1, 2, figsize=(9.0, 3.6), dpi=110, sharey=True)
+    d = np.linspace(0.0, 6.0, 121)
+    colours = ("tab:red", "tab:green", "tab:blue")
+    for axis, base in zip(axes, sorted({r["base"] for r in rows})):
+        mine = [r for r in rows if r["base"] == base]
+        curve = model.transmittance(d, albedo=base)
+        for c, colour in enumerate(colours):
+            alpha = 1.0 if c == 0 else 0.45
+            axis.plot(d, curve[:, c], color=colour, alpha=alpha, lw=1.2, label="model T(d)" if c == 0 else None)
+            xs = np.array([r["d"] for r in mine])
+            axis.plot(xs, [r["eevee"][c] for r in mine], "o", color=colour, alpha=alpha, ms=4, mfc="none",
+                      label="EEVEE, baked slab" if c == 0 else None)
+            ok = np.array([r["cycles"][c] > 0 and r["stderr"][c] < GOAL_MAX_STDERR * r["cycles"][c] for r in mine])
+            if ok.any():
+                axis.errorbar(xs[ok] + 0.08, np.array([r["cycles"][c] for r in mine])[ok],
+                              yerr=2 * np.array([r["stderr"][c] for r in mine])[ok], fmt="s", ms=3, color=colour,
+                              alpha=alpha, label="Cycles Random Walk (Skin), radius mapped" if c == 0 else None)
+        axis.set_yscale("log")
+        axis.set_ylim(1e-4, 1.0)
+        axis.set_xlabel("slab thickness d (mm)")
+        axis.set_title(f"base colour {base:g} (radius x {mine[0]['factor']:g})", fontsize=9)
+        axis.grid(True, which="both", alpha=0.25)
+    axes[0].set_ylabel("transmitted share T (red; green, blue lighter)")
+    axes[0].legend(fontsize=7, loc="lower left")
+    figure.tight_layout()
+    figure.savefig(path)
+    plt.close(figure)
+
+
+def plot_ear(frames, path, *, zoom: int = 3) -> None:
+    """The ear close-ups side by side (sRGB, nearest-neighbour enlarged ``zoom`` times): EEVEE with the map
+    read as mm (before), as the code (after), the code read Closest (the texels), Cycles."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = [("eevee_mm", "EEVEE before: mm read linearly"), ("eevee_code", "EEVEE after: the code read linearly"),
+              ("eevee_code_closest", "the code read Closest (texels)"), ("cycles", "Cycles Random Walk (Skin)")]
+    panels = [(k, t) for k, t in panels if k in frames]
+    figure, axes = plt.subplots(1, len(panels), figsize=(2.6 * len(panels), 2.9), dpi=110)
+    for axis, (key, title) in zip(np.atleast_1d(axes), panels):
+        rgb = np.clip(np.asarray(frames[key])[..., :3], 0.0, 1.0)
+        srgb = np.where(rgb <= 0.0031308, 12.92 * rgb, 1.055 * rgb ** (1 / 2.4) - 0.055)
+        axis.imshow(np.flipud(np.kron(srgb, np.ones((zoom, zoom, 1)))), interpolation="nearest")
+        axis.set_title(title, fontsize=7)
+        axis.set_xticks([])
+        axis.set_yticks([])
+    figure.tight_layout()
+    figure.savefig(path)
+    plt.close(figure)
 
 
 # ------------------------------------------------------------------------------------------- the head
@@ -391,10 +560,16 @@ def _emission_frame(scene, obj, colour_of) -> np.ndarray:
 
 def data_frame(scene, obj) -> dict:
     """Per pixel, from one-sample EEVEE frames of Emission materials (the same camera): "thickness" (the
-    baked map, mm, through the bake's UV map, its nearest texel: what the bake says there), "filtered"
-    (the same map filtered as the skin material reads it: linear, mipmapped), "abs_x" and "z" (object
-    space, units), "normal" (world space, the smooth geometric normal) and "covered"."""
+    baked map decoded to mm, through the bake's UV map, its nearest texel: what the bake says there),
+    "filtered_code" (the map's code exp(-d / 4 mm) filtered as the skin material reads it: linear,
+    mipmapped), "filtered" (that code decoded, mm: the thickness the filtered read stands for), "abs_x"
+    and "z" (object space, units), "normal" (world space, the smooth geometric normal) and "covered".
+    A bake without ``thickness_encoding`` in its record (older) holds mm: "filtered_code" is then the
+    code of the linearly filtered mm, as the material reads such a map."""
     record = bake.baked_record(obj)
+    from skin_shading.blender.transmission import thickness_encoding
+
+    coded = thickness_encoding(record) is not None
 
     def thickness(tree, interpolation):
         uv = tree.nodes.new("ShaderNodeUVMap")
@@ -442,8 +617,12 @@ def data_frame(scene, obj) -> dict:
     c = _emission_frame(scene, obj, third)
     n = 2.0 * b[..., :3] - 1.0
     n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-9)
-    return {"thickness": a[..., 0], "filtered": a[..., 1], "z": a[..., 2], "abs_x": c[..., 0], "normal": n,
-            "covered": a[..., 3] > 0.999}
+    if coded:
+        nearest, filtered_code = decode_thickness(a[..., 0]), a[..., 1]
+    else:
+        nearest, filtered_code = a[..., 0], encode_thickness(a[..., 1])
+    return {"thickness": nearest, "filtered_code": filtered_code, "filtered": decode_thickness(filtered_code),
+            "z": a[..., 2], "abs_x": c[..., 0], "normal": n, "covered": a[..., 3] > 0.999}
 
 
 def ear_mask(data: dict) -> np.ndarray:
@@ -505,7 +684,7 @@ def head_study(folder: Path, *, size: int = 96, cycles_samples: int = 64, bake_s
     models predict for the ear's pixels at their baked thickness: the term's T(d) x E, and the walk's
     (``walk_transmission``) with the term's E (wrap 0.3) or with the far face's Lambert max(-N.L, 0).
     Saves the frames as PNGs under ``out`` when given."""
-    scene, head, sun = head_scene(folder, size=size, bake_size=bake_size)
+    scene, head, sun = head_scene(folder, size=size, bake_size=bake_size, albedo=HEAD_ALBEDO)
     data = data_frame(scene, head)
     light = np.array(sun.matrix_world.to_3x3() @ Vector((0.0, 0.0, 1.0)))
     ear, thick = ear_mask(data), thick_mask(data)
@@ -523,11 +702,17 @@ def head_study(folder: Path, *, size: int = 96, cycles_samples: int = 64, bake_s
               "eevee_off": {k: region_means(off, v) for k, v in regions.items()},
               "eevee_seconds": frames["seconds True"], "reason": frames["reason"], "plan": frames["plan"],
               "cycles": {}, "predicted": {}}
-    filtered = model.transmittance(data["filtered"])
-    result["predicted"]["the term T(d) x E, d filtered as the material reads it"] = {
+    # The term at the head's albedo (white: clamped to the fits' 0.9), from the code the material reads.
+    filtered = model.transmittance_from_code(data["filtered_code"], albedo=HEAD_ALBEDO)
+    nearest = model.transmittance(d, albedo=HEAD_ALBEDO)
+    result["predicted"]["the term T(d) x E, the code filtered as the material reads it"] = {
         k: region_means(filtered * e_wrap[..., None], v) for k, v in regions.items()}
     result["predicted"]["the term T(d) x E, d the nearest texel"] = {
-        k: region_means(model.transmittance(d) * e_wrap[..., None], v) for k, v in regions.items()}
+        k: region_means(nearest * e_wrap[..., None], v) for k, v in regions.items()}
+    # The ear's loss from the filtered read (issue 25: x1.8 with mm read linearly): unfiltered / filtered.
+    result["filter_loss"] = {k: float(region_means(nearest * e_wrap[..., None], v)[0]
+                                      / max(region_means(filtered * e_wrap[..., None], v)[0], 1e-30))
+                             for k, v in regions.items() if k != "forehead"}
     result["eevee_term"] = {k: region_means(on - off, v) for k, v in regions.items()}
     result["filtered_thickness_mm"] = np.percentile(data["filtered"][ear], [10, 50, 90]) if ear.any() else None
     images = {"eevee_on": on, "eevee_off": off}
@@ -562,6 +747,83 @@ def head_study(folder: Path, *, size: int = 96, cycles_samples: int = 64, bake_s
     return result
 
 
+def as_millimetre_bake(obj):
+    """Turn ``obj``'s baked thickness map into what a bake before the code stored (d in mm, no encoding in
+    the record or on the image), in place, so that the material reads it as it read such maps: linearly
+    filtered mm, then encoded in the shader.  Returns a function that puts the code back."""
+    import json
+
+    from skin_shading.blender import surface
+    from skin_shading.blender.transmission import THICKNESS_ENCODING_KEY
+
+    text = obj[surface.BAKE_KEY]
+    record = json.loads(text)
+    image = bpy.data.images[record["thickness_image"]]
+    code = np.empty(image.size[0] * image.size[1] * 4, dtype=np.float32)
+    image.pixels.foreach_get(code)
+    mm = code.reshape(-1, 4).copy()
+    mm[:, :3] = decode_thickness(mm[:, :3]).astype(np.float32)  # no hit -> NO_HIT_MM, as older bakes stored it
+    stamp = image.get(THICKNESS_ENCODING_KEY)
+    image.pixels.foreach_set(mm.ravel())
+    if stamp is not None:
+        del image[THICKNESS_ENCODING_KEY]
+    obj[surface.BAKE_KEY] = json.dumps({k: v for k, v in record.items() if k != "thickness_encoding"})
+
+    def restore():
+        image.pixels.foreach_set(code)
+        if stamp is not None:
+            image[THICKNESS_ENCODING_KEY] = stamp
+        obj[surface.BAKE_KEY] = text
+
+    return restore
+
+
+def ear_close_up(folder: Path, *, size: int = 128, bake_size: int = 512, cycles_samples: int = 64,
+                 strength: float = 10.0, out: Path | None = None) -> dict:
+    """The demo's back-lit ear close-up (``demo_pipeline.HEAD_CLOSE_UPS``' ear: 64 mm wide, its camera; the
+    back light from ``BACK_LIGHT_DIRECTION`` at the demo's strength 10; a 512^2 bake as the demo's), with
+    the study's white head and black world so that Cycles compares: EEVEE (1 sample) with the map read as
+    the material reads it now (the code, linear), as it read the earlier mm maps (``as_millimetre_bake``:
+    mm filtered linearly, then encoded), and the code read Closest (the texels, for where the steps sit),
+    each with the transmission forced on; Cycles (base 0.9 / 0.9, radius x 12.38).  Frames (H, W, 4) by
+    name, saved as PNGs under ``out`` when given."""
+    from . import demo_pipeline
+
+    close = demo_pipeline.HEAD_CLOSE_UPS[1]
+    scene, head, sun = head_scene(folder, size=size, bake_size=bake_size, albedo=HEAD_ALBEDO)
+    sun.rotation_euler = demo_pipeline.BACK_LIGHT_DIRECTION.to_track_quat("Z", "Y").to_euler()
+    sun.data.energy = strength
+    add_camera(scene, head.matrix_world @ Vector(close.centre), close.towards_camera,
+               close.width_mm / demo_scene.HEAD_MM_PER_UNIT, name="Ear Close-up")
+    frames = {}
+
+    def eevee(name, interpolation="Linear"):
+        result = apply_skin_material(head, "PRE_INTEGRATED", scene=scene, specular="PAPER",
+                                     overrides={"transmission": True})
+        node = result.material.node_tree.nodes["Skin Thickness"]
+        node.interpolation = interpolation
+        result.material.node_tree.nodes["Skin Material"].inputs["Specular Intensity"].default_value = 0.0
+        frames[name] = render.render_pixels(scene).astype(np.float64)
+
+    eevee("eevee_code")
+    eevee("eevee_code_closest", "Closest")
+    restore = as_millimetre_bake(head)
+    try:
+        eevee("eevee_mm")
+    finally:
+        restore()
+    material = cycles_material("Ear Cycles", demo_scene.HEAD_MM_PER_UNIT, cycles_radius_factor())
+    frames["cycles"], _ = cycles_frame(scene, head, material, cycles_samples)
+    bpy.data.materials.remove(material)
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        for name, pixels in frames.items():
+            rgba = np.array(pixels, dtype=np.float32)
+            rgba[..., 3] = 1.0
+            render.save_png(rgba, out / f"ear_closeup_{name}.png")
+    return frames
+
+
 # ------------------------------------------------------------------------------------------- the study
 
 
@@ -586,7 +848,9 @@ def slab_study(thicknesses, *, size: int, cycles_samples: int, walks: int, facto
     for d in thicknesses:
         start = time.perf_counter()
         slab = slab_scene(d, size=size)
-        row = {"d": d, "eevee": eevee_slab(slab), "t": model.transmittance(d), "cycles": {}, "walk": {},
+        # T at the slab's own albedo (what EEVEE renders) and at Cycles' base colour (what it is compared with).
+        row = {"d": d, "eevee": eevee_slab(slab), "t": model.transmittance(d, albedo=SLAB_ALBEDO),
+               "t_cycles": model.transmittance(d, albedo=references.CYCLES_REFERENCE_ALBEDO), "cycles": {}, "walk": {},
                "walk_nocap": {}}
         for factor in factors:
             row["cycles"][factor] = cycles_slab(slab, factor, cycles_samples)
@@ -602,6 +866,9 @@ def slab_study(thicknesses, *, size: int, cycles_samples: int, walks: int, facto
     return {"rows": rows, "tilted": eevee_slab(tilted)}
 
 
+#: Issue 25's cost goal: the skin's frame with the transmission and its thickness read over without them,
+#: on the back-lit slab.
+COST_GOAL = 1.05
 #: The report's slabs (``report_section``): thin, an ear's, thick.
 REPORT_THICKNESSES_MM = (1.0, 3.0, 10.0)
 
@@ -611,8 +878,10 @@ def frame_cost(thickness_mm: float = 3.0, *, size: int = 256, samples: int = 4, 
     material with the transmission forced off and on (``bench_render.time_rounds``: the process's CPU
     time, interleaved rounds after a warm-up).  Returns {"seconds": {look: median}, "ratio": {look: (median, min, max)
     of the per-round ratio to Lambert}, "on_off": the same of the skin with the transmission over without,
-    "nodes": {look: node count after inlining}}."""
-    from . import bench_render
+    "nodes": {look: node count after inlining}, "counts": {look: what EEVEE compiles (``bench_shading.
+    compiled_nodes``: the nodes the EEVEE output depends on, groups inlined), by kind}, "lookups": {look: image
+    lookups among them}}: the counts are the cost no machine's noise moves."""
+    from . import bench_render, bench_shading
     from skin_shading.blender.material import node_count
 
     slab = slab_scene(thickness_mm, size=size, samples=samples)
@@ -622,12 +891,15 @@ def frame_cost(thickness_mm: float = 3.0, *, size: int = 256, samples: int = 4, 
         slab.obj.material_slots[0].material = source  # each look its own material
         materials[look] = apply_skin_material(slab.obj, "PRE_INTEGRATED", scene=slab.scene, curvature_per_mm=0.0,
                                               specular="PAPER", overrides={"transmission": state}).material
+    counts = {k: bench_shading.compiled_nodes(m) for k, m in materials.items() if k != "lambert"}
     times = dict(zip(materials, bench_render.time_rounds(slab.scene, slab.obj, list(materials.values()), repeats,
                                                          cpu=True, warm_up=2 if repeats > 1 else 1)))
     return {"seconds": {k: float(np.median(t)) for k, t in times.items()},
             "ratio": {k: bench_render.ratio_spread(t, times["lambert"]) for k, t in times.items()},
             "on_off": bench_render.ratio_spread(times["skin_transmission"], times["skin"]),
-            "nodes": {k: node_count(m) for k, m in materials.items() if k != "lambert"}}
+            "nodes": {k: node_count(m) for k, m in materials.items() if k != "lambert"},
+            "counts": {k: dict(counts[k]) for k in counts},
+            "lookups": {k: counts[k]["LUT lookups"] + counts[k]["other lookups"] for k in counts}}
 
 
 def report_section(*, thicknesses=REPORT_THICKNESSES_MM, size: int = 32, timing_size: int = 256, samples: int = 4,
@@ -640,11 +912,13 @@ def report_section(*, thicknesses=REPORT_THICKNESSES_MM, size: int = 32, timing_
     for d in thicknesses:
         check = eevee_slab(slab_scene(d, size=size))
         seen = check["on"].reshape(-1, 3).mean(axis=0) / np.asarray(SLAB_ALBEDO)
-        rows.append([f"{d:g}", _rgb(model.transmittance(d)), _rgb(seen), f"{check['error']:.1e}",
+        rows.append([f"{d:g}", _rgb(model.transmittance(d, albedo=SLAB_ALBEDO)), _rgb(seen), f"{check['error']:.1e}",
                      f"{check['tolerance']:.1e}", f"{check['off_max']:.1e}"])
     cost = frame_cost(3.0 if 3.0 in thicknesses else thicknesses[0], size=timing_size, samples=samples,
                       repeats=repeats)
-    ratio, nodes = cost["ratio"], cost["nodes"]
+    ratio, nodes, on_off = cost["ratio"], cost["nodes"], cost["on_off"]
+    compiled = lambda look: f"{sum(cost['counts'][look].values())} ({cost['lookups'][look]})"  # noqa: E731
+    added = sum(cost["counts"]["skin_transmission"].values()) - sum(cost["counts"]["skin"].values())
     spread = lambda look: f"{ratio[look][0]:.2f} ({ratio[look][1]:.2f}-{ratio[look][2]:.2f})"  # noqa: E731
     return ["## Light through thin parts (transmission)", "",
             "A slab d thick, its thickness baked by the shipped bake, a radiance-1 sun straight behind it, the "
@@ -656,15 +930,19 @@ def report_section(*, thicknesses=REPORT_THICKNESSES_MM, size: int = 32, timing_
             _table(["d (mm)", "T(d) R / G / B", "EEVEE / albedo", "max error", "tolerance", "forced off: max"], rows),
             "", f"Frame time (CPU) on the back-lit 3 mm slab filling a {timing_size}x{timing_size} frame ({samples} "
             f"samples, {repeats} interleaved rounds), per round / a white Diffuse BSDF's, median (min-max):", "",
-            _table(["look", "frame time / Lambert", "nodes (groups inlined)"],
-                   [["Lambert (Diffuse BSDF)", spread("lambert"), ""],
-                    ["skin, transmission forced off", spread("skin"), str(nodes["skin"])],
-                    ["skin, transmission forced on", spread("skin_transmission"), str(nodes["skin_transmission"])]]),
-            "", f"The term: x{cost['on_off'][0]:.3f} ({cost['on_off'][1]:.3f}-{cost['on_off'][2]:.3f}) the skin's frame "
-            f"time without it, per round; {nodes['skin_transmission'] - nodes['skin']} nodes a light.", ""]
+            _table(["look", "frame time / Lambert", "nodes (groups inlined)", "compiled nodes (image lookups)"],
+                   [["Lambert (Diffuse BSDF)", spread("lambert"), "", ""],
+                    ["skin, transmission forced off", spread("skin"), str(nodes["skin"]), compiled("skin")],
+                    ["skin, transmission forced on", spread("skin_transmission"), str(nodes["skin_transmission"]),
+                     compiled("skin_transmission")]]),
+            "", f"The transmission and its thickness read (one light): x{on_off[0]:.3f} ({on_off[1]:.3f}-{on_off[2]:.3f}) "
+            f"the skin's frame time without them, per round (goal <= {COST_GOAL:g}: "
+            f"{'met' if on_off[0] <= COST_GOAL else 'NOT met'}); they add {added} compiled nodes, "
+            f"{cost['lookups']['skin_transmission'] - cost['lookups']['skin']} image lookup(s) "
+            f"({nodes['skin_transmission'] - nodes['skin']} nodes in the tree).", ""]
 
 
-def report(slabs, head, args, seconds) -> str:
+def report(slabs, head, args, seconds, goal=None) -> str:
     factors = list(slabs["rows"][0]["cycles"]) if slabs["rows"] else []
     lines = [f"# Transmission study: measured {datetime.date.today().isoformat()}", "",
              f"`python -m evaluation.transmission_study{' --quick' if args.quick else ''}`: "
@@ -696,7 +974,7 @@ def report(slabs, head, args, seconds) -> str:
         header += [f"Cycles, Radius x {f:g}", f"walk model x {f:g}", "walk model, no cap"]
     rows = []
     for row in slabs["rows"]:
-        cells = [f"{row['d']:g}", _rgb(row["t"])]
+        cells = [f"{row['d']:g}", _rgb(row["t_cycles"])]
         for f in factors:
             c = row["cycles"][f]
             cells += [" / ".join(f"{m:.3g}±{s:.1g}" for m, s in zip(c["mean"], c["stderr"])), _rgb(row["walk"][f]),
@@ -707,10 +985,18 @@ def report(slabs, head, args, seconds) -> str:
     for row in slabs["rows"]:
         cells = [f"{row['d']:g}"]
         for f in factors:
-            ratio = row["cycles"][f]["mean"][0] / row["t"][0] if row["t"][0] > 0 else float("inf")
+            ratio = row["cycles"][f]["mean"][0] / row["t_cycles"][0] if row["t_cycles"][0] > 0 else float("inf")
             cells.append(f"{ratio:.3g}")
         rows.append(cells)
     lines += ["", "Red, Cycles / T(d):", "", _table(["d (mm)"] + [f"Radius x {f:g}" for f in factors], rows)]
+    if goal:
+        lines += ["", "## 2b. The goal: through the baked slab against calibrated Cycles at two base colours", "",
+                  f"EEVEE (transmission forced on, albedo A grey, frame / A) and the model T(d) at A against Cycles' "
+                  f"Random Walk (Skin) at base A, the radius mapped at A (frame / A; {args.goal_size}x{args.goal_size} px, "
+                  f"{args.goal_samples} samples). Goal: red within {GOAL_RATIO:.0%} of Cycles; green and blue where "
+                  f"Cycles' standard error is under {GOAL_MAX_STDERR:.0%} ('-' elsewhere).", "", goal_table(goal), "",
+                  f"Goal {'met' if goal_met(goal) else 'NOT met'} (red and the measured green / blue).",
+                  "The curves: transmission_slab.png."]
     lines += ["", "## 3. The scanned head, back-lit", ""]
     if head is None:
         lines.append(f"Skipped: the scanned head is not at {demo_scene.assets_dir()} (set SKIN_SHADING_ASSETS).")
@@ -731,6 +1017,12 @@ def report(slabs, head, args, seconds) -> str:
         for name, values in head["predicted"].items():
             rows.append([f"predicted: {name}"] + [_rgb(values[k]) for k in keys])
         lines.append(_table(["", "ear mean R / G / B", "ear black without it", "forehead"], rows))
+        for f, c in head["cycles"].items():
+            lines += ["", f"Ear red, EEVEE / Cycles (radius x {f:g}): {head['eevee_on']['ear'][0] / c['ear'][0]:.2f}; "
+                      f"the forehead's over the ear's (EEVEE): {head['eevee_on']['forehead'][0] / head['eevee_on']['ear'][0]:.2%}."]
+        loss = head.get("filter_loss", {})
+        lines.append(f"The filtered read's loss (the term at the nearest texel over the term as read): ear x{loss.get('ear', float('nan')):.2f}, "
+                     f"its pixels black without it x{loss.get('dark ear', float('nan')):.2f}.")
     return "\n".join(lines) + "\n"
 
 
@@ -740,15 +1032,20 @@ def main(argv=None) -> int:
     parser.add_argument("--quick", action="store_true", help="three thicknesses, few samples, small frames")
     parser.add_argument("--out", type=Path, default=Path("renders/transmission"),
                         help="folder for transmission.md and the head's frames (default renders/transmission)")
-    parser.add_argument("--size", type=int, help="slab frame size, px (default 32; quick 16)")
+    parser.add_argument("--size", type=int, help="slab frame size, px (default 32; quick: --cycles-samples)")
     parser.add_argument("--cycles-samples", type=int, help="Cycles samples of the slab (default 1024; quick 32); the head gets a quarter")
     parser.add_argument("--walks", type=int, help="walk model walks a channel (default 200000; quick 20000)")
     parser.add_argument("--head-size", type=int, help="head frame size, px (default 128; quick 64)")
+    parser.add_argument("--goal-size", type=int, help="the goal's slab frames, px (default 16; quick 8)")
+    parser.add_argument("--goal-samples", type=int,
+                        help="Cycles samples of the goal's slabs (default 512: red's standard error < 5 %% at 5 mm; quick: --cycles-samples)")
     args = parser.parse_args(argv)
     args.size = args.size or (16 if args.quick else 32)
     args.cycles_samples = args.cycles_samples or (32 if args.quick else 1024)
     args.walks = args.walks or (20000 if args.quick else 200000)
     args.head_size = args.head_size or (64 if args.quick else 128)
+    args.goal_size = args.goal_size or (8 if args.quick else 16)
+    args.goal_samples = args.goal_samples or (args.cycles_samples if args.quick else 512)
     args.out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     factors = (1.0, cycles_radius_factor())
@@ -756,15 +1053,23 @@ def main(argv=None) -> int:
     print(f"slab: {len(thicknesses)} thicknesses, Cycles radius x {', '.join(f'{f:g}' for f in factors)}")
     slabs = slab_study(thicknesses, size=args.size, cycles_samples=args.cycles_samples, walks=args.walks,
                        factors=factors)
+    print(f"goal: Cycles at base colours {', '.join(f'{b:g}' for b in GOAL_BASE_COLORS)}, the radius mapped at each")
+    goal = cycles_goal((1.0,) if args.quick else GOAL_THICKNESSES_MM, size=args.goal_size,
+                       samples=args.goal_samples)
+    plot_goal(goal, args.out / "transmission_slab.png")
     folder = demo_scene.assets_dir()
     head = None
     if (folder / "LeePerrySmith.glb").is_file():
         print("head: back-lit, EEVEE and Cycles")
         head = head_study(folder, size=args.head_size, cycles_samples=max(16, args.cycles_samples // 4),
                           radius_factors=factors, walks=max(args.walks // 10, 2000), out=args.out)
+        print("ear close-up: the map read as mm and as the code, Cycles")
+        frames = ear_close_up(folder, size=args.head_size, bake_size=256 if args.quick else 512,
+                              cycles_samples=max(16, args.cycles_samples // 16), out=args.out)
+        plot_ear(frames, args.out / "transmission_ear.png")
     else:
         print(f"head: skipped, the scanned head is not at {folder} (set SKIN_SHADING_ASSETS)")
-    text = report(slabs, head, args, time.perf_counter() - start)
+    text = report(slabs, head, args, time.perf_counter() - start, goal=goal)
     print()
     print(text)
     path = args.out / "transmission.md"

@@ -530,6 +530,9 @@ def test_bake_thickness_of_a_sphere(scene, bpy_module, tmp_path):
     assert record["thickness_image"] == result.thickness_image
     # The map holds the code exp(-d / 4 mm), and the record says so (an older record, without it, holds mm).
     assert record["thickness_encoding"] == "exp(-d/4mm)"
+    from skin_shading.blender.transmission import THICKNESS_ENCODING_KEY
+
+    assert image.get(THICKNESS_ENCODING_KEY) == "exp(-d/4mm)"  # and the image itself, read without the record
     raw = np.empty(SIZE * SIZE * 4, dtype=np.float32)
     image.pixels.foreach_get(raw)
     assert np.allclose(raw.reshape(SIZE, SIZE, 4)[..., 0][mask], math.exp(-40.0 / 4.0), rtol=0.02 * 10)

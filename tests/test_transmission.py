@@ -704,3 +704,41 @@ def test_plan_turns_transmission_on_for_a_back_lit_5mm_slab():
         stats["thin_area_fraction"] = 0.0  # none of it under 3 mm by area either
         on, effect = _plan((-0.9,), stats=stats, pixels=400.0)
         assert on is want, (d, effect.reason)
+
+
+def test_the_thickness_map_says_its_own_encoding(bpy_module, scene, addon):
+    """The map is read by what its image says it holds, so that it is read right without its record (an
+    image appended or relinked alone, a record copied from an older bake): an image stamped with the code
+    feeds the group's Thickness Code straight from its red channel even when the record names no encoding;
+    an unstamped image under a record without one is an older mm map, encoded in the shader ("-d / d0");
+    an encoding this version does not know is refused with a message, not read as another.  Wrong
+    implementations caught: the record alone deciding (the first case reads the code as mm: d <= 1 mm, a
+    back-lit part glowing at T(<1 mm)), or the stamp ignored when unknown (the third)."""
+    from skin_shading.blender import surface
+    from skin_shading.blender.transmission import THICKNESS_ENCODING_KEY
+    from skin_shading.core import thickness
+    from skin_shading.errors import SkinShadingError
+
+    bpy = bpy_module
+    plane, image = _thin_plane(bpy, scene)
+    _sun(bpy, (0.3, 0.0, -1.0))
+    record = json.loads(plane[surface.BAKE_KEY])
+    assert "thickness_encoding" not in record  # as a bake from before the code recorded
+
+    def thickness_source():
+        result = addon.apply_skin_material(plane, "PRE_INTEGRATED", lod_pixels=LOD, specular="PAPER",
+                                           overrides={"transmission": True})
+        tree = result.material.node_tree
+        link = tree.nodes["Skin Material"].inputs["Thickness Code"].links[0]
+        return link.from_node.name, {n.name for n in tree.nodes}
+
+    image[THICKNESS_ENCODING_KEY] = thickness.THICKNESS_ENCODING
+    source, names = thickness_source()
+    assert source == "Skin Thickness Red" and "-d / d0" not in names, (source, names)
+    del image[THICKNESS_ENCODING_KEY]
+    source, names = thickness_source()
+    assert source == "Skin Thickness Code" and "-d / d0" in names, (source, names)
+    image[THICKNESS_ENCODING_KEY] = "exp(-d/9mm)"
+    with pytest.raises(SkinShadingError, match="bake the thickness again"):
+        thickness_source()
+

@@ -91,6 +91,24 @@ def test_walk_model_cap_and_thickness(study):
     assert walks[0] == pytest.approx(study.model.gaussian_transmittance(1.0)[0], rel=0.03)
 
 
+def test_tail_constants_come_from_the_calibrated_walk(study):
+    """The shipped constants (TAIL_FITS) are what ``evaluation.transmission_study.fit_tail`` derives from
+    ``cycles_calibration`` (Chiang's albedo fit, Skin's radius remap, the radius mapped so that the walk's
+    mean exit distance is the profile's; slab diffusion with z0 = mfp, zb = 2/3 mfp) at base colours
+    0.5, 0.8 and 0.9.  Tolerance 2.5 %: the fit's own largest error (1.34 %, TAIL_FITS' comment) plus the
+    radius factor's Monte Carlo error at 50,000 walks (the mean exit distance's relative standard error,
+    about 0.4 % there; 1/q and C1 move with it, 3 se = 1.2 %).  A constant copied from the earlier model
+    (the profile's Gaussians) or a fit to another mapping (the profile's radius unmapped: 1/q 12x larger)
+    is far off."""
+    from skin_shading.core import transmission
+
+    derived = study.fit_tail((0.5, 0.8, 0.9), walks=50000, degree=2)
+    for index, a in enumerate(derived["albedos"]):
+        shipped = transmission.tail_constants(a)
+        for key in ("inverse_length", "c1", "c2"):
+            assert shipped[key][0] == pytest.approx(derived[key][index], rel=0.025), (a, key)
+
+
 @pytest.mark.assets
 def test_back_lit_ear_transmits_red_and_the_forehead_does_not(study, shared_assets):
     """The scanned head, white, lit from behind (L.V = -0.98), its thickness and curvature baked: the plan
@@ -98,8 +116,8 @@ def test_back_lit_ear_transmits_red_and_the_forehead_does_not(study, shared_asse
     from the midline: both ears, not the eyelids and lips) has a mean red (linear) of at least 0.01 over its
     pixels that are black without the transmission (forced off: under 1e-3; the others, at the rim, get the
     LUT's light past the terminator), and at least 0.01 more than forced off over the whole ear; the forehead
-    (baked at least 50 mm, above the brows) gets under a tenth of the ear's.  Per pixel the frame's term
-    (on - off) is T(d) x E with d filtered as the material reads the map, within 1e-3."""
+    (baked at least 50 mm, above the brows) gets under a tenth of the ear's, its term at most T(50 mm).  Per pixel the frame's term
+    (on - off) is T x E with the map's code filtered as the material reads it, within 1e-3."""
     scene, head, sun = study.head_scene(shared_assets, size=64, bake_size=256)
     data = study.data_frame(scene, head)
     frames = study.skin_frames(scene, head)
@@ -113,9 +131,14 @@ def test_back_lit_ear_transmits_red_and_the_forehead_does_not(study, shared_asse
     assert on[dark].mean() >= 0.01 and off[dark].mean() < 1e-3
     assert (on - off)[ear].mean() >= 0.01
     assert on[forehead].mean() < 0.1 * on[dark].mean()
-    assert np.abs(on - off)[forehead].max() < 1e-4  # nothing crosses 50 mm
+    # At least 50 mm through, the diffusion tail at the head's albedo (0.9) sends T(50 mm) = 2.3e-4 of the red
+    # through at most (E <= 1, radiance 1), plus the film's half-float step at these values (~1e-6).
+    bound = float(study.model.transmittance(study.THICK_MIN_MM, albedo=study.HEAD_ALBEDO)[0])
+    assert np.abs(on - off)[forehead].max() <= bound + 1e-5
     light = np.array(sun.matrix_world.to_3x3().col[2])
-    want = study.model.transmittance(data["filtered"])[..., 0] * study.model.back_irradiance(data["normal"], light)
+    # The head is white (HEAD_ALBEDO): the term's tail is the albedo's, clamped to 0.9.
+    t = study.model.transmittance_from_code(data["filtered_code"], albedo=study.HEAD_ALBEDO)[..., 0]
+    want = t * study.model.back_irradiance(data["normal"], light)
     assert np.abs((on - off) - want)[data["covered"]].max() < 1e-3
 
 
@@ -130,7 +153,8 @@ def test_study_command_quick(bpy_module, tmp_path):
                           cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     text = (tmp_path / "transmission.md").read_text()
-    for part in ("1. EEVEE against the model", "2. Cycles Random Walk (Skin)", "Radius x 12.38",
+    for part in ("1. EEVEE against the model", "2. Cycles Random Walk (Skin)", "Radius x 12.38", "2b. The goal",
+                 "| 0.8 (x 5.75) | 1 |", "| 0.9 (x 12.38) | 1 |",
                  "3. The scanned head", "Skipped: the scanned head is not at"):
         assert part in text, part
     assert "head: skipped" in proc.stdout

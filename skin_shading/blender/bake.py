@@ -1025,6 +1025,11 @@ def _store_maps(obj, computed, store, tiled, result):
         result.curvature_direction_image = stored("curvature_direction", f"{obj.name} Curvature Direction")
     if "thickness" in store:
         result.thickness_image = stored("thickness", f"{obj.name} Thickness")
+        # The pixels say what they hold, so that the map is read right without its record (appended alone).
+        from ..core.thickness import THICKNESS_ENCODING
+        from .transmission import THICKNESS_ENCODING_KEY
+
+        bpy.data.images[result.thickness_image][THICKNESS_ENCODING_KEY] = THICKNESS_ENCODING
     if "normal_R" in store:
         result.normal_images = tuple(stored(f"normal_{c}", f"{obj.name} Normal {c}") for c in "RGB")
 

@@ -272,13 +272,12 @@ def _tree_params(material, obj, plan, textures, baked, inner_graph, values):
     elif record and record.get("curvature_stats") and not plan.effects["curvature_texture"].forced:
         baked_params["curvature_constant"] = plan.curvature_per_mm  # the bake's nearly constant value
     if plan["transmission"] and record.get("thickness_image"):
-        # The map's encoding: a bake that records none is older and holds d in mm (read, then encoded).
-        from ..core.thickness import THICKNESS_CODE_MM, THICKNESS_ENCODING, NO_HIT_MM
+        # The map's encoding (its image's stamp, else the record's): none means an older bake holding d in
+        # mm (read, then encoded in the shader).
+        from ..core.thickness import THICKNESS_CODE_MM, NO_HIT_MM
+        from .transmission import thickness_encoding
 
-        encoding = record.get("thickness_encoding")
-        if encoding not in (None, THICKNESS_ENCODING):
-            raise SkinShadingError(f"the thickness map's encoding {encoding!r} is not one this version reads "
-                                   f"({THICKNESS_ENCODING!r}, or millimetres): bake the thickness again")
+        encoding = thickness_encoding(record)
         baked_params.update(thickness_image=True, thickness_uv=record.get("uv_map") or uv_name,
                             thickness_encoding="code" if encoding else "mm", thickness_code_mm=THICKNESS_CODE_MM,
                             thickness_no_hit_mm=NO_HIT_MM)

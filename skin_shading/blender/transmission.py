@@ -30,9 +30,32 @@ _CACHE_SIZE = 32
 
 
 def thickness_image(record):
-    """The bake's thickness image (``record["thickness_image"]``, mm, Non-Color) if it exists, else None."""
+    """The bake's thickness image (``record["thickness_image"]``, Non-Color: its red channel the code
+    exp(-d / 4 mm), or mm for an older bake: ``thickness_encoding``) if it exists, else None."""
     name = (record or {}).get("thickness_image")
     return bpy.data.images.get(name) if isinstance(name, str) else None
+
+
+#: The baked thickness image's custom property naming what its pixels hold (core.thickness.THICKNESS_ENCODING).
+THICKNESS_ENCODING_KEY = "skin_shading_thickness_encoding"
+
+
+def thickness_encoding(record, image=None):
+    """What the thickness map holds: ``THICKNESS_ENCODING`` (the code) or None (mm: a bake from before the
+    code, which stamped neither).  The image's own property wins over the record's key, since it travels
+    with the pixels (an image appended or relinked without its object's record, or a record copied onto
+    an object whose image is older).  Raises SkinShadingError for an encoding this version cannot read
+    (a newer bake), rather than reading it as one it is not."""
+    from ..core.thickness import THICKNESS_ENCODING
+    from ..errors import SkinShadingError
+
+    image = thickness_image(record) if image is None else image
+    stamped = image.get(THICKNESS_ENCODING_KEY) if image is not None else None
+    encoding = stamped if stamped is not None else (record or {}).get("thickness_encoding")
+    if encoding not in (None, THICKNESS_ENCODING):
+        raise SkinShadingError(f"the thickness map's encoding {encoding!r} is not one this version reads "
+                               f"({THICKNESS_ENCODING!r}, or millimetres): bake the thickness again")
+    return encoding
 
 
 def current_state(material):
