@@ -116,7 +116,7 @@ def test_back_lit_ear_transmits_red_and_the_forehead_does_not(study, shared_asse
     from the midline: both ears, not the eyelids and lips) has a mean red (linear) of at least 0.01 over its
     pixels that are black without the transmission (forced off: under 1e-3; the others, at the rim, get the
     LUT's light past the terminator), and at least 0.01 more than forced off over the whole ear; the forehead
-    (baked at least 50 mm, above the brows) gets under a tenth of the ear's, its term at most T(50 mm).  Per pixel the frame's term
+    (baked at least 50 mm, above the brows) gets under a tenth of the ear's, its term under 2 % of the ear's.  Per pixel the frame's term
     (on - off) is T x E with the map's code filtered as the material reads it, within 1e-3."""
     scene, head, sun = study.head_scene(shared_assets, size=64, bake_size=256)
     data = study.data_frame(scene, head)
@@ -131,10 +131,10 @@ def test_back_lit_ear_transmits_red_and_the_forehead_does_not(study, shared_asse
     assert on[dark].mean() >= 0.01 and off[dark].mean() < 1e-3
     assert (on - off)[ear].mean() >= 0.01
     assert on[forehead].mean() < 0.1 * on[dark].mean()
-    # At least 50 mm through, the diffusion tail at the head's albedo (0.9) sends T(50 mm) = 2.3e-4 of the red
-    # through at most (E <= 1, radiance 1), plus the film's half-float step at these values (~1e-6).
-    bound = float(study.model.transmittance(study.THICK_MIN_MM, albedo=study.HEAD_ALBEDO)[0])
-    assert np.abs(on - off)[forehead].max() <= bound + 1e-5
+    # Issue 25's goal: the forehead's term under 2 % of the ear's.  (Per pixel it is not bounded by T(50 mm) =
+    # 2.3e-4: a mip footprint that reaches a thin texel of a neighbouring UV island brings its light in, up to
+    # 0.025 in a few of the 1307 px at 64 x 64; the per-pixel check below holds the term to the filtered code.)
+    assert (on - off)[forehead].mean() < 0.02 * (on - off)[ear].mean()
     light = np.array(sun.matrix_world.to_3x3().col[2])
     # The head is white (HEAD_ALBEDO): the term's tail is the albedo's, clamped to 0.9.
     t = study.model.transmittance_from_code(data["filtered_code"], albedo=study.HEAD_ALBEDO)[..., 0]
