@@ -90,6 +90,7 @@ import skin_shading
 from skin_shading.blender import bake, gltf
 from skin_shading.core import imagefile
 from skin_shading.core.profile import DEON_SKIN
+from skin_shading.core.transmission import tail_geometry
 
 skin_shading.apply_skin_material(obj, "PRE_INTEGRATED")
 bake.bake(obj, bake.BakeSettings(size=32, mm_per_unit=args["mm_per_unit"],
@@ -146,7 +147,8 @@ expected = {"material": material.name, "albedo": albedo.name, "normal": bumps.na
             "mm_per_unit": record["mm_per_unit"], "thickness_encoding": record.get("thickness_encoding"),
             "camera": {"angle_x": camera.data.angle_x, "sensor_fit": camera.data.sensor_fit,
                        "location": list(camera.matrix_world.translation), "lens": camera.data.lens},
-            "profile_mean_mm": [float(v) for v in DEON_SKIN.mean_distance_mm()]}
+            "profile_mean_mm": [float(v) for v in DEON_SKIN.mean_distance_mm()],
+            "diffusion_lengths_mm": [float(v) for v in tail_geometry(None, DEON_SKIN)["length"]]}
 
 # The extension enabled, as after installing it: the exporter asks enabled add-ons for its hook.
 addon = bpy.context.preferences.addons.new()
@@ -219,23 +221,29 @@ except Exception as ex:
 imagefile.write_image = real_write
 expected["failing"] = {"error": error, "calls": len(calls), "files": sorted(p.name for p in (out / "failing").iterdir())}
 
-# The thickness map as the bake stores it from now on (a branch changes it): the code exp(-d / 4 mm),
-# 0 where no ray hit, and the record saying so.  The export writes what the record says.
+# The thickness map of a bake from before the code (2026-12-25): millimetres, 100 where no ray hit, the
+# image unstamped and the record without "thickness_encoding".  The export writes what the map holds.
+from skin_shading.blender.transmission import THICKNESS_ENCODING_KEY
+
 thickness_image = bpy.data.images[record["thickness_image"]]
+stamp = thickness_image.get(THICKNESS_ENCODING_KEY)
 w, h = thickness_image.size
-mm = np.empty(w * h * 4, dtype=np.float32)
-thickness_image.pixels.foreach_get(mm)
-code = np.where(mm >= 100.0, 0.0, np.exp(-np.maximum(mm, 0.0) / 4.0)).astype(np.float32)
-code[3::4] = 1.0
-thickness_image.pixels.foreach_set(code)
-obj["skin_shading_bake"] = json.dumps({**record, "thickness_encoding": "exp(-d/4mm)"})
-(out / "code").mkdir()
-try:
-    report = gltf.export_gltf(out / "code" / "head.glb", [obj, camera])
-    expected["code"] = {"files": report.files, "warnings": report.warnings, "error": None}
-except Exception as ex:
-    expected["code"] = {"error": repr(ex)}
+code = np.empty(w * h * 4, dtype=np.float32)
+thickness_image.pixels.foreach_get(code)
+with np.errstate(divide="ignore"):
+    mm = np.where(code > 0.0, -4.0 * np.log(np.maximum(code, 1e-30)), 100.0).astype(np.float32)
+mm[3::4] = 1.0
 thickness_image.pixels.foreach_set(mm)
+del thickness_image[THICKNESS_ENCODING_KEY]
+obj["skin_shading_bake"] = json.dumps({k: v for k, v in record.items() if k != "thickness_encoding"})
+(out / "mm").mkdir()
+try:
+    report = gltf.export_gltf(out / "mm" / "head.glb", [obj, camera])
+    expected["mm"] = {"files": report.files, "warnings": report.warnings, "error": None}
+except Exception as ex:
+    expected["mm"] = {"error": repr(ex)}
+thickness_image.pixels.foreach_set(code)
+thickness_image[THICKNESS_ENCODING_KEY] = stamp
 obj["skin_shading_bake"] = json.dumps(record)
 
 (out / "expected.json").write_text(json.dumps(expected, indent=1))
@@ -404,7 +412,7 @@ def test_reexport_replaces_its_own_sidecars(exported):
     again = exported["expected"]["again"]
     assert sorted(again["first"]) == sorted(again["second"]) and again["kept"] == []  # no "-1" copies
     sidecars = [name for name in again["first"] if name.endswith(".png")]
-    assert len(sidecars) == 6
+    assert len(sidecars) == 7  # curvature, three normals, the LUT, the penumbra LUT, the thickness code
     for name in sidecars:  # each replaced (atomically: a new file moved into place)
         assert again["first"][name] != again["second"][name], name
 
@@ -468,7 +476,7 @@ SCHEMA_1_KEYS = {
 #: The code the test writes in EXPORT_SCRIPT for the new bakes (c = exp(-d / 4 mm)).
 CODE_ENCODING, CODE_MM = "exp(-d/4mm)", 4.0
 NO_HIT_MM = 100.0
-VOLUME_MAX_MM = 20.0  # gltf.VOLUME_MAX_MM: the clamp the module docstring states
+VOLUME_MAX_MM = 32.0  # gltf.VOLUME_MAX_MM: the clamp the module docstring states
 BYTE = 1.0 / 255.0  # 8-bit PNG
 
 
@@ -478,7 +486,7 @@ def _extras(path: Path) -> dict:
 
 def test_schema_1_keys_are_kept(exported):
     """A schema 1 reader finds every key it knows, with the same kind of value, in a schema 2 block."""
-    for name in ("main/head.glb", "code/head.glb"):
+    for name in ("main/head.glb", "mm/head.glb"):
         extras = _extras(exported["out"] / name)
         assert extras["version"] == 2
         for section, keys in SCHEMA_1_KEYS.items():
@@ -486,6 +494,12 @@ def test_schema_1_keys_are_kept(exported):
             assert keys <= set(block), (name, section, sorted(keys - set(block)))
         assert isinstance(extras["curvature"]["min_radius_mm"], float) and extras["files"]["format"] == "png16"
         assert extras["curvature"]["encoding"] == "s = clamp(curvature_per_mm * r_min, 0, 1)"
+
+
+def _baked_mm(exported):
+    """The baked thickness in mm: the bake's map holds the code c = exp(-d / 4 mm), 0 where no ray hit."""
+    code = exported["pixels"]["thickness"][..., 0].astype(np.float64)
+    return _decode_thickness(code, {"encoding": CODE_ENCODING, "code_mm": CODE_MM, "no_hit_mm": NO_HIT_MM})
 
 
 def _decode_thickness(texels, entry):
@@ -499,13 +513,13 @@ def _decode_thickness(texels, entry):
 
 
 def test_thickness_sidecar_decodes_to_the_baked_thickness(exported, bpy_module):
-    """The thickness sidecar holds what the bake's record says: millimetres as float EXR (this branch's
-    bake), or the code exp(-d / 4 mm) as 16-bit PNG (the bake being merged); decoded as its entry says,
-    both give the baked thickness."""
-    baked = exported["pixels"]["thickness"][..., 0].astype(np.float64)
-    assert exported["expected"]["thickness_encoding"] is None  # this branch's bake: an "mm" map
-    assert np.ptp(baked[baked > 0]) > 1.0  # the ellipsoid's thickness varies by millimetres
-    for name, encoding, suffix in (("main", "mm", ".exr"), ("code", CODE_ENCODING, ".png")):
+    """The thickness sidecar holds what the map holds: the bake's code exp(-d / 4 mm) as 16-bit PNG, or,
+    from a bake before the code, millimetres as float EXR; decoded as its entry says, both give the baked
+    thickness."""
+    baked = _baked_mm(exported)
+    assert exported["expected"]["thickness_encoding"] == CODE_ENCODING  # the bake writes the code
+    assert np.ptp(baked[baked < NO_HIT_MM]) > 1.0  # the ellipsoid's thickness varies by millimetres
+    for name, encoding, suffix in (("mm", "mm", ".exr"), ("main", CODE_ENCODING, ".png")):
         entry = _extras(exported["out"] / name / "head.glb")["thickness"]
         assert entry["encoding"] == encoding and entry["no_hit_mm"] == NO_HIT_MM, entry
         assert entry["code_mm"] == (None if encoding == "mm" else CODE_MM)
@@ -514,14 +528,14 @@ def test_thickness_sidecar_decodes_to_the_baked_thickness(exported, bpy_module):
         texels = _read(bpy_module, exported["out"] / name / entry["uri"])[..., 0]
         got = _decode_thickness(texels, entry)
         assert got.shape == baked.shape
-        if encoding == "mm":  # float32 written as float32
-            np.testing.assert_array_equal(got, baked)
+        if encoding == "mm":  # float32 written as float32 (the fixture's own decode, rounded to float32)
+            np.testing.assert_allclose(got, baked, rtol=2e-7, atol=1e-6)
         else:  # c in 16 bits (half a step 0.5/65535 off at most): d = -d0 ln c moves by d0 * step / c
             c = np.exp(-baked / CODE_MM)
             bound = CODE_MM * (0.5 * QUANTUM) / np.maximum(c - 0.5 * QUANTUM, 1e-300) + 1e-9
             assert np.all(np.abs(got - baked) <= bound), float(np.max(np.abs(got - baked) - bound))
-    code = exported["expected"]["code"]
-    assert code["error"] is None and len(code["files"]) == 7, code
+    old = exported["expected"]["mm"]
+    assert old["error"] is None and len(old["files"]) == 7, old
 
 
 def _glb_chunks(path: Path):
@@ -548,13 +562,14 @@ def _accessor(gltf, binary, index) -> np.ndarray:
 def test_volume_thickness_is_in_local_units(exported, bpy_module, tmp_path):
     """KHR_materials_volume: thicknessFactor x the thickness texture's G is the baked thickness (world
     mm) in the mesh's local units, mm / (mm per unit x the object's scale), for either encoding of the
-    map; the attenuation makes exp(-d / l_c) with l_c the profile's mean distance per channel; the
+    map; the attenuation makes exp(-d / l_c) with l_c the transmittance model's diffusion length per
+    channel (at the model's default albedo: this material's albedo is a texture); the
     diffuse transmission's colour is the albedo texture; both extensions used, neither required."""
-    baked = exported["pixels"]["thickness"][..., 0].astype(np.float64)
+    baked = _baked_mm(exported)
     assert baked.max() < VOLUME_MAX_MM  # no texel clamped: every one shows the conversion
     expected_local = baked / (MM_PER_UNIT * OBJECT_SCALE)
-    lengths = np.array(exported["expected"]["profile_mean_mm"])  # Scatter Scale 1
-    for name in ("main", "code"):
+    lengths = np.array(exported["expected"]["diffusion_lengths_mm"])  # Scatter Scale 1
+    for name in ("main", "mm"):
         path = exported["out"] / name / "head.glb"
         gltf, binary = _glb_chunks(path)
         assert gltf["nodes"][[n for n in range(len(gltf["nodes"])) if "mesh" in gltf["nodes"][n]][0]]["scale"] \
@@ -593,7 +608,7 @@ def test_tangents_are_blender_mikktspace(exported):
     the frame EEVEE shades the normal maps in) at every vertex: xyz in glTF's axes, w the bitangent sign.
     File > Export without tangents logs a warning."""
     pixels = exported["pixels"]
-    gltf, binary = _glb_chunks(exported["out"] / "code" / "head.glb")
+    gltf, binary = _glb_chunks(exported["out"] / "mm" / "head.glb")
     primitive = next(m for m in gltf["meshes"])["primitives"][0]
     assert "TANGENT" in primitive["attributes"], primitive["attributes"]
     position = _accessor(gltf, binary, primitive["attributes"]["POSITION"])
@@ -620,7 +635,7 @@ def test_tangents_are_blender_mikktspace(exported):
     assert worst <= rounded, worst
     assert len(position) > 100 and set(tangent[:, 3]) <= {-1.0, 1.0}
     assert any("tangents" in w for w in exported["expected"]["main_report"]["warnings"])  # bpy.ops without them
-    assert not any("tangents" in w for w in exported["expected"]["code"]["warnings"])
+    assert not any("tangents" in w for w in exported["expected"]["mm"]["warnings"])
 
 
 def test_camera_is_exported(exported):
@@ -628,7 +643,7 @@ def test_camera_is_exported(exported):
     horizontal angle at the render's 640 x 480, its position in glTF's axes)."""
     camera = exported["expected"]["camera"]
     assert camera["sensor_fit"] == "AUTO"  # the wider side (width here) takes the angle
-    for name in ("code/head.glb", "separate/head.gltf"):
+    for name in ("mm/head.glb", "separate/head.gltf"):
         path = exported["out"] / name
         gltf = _glb_json(path) if path.suffix == ".glb" else json.loads(path.read_text())
         assert len(gltf.get("cameras", [])) == 1, name
@@ -663,7 +678,7 @@ def gltf_validator():
     return validate
 
 
-@pytest.mark.parametrize("name", ["main/head.glb", "eevee/head.glb", "separate/head.gltf", "code/head.glb"])
+@pytest.mark.parametrize("name", ["main/head.glb", "eevee/head.glb", "separate/head.gltf", "mm/head.glb"])
 def test_khronos_validator(exported, gltf_validator, name):
     report = gltf_validator(exported["out"] / name)
     issues = report["issues"]

@@ -108,9 +108,11 @@ A skin material whose bake has a thickness map also gets two Khronos extensions 
   G x thicknessFactor is the baked thickness in the mesh's coordinates, as the extension defines it.
   No hit (and anything thicker) is clamped to VOLUME_MAX_MM.  ``attenuationColor`` and
   ``attenuationDistance`` (world units, as the extension defines it) make the volume's Beer-Lambert
-  transmittance exp(-d / l_c) per channel, with l_c the profile's mean distance per channel times the
-  Scatter Scale: attenuationDistance = max(l_c), attenuationColor_c = exp(-max(l) / l_c).  An
-  approximation of the material's transmittance T(d) (docs/gltf.md compares them).
+  transmittance exp(-d / l_c) per channel, with l_c the diffusion length of the material's transmittance
+  model per channel (``core.transmission.tail_geometry`` at the material's constant albedo, else
+  ``DEFAULT_ALBEDO``, times the Scatter Scale: the exponential tail T(d) falls with):
+  attenuationDistance = max(l_c), attenuationColor_c = exp(-max(l) / l_c).  It leaves out the model's
+  amplitude C1 (T(d) ~ C1 exp(-d / l) past a few mm), so it is an approximation (docs/gltf.md).
 * ``KHR_materials_diffuse_transmission``: ``diffuseTransmissionFactor`` DIFFUSE_TRANSMISSION_FACTOR
   and ``diffuseTransmissionColorTexture`` the albedo (the base colour texture; else the colour factor
   is the constant albedo).  Approximate: the material adds the light through thin parts to the
@@ -156,6 +158,8 @@ import numpy as np
 import bpy
 
 from ..core import lut as lut_core
+from ..core import thickness as thickness_core
+from ..core import transmission as transmission_core
 from ..errors import SkinShadingError
 from . import images, surface
 from . import options as options_module
@@ -164,12 +168,12 @@ from . import transmission as transmission_module
 #: The key of the material's extras.
 EXTRAS_KEY = "skin_shading"
 SCHEMA_VERSION = 2
-#: What the thickness map reads where its ray left the mesh (core.thickness.NO_HIT_MM), mm.
-NO_HIT_MM = 100.0
-#: KHR_materials_volume's thickness is clamped here (mm): beyond it the volume's red transmittance
-#: exp(-d / l) is below 1/255 for any diffusion length l up to 3.6 mm (d'Eon's skin: l = 1.12 mm, up to a
-#: Scatter Scale of 3), so a thicker part looks the same; an 8-bit texel over 0..20 mm steps by 0.08 mm.
-VOLUME_MAX_MM = 20.0
+#: What the thickness map reads where its ray left the mesh, mm.
+NO_HIT_MM = thickness_core.NO_HIT_MM
+#: KHR_materials_volume's thickness is clamped here (mm): beyond it the material's red transmittance is
+#: below 1/255 at the most transmissive albedo (``core.transmission.visible_thickness_mm``: 28.2 mm at
+#: albedo 0.9, Scatter Scale 1), so a thicker part looks the same; an 8-bit texel steps by 0.125 mm.
+VOLUME_MAX_MM = 32.0
 #: KHR_materials_diffuse_transmission's factor: the share of the diffuse light sent through (docs/gltf.md).
 DIFFUSE_TRANSMISSION_FACTOR = 0.25
 #: File attribute marking a sidecar this module wrote (JSON: gltf, material, map).
@@ -298,6 +302,7 @@ class SkinMaterialInfo:
     albedo: list | None  # RGBA when the albedo is a constant
     extras: dict
     maps: list  # (map, image, channels, section of the extras, key in the section)
+    diffusion_lengths_mm: tuple = (1.0, 1.0, 1.0)  # the transmittance's decay length per channel (volume)
 
 
 def describe(material) -> SkinMaterialInfo | None:
@@ -371,7 +376,7 @@ def describe(material) -> SkinMaterialInfo | None:
 
     thickness_image = transmission_module.thickness_image(record)
     if thickness_image is not None:
-        encoding = str(record.get("thickness_encoding") or "mm")
+        encoding = _thickness_encoding(record, thickness_image)
         thickness = {"encoding": encoding, "code_mm": _code_length_mm(encoding), "no_hit_mm": NO_HIT_MM,
                      "decode": THICKNESS_DECODE.get("mm" if encoding == "mm" else "code",
                                                     "unknown encoding: see the bake that wrote it"),
@@ -432,9 +437,26 @@ def describe(material) -> SkinMaterialInfo | None:
                      "row_order": LUT_ROWS}
             extras["lut"] = entry
             maps.append(("lut", image, 3, "lut", "uri"))
+    # The volume's attenuation follows the material's transmittance (its exponential tail), at the
+    # constant albedo when there is one (a texture: the model's default albedo).
+    constant_albedo = albedo[:3] if albedo is not None else None
+    lengths = transmission_core.tail_geometry(constant_albedo, profile or transmission_core.DEON_SKIN,
+                                              max(float(extras.get("scatter_scale") or 1.0), 1e-3))["length"]
     return SkinMaterialInfo(roughness=unlinked("Specular Roughness"),
                             specular_intensity=unlinked("Specular Intensity"),
-                            ior=ior, albedo=albedo, extras=extras, maps=maps)
+                            ior=ior, albedo=albedo, extras=extras, maps=maps,
+                            diffusion_lengths_mm=tuple(float(x) for x in lengths))
+
+
+def _thickness_encoding(record, image) -> str:
+    """The thickness map's encoding as the material reads it (the image's stamp, else the record's key;
+    "mm" for a bake from before the code); an encoding this version cannot read is passed on as it is,
+    and the volume is then left out with a warning (``thickness_mm`` gives None)."""
+    try:
+        return transmission_module.thickness_encoding(record, image) or "mm"
+    except SkinShadingError:
+        stamped = image.get(transmission_module.THICKNESS_ENCODING_KEY) if image is not None else None
+        return str(stamped if stamped is not None else (record or {}).get("thickness_encoding"))
 
 
 def _code_length_mm(encoding: str):
@@ -452,12 +474,9 @@ def thickness_mm(texels, encoding: str):
     values = np.asarray(texels, dtype=np.float64)
     if encoding == "mm":
         return values
-    code_mm = _code_length_mm(encoding)
-    if code_mm is None:
+    if encoding != thickness_core.THICKNESS_ENCODING:
         return None
-    with np.errstate(divide="ignore"):
-        d = -code_mm * np.log(np.clip(values, 0.0, 1.0))
-    return np.where(values > 0.0, np.minimum(d, NO_HIT_MM), NO_HIT_MM)
+    return np.minimum(thickness_core.decode_thickness(values), NO_HIT_MM)
 
 
 def _bake_record(material):
@@ -612,8 +631,7 @@ class SkinGltfExtension:
         if entry is None or image is None:
             return
         owner, record = _bake_record(blender_material)
-        volume = volume_fields(image, entry, record, owner, info.extras.get("profile"),
-                               info.extras.get("scatter_scale", 1.0))
+        volume = volume_fields(image, entry, record, owner, info.diffusion_lengths_mm)
         if isinstance(volume, str):
             self._warn(export_settings, f"'{blender_material.name}': no KHR_materials_volume: {volume}")
             return
@@ -776,7 +794,7 @@ class SkinGltfExtension:
                                          "were exported without them")
 
 
-def volume_fields(image, entry, record, owner, profile, scatter_scale):
+def volume_fields(image, entry, record, owner, diffusion_lengths_mm):
     """KHR_materials_volume's values for the thickness map ``image`` (its extras ``entry``): a dict
     (``png`` bytes of the thickness texture, ``thickness_factor`` in the mesh's local units,
     ``attenuation_distance`` in world units, ``attenuation_color``, ``g`` the texture's values in [0, 1]
@@ -803,8 +821,7 @@ def volume_fields(image, entry, record, owner, profile, scatter_scale):
         notes.append(f"'{owner.name}' is scaled unevenly ({', '.join(f'{v:g}' for v in scale)}): "
                      f"KHR_materials_volume's thickness uses the mean scale {mean_scale:g}")
     g = np.clip(d_mm, 0.0, VOLUME_MAX_MM) / VOLUME_MAX_MM
-    lengths = np.array((profile or {}).get("mean_distance_mm") or (1.0, 1.0, 1.0), dtype=np.float64)
-    lengths = lengths * max(float(scatter_scale or 1.0), 1e-3)
+    lengths = np.asarray(diffusion_lengths_mm, dtype=np.float64)
     longest = float(lengths.max())
     return {"png": _png_grey8(g), "g": g, "thickness_factor": VOLUME_MAX_MM / (mm_per_unit * mean_scale),
             "attenuation_distance": longest / mm_per_unit,
