@@ -4,7 +4,8 @@
 
 1. The subject (the scanned head of ../shared/assets when present, else Suzanne) is baked with the
    shipped bake code: curvature and the three softened normal maps.
-2. Looks, with the same key light, world and textures: the paper's Fig. 2 (texture only: Lambert and
+2. Looks, with the same soft key light (a 2 mm penumbra across the nose's shadow on the cheek, 4 shadow
+   rays: the plan turns the shadow-edge scattering on), world and textures: the paper's Fig. 2 (texture only: Lambert and
    the paper's specular, Algorithm 1 with nothing wrapped), Fig. 3 (wrap lighting, Algorithm 1), Fig. 4 (pre-integrated
    with the baked curvature and normals, Algorithm 2), what a user would pick instead (EEVEE's
    Principled subsurface at the profile's radius; Cycles Random Walk (Skin), few samples and
@@ -66,6 +67,17 @@ HEAD_CLOSE_UPS = (
 #: The head's albedo and normal map are 1024^2: about 0.54 mm a texel on the face (the UV layout's
 #: median texel, measured from the mesh and its UVs).
 HEAD_TEXEL_MM = 0.54
+#: The key light is soft: a sun of this angular diameter (radians) casts a 2.0 mm penumbra (10-90 %, the light's
+#: fractional visibility) across the nose's shadow on the scanned head's cheek, EEVEE's own 2.1 mm there at 4
+#: shadow rays (docs/texture_truth.md, "A soft key light": the study's calibration, 5.676 degrees, same light
+#: direction).
+KEY_LIGHT_ANGLE = math.radians(5.7)
+#: EEVEE's shadow rays a sample for the key light's soft shadow: at 3 or more each sample's shadow takes values
+#: the penumbra LUT moves (core.effects.SOFT_SHADOW_RAYS), so the plan turns the shadow-edge scattering on.
+KEY_SHADOW_RAYS = 4
+#: The skin material's Penumbra Width (mm) for that edge: a smoothstep as wide as EEVEE's 10-90 % penumbra
+#: there over 0.6084 (texture_truth_head.SMOOTHSTEP_10_90).
+KEY_PENUMBRA_MM = 3.4
 #: Direction towards the back light of the back-lit frames: behind the subject (+Y), 15 degrees to its
 #: right, level (the camera looks along +Y: L.V = -0.97).  From there the light reaches the left ear's
 #: back (the head does not block it) and the ear's close-up camera sees the far side of what it lights.
@@ -137,6 +149,7 @@ def _source_copy(source, name, subsurface: float, radius_units=None):
 def _skin(obj, source, model, scene, sun, curvature):
     obj.material_slots[0].material = source.copy()
     result = apply_skin_material(obj, model, scene=scene, light=sun, curvature_per_mm=curvature, specular="PAPER")
+    result.material.node_tree.nodes["Skin Material"].inputs["Penumbra Width"].default_value = KEY_PENUMBRA_MM
     return result
 
 
@@ -228,6 +241,9 @@ def run(subject="auto", out=Path("renders"), *, quick=False, size=None, crop=Non
     timings = {}
     start = time.perf_counter()
     scene, objects, sun = demo_scene.build_scene([kind], size, samples)
+    # A soft key light, so that shadow edges have a penumbra for the shadow-edge scattering to act on.
+    sun.data.angle = KEY_LIGHT_ANGLE
+    scene.eevee.shadow_ray_count = KEY_SHADOW_RAYS
     # Transparent film: alpha tells the subject's pixels from the background's (the differences are
     # measured over those); frames are saved and shown over the world's colour.
     scene.render.film_transparent = True

@@ -60,6 +60,8 @@ __all__ = [
     "aggregate",
     "box_down",
     "bump_normals",
+    "cone_directions",
+    "cone_rim",
     "convergence_rows",
     "decode_tangent_normals",
     "encode_tangent_normals",
@@ -74,6 +76,7 @@ __all__ = [
     "texels_from_mesh",
     "texture_image",
     "uv_sphere",
+    "width_10_90",
 ]
 
 #: Source points per standard deviation when a wide Gaussian's sources are merged (groundtruth uses 8; with
@@ -489,6 +492,93 @@ def convergence_rows(frames: dict, reference, masks) -> list:
             row[name] = {"rmse": e["rmse"], "max": e["max"]}
         rows.append(row)
     return rows
+
+
+# ---------------------------------------------------------------------------------------------
+# a soft key light: directions over a sun's disc, the penumbra's width
+# ---------------------------------------------------------------------------------------------
+
+#: The golden angle (radians): successive spiral points turn by it, so any N of them spread evenly.
+GOLDEN_ANGLE = math.pi * (3.0 - math.sqrt(5.0))
+
+
+def _frame_around(axis):
+    """Two unit vectors perpendicular to the unit ``axis`` and to each other."""
+    axis = _unit(np.asarray(axis, dtype=np.float64))
+    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = _unit(np.cross(axis, helper))
+    return axis, u, np.cross(axis, u)
+
+
+def cone_directions(axis, angle: float, count: int) -> np.ndarray:
+    """(count, 3) unit directions spread uniformly in solid angle over a sun's disc: the cone of angular
+    *diameter* ``angle`` (radians, Blender's ``SunLight.angle``) around the unit ``axis`` (towards the sun).
+
+    A Vogel spiral in (1 - cos alpha, azimuth): point k sits at 1 - cos alpha = (k + 1/2) / count of the cap's
+    1 - cos(angle / 2), turned by k golden angles.  Deterministic and stratified, so the visible fraction of
+    the disc converges faster than with random points (a straight edge across the disc: see
+    tests/test_texture_truth.py).  ``count`` 1 or ``angle`` 0 gives the axis alone (a hard light)."""
+    axis, u, v = _frame_around(axis)
+    if count <= 1 or angle <= 0.0:
+        return axis[None, :]
+    cap = 1.0 - math.cos(0.5 * angle)
+    k = np.arange(count)
+    cos_alpha = 1.0 - (k + 0.5) / count * cap
+    sin_alpha = np.sqrt(np.maximum(0.0, 1.0 - cos_alpha**2))
+    phi = k * GOLDEN_ANGLE
+    return (cos_alpha[:, None] * axis + sin_alpha[:, None] * (np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * v))
+
+
+def cone_rim(axis, angle: float, count: int) -> np.ndarray:
+    """(count + 1, 3): the cone's axis and ``count`` directions evenly around its rim (half-angle angle / 2).
+
+    Where all of them agree (all blocked or all free), a straight occluder edge can still cut the disc only
+    between two neighbouring rim points, hiding at most the circular segment between them: a fraction
+    (2 pi / count - sin(2 pi / count)) / (2 pi) of the disc (0.4 % for 12 points)."""
+    axis, u, v = _frame_around(axis)
+    half = 0.5 * angle
+    phi = 2.0 * math.pi * np.arange(count) / count
+    rim = math.cos(half) * axis + math.sin(half) * (np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * v)
+    return np.vstack([axis[None, :], rim])
+
+
+def rim_shortcut_error(count: int) -> float:
+    """The largest visible fraction :func:`cone_rim`'s test can miss for a straight edge (see there)."""
+    step = 2.0 * math.pi / count
+    return (step - math.sin(step)) / (2.0 * math.pi)
+
+
+def width_10_90(distance_mm, visibility) -> dict:
+    """The 10-90 % width of a shadow edge sampled along a line: ``distance_mm`` increasing (arc length along
+    the surface), ``visibility`` in [0, 1] rising from shadow to light.  The crossings are those nearest the
+    profile's 50 % point (linear interpolation between samples), so a second edge further along the line does
+    not count.  Returns {"width", "x10", "x50", "x90"} in mm; NaN where the profile does not reach 10 % and
+    90 % (a line too short, or no edge)."""
+    s = np.asarray(distance_mm, dtype=np.float64)
+    v = np.asarray(visibility, dtype=np.float64)
+
+    def crossing(level, start, step):
+        i = start
+        while 0 <= i + step < len(v) and 0 <= i < len(v):
+            a, b = v[i], v[i + step]
+            if (a - level) * (b - level) <= 0 and a != b:
+                return s[i] + (level - a) / (b - a) * (s[i + step] - s[i])
+            i += step
+        return float("nan")
+
+    nan = {"width": float("nan"), "x10": float("nan"), "x50": float("nan"), "x90": float("nan")}
+    # The edge's middle: the first sample at or above 50 % after the first one below it.
+    below = np.flatnonzero(v < 0.5)
+    if not below.size:
+        return nan
+    rising = np.flatnonzero(v[below[0]:] >= 0.5)
+    if not rising.size:
+        return nan
+    middle = int(below[0] + rising[0])
+    x50 = crossing(0.5, middle - 1, 1)
+    x10 = crossing(0.1, middle, -1)  # from the interval around the middle on: a step gives its spacing
+    x90 = crossing(0.9, middle - 1, 1)
+    return {"width": x90 - x10, "x10": x10, "x50": x50, "x90": x90}
 
 
 # ---------------------------------------------------------------------------------------------

@@ -60,6 +60,9 @@ EEVEE_MIN_NDOTL = 0.15
 EEVEE_MIN_FACING = 0.2
 #: A pixel is "unshadowed" where the diffused visibility is at least this in every channel.
 UNSHADOWED = 0.999
+#: A smoothstep of full width w rises from 10 % to 90 % over 0.6084 w (3t^2 - 2t^3 = 0.1 at t = 0.1958):
+#: the skin material's Penumbra Width is the measured 10-90 % width over this.
+SMOOTHSTEP_10_90 = 0.6084
 
 
 @dataclass
@@ -76,6 +79,14 @@ class Settings:
     repeats: int = 3  # timed EEVEE renders per look (median)
     subsamples: int = 2  # each source texel carries the mean irradiance of k x k sub-texels
     looks: tuple | None = None  # None: every look of LOOKS
+    # The key light (a sun): its angular diameter (radians, SunLight.angle; 0 is a hard light), the
+    # directions over its disc the truth's ray casts average (cone_directions), EEVEE's shadow rays a
+    # sample (scene.eevee.shadow_ray_count) and the skin material's Penumbra Width (mm; None: the
+    # material's default, or what ``measure`` finds on the cheek's edge line when it is given one).
+    light_angle: float = 0.0
+    light_samples: int = 128
+    shadow_rays: int = 1
+    penumbra_width_mm: float | None = None
 
     @classmethod
     def quick(cls) -> Settings:
@@ -290,6 +301,39 @@ def ray_visibility(tree, points_mm, normals, direction, mm_per_unit, which=None)
     return visible
 
 
+#: Rim directions (and the axis) a point's rays test first under a soft light: where all agree, the point is
+#: taken as fully lit or fully shadowed, missing at most tt.rim_shortcut_error(12) = 0.4 % of the disc for a
+#: straight occluder edge; elsewhere all ``samples`` directions are cast.
+RIM_RAYS = 12
+
+
+def soft_ray_visibility(tree, points_mm, normals, light, angle, samples, mm_per_unit, which=None,
+                        rim=RIM_RAYS, shortcut=True) -> np.ndarray:
+    """The fraction of a sun's disc (angular diameter ``angle``, radians, around the unit ``light``) each point
+    sees: ray casts along ``samples`` directions spread over it (``tt.cone_directions``), each from the point
+    moved RAY_OFFSET_MM along its normal and towards the light's centre.  Only the points ``which`` are cast
+    (the others are 1).  A hard light (angle 0 or one sample) is :func:`ray_visibility`.  With ``shortcut``
+    the rim test of RIM_RAYS comes first (its bound: ``tt.rim_shortcut_error``)."""
+    light = np.asarray(light, dtype=np.float64)
+    if angle <= 0.0 or samples <= 1:
+        return ray_visibility(tree, points_mm, normals, light, mm_per_unit, which)
+    directions = [Vector(tuple(d)) for d in tt.cone_directions(light, angle, samples)]
+    ring = [Vector(tuple(d)) for d in tt.cone_rim(light, angle, rim)]
+    origins = (points_mm + RAY_OFFSET_MM * (normals + light[None, :])) / mm_per_unit
+    visible = np.ones(len(points_mm))
+    todo = np.flatnonzero(which) if which is not None else np.arange(len(points_mm))
+    cast = tree.ray_cast
+    for i in todo:
+        origin = Vector(origins[i])
+        if shortcut:
+            free = [cast(origin, d)[0] is None for d in ring]
+            if all(free) or not any(free):
+                visible[i] = 1.0 if free[0] else 0.0
+                continue
+        visible[i] = sum(cast(origin, d)[0] is None for d in directions) / len(directions)
+    return visible
+
+
 def camera_pixels(camera, points_world, size) -> np.ndarray:
     """(n, 2) pixel coordinates (x right, y up, pixel centres at i + 0.5) of world points in an
     orthographic square ``size`` frame of ``camera``."""
@@ -363,6 +407,124 @@ def pixel_points(tree, arrays, camera, size, mm_per_unit) -> PixelPoints:
         sign,
         interpolate(arrays["corner_uv"]),
     )
+
+
+# ---------------------------------------------------------------------------------------------
+# the penumbra: a line across the nose's shadow edge on the cheek
+# ---------------------------------------------------------------------------------------------
+
+#: The line crosses the edge this far below the nose tip (mm), where the nose's cast shadow lies on the
+#: cheek; the edge's direction is fitted over rows within EDGE_ROWS_MM of it; the line runs LINE_MM either
+#: side of the edge, a sample every LINE_STEP_MM; its visibility uses LINE_SAMPLES directions over the disc
+#: (on a straight edge 512 spiral points are within 0.012 of the exact fraction: tests/test_texture_truth.py).
+EDGE_BELOW_TIP_MM = 10.0
+EDGE_ROWS_MM = 4.0
+LINE_MM = 10.0
+LINE_STEP_MM = 0.05
+LINE_SAMPLES = 512
+#: A surface "faces the light" on the line search where N_s.L is at least this (away from the terminator).
+FACING_LIGHT = 0.2
+
+
+def _camera_hits(tree, arrays, camera, image_xy, size, mm_per_unit):
+    """Surface points (mm) and smooth normals where the orthographic ``camera``'s rays through the image
+    points ``image_xy`` ((n, 2), pixels of a square ``size`` frame, x right, y up) hit the mesh; NaN rows miss."""
+    matrix = np.array(camera.matrix_world, dtype=np.float64)
+    scale = camera.data.ortho_scale
+    local = np.column_stack([(image_xy / size - 0.5) * scale, np.zeros(len(image_xy))])
+    origins = local @ matrix[:3, :3].T + matrix[:3, 3]
+    forward = Vector(tuple(-matrix[:3, 2]))
+    positions = np.full((len(image_xy), 3), np.nan)
+    normals = np.full((len(image_xy), 3), np.nan)
+    tri = arrays["triangles"]
+    for i, origin in enumerate(origins):
+        location, _, face, _ = tree.ray_cast(Vector(origin), forward)
+        if location is None:
+            continue
+        p = arrays["world"][tri[face]]
+        q = np.array(location)
+        # Barycentric weights of q in its triangle: the smooth normal as the rasteriser interpolates it.
+        e1, e2, r = p[1] - p[0], p[2] - p[0], q - p[0]
+        d11, d12, d22, r1, r2 = e1 @ e1, e1 @ e2, e2 @ e2, r @ e1, r @ e2
+        det = d11 * d22 - d12 * d12
+        b1, b2 = (d22 * r1 - d12 * r2) / det, (d11 * r2 - d12 * r1) / det
+        n = np.array([1 - b1 - b2, b1, b2]) @ arrays["corner_normals"][face]
+        positions[i], normals[i] = q * mm_per_unit, n / np.linalg.norm(n)
+    return positions, normals
+
+
+def cheek_edge_line(tree, arrays, camera, pixels, light, size, mm_per_unit) -> dict | None:
+    """A line across the outer edge of the nose's hard shadow on the cheek, perpendicular to it in the image.
+
+    The nose tip is the pixel point nearest the camera.  In each image row within EDGE_ROWS_MM of
+    EDGE_BELOW_TIP_MM below it, walking away from the nose (+x, the side the front-left key light throws the
+    shadow to), the edge is the first pixel that is lit (facing the light and unblocked) after one that faces
+    the light but is blocked (the hard shadow: the light's centre).  A straight line x = a + b y through
+    those rows' edges gives the edge's direction; the line crosses it at the middle row, along the image
+    normal (1, -b), from shadow to light, LINE_MM either side.  Returns {"image_xy" (fine pixels),
+    "position_mm", "normal", "arc_mm" (arc length along the surface, from the line's start), "rows"} or None
+    where no edge is found."""
+    mm_per_px = camera.data.ortho_scale * mm_per_unit / size
+    tip = int(np.argmin(pixels.position_mm[:, 1]))  # the camera looks along +Y
+    tip_x, tip_y = pixels.index[tip] % size, pixels.index[tip] // size
+    v = np.full(size * size, np.nan)
+    facing = np.zeros(size * size, dtype=bool)
+    facing[pixels.index] = pixels.normal @ light >= FACING_LIGHT
+    v[pixels.index] = ray_visibility(tree, pixels.position_mm, pixels.normal, light, mm_per_unit,
+                                     facing[pixels.index])
+    v, facing = v.reshape(size, size), facing.reshape(size, size)
+    middle = tip_y - int(round(EDGE_BELOW_TIP_MM / mm_per_px))
+    half = max(1, int(round(EDGE_ROWS_MM / mm_per_px)))
+    rows = []
+    for y in range(middle - half, middle + half + 1):
+        shadowed = False
+        for x in range(tip_x, min(size, tip_x + int(60.0 / mm_per_px))):
+            if facing[y, x] and v[y, x] == 0.0:
+                shadowed = True
+            elif shadowed and facing[y, x] and v[y, x] == 1.0:
+                rows.append((x, y))  # the edge between pixel x - 1 and x
+                break
+    if len(rows) < 3:
+        return None
+    xs, ys = np.array(rows, dtype=np.float64).T
+    b, a = np.polyfit(ys + 0.5, xs, 1)
+    normal = np.array([1.0, -b]) / math.hypot(1.0, b)
+    centre = np.array([a + b * (middle + 0.5), middle + 0.5])
+    steps = np.arange(-LINE_MM, LINE_MM + 1e-9, LINE_STEP_MM) / mm_per_px
+    image_xy = centre[None, :] + steps[:, None] * normal[None, :]
+    position, normals = _camera_hits(tree, arrays, camera, image_xy, size, mm_per_unit)
+    keep = np.isfinite(position).all(axis=1)
+    position, normals, image_xy = position[keep], normals[keep], image_xy[keep]
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(position, axis=0), axis=1))])
+    return {"image_xy": image_xy, "position_mm": position, "normal": normals, "arc_mm": arc,
+            "rows": len(rows), "mm_per_px": mm_per_px}
+
+
+def _bilinear(frame, image_xy):
+    """``frame`` (H, W) read bilinearly at image points (pixel units, centres at i + 0.5), NaN-aware: NaN
+    where any of the four pixels is NaN."""
+    h, w = frame.shape
+    x = np.clip(image_xy[:, 0] - 0.5, 0, w - 1.000001)
+    y = np.clip(image_xy[:, 1] - 0.5, 0, h - 1.000001)
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    fx, fy = x - x0, y - y0
+    return ((1 - fx) * (1 - fy) * frame[y0, x0] + fx * (1 - fy) * frame[y0, x0 + 1]
+            + (1 - fx) * fy * frame[y0 + 1, x0] + fx * fy * frame[y0 + 1, x0 + 1])
+
+
+def line_penumbra(tree, line, light, angle, mm_per_unit, samples=LINE_SAMPLES, v_pixels=None) -> dict:
+    """The 10-90 % width (mm along the surface) of the light's fractional visibility along ``line``
+    (``cheek_edge_line``), from ray casts over the disc (no rim shortcut), and of EEVEE's visibility frame
+    ``v_pixels`` read bilinearly on the same line when given."""
+    v = soft_ray_visibility(tree, line["position_mm"], line["normal"], light, angle, samples, mm_per_unit,
+                            shortcut=False)
+    out = {"truth": tt.width_10_90(line["arc_mm"], v), "truth_profile": v}
+    if v_pixels is not None:
+        e = _bilinear(v_pixels, line["image_xy"])
+        ok = np.isfinite(e)
+        out["eevee"] = tt.width_10_90(line["arc_mm"][ok], e[ok])
+        out["eevee_profile"] = e
+    return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -492,7 +654,8 @@ def truth_frames(
         n_light = points.normal @ light
         lit_detail = np.maximum(detail @ light, 0.0)
         cast = (n_light > 0) | (lit_detail > 0)
-        v_ray = ray_visibility(tree, points.position_mm, points.normal, light, mm_per_unit, cast)
+        v_ray = soft_ray_visibility(tree, points.position_mm, points.normal, light, settings.light_angle,
+                                    settings.light_samples, mm_per_unit, cast)
         v_eevee = v_ray.copy()
         usable = np.isfinite(v_measured) & (n_light >= EEVEE_MIN_NDOTL)
         v_eevee[usable] = v_measured[usable]
@@ -609,9 +772,12 @@ def look_material(look, scene, head, sun, bases, normal_image, mm, settings, con
     options = {"light": sun, "lut_size": settings.lut_size, **spec.options}
     if spec.curvature == "constant":
         options["curvature_per_mm"] = constant_curvature
+    inputs = dict(spec.inputs)
+    if settings.penumbra_width_mm is not None:  # the shadow-edge LUT's penumbra (mm), where a look has it
+        inputs.setdefault("Penumbra Width", settings.penumbra_width_mm)
     with _with_normals_record(head, spec.normals):
         material = _skin_look(
-            head, scene, bases[spec.base], spec.model, spec.overrides, spec.inputs, **options
+            head, scene, bases[spec.base], spec.model, spec.overrides, inputs, **options
         )
     copy = material.copy()
     copy.name = f"tt {look}"
@@ -681,6 +847,216 @@ def study(folder: Path, settings: Settings | None = None, out: Path | None = Non
     )
 
 
+#: The soft-light study's looks: every EEVEE look with the normal map (Cycles, the diagnostics without the
+#: normal map and the old bake's normals are left out: see docs/texture_truth.md, "A soft key light").
+SOFT_LOOKS = (
+    "lambert",
+    LAMBERT_PATH,
+    "wrap",
+    "pre_integrated_constant_curvature",
+    "pre_integrated_single_normal",
+    "pre_integrated_blended_normals",
+    "pre_integrated_baked_normals",
+    "pre_integrated_baked_normals_shadow_scatter",
+    "pre_integrated_sphere_lut",
+    "eevee_principled_subsurface",
+)
+#: At 2 or more shadow rays the plan turns the shadow-edge LUT on: the default look is then this row (the
+#: baked curvature and per-channel normals, shadow-edge scattering on); the same with it forced off is
+#: ``pre_integrated_baked_normals``.
+SOFT_DEFAULT = "pre_integrated_baked_normals_shadow_scatter"
+SOFT_LUT_OFF = "pre_integrated_baked_normals"
+#: The first guess of the sun's angle for a penumbra: the geometric 10-90 % width of a disc over a straight
+#: edge, 2 x 0.687 h tan(theta / 2) ~ 0.687 h theta (tests/test_texture_truth.py), at h = the nose's 25 mm.
+_GUESS_H_MM = 25.0
+_DISC_10_90 = 0.687
+
+
+def calibrate_angle(tree, line, light, target_mm, mm_per_unit, tolerance=0.03, tries=5, log=print):
+    """The sun's angular diameter (radians) whose fractional visibility on ``line`` has a 10-90 % width within
+    ``tolerance`` (relative) of ``target_mm``: the width grows in proportion to the angle, so each try scales
+    the angle by target / measured.  Returns (angle, the measured width dict)."""
+    angle = target_mm / (_DISC_10_90 * _GUESS_H_MM)
+    for _ in range(tries):
+        width = line_penumbra(tree, line, light, angle, mm_per_unit)["truth"]
+        log(f"  angle {math.degrees(angle):.3f} deg: penumbra {width['width']:.3f} mm")
+        if not np.isfinite(width["width"]) or width["width"] <= 0:
+            raise RuntimeError(f"no penumbra on the cheek's edge line at {math.degrees(angle):.3f} deg")
+        if abs(width["width"] / target_mm - 1.0) <= tolerance:
+            return angle, width
+        angle *= target_mm / width["width"]
+    return angle, line_penumbra(tree, line, light, angle, mm_per_unit)["truth"]
+
+
+def soft_study(folder: Path, settings: Settings | None = None, penumbrae=(1.0, 2.0, 5.0), shadow_rays=2,
+               out: Path | None = None, log=print) -> dict | None:
+    """The head study under a soft key light, once per penumbra width (mm, 10-90 %, on the cheek's edge line:
+    ``cheek_edge_line``; 0 is the hard light at one shadow ray): the sun's angle calibrated on the truth's
+    fractional visibility, EEVEE at ``shadow_rays``, the skin material's Penumbra Width from EEVEE's own
+    penumbra on that line.  One scene and one bake for all.  Returns {"line", "runs": {width: measure()'s
+    dict, with "calibration"}} or None when the head is absent; frames go to out / "penumbra_<w>mm"."""
+    settings = replace(settings or Settings(), looks=(settings.looks if settings and settings.looks else SOFT_LOOKS))
+    if not (Path(folder) / "LeePerrySmith.glb").is_file():
+        return None
+    clock = time.perf_counter()
+    scene, head, sun, normal_image = build_scene(Path(folder), settings)
+    mm = demo_scene.HEAD_MM_PER_UNIT
+    fine = settings.frame * settings.supersample
+    arrays = corner_arrays(head, mm)
+    tree = bvh(arrays)
+    pixels = pixel_points(tree, arrays, scene.camera, fine, mm)
+    light = np.array(sun.matrix_world.col[2][:3], dtype=np.float64)
+    light /= np.linalg.norm(light)
+    line = cheek_edge_line(tree, arrays, scene.camera, pixels, light, fine, mm)
+    if line is None:
+        raise RuntimeError("no edge of the nose's shadow found on the cheek")
+    log(f"edge line: {len(line['arc_mm'])} points, {line['arc_mm'][-1]:.1f} mm along the surface, "
+        f"edge fitted over {line['rows']} rows; scene {time.perf_counter() - clock:.1f} s")
+    runs, curvature = {}, None
+    for target in penumbrae:
+        start = time.perf_counter()
+        if target > 0:
+            angle, width = calibrate_angle(tree, line, light, target, mm, log=log)
+            run = replace(settings, light_angle=angle, shadow_rays=shadow_rays, penumbra_width_mm=None)
+        else:
+            angle, width = 0.0, None
+            run = replace(settings, light_angle=0.0, shadow_rays=1, penumbra_width_mm=None)
+        log(f"penumbra {target:g} mm: sun angle {math.degrees(angle):.3f} deg, {run.shadow_rays} shadow rays")
+        result = measure(scene, head, sun, normal_image, run, mm,
+                         out=None if out is None else Path(out) / f"penumbra_{target:g}mm", log=log,
+                         baked_curvature=curvature, edge_line=line if target > 0 else None)
+        curvature = result["constant_curvature_per_mm"]
+        result["calibration"] = {"target_mm": target, "angle": angle, "width": width,
+                                 "seconds": time.perf_counter() - start}
+        runs[target] = result
+    centre = line["image_xy"][np.argmin(np.abs(line["arc_mm"] - 0.5 * line["arc_mm"][-1]))]
+    return {"line": {"centre_fine_px": [float(c) for c in centre], "points": len(line["arc_mm"]),
+                     "length_mm": float(line["arc_mm"][-1]), "rows": line["rows"],
+                     "mm_per_fine_px": line["mm_per_px"]},
+            "runs": runs, "seconds": time.perf_counter() - clock}
+
+
+def soft_markdown(result, command) -> str:
+    """The soft-light study as Markdown: the light per penumbra, then look x penumbra near-shadow and head RMSE,
+    the floor, the goal and what the shadow-edge LUT gains."""
+    runs = result["runs"]
+    widths = list(runs)
+    first = runs[widths[0]]
+    s = first["settings"]
+    lines = [
+        f"Generated by `{command}`: {s['frame']}x{s['frame']} compared pixels at {s['supersample']}x, EEVEE "
+        f"{s['samples']} samples, truth on a {s['texture']}x{s['texture']} layout; the edge line crosses the "
+        f"nose's shadow on the cheek ({result['line']['length_mm']:.1f} mm along the surface).",
+        "",
+        "| penumbra asked (mm) | sun angle (deg) | shadow rays | truth's 10-90 % (mm) | EEVEE's 10-90 % (mm) | "
+        "Penumbra Width (mm) | near-shadow pixels | truth's visibility noise near shadows (RMSE / max) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for w, r in runs.items():
+        p, n = r.get("penumbra"), r.get("visibility_noise")
+        truth = "-" if not p else f"{p['truth']['width']:.2f}"
+        eevee = "-" if not p else f"{p['eevee']['width']:.2f}"
+        width = "-" if r["light"]["penumbra_width_mm"] is None else f"{r['light']['penumbra_width_mm']:.2f}"
+        noise = "-" if not n else (f"{n['rmse']:.4f} / {n['max']:.3f} ({n['samples']} vs {n['reference_samples']} "
+                                   f"directions, {n['points']} points)")
+        lines.append(f"| {'hard' if w == 0 else f'{w:g}'} | {math.degrees(r['light']['angle']):.3f} | "
+                     f"{r['light']['shadow_rays']} | {truth} | {eevee} | {width} | {r['terms']['pixels']['edge']:,} | "
+                     f"{noise} |")
+    lines += ["", "RMSE near shadows / over the head, against the truth with EEVEE's visibility:", "",
+              "| look | " + " | ".join(f"{'hard' if w == 0 else f'{w:g} mm'}" for w in widths) + " |",
+              "| --- | " + " | ".join("---" for _ in widths) + " |"]
+    lines.append("| *floor (the skin material's Lambert against the undiffused irradiance)* | " + " | ".join(
+        f"{r['floors']['edge']['rmse']:.4f} / {r['floors']['eevee_head']['rmse']:.4f}" for r in runs.values()) + " |")
+    lines.append("| *the truth's own change at half its layout (near shadows / head)* | " + " | ".join(
+        (lambda c: f"{c['edge']['rmse']:.4f} / {c['head']['rmse']:.4f}" if c else "-")(
+            next((row for row in r["convergence"]), None)) for r in runs.values()) + " |")
+    for look in first["rows"]:
+        cells = []
+        for r in runs.values():
+            region = r["terms"]["regions"].get(look)
+            cells.append("-" if region is None else
+                         f"{region['edge']['rmse']:.4f} / {r['rows'][look]['eevee_head']['rmse']:.4f}")
+        name = _label(look) + (" (the default at 2+ shadow rays)" if look == SOFT_DEFAULT else "")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines += ["", "The goal near shadows (the default look at most half of Lambert's error above the floor there; "
+              "Lambert: the skin material at Wrap 0) and the shadow-edge LUT's gain (its RMSE off minus on):", "",
+              "| penumbra | floor | Lambert above it | default above it | ratio | goal | LUT gain near shadows | "
+              "LUT gain, head |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for w, r in runs.items():
+        g = soft_goal(r)
+        if g is None:
+            continue
+        lines.append(f"| {'hard' if w == 0 else f'{w:g} mm'} | {g['floor']:.4f} | {g['lambert_above']:.4f} | "
+                     f"{g['default_above']:.4f} | {g['ratio']:.2f} | {'met' if g['met'] else 'NOT met'} | "
+                     f"{g['lut_gain_edge']:+.4f} | {g['lut_gain_head']:+.4f} |")
+    lines.append("")
+    lines.append("- seconds: " + ", ".join(f"{'hard' if w == 0 else f'{w:g} mm'} {r['calibration']['seconds']:.0f}"
+                                            for w, r in runs.items()) + f"; total {result['seconds']:.0f}")
+    return "\n".join(lines) + "\n"
+
+
+def soft_cheek_figure(out: Path, result, path: Path, width: float = 2.0, crop: int = 48) -> Path:
+    """The cheek under the nose's shadow at the ``width`` mm penumbra: the truth (EEVEE's visibility), the default
+    look with the shadow-edge LUT, the same without it, and the skin material's Lambert, each ``crop`` compared
+    pixels square around the edge line's middle, with their red error (look - truth, -0.05 to 0.05 linear)
+    below; from the frames ``soft_study`` saved under ``out``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    run = result["runs"][width]
+    folder = Path(out) / f"penumbra_{width:g}mm"
+    factor = run["settings"]["supersample"]
+    cx, cy = (int(c / factor) for c in result["line"]["centre_fine_px"])
+    size = run["settings"]["frame"]
+    x0, y0 = min(max(cx - crop // 2, 0), size - crop), min(max(cy - crop // 2, 0), size - crop)
+    window = (slice(y0, y0 + crop), slice(x0, x0 + crop))
+    truth = np.load(folder / f"truth_eevee_{run['settings']['texture']}.npy")[window]
+    panels = [("truth (EEVEE's soft shadow, diffused)", truth)]
+    for look, label in ((SOFT_DEFAULT, "default: shadow-edge LUT on"), (SOFT_LUT_OFF, "shadow-edge LUT off"),
+                        (LAMBERT_PATH, "Lambert (skin material, Wrap 0)")):
+        panels.append((label, np.load(folder / f"frame_{look}.npy")[window]))
+    mm_px = result["line"]["mm_per_fine_px"] * factor
+    figure, axes = plt.subplots(2, 4, figsize=(10, 5.4), dpi=100)
+    for column, (label, frame) in enumerate(panels):
+        srgb = np.where(frame <= 0.0031308, 12.92 * frame, 1.055 * np.power(np.clip(frame, 0, 1), 1 / 2.4) - 0.055)
+        axes[0, column].imshow(np.flipud(np.clip(srgb, 0, 1)), interpolation="nearest")
+        axes[0, column].set_title(label, fontsize=8)
+        if column:
+            shown = axes[1, column].imshow(np.flipud(frame[..., 0] - truth[..., 0]), cmap="RdBu_r", vmin=-0.05,
+                                           vmax=0.05, interpolation="nearest")
+            rmse = float(np.sqrt(np.mean((frame - truth) ** 2)))
+            axes[1, column].set_title(f"red - truth; RMSE here {rmse:.4f}", fontsize=8)
+        for row in (0, 1):
+            axes[row, column].set_xticks([])
+            axes[row, column].set_yticks([])
+    axes[1, 0].axis("off")
+    axes[1, 0].text(0, 0.5, f"penumbra {width:g} mm (10-90 %, the light's\nvisibility across the edge),\n"
+                    f"{crop} px = {crop * mm_px:.0f} mm, {mm_px:.2f} mm a pixel", fontsize=8)
+    figure.colorbar(shown, ax=axes[1, 1:], fraction=0.02, pad=0.02)
+    path = Path(path)
+    figure.savefig(path, bbox_inches="tight")
+    plt.close(figure)
+    return path
+
+
+def soft_goal(run) -> dict | None:
+    """Near shadows: the floor, Lambert's (LAMBERT_PATH) and the default's (SOFT_DEFAULT) RMSE above it, their
+    ratio (the goal: <= 1/2) and the shadow-edge LUT's gain (SOFT_LUT_OFF's RMSE minus SOFT_DEFAULT's)."""
+    regions = run["terms"]["regions"]
+    if any(k not in regions for k in (LAMBERT_PATH, SOFT_DEFAULT, SOFT_LUT_OFF)) or "edge" not in run["floors"]:
+        return None
+    floor = run["floors"]["edge"]["rmse"]
+    lam = regions[LAMBERT_PATH]["edge"]["rmse"] - floor
+    default = regions[SOFT_DEFAULT]["edge"]["rmse"] - floor
+    rows = run["rows"]
+    return {"floor": floor, "lambert_above": lam, "default_above": default,
+            "ratio": default / lam if lam > 0 else float("nan"), "met": default <= 0.5 * lam,
+            "lut_gain_edge": regions[SOFT_LUT_OFF]["edge"]["rmse"] - regions[SOFT_DEFAULT]["edge"]["rmse"],
+            "lut_gain_head": rows[SOFT_LUT_OFF]["eevee_head"]["rmse"] - rows[SOFT_DEFAULT]["eevee_head"]["rmse"]}
+
+
 def _normal_pixels(image):
     width, height = image.size
     pixels = np.empty(width * height * 4, dtype=np.float32)
@@ -689,16 +1065,24 @@ def _normal_pixels(image):
 
 
 def measure(
-    scene, obj, sun, normal_image, settings: Settings, mm, *, out=None, log=print, seconds=None, clock=None
+    scene, obj, sun, normal_image, settings: Settings, mm, *, out=None, log=print, seconds=None, clock=None,
+    baked_curvature=None, edge_line=None,
 ) -> dict:
     """The looks of ``settings.looks`` on ``obj`` (a mesh with UVs, lit by the sun ``sun``, seen by the scene's
     orthographic camera, square frames) with the tangent-space ``normal_image`` against the truth.
 
     Returns a JSON-ready dict: ``rows`` {look: {"eevee_head", "ray_unshadowed", "ray_head": errors,
     "time_ratio", "seconds"}}, ``floors``, ``diffusion``, ``convergence`` (and ``convergence_ray``),
-    ``terms``, ``pipeline_check``, ``cycles``, ``pixels``, ``truths``, ``seconds``."""
+    ``terms``, ``pipeline_check``, ``cycles``, ``pixels``, ``truths``, ``seconds``, and ``penumbra`` (the
+    10-90 % widths on ``edge_line``, a ``cheek_edge_line``, when given).
+
+    The sun gets ``settings.light_angle`` and the scene ``settings.shadow_rays``.  ``baked_curvature`` (the
+    bake's median, 1/mm) says ``obj`` is baked already: no second bake."""
     clock = clock or time.perf_counter()
     seconds = dict(seconds or {})
+    sun.data.angle = settings.light_angle
+    if hasattr(scene.eevee, "shadow_ray_count"):
+        scene.eevee.shadow_ray_count = settings.shadow_rays
     looks = list(settings.looks or LOOKS)
     factor = settings.supersample
     light = np.array(sun.matrix_world.col[2][:3], dtype=np.float64)
@@ -707,8 +1091,8 @@ def measure(
     if not obj.material_slots:
         obj.data.materials.append(bases["normal"])
     obj.material_slots[0].material = bases["normal"]
-    constant_curvature = None
-    if any(
+    constant_curvature = baked_curvature
+    if constant_curvature is None and any(
         LOOKS[look].curvature for look in looks
     ):  # a pre-integrated look: bake curvature and softened normals
         start = time.perf_counter()
@@ -731,6 +1115,18 @@ def measure(
     mask = head_masks(pixels.covered & (alpha > 0.999), factor)
     normal_pixels = _normal_pixels(normal_image)
     seconds["mesh_and_pixels"] = time.perf_counter() - start
+    penumbra = None
+    if edge_line is not None:
+        measured = line_penumbra(tree, edge_line, light, settings.light_angle, mm,
+                                 v_pixels=v_pixels)
+        penumbra = {"angle": settings.light_angle, "truth": measured["truth"], "eevee": measured["eevee"]}
+        if settings.penumbra_width_mm is None and np.isfinite(measured["eevee"]["width"]):
+            # The material's Penumbra Width is a smoothstep's full width: its 10-90 % is SMOOTHSTEP_10_90 of it.
+            settings = replace(settings, penumbra_width_mm=measured["eevee"]["width"] / SMOOTHSTEP_10_90)
+        penumbra["material_width_mm"] = settings.penumbra_width_mm
+        log(f"  penumbra on the cheek: truth {measured['truth']['width']:.2f} mm, EEVEE "
+            f"{measured['eevee']['width']:.2f} mm (10-90 %); the material's Penumbra Width "
+            f"{settings.penumbra_width_mm}")
     truths = {}
     for size in sorted({settings.texture, *settings.convergence}):
         truths[size] = truth_frames(
@@ -756,6 +1152,13 @@ def measure(
         & (truth["visibility_ray"].min(axis=2) >= UNSHADOWED)
         & (truth["visibility_eevee"].min(axis=2) >= UNSHADOWED)
     )
+    noise = None
+    if settings.light_angle > 0.0 and settings.light_samples > 1:
+        noise = visibility_noise(tree, pixels, np.kron(mask & ~unshadowed, np.ones((factor, factor), bool)),
+                                 light, settings.light_angle, settings.light_samples, mm)
+        log(f"  the truth's visibility near shadows, {settings.light_samples} directions against "
+            f"{noise['reference_samples']}: RMSE {noise['rmse']:.4f}, max {noise['max']:.3f} "
+            f"({noise['points']} points); the rim shortcut changes {noise['shortcut_changed']} of them")
     # The pipeline check: EEVEE's unshadowed Diffuse frame against saturate(N_s.L) at the pixels' points.
     check = tt.frame_errors(
         np.repeat(tt.box_down(unshadowed_pixels, factor)[..., None], 3, axis=2), truth["lambert_smooth"], mask
@@ -814,6 +1217,8 @@ def measure(
             "ray_unshadowed": tt.frame_errors(frames[reference], truth["irradiance_ray"], unshadowed),
             "ray_head": tt.frame_errors(frames[reference], truth["irradiance_ray"], mask),
         }
+    if reference is not None:
+        floors["edge"] = tt.frame_errors(frames[reference], truth["irradiance_eevee"], mask & ~unshadowed)
     if "lambert_no_normal_map" in frames:
         floors["smooth_head"] = tt.frame_errors(
             frames["lambert_no_normal_map"], truth["irradiance_smooth"], mask
@@ -861,7 +1266,37 @@ def measure(
             for s, t in truths.items()
         },
         "seconds": seconds,
+        "penumbra": penumbra,
+        "visibility_noise": noise,
+        "light": {"angle": settings.light_angle, "samples": settings.light_samples,
+                  "shadow_rays": settings.shadow_rays, "penumbra_width_mm": settings.penumbra_width_mm},
     }
+
+
+def visibility_noise(tree, pixels, fine_edge, light, angle, samples, mm_per_unit, count=3000, factor=4,
+                     seed=0) -> dict:
+    """How far the truth's fractional visibility is from converged near shadows: at up to ``count`` random
+    pixel points inside ``fine_edge`` (fine frame, bool) that face the light, the visibility with
+    ``samples`` directions (and the rim shortcut, as the truth casts it) against ``factor`` x ``samples``
+    directions without it.  The undiffused irradiance's error there is at most this (saturate(N.L) <= 1);
+    diffusion only averages it.  ``shortcut_changed``: points where the shortcut alone moved the value by
+    more than 1e-9."""
+    size = fine_edge.shape[0]
+    inside = fine_edge.reshape(-1)[pixels.index] & (pixels.normal @ light > 0)
+    chosen = np.flatnonzero(inside)
+    if chosen.size > count:
+        chosen = np.sort(np.random.default_rng(seed).choice(chosen, count, replace=False))
+    points, normals = pixels.position_mm[chosen], pixels.normal[chosen]
+    truth = soft_ray_visibility(tree, points, normals, light, angle, samples, mm_per_unit)
+    full = soft_ray_visibility(tree, points, normals, light, angle, samples, mm_per_unit, shortcut=False)
+    fine = soft_ray_visibility(tree, points, normals, light, angle, factor * samples, mm_per_unit,
+                               shortcut=False)
+    error = truth - fine
+    return {"points": int(chosen.size), "samples": samples, "reference_samples": factor * samples,
+            "rmse": float(np.sqrt(np.mean(error**2))) if error.size else float("nan"),
+            "max": float(np.abs(error).max()) if error.size else float("nan"),
+            "shortcut_changed": int((np.abs(truth - full) > 1e-9).sum()),
+            "shortcut_max": float(np.abs(truth - full).max()) if error.size else float("nan")}
 
 
 def variance_softened_maps(arrays, normal_pixels, profile=tt.DEON_SKIN) -> dict:
@@ -1280,6 +1715,11 @@ def _md_convergence(result) -> list:
     return lines
 
 
+def _jsonable(value):
+    """json.dumps' fallback: numpy arrays as lists, everything else as a float."""
+    return value.tolist() if isinstance(value, np.ndarray) else float(value)
+
+
 def main(argv=None) -> int:
     import sys
 
@@ -1297,6 +1737,12 @@ def main(argv=None) -> int:
         "--convergence", default=None, help="comma-separated layouts, e.g. 512,2048 ('' for none)"
     )
     parser.add_argument("--looks", default=None, help="comma-separated looks (default all)")
+    parser.add_argument("--penumbra", default=None,
+                        help="comma-separated 10-90 %% penumbra widths on the cheek (mm; 0: the hard light): the "
+                             "soft-light study (soft_study), one run per width")
+    parser.add_argument("--shadow-rays", type=int, default=2, help="EEVEE shadow rays under a soft light (2-4)")
+    parser.add_argument("--light-samples", type=int, default=None,
+                        help="directions over the sun's disc the truth's ray casts average (default 128)")
     args = parser.parse_args(argv)
     settings = Settings.quick() if args.quick else Settings()
     for name in ("frame", "supersample", "texture", "samples", "subdivide", "repeats", "subsamples"):
@@ -1309,14 +1755,28 @@ def main(argv=None) -> int:
         if unknown:
             parser.error(f"unknown looks {sorted(unknown)}; known: {', '.join(LOOKS)}")
         settings = replace(settings, looks=tuple(args.looks.split(",")))
+    if args.light_samples is not None:
+        settings = replace(settings, light_samples=args.light_samples)
     folder = args.assets or demo_scene.assets_dir()
+    command = "python -m evaluation.texture_truth_head " + " ".join(argv if argv is not None else sys.argv[1:])
+    if args.penumbra is not None:
+        widths = tuple(float(x) for x in args.penumbra.split(",") if x)
+        result = soft_study(folder, settings, widths, args.shadow_rays, out=args.out)
+        if result is None:
+            print(f"the scanned head is not at {folder} (set SKIN_SHADING_ASSETS): nothing measured")
+            return 0
+        text = soft_markdown(result, command.strip())
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "texture_truth_soft.md").write_text(text)
+        (args.out / "texture_truth_soft.json").write_text(json.dumps(result, indent=1, default=_jsonable))
+        if 2.0 in result["runs"]:
+            soft_cheek_figure(args.out, result, args.out / "texture_truth_soft_cheek.png")
+        print(text)
+        return 0
     result = study(folder, settings, out=args.out)
     if result is None:
         print(f"the scanned head is not at {folder} (set SKIN_SHADING_ASSETS): nothing measured")
         return 0
-    command = "python -m evaluation.texture_truth_head " + " ".join(
-        argv if argv is not None else sys.argv[1:]
-    )
     text = markdown(result, command.strip())
     (args.out / "texture_truth.md").write_text(text)
     (args.out / "texture_truth.json").write_text(json.dumps(result, indent=1, default=float))

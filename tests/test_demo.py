@@ -33,6 +33,9 @@ def _check(result, out):
     plan = result["plan"]
     assert plan["pre_integrated"] and plan["channel_normals"] and plan["curvature_texture"]
     assert "baked" in plan.effects["channel_normals"].reason and "baked" in plan.effects["curvature_texture"].reason
+    # The key light is soft and the scene traces enough shadow rays: the shadow-edge scattering is on, and the
+    # plan says why (not that the scene has one shadow ray).
+    assert plan["shadow_scatter"] and "4 shadow rays" in plan.effects["shadow_scatter"].reason
     assert result["baked"].curvature_image and len(result["baked"].normal_images) == 3
     for look, pixels in result["frames"].items():
         assert np.all(np.isfinite(pixels)) and pixels[..., :3].max() > 0.01, look

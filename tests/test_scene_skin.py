@@ -340,6 +340,26 @@ def test_sync_follows_added_hidden_and_linked_lights(scene, bpy_module):
         skin_shading.unregister()
 
 
+def test_penumbra_lut_needs_three_shadow_rays():
+    """At r shadow rays a sample's shadow is k / r.  The penumbra LUT keeps 0, 1/2 and 1 as they are (a symmetric
+    smoothstep edge diffused by a symmetric profile), so at 2 rays it cannot act and the plan must not claim
+    that edges scatter; at 3 rays (1/3, 2/3) it moves the values, and the plan turns it on.  Fails with the plan's
+    earlier threshold (on at 2 rays)."""
+    from skin_shading.core import lut
+    from skin_shading.core.effects import SOFT_SHADOW_RAYS, LightDescription, SceneDescription, plan_effects
+
+    # S(1/2) = 1/2 to float precision at every width (symmetry, not a fitted number); S(1/3) moves by far more.
+    for width in (0.5, 2.0, 8.0):
+        np.testing.assert_allclose(lut.shadow_scatter(0.5, width), 0.5, atol=1e-9)
+    assert np.max(np.abs(np.asarray(lut.shadow_scatter(1 / 3, 2.0)) - 1 / 3)) > 1e-3
+    lights = (LightDescription("Sun", "SUN", True),)
+    two = plan_effects(SceneDescription(lights=lights, projected_pixels=500, shadow_rays=2))
+    assert two["shadows"] and not two["shadow_scatter"]
+    assert "0, 1/2 or 1" in two.effects["shadow_scatter"].reason
+    three = plan_effects(SceneDescription(lights=lights, projected_pixels=500, shadow_rays=3))
+    assert three["shadow_scatter"] and SOFT_SHADOW_RAYS == 3
+
+
 def test_plan_is_pure_and_explains_itself():
     from skin_shading.core.effects import LightDescription, SceneDescription, plan_effects
 

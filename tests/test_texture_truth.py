@@ -150,6 +150,69 @@ def test_point_diffusion_of_a_constant_is_the_constant():
     np.testing.assert_allclose(ext[:, 0], 0.7, atol=1e-9)
 
 
+def _disc_edge_fraction(x_mm, height_mm, angle):
+    """The visible fraction of a sun's disc (angular diameter ``angle``) from a point x mm past a straight edge at
+    height h, the light straight above: the directions that clear the edge are those whose tilt across it
+    exceeds -x / h, and seen from the point the disc projects onto the edge's plane as a disc of radius
+    r = h tan(angle / 2) (exact for the cone's rim; within (angle/2)^2 / 3, 0.05 % here, inside it).  The free
+    part is a circular segment: F(s) = 1 - (acos s - s sqrt(1 - s^2)) / pi, s = x / r."""
+    r = height_mm * math.tan(0.5 * angle)
+    s = np.clip(np.asarray(x_mm) / r, -1.0, 1.0)
+    return 1.0 - (np.arccos(s) - s * np.sqrt(1.0 - s * s)) / math.pi
+
+
+def _segment_quantile(level):
+    """s with F(s) = level (bisection: F rises monotonically on [-1, 1])."""
+    lo, hi = -1.0, 1.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if _disc_edge_fraction(mid, 1.0, 2 * math.atan(1.0)) < level else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
+def test_soft_light_truth_against_a_disc_over_a_straight_edge(bpy_module):
+    """The truth's fractional visibility under a sun of angular diameter theta (``soft_ray_visibility``: ray casts
+    over the disc, the rim shortcut first) on a plane under a straight edge h above it, against the geometry of
+    the disc: pointwise, and the 10-90 % width 2 (s90) h tan(theta / 2) (s90 = 0.687).  Seen to fail with one
+    point on the light (a hard edge: 0.50 off next to it, against the bound 0.10) and with Blender's angle (a
+    diameter) taken as the half-angle (0.22 off: the penumbra twice as wide)."""
+    from mathutils.bvhtree import BVHTree
+
+    from evaluation import texture_truth_head as th
+
+    height, angle, samples = 20.0, math.radians(5.0), 128
+    # The occluder: a half-plane at z = h (a 400 mm quad, in mm: 1 mm a Blender unit here), its edge through
+    # the origin, turned 30 degrees about z so that it lies in no symmetry of the direction sets; x is the
+    # distance past the edge along its normal.
+    across = np.array([math.cos(math.radians(30.0)), math.sin(math.radians(30.0)), 0.0])
+    along = np.array([-across[1], across[0], 0.0])
+    corners = [tuple(a * across + b * along + (0, 0, height)) for a, b in ((-200, -200), (0, -200), (0, 200), (-200, 200))]
+    tree = BVHTree.FromPolygons(corners, [(0, 1, 2, 3)])
+    r = height * math.tan(0.5 * angle)
+    x = np.linspace(-2.0 * r, 2.0 * r, 321)
+    # The rays start at the plane z = 0 (the points are pulled back by the ray offset's push along N + L).
+    points = x[:, None] * across[None, :] - th.RAY_OFFSET_MM * np.array([0, 0, 2.0])
+    normals = np.tile([0.0, 0.0, 1.0], (len(x), 1))
+    light = np.array([0.0, 0.0, 1.0])
+    v = th.soft_ray_visibility(tree, points, normals, light, angle, samples, 1.0)
+    exact = _disc_edge_fraction(x, height, angle)
+    # N stratified directions: an edge crossing the disc can misclassify the points within one spacing
+    # r sqrt(pi / N) of its chord, about 2 sqrt(N / pi) of them, each worth 1 / N: at most 2 / sqrt(pi N)
+    # (0.10 at 128), plus the rim shortcut's 0.4 %.  (A hard light is 0.5 off next to the edge.)
+    bound = 2.0 / math.sqrt(math.pi * samples) + tt.rim_shortcut_error(th.RIM_RAYS)
+    assert np.abs(v - exact).max() <= bound
+    # The width: each crossing moves by at most bound / the least slope of F over [10 %, 90 %], which is
+    # (2 / pi) sqrt(1 - s90^2) / r; twice that for the two ends.
+    s90 = _segment_quantile(0.9)
+    assert abs(s90 - 0.687) < 1e-3
+    expected = 2.0 * s90 * r
+    slack = 2.0 * bound / ((2.0 / math.pi) * math.sqrt(1.0 - s90**2) / r)
+    measured = tt.width_10_90(x, v)["width"]
+    assert abs(measured - expected) <= slack, (measured, expected, slack)
+    # The exact profile gives the geometric width to the sampling of x (one step, 0.0125 r).
+    assert abs(tt.width_10_90(x, exact)["width"] - expected) < x[1] - x[0]
+
+
 # --- the bpy side --------------------------------------------------------------------------------------
 
 

@@ -48,8 +48,11 @@ NOSE_SHADOW_MM = 25.0
 PENUMBRA_10_90_PER_H_THETA = 0.49
 #: A Gaussian edge response's 10-90 % width is 2 x 1.2816 sigma (the normal distribution's 90 % quantile).
 GAUSSIAN_10_90_PER_SIGMA = 2.0 * 1.2815516
-#: Shadow rays a sample that make each sample's shadow fractional, so that the penumbra LUT can act.
-SOFT_SHADOW_RAYS = 2
+#: Shadow rays a sample that make each sample's shadow fractional in steps the penumbra LUT moves: with r rays
+#: a sample's shadow is k / r, and the LUT keeps S(0) = 0, S(1) = 1 and, by the symmetry of its smoothstep
+#: edge and of the profile, S(1/2) = 1/2, so at 2 rays (0, 1/2, 1) it changes nothing (the head under a soft
+#: key light, docs/texture_truth.md: frames within 2.4e-4 with it on and off).  3 is the fewest that acts.
+SOFT_SHADOW_RAYS = 3
 
 
 def red_scatter_width_mm(red_sigma_mm: float) -> float:
@@ -386,15 +389,19 @@ def plan_effects(scene: SceneDescription, overrides: dict | None = None) -> Plan
     else:
         decide("shadows", True, f"shadow-casting lights: {', '.join(casting)}")
 
-    if effects["shadows"].enabled and scene.shadow_rays > 1:
+    if effects["shadows"].enabled and scene.shadow_rays >= SOFT_SHADOW_RAYS:
         decide("shadow_scatter", True, f"{scene.shadow_rays} shadow rays a sample: shadow edges scatter light, "
                                        "reddest first (Penner's penumbra LUT)")
+    elif effects["shadows"].enabled and scene.shadow_rays > 1:
+        decide("shadow_scatter", False, f"EEVEE traces {scene.shadow_rays} shadow rays a sample, so each sample's "
+                                        "shadow is 0, 1/2 or 1, which the penumbra LUT leaves as they are: raise "
+                                        f"Shadows > Rays to {SOFT_SHADOW_RAYS}-4 for shadow edges to scatter")
     elif effects["shadows"].enabled:
         # Each render sample sees a shadow of 0 or 1, which the LUT leaves as it is (S(0) = 0, S(1) = 1):
         # the penumbra appears only in the average over samples, after the LUT.
         decide("shadow_scatter", False, "EEVEE traces 1 shadow ray a sample, so each sample's shadow is 0 or 1 "
-                                        "and the penumbra LUT changes nothing: raise Shadows > Rays (2-4) "
-                                        "for shadow edges to scatter")
+                                        "and the penumbra LUT changes nothing: raise Shadows > Rays "
+                                        f"({SOFT_SHADOW_RAYS}-4) for shadow edges to scatter")
     else:
         decide("shadow_scatter", False, "no shadows: no shadow edges to scatter across")
     if effects["shadow_scatter"].enabled and not effects["shadows"].enabled:

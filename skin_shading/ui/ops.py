@@ -243,7 +243,7 @@ class SKIN_SHADING_OT_soften_light(bpy.types.Operator):
                                     description="The light to soften (empty: the active object)")
     shadow_rays: bpy.props.BoolProperty(
         name="Shadow Rays", default=False,
-        description="Also set the scene's EEVEE shadow rays to at least 2, so that each sample's shadow is "
+        description="Also set the scene's EEVEE shadow rays to at least 3, so that each sample's shadow is "
                     "fractional and the shadow-edge scattering can act")
     # What execute set, for the redo panel (not an input).
     result: bpy.props.StringProperty(options={"HIDDEN", "SKIP_SAVE"})
