@@ -888,7 +888,7 @@ def calibrate_angle(tree, line, light, target_mm, mm_per_unit, tolerance=0.03, t
     return angle, line_penumbra(tree, line, light, angle, mm_per_unit)["truth"]
 
 
-def soft_study(folder: Path, settings: Settings | None = None, penumbrae=(1.0, 2.0, 5.0), shadow_rays=2,
+def soft_study(folder: Path, settings: Settings | None = None, penumbrae=(1.0, 2.0, 5.0), shadow_rays=4,
                out: Path | None = None, log=print) -> dict | None:
     """The head study under a soft key light, once per penumbra width (mm, 10-90 %, on the cheek's edge line:
     ``cheek_edge_line``; 0 is the hard light at one shadow ray): the sun's angle calibrated on the truth's
@@ -1740,7 +1740,8 @@ def main(argv=None) -> int:
     parser.add_argument("--penumbra", default=None,
                         help="comma-separated 10-90 %% penumbra widths on the cheek (mm; 0: the hard light): the "
                              "soft-light study (soft_study), one run per width")
-    parser.add_argument("--shadow-rays", type=int, default=2, help="EEVEE shadow rays under a soft light (2-4)")
+    parser.add_argument("--shadow-rays", type=int, default=4,
+                        help="EEVEE shadow rays under a soft light (at 2 the penumbra LUT cannot act)")
     parser.add_argument("--light-samples", type=int, default=None,
                         help="directions over the sun's disc the truth's ray casts average (default 128)")
     args = parser.parse_args(argv)

@@ -186,7 +186,8 @@ def test_soft_light_truth_against_a_disc_over_a_straight_edge(bpy_module):
     # distance past the edge along its normal.
     across = np.array([math.cos(math.radians(30.0)), math.sin(math.radians(30.0)), 0.0])
     along = np.array([-across[1], across[0], 0.0])
-    corners = [tuple(a * across + b * along + (0, 0, height)) for a, b in ((-200, -200), (0, -200), (0, 200), (-200, 200))]
+    quad = ((-200, -200), (0, -200), (0, 200), (-200, 200))
+    corners = [tuple(a * across + b * along + (0, 0, height)) for a, b in quad]
     tree = BVHTree.FromPolygons(corners, [(0, 1, 2, 3)])
     r = height * math.tan(0.5 * angle)
     x = np.linspace(-2.0 * r, 2.0 * r, 321)
