@@ -54,7 +54,7 @@ takes as inputs), ``interfaces`` (the sub-groups' outputs, by key); bound data-b
 import math
 
 NAME = "Skin Material"
-VERSION = 4
+VERSION = 5
 DESCRIPTION = "The skin material's shading: every light, EEVEE's shadows and world, scattering and specular"
 
 #: Skin's reflectance at normal incidence (IOR 1.4).
@@ -69,6 +69,32 @@ PAPER_SPECULAR = (0.094, 0.114, 0.173)
 RADIANCE_CONSTANT = {"SUN": 1.0 / math.pi, "POINT": 1.0 / (4.0 * math.pi**2), "SPOT": 1.0 / (4.0 * math.pi**2),
                      "AREA": 1.0 / math.pi**2}
 DEFAULT_ALBEDO = (0.80, 0.56, 0.47, 1.0)
+
+#: Cycles' Random Walk (Skin) gets the albedo clamped to this (per channel): above ~0.915 Cycles' albedo fit
+#: saturates (w = 0.999999), the walks outlive its 256-flight cap and Skin's radius remap collapses (at 1.0
+#: the red mean free path is 0.0017 x Radius: light no longer travels).  docs/cycles.md.
+CYCLES_MAX_BASE_COLOR = 0.9
+#: The Radius factor 1 / m(b) at the clamped base colour b, as (b, factor) knots, linear in between: m is
+#: the walk's mean exit distance per unit Radius (Skin, Subsurface IOR 1.4, anisotropy 0), so that Radius x
+#: factor has the walk's light leave as far from its entry, on average, as the profile's (the definition of
+#: ``Profile.mean_distance_mm``).  From ``python -m evaluation.cycles_calibration --radius-knots`` (the
+#: numpy model of Cycles' kernel, ``cycles_calibration.radius_knots``): every 0.05 below 0.7, then both ends
+#: of each step of Skin's remap (its 12-step bisection quantises the mean free path: 0.0469 -> 0.0271 x
+#: Radius at b = 0.8885), 1e-4 apart.  Against the model (the quantised remap x the fitted exit distance,
+#: whose fit is within 0.3 % RMS of its Monte Carlo values): < 0.6 % below b = 0.5, < 3.5 % from 0.5 to
+#: 0.7 (the remap's steps smoothed), < 0.15 % above 0.7 except inside the ten 1e-4-wide ramps.  Valid for
+#: any albedo (clamped to [0, 0.9] first) and, the factor not depending on it, any Scatter Scale > 0.
+CYCLES_RADIUS_KNOTS = (
+    (0.0, 1.05608), (0.05, 1.16742), (0.1, 1.29569), (0.15, 1.43799),
+    (0.2, 1.591), (0.25, 1.75367), (0.3, 1.92672), (0.35, 2.11252),
+    (0.4, 2.31476), (0.45, 2.53762), (0.5, 2.7852), (0.55, 3.06184),
+    (0.6, 3.37403), (0.65, 3.73474), (0.7, 4.10201), (0.701681, 4.0882),
+    (0.701781, 4.29712), (0.713566, 4.19584), (0.713666, 4.43489), (0.726465, 4.31978),
+    (0.726565, 4.5978), (0.740587, 4.46531), (0.740687, 4.79551), (0.756222, 4.64054),
+    (0.756322, 5.04372), (0.773789, 4.85862), (0.773889, 5.37025), (0.793934, 5.14265),
+    (0.794034, 5.82995), (0.817752, 5.53775), (0.817852, 6.55093), (0.847387, 6.14763),
+    (0.847487, 7.93486), (0.888407, 7.28793), (0.888507, 12.62053), (0.9, 12.33563),
+)
 
 #: The live controls: (name, kind, default, min, max, description).  Shared with the panel.
 CONTROLS = (
@@ -319,12 +345,51 @@ def build(g, params):
     g.output("Diffuse", "COLOR", diffuse, description="The skin's diffuse: albedo x light, scattering included (AOV)")
     g.output("Specular", "COLOR", analytic if analytic is not None else g.combine_color(0.0, 0.0, 0.0, label="No Analytic Specular"),
              description="The specular the material computes (AOV); EEVEE's BSDF lobes go to its glossy passes")
+    # Cycles' walk: the albedo clamped, the radius mapped at the clamped colour (docs/cycles.md).
+    cycles_base = _cycles_base_color(g, inputs["albedo"])
     radius = g.combine_xyz(*params["radius_units"], label="Profile Radius")
-    g.output("Subsurface Radius", "VECTOR", g.vmath("SCALE", radius, scale=scale, label="Radius x Scale"),
-             description="The profile's mean scattering distance x Scatter Scale, Blender units (for Cycles)")
+    radius = g.vmath("SCALE", radius, scale=scale, label="Radius x Scale")
+    g.output("Cycles Base Color", "COLOR", cycles_base,
+             description=f"The albedo clamped to [0, {CYCLES_MAX_BASE_COLOR:g}] per channel (for Cycles' Random Walk (Skin))")
+    g.output("Subsurface Radius", "VECTOR",
+             g.vmath("MULTIPLY", radius, _cycles_radius_factor(g, cycles_base), label="Mapped Radius"),
+             description="The profile's mean scattering distance x Scatter Scale x the walk's radius factor at the "
+                         "Cycles Base Color, Blender units (for Cycles)")
     g.output("Roughness", "FLOAT", inputs["Specular Roughness"], description="Specular Roughness (for Cycles)")
     g.output("Specular IOR Level", "FLOAT", g.math("MULTIPLY", intensity, 0.5, label="IOR Level"),
              description="0.5 x the specular intensity: skin's F0 at intensity 1 (for Cycles)")
+
+
+def cycles_radius_factor(base):
+    """The Radius factor at clamped base colour ``base`` (one channel), as the node chain computes it:
+    CYCLES_RADIUS_KNOTS interpolated linearly, held flat outside them."""
+    base = min(max(float(base), 0.0), CYCLES_MAX_BASE_COLOR)
+    for (b0, f0), (b1, f1) in zip(CYCLES_RADIUS_KNOTS[:-1], CYCLES_RADIUS_KNOTS[1:]):
+        if base <= b1:
+            return f0 + (f1 - f0) * max(base - b0, 0.0) / (b1 - b0)
+    return CYCLES_RADIUS_KNOTS[-1][1]
+
+
+def _cycles_base_color(g, albedo):
+    """min(max(albedo, 0), CYCLES_MAX_BASE_COLOR) per channel: a texture or a user's node may go outside [0, 1]."""
+    low = g.vmath("MAXIMUM", albedo, (0.0, 0.0, 0.0), label="Albedo >= 0")
+    return g.vmath("MINIMUM", low, (CYCLES_MAX_BASE_COLOR,) * 3, label="Cycles Base Color")
+
+
+def _cycles_radius_factor(g, base):
+    """``cycles_radius_factor`` per channel of ``base`` (a vector in [0, 0.9]): the first knot's factor plus,
+    per segment, its rise times the clamped fraction of the segment below ``base`` (a clamped vector Map Range
+    each, so no large slopes cancel in float32: a step's 1e-4-wide ramp rises by up to 5.3)."""
+    total = None
+    for index, ((b0, f0), (b1, f1)) in enumerate(zip(CYCLES_RADIUS_KNOTS[:-1], CYCLES_RADIUS_KNOTS[1:])):
+        rise = g.node("ShaderNodeMapRange", f"Radius Factor Segment {index}",
+                      {"data_type": "FLOAT_VECTOR", "clamp": True},
+                      {"Vector": base, "From_Min_FLOAT3": (b0,) * 3, "From_Max_FLOAT3": (b1,) * 3,
+                       "To_Min_FLOAT3": (0.0,) * 3, "To_Max_FLOAT3": (f1 - f0,) * 3})
+        rise = g.socket(rise, "Vector", "VECTOR")
+        first = (CYCLES_RADIUS_KNOTS[0][1],) * 3
+        total = g.vmath("ADD", first if total is None else total, rise, label=f"Radius Factor {index}")
+    return total
 
 
 def _total(g, sockets, label):
@@ -552,13 +617,16 @@ def build_tree(g, params):
     eevee = g.node("ShaderNodeOutputMaterial", "Skin Output EEVEE", {"target": "EEVEE"})
     g.link(material["EEVEE"], eevee, "Surface")
     cycles = g.node("ShaderNodeBsdfPrincipled", "Skin Cycles", {"subsurface_method": "RANDOM_WALK_SKIN"},
-                    {"Subsurface Weight": 1.0, "Subsurface Scale": 1.0, "IOR": 1.4}, by_name=True,
-                    extra={"keep_values": True, "mirror": {"Base Color": [GROUP_NODE, "Albedo"],
-                                                           "Normal": [GROUP_NODE, "Normal"]}})
+                    {"Subsurface Weight": 1.0, "Subsurface Scale": 1.0, "IOR": 1.4, "Subsurface IOR": 1.4,
+                     "Subsurface Anisotropy": 0.0}, by_name=True,
+                    extra={"keep_values": True, "mirror": {"Normal": [GROUP_NODE, "Normal"]}})
     # Cycles (and glTF, which follows group outputs back to the group's input values) read the
     # same controls: links, not drivers (a driver reading its own tree is a dependency cycle).
     for name in ("Subsurface Radius", "Roughness", "Specular IOR Level"):
         g.link(material[name], cycles, name)
+    # The albedo through the group, clamped: what feeds the group's Albedo (a texture, a user's node) is
+    # what the walk gets, up to 0.9 (glTF's exporter follows the link into the group to the texture).
+    g.link(material["Cycles Base Color"], cycles, "Base Color")
     output = g.node("ShaderNodeOutputMaterial", "Skin Output Cycles", {"target": "CYCLES", "is_active_output": True})
     g.link(g.socket(cycles, "BSDF", "SHADER"), output, "Surface")
     for name in ("Diffuse", "Specular"):

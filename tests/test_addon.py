@@ -141,9 +141,11 @@ def test_existing_textures_are_wired(scene, bpy_module, addon):
     group = nodes["Skin Material"]
     assert group.inputs["Normal"].links[0].from_node.name == "Skin Normal Map"
     assert group.inputs["Albedo"].links[0].from_node.name == "Skin Albedo"
-    # Cycles renders the same textures: its Principled BSDF reads what feeds the group.
+    # Cycles renders the same textures: its Principled BSDF reads the group's Albedo (the texture) clamped
+    # to 0.9 (the group's Cycles Base Color), and the normal map that feeds the group.
     cycles = nodes["Skin Cycles"]
-    assert cycles.inputs["Base Color"].links[0].from_node.name == "Skin Albedo"
+    base = cycles.inputs["Base Color"].links[0]
+    assert (base.from_node.name, base.from_socket.name) == ("Skin Material", "Cycles Base Color")
     assert cycles.inputs["Normal"].links[0].from_node.name == "Skin Normal Map"
     assert result.material["skin_shading_original"] == "Original"
     assert "Original" in bpy.data.materials  # kept, so the user can go back

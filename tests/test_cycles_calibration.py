@@ -75,6 +75,30 @@ def test_walk_mean_exit_distance_is_the_radius_mapping():
     assert cc.recommended(mapped=True).radius_factor == pytest.approx(12.3, abs=0.6)
 
 
+def test_the_shipped_radius_knots_make_the_walks_mean_exit_distance_the_radius():
+    """node_groups/skin_material.py's radius mapping (``cycles_radius_factor``, the function its node chain
+    computes) times the walk's mean exit distance per unit Radius, simulated here afresh (other seeds, off
+    the knots, across the steps of Skin's quantised remap), is 1: Radius x factor means the profile's mean
+    distance.  A table without the remap's steps (smooth d / R above 0.7: 1.7 x off at 0.895), one for
+    Random Walk or no mapping at all fails it.  Tolerance: 4 x the Monte Carlo error of 20000 walks (1.0-1.2 %
+    relative, measured over 10 seeds at base 0.3 / 0.8 / 0.9), plus, below 0.7, where the knots smooth the
+    remap's steps, half a step: the 12-step bisection leaves a' within 1/4096 of the root, so d / R within
+    (1/4096) / (2 (1 - a')) of the unquantised value."""
+    import runpy
+
+    definition = runpy.run_path(str(REPO / "node_groups" / "skin_material.py"))
+    factor_of = definition["cycles_radius_factor"]
+    assert definition["CYCLES_MAX_BASE_COLOR"] == cc.MAX_BASE_COLOR
+    for index, base in enumerate((0.1, 0.3, 0.55, 0.68, 0.76, 0.805, 0.83, 0.87, 0.895, 0.9)):
+        exit_mm = cc.mean_exit_distance(cc.SHIPPED, base_color=base, walks=20000, seed=101 + index)
+        tolerance = 4 * 0.012
+        if base < cc.STAIRCASE_FROM:
+            tolerance += (1.0 / 4096.0) / (2.0 * (1.0 - cc.skin_alpha_root(base)))
+        assert factor_of(base) * exit_mm == pytest.approx(1.0, abs=tolerance), (base, factor_of(base), 1 / exit_mm)
+    # Held at the clamp above it, and finite at 0 (no light leaves a black walk: any factor renders black).
+    assert factor_of(1.0) == factor_of(0.9) and math.isfinite(factor_of(0.0))
+
+
 def test_the_sphere_walk_is_the_half_space_walk_on_a_large_sphere():
     """``sphere_walk_light`` on a sphere 10^4 radii across, lit along the normal, carries out the
     half-space walk's directional albedo (``directional_albedo``) at a straight and an oblique view, and

@@ -384,8 +384,9 @@ def _check_edits(material, values):
     assert "My Tint" in tree.nodes and "My Note" in tree.nodes
     assert tree.nodes["My Tint"].inputs["Saturation"].default_value == pytest.approx(0.5)
     assert group.inputs["Albedo"].links[0].from_node.name == "My Tint"
-    # Cycles renders what the group renders: its base colour follows the user's node too.
-    assert tree.nodes["Skin Cycles"].inputs["Base Color"].links[0].from_node.name == "My Tint"
+    # Cycles renders what the group renders: its base colour is the group's Albedo (the user's node), clamped.
+    link = tree.nodes["Skin Cycles"].inputs["Base Color"].links[0]
+    assert (link.from_node.name, link.from_socket.name) == ("Skin Material", "Cycles Base Color")
 
 
 def test_edits_survive_apply_bake_sync_light_and_level_of_detail(bpy_module, scene, addon):

@@ -112,17 +112,21 @@ def test_cycles_renders_the_skin_as_bright_as_eevee(bpy_module, scene, addon):
 def test_cycles_scatters_light_past_the_terminator_as_far_as_the_profiles_radius(bpy_module, scene, addon):
     """At skin scale (a sphere of radius 2 mm, lit from the side) the Cycles output carries light past
     the terminator, where a plain diffuse sphere is black, and as much per channel as Cycles' own walk
-    with the profile's mean scattering distance as its radius predicts
-    (``evaluation.cycles_calibration.sphere_walk_light``: Cycles' albedo fit, Skin's radius remap and
-    bounce cap, walked in the sphere).  Subsurface Weight 0, or the radius in units of 1000 mm (mm per
-    unit ignored), leaves the band black; a radius x 10 or x 3 puts 5-100 times the light there, / 3 a
-    tenth or less."""
+    predicts for the shipped set-up (docs/cycles.md, "What the product ships"): base colour min(albedo,
+    0.9), Radius = the profile's mean scattering distance x 1 / m(base colour), m the walk's mean exit
+    distance per unit Radius, so that the walk's light leaves as far from its entry as the profile's.  The
+    walk model (``evaluation.cycles_calibration``: Cycles' albedo fit, Skin's radius remap and bounce
+    cap, ``mean_exit_distance`` for m and ``sphere_walk_light`` walked in the sphere) is computed here from
+    the albedo, not from the node's knot table.  Red's albedo is 1.0, above the clamp: Cycles' Skin remap at
+    base colour 1.0 shrinks the mean free path 16 x (docs/cycles.md), so the unclamped albedo renders red
+    far below the model; the radius unmapped (the profile's mean distance as Radius, the set-up before)
+    renders a tenth of it; Subsurface Weight 0 leaves the band black."""
     from evaluation import cycles_calibration as walk_model
     from skin_shading.blender.surface import MM_PER_UNIT_KEY, group_node
     from skin_shading.core.profile import DEON_SKIN
 
     bpy = bpy_module
-    size, sphere_mm, albedo = 48, 2.0, (0.8, 0.6, 0.5, 1.0)
+    size, sphere_mm, albedo = 48, 2.0, (1.0, 0.6, 0.5, 1.0)
     _camera(bpy, scene)
     obj = _sphere(bpy, albedo=albedo)
     obj[MM_PER_UNIT_KEY] = sphere_mm  # the unit sphere is 2 mm in radius: red's 1.1 mm radius matters
@@ -180,20 +184,65 @@ def test_cycles_scatters_light_past_the_terminator_as_far_as_the_profiles_radius
 
     predicted, model_error = [], []
     for channel, radius_mm in enumerate(DEON_SKIN.mean_distance_mm()):
-        setup = walk_model.Setup("shipped, one channel", base_color=albedo[channel])
+        setup = walk_model.Setup("shipped, one channel", base_color=min(albedo[channel], 0.9))
+        # m from 20000 flat-surface walks: its Monte Carlo error (< 1 %) is far below the band's.
+        mapped_mm = radius_mm / walk_model.mean_exit_distance(setup, walks=20000, seed=17)
         per_pixel, error = walk_model.sphere_walk_light(normals[unlit], (0.0, 0.0, 1.0), (1.0, 0.0, 0.0),
-                                                        radius_mm, sphere_mm, setup, walks=300, seed=3)
+                                                        mapped_mm, sphere_mm, setup, walks=300, seed=3)
         predicted.append(per_pixel.mean())
         model_error.append(error)
     predicted = np.asarray(predicted) * unit
     # Both sides are Monte Carlo estimates of the same walk: within 4 standard errors of their
-    # difference (34 / 17 / 18 % of R / G / B here).  Measured on 5.2: the shipped radius renders 1.00 /
-    # 0.96 / 1.01 x the model; x 10 renders 11 / 67 / 104 x, x 3 4.8 / 10 / 12 x, / 3 0.10 / 0.06 / 0.05 x.
+    # difference (the band's mean, its per-pixel noise averaged over the band's pixels).
     tolerance = 4.0 * np.hypot(skin_error, np.asarray(model_error) * unit)
+    print(f"band R G B: Cycles {skin}, model {predicted}, ratio {skin / predicted}, tolerance {tolerance}")
     assert np.all(np.abs(skin - predicted) < tolerance), (skin, predicted, tolerance)
     # Red goes furthest: the band's red is the largest share of its lit neighbour's.
     share = skin / reference[lit].mean(axis=0)
     assert share[0] > share[1] > share[2], share
+
+
+def test_a_material_from_before_the_clamped_base_color_is_rebuilt_to_it_and_keeps_a_users_link(
+        bpy_module, scene, addon):
+    """A skin material built by MATERIAL version 4 had the Cycles BSDF's Base Color linked to what fed the
+    group's Albedo (the albedo texture, unclamped) and the radius unmapped.  Its stored signature names
+    the definitions' versions, so the next sync rebuilds it, and then Base Color reads the group's clamped
+    Cycles Base Color (and Radius the mapped radius).  A link of the user's own into Base Color (anything
+    but the Albedo's source) stays.  Without ``_drop_mirrored_base_color`` the old texture link would stay
+    (reconcile keeps a link into a managed node that no managed node made)."""
+    from skin_shading.blender import material as material_module
+    from skin_shading.blender import sync
+
+    bpy = bpy_module
+    obj = _sphere(bpy)
+    _sun(bpy)
+    source = obj.data.materials[0]
+    texture = source.node_tree.nodes.new("ShaderNodeTexImage")
+    texture.image = bpy.data.images.new("albedo", 4, 4)
+    bsdf = next(n for n in source.node_tree.nodes if n.type == "BSDF_PRINCIPLED")
+    source.node_tree.links.new(texture.outputs["Color"], bsdf.inputs["Base Color"])
+    material = addon.apply_skin_material(obj, "PRE_INTEGRATED", scene=scene).material
+    tree = material.node_tree
+    cycles, group = tree.nodes["Skin Cycles"], tree.nodes["Skin Material"]
+
+    def base_source():
+        link = cycles.inputs["Base Color"].links[0]
+        return link.from_node.name, link.from_socket.name
+
+    assert base_source() == ("Skin Material", "Cycles Base Color")
+    assert cycles.inputs["Subsurface Radius"].links[0].from_socket.name == "Subsurface Radius"
+    # The version-4 tree: Base Color mirrored from the texture, the signature of version 4's definitions.
+    tree.links.new(group.inputs["Albedo"].links[0].from_socket, cycles.inputs["Base Color"])
+    key = material_module.SIGNATURE_KEY
+    assert "MATERIAL5" in material[key]
+    material[key] = material[key].replace("MATERIAL5", "MATERIAL4")
+    assert material.name in sync.sync_scene(scene)
+    assert base_source() == ("Skin Material", "Cycles Base Color")
+    mine = tree.nodes.new("ShaderNodeRGB")
+    mine.name = "My Colour"
+    tree.links.new(mine.outputs["Color"], cycles.inputs["Base Color"])
+    addon.apply_skin_material(obj, None, scene=scene)
+    assert base_source() == ("My Colour", "Color")
 
 
 # --- passes -------------------------------------------------------------------------------------------

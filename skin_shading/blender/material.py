@@ -358,6 +358,8 @@ def _apply_slot(t, obj, scene, slot_index, given, curvature_per_mm):
     tree_graph = nodes.record("MATERIAL", _tree_params(material, obj, plan, textures, baked, inner_graph, values),
                               builder="build_tree")
     tree_bound = _tree_bound(material, inner, textures, baked)
+    if not first:
+        _drop_mirrored_base_color(material)
     nodes.reconcile(material.node_tree, tree_graph, tree_bound, first=first)
     group = group_node(material)
     if curvature_per_mm is not None and not group.inputs["Curvature"].is_linked:
@@ -374,6 +376,22 @@ def _apply_slot(t, obj, scene, slot_index, given, curvature_per_mm):
     result = {"group": bound["shading"], "lut_image": lut_image, "plan": plan, "lights": list(scene_lights),
               "material_group": inner, "recorded": ((inner_graph, bound), (tree_graph, tree_bound))}
     return material, result, notes
+
+
+def _drop_mirrored_base_color(material) -> None:
+    """Before MATERIAL version 5 the Cycles BSDF's Base Color was linked to whatever fed the group's Albedo
+    (a mirror of it, unclamped); from 5 it reads the group's clamped Cycles Base Color.  The old link is the
+    add-on's, not the user's: it goes, so that the rebuild links the new one (reconcile keeps any link into a
+    managed node that does not come from a managed node).  A link of the user's own, from anything but the
+    Albedo's source, stays."""
+    tree = material.node_tree
+    group = group_node(material)
+    cycles = tree.nodes.get("Skin Cycles")
+    if group is None or cycles is None or cycles.type != "BSDF_PRINCIPLED" or "Albedo" not in group.inputs:
+        return
+    base, albedo = cycles.inputs["Base Color"], group.inputs["Albedo"]
+    if base.is_linked and albedo.is_linked and base.links[0].from_socket == albedo.links[0].from_socket:
+        tree.links.remove(base.links[0])
 
 
 def apply_skin_material(
