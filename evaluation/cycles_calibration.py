@@ -133,8 +133,11 @@ class Setup:
         return self.anisotropy == 0.0 and self.specular_ior_level == 0.0
 
 
-#: The shipped "Skin Cycles" node as the report renders it: Random Walk (Skin), white, Subsurface
-#: IOR 1.4 (the socket's default), roughness 1, Specular IOR Level 0 (Specular Intensity 0).
+#: The "Skin Cycles" node as shipped before MATERIAL version 5 (base colour = albedo unclamped, radius
+#: unmapped), as the report rendered it: Random Walk (Skin), white, Subsurface IOR 1.4 (the socket's
+#: default), roughness 1, Specular IOR Level 0 (Specular Intensity 0).  The tables' "shipped" rows are this
+#: set-up; the node now ships ``recommended(mapped=True)`` (docs/cycles.md, "What the product ships").  Its
+#: base colour is also the default of the model's functions that take one (Skin at IOR 1.4).
 SHIPPED = Setup("shipped: Skin, base 1.0")
 
 #: Largest base colour worth giving the walk: above ~0.915 Cycles' albedo fit saturates (w = 0.999999),
