@@ -43,7 +43,9 @@ Public API: :class:`Setup`, :data:`SHIPPED`, :func:`recommended`, the numpy mode
 (:func:`chiang_albedo`, :func:`mean_free_path_factor`, :func:`diffusion_length_factor`,
 :func:`h_function`, :func:`plane_albedo_exact`, :func:`walk_weights`, :func:`walk_exits`,
 :func:`entry_cosines`, :func:`directional_albedo`, :func:`spherical_albedo`, :func:`base_color_for`,
-:func:`mean_exit_distance`, :func:`radius_factor_for`, :func:`model_ratio`), the Blender side
+:func:`mean_exit_distance`, :func:`radius_factor_for`, :func:`model_ratio`), the shipped radius mapping
+(:func:`skin_alpha_root`, :func:`exit_distance_fit`, :func:`radius_knots`: ``--radius-knots`` prints the knots
+of node_groups/skin_material.py), the Blender side
 (:class:`SphereScene`, :func:`subsurface_material`, :func:`diffuse_material`, :func:`validate_scene`,
 :func:`measure`, :func:`frame_stats`) and the studies :func:`setup_sweep`, :func:`angular_study`,
 :func:`radius_study`, :func:`per_radius_gap`, :func:`albedo_table`, :func:`walker_check`, :func:`main`.
@@ -133,8 +135,11 @@ class Setup:
         return self.anisotropy == 0.0 and self.specular_ior_level == 0.0
 
 
-#: The shipped "Skin Cycles" node as the report renders it: Random Walk (Skin), white, Subsurface
-#: IOR 1.4 (the socket's default), roughness 1, Specular IOR Level 0 (Specular Intensity 0).
+#: The "Skin Cycles" node as shipped before MATERIAL version 5 (base colour = albedo unclamped, radius
+#: unmapped), as the report rendered it: Random Walk (Skin), white, Subsurface IOR 1.4 (the socket's
+#: default), roughness 1, Specular IOR Level 0 (Specular Intensity 0).  The tables' "shipped" rows are this
+#: set-up; the node now ships ``recommended(mapped=True)`` (docs/cycles.md, "What the product ships").  Its
+#: base colour is also the default of the model's functions that take one (Skin at IOR 1.4).
 SHIPPED = Setup("shipped: Skin, base 1.0")
 
 #: Largest base colour worth giving the walk: above ~0.915 Cycles' albedo fit saturates (w = 0.999999),
@@ -347,6 +352,85 @@ def radius_factor_for(setup: Setup, *, walks: int = 100000) -> float:
     """The factor on the Radius input that makes the walk's mean exit distance the Radius (so that
     Radius = ``Profile.mean_distance_mm`` means what the profile means): 1 / :func:`mean_exit_distance`."""
     return 1.0 / mean_exit_distance(setup, walks=walks)
+
+
+# ---------------------------------------------------------------------------------------------
+# the shipped radius mapping (node_groups/skin_material.py, CYCLES_RADIUS_KNOTS)
+# ---------------------------------------------------------------------------------------------
+
+#: Below this base colour the knots follow Skin's radius remap unquantised (its 12-step bisection moves
+#: the mean free path by < 5 % a step there); above it each of the remap's steps is a knot pair.
+STAIRCASE_FROM = 0.7
+#: Width of a step's ramp between its knot pair (base colour): under an 8-bit texture's 1/255.
+STEP_WIDTH = 1e-4
+
+
+def skin_alpha_root(base: float, ior: float = 1.4) -> float:
+    """The exact root a' of the dipole reflectance equation Skin's remap bisects (60 steps instead of
+    Cycles' 12): what the remap would give without its quantisation to 1/2048."""
+    inv = 1.0 / ior
+    fdr = inv * (-1.440 * inv + 0.710) + 0.668 + 0.0636 * ior
+    fourthird = 4.0 / 3.0 * (1.0 + fdr) / (1.0 - fdr)
+    lo, hi = 0.0, 1.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        s = math.sqrt(3.0 * (1.0 - mid))
+        if 0.5 * mid * (1.0 + math.exp(-fourthird * s)) * math.exp(-s) < base:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def exit_distance_fit(bases=tuple(round(0.02 * i, 2) for i in range(1, 46)), *, walks: int = 100000,
+                      degree: int = 6):
+    """The walk's mean exit distance in mean free paths, e(b) = :func:`mean_exit_distance` / d, as a
+    polynomial in the base colour fitted to Monte Carlo values at ``bases``: e is smooth in b (it
+    depends on b only through Chiang's albedo), unlike d / R, which Skin's remap quantises.
+    Returns (polynomial, relative RMS residual)."""
+    e = np.array([mean_exit_distance(SHIPPED, base_color=b, walks=walks) / mean_free_path_factor(SHIPPED, b)
+                  for b in bases])
+    poly = np.polynomial.Polynomial.fit(bases, e, degree)
+    return poly, float(np.sqrt(np.mean((poly(np.asarray(bases)) / e - 1.0) ** 2)))
+
+
+def _remap_steps(lo: float, hi: float) -> list[float]:
+    """Base colours in (lo, hi] where Skin's quantised remap (:func:`mean_free_path_factor`) changes."""
+    grid = np.linspace(lo, hi, int(round((hi - lo) / 1e-3)) + 1)
+    values = [mean_free_path_factor(SHIPPED, float(b)) for b in grid]
+    steps = []
+    for a, b, va, vb in zip(grid[:-1], grid[1:], values[:-1], values[1:]):
+        if va == vb:
+            continue
+        a, b = float(a), float(b)
+        for _ in range(30):  # the step's base colour, to 1e-12
+            mid = 0.5 * (a + b)
+            a, b = (mid, b) if mean_free_path_factor(SHIPPED, mid) == va else (a, mid)
+        steps.append(b)
+    return steps
+
+
+def radius_knots(e_fit=None, *, digits: int = 5) -> list[tuple[float, float]]:
+    """(base colour, radius factor) knots of the shipped mapping: linear interpolation between them gives
+    1 / (d(b) / R x e(b)), the Radius factor that makes the walk's mean exit distance the Radius.
+    Below :data:`STAIRCASE_FROM` every 0.05 with d / R unquantised (:func:`skin_alpha_root`); above it
+    both ends of each flat step of Skin's remap (the ramp between them :data:`STEP_WIDTH` wide), up to
+    :data:`MAX_BASE_COLOR`."""
+    poly = e_fit if e_fit is not None else exit_distance_fit()[0]
+
+    def factor(b, free_path):
+        return round(1.0 / (free_path * float(poly(b))), digits)
+
+    knots = []
+    for b in np.round(np.arange(0.0, STAIRCASE_FROM - 1e-9, 0.05), 2):
+        knots.append((float(b), factor(float(b), math.sqrt(3.0 * (1.0 - skin_alpha_root(float(b)))))))
+    edges = [STAIRCASE_FROM] + _remap_steps(STAIRCASE_FROM, MAX_BASE_COLOR) + [MAX_BASE_COLOR + STEP_WIDTH]
+    for start, end in zip(edges[:-1], edges[1:]):
+        free_path = mean_free_path_factor(SHIPPED, 0.5 * (start + end))
+        first = round(start, 6) if start == STAIRCASE_FROM else round(start + 0.5 * STEP_WIDTH, 6)
+        last = MAX_BASE_COLOR if end > MAX_BASE_COLOR else round(end - 0.5 * STEP_WIDTH, 6)
+        knots += [(first, factor(first, free_path)), (last, factor(last, free_path))]
+    return knots
 
 
 def directional_albedo(mu_v, setup: Setup, *, walks: int = 4000, seed: int = 0,
@@ -904,10 +988,17 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m evaluation.cycles_calibration",
                                      description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="validation, shipped vs recommended (~10 s)")
+    parser.add_argument("--radius-knots", action="store_true",
+                        help="print the shipped radius mapping's knots (node_groups/skin_material.py) and exit")
     parser.add_argument("--size", type=int, default=48)
     parser.add_argument("--samples", type=int, default=None, help="Cycles samples (default 128, quick 64)")
     args = parser.parse_args(argv)
     samples = args.samples or (64 if args.quick else 128)
+    if args.radius_knots:
+        poly, residual = exit_distance_fit()
+        print(f"# e(b) fit: relative RMS residual {residual:.4f}")
+        print("CYCLES_RADIUS_KNOTS = (" + ", ".join(f"({b!r}, {f!r})" for b, f in radius_knots(poly)) + ")")
+        return 0
     walks = 2000 if args.quick else 10000
     t0 = time.perf_counter()
     import bpy
