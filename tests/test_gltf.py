@@ -690,3 +690,25 @@ def test_khronos_validator(exported, gltf_validator, name):
     assert issues["numErrors"] == 0, errors
     assert {"KHR_materials_specular", "KHR_materials_ior", "KHR_materials_volume",
             "KHR_materials_diffuse_transmission"} <= set(report["info"].get("extensionsUsed", []))
+
+
+def test_transmission_model_in_the_extras_is_the_materials(exported):
+    """extras.transmission describes T as the material computes it: a reader evaluating it from the JSON
+    alone (polynomials in the clamped albedo, the code raised to a power) gets core.transmission's T at
+    any code, albedo and Scatter Scale (fails with the polynomials' order reversed or the clamp left out)."""
+    from skin_shading.core import transmission
+
+    extras = _extras(exported["out"] / "main" / "head.glb")
+    model = extras["transmission"]
+    mean = np.array(extras["profile"]["mean_distance_mm"])
+    rng = np.random.default_rng(5)
+    code = rng.uniform(0.0, 1.0, (64, 1))
+    albedo = rng.uniform(0.2, 1.0, (64, 3))  # beyond the fitted range both ways
+    for scale in (0.5, 1.0, 3.0):
+        a = np.clip(albedo, *model["albedo_range"])
+        k = {key: np.polyval(coeffs, a) for key, coeffs in model["polynomials"].items()}
+        u = code ** (model["code_mm"] * k["inverse_length"] / (mean * scale))
+        reader = np.minimum(k["c1"] * u / (1.0 - k["c2"] * u * u), 1.0)
+        want = np.stack([transmission.transmittance_from_code(c, albedo=alb, scale=scale)
+                         for c, alb in zip(code[:, 0], albedo)])
+        np.testing.assert_allclose(reader, want, rtol=1e-9, atol=1e-12)  # the same arithmetic in float64

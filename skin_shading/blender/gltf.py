@@ -90,6 +90,10 @@ reader of version 1 reads a version 2 block unchanged::
         "format": "exr" | "png16",                  # "mm" is float EXR whatever maps_format says
         "texCoord": 0, "uv_map": "UVMap", "channels": "R",
         "material_uses": "texture" | "none"         # whether the material's transmission reads it now
+      },
+      "transmission": {                             # version 2, with "thickness": the model of T(d)
+        "model": "...", "code_mm": 4.0, "albedo_range": [0.5, 0.9], "wrap": 0.3,
+        "polynomials": {"inverse_length": [...], "c1": [...], "c2": [...]}   # transmission_extras()
       }
     }
 
@@ -384,6 +388,7 @@ def describe(material) -> SkinMaterialInfo | None:
                      "channels": "R",
                      "material_uses": "texture" if transmission_module.current_state(material) else "none"}
         extras["thickness"] = thickness
+        extras["transmission"] = transmission_extras()
         maps.append(("thickness", thickness_image, 1, "thickness", "uri"))
 
     softened = {}
@@ -446,6 +451,18 @@ def describe(material) -> SkinMaterialInfo | None:
                             specular_intensity=unlinked("Specular Intensity"),
                             ior=ior, albedo=albedo, extras=extras, maps=maps,
                             diffusion_lengths_mm=tuple(float(x) for x in lengths))
+
+
+def transmission_extras() -> dict:
+    """The transmittance model a reader evaluates at each pixel (``core.transmission``): from the filtered
+    code c, u = c ^ (code_mm x inverse_length(A) / (mean_distance_mm x Scatter Scale)) and T = min(C1 u /
+    (1 - C2 u^2), 1) per channel, each constant a polynomial (highest power first) in the pixel's albedo A
+    clamped to ``albedo_range``; times the far face's irradiance saturate((wrap - N.L) / (1 + wrap))."""
+    return {"model": "slab diffusion, Cycles' calibrated walk (docs/transmission.md)",
+            "code_mm": float(thickness_core.THICKNESS_CODE_MM),
+            "albedo_range": [transmission_core.TAIL_ALBEDO_MIN, transmission_core.TAIL_ALBEDO_MAX],
+            "polynomials": {key: [float(c) for c in coeffs] for key, coeffs in transmission_core.TAIL_FITS.items()},
+            "wrap": float(transmission_core.DEFAULT_WRAP)}
 
 
 def _thickness_encoding(record, image) -> str:
