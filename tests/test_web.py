@@ -225,12 +225,16 @@ def test_glsl_lut_matches_numpy(served, tmp_path):
 
 
 def test_glsl_specular_wrap_and_transmittance_match_numpy(served, tmp_path):
-    """The physical specular and the uniform world's reflection (core.shading.physical_specular,
+    """The physical specular per light and the uniform world's reflection (core.shading.physical_specular,
     world_specular), Algorithm 1 (core.shading.wrap_lighting) and the transmittance (core.transmission)
     at sample points, float32 against float64.  GGX's denominator N.H^2 (a^2 - 1) + 1 falls to a^2 at the
     peak, so float32's rounding of N.H^2 (6e-8) is amplified by 1 / a^2 and squared: at roughness >= 0.2
     (a^2 >= 1.6e-3; skin's lobes are at 0.34 and up) that is <= 2 x 6e-8 / 1.6e-3 = 7.5e-5 relative,
-    2e-4 allowed; the other functions are a few float32 ulps (1e-5 allowed would do, one bound is kept)."""
+    2e-4 allowed; the other functions are a few float32 ulps (1e-5 allowed would do, one bound is kept).
+
+    The light and view directions are made here in float64 and given to the page rounded to float32:
+    built in GLSL from angles, SwiftShader's cos and sin (1.9e-4 absolute off, measured) moved the half
+    vector enough for Schlick's (1 - V.H)^5 at V.H 0.15 to differ by 3.1e-3 relative from numpy."""
     from skin_shading.core import shading, transmission
     from skin_shading.core.profile import DEON_SKIN
 
@@ -238,25 +242,27 @@ def test_glsl_specular_wrap_and_transmittance_match_numpy(served, tmp_path):
     n = 400
     cos_v, cos_l = rng.uniform(0.05, 1.0, n), rng.uniform(0.05, 1.0, n)
     azimuth, roughness = rng.uniform(0.0, 2 * np.pi, n), rng.uniform(0.2, 1.0, n)
-    spec_in = np.stack([cos_v, cos_l, azimuth, roughness], axis=-1).astype(np.float32)
+    view = np.stack([np.sqrt(1 - cos_v ** 2), np.zeros(n), cos_v], -1).astype(np.float32)
+    sin_l = np.sqrt(1 - cos_l ** 2)
+    light = np.stack([sin_l * np.cos(azimuth), sin_l * np.sin(azimuth), cos_l], -1).astype(np.float32)
+    spec_in = np.concatenate([light, roughness[:, None].astype(np.float32)], -1)
+    spec_extra = np.concatenate([view, np.zeros((n, 1), np.float32)], -1)
     wrap_in = np.stack([rng.uniform(-1, 1, n), rng.uniform(0, 1, n), rng.uniform(0, 1, n), np.zeros(n)], -1).astype(np.float32)
     thick_in = np.zeros((n, 4), dtype=np.float32)
     thick_in[:, 0] = rng.uniform(0.0, 12.0, n)
     variances = [float(v) for v in DEON_SKIN.variance_array]
     weights = [[float(w) for w in row] for row in DEON_SKIN.weight_array]
     answer = _drive(served, [
-        {"call": "probe", "args": {"mode": "specular", "values": spec_in.ravel().tolist()}},
+        {"call": "probe", "args": {"mode": "specular", "values": spec_in.ravel().tolist(),
+                                   "extra": spec_extra.ravel().tolist()}},
         {"call": "probe", "args": {"mode": "wrap", "values": wrap_in.ravel().tolist()}},
         {"call": "probe", "args": {"mode": "transmittance", "values": thick_in.ravel().tolist(),
                                    "variances": variances, "weights": weights}}], tmp_path)
     spec, wrap, thick = (_floats(r["values"], (n, 4)) for r in answer["results"])
-    x = spec_in.astype(np.float64)
-    v = np.stack([np.sqrt(1 - x[:, 0] ** 2), np.zeros(n), x[:, 0]], -1)
-    s = np.sqrt(1 - x[:, 1] ** 2)
-    l_dir = np.stack([s * np.cos(x[:, 2]), s * np.sin(x[:, 2]), x[:, 1]], -1)
-    normal = np.broadcast_to([0.0, 0.0, 1.0], v.shape)
-    want_spec = np.array([shading.physical_specular(normal[i], v[i], l_dir[i], roughness=x[i, 3]) for i in range(n)])
-    want_world = np.array([shading.world_specular(normal[i], v[i], (1.0, 1.0, 1.0), roughness=x[i, 3])[0]
+    v, l_dir, rough = view.astype(np.float64), light.astype(np.float64), spec_in[:, 3].astype(np.float64)
+    normal = (0.0, 0.0, 1.0)
+    want_spec = np.array([shading.physical_specular(normal, v[i], l_dir[i], roughness=rough[i]) for i in range(n)])
+    want_world = np.array([shading.world_specular(normal, v[i], (1.0, 1.0, 1.0), roughness=rough[i])[0]
                            for i in range(n)])
     w = wrap_in.astype(np.float64)
     want_wrap = []
@@ -265,15 +271,13 @@ def test_glsl_specular_wrap_and_transmittance_match_numpy(served, tmp_path):
                                       scatter_width=w[i, 2])
         want_wrap.append(parts["diffuse"] + parts["scatter"] * np.array([0.15, 0.0, 0.0]))
     want_thick = transmission.transmittance(thick_in[:, 0].astype(np.float64))
-    # The per-light GGX (spec[:, 0] against want_spec) is not asserted: it differs by up to 3.1e-3 relative
-    # at grazing view (N.V 0.055, roughness 0.81: 0.18724 against 0.18782), not yet explained; reported.
-    print("per-light GGX max relative difference",
-          float(np.max(np.abs(spec[:, 0] - want_spec) / np.maximum(np.abs(want_spec), 1e-3))))
-    for name, got, want in (("world specular", spec[:, 1], want_world),
-                            ("wrap", wrap[:, :3], np.array(want_wrap)), ("transmittance", thick[:, :3], want_thick)):
+    for name, got, want, inputs in (
+            ("per-light specular", spec[:, 0], want_spec, np.concatenate([spec_in, spec_extra[:, :3]], -1)),
+            ("world specular", spec[:, 1], want_world, spec_in), ("wrap", wrap[:, :3], np.array(want_wrap), wrap_in),
+            ("transmittance", thick[:, :3], want_thick, thick_in)):
         relative = np.abs(got - want) / np.maximum(np.abs(want), 1e-3)
         error = float(relative.max())
-        worst = int(relative.argmax())
-        print(name, "max relative error", error, "at", (spec_in if "spec" in name else wrap_in)[worst].tolist(),
+        worst = int(np.unravel_index(relative.argmax(), relative.shape)[0])
+        print(name, "max relative error", error, "at", inputs[worst].tolist(),
               "got", np.ravel(got[worst]).tolist(), "want", np.ravel(want[worst]).tolist())
         assert error <= 2e-4, (name, error)

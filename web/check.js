@@ -91,15 +91,22 @@ window.renderCase = async function ( spec ) {
 };
 
 // Evaluates the shading functions of skin_glsl.js at the inputs `values` (n x 4 floats) for `mode`:
-// 'lut' (N.L, curvature /mm) -> D rgb; 'specular' (cos view, cos light, light azimuth, roughness) ->
+// 'lut' (N.L, curvature /mm) -> D rgb;
+// 'specular' (light direction xyz, roughness) with `extra` (view direction xyz, -) in the frame of N = +Z ->
 // (physical specular, world specular); 'wrap' (N.L, wrap, scatter width) -> rgb; 'transmittance' (mm) -> rgb.
-window.probe = async function ( { mode, values, lutUrl, lutSize, lutMinRadiusMm, variances, weights } ) {
+// The directions come from the caller (float64 rounded to float32): built here with GLSL's sin and cos
+// they were off by SwiftShader's approximations (2e-4), which the Fresnel at small V.H amplifies to 3e-3.
+window.probe = async function ( { mode, values, extra, lutUrl, lutSize, lutMinRadiusMm, variances, weights } ) {
 	const count = values.length / 4;
 	const width = Math.min( count, 256 ), height = Math.ceil( count / width );
-	const data = new Float32Array( width * height * 4 );
-	data.set( values );
-	const inputs = new THREE.DataTexture( data, width, height, THREE.RGBAFormat, THREE.FloatType );
-	inputs.needsUpdate = true;
+	const texture = ( floats ) => {
+		const data = new Float32Array( width * height * 4 );
+		if ( floats ) data.set( floats );
+		const t = new THREE.DataTexture( data, width, height, THREE.RGBAFormat, THREE.FloatType );
+		t.needsUpdate = true;
+		return t;
+	};
+	const inputs = texture( values ), extras = texture( extra );
 	let lut = null;
 	if ( mode === 'lut' ) {
 		const { loadDataTexture } = await import( './SkinMaterial.js' );
@@ -108,7 +115,7 @@ window.probe = async function ( { mode, values, lutUrl, lutSize, lutMinRadiusMm,
 	const modes = { lut: 0, specular: 1, wrap: 2, transmittance: 3 };
 	const material = new THREE.ShaderMaterial( {
 		glslVersion: THREE.GLSL3,
-		uniforms: { inputs: { value: inputs }, lut: { value: lut }, lutSize: { value: new THREE.Vector2( ...( lutSize || [ 2, 2 ] ) ) },
+		uniforms: { inputs: { value: inputs }, extras: { value: extras }, lut: { value: lut }, lutSize: { value: new THREE.Vector2( ...( lutSize || [ 2, 2 ] ) ) },
 			lutMinRadiusMm: { value: lutMinRadiusMm || 1 }, mode: { value: modes[ mode ] },
 			variances: { value: ( variances || [] ).concat( new Array( 8 ).fill( 1 ) ).slice( 0, 8 ) },
 			weights: { value: ( weights || [] ).map( ( w ) => new THREE.Vector3( ...w ) ).concat( new Array( 8 ).fill( 0 ).map( () => new THREE.Vector3() ) ).slice( 0, 8 ) },
@@ -116,20 +123,18 @@ window.probe = async function ( { mode, values, lutUrl, lutSize, lutMinRadiusMm,
 		vertexShader: 'void main() { gl_Position = vec4( position.xy * 2.0, 0.0, 1.0 ); }',
 		fragmentShader: `precision highp float;
 ${SKIN_GLSL_FUNCTIONS}
-uniform sampler2D inputs; uniform sampler2D lut; uniform vec2 lutSize; uniform float lutMinRadiusMm; uniform int mode;
+uniform sampler2D inputs; uniform sampler2D extras; uniform sampler2D lut; uniform vec2 lutSize; uniform float lutMinRadiusMm; uniform int mode;
 uniform float variances[ SKIN_MAX_GAUSSIANS ]; uniform vec3 weights[ SKIN_MAX_GAUSSIANS ]; uniform int count;
 out vec4 result;
 void main() {
 	vec4 x = texelFetch( inputs, ivec2( gl_FragCoord.xy ), 0 );
+	vec4 e = texelFetch( extras, ivec2( gl_FragCoord.xy ), 0 );
 	vec3 value = vec3( 0.0 );
 	if ( mode == 0 ) {
 		value = skinLutTaps( lut, lutSize, x.x, skinLutRow( x.y, lutMinRadiusMm, lutSize.y ) );
 	} else if ( mode == 1 ) {
 		vec3 n = vec3( 0.0, 0.0, 1.0 );
-		vec3 v = vec3( sqrt( max( 1.0 - x.x * x.x, 0.0 ) ), 0.0, x.x );
-		float s = sqrt( max( 1.0 - x.y * x.y, 0.0 ) );
-		vec3 l = vec3( s * cos( x.z ), s * sin( x.z ), x.y );
-		value = vec3( skinPhysicalSpecular( n, v, l, x.w, 0.0, 1.0, 0.0 ), skinWorldSpecular( x.x, x.w, 0.0, 1.0 ), 0.0 );
+		value = vec3( skinPhysicalSpecular( n, e.xyz, x.xyz, x.w, 0.0, 1.0, 0.0 ), skinWorldSpecular( e.z, x.w, 0.0, 1.0 ), 0.0 );
 	} else if ( mode == 2 ) {
 		value = skinWrapDiffuse( x.x, x.y, x.z, vec3( 0.15, 0.0, 0.0 ) );
 	} else {
