@@ -11,6 +11,9 @@ mean <= 2/255; with a shadow, the diffuse bounds outside a 3 px band around the 
 sphere" is the browser's mask of the skin mesh shrunk by 1 px: silhouette pixels show the world in one
 renderer and the sphere in the other wherever the rasterisers' coverage rules disagree.
 
+Bad input (item 7) and schema 2's thickness on edited copies of the same export (its JSON changed, a
+sidecar deleted): no Blender frame more.  Every page job runs in one browser session (``answers``).
+
 Marked ``browser``: ./run test runs it on 5.2 only (nothing in it depends on the Blender version but the
 export, which test_gltf.py checks on every version).
 """
@@ -129,17 +132,35 @@ def _stats(browser, eevee, where):
             "max": float(diff.max()) / LEVEL, "pixels": int(where.sum())}
 
 
-@pytest.fixture(scope="module")
-def rendered(served, tmp_path_factory):
-    """Every case and break in one browser session."""
-    jobs = [_case(served, "diffuse"), _case(served, "specular"), _case(served, "shadow"),
+_RENDER_NAMES = ("diffuse", "specular", "shadow", "break_lut", "break_red", "diffuse_again")
+
+
+def _render_jobs(served):
+    return [_case(served, "diffuse"), _case(served, "specular"), _case(served, "shadow"),
             _case(served, "diffuse", debugBreak="lut"), _case(served, "diffuse", debugBreak="red_detailed"),
             _case(served, "diffuse", debugBreak="none")]
+
+
+@pytest.fixture(scope="module")
+def answers(served, tmp_path_factory):
+    """Every page job of the module in one browser session (a launch and the check page's load cost
+    seconds each on SwiftShader): the cases and breaks, the GLSL probes, the bad input.  name -> result."""
+    groups = {"render": _render_jobs(served), "lut": [_lut_job(served)], "twins": _twin_jobs(),
+              "bad_input": _bad_input_jobs(served)}
+    jobs = [job for group in groups.values() for job in group]
     answer = _drive(served, jobs, tmp_path_factory.mktemp("web_drive"))
-    names = ("diffuse", "specular", "shadow", "break_lut", "break_red", "diffuse_again")
-    frames = dict(zip(names, (_frame(r) for r in answer["results"])))
+    results, out = iter(answer["results"]), {"info": answer["info"]}
+    for name, group in groups.items():
+        out[name] = [next(results) for _ in group]
+    return out
+
+
+@pytest.fixture(scope="module")
+def rendered(served, answers):
+    """The cases and breaks: the browser's frames, EEVEE's."""
+    frames = dict(zip(_RENDER_NAMES, (_frame(r) for r in answers["render"])))
     eevee = {name: np.load(served["out"] / f"eevee_{name}.npy").astype(np.float64) for name in served["scene"]["cases"]}
-    return {"frames": frames, "eevee": eevee, "info": answer["info"], "notes": answer["results"][0]["notes"]}
+    return {"frames": frames, "eevee": eevee, "info": answers["info"], "notes": answers["render"][0]["notes"]}
 
 
 def test_diffuse_matches_eevee(rendered):
@@ -198,15 +219,10 @@ def test_the_comparison_catches_a_wrong_lut_and_a_wrong_red_normal(rendered):
     assert np.array_equal(rendered["frames"]["diffuse_again"][0], rendered["frames"]["diffuse"][0])
 
 
-def test_glsl_lut_matches_numpy(served, tmp_path):
-    """The GLSL lookup (skin_glsl.js skinLutTaps / skinLutRow) at sample points against the numpy twin
-    (core.lut.Lut.sample) on the exported LUT file's own values: equal to float32 rounding (the four-tap
-    bilinear of values <= 1 in float32: a few ulps of 1, 6e-8 each; 1e-6 allowed).  An 8-bit texture path
-    would be 2e-3 off, a half-float one 5e-4."""
-    from skin_shading.core.lut import Lut, LutAxes
+def _lut_inputs(served):
+    from skin_shading.core.lut import LutAxes
 
-    scene = served["scene"]
-    lut_name = next(f for f in scene["files"] if f.endswith("_lut.png") and "shadow" not in f)
+    lut_name = next(f for f in served["scene"]["files"] if f.endswith("_lut.png") and "shadow" not in f)
     data = np.load(served["out"] / "lut.npy")[..., :3]
     axes = LutAxes(data.shape[1], data.shape[0], 1.0)
     rng = np.random.default_rng(3)
@@ -214,28 +230,31 @@ def test_glsl_lut_matches_numpy(served, tmp_path):
     curvature = np.concatenate([rng.uniform(0.0, 1.2, 500), [0.0, 1.0, 0.05]])  # past 1/r_min: clamped
     values = np.zeros((ndotl.size, 4), dtype=np.float32)
     values[:, 0], values[:, 1] = ndotl, curvature
-    answer = _drive(served, [{"call": "probe", "args": {
-        "mode": "lut", "values": values.ravel().tolist(), "lutUrl": f"/out/{lut_name}",
-        "lutSize": [axes.width, axes.height], "lutMinRadiusMm": 1.0}}], tmp_path)
-    glsl = _floats(answer["results"][0]["values"], (ndotl.size, 4))[:, :3]
+    return lut_name, data, axes, values
+
+
+def _lut_job(served):
+    lut_name, _, axes, values = _lut_inputs(served)
+    return {"call": "probe", "args": {"mode": "lut", "values": values.ravel().tolist(), "lutUrl": f"/out/{lut_name}",
+                                      "lutSize": [axes.width, axes.height], "lutMinRadiusMm": 1.0}}
+
+
+def test_glsl_lut_matches_numpy(served, answers):
+    """The GLSL lookup (skin_glsl.js skinLutTaps / skinLutRow) at sample points against the numpy twin
+    (core.lut.Lut.sample) on the exported LUT file's own values: equal to float32 rounding (the four-tap
+    bilinear of values <= 1 in float32: a few ulps of 1, 6e-8 each; 1e-6 allowed).  An 8-bit texture path
+    would be 2e-3 off, a half-float one 5e-4."""
+    from skin_shading.core.lut import Lut
+
+    _, data, axes, values = _lut_inputs(served)
+    glsl = _floats(answers["lut"][0]["values"], (len(values), 4))[:, :3]
     want = Lut(data=data, axes=axes).sample(values[:, 0].astype(np.float64), values[:, 1].astype(np.float64))
     error = np.abs(glsl - want).max()
     print("GLSL LUT vs numpy: max", error)
     assert error <= 1e-6, error
 
 
-def test_glsl_specular_wrap_and_transmittance_match_numpy(served, tmp_path):
-    """The physical specular per light and the uniform world's reflection (core.shading.physical_specular,
-    world_specular), Algorithm 1 (core.shading.wrap_lighting) and the transmittance (core.transmission)
-    at sample points, float32 against float64.  GGX's denominator N.H^2 (a^2 - 1) + 1 falls to a^2 at the
-    peak, so float32's rounding of N.H^2 (6e-8) is amplified by 1 / a^2 and squared: at roughness >= 0.2
-    (a^2 >= 1.6e-3; skin's lobes are at 0.34 and up) that is <= 2 x 6e-8 / 1.6e-3 = 7.5e-5 relative,
-    2e-4 allowed; the other functions are a few float32 ulps (1e-5 allowed would do, one bound is kept).
-
-    The light and view directions are made here in float64 and given to the page rounded to float32:
-    built in GLSL from angles, SwiftShader's cos and sin (1.9e-4 absolute off, measured) moved the half
-    vector enough for Schlick's (1 - V.H)^5 at V.H 0.15 to differ by 3.1e-3 relative from numpy."""
-    from skin_shading.core import shading, transmission
+def _twin_inputs():
     from skin_shading.core.profile import DEON_SKIN
 
     rng = np.random.default_rng(5)
@@ -252,14 +271,36 @@ def test_glsl_specular_wrap_and_transmittance_match_numpy(served, tmp_path):
     thick_in[:, 0] = rng.uniform(0.0, 12.0, n)
     variances = [float(v) for v in DEON_SKIN.variance_array]
     weights = [[float(w) for w in row] for row in DEON_SKIN.weight_array]
-    answer = _drive(served, [
-        {"call": "probe", "args": {"mode": "specular", "values": spec_in.ravel().tolist(),
-                                   "extra": spec_extra.ravel().tolist()}},
-        {"call": "probe", "args": {"mode": "wrap", "values": wrap_in.ravel().tolist()}},
-        {"call": "probe", "args": {"mode": "transmittance", "values": thick_in.ravel().tolist(),
-                                   "variances": variances, "weights": weights}}], tmp_path)
-    spec, wrap, thick = (_floats(r["values"], (n, 4)) for r in answer["results"])
-    v, l_dir, rough = view.astype(np.float64), light.astype(np.float64), spec_in[:, 3].astype(np.float64)
+    return spec_in, spec_extra, wrap_in, thick_in, variances, weights
+
+
+def _twin_jobs():
+    spec_in, spec_extra, wrap_in, thick_in, variances, weights = _twin_inputs()
+    return [{"call": "probe", "args": {"mode": "specular", "values": spec_in.ravel().tolist(),
+                                       "extra": spec_extra.ravel().tolist()}},
+            {"call": "probe", "args": {"mode": "wrap", "values": wrap_in.ravel().tolist()}},
+            {"call": "probe", "args": {"mode": "transmittance", "values": thick_in.ravel().tolist(),
+                                       "variances": variances, "weights": weights}}]
+
+
+def test_glsl_specular_wrap_and_transmittance_match_numpy(answers):
+    """The physical specular per light and the uniform world's reflection (core.shading.physical_specular,
+    world_specular), Algorithm 1 (core.shading.wrap_lighting) and the transmittance (core.transmission)
+    at sample points, float32 against float64.  GGX's denominator N.H^2 (a^2 - 1) + 1 falls to a^2 at the
+    peak, so float32's rounding of N.H^2 (6e-8) is amplified by 1 / a^2 and squared: at roughness >= 0.2
+    (a^2 >= 1.6e-3; skin's lobes are at 0.34 and up) that is <= 2 x 6e-8 / 1.6e-3 = 7.5e-5 relative,
+    2e-4 allowed; the other functions are a few float32 ulps (1e-5 allowed would do, one bound is kept).
+
+    The light and view directions are made here in float64 and given to the page rounded to float32:
+    built in GLSL from angles, SwiftShader's cos and sin (1.9e-4 absolute off, measured) moved the half
+    vector enough for Schlick's (1 - V.H)^5 at V.H 0.15 to differ by 3.1e-3 relative from numpy."""
+    from skin_shading.core import shading, transmission
+
+    spec_in, spec_extra, wrap_in, thick_in, _, _ = _twin_inputs()
+    n = len(spec_in)
+    spec, wrap, thick = (_floats(r["values"], (n, 4)) for r in answers["twins"])
+    v, l_dir, rough = (spec_extra[:, :3].astype(np.float64), spec_in[:, :3].astype(np.float64),
+                       spec_in[:, 3].astype(np.float64))
     normal = (0.0, 0.0, 1.0)
     want_spec = np.array([shading.physical_specular(normal, v[i], l_dir[i], roughness=rough[i]) for i in range(n)])
     want_world = np.array([shading.world_specular(normal, v[i], (1.0, 1.0, 1.0), roughness=rough[i])[0]
@@ -281,3 +322,181 @@ def test_glsl_specular_wrap_and_transmittance_match_numpy(served, tmp_path):
         print(name, "max relative error", error, "at", inputs[worst].tolist(),
               "got", np.ravel(got[worst]).tolist(), "want", np.ravel(want[worst]).tolist())
         assert error <= 2e-4, (name, error)
+
+
+# -- bad input and schema 2 (issue 26, item 7): edited copies of the same export, no new Blender frames --
+
+def _read_glb(path):
+    """(JSON dict, BIN chunk bytes) of a .glb (glTF 2.0 binary: a 12-byte header, a JSON chunk, a BIN chunk)."""
+    data = Path(path).read_bytes()
+    json_length = int.from_bytes(data[12:16], "little")
+    gltf = json.loads(data[20:20 + json_length])
+    rest = data[20 + json_length:]
+    return gltf, rest[8:8 + int.from_bytes(rest[0:4], "little")] if rest else b""
+
+
+def _write_glb(path, gltf, binary):
+    text = json.dumps(gltf).encode()
+    text += b" " * (-len(text) % 4)  # chunks are 4-byte aligned; JSON pads with spaces, BIN with zeros
+    binary += b"\0" * (-len(binary) % 4)
+    body = (len(text).to_bytes(4, "little") + b"JSON" + text + len(binary).to_bytes(4, "little") + b"BIN\0" + binary)
+    Path(path).write_bytes(b"glTF" + (2).to_bytes(4, "little") + (12 + len(body)).to_bytes(4, "little") + body)
+
+
+def _variant(served, name, edit=None, drop=(), extra_files=()):
+    """out/<name>/scene.glb: the export with its skin extras changed by ``edit(extras)``, beside its
+    sidecars less the ones named in ``drop`` and plus ``extra_files`` (names in out/).  Returns its URL path."""
+    out = served["out"]
+    folder = out / name
+    folder.mkdir()
+    gltf, binary = _read_glb(out / "scene.glb")
+    for material in gltf["materials"]:
+        extras = material.get("extras", {}).get("skin_shading")
+        if extras is not None and edit is not None:
+            edit(material, extras)
+    _write_glb(folder / "scene.glb", gltf, binary)
+    for file_name in [*served["scene"]["files"], *extra_files]:
+        if file_name not in drop:
+            (folder / file_name).symlink_to(out / file_name)
+    return f"/out/{name}/scene.glb"
+
+
+def _thickness_entry(uri, encoding, code_mm):
+    return {"uri": uri, "encoding": encoding, "code_mm": code_mm, "no_hit_mm": 100.0, "uv_map": "UVMap",
+            "texCoord": 0, "channels": "R", "material_uses": "texture"}
+
+
+_BAD_INPUT_NAMES = ("missing_frame", "wrap_frame", "thickness_mm", "thickness_code", "plain", "v3", "missing")
+_THICKNESS_SIDE = 8  # web_scene.py's thickness maps: 8 x 8 texels, probed at their centres
+
+
+def _bad_input_jobs(served):
+    """The viewer page on three broken copies of the export (no skin extras, schema 3, two sidecars deleted),
+    the check page's frame of the copy without its LUT beside the complete file's wrap-lit frame, and the
+    thickness path of two schema 2 copies (one per encoding)."""
+    lut, red = _lut_and_red(served)
+
+    def no_extras(material, extras):
+        del material["extras"]["skin_shading"]
+
+    def version_3(material, extras):
+        extras["version"] = 3
+
+    def thickness(file_name, encoding, code_mm):
+        def edit(material, extras):
+            extras["thickness"] = _thickness_entry(file_name, encoding, code_mm)
+        return edit
+
+    urls = {"plain": _variant(served, "plain", no_extras), "v3": _variant(served, "v3", version_3),
+            "missing": _variant(served, "missing", drop=(lut, red)),
+            "mm": _variant(served, "mm", thickness("thickness_mm.exr", "mm", None), extra_files=["thickness_mm.exr"]),
+            "code": _variant(served, "code", thickness("thickness_code.png", "exp(-d/4mm)", 4.0),
+                             extra_files=["thickness_code.png"])}
+    side = _THICKNESS_SIDE
+    u, v = np.meshgrid((np.arange(side) + 0.5) / side, (np.arange(side) + 0.5) / side)
+    uv = np.zeros((side * side, 4), dtype=np.float32)
+    uv[:, 0], uv[:, 1] = u.ravel(), v.ravel()
+    jobs = [_case(served, "diffuse", model=urls["missing"]), _case(served, "diffuse", look="WRAP"),
+            {"call": "probe", "args": {"mode": "thickness", "model": urls["mm"], "values": uv.ravel().tolist()}},
+            {"call": "probe", "args": {"mode": "thickness", "model": urls["code"], "values": uv.ravel().tolist()}},
+            {"visit": f"viewer.html?model={urls['plain']}"}, {"visit": f"viewer.html?model={urls['v3']}"},
+            {"visit": f"viewer.html?model={urls['missing']}"}]
+    return jobs
+
+
+def _lut_and_red(served):
+    files = served["scene"]["files"]
+    return (next(f for f in files if f.endswith("_lut.png") and "shadow" not in f),
+            next(f for f in files if f.endswith("_normal_red.png")))
+
+
+@pytest.fixture(scope="module")
+def bad_input(served, answers):
+    lut, red = _lut_and_red(served)
+    return {**dict(zip(_BAD_INPUT_NAMES, answers["bad_input"])), "lut": lut, "red": red, "side": _THICKNESS_SIDE}
+
+
+def test_a_file_without_skin_extras_is_plain_pbr_with_a_note(bad_input):
+    """No extras.skin_shading: the viewer shows the loader's own PBR material on every mesh, renders, and
+    says why on the page."""
+    state = bad_input["plain"]
+    print("no extras:", state)
+    assert state["opened"] and state["frames"] > 0, state
+    # three's GLTFLoader gives MeshPhysicalMaterial where the file has KHR_materials_specular / _ior (ours does)
+    assert {m["type"] for m in state["materials"]} <= {"MeshStandardMaterial", "MeshPhysicalMaterial"}, state["materials"]
+    assert "has no extras.skin_shading" in state["shown"] and "plain PBR" in state["shown"], state["shown"]
+
+
+def test_a_newer_schema_is_refused_with_a_message(bad_input):
+    """extras.skin_shading version 3: not read as if it were 2; the page says which versions it reads."""
+    state = bad_input["v3"]
+    print("schema 3:", state["shown"])
+    assert not state["opened"], state
+    assert "version 3 is not one this viewer reads (1, 2): update the viewer" in state["shown"], state["shown"]
+
+
+def test_a_missing_sidecar_is_named_and_the_material_falls_back(bad_input, rendered):
+    """The LUT and the red softened normal map deleted: the page names both files, and the material falls
+    back to what it has: wrap lighting (Algorithm 1), the same frame as the complete file's with the look
+    set to wrap.  Equal to float32 rounding (the two programs differ in their defines only: 1e-6 of a
+    radiance <= 1 allowed); the complete file's pre-integrated frame differs from it by far more."""
+    shown = bad_input["missing"]["shown"]
+    print("missing sidecars:", shown)
+    assert bad_input["missing"]["opened"], bad_input["missing"]
+    for file_name in (bad_input["lut"], bad_input["red"]):
+        assert f"missing sidecar {file_name}" in shown, (file_name, shown)
+    assert "wrap lighting (Algorithm 1) instead" in shown, shown
+    missing, missing_mask = _frame(bad_input["missing_frame"])
+    wrap, mask = _frame(bad_input["wrap_frame"])
+    assert np.array_equal(missing_mask, mask) and mask.sum() > 4000
+    fallback = float(np.abs(missing - wrap)[mask].max())
+    against_full = float(np.abs(rendered["frames"]["diffuse"][0] - wrap)[mask].max())
+    print("fallback vs wrap: max", fallback, "pre-integrated vs wrap: max", against_full)
+    assert fallback <= 1e-6, fallback
+    assert against_full > 10 * LEVEL  # the two looks differ where the comparison looks
+
+
+def test_schema_2_thickness_is_read_and_decoded_in_both_encodings(bad_input, served):
+    """A schema 2 thickness sidecar in each encoding, named in the extras as the export names it: "mm"
+    (float EXR, the texel in mm, 100 = no hit) and "exp(-d/4mm)" (16-bit PNG, c = exp(-d / 4 mm), 0 = no
+    hit).  At each texel's centre, through the material's own texture, decode and profile (check.js probe
+    "thickness", the shader's skinMap, skinThicknessMm, skinTransmittance), against numpy on the file's
+    own values (OpenImageIO read them back): the thickness, and core.transmission's transmittance.
+
+    Bounds: the "mm" texels are float32 and only fetched (1e-6 mm allowed); the code's -4 mm ln c in
+    float32 is off by GLSL ES 3.00's bound for highp log (3 ulp, 2^-21 absolute in [0.5, 2]) times 4 mm,
+    under 4e-6 mm: 1e-5 mm allowed.  The transmittance: float32 against float64, 2e-4 relative as above.
+    And the two files decode to the same designed thicknesses (web_scene.py), within the 16-bit code's
+    rounding: 4 mm x (0.5 / 65535) / c."""
+    from skin_shading.core import transmission
+
+    side = bad_input["side"]
+    designed = None
+    for name, encoding_decode in (("thickness_mm", [0.0, 0.0, 100.0]), ("thickness_code", [1.0, 4.0, 100.0])):
+        result = bad_input[name]
+        assert result["defined"] and result["gaussians"] == 6, result  # the material reads the map, d'Eon's profile
+        assert np.allclose(result["decode"], encoding_decode), result["decode"]
+        assert not [n for n in result["notes"] if "thickness" in n], result["notes"]
+        got = _floats(result["values"], (side * side, 4)).astype(np.float64)
+        # The file's rows are bottom first; glTF's v = 0 is the image's top row.
+        texels = np.load(served["out"] / f"{name}.npy")[::-1, :, 0].astype(np.float64).ravel()
+        if name == "thickness_mm":
+            want_mm, allowed = texels, 1e-6
+        else:
+            with np.errstate(divide="ignore"):
+                want_mm = np.where(texels > 0.0, -4.0 * np.log(np.maximum(texels, 1e-30)), 100.0)
+            allowed = 1e-5
+        mm_error = float(np.abs(got[:, 3] - want_mm).max())
+        want_t = transmission.transmittance(want_mm)
+        t_error = float((np.abs(got[:, :3] - want_t) / np.maximum(np.abs(want_t), 1e-3)).max())
+        print(name, "thickness max |d| mm", mm_error, "transmittance max relative", t_error)
+        assert mm_error <= allowed, (name, mm_error)
+        assert t_error <= 2e-4, (name, t_error)
+        if designed is None:
+            designed = got[:, 3]
+        else:
+            code = np.exp(-designed / 4.0)
+            rounding = np.where(designed >= 100.0, 0.0, 4.0 * (0.5 / 65535.0) / code) + 1e-5
+            assert np.all(np.abs(got[:, 3] - designed) <= rounding), np.abs(got[:, 3] - designed).max()
+    assert designed.max() == 100.0 and (designed == 100.0).sum() == 2  # the two texels without a hit
+    assert np.allclose(np.sort(designed)[:62], np.linspace(0.0, 12.0, 64)[:62], atol=1e-6)

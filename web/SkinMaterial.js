@@ -95,6 +95,17 @@ export function blenderWorld( radiance ) {
 
 // -- sidecar files ------------------------------------------------------------------------------------
 
+// Reverses the row order of a DataTexture's image ({data, width, height}, any number of channels) in place.
+function flipRows( { data, height } ) {
+	const stride = data.length / height;
+	const row = data.slice( 0, stride );
+	for ( let top = 0, bottom = height - 1; top < bottom; top ++, bottom -- ) {
+		row.set( data.subarray( top * stride, ( top + 1 ) * stride ) );
+		data.copyWithin( top * stride, bottom * stride, ( bottom + 1 ) * stride );
+		data.set( row, bottom * stride );
+	}
+}
+
 // A data image (16-bit PNG or float EXR) as an RGBA32F texture: PNGs decoded here (png16.js) to keep
 // their 16 bits (three's default unsigned-byte textures keep 8, Chromium's <img> upload 11); no colour
 // conversion, no premultiplication.  `table`: a LUT, whose row 0 is the file's bottom row (flipY) and which
@@ -106,8 +117,11 @@ export async function loadDataTexture( url, { table = false } = {} ) {
 		const loader = new EXRLoader();
 		loader.setDataType( THREE.FloatType );
 		texture = await loader.loadAsync( url );
-		// Not checked by the tests (they export PNG): EXRLoader's rows are taken as the file's, top first.
-		texture.flipY = table;
+		// EXRLoader gives the rows bottom first (OpenGL's order): right for a table (row 0 = the file's
+		// bottom row), upside down for a map, whose texel row 0 must be the file's top row as with the PNGs
+		// (tests/test_web.py reads a thickness EXR at each texel's centre).
+		if ( ! table ) flipRows( texture.image );
+		texture.flipY = false;
 	} else {
 		const response = await fetch( url );
 		if ( ! response.ok ) throw new Error( `cannot load ${url} (HTTP ${response.status})` );
@@ -134,7 +148,7 @@ export async function loadDataTexture( url, { table = false } = {} ) {
 
 // The thickness (mm) of a texel from its encoding (schema 2): "mm" (the texel is mm, 100 = no hit) or
 // "exp(-d/4mm)" (c = exp(-d / code_mm), 0 = no hit).  For GLSL: the decode as (mode, code_mm, no_hit_mm).
-function thicknessDecode( entry ) {
+export function thicknessDecode( entry ) {
 	const noHit = Number.isFinite( entry.no_hit_mm ) ? entry.no_hit_mm : 100.0;
 	if ( entry.encoding === undefined || entry.encoding === 'mm' ) return new THREE.Vector3( 0, 0, noHit );
 	const code = Number( entry.code_mm ) || Number( ( /exp\(-d\/([0-9.]+)mm\)/.exec( entry.encoding ) || [] )[ 1 ] );
@@ -223,26 +237,6 @@ uniform vec3 weights[ SKIN_MAX_GAUSSIANS ];
 uniform int gaussianCount;
 
 vec2 skinUv( int index ) { return index == 1 ? vUv1 : vUv0; }
-
-// A float map (the sidecars) read with bilinear filtering and repeat.  Where the device cannot filter
-// 32-bit float textures (OES_texture_float_linear; SwiftShader cannot), a linear filter silently becomes
-// nearest, so the four texels are fetched and blended here.
-vec4 skinMap( sampler2D map, vec2 uv ) {
-	#ifdef SKIN_FLOAT_LINEAR
-		return texture( map, uv );
-	#else
-		ivec2 size = textureSize( map, 0 );
-		vec2 p = uv * vec2( size ) - 0.5;
-		vec2 first = floor( p );
-		vec2 f = p - first;
-		ivec2 i0 = ivec2( first );
-		ivec2 a = ( i0 % size + size ) % size;
-		ivec2 b = ( ( i0 + 1 ) % size + size ) % size;
-		vec4 t00 = texelFetch( map, ivec2( a.x, a.y ), 0 ), t10 = texelFetch( map, ivec2( b.x, a.y ), 0 );
-		vec4 t01 = texelFetch( map, ivec2( a.x, b.y ), 0 ), t11 = texelFetch( map, ivec2( b.x, b.y ), 0 );
-		return mix( mix( t00, t10, f.x ), mix( t01, t11, f.x ), f.y );
-	#endif
-}
 
 // A tangent-space map (rgb = n * 0.5 + 0.5, OpenGL's +Y) in the mesh's tangent frame, as EEVEE's Normal Map
 // node: B = w cross(N, T), the interpolated T not renormalised.
@@ -452,9 +446,7 @@ void main() {
 		#ifdef SKIN_THICKNESS_MAP
 		if ( ! wrapModel ) {
 			// Light through thin parts: no shadow (node_groups/skin_transmission.py).
-			float code = skinMap( thicknessMap, skinUv( SKIN_THICKNESS_UV ) ).r;
-			float mm = thicknessDecode.x == 0.0 ? code
-				: ( code > 0.0 ? - thicknessDecode.y * log( code ) : thicknessDecode.z );
+			float mm = skinThicknessMm( skinMap( thicknessMap, skinUv( SKIN_THICKNESS_UV ) ).r, thicknessDecode );
 			vec3 t = skinTransmittance( mm / scale, variances, weights, gaussianCount );
 			diffuseLight += t * skinBackIrradiance( dot( smoothNormal, l ), ${ TRANSMISSION_WRAP.toFixed( 4 ) } ) * radiance[ i ];
 		}
@@ -668,7 +660,9 @@ export class SkinMaterial extends THREE.ShaderMaterial {
 		const thickness = version >= 2 ? extras.thickness : null;
 		const profile = extras.profile;
 		if ( thickness && thickness.uri ) {
-			if ( ! profile || ! profile.variances_mm2 ) {
+			if ( thickness.material_uses === 'none' ) {
+				// The EEVEE material does not simulate transmission (its plan turned it off): neither does this.
+			} else if ( ! profile || ! profile.variances_mm2 ) {
 				material.notes.push( 'thickness: no profile in the extras, transmission off' );
 			} else {
 				jobs.push( fetch( 'thickness', thickness.uri, false ).then( ( texture ) => {

@@ -60,7 +60,7 @@ window.renderCase = async function ( spec ) {
 		const material = mesh.material;
 		material.uniforms.debugBreak.value = DEBUG_BREAKS[ spec.debugBreak || 'none' ];
 		for ( const [ name, value ] of Object.entries( spec.controls || {} ) ) material.setControl( name, value );
-		if ( spec.look ) material.look = spec.look;
+		material.look = spec.look || 'AUTO'; // each case says its look: none left from the one before
 	}
 	camera.aspect = 1;
 	camera.updateProjectionMatrix();
@@ -96,7 +96,9 @@ window.renderCase = async function ( spec ) {
 // (physical specular, world specular); 'wrap' (N.L, wrap, scatter width) -> rgb; 'transmittance' (mm) -> rgb.
 // The directions come from the caller (float64 rounded to float32): built here with GLSL's sin and cos
 // they were off by SwiftShader's approximations (2e-4), which the Fresnel at small V.H amplifies to 3e-3.
-window.probe = async function ( { mode, values, extra, lutUrl, lutSize, lutMinRadiusMm, variances, weights } ) {
+// 'thickness' (u, v) in glTF's uv on the skin material `model`'s own thickness map, decode and profile
+// -> (transmittance rgb, mm): the schema 2 path from the extras to the light through a thin part.
+window.probe = async function ( { mode, values, extra, lutUrl, lutSize, lutMinRadiusMm, variances, weights, model } ) {
 	const count = values.length / 4;
 	const width = Math.min( count, 256 ), height = Math.ceil( count / width );
 	const texture = ( floats ) => {
@@ -112,10 +114,24 @@ window.probe = async function ( { mode, values, extra, lutUrl, lutSize, lutMinRa
 		const { loadDataTexture } = await import( './SkinMaterial.js' );
 		lut = await loadDataTexture( lutUrl, { table: true } );
 	}
-	const modes = { lut: 0, specular: 1, wrap: 2, transmittance: 3 };
+	let thickness = null, decode = new THREE.Vector3(), scale = 1, report = null;
+	if ( mode === 'thickness' ) {
+		const { skinMeshes, notes } = await loadSkinScene( model );
+		const skin = skinMeshes[ 0 ].material;
+		const u = skin.uniforms;
+		thickness = u.thicknessMap.value;
+		decode = u.thicknessDecode.value;
+		scale = u.scatterScale.value;
+		variances = u.variances.value.slice( 0, u.gaussianCount.value );
+		weights = u.weights.value.slice( 0, u.gaussianCount.value ).map( ( w ) => w.toArray() );
+		report = { notes, decode: decode.toArray(), defined: 'SKIN_THICKNESS_MAP' in skin.defines, gaussians: variances.length };
+		if ( ! thickness ) return { values: null, ...report };
+	}
+	const modes = { lut: 0, specular: 1, wrap: 2, transmittance: 3, thickness: 4 };
 	const material = new THREE.ShaderMaterial( {
 		glslVersion: THREE.GLSL3,
-		uniforms: { inputs: { value: inputs }, extras: { value: extras }, lut: { value: lut }, lutSize: { value: new THREE.Vector2( ...( lutSize || [ 2, 2 ] ) ) },
+		uniforms: { inputs: { value: inputs }, extras: { value: extras }, thicknessMap: { value: thickness },
+			thicknessDecode: { value: decode }, scatterScale: { value: scale }, lut: { value: lut }, lutSize: { value: new THREE.Vector2( ...( lutSize || [ 2, 2 ] ) ) },
 			lutMinRadiusMm: { value: lutMinRadiusMm || 1 }, mode: { value: modes[ mode ] },
 			variances: { value: ( variances || [] ).concat( new Array( 8 ).fill( 1 ) ).slice( 0, 8 ) },
 			weights: { value: ( weights || [] ).map( ( w ) => new THREE.Vector3( ...w ) ).concat( new Array( 8 ).fill( 0 ).map( () => new THREE.Vector3() ) ).slice( 0, 8 ) },
@@ -123,7 +139,8 @@ window.probe = async function ( { mode, values, extra, lutUrl, lutSize, lutMinRa
 		vertexShader: 'void main() { gl_Position = vec4( position.xy * 2.0, 0.0, 1.0 ); }',
 		fragmentShader: `precision highp float;
 ${SKIN_GLSL_FUNCTIONS}
-uniform sampler2D inputs; uniform sampler2D extras; uniform sampler2D lut; uniform vec2 lutSize; uniform float lutMinRadiusMm; uniform int mode;
+uniform sampler2D inputs; uniform sampler2D extras; uniform sampler2D thicknessMap; uniform vec3 thicknessDecode;
+uniform float scatterScale; uniform sampler2D lut; uniform vec2 lutSize; uniform float lutMinRadiusMm; uniform int mode;
 uniform float variances[ SKIN_MAX_GAUSSIANS ]; uniform vec3 weights[ SKIN_MAX_GAUSSIANS ]; uniform int count;
 out vec4 result;
 void main() {
@@ -137,8 +154,13 @@ void main() {
 		value = vec3( skinPhysicalSpecular( n, e.xyz, x.xyz, x.w, 0.0, 1.0, 0.0 ), skinWorldSpecular( e.z, x.w, 0.0, 1.0 ), 0.0 );
 	} else if ( mode == 2 ) {
 		value = skinWrapDiffuse( x.x, x.y, x.z, vec3( 0.15, 0.0, 0.0 ) );
-	} else {
+	} else if ( mode == 3 ) {
 		value = skinTransmittance( x.x, variances, weights, count );
+	} else {
+		// As the material's fragment shader reads it (SkinMaterial.js, SKIN_THICKNESS_MAP).
+		float mm = skinThicknessMm( skinMap( thicknessMap, x.xy ).r, thicknessDecode );
+		result = vec4( skinTransmittance( mm / scatterScale, variances, weights, count ), mm );
+		return;
 	}
 	result = vec4( value, 1.0 );
 }`,
@@ -153,7 +175,7 @@ void main() {
 	const out = readTarget( target, width, height );
 	renderer.setRenderTarget( null );
 	target.dispose();
-	return { values: toBase64( out.slice( 0, count * 4 ) ) };
+	return { values: toBase64( out.slice( 0, count * 4 ) ), ...report };
 };
 
 window.checkReady = true;

@@ -1,5 +1,6 @@
 // Runs one check in headless Chromium (puppeteer-core, /usr/bin/chromium): node drive.mjs URL JOB.json OUT.json
-// JOB: {"call": "renderCase" | "probe", "args": {...}}; prints nothing, writes the page's answer to OUT.
+// JOB: a list of {"call": "renderCase" | "probe", "args": {...}} on the check page, or {"visit": "viewer.html?model=..."}
+// (another page, its window.viewerState); prints nothing, writes the answers to OUT.
 import fs from 'node:fs';
 import puppeteer from 'puppeteer-core';
 
@@ -19,6 +20,19 @@ try {
 	await page.waitForFunction( 'window.checkReady === true', { timeout: 60000 } );
 	const results = [];
 	for ( const job of jobs ) {
+		if ( job.visit ) {
+			// Another page (the viewer, `visit` relative to the check page's URL), small, until it has shown
+			// its first frame or refused the file; its window.viewerState is the answer.
+			const other = await browser.newPage();
+			other.on( 'console', ( m ) => messages.push( `${m.type()}: ${m.text()}` ) );
+			other.on( 'pageerror', ( e ) => messages.push( `pageerror: ${e.message}` ) );
+			await other.setViewport( { width: 256, height: 256 } );
+			await other.goto( new URL( job.visit, url ).href, { waitUntil: 'load' } );
+			await other.waitForFunction( 'window.viewerState && ( ! window.viewerState.opened || window.viewerState.frames > 0 )', { timeout: 60000 } );
+			results.push( await other.evaluate( () => ( { ...window.viewerState, shown: document.getElementById( 'notes' ).innerText } ) ) );
+			await other.close();
+			continue;
+		}
 		results.push( await page.evaluate( ( call, args ) => window[ call ]( args ), job.call, job.args ) );
 	}
 	const info = await page.evaluate( () => {

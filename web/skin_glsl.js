@@ -144,6 +144,34 @@ vec3 skinTransmittance( float thicknessMm, float variances[ SKIN_MAX_GAUSSIANS ]
 	return total;
 }
 
+// The thickness (mm) a thickness-map texel holds (schema 2's encodings): decode = (0: the texel is mm, or
+// 1: the texel is c = exp(-d / code_mm); code_mm; no-hit mm).  c = 0 is no hit; d is capped at the no-hit
+// value as the export's own decode (skin_shading/blender/gltf.py thickness_mm).
+float skinThicknessMm( float texel, vec3 decode ) {
+	if ( decode.x == 0.0 ) return texel;
+	return texel > 0.0 ? min( - decode.y * log( texel ), decode.z ) : decode.z;
+}
+
+// A float map (the sidecars) read with bilinear filtering and repeat at uv (glTF's: v = 0 is the image's
+// top row, texel row 0).  Where the device cannot filter 32-bit float textures (OES_texture_float_linear;
+// SwiftShader cannot), a linear filter silently becomes nearest, so the four texels are fetched and blended.
+vec4 skinMap( sampler2D map, vec2 uv ) {
+	#ifdef SKIN_FLOAT_LINEAR
+		return texture( map, uv );
+	#else
+		ivec2 size = textureSize( map, 0 );
+		vec2 p = uv * vec2( size ) - 0.5;
+		vec2 first = floor( p );
+		vec2 f = p - first;
+		ivec2 i0 = ivec2( first );
+		ivec2 a = ( i0 % size + size ) % size;
+		ivec2 b = ( ( i0 + 1 ) % size + size ) % size;
+		vec4 t00 = texelFetch( map, ivec2( a.x, a.y ), 0 ), t10 = texelFetch( map, ivec2( b.x, a.y ), 0 );
+		vec4 t01 = texelFetch( map, ivec2( a.x, b.y ), 0 ), t11 = texelFetch( map, ivec2( b.x, b.y ), 0 );
+		return mix( mix( t00, t10, f.x ), mix( t01, t11, f.x ), f.y );
+	#endif
+}
+
 float skinBackIrradiance( float ndotl, float wrap ) {
 	return clamp( ( wrap - ndotl ) / ( 1.0 + wrap ), 0.0, 1.0 );
 }

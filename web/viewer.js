@@ -27,6 +27,7 @@ async function open( url ) {
 		loaded = await loadSkinScene( url, { outputTransform: true } );
 	} catch ( error ) {
 		notes.textContent = `cannot show ${url}: ${error.message}`;
+		window.viewerState = { opened: false, materials: [], notes: notes.textContent };
 		return;
 	}
 	if ( current ) current.scene.removeFromParent();
@@ -46,6 +47,10 @@ async function open( url ) {
 	notes.textContent = current.notes.join( '\n' ) || ( current.skinMeshes.length ? '' : 'no skin material in this file' );
 	buildControls();
 	placeSun();
+	// What a test reads back (tests/test_web.py): the note shown and each mesh's material.
+	const materials = [];
+	current.scene.traverse( ( o ) => { if ( o.isMesh ) materials.push( { mesh: o.name, type: o.material.type } ); } );
+	window.viewerState = { opened: true, materials, notes: notes.textContent, frames: 0 };
 }
 
 function placeSun() {
@@ -99,6 +104,7 @@ renderer.setAnimationLoop( () => {
 	const now = performance.now();
 	smoothed = smoothed ? 0.9 * smoothed + 0.1 * ( now - last ) : now - last;
 	last = now;
+	if ( window.viewerState ) window.viewerState.frames ++;
 	frame.textContent = `frame ${smoothed.toFixed( 1 )} ms (CPU time between frames)`;
 } );
 

@@ -6,7 +6,9 @@ with os._exit): ``python web_scene.py '{"repo": ..., "out": ..., "subject": "sph
 Writes into ``out``: ``scene.glb`` and its sidecars (the skin export, the scene camera, MikkTSpace tangents),
 ``eevee_<case>.npy`` (linear float RGBA, Standard view transform, 1 sample, no pixel filter, rows from the
 bottom) for each case, ``lut.npy`` (the exported LUT read back from its sidecar), ``scene.json`` (the sun
-in glTF's axes, the world, the cases' controls).
+in glTF's axes, the world, the cases' controls), ``thickness_mm.exr`` and ``thickness_code.png`` (a
+thickness map in schema 2's two encodings, for the test's edited copies of the export) with their values
+read back (``.npy``).
 """
 
 import json
@@ -134,10 +136,25 @@ for path in report.files:
         images.expose_openimageio()
         np.save(out / "lut.npy", imagefile.read_image(path))
 
+# Thickness sidecars in schema 2's two encodings, written as the export writes its maps (imagefile.write_image,
+# one channel, row 0 at the bottom), for the test to name in an edited copy of the export: an 8 x 8 map
+# of distinct thicknesses 0-12 mm (the transmittance's range) and two texels where no ray hit.
+thickness_mm = np.linspace(0.0, 12.0, 64).reshape(8, 8)
+thickness_mm[7, 6:] = 100.0  # core.thickness.NO_HIT_MM
+images.expose_openimageio()
+for encoding, name, texels in (("mm", "thickness_mm.exr", thickness_mm),
+                               ("exp(-d/4mm)", "thickness_code.png",
+                                np.where(thickness_mm >= 100.0, 0.0, np.exp(-thickness_mm / 4.0)))):
+    imagefile.write_image(out / name, texels[..., None].astype(np.float32), colorspace="Non-Color")
+    np.save(out / (Path(name).stem + ".npy"), imagefile.read_image(out / name))  # the file's values, read back
+
 frames = {}
-for name, case in CASES.items():
-    sun.data.use_shadow = case["shadow"]
-    skin_shading.apply_skin_material(obj, None, scene=scene, overrides={"curvature_texture": True})
+for index, (name, case) in enumerate(CASES.items()):
+    # The material's plan follows the sun's shadow: rebuilt when that changes (a rebuild costs a shader
+    # compile in the next render; the control values alone do not need one).
+    if index == 0 or sun.data.use_shadow != case["shadow"]:
+        sun.data.use_shadow = case["shadow"]
+        skin_shading.apply_skin_material(obj, None, scene=scene, overrides={"curvature_texture": True})
     set_controls(case["controls"])
     pixels = render.render_pixels(scene)
     np.save(out / f"eevee_{name}.npy", pixels)
