@@ -20,116 +20,42 @@ export, which test_gltf.py checks on every version).
 
 from __future__ import annotations
 
-import base64
-import functools
-import http.server
 import json
-import os
-import shutil
-import subprocess
-import sys
-import threading
 from pathlib import Path
 
 import numpy as np
 import pytest
 from conftest import missing
 
-REPO = Path(__file__).resolve().parent.parent
-WEB = REPO / "web"
-CHROMIUM = Path(os.environ.get("SKIN_CHROMIUM") or "/usr/bin/chromium")
-LEVEL = 1.0 / 255.0
+from evaluation import web_compare
+from evaluation.web_compare import LEVEL, frame as _frame, stats as _stats
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 
-def _browser_or_skip():
-    """node, web/node_modules (npm ci) and Chromium: skip locally when one is missing, fail under CI."""
-    if shutil.which("node") is None:
-        missing("node is not installed: the browser test drives Chromium through puppeteer-core (node)")
-    if not (WEB / "node_modules" / "puppeteer-core").is_dir() or not (WEB / "node_modules" / "three").is_dir():
-        missing("web/node_modules is missing: run `npm ci` in web/ (./run setup does)")
-    if not CHROMIUM.exists():
-        missing(f"Chromium not found at {CHROMIUM}: apt-get install chromium (.ci/run does), or set SKIN_CHROMIUM")
-
-
-class _Quiet(http.server.SimpleHTTPRequestHandler):
-    def log_message(self, *args):
-        pass
-
-
 @pytest.fixture(scope="module")
 def served(tmp_path_factory, bpy_module):
-    """The EEVEE frames and the export (web_scene.py in a subprocess), and an HTTP server over web/ and them."""
-    _browser_or_skip()
+    """The EEVEE frames and the export (web_scene.py in a subprocess), and an HTTP server over web/ and them.
+    node, web/node_modules or Chromium missing: a skip locally, a failure under CI."""
+    reason = web_compare.browser_missing()
+    if reason:
+        missing(reason)
     out = tmp_path_factory.mktemp("web_scene")
-    result = subprocess.run([sys.executable, str(REPO / "tests" / "tools" / "web_scene.py"),
-                             json.dumps({"repo": str(REPO), "out": str(out), "subject": "sphere"})],
-                            capture_output=True, text=True, timeout=600)
-    assert (out / "scene.json").is_file(), result.stdout[-3000:] + result.stderr[-3000:]
-    root = tmp_path_factory.mktemp("web_root")
-    (root / "web").symlink_to(WEB)
-    (root / "out").symlink_to(out)
-    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), functools.partial(_Quiet, directory=str(root)))
-    thread = threading.Thread(target=server.serve_forever, daemon=True)
-    thread.start()
-    yield {"out": out, "url": f"http://127.0.0.1:{server.server_address[1]}", "scene": json.loads(
-        (out / "scene.json").read_text())}
-    server.shutdown()
+    scene = web_compare.make_scene(out, "sphere")
+    with web_compare.Server(tmp_path_factory.mktemp("web_root"), out) as server:
+        yield {"out": out, "url": server.url, "scene": scene}
 
 
 def _drive(served, jobs, tmp_path):
-    job_path, out_path = tmp_path / "jobs.json", tmp_path / "answer.json"
-    job_path.write_text(json.dumps(jobs))
-    run = subprocess.run(["node", str(WEB / "drive.mjs"), f"{served['url']}/web/check.html", str(job_path),
-                          str(out_path)], capture_output=True, text=True, timeout=300,
-                         env={**os.environ, "SKIN_CHROMIUM": str(CHROMIUM)})
-    answer = json.loads(out_path.read_text()) if out_path.is_file() else {"error": run.stderr}
-    assert "error" not in answer, answer
-    errors = [m for m in answer["messages"] if "Shader Error" in m or m.startswith("pageerror")]
-    assert not errors, errors
-    return answer
+    return web_compare.drive(served["url"], jobs, tmp_path)
 
 
 def _floats(text, shape):
-    return np.frombuffer(base64.b64decode(text), dtype=np.float32).reshape(shape)
+    return web_compare.floats(text, shape)
 
 
 def _case(served, name, **extra):
-    scene = served["scene"]
-    case = scene["cases"][name]
-    return {"call": "renderCase", "args": {
-        "model": "/out/scene.glb", "size": scene["size"], "world": scene["world"], "controls": case["controls"],
-        "sun": {**scene["sun"], "shadow": case["shadow"]}, **extra}}
-
-
-def _shrink(mask, pixels):
-    out = mask.copy()
-    for dy in range(-pixels, pixels + 1):
-        for dx in range(-pixels, pixels + 1):
-            out &= np.roll(np.roll(mask, dy, 0), dx, 1)
-    return out
-
-
-def _grow(mask, pixels):
-    out = mask.copy()
-    for dy in range(-pixels, pixels + 1):
-        for dx in range(-pixels, pixels + 1):
-            out |= np.roll(np.roll(mask, dy, 0), dx, 1)
-    return out
-
-
-def _frame(result):
-    n = result["size"]
-    color = _floats(result["color"], (n, n, 4))[..., :3].astype(np.float64)
-    mask = _floats(result["mask"], (n, n, 4))[..., 0] > 0.5
-    return color, _shrink(mask, 1)
-
-
-def _stats(browser, eevee, where):
-    diff = np.abs(browser - eevee[..., :3])[where]
-    return {"mean": float(diff.mean()) / LEVEL, "p99": float(np.percentile(diff, 99)) / LEVEL,
-            "max": float(diff.max()) / LEVEL, "pixels": int(where.sum())}
+    return web_compare.case_job(served["scene"], name, **extra)
 
 
 _RENDER_NAMES = ("diffuse", "specular", "shadow", "break_lut", "break_red", "diffuse_again")
@@ -184,22 +110,15 @@ def test_specular_matches_eevee(rendered):
     assert np.abs(rendered["eevee"]["specular"] - rendered["eevee"]["diffuse"])[..., :3][mask].max() > 20 * LEVEL
 
 
-def _shadowed(lit, shadowed):
-    """Pixels the box's shadow darkens: by more than a tenth of the sun's share there."""
-    return (lit - shadowed).max(axis=-1) > 0.1 * np.maximum(lit.max(axis=-1) - 0.05, 1e-6)
-
-
 def test_shadow_matches_eevee_outside_its_edges(rendered):
     """A sun casting the box's shadow: three's shadow map against EEVEE's virtual shadow maps, the visibility
     the material estimates, the penumbra LUT.  Edges differ between any two shadow maps: a 3 px band around
     either renderer's shadow edge is left out and its own mean reported."""
     color, mask = rendered["frames"]["shadow"]
     eevee = rendered["eevee"]["shadow"][..., :3]
-    in_eevee = _shadowed(rendered["eevee"]["diffuse"][..., :3], eevee)
-    in_browser = _shadowed(rendered["frames"]["diffuse"][0], color)
+    in_eevee, in_browser, band = web_compare.shadow_band(rendered["eevee"]["diffuse"], eevee,
+                                                         rendered["frames"]["diffuse"][0], color)
     assert (in_eevee & mask).sum() > 100 and (in_browser & mask).sum() > 100  # the shadow falls on the sphere
-    edges = (_grow(in_eevee, 1) & ~_shrink(in_eevee, 1)) | (_grow(in_browser, 1) & ~_shrink(in_browser, 1))
-    band = _grow(edges, 3)
     outside = _stats(color, eevee, mask & ~band)
     inside = _stats(color, eevee, mask & band)
     print("shadow outside the band", outside, "band", inside)

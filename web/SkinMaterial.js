@@ -106,11 +106,42 @@ function flipRows( { data, height } ) {
 	}
 }
 
+// The mip chain of float RGBA `pixels` (width x height), each level the 2 x 2 box average of the one above
+// (an odd edge repeats its last texel), as half floats: what EEVEE samples a minified map from (its GPU
+// textures are mipmapped and read trilinearly).  Made here, not by generateMipmap, which needs a half-float
+// colour buffer that not every WebGL 2 device has.
+function halfFloatMipmaps( pixels, width, height ) {
+	const levels = [];
+	let data = pixels, w = width, h = height;
+	for ( ;; ) {
+		const half = new Uint16Array( data.length );
+		for ( let i = 0; i < data.length; i ++ ) half[ i ] = THREE.DataUtils.toHalfFloat( data[ i ] );
+		levels.push( { data: half, width: w, height: h } );
+		if ( w === 1 && h === 1 ) return levels;
+		const nw = Math.max( w >> 1, 1 ), nh = Math.max( h >> 1, 1 );
+		const next = new Float32Array( nw * nh * 4 );
+		for ( let y = 0; y < nh; y ++ ) {
+			const y0 = Math.min( 2 * y, h - 1 ), y1 = Math.min( 2 * y + 1, h - 1 );
+			for ( let x = 0; x < nw; x ++ ) {
+				const x0 = Math.min( 2 * x, w - 1 ), x1 = Math.min( 2 * x + 1, w - 1 );
+				for ( let c = 0; c < 4; c ++ ) {
+					next[ ( y * nw + x ) * 4 + c ] = 0.25 * ( data[ ( y0 * w + x0 ) * 4 + c ] + data[ ( y0 * w + x1 ) * 4 + c ]
+						+ data[ ( y1 * w + x0 ) * 4 + c ] + data[ ( y1 * w + x1 ) * 4 + c ] );
+				}
+			}
+		}
+		data = next; w = nw; h = nh;
+	}
+}
+
 // A data image (16-bit PNG or float EXR) as an RGBA32F texture: PNGs decoded here (png16.js) to keep
 // their 16 bits (three's default unsigned-byte textures keep 8, Chromium's <img> upload 11); no colour
 // conversion, no premultiplication.  `table`: a LUT, whose row 0 is the file's bottom row (flipY) and which
 // is read with texelFetch (nearest, no mipmaps).
-export async function loadDataTexture( url, { table = false } = {} ) {
+// `mipmapped`: a map in [0, 1] that is read minified as often as magnified (the softened normals, the
+// curvature): half floats (11 bits, 2.4e-4 at 0.5-1) with their mip chain, read trilinearly by the sampler
+// as EEVEE reads them; without it a 1024^2 map on 80 px of screen aliases into speckle (the head's p99).
+export async function loadDataTexture( url, { table = false, mipmapped = false } = {} ) {
 	let texture;
 	if ( /\.exr$/i.test( url ) ) {
 		const { EXRLoader } = await import( 'three/addons/loaders/EXRLoader.js' );
@@ -136,12 +167,29 @@ export async function loadDataTexture( url, { table = false } = {} ) {
 		texture = new THREE.DataTexture( rows, width, height, THREE.RGBAFormat, THREE.FloatType );
 		texture.flipY = false;
 	}
+	if ( mipmapped && ! table ) {
+		const { data, width, height } = texture.image;
+		let rgba = data;
+		if ( data.length !== width * height * 4 ) { // EXRLoader's one- or two-channel formats
+			const channels = data.length / ( width * height );
+			rgba = new Float32Array( width * height * 4 );
+			for ( let i = 0; i < width * height; i ++ ) {
+				for ( let c = 0; c < 4; c ++ ) rgba[ i * 4 + c ] = c < channels ? data[ i * channels + c ] : ( c === 3 ? 1 : data[ i * channels ] );
+			}
+		}
+		const mipmaps = halfFloatMipmaps( rgba, width, height );
+		texture = new THREE.DataTexture( mipmaps[ 0 ].data, width, height, THREE.RGBAFormat, THREE.HalfFloatType );
+		texture.mipmaps = mipmaps;
+		texture.flipY = false;
+	}
 	texture.colorSpace = THREE.NoColorSpace;
 	texture.premultiplyAlpha = false;
 	texture.generateMipmaps = false;
 	texture.wrapS = texture.wrapT = table ? THREE.ClampToEdgeWrapping : THREE.RepeatWrapping;
-	// Maps are filtered (bilinear, like EEVEE's Linear image nodes when magnified); tables are fetched.
+	// Maps are filtered (bilinear, like EEVEE's Linear image nodes when magnified; trilinear when mipmapped);
+	// tables are fetched.
 	texture.minFilter = texture.magFilter = table ? THREE.NearestFilter : THREE.LinearFilter;
+	if ( mipmapped && ! table ) texture.minFilter = THREE.LinearMipmapLinearFilter;
 	texture.needsUpdate = true;
 	return texture;
 }
@@ -268,9 +316,10 @@ void main() {
 	vec3 lambertNormal = smoothNormal;
 	#if defined( SKIN_SOFTENED_NORMALS )
 		vec2 softUv = skinUv( SKIN_SOFTENED_UV );
-		channelNormal[ 0 ] = skinTangentNormal( skinMap( softenedRed, softUv ).rgb, smoothNormal, tangent );
-		channelNormal[ 1 ] = skinTangentNormal( skinMap( softenedGreen, softUv ).rgb, smoothNormal, tangent );
-		channelNormal[ 2 ] = skinTangentNormal( skinMap( softenedBlue, softUv ).rgb, smoothNormal, tangent );
+		// Mipmapped half floats, filtered by the sampler (loadDataTexture's mipmapped option).
+		channelNormal[ 0 ] = skinTangentNormal( texture( softenedRed, softUv ).rgb, smoothNormal, tangent );
+		channelNormal[ 1 ] = skinTangentNormal( texture( softenedGreen, softUv ).rgb, smoothNormal, tangent );
+		channelNormal[ 2 ] = skinTangentNormal( texture( softenedBlue, softUv ).rgb, smoothNormal, tangent );
 		lambertNormal = channelNormal[ 1 ];
 	#elif defined( SKIN_NORMAL_MAP )
 		for ( int c = 0; c < 3; c ++ ) channelNormal[ c ] = normalize( mix( detailed, smoothNormal, softening[ c ] ) );
@@ -283,7 +332,7 @@ void main() {
 	float scale = max( scatterScale, 1e-3 );
 	float curvature = curvaturePerMm;
 	#ifdef SKIN_CURVATURE_MAP
-		curvature = skinMap( curvatureMap, skinUv( SKIN_CURVATURE_UV ) ).r / curvatureMinRadiusMm;
+		curvature = texture( curvatureMap, skinUv( SKIN_CURVATURE_UV ) ).r / curvatureMinRadiusMm;
 	#endif
 	vec2 lutRow = skinLutRow( curvature * scale, lutMinRadiusMm, lutSize.y );
 	float intensity = specularIntensity * specularMap;
@@ -603,13 +652,15 @@ export class SkinMaterial extends THREE.ShaderMaterial {
 
 		// The PBR part the loader read: albedo (factor and texture) and the user's normal map.
 		const pbr = definition.pbrMetallicRoughness || {};
-		if ( pbr.baseColorFactor ) uniforms.albedoColor.value.set( ...pbr.baseColorFactor.slice( 0, 3 ) );
+		// The albedo is the PBR part's (texture x factor, the factor 1 when absent), never the extras' Albedo
+		// control: that is the group's unlinked default, which a texture linked in Blender overrides.
+		uniforms.albedoColor.value.set( ...( pbr.baseColorFactor || [ 1, 1, 1 ] ).slice( 0, 3 ) );
 		if ( standard.map ) defineTexture( defines, uniforms, 'albedoMap', 'SKIN_ALBEDO_MAP', standard.map, pbr.baseColorTexture?.texCoord );
 		if ( standard.normalMap ) defineTexture( defines, uniforms, 'normalMap', 'SKIN_NORMAL_MAP', standard.normalMap, definition.normalTexture?.texCoord );
 
-		const fetch = async ( section, uri, table ) => {
+		const fetch = async ( section, uri, table, mipmapped = false ) => {
 			try {
-				return await load( new URL( uri, new URL( baseUrl, location.href ) ).href, { table } );
+				return await load( new URL( uri, new URL( baseUrl, location.href ) ).href, { table, mipmapped } );
 			} catch ( error ) {
 				material.notes.push( `missing sidecar ${uri} (${section}): ${error.message}` );
 				return null;
@@ -619,7 +670,7 @@ export class SkinMaterial extends THREE.ShaderMaterial {
 		const curvature = extras.curvature || {};
 		if ( curvature.constant_per_mm !== undefined ) uniforms.curvaturePerMm.value = curvature.constant_per_mm;
 		if ( curvature.uri && ( curvature.material_uses ?? 'texture' ) === 'texture' ) {
-			jobs.push( fetch( 'curvature', curvature.uri, false ).then( ( texture ) => {
+			jobs.push( fetch( 'curvature', curvature.uri, false, true ).then( ( texture ) => {
 				if ( ! texture ) { material.notes.push( `curvature: the constant ${uniforms.curvaturePerMm.value} /mm instead` ); return; }
 				uniforms.curvatureMinRadiusMm.value = curvature.min_radius_mm ?? 1.0;
 				defineTexture( defines, uniforms, 'curvatureMap', 'SKIN_CURVATURE_MAP', texture, curvature.texCoord );
@@ -627,7 +678,7 @@ export class SkinMaterial extends THREE.ShaderMaterial {
 		}
 		const softened = extras.softened_normals;
 		if ( softened && softened.red && softened.green && softened.blue ) {
-			jobs.push( Promise.all( [ 'red', 'green', 'blue' ].map( ( c ) => fetch( 'softened_normals', softened[ c ], false ) ) )
+			jobs.push( Promise.all( [ 'red', 'green', 'blue' ].map( ( c ) => fetch( 'softened_normals', softened[ c ], false, true ) ) )
 				.then( ( [ r, g, b ] ) => {
 					if ( ! ( r && g && b ) ) { material.notes.push( 'softened normals: blended from the normal map by the Softening controls instead' ); return; }
 					uniforms.softenedRed.value = r; uniforms.softenedGreen.value = g; uniforms.softenedBlue.value = b;

@@ -26,10 +26,15 @@ try {
 			const other = await browser.newPage();
 			other.on( 'console', ( m ) => messages.push( `${m.type()}: ${m.text()}` ) );
 			other.on( 'pageerror', ( e ) => messages.push( `pageerror: ${e.message}` ) );
-			await other.setViewport( { width: 256, height: 256 } );
+			const [ width, height ] = job.viewport || [ 256, 256 ];
+			await other.setViewport( { width, height } );
 			await other.goto( new URL( job.visit, url ).href, { waitUntil: 'load' } );
 			await other.waitForFunction( 'window.viewerState && ( ! window.viewerState.opened || window.viewerState.frames > 0 )', { timeout: 60000 } );
-			results.push( await other.evaluate( () => ( { ...window.viewerState, shown: document.getElementById( 'notes' ).innerText } ) ) );
+			const state = await other.evaluate( () => ( { ...window.viewerState, shown: document.getElementById( 'notes' ).innerText } ) );
+			// `screenshot`: the canvas alone (the panel hidden), as a base64 PNG.
+			if ( job.screenshot ) await other.evaluate( () => { document.getElementById( 'panel' ).style.display = 'none'; } );
+			if ( job.screenshot ) state.screenshot = await ( await other.$( 'canvas' ) ).screenshot( { encoding: 'base64' } );
+			results.push( state );
 			await other.close();
 			continue;
 		}

@@ -16,7 +16,8 @@ const notes = document.getElementById( 'notes' );
 const sun = blenderSun( 0xffffff, 3.0 );
 sun.castShadow = true;
 sun.shadow.mapSize.set( 2048, 2048 );
-const world = blenderWorld( [ 0.05, 0.05, 0.05 ] );
+const WORLD_RADIANCE = [ 0.05, 0.05, 0.05 ];
+const world = blenderWorld( WORLD_RADIANCE );
 let current = null, camera = null, orbit = null;
 
 // Skin output on screen goes through three's output transform (sRGB); the test page renders linear.
@@ -33,6 +34,9 @@ async function open( url ) {
 	if ( current ) current.scene.removeFromParent();
 	current = loaded;
 	current.scene.add( sun, sun.target, world );
+	// The uniform world behind the model, as EEVEE shows it (linear radiance: three converts the clear colour
+	// to the canvas's sRGB; the glTF scene is a Group, whose background three would not draw).
+	renderer.setClearColor( new THREE.Color( ...WORLD_RADIANCE ), 1 );
 	const box = new THREE.Box3().setFromObject( current.scene );
 	const sphere = box.getBoundingSphere( new THREE.Sphere() );
 	Object.assign( sun.shadow.camera, { left: - sphere.radius, right: sphere.radius, top: sphere.radius, bottom: - sphere.radius, near: 0.01, far: 4 * sphere.radius } );
@@ -42,7 +46,11 @@ async function open( url ) {
 	camera.aspect = innerWidth / innerHeight;
 	camera.updateProjectionMatrix();
 	orbit = new OrbitControls( camera, renderer.domElement );
-	orbit.target.copy( sphere.center );
+	// Orbit about the point ahead of the camera nearest the scene's centre: the exported view stays as it is
+	// (a target off the camera's axis would turn the camera towards it).
+	const ahead = camera.getWorldDirection( new THREE.Vector3() );
+	const distance = Math.max( sphere.center.clone().sub( camera.position ).dot( ahead ), sphere.radius );
+	orbit.target.copy( camera.position ).addScaledVector( ahead, distance );
 	orbit.update();
 	notes.textContent = current.notes.join( '\n' ) || ( current.skinMeshes.length ? '' : 'no skin material in this file' );
 	buildControls();
@@ -108,6 +116,11 @@ renderer.setAnimationLoop( () => {
 	frame.textContent = `frame ${smoothed.toFixed( 1 )} ms (CPU time between frames)`;
 } );
 
-const model = new URLSearchParams( location.search ).get( 'model' );
+// ?model=URL opens a file; ?azimuth= and ?elevation= (degrees) place the key light, ?shadow=0 turns its
+// shadow off (evaluation.web_head shows the viewer in the view and light of an EEVEE frame).
+const params = new URLSearchParams( location.search );
+for ( const id of [ 'azimuth', 'elevation' ] ) if ( params.has( id ) ) document.getElementById( id ).value = params.get( id );
+if ( params.get( 'shadow' ) === '0' ) sun.castShadow = false;
+const model = params.get( 'model' );
 if ( model ) open( model );
 window.viewerReady = true;

@@ -1,7 +1,9 @@
 """The scene tests/test_web.py renders twice: here with EEVEE, and from the exported .glb in headless Chromium.
 
 Run by the test in a subprocess under bpy 5.2 (the glTF exporter's teardown crashes bpy 4.2; the script ends
-with os._exit): ``python web_scene.py '{"repo": ..., "out": ..., "subject": "sphere" | "head", ...}'``.
+with os._exit): ``python web_scene.py '{"repo": ..., "out": ..., "subject": "sphere" | "head", ...}'`` (also "size", the
+frames' pixels, 128; "bake_size"; "assets", the head's folder; "picture_size": the specular case once more
+at that size, ``eevee_picture.npy``).
 
 Writes into ``out``: ``scene.glb`` and its sidecars (the skin export, the scene camera, MikkTSpace tangents),
 ``eevee_<case>.npy`` (linear float RGBA, Standard view transform, 1 sample, no pixel filter, rows from the
@@ -159,6 +161,11 @@ for index, (name, case) in enumerate(CASES.items()):
     pixels = render.render_pixels(scene)
     np.save(out / f"eevee_{name}.npy", pixels)
     render.save_png(pixels, out / f"eevee_{name}.png")
+    if name == "specular" and args.get("picture_size"):
+        # The README's picture (evaluation.web_head): this case again, larger.
+        scene.render.resolution_x = scene.render.resolution_y = int(args["picture_size"])
+        np.save(out / "eevee_picture.npy", render.render_pixels(scene))
+        scene.render.resolution_x = scene.render.resolution_y = SIZE
 
 
 def to_gltf(v):
