@@ -72,7 +72,8 @@ def answers(served, tmp_path_factory):
     """Every page job of the module in one browser session (a launch and the check page's load cost
     seconds each on SwiftShader): the cases and breaks, the GLSL probes, the bad input.  name -> result."""
     groups = {"render": _render_jobs(served), "lut": [_lut_job(served)], "twins": _twin_jobs(),
-              "bad_input": _bad_input_jobs(served)}
+              "bad_input": _bad_input_jobs(served), "lights": [_case(
+                  served, "specular", sun={**served["scene"]["sun"], "shadow": False, "split": 2}, zeroLights=True)]}
     jobs = [job for group in groups.values() for job in group]
     answer = _drive(served, jobs, tmp_path_factory.mktemp("web_drive"))
     results, out = iter(answer["results"]), {"info": answer["info"]}
@@ -123,6 +124,19 @@ def test_shadow_matches_eevee_outside_its_edges(rendered):
     inside = _stats(color, eevee, mask & band)
     print("shadow outside the band", outside, "band", inside)
     assert outside["mean"] <= 1.0 and outside["p99"] <= 4.0, outside
+
+
+def test_every_light_is_summed_once(rendered, answers):
+    """The sun as two suns of half its strength, with a point and a spot light of no power besides: the
+    same frame as the one sun's (specular case).  The loops over lights are unrolled with each light in a
+    constant slot (SkinMaterial.js onBeforeCompile): a slot given twice, a light left out, or a point or
+    spot light written over the sun would show.  Equal to float32 rounding: the sums of two halves of
+    radiances <= 1 differ by a few ulps, 1e-6 allowed."""
+    split, mask = _frame(answers["lights"][0])
+    one = rendered["frames"]["specular"][0]
+    error = float(np.abs(split - one)[mask].max())
+    print("two half suns and two dark lights against one sun: max", error)
+    assert error <= 1e-6, error
 
 
 def test_the_comparison_catches_a_wrong_lut_and_a_wrong_red_normal(rendered):

@@ -264,7 +264,7 @@ uniform vec3 scatterColor;
 uniform vec3 albedoColor;
 uniform float specularMap;
 uniform float shininessMap;
-uniform float angularRadius[ 8 ];  // per light of the loop order (directional, point, spot), radians
+uniform float angularRadius[ SKIN_LIGHT_SLOTS ];  // per light of the loop order (directional, point, spot), radians
 uniform sampler2D albedoMap;
 uniform sampler2D normalMap;
 uniform sampler2D curvatureMap;
@@ -295,7 +295,6 @@ vec3 skinTangentNormal( vec3 rgb, vec3 n, vec4 tangent ) {
 	return normalize( m.x * t + m.y * b + m.z * n );
 }
 
-#define SKIN_MAX_LIGHTS 8
 
 void main() {
 	vec3 smoothNormal = normalize( vWorldNormal ) * ( gl_FrontFacing ? 1.0 : -1.0 );
@@ -339,11 +338,12 @@ void main() {
 
 	// Every light three renders: direction (world), radiance (a white Lambertian surface facing it would
 	// reflect this), visibility from three's shadow maps, whether it casts a shadow.
-	vec3 lightDir[ SKIN_MAX_LIGHTS ];
-	vec3 radiance[ SKIN_MAX_LIGHTS ];
-	float visibility[ SKIN_MAX_LIGHTS ];
-	bool shadowed[ SKIN_MAX_LIGHTS ];
-	int count = 0;
+	vec3 lightDir[ SKIN_LIGHT_SLOTS ];
+	vec3 radiance[ SKIN_LIGHT_SLOTS ];
+	float visibility[ SKIN_LIGHT_SLOTS ];
+	bool shadowed[ SKIN_LIGHT_SLOTS ];
+	// Slots by light type (directional, point, spot), each a constant once three has unrolled its loops:
+	// arrays indexed by constants stay in registers (SwiftShader spills arrays indexed at run time).
 	vec3 viewPosition = - vViewPosition;
 	#if NUM_DIR_LIGHTS > 0
 		DirectionalLight directionalLight;
@@ -351,19 +351,18 @@ void main() {
 		DirectionalLightShadow directionalLightShadow;
 		#endif
 		#pragma unroll_loop_start
-		for ( int i = 0; i < NUM_DIR_LIGHTS; i ++ ) {
+		for ( int i = 0; i < NUM_DIR_LIGHTS; i ++ ) { {
 			directionalLight = directionalLights[ i ];
-			lightDir[ count ] = transformDirectionByInverseViewMatrix( directionalLight.direction, viewMatrix );
-			radiance[ count ] = directionalLight.color * RECIPROCAL_PI;
-			visibility[ count ] = 1.0;
-			shadowed[ count ] = false;
+			lightDir[ i ] = transformDirectionByInverseViewMatrix( directionalLight.direction, viewMatrix );
+			radiance[ i ] = directionalLight.color * RECIPROCAL_PI;
+			visibility[ i ] = 1.0;
+			shadowed[ i ] = false;
 			#if defined( USE_SHADOWMAP ) && ( UNROLLED_LOOP_INDEX < NUM_DIR_LIGHT_SHADOWS )
 			directionalLightShadow = directionalLightShadows[ i ];
-			visibility[ count ] = getShadow( directionalShadowMap[ i ], directionalLightShadow.shadowMapSize, directionalLightShadow.shadowIntensity, directionalLightShadow.shadowBias, directionalLightShadow.shadowRadius, vDirectionalShadowCoord[ i ] );
-			shadowed[ count ] = true;
+			visibility[ i ] = getShadow( directionalShadowMap[ i ], directionalLightShadow.shadowMapSize, directionalLightShadow.shadowIntensity, directionalLightShadow.shadowBias, directionalLightShadow.shadowRadius, vDirectionalShadowCoord[ i ] );
+			shadowed[ i ] = true;
 			#endif
-			count ++;
-		}
+		} }
 		#pragma unroll_loop_end
 	#endif
 	#if NUM_POINT_LIGHTS > 0
@@ -372,21 +371,20 @@ void main() {
 		PointLightShadow pointLightShadow;
 		#endif
 		#pragma unroll_loop_start
-		for ( int i = 0; i < NUM_POINT_LIGHTS; i ++ ) {
+		for ( int i = 0; i < NUM_POINT_LIGHTS; i ++ ) { {
 			pointLight = pointLights[ i ];
 			vec3 toLight = pointLight.position - viewPosition;
 			float d2 = max( dot( toLight, toLight ), 1e-8 );
-			lightDir[ count ] = transformDirectionByInverseViewMatrix( toLight, viewMatrix );
-			radiance[ count ] = pointLight.color * RECIPROCAL_PI / d2;
-			visibility[ count ] = 1.0;
-			shadowed[ count ] = false;
+			lightDir[ NUM_DIR_LIGHTS + UNROLLED_LOOP_INDEX ] = transformDirectionByInverseViewMatrix( toLight, viewMatrix );
+			radiance[ NUM_DIR_LIGHTS + UNROLLED_LOOP_INDEX ] = pointLight.color * RECIPROCAL_PI / d2;
+			visibility[ NUM_DIR_LIGHTS + UNROLLED_LOOP_INDEX ] = 1.0;
+			shadowed[ NUM_DIR_LIGHTS + UNROLLED_LOOP_INDEX ] = false;
 			#if defined( USE_SHADOWMAP ) && ( UNROLLED_LOOP_INDEX < NUM_POINT_LIGHT_SHADOWS )
 			pointLightShadow = pointLightShadows[ i ];
-			visibility[ count ] = getPointShadow( pointShadowMap[ i ], pointLightShadow.shadowMapSize, pointLightShadow.shadowIntensity, pointLightShadow.shadowBias, pointLightShadow.shadowRadius, vPointShadowCoord[ i ], pointLightShadow.shadowCameraNear, pointLightShadow.shadowCameraFar );
-			shadowed[ count ] = true;
+			visibility[ NUM_DIR_LIGHTS + UNROLLED_LOOP_INDEX ] = getPointShadow( pointShadowMap[ i ], pointLightShadow.shadowMapSize, pointLightShadow.shadowIntensity, pointLightShadow.shadowBias, pointLightShadow.shadowRadius, vPointShadowCoord[ i ], pointLightShadow.shadowCameraNear, pointLightShadow.shadowCameraFar );
+			shadowed[ NUM_DIR_LIGHTS + UNROLLED_LOOP_INDEX ] = true;
 			#endif
-			count ++;
-		}
+		} }
 		#pragma unroll_loop_end
 	#endif
 	#if NUM_SPOT_LIGHTS > 0
@@ -395,24 +393,23 @@ void main() {
 		SpotLightShadow spotLightShadow;
 		#endif
 		#pragma unroll_loop_start
-		for ( int i = 0; i < NUM_SPOT_LIGHTS; i ++ ) {
+		for ( int i = 0; i < NUM_SPOT_LIGHTS; i ++ ) { {
 			spotLight = spotLights[ i ];
 			vec3 toLight = spotLight.position - viewPosition;
 			float d2 = max( dot( toLight, toLight ), 1e-8 );
 			vec3 l = normalize( toLight );
 			// Blender's blend: smoothstep over (cos(size/2), cos(size/2) + (1 - cos(size/2)) blend) (blenderSpot).
 			float cone = smoothstep( spotLight.coneCos, spotLight.penumbraCos, dot( l, spotLight.direction ) );
-			lightDir[ count ] = transformDirectionByInverseViewMatrix( toLight, viewMatrix );
-			radiance[ count ] = spotLight.color * RECIPROCAL_PI * cone / d2;
-			visibility[ count ] = 1.0;
-			shadowed[ count ] = false;
+			lightDir[ NUM_DIR_LIGHTS + NUM_POINT_LIGHTS + UNROLLED_LOOP_INDEX ] = transformDirectionByInverseViewMatrix( toLight, viewMatrix );
+			radiance[ NUM_DIR_LIGHTS + NUM_POINT_LIGHTS + UNROLLED_LOOP_INDEX ] = spotLight.color * RECIPROCAL_PI * cone / d2;
+			visibility[ NUM_DIR_LIGHTS + NUM_POINT_LIGHTS + UNROLLED_LOOP_INDEX ] = 1.0;
+			shadowed[ NUM_DIR_LIGHTS + NUM_POINT_LIGHTS + UNROLLED_LOOP_INDEX ] = false;
 			#if defined( USE_SHADOWMAP ) && ( UNROLLED_LOOP_INDEX < NUM_SPOT_LIGHT_SHADOWS )
 			spotLightShadow = spotLightShadows[ i ];
-			visibility[ count ] = getShadow( spotShadowMap[ i ], spotLightShadow.shadowMapSize, spotLightShadow.shadowIntensity, spotLightShadow.shadowBias, spotLightShadow.shadowRadius, vSpotLightCoord[ i ] );
-			shadowed[ count ] = true;
+			visibility[ NUM_DIR_LIGHTS + NUM_POINT_LIGHTS + UNROLLED_LOOP_INDEX ] = getShadow( spotShadowMap[ i ], spotLightShadow.shadowMapSize, spotLightShadow.shadowIntensity, spotLightShadow.shadowBias, spotLightShadow.shadowRadius, vSpotLightCoord[ i ] );
+			shadowed[ NUM_DIR_LIGHTS + NUM_POINT_LIGHTS + UNROLLED_LOOP_INDEX ] = true;
 			#endif
-			count ++;
-		}
+		} }
 		#pragma unroll_loop_end
 	#endif
 
@@ -425,9 +422,9 @@ void main() {
 	#endif
 	#if ( NUM_HEMI_LIGHTS > 0 )
 		#pragma unroll_loop_start
-		for ( int i = 0; i < NUM_HEMI_LIGHTS; i ++ ) {
+		for ( int i = 0; i < NUM_HEMI_LIGHTS; i ++ ) { {
 			worldIrradiance += getHemisphereLightIrradiance( hemisphereLights[ i ], lambertView );
-		}
+		} }
 		#pragma unroll_loop_end
 	#endif
 	vec3 world = worldIrradiance * RECIPROCAL_PI;
@@ -437,22 +434,23 @@ void main() {
 	vec3 lambertLight = world;
 	float measured = 0.0, expected = 0.0;
 	bool anyShadowed = false;
-	for ( int i = 0; i < SKIN_MAX_LIGHTS; i ++ ) {
-		if ( i >= count ) break;
+	#pragma unroll_loop_start
+	for ( int i = 0; i < SKIN_LIGHT_COUNT; i ++ ) { {
 		lightDir[ i ] = normalize( lightDir[ i ] );
 		float lambert = max( dot( lambertNormal, lightDir[ i ] ), 0.0 );
 		lambertLight += visibility[ i ] * radiance[ i ] * lambert;
 		float term = average( radiance[ i ] ) * lambert;
 		if ( shadowed[ i ] ) { expected += term; anyShadowed = true; } else { measured -= term; }
-	}
+	} }
+	#pragma unroll_loop_end
 	measured += average( lambertLight );
 	float estimate = anyShadowed ? ( expected != 0.0 ? clamp( measured / expected, 0.0, 1.0 ) : 0.0 ) : 1.0;
 
 	vec3 diffuseLight = lambertLight;
 	vec3 specular = vec3( 0.0 );
 	bool physical = ! wrapModel && SKIN_PHYSICAL == 1;
-	for ( int i = 0; i < SKIN_MAX_LIGHTS; i ++ ) {
-		if ( i >= count ) break;
+	#pragma unroll_loop_start
+	for ( int i = 0; i < SKIN_LIGHT_COUNT; i ++ ) { {
 		vec3 l = lightDir[ i ];
 		vec3 d;
 		float spec;
@@ -465,10 +463,10 @@ void main() {
 			spec = wrapped > 0.0 ? pow( max( dot( detailed, normalize( view + l ) ), 0.0 ), 40.0 ) : 0.0;
 			specColor = PAPER_SPECULAR * intensity;
 		} else {
-			for ( int c = 0; c < 3; c ++ ) {
-				float ndotl = dot( channelNormal[ c ], l );
-				d[ c ] = debugBreak == 1 ? clamp( ndotl, 0.0, 1.0 ) : skinLutTaps( lut, lutSize, ndotl, lutRow )[ c ];
-			}
+			// One LUT lookup a channel, each at its own normal's N.L (written out: no array indexed in a loop).
+			vec3 ndotl = vec3( dot( channelNormal[ 0 ], l ), dot( channelNormal[ 1 ], l ), dot( channelNormal[ 2 ], l ) );
+			d = debugBreak == 1 ? clamp( ndotl, 0.0, 1.0 ) : vec3( skinLutTaps( lut, lutSize, ndotl.r, lutRow ).r,
+				skinLutTaps( lut, lutSize, ndotl.g, lutRow ).g, skinLutTaps( lut, lutSize, ndotl.b, lutRow ).b );
 			if ( physical ) {
 				spec = skinPhysicalSpecular( detailed, view, l, specularRoughness, lobeSplit, intensity, angularRadius[ i ] );
 				specColor = vec3( 1.0 );
@@ -500,7 +498,8 @@ void main() {
 			diffuseLight += t * skinBackIrradiance( dot( smoothNormal, l ), ${ TRANSMISSION_WRAP.toFixed( 4 ) } ) * radiance[ i ];
 		}
 		#endif
-	}
+	} }
+	#pragma unroll_loop_end
 	diffuseLight = mix( diffuseLight, ambientColor, ambientAmount );
 	vec3 diffuse = diffuseLight * albedo;
 	if ( physical ) {
@@ -552,6 +551,14 @@ export class SkinMaterial extends THREE.ShaderMaterial {
 			defines: { SKIN_PHYSICAL: physical ? 1 : 0, ...( outputTransform ? { SKIN_OUTPUT_TRANSFORM: '' } : {} ) },
 		} );
 		this.isSkinMaterial = true;
+		// The number of lights as a literal before three unrolls its loops (its own light loops are unrolled by
+		// type; the skin's loops over every light too): the per-light arrays are then indexed by constants.
+		// three's program cache key already holds the light counts.
+		this.onBeforeCompile = ( shader ) => {
+			const lights = shader.numDirLights + shader.numPointLights + shader.numSpotLights;
+			shader.fragmentShader = shader.fragmentShader.replace( /SKIN_LIGHT_COUNT/g, String( lights ) )
+				.replace( /SKIN_LIGHT_SLOTS/g, String( Math.max( lights, 1 ) ) );
+		};
 		// Filtered float maps where the device can (WebGL 2's OES_texture_float_linear); set by useSkinMaterial.
 		this.floatLinear = false;
 		this.type = 'SkinMaterial';
@@ -609,7 +616,8 @@ export class SkinMaterial extends THREE.ShaderMaterial {
 		const order = ( type ) => lights.filter( ( l ) => l[ type ] ).sort( ( a, b ) => ( b.castShadow ? 1 : 0 ) - ( a.castShadow ? 1 : 0 ) );
 		const ordered = [ ...order( 'isDirectionalLight' ), ...order( 'isPointLight' ), ...order( 'isSpotLight' ) ];
 		const radii = this.uniforms.angularRadius.value;
-		ordered.slice( 0, 8 ).forEach( ( light, i ) => {
+		while ( radii.length < ordered.length ) radii.push( 0.5 * DEFAULT_SUN_ANGLE );
+		ordered.forEach( ( light, i ) => {
 			if ( light.isDirectionalLight ) radii[ i ] = light.userData.angularRadius ?? 0.5 * DEFAULT_SUN_ANGLE;
 			else {
 				const distance = Math.max( light.getWorldPosition( new THREE.Vector3() ).distanceTo( sphere.center ), 1e-6 );
@@ -644,6 +652,7 @@ export class SkinMaterial extends THREE.ShaderMaterial {
 		const load = options.loadTexture ?? loadDataTexture;
 		const material = new SkinMaterial( { physical: extras.specular_model !== 'PAPER', outputTransform: !! options.outputTransform } );
 		material.name = definition.name || 'skin';
+		material.userData.loaderMaterial = standard; // the loader's own PBR material (the cost benchmark's baseline)
 		material.exportedModel = extras.model === 'WRAP' ? 'WRAP' : 'PRE_INTEGRATED';
 		const uniforms = material.uniforms;
 		const defines = material.defines;

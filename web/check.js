@@ -53,6 +53,25 @@ window.renderCase = async function ( spec ) {
 	sun.shadow.camera.updateProjectionMatrix();
 	sun.userData.checkLight = sun.target.userData.checkLight = true;
 	scene.add( sun, sun.target );
+	// `sun.split` n: the sun as n suns of a n-th of its strength (the same light: the loops over lights must
+	// sum them); `zeroLights`: a point and a spot light of no power besides (their slots in the loops).
+	for ( let k = 1; k < ( spec.sun.split || 1 ); k ++ ) {
+		const twin = sun.clone();
+		twin.castShadow = false;
+		twin.target = sun.target;
+		twin.userData.checkLight = true;
+		scene.add( twin );
+	}
+	sun.intensity = spec.sun.strength / ( spec.sun.split || 1 );
+	for ( const twin of scene.children.filter( ( o ) => o.isDirectionalLight && o !== sun && o.userData.checkLight ) ) twin.intensity = sun.intensity;
+	if ( spec.zeroLights ) {
+		const point = new THREE.PointLight( 0xffffff, 0 ), spot = new THREE.SpotLight( 0xffffff, 0 );
+		point.position.copy( centre ).addScaledVector( direction, 3 * radius );
+		spot.position.copy( point.position );
+		spot.target = sun.target;
+		point.userData.checkLight = spot.userData.checkLight = true;
+		scene.add( point, spot );
+	}
 	const world = blenderWorld( spec.world );
 	world.userData.checkLight = true;
 	scene.add( world );
@@ -176,6 +195,98 @@ void main() {
 	renderer.setRenderTarget( null );
 	target.dispose();
 	return { values: toBase64( out.slice( 0, count * 4 ) ), ...report };
+};
+
+// Cost (issue 26, item 5), in one page and one run: frame times of the skin material against three's
+// MeshStandardMaterial (the export's albedo and normal maps, roughness 0.45, metalness 0) and the loader's own
+// material, on the same meshes, camera, sun (with its shadow, as the viewer has it) and world, into one
+// RGBA8 target of size^2 (a canvas's format).  Rounds alternate the materials so that a drift of the shared
+// CPU reaches all of them; each frame is timed from render() to a 1-pixel read back (the GPU process's work
+// done: on SwiftShader that is CPU time, there is no GPU timer query).  Returns per material the times
+// (ms) and its fragment shader as ANGLE translated it (WEBGL_debug_shaders), and the skin's share of the
+// frame.  spec: {model, size, zoom (the exported camera's), rounds, framesPerRound, sun, world}.
+window.benchCost = async function ( spec ) {
+	// three deletes each shader once its program is linked: keep the translated fragment sources first.
+	const gl = renderer.getContext();
+	const debug = gl.getExtension( 'WEBGL_debug_shaders' );
+	const fragmentOf = new Map(), translatedOf = new Map(), fragments = new Set();
+	const { createShader, attachShader, deleteShader } = gl;
+	gl.createShader = function ( type ) { const shader = createShader.call( gl, type ); if ( type === gl.FRAGMENT_SHADER ) fragments.add( shader ); return shader; };
+	gl.attachShader = function ( program, shader ) { if ( fragments.has( shader ) ) fragmentOf.set( program, shader ); return attachShader.call( gl, program, shader ); };
+	gl.deleteShader = function ( shader ) { if ( debug && fragments.has( shader ) ) translatedOf.set( shader, debug.getTranslatedShaderSource( shader ) ); return deleteShader.call( gl, shader ); };
+	const { scene, camera, skinMeshes } = await loadSkinScene( spec.model );
+	const size = spec.size;
+	renderer.setPixelRatio( 1 );
+	renderer.setSize( size, size, false );
+	const sun = blenderSun( new THREE.Color( 1, 1, 1 ), spec.sun.strength, spec.sun.angle );
+	const direction = new THREE.Vector3( ...spec.sun.direction ).normalize();
+	const sphere = new THREE.Box3().setFromObject( scene ).getBoundingSphere( new THREE.Sphere() );
+	sun.position.copy( sphere.center ).addScaledVector( direction, 2 * sphere.radius );
+	sun.target.position.copy( sphere.center );
+	sun.castShadow = true;
+	sun.shadow.mapSize.set( 2048, 2048 );
+	Object.assign( sun.shadow.camera, { left: - sphere.radius, right: sphere.radius, top: sphere.radius, bottom: - sphere.radius, near: 0.01, far: 4 * sphere.radius } );
+	sun.shadow.camera.updateProjectionMatrix();
+	scene.add( sun, sun.target, blenderWorld( spec.world ) );
+	camera.aspect = 1;
+	camera.zoom = spec.zoom || 1;
+	camera.updateProjectionMatrix();
+	const target = new THREE.WebGLRenderTarget( size, size, { samples: 0, depthBuffer: true } );
+	renderer.setRenderTarget( target );
+	renderer.setClearColor( new THREE.Color( ...spec.world ), 1 );
+	const pixel = new Uint8Array( 4 );
+	const skin = skinMeshes.map( ( m ) => ( { mesh: m, material: m.material, hook: m.onBeforeRender } ) );
+	const variants = {
+		SkinMaterial: skin.map( ( s ) => [ s.material, s.hook ] ),
+		MeshStandardMaterial: skin.map( ( s ) => {
+			const own = s.material.userData.loaderMaterial;
+			return [ new THREE.MeshStandardMaterial( { color: own.color, map: own.map, normalMap: own.normalMap,
+				normalScale: own.normalScale, roughness: 0.45, metalness: 0 } ), () => {} ];
+		} ),
+		loader: skin.map( ( s ) => [ s.material.userData.loaderMaterial, () => {} ] ),
+	};
+	const use = ( name ) => skin.forEach( ( s, i ) => { [ s.mesh.material, s.mesh.onBeforeRender ] = variants[ name ][ i ]; } );
+	const frame = () => {
+		const start = performance.now();
+		renderer.render( scene, camera );
+		renderer.readRenderTargetPixels( target, 0, 0, 1, 1, pixel );
+		return performance.now() - start;
+	};
+	const times = Object.fromEntries( Object.keys( variants ).map( ( name ) => [ name, [] ] ) );
+	for ( let round = -2; round < spec.rounds; round ++ ) { // two rounds of warming up (compiles, uploads)
+		for ( const name of Object.keys( variants ) ) {
+			use( name );
+			frame();
+			for ( let i = 0; i < spec.framesPerRound; i ++ ) {
+				const ms = frame();
+				if ( round >= 0 ) times[ name ].push( ms );
+			}
+		}
+	}
+	// Each material's fragment shader as the driver got it.
+	const sources = {};
+	for ( const name of Object.keys( variants ) ) {
+		use( name );
+		const program = renderer.properties.get( skin[ 0 ].mesh.material ).currentProgram;
+		const fragment = fragmentOf.get( program.program );
+		sources[ name ] = { translated: translatedOf.get( fragment ) ?? ( debug && fragment ? debug.getTranslatedShaderSource( fragment ) : null ),
+			type: skin[ 0 ].mesh.material.type };
+	}
+	Object.assign( gl, { createShader, attachShader, deleteShader } );
+	// The skin's share of the frame: its meshes white, the rest black.
+	use( 'SkinMaterial' );
+	const saved = new Map();
+	scene.traverse( ( o ) => { if ( o.isMesh ) { saved.set( o, [ o.material, o.onBeforeRender ] ); o.material = new THREE.MeshBasicMaterial( { color: skinMeshes.includes( o ) ? 0xffffff : 0x000000 } ); o.onBeforeRender = () => {}; } } );
+	renderer.setClearColor( 0x000000, 1 );
+	renderer.render( scene, camera );
+	const mask = new Uint8Array( size * size * 4 );
+	renderer.readRenderTargetPixels( target, 0, 0, size, size, mask );
+	let covered = 0;
+	for ( let i = 0; i < size * size; i ++ ) covered += mask[ i * 4 ] > 127 ? 1 : 0;
+	for ( const [ o, [ m, hook ] ] of saved ) { o.material = m; o.onBeforeRender = hook; }
+	renderer.setRenderTarget( null );
+	target.dispose();
+	return { times, sources, share: covered / ( size * size ), size, model: skin.map( ( s ) => s.material.uniforms.skinModel.value ) };
 };
 
 window.checkReady = true;

@@ -3,7 +3,7 @@
 Run by the test in a subprocess under bpy 5.2 (the glTF exporter's teardown crashes bpy 4.2; the script ends
 with os._exit): ``python web_scene.py '{"repo": ..., "out": ..., "subject": "sphere" | "head", ...}'`` (also "size", the
 frames' pixels, 128; "bake_size"; "assets", the head's folder; "picture_size": the specular case once more
-at that size, ``eevee_picture.npy``).
+at that size, ``eevee_picture.npy``; "renders": false, no EEVEE frame: the export only).
 
 Writes into ``out``: ``scene.glb`` and its sidecars (the skin export, the scene camera, MikkTSpace tangents),
 ``eevee_<case>.npy`` (linear float RGBA, Standard view transform, 1 sample, no pixel filter, rows from the
@@ -151,7 +151,7 @@ for encoding, name, texels in (("mm", "thickness_mm.exr", thickness_mm),
     np.save(out / (Path(name).stem + ".npy"), imagefile.read_image(out / name))  # the file's values, read back
 
 frames = {}
-for index, (name, case) in enumerate(CASES.items()):
+for index, (name, case) in enumerate(CASES.items() if args.get("renders", True) else ()):
     # The material's plan follows the sun's shadow: rebuilt when that changes (a rebuild costs a shader
     # compile in the next render; the control values alone do not need one).
     if index == 0 or sun.data.use_shadow != case["shadow"]:
