@@ -299,7 +299,8 @@ def _thickness_entry(uri, encoding, code_mm):
             "texCoord": 0, "channels": "R", "material_uses": "texture"}
 
 
-_BAD_INPUT_NAMES = ("missing_frame", "wrap_frame", "thickness_mm", "thickness_code", "plain", "v3", "missing")
+_BAD_INPUT_NAMES = ("missing_frame", "wrap_frame", "thickness_mm", "thickness_code", "thickness_off", "plain", "v3",
+                    "missing")
 _THICKNESS_SIDE = 8  # web_scene.py's thickness maps: 8 x 8 texels, probed at their centres
 
 
@@ -315,6 +316,9 @@ def _bad_input_jobs(served):
     def version_3(material, extras):
         extras["version"] = 3
 
+    def thickness_off(material, extras):  # the EEVEE material's plan turned its transmission off
+        extras["thickness"] = {**_thickness_entry("thickness_mm.exr", "mm", None), "material_uses": "none"}
+
     def thickness(file_name, encoding, code_mm):
         def edit(material, extras):
             extras["thickness"] = _thickness_entry(file_name, encoding, code_mm)
@@ -324,7 +328,8 @@ def _bad_input_jobs(served):
             "missing": _variant(served, "missing", drop=(lut, red)),
             "mm": _variant(served, "mm", thickness("thickness_mm.exr", "mm", None), extra_files=["thickness_mm.exr"]),
             "code": _variant(served, "code", thickness("thickness_code.png", "exp(-d/4mm)", 4.0),
-                             extra_files=["thickness_code.png"])}
+                             extra_files=["thickness_code.png"]),
+            "off": _variant(served, "off", thickness_off, extra_files=["thickness_mm.exr"])}
     side = _THICKNESS_SIDE
     u, v = np.meshgrid((np.arange(side) + 0.5) / side, (np.arange(side) + 0.5) / side)
     uv = np.zeros((side * side, 4), dtype=np.float32)
@@ -332,6 +337,7 @@ def _bad_input_jobs(served):
     jobs = [_case(served, "diffuse", model=urls["missing"]), _case(served, "diffuse", look="WRAP"),
             {"call": "probe", "args": {"mode": "thickness", "model": urls["mm"], "values": uv.ravel().tolist()}},
             {"call": "probe", "args": {"mode": "thickness", "model": urls["code"], "values": uv.ravel().tolist()}},
+            {"call": "probe", "args": {"mode": "thickness", "model": urls["off"], "values": uv.ravel().tolist()}},
             {"visit": f"viewer.html?model={urls['plain']}"}, {"visit": f"viewer.html?model={urls['v3']}"},
             {"visit": f"viewer.html?model={urls['missing']}"}]
     return jobs
@@ -432,4 +438,7 @@ def test_schema_2_thickness_is_read_and_decoded_in_both_encodings(bad_input, ser
             rounding = np.where(designed >= 100.0, 0.0, 4.0 * (0.5 / 65535.0) / code) + 1e-5
             assert np.all(np.abs(got[:, 3] - designed) <= rounding), np.abs(got[:, 3] - designed).max()
     assert designed.max() == 100.0 and (designed == 100.0).sum() == 2  # the two texels without a hit
+    # "material_uses": "none" (the EEVEE material does not simulate transmission): neither does the viewer.
+    off = bad_input["thickness_off"]
+    assert not off["defined"], {key: value for key, value in off.items() if key != "values"}
     assert np.allclose(np.sort(designed)[:62], np.linspace(0.0, 12.0, 64)[:62], atol=1e-6)
