@@ -95,19 +95,64 @@ export function blenderWorld( radiance ) {
 
 // -- sidecar files ------------------------------------------------------------------------------------
 
+// Reverses the row order of a DataTexture's image ({data, width, height}, any number of channels) in place.
+function flipRows( { data, height } ) {
+	const stride = data.length / height;
+	const row = data.slice( 0, stride );
+	for ( let top = 0, bottom = height - 1; top < bottom; top ++, bottom -- ) {
+		row.set( data.subarray( top * stride, ( top + 1 ) * stride ) );
+		data.copyWithin( top * stride, bottom * stride, ( bottom + 1 ) * stride );
+		data.set( row, bottom * stride );
+	}
+}
+
+// The mip chain of float RGBA `pixels` (width x height), each level the 2 x 2 box average of the one above
+// (an odd edge repeats its last texel), as half floats: what EEVEE samples a minified map from (its GPU
+// textures are mipmapped and read trilinearly).  Made here, not by generateMipmap, which needs a half-float
+// colour buffer that not every WebGL 2 device has.
+function halfFloatMipmaps( pixels, width, height ) {
+	const levels = [];
+	let data = pixels, w = width, h = height;
+	for ( ;; ) {
+		const half = new Uint16Array( data.length );
+		for ( let i = 0; i < data.length; i ++ ) half[ i ] = THREE.DataUtils.toHalfFloat( data[ i ] );
+		levels.push( { data: half, width: w, height: h } );
+		if ( w === 1 && h === 1 ) return levels;
+		const nw = Math.max( w >> 1, 1 ), nh = Math.max( h >> 1, 1 );
+		const next = new Float32Array( nw * nh * 4 );
+		for ( let y = 0; y < nh; y ++ ) {
+			const y0 = Math.min( 2 * y, h - 1 ), y1 = Math.min( 2 * y + 1, h - 1 );
+			for ( let x = 0; x < nw; x ++ ) {
+				const x0 = Math.min( 2 * x, w - 1 ), x1 = Math.min( 2 * x + 1, w - 1 );
+				for ( let c = 0; c < 4; c ++ ) {
+					next[ ( y * nw + x ) * 4 + c ] = 0.25 * ( data[ ( y0 * w + x0 ) * 4 + c ] + data[ ( y0 * w + x1 ) * 4 + c ]
+						+ data[ ( y1 * w + x0 ) * 4 + c ] + data[ ( y1 * w + x1 ) * 4 + c ] );
+				}
+			}
+		}
+		data = next; w = nw; h = nh;
+	}
+}
+
 // A data image (16-bit PNG or float EXR) as an RGBA32F texture: PNGs decoded here (png16.js) to keep
 // their 16 bits (three's default unsigned-byte textures keep 8, Chromium's <img> upload 11); no colour
 // conversion, no premultiplication.  `table`: a LUT, whose row 0 is the file's bottom row (flipY) and which
 // is read with texelFetch (nearest, no mipmaps).
-export async function loadDataTexture( url, { table = false } = {} ) {
+// `mipmapped`: a map in [0, 1] that is read minified as often as magnified (the softened normals, the
+// curvature): half floats (11 bits, 2.4e-4 at 0.5-1) with their mip chain, read trilinearly by the sampler
+// as EEVEE reads them; without it a 1024^2 map on 80 px of screen aliases into speckle (the head's p99).
+export async function loadDataTexture( url, { table = false, mipmapped = false } = {} ) {
 	let texture;
 	if ( /\.exr$/i.test( url ) ) {
 		const { EXRLoader } = await import( 'three/addons/loaders/EXRLoader.js' );
 		const loader = new EXRLoader();
 		loader.setDataType( THREE.FloatType );
 		texture = await loader.loadAsync( url );
-		// Not checked by the tests (they export PNG): EXRLoader's rows are taken as the file's, top first.
-		texture.flipY = table;
+		// EXRLoader gives the rows bottom first (OpenGL's order): right for a table (row 0 = the file's
+		// bottom row), upside down for a map, whose texel row 0 must be the file's top row as with the PNGs
+		// (tests/test_web.py reads a thickness EXR at each texel's centre).
+		if ( ! table ) flipRows( texture.image );
+		texture.flipY = false;
 	} else {
 		const response = await fetch( url );
 		if ( ! response.ok ) throw new Error( `cannot load ${url} (HTTP ${response.status})` );
@@ -122,19 +167,36 @@ export async function loadDataTexture( url, { table = false } = {} ) {
 		texture = new THREE.DataTexture( rows, width, height, THREE.RGBAFormat, THREE.FloatType );
 		texture.flipY = false;
 	}
+	if ( mipmapped && ! table ) {
+		const { data, width, height } = texture.image;
+		let rgba = data;
+		if ( data.length !== width * height * 4 ) { // EXRLoader's one- or two-channel formats
+			const channels = data.length / ( width * height );
+			rgba = new Float32Array( width * height * 4 );
+			for ( let i = 0; i < width * height; i ++ ) {
+				for ( let c = 0; c < 4; c ++ ) rgba[ i * 4 + c ] = c < channels ? data[ i * channels + c ] : ( c === 3 ? 1 : data[ i * channels ] );
+			}
+		}
+		const mipmaps = halfFloatMipmaps( rgba, width, height );
+		texture = new THREE.DataTexture( mipmaps[ 0 ].data, width, height, THREE.RGBAFormat, THREE.HalfFloatType );
+		texture.mipmaps = mipmaps;
+		texture.flipY = false;
+	}
 	texture.colorSpace = THREE.NoColorSpace;
 	texture.premultiplyAlpha = false;
 	texture.generateMipmaps = false;
 	texture.wrapS = texture.wrapT = table ? THREE.ClampToEdgeWrapping : THREE.RepeatWrapping;
-	// Maps are filtered (bilinear, like EEVEE's Linear image nodes when magnified); tables are fetched.
+	// Maps are filtered (bilinear, like EEVEE's Linear image nodes when magnified; trilinear when mipmapped);
+	// tables are fetched.
 	texture.minFilter = texture.magFilter = table ? THREE.NearestFilter : THREE.LinearFilter;
+	if ( mipmapped && ! table ) texture.minFilter = THREE.LinearMipmapLinearFilter;
 	texture.needsUpdate = true;
 	return texture;
 }
 
 // The thickness (mm) of a texel from its encoding (schema 2): "mm" (the texel is mm, 100 = no hit) or
 // "exp(-d/4mm)" (c = exp(-d / code_mm), 0 = no hit).  For GLSL: the decode as (mode, code_mm, no_hit_mm).
-function thicknessDecode( entry ) {
+export function thicknessDecode( entry ) {
 	const noHit = Number.isFinite( entry.no_hit_mm ) ? entry.no_hit_mm : 100.0;
 	if ( entry.encoding === undefined || entry.encoding === 'mm' ) return new THREE.Vector3( 0, 0, noHit );
 	const code = Number( entry.code_mm ) || Number( ( /exp\(-d\/([0-9.]+)mm\)/.exec( entry.encoding ) || [] )[ 1 ] );
@@ -202,7 +264,7 @@ uniform vec3 scatterColor;
 uniform vec3 albedoColor;
 uniform float specularMap;
 uniform float shininessMap;
-uniform float angularRadius[ 8 ];  // per light of the loop order (directional, point, spot), radians
+uniform float angularRadius[ SKIN_LIGHT_SLOTS ];  // per light of the loop order (directional, point, spot), radians
 uniform sampler2D albedoMap;
 uniform sampler2D normalMap;
 uniform sampler2D curvatureMap;
@@ -224,26 +286,6 @@ uniform int gaussianCount;
 
 vec2 skinUv( int index ) { return index == 1 ? vUv1 : vUv0; }
 
-// A float map (the sidecars) read with bilinear filtering and repeat.  Where the device cannot filter
-// 32-bit float textures (OES_texture_float_linear; SwiftShader cannot), a linear filter silently becomes
-// nearest, so the four texels are fetched and blended here.
-vec4 skinMap( sampler2D map, vec2 uv ) {
-	#ifdef SKIN_FLOAT_LINEAR
-		return texture( map, uv );
-	#else
-		ivec2 size = textureSize( map, 0 );
-		vec2 p = uv * vec2( size ) - 0.5;
-		vec2 first = floor( p );
-		vec2 f = p - first;
-		ivec2 i0 = ivec2( first );
-		ivec2 a = ( i0 % size + size ) % size;
-		ivec2 b = ( ( i0 + 1 ) % size + size ) % size;
-		vec4 t00 = texelFetch( map, ivec2( a.x, a.y ), 0 ), t10 = texelFetch( map, ivec2( b.x, a.y ), 0 );
-		vec4 t01 = texelFetch( map, ivec2( a.x, b.y ), 0 ), t11 = texelFetch( map, ivec2( b.x, b.y ), 0 );
-		return mix( mix( t00, t10, f.x ), mix( t01, t11, f.x ), f.y );
-	#endif
-}
-
 // A tangent-space map (rgb = n * 0.5 + 0.5, OpenGL's +Y) in the mesh's tangent frame, as EEVEE's Normal Map
 // node: B = w cross(N, T), the interpolated T not renormalised.
 vec3 skinTangentNormal( vec3 rgb, vec3 n, vec4 tangent ) {
@@ -253,7 +295,6 @@ vec3 skinTangentNormal( vec3 rgb, vec3 n, vec4 tangent ) {
 	return normalize( m.x * t + m.y * b + m.z * n );
 }
 
-#define SKIN_MAX_LIGHTS 8
 
 void main() {
 	vec3 smoothNormal = normalize( vWorldNormal ) * ( gl_FrontFacing ? 1.0 : -1.0 );
@@ -274,9 +315,10 @@ void main() {
 	vec3 lambertNormal = smoothNormal;
 	#if defined( SKIN_SOFTENED_NORMALS )
 		vec2 softUv = skinUv( SKIN_SOFTENED_UV );
-		channelNormal[ 0 ] = skinTangentNormal( skinMap( softenedRed, softUv ).rgb, smoothNormal, tangent );
-		channelNormal[ 1 ] = skinTangentNormal( skinMap( softenedGreen, softUv ).rgb, smoothNormal, tangent );
-		channelNormal[ 2 ] = skinTangentNormal( skinMap( softenedBlue, softUv ).rgb, smoothNormal, tangent );
+		// Mipmapped half floats, filtered by the sampler (loadDataTexture's mipmapped option).
+		channelNormal[ 0 ] = skinTangentNormal( texture( softenedRed, softUv ).rgb, smoothNormal, tangent );
+		channelNormal[ 1 ] = skinTangentNormal( texture( softenedGreen, softUv ).rgb, smoothNormal, tangent );
+		channelNormal[ 2 ] = skinTangentNormal( texture( softenedBlue, softUv ).rgb, smoothNormal, tangent );
 		lambertNormal = channelNormal[ 1 ];
 	#elif defined( SKIN_NORMAL_MAP )
 		for ( int c = 0; c < 3; c ++ ) channelNormal[ c ] = normalize( mix( detailed, smoothNormal, softening[ c ] ) );
@@ -289,18 +331,19 @@ void main() {
 	float scale = max( scatterScale, 1e-3 );
 	float curvature = curvaturePerMm;
 	#ifdef SKIN_CURVATURE_MAP
-		curvature = skinMap( curvatureMap, skinUv( SKIN_CURVATURE_UV ) ).r / curvatureMinRadiusMm;
+		curvature = texture( curvatureMap, skinUv( SKIN_CURVATURE_UV ) ).r / curvatureMinRadiusMm;
 	#endif
 	vec2 lutRow = skinLutRow( curvature * scale, lutMinRadiusMm, lutSize.y );
 	float intensity = specularIntensity * specularMap;
 
 	// Every light three renders: direction (world), radiance (a white Lambertian surface facing it would
 	// reflect this), visibility from three's shadow maps, whether it casts a shadow.
-	vec3 lightDir[ SKIN_MAX_LIGHTS ];
-	vec3 radiance[ SKIN_MAX_LIGHTS ];
-	float visibility[ SKIN_MAX_LIGHTS ];
-	bool shadowed[ SKIN_MAX_LIGHTS ];
-	int count = 0;
+	vec3 lightDir[ SKIN_LIGHT_SLOTS ];
+	vec3 radiance[ SKIN_LIGHT_SLOTS ];
+	float visibility[ SKIN_LIGHT_SLOTS ];
+	bool shadowed[ SKIN_LIGHT_SLOTS ];
+	// Slots by light type (directional, point, spot), each a constant once three has unrolled its loops:
+	// arrays indexed by constants stay in registers (SwiftShader spills arrays indexed at run time).
 	vec3 viewPosition = - vViewPosition;
 	#if NUM_DIR_LIGHTS > 0
 		DirectionalLight directionalLight;
@@ -308,19 +351,18 @@ void main() {
 		DirectionalLightShadow directionalLightShadow;
 		#endif
 		#pragma unroll_loop_start
-		for ( int i = 0; i < NUM_DIR_LIGHTS; i ++ ) {
+		for ( int i = 0; i < NUM_DIR_LIGHTS; i ++ ) { {
 			directionalLight = directionalLights[ i ];
-			lightDir[ count ] = transformDirectionByInverseViewMatrix( directionalLight.direction, viewMatrix );
-			radiance[ count ] = directionalLight.color * RECIPROCAL_PI;
-			visibility[ count ] = 1.0;
-			shadowed[ count ] = false;
+			lightDir[ i ] = transformDirectionByInverseViewMatrix( directionalLight.direction, viewMatrix );
+			radiance[ i ] = directionalLight.color * RECIPROCAL_PI;
+			visibility[ i ] = 1.0;
+			shadowed[ i ] = false;
 			#if defined( USE_SHADOWMAP ) && ( UNROLLED_LOOP_INDEX < NUM_DIR_LIGHT_SHADOWS )
 			directionalLightShadow = directionalLightShadows[ i ];
-			visibility[ count ] = getShadow( directionalShadowMap[ i ], directionalLightShadow.shadowMapSize, directionalLightShadow.shadowIntensity, directionalLightShadow.shadowBias, directionalLightShadow.shadowRadius, vDirectionalShadowCoord[ i ] );
-			shadowed[ count ] = true;
+			visibility[ i ] = getShadow( directionalShadowMap[ i ], directionalLightShadow.shadowMapSize, directionalLightShadow.shadowIntensity, directionalLightShadow.shadowBias, directionalLightShadow.shadowRadius, vDirectionalShadowCoord[ i ] );
+			shadowed[ i ] = true;
 			#endif
-			count ++;
-		}
+		} }
 		#pragma unroll_loop_end
 	#endif
 	#if NUM_POINT_LIGHTS > 0
@@ -329,21 +371,20 @@ void main() {
 		PointLightShadow pointLightShadow;
 		#endif
 		#pragma unroll_loop_start
-		for ( int i = 0; i < NUM_POINT_LIGHTS; i ++ ) {
+		for ( int i = 0; i < NUM_POINT_LIGHTS; i ++ ) { {
 			pointLight = pointLights[ i ];
 			vec3 toLight = pointLight.position - viewPosition;
 			float d2 = max( dot( toLight, toLight ), 1e-8 );
-			lightDir[ count ] = transformDirectionByInverseViewMatrix( toLight, viewMatrix );
-			radiance[ count ] = pointLight.color * RECIPROCAL_PI / d2;
-			visibility[ count ] = 1.0;
-			shadowed[ count ] = false;
+			lightDir[ NUM_DIR_LIGHTS + UNROLLED_LOOP_INDEX ] = transformDirectionByInverseViewMatrix( toLight, viewMatrix );
+			radiance[ NUM_DIR_LIGHTS + UNROLLED_LOOP_INDEX ] = pointLight.color * RECIPROCAL_PI / d2;
+			visibility[ NUM_DIR_LIGHTS + UNROLLED_LOOP_INDEX ] = 1.0;
+			shadowed[ NUM_DIR_LIGHTS + UNROLLED_LOOP_INDEX ] = false;
 			#if defined( USE_SHADOWMAP ) && ( UNROLLED_LOOP_INDEX < NUM_POINT_LIGHT_SHADOWS )
 			pointLightShadow = pointLightShadows[ i ];
-			visibility[ count ] = getPointShadow( pointShadowMap[ i ], pointLightShadow.shadowMapSize, pointLightShadow.shadowIntensity, pointLightShadow.shadowBias, pointLightShadow.shadowRadius, vPointShadowCoord[ i ], pointLightShadow.shadowCameraNear, pointLightShadow.shadowCameraFar );
-			shadowed[ count ] = true;
+			visibility[ NUM_DIR_LIGHTS + UNROLLED_LOOP_INDEX ] = getPointShadow( pointShadowMap[ i ], pointLightShadow.shadowMapSize, pointLightShadow.shadowIntensity, pointLightShadow.shadowBias, pointLightShadow.shadowRadius, vPointShadowCoord[ i ], pointLightShadow.shadowCameraNear, pointLightShadow.shadowCameraFar );
+			shadowed[ NUM_DIR_LIGHTS + UNROLLED_LOOP_INDEX ] = true;
 			#endif
-			count ++;
-		}
+		} }
 		#pragma unroll_loop_end
 	#endif
 	#if NUM_SPOT_LIGHTS > 0
@@ -352,24 +393,23 @@ void main() {
 		SpotLightShadow spotLightShadow;
 		#endif
 		#pragma unroll_loop_start
-		for ( int i = 0; i < NUM_SPOT_LIGHTS; i ++ ) {
+		for ( int i = 0; i < NUM_SPOT_LIGHTS; i ++ ) { {
 			spotLight = spotLights[ i ];
 			vec3 toLight = spotLight.position - viewPosition;
 			float d2 = max( dot( toLight, toLight ), 1e-8 );
 			vec3 l = normalize( toLight );
 			// Blender's blend: smoothstep over (cos(size/2), cos(size/2) + (1 - cos(size/2)) blend) (blenderSpot).
 			float cone = smoothstep( spotLight.coneCos, spotLight.penumbraCos, dot( l, spotLight.direction ) );
-			lightDir[ count ] = transformDirectionByInverseViewMatrix( toLight, viewMatrix );
-			radiance[ count ] = spotLight.color * RECIPROCAL_PI * cone / d2;
-			visibility[ count ] = 1.0;
-			shadowed[ count ] = false;
+			lightDir[ NUM_DIR_LIGHTS + NUM_POINT_LIGHTS + UNROLLED_LOOP_INDEX ] = transformDirectionByInverseViewMatrix( toLight, viewMatrix );
+			radiance[ NUM_DIR_LIGHTS + NUM_POINT_LIGHTS + UNROLLED_LOOP_INDEX ] = spotLight.color * RECIPROCAL_PI * cone / d2;
+			visibility[ NUM_DIR_LIGHTS + NUM_POINT_LIGHTS + UNROLLED_LOOP_INDEX ] = 1.0;
+			shadowed[ NUM_DIR_LIGHTS + NUM_POINT_LIGHTS + UNROLLED_LOOP_INDEX ] = false;
 			#if defined( USE_SHADOWMAP ) && ( UNROLLED_LOOP_INDEX < NUM_SPOT_LIGHT_SHADOWS )
 			spotLightShadow = spotLightShadows[ i ];
-			visibility[ count ] = getShadow( spotShadowMap[ i ], spotLightShadow.shadowMapSize, spotLightShadow.shadowIntensity, spotLightShadow.shadowBias, spotLightShadow.shadowRadius, vSpotLightCoord[ i ] );
-			shadowed[ count ] = true;
+			visibility[ NUM_DIR_LIGHTS + NUM_POINT_LIGHTS + UNROLLED_LOOP_INDEX ] = getShadow( spotShadowMap[ i ], spotLightShadow.shadowMapSize, spotLightShadow.shadowIntensity, spotLightShadow.shadowBias, spotLightShadow.shadowRadius, vSpotLightCoord[ i ] );
+			shadowed[ NUM_DIR_LIGHTS + NUM_POINT_LIGHTS + UNROLLED_LOOP_INDEX ] = true;
 			#endif
-			count ++;
-		}
+		} }
 		#pragma unroll_loop_end
 	#endif
 
@@ -382,9 +422,9 @@ void main() {
 	#endif
 	#if ( NUM_HEMI_LIGHTS > 0 )
 		#pragma unroll_loop_start
-		for ( int i = 0; i < NUM_HEMI_LIGHTS; i ++ ) {
+		for ( int i = 0; i < NUM_HEMI_LIGHTS; i ++ ) { {
 			worldIrradiance += getHemisphereLightIrradiance( hemisphereLights[ i ], lambertView );
-		}
+		} }
 		#pragma unroll_loop_end
 	#endif
 	vec3 world = worldIrradiance * RECIPROCAL_PI;
@@ -394,22 +434,23 @@ void main() {
 	vec3 lambertLight = world;
 	float measured = 0.0, expected = 0.0;
 	bool anyShadowed = false;
-	for ( int i = 0; i < SKIN_MAX_LIGHTS; i ++ ) {
-		if ( i >= count ) break;
+	#pragma unroll_loop_start
+	for ( int i = 0; i < SKIN_LIGHT_COUNT; i ++ ) { {
 		lightDir[ i ] = normalize( lightDir[ i ] );
 		float lambert = max( dot( lambertNormal, lightDir[ i ] ), 0.0 );
 		lambertLight += visibility[ i ] * radiance[ i ] * lambert;
 		float term = average( radiance[ i ] ) * lambert;
 		if ( shadowed[ i ] ) { expected += term; anyShadowed = true; } else { measured -= term; }
-	}
+	} }
+	#pragma unroll_loop_end
 	measured += average( lambertLight );
 	float estimate = anyShadowed ? ( expected != 0.0 ? clamp( measured / expected, 0.0, 1.0 ) : 0.0 ) : 1.0;
 
 	vec3 diffuseLight = lambertLight;
 	vec3 specular = vec3( 0.0 );
 	bool physical = ! wrapModel && SKIN_PHYSICAL == 1;
-	for ( int i = 0; i < SKIN_MAX_LIGHTS; i ++ ) {
-		if ( i >= count ) break;
+	#pragma unroll_loop_start
+	for ( int i = 0; i < SKIN_LIGHT_COUNT; i ++ ) { {
 		vec3 l = lightDir[ i ];
 		vec3 d;
 		float spec;
@@ -422,10 +463,10 @@ void main() {
 			spec = wrapped > 0.0 ? pow( max( dot( detailed, normalize( view + l ) ), 0.0 ), 40.0 ) : 0.0;
 			specColor = PAPER_SPECULAR * intensity;
 		} else {
-			for ( int c = 0; c < 3; c ++ ) {
-				float ndotl = dot( channelNormal[ c ], l );
-				d[ c ] = debugBreak == 1 ? clamp( ndotl, 0.0, 1.0 ) : skinLutTaps( lut, lutSize, ndotl, lutRow )[ c ];
-			}
+			// One LUT lookup a channel, each at its own normal's N.L (written out: no array indexed in a loop).
+			vec3 ndotl = vec3( dot( channelNormal[ 0 ], l ), dot( channelNormal[ 1 ], l ), dot( channelNormal[ 2 ], l ) );
+			d = debugBreak == 1 ? clamp( ndotl, 0.0, 1.0 ) : vec3( skinLutTaps( lut, lutSize, ndotl.r, lutRow ).r,
+				skinLutTaps( lut, lutSize, ndotl.g, lutRow ).g, skinLutTaps( lut, lutSize, ndotl.b, lutRow ).b );
 			if ( physical ) {
 				spec = skinPhysicalSpecular( detailed, view, l, specularRoughness, lobeSplit, intensity, angularRadius[ i ] );
 				specColor = vec3( 1.0 );
@@ -452,14 +493,13 @@ void main() {
 		#ifdef SKIN_THICKNESS_MAP
 		if ( ! wrapModel ) {
 			// Light through thin parts: no shadow (node_groups/skin_transmission.py).
-			float code = skinMap( thicknessMap, skinUv( SKIN_THICKNESS_UV ) ).r;
-			float mm = thicknessDecode.x == 0.0 ? code
-				: ( code > 0.0 ? - thicknessDecode.y * log( code ) : thicknessDecode.z );
+			float mm = skinThicknessMm( skinMap( thicknessMap, skinUv( SKIN_THICKNESS_UV ) ).r, thicknessDecode );
 			vec3 t = skinTransmittance( mm / scale, variances, weights, gaussianCount );
 			diffuseLight += t * skinBackIrradiance( dot( smoothNormal, l ), ${ TRANSMISSION_WRAP.toFixed( 4 ) } ) * radiance[ i ];
 		}
 		#endif
-	}
+	} }
+	#pragma unroll_loop_end
 	diffuseLight = mix( diffuseLight, ambientColor, ambientAmount );
 	vec3 diffuse = diffuseLight * albedo;
 	if ( physical ) {
@@ -511,6 +551,14 @@ export class SkinMaterial extends THREE.ShaderMaterial {
 			defines: { SKIN_PHYSICAL: physical ? 1 : 0, ...( outputTransform ? { SKIN_OUTPUT_TRANSFORM: '' } : {} ) },
 		} );
 		this.isSkinMaterial = true;
+		// The number of lights as a literal before three unrolls its loops (its own light loops are unrolled by
+		// type; the skin's loops over every light too): the per-light arrays are then indexed by constants.
+		// three's program cache key already holds the light counts.
+		this.onBeforeCompile = ( shader ) => {
+			const lights = shader.numDirLights + shader.numPointLights + shader.numSpotLights;
+			shader.fragmentShader = shader.fragmentShader.replace( /SKIN_LIGHT_COUNT/g, String( lights ) )
+				.replace( /SKIN_LIGHT_SLOTS/g, String( Math.max( lights, 1 ) ) );
+		};
 		// Filtered float maps where the device can (WebGL 2's OES_texture_float_linear); set by useSkinMaterial.
 		this.floatLinear = false;
 		this.type = 'SkinMaterial';
@@ -568,7 +616,8 @@ export class SkinMaterial extends THREE.ShaderMaterial {
 		const order = ( type ) => lights.filter( ( l ) => l[ type ] ).sort( ( a, b ) => ( b.castShadow ? 1 : 0 ) - ( a.castShadow ? 1 : 0 ) );
 		const ordered = [ ...order( 'isDirectionalLight' ), ...order( 'isPointLight' ), ...order( 'isSpotLight' ) ];
 		const radii = this.uniforms.angularRadius.value;
-		ordered.slice( 0, 8 ).forEach( ( light, i ) => {
+		while ( radii.length < ordered.length ) radii.push( 0.5 * DEFAULT_SUN_ANGLE );
+		ordered.forEach( ( light, i ) => {
 			if ( light.isDirectionalLight ) radii[ i ] = light.userData.angularRadius ?? 0.5 * DEFAULT_SUN_ANGLE;
 			else {
 				const distance = Math.max( light.getWorldPosition( new THREE.Vector3() ).distanceTo( sphere.center ), 1e-6 );
@@ -603,6 +652,7 @@ export class SkinMaterial extends THREE.ShaderMaterial {
 		const load = options.loadTexture ?? loadDataTexture;
 		const material = new SkinMaterial( { physical: extras.specular_model !== 'PAPER', outputTransform: !! options.outputTransform } );
 		material.name = definition.name || 'skin';
+		material.userData.loaderMaterial = standard; // the loader's own PBR material (the cost benchmark's baseline)
 		material.exportedModel = extras.model === 'WRAP' ? 'WRAP' : 'PRE_INTEGRATED';
 		const uniforms = material.uniforms;
 		const defines = material.defines;
@@ -611,13 +661,15 @@ export class SkinMaterial extends THREE.ShaderMaterial {
 
 		// The PBR part the loader read: albedo (factor and texture) and the user's normal map.
 		const pbr = definition.pbrMetallicRoughness || {};
-		if ( pbr.baseColorFactor ) uniforms.albedoColor.value.set( ...pbr.baseColorFactor.slice( 0, 3 ) );
+		// The albedo is the PBR part's (texture x factor, the factor 1 when absent), never the extras' Albedo
+		// control: that is the group's unlinked default, which a texture linked in Blender overrides.
+		uniforms.albedoColor.value.set( ...( pbr.baseColorFactor || [ 1, 1, 1 ] ).slice( 0, 3 ) );
 		if ( standard.map ) defineTexture( defines, uniforms, 'albedoMap', 'SKIN_ALBEDO_MAP', standard.map, pbr.baseColorTexture?.texCoord );
 		if ( standard.normalMap ) defineTexture( defines, uniforms, 'normalMap', 'SKIN_NORMAL_MAP', standard.normalMap, definition.normalTexture?.texCoord );
 
-		const fetch = async ( section, uri, table ) => {
+		const fetch = async ( section, uri, table, mipmapped = false ) => {
 			try {
-				return await load( new URL( uri, new URL( baseUrl, location.href ) ).href, { table } );
+				return await load( new URL( uri, new URL( baseUrl, location.href ) ).href, { table, mipmapped } );
 			} catch ( error ) {
 				material.notes.push( `missing sidecar ${uri} (${section}): ${error.message}` );
 				return null;
@@ -627,7 +679,7 @@ export class SkinMaterial extends THREE.ShaderMaterial {
 		const curvature = extras.curvature || {};
 		if ( curvature.constant_per_mm !== undefined ) uniforms.curvaturePerMm.value = curvature.constant_per_mm;
 		if ( curvature.uri && ( curvature.material_uses ?? 'texture' ) === 'texture' ) {
-			jobs.push( fetch( 'curvature', curvature.uri, false ).then( ( texture ) => {
+			jobs.push( fetch( 'curvature', curvature.uri, false, true ).then( ( texture ) => {
 				if ( ! texture ) { material.notes.push( `curvature: the constant ${uniforms.curvaturePerMm.value} /mm instead` ); return; }
 				uniforms.curvatureMinRadiusMm.value = curvature.min_radius_mm ?? 1.0;
 				defineTexture( defines, uniforms, 'curvatureMap', 'SKIN_CURVATURE_MAP', texture, curvature.texCoord );
@@ -635,7 +687,7 @@ export class SkinMaterial extends THREE.ShaderMaterial {
 		}
 		const softened = extras.softened_normals;
 		if ( softened && softened.red && softened.green && softened.blue ) {
-			jobs.push( Promise.all( [ 'red', 'green', 'blue' ].map( ( c ) => fetch( 'softened_normals', softened[ c ], false ) ) )
+			jobs.push( Promise.all( [ 'red', 'green', 'blue' ].map( ( c ) => fetch( 'softened_normals', softened[ c ], false, true ) ) )
 				.then( ( [ r, g, b ] ) => {
 					if ( ! ( r && g && b ) ) { material.notes.push( 'softened normals: blended from the normal map by the Softening controls instead' ); return; }
 					uniforms.softenedRed.value = r; uniforms.softenedGreen.value = g; uniforms.softenedBlue.value = b;
@@ -668,7 +720,9 @@ export class SkinMaterial extends THREE.ShaderMaterial {
 		const thickness = version >= 2 ? extras.thickness : null;
 		const profile = extras.profile;
 		if ( thickness && thickness.uri ) {
-			if ( ! profile || ! profile.variances_mm2 ) {
+			if ( thickness.material_uses === 'none' ) {
+				// The EEVEE material does not simulate transmission (its plan turned it off): neither does this.
+			} else if ( ! profile || ! profile.variances_mm2 ) {
 				material.notes.push( 'thickness: no profile in the extras, transmission off' );
 			} else {
 				jobs.push( fetch( 'thickness', thickness.uri, false ).then( ( texture ) => {
