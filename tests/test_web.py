@@ -29,6 +29,7 @@ from conftest import missing
 
 from evaluation import web_compare
 from evaluation.web_compare import LEVEL, frame as _frame, stats as _stats
+from skin_shading.core.profile import DEON_SKIN
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -188,8 +189,6 @@ def test_glsl_lut_matches_numpy(served, answers):
 
 
 def _twin_inputs():
-    from skin_shading.core.profile import DEON_SKIN
-
     rng = np.random.default_rng(5)
     n = 400
     cos_v, cos_l = rng.uniform(0.05, 1.0, n), rng.uniform(0.05, 1.0, n)
@@ -200,20 +199,27 @@ def _twin_inputs():
     spec_in = np.concatenate([light, roughness[:, None].astype(np.float32)], -1)
     spec_extra = np.concatenate([view, np.zeros((n, 1), np.float32)], -1)
     wrap_in = np.stack([rng.uniform(-1, 1, n), rng.uniform(0, 1, n), rng.uniform(0, 1, n), np.zeros(n)], -1).astype(np.float32)
+    # (code, albedo rgb) and the Scatter Scale: codes of 0-12 mm and a few of no hit, albedos beyond the
+    # model's fitted 0.5-0.9 both ways (clamped), Scatter Scales 0.5-3.
     thick_in = np.zeros((n, 4), dtype=np.float32)
-    thick_in[:, 0] = rng.uniform(0.0, 12.0, n)
-    variances = [float(v) for v in DEON_SKIN.variance_array]
-    weights = [[float(w) for w in row] for row in DEON_SKIN.weight_array]
-    return spec_in, spec_extra, wrap_in, thick_in, variances, weights
+    thick_in[:, 0] = np.exp(-rng.uniform(0.0, 12.0, n) / 4.0)
+    thick_in[::17, 0] = 0.0
+    thick_in[:, 1:] = rng.uniform(0.3, 1.0, (n, 3))
+    thick_extra = np.zeros((n, 4), dtype=np.float32)
+    thick_extra[:, 0] = rng.uniform(0.5, 3.0, n)
+    return spec_in, spec_extra, wrap_in, thick_in, thick_extra
 
 
 def _twin_jobs():
-    spec_in, spec_extra, wrap_in, thick_in, variances, weights = _twin_inputs()
+    from skin_shading.blender.gltf import transmission_extras
+
+    spec_in, spec_extra, wrap_in, thick_in, thick_extra = _twin_inputs()
     return [{"call": "probe", "args": {"mode": "specular", "values": spec_in.ravel().tolist(),
                                        "extra": spec_extra.ravel().tolist()}},
             {"call": "probe", "args": {"mode": "wrap", "values": wrap_in.ravel().tolist()}},
             {"call": "probe", "args": {"mode": "transmittance", "values": thick_in.ravel().tolist(),
-                                       "variances": variances, "weights": weights}}]
+                                       "extra": thick_extra.ravel().tolist(), "transmission": transmission_extras(),
+                                       "meanDistanceMm": [float(m) for m in DEON_SKIN.mean_distance_mm()]}}]
 
 
 def test_glsl_specular_wrap_and_transmittance_match_numpy(answers):
@@ -222,14 +228,16 @@ def test_glsl_specular_wrap_and_transmittance_match_numpy(answers):
     at sample points, float32 against float64.  GGX's denominator N.H^2 (a^2 - 1) + 1 falls to a^2 at the
     peak, so float32's rounding of N.H^2 (6e-8) is amplified by 1 / a^2 and squared: at roughness >= 0.2
     (a^2 >= 1.6e-3; skin's lobes are at 0.34 and up) that is <= 2 x 6e-8 / 1.6e-3 = 7.5e-5 relative,
-    2e-4 allowed; the other functions are a few float32 ulps (1e-5 allowed would do, one bound is kept).
+    2e-4 allowed; wrap is a few float32 ulps; the transmittance's pow(c, y) = exp2(y log2 c) carries
+    log2's error times |y| (here up to ~80: 12 mm over blue's 0.3 mm diffusion length at Scatter Scale
+    0.5), which SwiftShader keeps at 1.6e-4 relative (measured), inside the same bound.
 
     The light and view directions are made here in float64 and given to the page rounded to float32:
     built in GLSL from angles, SwiftShader's cos and sin (1.9e-4 absolute off, measured) moved the half
     vector enough for Schlick's (1 - V.H)^5 at V.H 0.15 to differ by 3.1e-3 relative from numpy."""
     from skin_shading.core import shading, transmission
 
-    spec_in, spec_extra, wrap_in, thick_in, _, _ = _twin_inputs()
+    spec_in, spec_extra, wrap_in, thick_in, thick_extra = _twin_inputs()
     n = len(spec_in)
     spec, wrap, thick = (_floats(r["values"], (n, 4)) for r in answers["twins"])
     v, l_dir, rough = (spec_extra[:, :3].astype(np.float64), spec_in[:, :3].astype(np.float64),
@@ -244,7 +252,9 @@ def test_glsl_specular_wrap_and_transmittance_match_numpy(answers):
         parts = shading.wrap_lighting((0, 0, 1), (np.sqrt(1 - w[i, 0] ** 2), 0, w[i, 0]), (0, 0, 1), wrap=w[i, 1],
                                       scatter_width=w[i, 2])
         want_wrap.append(parts["diffuse"] + parts["scatter"] * np.array([0.15, 0.0, 0.0]))
-    want_thick = transmission.transmittance(thick_in[:, 0].astype(np.float64))
+    t_in, t_scale = thick_in.astype(np.float64), thick_extra[:, 0].astype(np.float64)
+    want_thick = np.array([transmission.transmittance_from_code(t_in[i, 0], albedo=t_in[i, 1:], scale=t_scale[i])
+                           for i in range(n)])
     for name, got, want, inputs in (
             ("per-light specular", spec[:, 0], want_spec, np.concatenate([spec_in, spec_extra[:, :3]], -1)),
             ("world specular", spec[:, 1], want_world, spec_in), ("wrap", wrap[:, :3], np.array(want_wrap), wrap_in),
@@ -308,6 +318,8 @@ def _bad_input_jobs(served):
     """The viewer page on three broken copies of the export (no skin extras, schema 3, two sidecars deleted),
     the check page's frame of the copy without its LUT beside the complete file's wrap-lit frame, and the
     thickness path of two schema 2 copies (one per encoding)."""
+    from skin_shading.blender.gltf import transmission_extras
+
     lut, red = _lut_and_red(served)
 
     def no_extras(material, extras):
@@ -322,6 +334,7 @@ def _bad_input_jobs(served):
     def thickness(file_name, encoding, code_mm):
         def edit(material, extras):
             extras["thickness"] = _thickness_entry(file_name, encoding, code_mm)
+            extras["transmission"] = transmission_extras()  # as the export writes it with a thickness map
         return edit
 
     urls = {"plain": _variant(served, "plain", no_extras), "v3": _variant(served, "v3", version_3),
@@ -413,7 +426,10 @@ def test_schema_2_thickness_is_read_and_decoded_in_both_encodings(bad_input, ser
     designed = None
     for name, encoding_decode in (("thickness_mm", [0.0, 0.0, 100.0]), ("thickness_code", [1.0, 4.0, 100.0])):
         result = bad_input[name]
-        assert result["defined"] and result["gaussians"] == 6, result  # the material reads the map, d'Eon's profile
+        assert result["defined"], result  # the material reads the map
+        # ... with the model the export describes (extras.transmission) and d'Eon's mean distances
+        assert np.allclose(result["meanDistanceMm"], DEON_SKIN.mean_distance_mm(), rtol=1e-6), result
+        assert np.allclose(result["model"][:3], [4.0, 0.5, 0.9]), result["model"]
         assert np.allclose(result["decode"], encoding_decode), result["decode"]
         assert not [n for n in result["notes"] if "thickness" in n], result["notes"]
         got = _floats(result["values"], (side * side, 4)).astype(np.float64)
@@ -426,7 +442,7 @@ def test_schema_2_thickness_is_read_and_decoded_in_both_encodings(bad_input, ser
                 want_mm = np.where(texels > 0.0, -4.0 * np.log(np.maximum(texels, 1e-30)), 100.0)
             allowed = 1e-5
         mm_error = float(np.abs(got[:, 3] - want_mm).max())
-        want_t = transmission.transmittance(want_mm)
+        want_t = transmission.transmittance(want_mm)  # at the model's default albedo, 0.8, as the probe
         t_error = float((np.abs(got[:, :3] - want_t) / np.maximum(np.abs(want_t), 1e-3)).max())
         print(name, "thickness max |d| mm", mm_error, "transmittance max relative", t_error)
         assert mm_error <= allowed, (name, mm_error)

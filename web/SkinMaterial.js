@@ -280,9 +280,9 @@ uniform vec2 shadowLutSize;
 uniform vec2 shadowLutAxes;
 uniform sampler2D thicknessMap;
 uniform vec3 thicknessDecode;     // (0: mm, 1: exp(-d / code); code mm; no-hit mm)
-uniform float variances[ SKIN_MAX_GAUSSIANS ];
-uniform vec3 weights[ SKIN_MAX_GAUSSIANS ];
-uniform int gaussianCount;
+uniform vec3 meanDistanceMm;       // the profile's mean distance per channel (mm)
+uniform vec4 transmissionModel;   // (code_mm, albedo min, albedo max, unused): extras.transmission
+uniform vec3 transmissionTail[ SKIN_TAIL_TERMS ];
 
 vec2 skinUv( int index ) { return index == 1 ? vUv1 : vUv0; }
 
@@ -493,8 +493,8 @@ void main() {
 		#ifdef SKIN_THICKNESS_MAP
 		if ( ! wrapModel ) {
 			// Light through thin parts: no shadow (node_groups/skin_transmission.py).
-			float mm = skinThicknessMm( skinMap( thicknessMap, skinUv( SKIN_THICKNESS_UV ) ).r, thicknessDecode );
-			vec3 t = skinTransmittance( mm / scale, variances, weights, gaussianCount );
+			float code = skinThicknessCode( skinMap( thicknessMap, skinUv( SKIN_THICKNESS_UV ) ).r, thicknessDecode, transmissionModel.x );
+			vec3 t = skinTransmittance( code, albedo, scale, meanDistanceMm, transmissionModel, transmissionTail );
 			diffuseLight += t * skinBackIrradiance( dot( smoothNormal, l ), ${ TRANSMISSION_WRAP.toFixed( 4 ) } ) * radiance[ i ];
 		}
 		#endif
@@ -522,6 +522,22 @@ function defineTexture( defines, uniforms, name, define, texture, uvIndex ) {
 	defines[ `${define.replace( /_MAP$|_NORMALS$/, '' )}_UV` ] = String( uvIndex | 0 );
 }
 
+// extras.transmission's quartics as SKIN_TAIL_TERMS rows of (m / l, C1, C2), highest power first; null
+// when the extras lack them (an export before the model: transmission off, with a note).
+export function transmissionTailOf( model ) {
+	const p = model && model.polynomials;
+	if ( ! p || ! [ 'inverse_length', 'c1', 'c2' ].every( ( k ) => Array.isArray( p[ k ] ) && p[ k ].length === 5 ) ) return null;
+	return [ 0, 1, 2, 3, 4 ].map( ( i ) => new THREE.Vector3( p.inverse_length[ i ], p.c1[ i ], p.c2[ i ] ) );
+}
+
+// The transmittance model's uniforms from extras.transmission and the profile's mean distance (mm).
+export function setTransmission( uniforms, model, meanDistanceMm ) {
+	transmissionTailOf( model ).forEach( ( row, i ) => uniforms.transmissionTail.value[ i ].copy( row ) );
+	const [ lo, hi ] = model.albedo_range || [ 0.5, 0.9 ];
+	uniforms.transmissionModel.value.set( model.code_mm ?? 4, lo, hi, 0 );
+	uniforms.meanDistanceMm.value.set( ...meanDistanceMm );
+}
+
 // The uniforms of the material with every control at its default.
 function makeUniforms() {
 	return THREE.UniformsUtils.merge( [ THREE.UniformsLib.lights, {
@@ -538,8 +554,8 @@ function makeUniforms() {
 		lutMinRadiusMm: { value: 1.0 }, shadowLut: { value: null }, shadowLutSize: { value: new THREE.Vector2( 2, 2 ) },
 		shadowLutAxes: { value: new THREE.Vector2( 1, 100 ) }, thicknessMap: { value: null },
 		thicknessDecode: { value: new THREE.Vector3( 0, 0, 100 ) },
-		variances: { value: new Array( 8 ).fill( 1.0 ) }, weights: { value: new Array( 8 ).fill( 0 ).map( () => new THREE.Vector3() ) },
-		gaussianCount: { value: 0 },
+		meanDistanceMm: { value: new THREE.Vector3( 1, 1, 1 ) }, transmissionModel: { value: new THREE.Vector4( 4, 0.5, 0.9, 0 ) },
+		transmissionTail: { value: new Array( 5 ).fill( 0 ).map( () => new THREE.Vector3() ) },
 	} ] );
 }
 
@@ -722,18 +738,13 @@ export class SkinMaterial extends THREE.ShaderMaterial {
 		if ( thickness && thickness.uri ) {
 			if ( thickness.material_uses === 'none' ) {
 				// The EEVEE material does not simulate transmission (its plan turned it off): neither does this.
-			} else if ( ! profile || ! profile.variances_mm2 ) {
-				material.notes.push( 'thickness: no profile in the extras, transmission off' );
+			} else if ( ! profile || ! profile.mean_distance_mm || ! transmissionTailOf( extras.transmission ) ) {
+				material.notes.push( 'thickness: no profile or transmission model in the extras, transmission off' );
 			} else {
 				jobs.push( fetch( 'thickness', thickness.uri, false ).then( ( texture ) => {
 					if ( ! texture ) { material.notes.push( 'thickness: transmission off' ); return; }
 					uniforms.thicknessDecode.value.copy( thicknessDecode( thickness ) );
-					const count = Math.min( profile.variances_mm2.length, 8 );
-					for ( let i = 0; i < count; i ++ ) {
-						uniforms.variances.value[ i ] = profile.variances_mm2[ i ];
-						uniforms.weights.value[ i ].set( ...profile.weights_rgb[ i ] );
-					}
-					uniforms.gaussianCount.value = count;
+					setTransmission( uniforms, extras.transmission, profile.mean_distance_mm );
 					defineTexture( defines, uniforms, 'thicknessMap', 'SKIN_THICKNESS_MAP', texture, thickness.texCoord );
 				} ) );
 			}

@@ -117,7 +117,7 @@ window.renderCase = async function ( spec ) {
 // they were off by SwiftShader's approximations (2e-4), which the Fresnel at small V.H amplifies to 3e-3.
 // 'thickness' (u, v) in glTF's uv on the skin material `model`'s own thickness map, decode and profile
 // -> (transmittance rgb, mm): the schema 2 path from the extras to the light through a thin part.
-window.probe = async function ( { mode, values, extra, lutUrl, lutSize, lutMinRadiusMm, variances, weights, model } ) {
+window.probe = async function ( { mode, values, extra, lutUrl, lutSize, lutMinRadiusMm, transmission, meanDistanceMm, model } ) {
 	const count = values.length / 4;
 	const width = Math.min( count, 256 ), height = Math.ceil( count / width );
 	const texture = ( floats ) => {
@@ -134,6 +134,16 @@ window.probe = async function ( { mode, values, extra, lutUrl, lutSize, lutMinRa
 		lut = await loadDataTexture( lutUrl, { table: true } );
 	}
 	let thickness = null, decode = new THREE.Vector3(), scale = 1, report = null;
+	// The transmittance model: the caller's (extras.transmission and the profile's mean distance) or, for
+	// 'thickness', the skin material's own uniforms.
+	let tail = new Array( 5 ).fill( 0 ).map( () => new THREE.Vector3() ), tailModel = new THREE.Vector4( 4, 0.5, 0.9, 0 );
+	let mean = new THREE.Vector3( 1, 1, 1 );
+	if ( transmission ) {
+		const { transmissionTailOf } = await import( './SkinMaterial.js' );
+		tail = transmissionTailOf( transmission );
+		tailModel.set( transmission.code_mm, ...transmission.albedo_range, 0 );
+		mean.set( ...meanDistanceMm );
+	}
 	if ( mode === 'thickness' ) {
 		const { skinMeshes, notes } = await loadSkinScene( model );
 		const skin = skinMeshes[ 0 ].material;
@@ -141,9 +151,11 @@ window.probe = async function ( { mode, values, extra, lutUrl, lutSize, lutMinRa
 		thickness = u.thicknessMap.value;
 		decode = u.thicknessDecode.value;
 		scale = u.scatterScale.value;
-		variances = u.variances.value.slice( 0, u.gaussianCount.value );
-		weights = u.weights.value.slice( 0, u.gaussianCount.value ).map( ( w ) => w.toArray() );
-		report = { notes, decode: decode.toArray(), defined: 'SKIN_THICKNESS_MAP' in skin.defines, gaussians: variances.length };
+		tail = u.transmissionTail.value;
+		tailModel = u.transmissionModel.value;
+		mean = u.meanDistanceMm.value;
+		report = { notes, decode: decode.toArray(), defined: 'SKIN_THICKNESS_MAP' in skin.defines,
+			model: tailModel.toArray(), meanDistanceMm: mean.toArray() };
 		if ( ! thickness ) return { values: null, ...report };
 	}
 	const modes = { lut: 0, specular: 1, wrap: 2, transmittance: 3, thickness: 4 };
@@ -152,15 +164,13 @@ window.probe = async function ( { mode, values, extra, lutUrl, lutSize, lutMinRa
 		uniforms: { inputs: { value: inputs }, extras: { value: extras }, thicknessMap: { value: thickness },
 			thicknessDecode: { value: decode }, scatterScale: { value: scale }, lut: { value: lut }, lutSize: { value: new THREE.Vector2( ...( lutSize || [ 2, 2 ] ) ) },
 			lutMinRadiusMm: { value: lutMinRadiusMm || 1 }, mode: { value: modes[ mode ] },
-			variances: { value: ( variances || [] ).concat( new Array( 8 ).fill( 1 ) ).slice( 0, 8 ) },
-			weights: { value: ( weights || [] ).map( ( w ) => new THREE.Vector3( ...w ) ).concat( new Array( 8 ).fill( 0 ).map( () => new THREE.Vector3() ) ).slice( 0, 8 ) },
-			count: { value: ( variances || [] ).length } },
+			transmissionTail: { value: tail }, transmissionModel: { value: tailModel }, meanDistanceMm: { value: mean } },
 		vertexShader: 'void main() { gl_Position = vec4( position.xy * 2.0, 0.0, 1.0 ); }',
 		fragmentShader: `precision highp float;
 ${SKIN_GLSL_FUNCTIONS}
 uniform sampler2D inputs; uniform sampler2D extras; uniform sampler2D thicknessMap; uniform vec3 thicknessDecode;
 uniform float scatterScale; uniform sampler2D lut; uniform vec2 lutSize; uniform float lutMinRadiusMm; uniform int mode;
-uniform float variances[ SKIN_MAX_GAUSSIANS ]; uniform vec3 weights[ SKIN_MAX_GAUSSIANS ]; uniform int count;
+uniform vec3 transmissionTail[ SKIN_TAIL_TERMS ]; uniform vec4 transmissionModel; uniform vec3 meanDistanceMm;
 out vec4 result;
 void main() {
 	vec4 x = texelFetch( inputs, ivec2( gl_FragCoord.xy ), 0 );
@@ -174,11 +184,14 @@ void main() {
 	} else if ( mode == 2 ) {
 		value = skinWrapDiffuse( x.x, x.y, x.z, vec3( 0.15, 0.0, 0.0 ) );
 	} else if ( mode == 3 ) {
-		value = skinTransmittance( x.x, variances, weights, count );
+		// x = (code, albedo rgb), e.x the Scatter Scale.
+		value = skinTransmittance( x.x, x.yzw, e.x, meanDistanceMm, transmissionModel, transmissionTail );
 	} else {
 		// As the material's fragment shader reads it (SkinMaterial.js, SKIN_THICKNESS_MAP).
 		float mm = skinThicknessMm( skinMap( thicknessMap, x.xy ).r, thicknessDecode );
-		result = vec4( skinTransmittance( mm / scatterScale, variances, weights, count ), mm );
+		// At albedo 0.8 (core.transmission.DEFAULT_ALBEDO) and the material's Scatter Scale.
+		float code = skinThicknessCode( skinMap( thicknessMap, x.xy ).r, thicknessDecode, transmissionModel.x );
+		result = vec4( skinTransmittance( code, vec3( 0.8 ), scatterScale, meanDistanceMm, transmissionModel, transmissionTail ), mm );
 		return;
 	}
 	result = vec4( value, 1.0 );

@@ -130,18 +130,34 @@ float skinPaperSpecular( vec3 n, vec3 v, vec3 l, float shininessMap ) {
 	return pow( nh, 40.0 * 128.0 * shininessMap );
 }
 
-// Light through a thin part (core.transmission): T(d) = sum_i w_i exp(-d^2 / 2 v_i) per channel, times the
-// far side's irradiance saturate((wrap - N.L) / (1 + wrap)).  Up to 8 Gaussians: variances (mm^2) and
-// weights (RGB rows); thickness in mm (already over Scatter Scale).
-#define SKIN_MAX_GAUSSIANS 8
-vec3 skinTransmittance( float thicknessMm, float variances[ SKIN_MAX_GAUSSIANS ], vec3 weights[ SKIN_MAX_GAUSSIANS ], int count ) {
-	float d = max( thicknessMm, 0.0 );
-	vec3 total = vec3( 0.0 );
-	for ( int i = 0; i < SKIN_MAX_GAUSSIANS; i ++ ) {
-		if ( i >= count ) break;
-		total += weights[ i ] * exp( - d * d * 0.5 / variances[ i ] );
+// Light through a thin part (core.transmission.transmittance_from_code): diffusion through a slab with the
+// constants of Cycles' calibrated walk.  From the filtered code c = exp(-d / code_mm), per channel at the
+// pixel's albedo a (clamped to the fitted range): (m / l, C1, C2) = the quartics tail[0] a^4 + ... + tail[4],
+// u = c ^ (code_mm (m / l) / (m k)), T = min(C1 u / (1 - C2 u^2), 1); m the profile's mean distance (mm), k
+// the Scatter Scale.  model = (code_mm, albedo min, albedo max, unused); c <= 0 (no hit) gives 0.
+#define SKIN_TAIL_TERMS 5
+vec3 skinTailConstants( float a, vec3 tail[ SKIN_TAIL_TERMS ] ) {
+	vec3 k = tail[ 0 ];
+	for ( int i = 1; i < SKIN_TAIL_TERMS; i ++ ) k = k * a + tail[ i ];
+	return k;
+}
+vec3 skinTransmittance( float code, vec3 albedo, float scatterScale, vec3 meanMm, vec4 model, vec3 tail[ SKIN_TAIL_TERMS ] ) {
+	if ( code <= 0.0 ) return vec3( 0.0 );
+	vec3 a = clamp( albedo, model.y, model.z );
+	vec3 t;
+	for ( int c = 0; c < 3; c ++ ) {
+		vec3 k = skinTailConstants( a[ c ], tail );
+		float u = pow( min( code, 1.0 ), model.x * k.x / ( meanMm[ c ] * max( scatterScale, 1e-3 ) ) );
+		t[ c ] = min( k.y * u / ( 1.0 - k.z * u * u ), 1.0 );
 	}
-	return total;
+	return t;
+}
+
+// The code c = exp(-d / code_mm) of a thickness-map texel (decode as skinThicknessMm's): a texel in mm is
+// encoded (no hit, d >= decode.z, gives 0) as the EEVEE material encodes a map baked before the code.
+float skinThicknessCode( float texel, vec3 decode, float codeMm ) {
+	if ( decode.x == 0.0 ) return texel >= decode.z ? 0.0 : exp( - max( texel, 0.0 ) / codeMm );
+	return clamp( texel, 0.0, 1.0 );
 }
 
 // The thickness (mm) a thickness-map texel holds (schema 2's encodings): decode = (0: the texel is mm, or
