@@ -36,6 +36,7 @@ from skin_shading.blender import bake, render
 from skin_shading.blender.material import apply_skin_material, plan_for
 
 from . import demo_scene, references
+from .demo_scene import BACK_LIGHT_DIRECTION, HEAD_CLOSE_UPS, CloseUp
 
 LOOKS = ("texture", "wrap", "pre_integrated", "eevee_subsurface", "cycles")
 TITLES = {
@@ -47,23 +48,6 @@ TITLES = {
 }
 
 
-@dataclass(frozen=True)
-class CloseUp:
-    name: str
-    centre: tuple  # object space, Blender units
-    towards_camera: tuple  # unit vector from the centre to the camera
-    width_mm: float
-
-
-#: Close-ups of the scanned head (object space of LeePerrySmith.glb, which faces -Y, up +Z; found from
-#: its vertices: the nose tip at (-0.09, -2.59, 1.10), the left ear's rim at (-1.90, 0.16, 1.51), the
-#: mouth's midline at z = 0.43).  The key light comes from the front left, so the nose's shadow falls
-#: on the right cheek (+X).
-HEAD_CLOSE_UPS = (
-    CloseUp("nose and its shadow", (0.25, -2.3, 0.95), (0.0, -1.0, 0.0), 60.0),
-    CloseUp("ear", (-1.85, 0.25, 1.45), (-0.85, -0.5, 0.15), 64.0),
-    CloseUp("lips", (-0.1, -2.3, 0.43), (0.0, -1.0, 0.0), 52.0),
-)
 #: The head's albedo and normal map are 1024^2: about 0.54 mm a texel on the face (the UV layout's
 #: median texel, measured from the mesh and its UVs).
 HEAD_TEXEL_MM = 0.54
@@ -78,10 +62,6 @@ KEY_SHADOW_RAYS = 4
 #: The skin material's Penumbra Width (mm) for that edge: a smoothstep as wide as EEVEE's 10-90 % penumbra
 #: there over 0.6084 (texture_truth_head.SMOOTHSTEP_10_90).
 KEY_PENUMBRA_MM = 3.4
-#: Direction towards the back light of the back-lit frames: behind the subject (+Y), 15 degrees to its
-#: right, level (the camera looks along +Y: L.V = -0.97).  From there the light reaches the left ear's
-#: back (the head does not block it) and the ear's close-up camera sees the far side of what it lights.
-BACK_LIGHT_DIRECTION = Vector((0.2588, 0.9659, 0.0)).normalized()
 #: The back light's strength (the key light's is 3): a rim light is the brightest light of a back-lit shot;
 #: at 10 (radiance 3.2) a 4 mm ear's red is T(4 mm) 0.033 x 3.2 x E (0.7) x albedo (0.6) = 0.044 linear,
 #: 0.23 in sRGB.

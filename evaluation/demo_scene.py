@@ -14,6 +14,7 @@ scanned head of ../shared/assets when present (or $SKIN_SHADING_ASSETS), else Su
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 import os
 import time
 from pathlib import Path
@@ -26,6 +27,31 @@ from skin_shading.blender import render
 from skin_shading.blender.material import apply_skin_material
 
 from . import references
+
+
+# The demo's close-ups and back light, here so that the studies (transmission_study) and the demo
+# (demo_pipeline) share them without importing each other.
+@dataclass(frozen=True)
+class CloseUp:
+    name: str
+    centre: tuple  # object space, Blender units
+    towards_camera: tuple  # unit vector from the centre to the camera
+    width_mm: float
+
+
+#: Close-ups of the scanned head (object space of LeePerrySmith.glb, which faces -Y, up +Z; found from
+#: its vertices: the nose tip at (-0.09, -2.59, 1.10), the left ear's rim at (-1.90, 0.16, 1.51), the
+#: mouth's midline at z = 0.43).  The key light comes from the front left, so the nose's shadow falls
+#: on the right cheek (+X).
+HEAD_CLOSE_UPS = (
+    CloseUp("nose and its shadow", (0.25, -2.3, 0.95), (0.0, -1.0, 0.0), 60.0),
+    CloseUp("ear", (-1.85, 0.25, 1.45), (-0.85, -0.5, 0.15), 64.0),
+    CloseUp("lips", (-0.1, -2.3, 0.43), (0.0, -1.0, 0.0), 52.0),
+)
+#: Direction towards the back light of the back-lit frames: behind the subject (+Y), 15 degrees to its
+#: right, level (the camera looks along +Y: L.V = -0.97).  From there the light reaches the left ear's
+#: back (the head does not block it) and the ear's close-up camera sees the far side of what it lights.
+BACK_LIGHT_DIRECTION = Vector((0.2588, 0.9659, 0.0)).normalized()
 
 #: The live controls a look does not set (so that one look does not inherit another's).
 LOOK_DEFAULTS = {"Wrap": 0.5, "Scatter Width": 0.3}

@@ -780,18 +780,17 @@ def as_millimetre_bake(obj):
 
 def ear_close_up(folder: Path, *, size: int = 128, bake_size: int = 512, cycles_samples: int = 64,
                  strength: float = 10.0, out: Path | None = None) -> dict:
-    """The demo's back-lit ear close-up (``demo_pipeline.HEAD_CLOSE_UPS``' ear: 64 mm wide, its camera; the
+    """The demo's back-lit ear close-up (``demo_scene.HEAD_CLOSE_UPS``' ear: 64 mm wide, its camera; the
     back light from ``BACK_LIGHT_DIRECTION`` at the demo's strength 10; a 512^2 bake as the demo's), with
     the study's white head and black world so that Cycles compares: EEVEE (1 sample) with the map read as
     the material reads it now (the code, linear), as it read the earlier mm maps (``as_millimetre_bake``:
     mm filtered linearly, then encoded), and the code read Closest (the texels, for where the steps sit),
     each with the transmission forced on; Cycles (base 0.9 / 0.9, radius x 12.38).  Frames (H, W, 4) by
     name, saved as PNGs under ``out`` when given."""
-    from . import demo_pipeline
 
-    close = demo_pipeline.HEAD_CLOSE_UPS[1]
+    close = demo_scene.HEAD_CLOSE_UPS[1]
     scene, head, sun = head_scene(folder, size=size, bake_size=bake_size, albedo=HEAD_ALBEDO)
-    sun.rotation_euler = demo_pipeline.BACK_LIGHT_DIRECTION.to_track_quat("Z", "Y").to_euler()
+    sun.rotation_euler = demo_scene.BACK_LIGHT_DIRECTION.to_track_quat("Z", "Y").to_euler()
     sun.data.energy = strength
     add_camera(scene, head.matrix_world @ Vector(close.centre), close.towards_camera,
                close.width_mm / demo_scene.HEAD_MM_PER_UNIT, name="Ear Close-up")
