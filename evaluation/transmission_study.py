@@ -42,7 +42,7 @@ from mathutils import Vector
 
 from skin_shading.core import transmission as model
 from skin_shading.core.profile import DEON_SKIN
-from skin_shading.core.thickness import decode_thickness, encode_thickness
+from skin_shading.core.thickness import NO_HIT_MM, decode_thickness, encode_thickness
 from skin_shading.blender import bake, render
 from skin_shading.blender.material import apply_skin_material
 
@@ -482,15 +482,15 @@ def plot_goal(rows, path) -> None:
 
 
 def plot_ear(frames, path, *, zoom: int = 3) -> None:
-    """The ear close-ups side by side (sRGB, nearest-neighbour enlarged ``zoom`` times): EEVEE with the map
-    read as mm (before), as the code (after), the code read Closest (the texels), Cycles."""
+    """The ear close-ups side by side (sRGB, nearest-neighbour enlarged ``zoom`` times): EEVEE through the map
+    baked as before and as now (``ear_close_up``), Cycles."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    panels = [("eevee_mm", "EEVEE before: mm read linearly"), ("eevee_code", "EEVEE after: the code read linearly"),
-              ("eevee_code_closest", "the code read Closest (texels)"), ("cycles", "Cycles Random Walk (Skin)")]
+    panels = [("eevee_before", "EEVEE before: mm over the texels, encoded"),
+              ("eevee_after", "EEVEE after: the code spread 1.5 mm"), ("cycles", "Cycles Random Walk (Skin)")]
     panels = [(k, t) for k, t in panels if k in frames]
     figure, axes = plt.subplots(1, len(panels), figsize=(2.6 * len(panels), 2.9), dpi=110)
     for axis, (key, title) in zip(np.atleast_1d(axes), panels):
@@ -778,50 +778,156 @@ def as_millimetre_bake(obj):
     return restore
 
 
+#: A neighbouring pixel pair is a step when the transmitted red changes by more than this share of the
+#: larger of the two.  Why 25 %: light that crosses a part spreads sideways over about the part's
+#: thickness and varies over the red diffusion length l (2.9-7.8 mm), so across a 0.5 mm pixel a smooth
+#: term changes by about 0.5 / l of itself (6-17 %); 25 % is past that at the shortest l.
+STEP_JUMP = 0.25
+#: Pairs count only where the larger value is visible: the term above this (the frame's linear red at the
+#: study's strength 10 sun; 0.02 is about 40/255 in sRGB).
+STEP_VISIBLE = 0.02
+
+
+def step_metric(term, face, uv, covered, bake_size: int) -> dict:
+    """Where the transmitted red ``term`` (H, W) jumps between neighbouring pixels (right and up pairs, both
+    ``covered``, the larger term above STEP_VISIBLE): "steps" the pairs whose change is over STEP_JUMP of the
+    larger, split by what the pair crosses ("face": the two pixels see different triangles, from ``face``,
+    the face index per pixel; "texel": the same triangle but different texels of a ``bake_size`` map, from
+    ``uv``; "inside": neither); and the energy of the change, mean (dt)^2 over pairs that cross a face edge
+    ("face_energy") and a texel line of one face ("texel_energy"), each over the mean inside both: about 1
+    where the term ignores the mesh and the texels, large where its edges follow them."""
+    texel = np.floor(np.asarray(uv)[..., :2] * bake_size).astype(np.int64)
+    out = {"pairs": 0, "steps": 0, "face": 0, "texel": 0, "inside": 0}
+    energy = {"face": [0.0, 0], "texel": [0.0, 0], "inside": [0.0, 0]}
+    for a, b in (((slice(None), slice(None, -1)), (slice(None), slice(1, None))),
+                 ((slice(None, -1), slice(None)), (slice(1, None), slice(None)))):
+        ta, tb = term[a], term[b]
+        top = np.maximum(ta, tb)
+        counted = covered[a] & covered[b] & (top > STEP_VISIBLE)
+        same_face = face[a] == face[b]
+        same_texel = (texel[a] == texel[b]).all(axis=-1)
+        step = counted & (np.abs(ta - tb) > STEP_JUMP * top)
+        out["pairs"] += int(counted.sum())
+        out["steps"] += int(step.sum())
+        change = (ta - tb) ** 2
+        for key, where in (("face", ~same_face), ("texel", same_face & ~same_texel), ("inside", same_face & same_texel)):
+            out[key] += int((step & where).sum())
+            energy[key][0] += float(change[counted & where].sum())
+            energy[key][1] += int((counted & where).sum())
+    inside = energy["inside"][0] / max(energy["inside"][1], 1)
+    for key in ("face", "texel"):
+        out[f"{key}_energy"] = energy[key][0] / max(energy[key][1], 1) / inside if inside > 0 else float("nan")
+    out["step_fraction"] = out["steps"] / max(out["pairs"], 1)
+    return out
+
+
+def _vertex_mm_and_no_hit(obj):
+    """(mm per vertex of ``obj``'s mesh, no hit per vertex): the bake's rays again (``bake.vertex_thickness``)."""
+    arrays = bake.mesh_arrays(obj, bpy.context.evaluated_depsgraph_get(), demo_scene.HEAD_MM_PER_UNIT)
+    if len(arrays.vertices_mm) != len(obj.data.vertices):
+        raise ValueError("the evaluated mesh's vertices are not the object's: no per-vertex read")
+    thick = bake.vertex_thickness(obj, arrays)
+    return thick.mm, ~thick.hit | (thick.mm >= NO_HIT_MM)
+
+
+def _face_and_uv(scene, obj, uv_map) -> tuple:
+    """(face index (H, W) int, the bake's UV (H, W, 2), covered (H, W)) per pixel, from one-sample Emission
+    frames: the face index through a float FACE attribute (exact below 2^24 faces)."""
+    mesh = obj.data
+    attribute = mesh.attributes.new("transmission_study_face", "FLOAT", "FACE")
+    attribute.data.foreach_set("value", np.arange(len(mesh.polygons), dtype=np.float32))
+
+    def face_of(tree):
+        node = tree.nodes.new("ShaderNodeAttribute")
+        node.attribute_type, node.attribute_name = "GEOMETRY", "transmission_study_face"
+        return node.outputs["Fac"]
+
+    def uv_of(tree):
+        node = tree.nodes.new("ShaderNodeUVMap")
+        node.uv_map = uv_map
+        return node.outputs["UV"]
+
+    try:
+        face = _emission_frame(scene, obj, face_of)
+        uv = _emission_frame(scene, obj, uv_of)
+    finally:
+        mesh.attributes.remove(mesh.attributes["transmission_study_face"])
+    return np.rint(face[..., 0]).astype(np.int64), uv[..., :2], face[..., 3] > 0.999
+
+
 def ear_close_up(folder: Path, *, size: int = 128, bake_size: int = 512, cycles_samples: int = 64,
-                 strength: float = 10.0, out: Path | None = None) -> dict:
+                 strength: float = 10.0, out: Path | None = None, cycles: bool = True) -> dict:
     """The demo's back-lit ear close-up (``demo_pipeline.HEAD_CLOSE_UPS``' ear: 64 mm wide, its camera; the
     back light from ``BACK_LIGHT_DIRECTION`` at the demo's strength 10; a 512^2 bake as the demo's), with
-    the study's white head and black world so that Cycles compares: EEVEE (1 sample) with the map read as
-    the material reads it now (the code, linear), as it read the earlier mm maps (``as_millimetre_bake``:
-    mm filtered linearly, then encoded), and the code read Closest (the texels, for where the steps sit),
-    each with the transmission forced on; Cycles (base 0.9 / 0.9, radius x 12.38).  Frames (H, W, 4) by
-    name, saved as PNGs under ``out`` when given."""
+    the study's white head and black world so that Cycles compares: EEVEE (1 sample, the transmission
+    forced on) through the map baked as before (``bake._THICKNESS_TEXELS_FROM_MM``: the per-vertex mm
+    interpolated over the texels, then encoded: "eevee_before") and as now (the per-vertex code spread
+    sideways, then interpolated: "eevee_after"), its transmission forced off ("eevee_off", what the term
+    adds to), and Cycles (base 0.9 / 0.9, radius x 12.38; ``cycles``).  Returns the frames (H, W, 4) by
+    name, and "steps": {frame: :func:`step_metric` of its transmitted red (the frame's red less the off
+    frame's)}; PNGs under ``out`` when given."""
     from . import demo_pipeline
 
     close = demo_pipeline.HEAD_CLOSE_UPS[1]
-    scene, head, sun = head_scene(folder, size=size, bake_size=bake_size, albedo=HEAD_ALBEDO)
-    sun.rotation_euler = demo_pipeline.BACK_LIGHT_DIRECTION.to_track_quat("Z", "Y").to_euler()
-    sun.data.energy = strength
-    add_camera(scene, head.matrix_world @ Vector(close.centre), close.towards_camera,
-               close.width_mm / demo_scene.HEAD_MM_PER_UNIT, name="Ear Close-up")
-    frames = {}
-
-    def eevee(name, interpolation="Linear"):
-        result = apply_skin_material(head, "PRE_INTEGRATED", scene=scene, specular="PAPER",
-                                     overrides={"transmission": True})
-        node = result.material.node_tree.nodes["Skin Thickness"]
-        node.interpolation = interpolation
-        result.material.node_tree.nodes["Skin Material"].inputs["Specular Intensity"].default_value = 0.0
-        frames[name] = render.render_pixels(scene).astype(np.float64)
-
-    eevee("eevee_code")
-    eevee("eevee_code_closest", "Closest")
-    restore = as_millimetre_bake(head)
-    try:
-        eevee("eevee_mm")
-    finally:
-        restore()
-    material = cycles_material("Ear Cycles", demo_scene.HEAD_MM_PER_UNIT, cycles_radius_factor())
-    frames["cycles"], _ = cycles_frame(scene, head, material, cycles_samples)
-    bpy.data.materials.remove(material)
+    frames, steps = {}, {}
+    for state, name in ((True, "eevee_before"), (False, "eevee_after")):
+        kept, bake._THICKNESS_TEXELS_FROM_MM = bake._THICKNESS_TEXELS_FROM_MM, state
+        try:
+            scene, head, sun = head_scene(folder, size=size, bake_size=bake_size, albedo=HEAD_ALBEDO)
+        finally:
+            bake._THICKNESS_TEXELS_FROM_MM = kept
+        sun.rotation_euler = demo_pipeline.BACK_LIGHT_DIRECTION.to_track_quat("Z", "Y").to_euler()
+        sun.data.energy = strength
+        add_camera(scene, head.matrix_world @ Vector(close.centre), close.towards_camera,
+                   close.width_mm / demo_scene.HEAD_MM_PER_UNIT, name="Ear Close-up")
+        variants = ((name, True, None),) + ((("eevee_off", False, None), ("before_closest", True, "Closest"),
+                                             ("before_vertex", True, "VERTEX")) if state else ())
+        for key, forced, read in variants:
+            result = apply_skin_material(head, "PRE_INTEGRATED", scene=scene, specular="PAPER",
+                                         overrides={"transmission": forced})
+            tree = result.material.node_tree
+            tree.nodes["Skin Material"].inputs["Specular Intensity"].default_value = 0.0
+            attribute = None
+            if read == "Closest":  # the read: the texels themselves
+                tree.nodes["Skin Thickness"].interpolation = "Closest"
+            elif read == "VERTEX":  # no texels: the per-vertex code (of the mm, as that bake) interpolated by the GPU
+                codes = encode_thickness(*_vertex_mm_and_no_hit(head))
+                mesh_attribute = head.data.attributes.new("transmission_study_code", "FLOAT", "POINT")
+                mesh_attribute.data.foreach_set("value", codes.astype(np.float32))
+                attribute = tree.nodes.new("ShaderNodeAttribute")
+                attribute.attribute_type, attribute.attribute_name = "GEOMETRY", "transmission_study_code"
+                for link in list(tree.nodes["Skin Thickness"].outputs["Color"].links):
+                    tree.links.new(attribute.outputs["Fac"], link.to_socket)
+            frames[key] = render.render_pixels(scene).astype(np.float64)
+            if attribute is not None:
+                tree.nodes.remove(attribute)
+                head.data.attributes.remove(head.data.attributes["transmission_study_code"])
+                bpy.data.materials.remove(result.material)  # its links are the attribute's no more
+        if state:
+            face, uv, covered = _face_and_uv(scene, head, bake.baked_record(head)["uv_map"])
+    if cycles:
+        material = cycles_material("Ear Cycles", demo_scene.HEAD_MM_PER_UNIT, cycles_radius_factor())
+        frames["cycles"], _ = cycles_frame(scene, head, material, cycles_samples)
+        bpy.data.materials.remove(material)
+    for name in ("eevee_before", "before_closest", "before_vertex", "eevee_after"):
+        term = frames[name][..., 0] - frames["eevee_off"][..., 0]
+        steps[name] = step_metric(term, face, uv, covered, bake_size)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         for name, pixels in frames.items():
             rgba = np.array(pixels, dtype=np.float32)
             rgba[..., 3] = 1.0
             render.save_png(rgba, out / f"ear_closeup_{name}.png")
+    frames["steps"] = steps
     return frames
+
+
+def steps_table(steps: dict) -> str:
+    """:func:`ear_close_up`'s "steps" as a Markdown table."""
+    rows = [[name, str(m["pairs"]), f"{m['steps']} ({m['step_fraction']:.1%})", str(m["face"]), str(m["texel"]),
+             str(m["inside"]), f"{m['face_energy']:.2f}", f"{m['texel_energy']:.2f}"] for name, m in steps.items()]
+    return _table(["frame", "lit pairs", f"steps (> {STEP_JUMP:.0%})", "across a face edge", "across a texel line",
+                   "inside both", "energy at face edges", "energy at texel lines"], rows)
 
 
 # ------------------------------------------------------------------------------------------- the study
@@ -1063,10 +1169,11 @@ def main(argv=None) -> int:
         print("head: back-lit, EEVEE and Cycles")
         head = head_study(folder, size=args.head_size, cycles_samples=max(16, args.cycles_samples // 4),
                           radius_factors=factors, walks=max(args.walks // 10, 2000), out=args.out)
-        print("ear close-up: the map read as mm and as the code, Cycles")
+        print("ear close-up: the map baked as before and now, Cycles")
         frames = ear_close_up(folder, size=args.head_size, bake_size=256 if args.quick else 512,
                               cycles_samples=max(16, args.cycles_samples // 16), out=args.out)
         plot_ear(frames, args.out / "transmission_ear.png")
+        print(steps_table(frames["steps"]))
     else:
         print(f"head: skipped, the scanned head is not at {folder} (set SKIN_SHADING_ASSETS)")
     text = report(slabs, head, args, time.perf_counter() - start, goal=goal)

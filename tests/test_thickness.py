@@ -913,3 +913,71 @@ def test_bench_thickness_bpy_runs(bpy_module, shared_assets):
     # The unsubdivided head is too coarse for the 4 mm seeds: every vertex is cast, as on the exact path.
     assert adaptive["rays"] == adaptive["vertices"] and adaptive["max_error_mm"] == 0.0
     assert adaptive["seconds"] > 0 and adaptive["longest_step_s"] <= adaptive["seconds"] + 1e-9
+
+
+def _stepped_sheet(bpy):
+    """A flat sheet (the front, at y = 0, facing -y; x, z in [-30, 30] mm, 1 unit = 1 mm) in front of two
+    back plates: 2 mm behind it for x < 0 and 20 mm behind it for x > 0.  The front's vertex columns sit
+    at x = -3 and +3 around the step, so one band of triangles 6 mm wide spans thin to thick; its UVs
+    map x and z linearly onto [0.05, 0.95] (the back plates into a corner the test does not read)."""
+    import bmesh
+
+    bm = bmesh.new()
+    xs = (-30.0, -21.0, -12.0, -3.0, 3.0, 12.0, 21.0, 30.0)
+    zs = tuple(-30.0 + 10.0 * k for k in range(7))
+    grid = [[bm.verts.new((x, 0.0, z)) for x in xs] for z in zs]
+    for i in range(len(zs) - 1):
+        for j in range(len(xs) - 1):
+            bm.faces.new((grid[i][j], grid[i][j + 1], grid[i + 1][j + 1], grid[i + 1][j]))  # x then z: normal -y
+    for x0, x1, depth in ((-40.0, 0.0, 2.0), (0.0, 40.0, 20.0)):
+        corners = [bm.verts.new(p) for p in ((x0, depth, -40.0), (x1, depth, -40.0), (x1, depth, 40.0), (x0, depth, 40.0))]
+        bm.faces.new(corners)
+    uv = bm.loops.layers.uv.new("UVMap")
+    for face in bm.faces:
+        for loop in face.loops:
+            x, y, z = loop.vert.co
+            loop[uv].uv = (0.05 + 0.9 * (x + 30.0) / 60.0, 0.05 + 0.9 * (z + 30.0) / 60.0) if y == 0.0 else (
+                0.97 + 0.0002 * x, 0.97 + 0.0002 * z)
+    mesh = bpy.data.meshes.new("Stepped Sheet")
+    bm.to_mesh(mesh)
+    bm.free()
+    obj = bpy.data.objects.new("Stepped Sheet", mesh)
+    bpy.context.scene.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+    return obj
+
+
+def test_a_thin_to_thick_step_fades_over_the_triangles_not_within_a_texel(scene, bpy_module):
+    """The ear close-up's stair-steps (docs/transmission.md, section 3): the baked code across a thin (2 mm)
+    to thick (20 mm) step, along a texel row through the 6 mm band of triangles that spans it.  The light
+    that leaves a point is the far side's transmittance averaged over the spot it spreads to, so the code
+    (which averages as T does) must fall at most linearly over the band: per texel at most
+    (c(2 mm) - c(20 mm)) x texel / 6 mm, texel = 60 mm / (0.9 x 128) = 0.52 mm; the lateral spread
+    (core.thickness.spread_code, a heat flow) can only lower the steepest slope.  Slack 5 %: the
+    texel centres sit anywhere in the band (the slope is constant in it, so only rounding moves it).
+    The bake before the fix interpolated the mm linearly and then encoded: exp(-d / 4 mm) of a linear d
+    falls c(2) x 18 / 4 / (c(2) - c(20)) = 4.6 times steeper at the thin end, all of the light gone
+    within a third of the band: the step the close-up showed, which fails here.  Also: the code keeps
+    both levels away from the step (it reaches 90 % of the thin code and falls below 1.1 x the thick one
+    beyond the band): the spread is 1.5 mm, not the 9 mm to the next vertex."""
+    from skin_shading.blender import bake
+    from skin_shading.core.thickness import encode_thickness
+
+    bpy = bpy_module
+    size = 128
+    obj = _stepped_sheet(bpy)
+    result = bake.bake(obj, _settings(size=size, mm_per_unit=1.0), scene)
+    image = bpy.data.images[result.thickness_image]
+    pixels = np.empty(size * size * 4, dtype=np.float32)
+    image.pixels.foreach_get(pixels)
+    code = pixels.reshape(size, size, 4)[..., 0]
+    row = code[size // 2 + 10]  # z = 2.6 mm: inside the sheet, away from its rim and the vertex rows
+    u = (np.arange(size) + 0.5) / size
+    x = (u - 0.05) / 0.9 * 60.0 - 30.0
+    thin, thick = float(encode_thickness(2.0)), float(encode_thickness(20.0))
+    band = np.abs(x) <= 3.0
+    texel_mm = 60.0 / (0.9 * size)
+    drops = -np.diff(row[(x > -9.0) & (x < 9.0)])
+    assert drops.max() <= 1.05 * (thin - thick) * texel_mm / 6.0, (drops.max(), (thin - thick) * texel_mm / 6.0)
+    assert row[(x > -9.0) & (x < -6.0)].min() >= 0.9 * thin
+    assert row[(x > 6.0) & (x < 9.0)].max() <= 1.1 * thick + 0.05 * (thin - thick) and band.sum() >= 10

@@ -460,8 +460,24 @@ def _bake_layout(obj, arrays: MeshArrays, size, result) -> BakeLayout:
 #: What the thickness map holds (its file's metadata, and the docs).
 THICKNESS_DOC = (
     "thickness code exp(-d / 4 mm) (core.thickness.encode_thickness), d the mm through the mesh from the "
-    "surface along the inward vertex normal to the first surface met (core.thickness.thickness), per vertex "
-    "interpolated over the texels in mm, then encoded; 0 = no hit (the ray left the mesh) or 100 mm or more")
+    "surface along the inward vertex normal to the first surface met (core.thickness.thickness), encoded per "
+    "vertex, spread sideways over 1.5 mm (core.thickness.spread_code) and interpolated over the texels; 0 = no "
+    "hit (the ray left the mesh) or 100 mm or more")
+
+
+#: True: the thickness map as baked before the lateral spread (the mm interpolated over the texels, then
+#: encoded); only for evaluation.transmission_study's before/after frames and the test that tells them apart.
+_THICKNESS_TEXELS_FROM_MM = False
+
+
+def thickness_code_per_vertex(thick, arrays: MeshArrays) -> np.ndarray:
+    """The thickness map's code per vertex of ``arrays``: core.thickness.encode_thickness of ``thick``
+    (0 where the ray left the mesh), spread over the surface by core.thickness.spread_code
+    (LATERAL_SPREAD_MM, in the mesh's mm)."""
+    from ..core import thickness as thickness_core
+
+    code = thickness_core.encode_thickness(thick.mm, ~thick.hit | (thick.mm >= thickness_core.NO_HIT_MM))
+    return thickness_core.spread_code(code, arrays.vertices_mm, arrays.triangles)
 
 
 def vertex_thickness(obj, arrays: MeshArrays, adaptive: bool = True):
@@ -789,8 +805,12 @@ def _vertex_texture_steps(obj, arrays: MeshArrays, layout: BakeLayout, settings:
                                                                 len(layout.uv), tangent, bitangent)
     covered_mm, covered_no_hit = [], []
     if thick is not None:
-        per_uv["thickness"] = _per_uv(thick.mm, arrays, layout)
+        per_uv["thickness"] = _per_uv(thick.mm, arrays, layout)  # mm: the statistics
         hit_uv = _per_uv(thick.hit.astype(np.float64), arrays, layout)
+        # The map: the code per vertex (0 where the ray left the mesh), spread sideways as the light that
+        # crosses spreads, then interpolated over the texels.  Not the mm interpolated and then encoded:
+        # T is steep in d, so that put the lit region's edge along the triangles (docs/transmission.md, 3).
+        per_uv["thickness_code"] = _per_uv(thickness_code_per_vertex(thick, arrays), arrays, layout)
     size = (int(settings.size), int(settings.size))
     n_tiles = len(layout.tiles.faces)
     for k, (tile, faces) in enumerate(layout.tiles.faces.items()):
@@ -814,12 +834,15 @@ def _vertex_texture_steps(obj, arrays: MeshArrays, layout: BakeLayout, settings:
                 del texture
         if thick is not None:
             yield fraction, f"thickness texture{where}"
-            texture = np.clip(_texture(per_uv["thickness"], raster, sampled.pop("thickness")), 0.0,
-                              thickness_core.NO_HIT_MM)
-            covered_mm.append(texture[..., 0][raster.mask])
-            # The map holds the code (it filters as T does); no hit and the texels outside every island (0 mm)
-            # are 0, so that no filter footprint brings light in from them.
-            texture = thickness_core.encode_thickness(texture, (texture >= thickness_core.NO_HIT_MM) | (texture <= 0.0))
+            mm = np.clip(_texture(per_uv["thickness"], raster, sampled.pop("thickness")), 0.0, thickness_core.NO_HIT_MM)
+            covered_mm.append(mm[..., 0][raster.mask])
+            # The map holds the code (it filters as T does); no hit and the texels outside every island are 0,
+            # so that no filter footprint brings light in from them.
+            if _THICKNESS_TEXELS_FROM_MM:  # the map before issue 25's item 2 (kept for the study's "before")
+                texture = thickness_core.encode_thickness(mm, (mm >= thickness_core.NO_HIT_MM) | (mm <= 0.0))
+            else:
+                texture = np.clip(_texture(per_uv["thickness_code"], raster, sampled.pop("thickness_code")), 0.0, 1.0)
+            del mm
             yield from _keep(store, "thickness", tile, texture, fraction, f"keeping the thickness texture{where}")
             covered_no_hit.append(sampled.pop("hit")[raster.mask] < 0.5)  # no-hit where the hit weight < 1/2
             del texture

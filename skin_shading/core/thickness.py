@@ -114,6 +114,7 @@ import numpy as np
 from .steps import run as _run
 
 __all__ = [
+    "LATERAL_SPREAD_MM",
     "LOCAL_CONE_DEG",
     "LOCAL_RAYS",
     "NO_HIT_MM",
@@ -126,6 +127,7 @@ __all__ = [
     "encode_thickness",
     "local_thickness",
     "numpy_caster",
+    "spread_code",
     "thickness",
     "thickness_stats",
     "thickness_steps",
@@ -149,6 +151,14 @@ THICKNESS_CODE_MM = 4.0
 THICKNESS_ENCODING = "exp(-d/4mm)"
 #: Texel thresholds (mm) of the statistics' ``fraction_below_mm`` (the plan's thin-part test).
 FRACTION_THRESHOLDS_MM = (3.0, 5.0, 10.0, 20.0, 40.0)
+#: Standard deviation (mm, per surface axis) of the lateral spread the bake gives the per-vertex code before
+#: it is interpolated over the texels (:func:`spread_code`): light that crosses a part d thick leaves the
+#: near face spread over a spot of the order of d (the diffusion Green's function through a slab, d below
+#: the diffusion length), 2-5 mm on an ear, so the exit light is the far side's transmittance averaged
+#: over that spot, never a value per vertex.  1.5 mm: under the thinnest ear's half thickness, so a thin
+#: part keeps its own level, and wider than the scanned head's ear triangles (1.5-2.5 mm), whose
+#: vertex-to-vertex jumps are what the close-up showed (docs/transmission.md, section 3).
+LATERAL_SPREAD_MM = 1.5
 #: Local thickness: half-angle of the cone of rays around the inward normal (degrees), and its ray count.
 LOCAL_CONE_DEG = 45.0
 LOCAL_RAYS = 12
@@ -847,6 +857,67 @@ def encode_thickness(mm, no_hit=None) -> np.ndarray:
     code = np.exp(-np.maximum(d, 0) / d.dtype.type(THICKNESS_CODE_MM))
     gone = (d >= NO_HIT_MM) if no_hit is None else np.asarray(no_hit, dtype=bool)
     return np.where(gone | np.isnan(d), d.dtype.type(0), code)
+
+
+def spread_code(code, vertices_mm, triangles, sigma_mm: float = LATERAL_SPREAD_MM, *,
+                max_steps: int = 400) -> np.ndarray:
+    """Per-vertex thickness codes ``code`` (:func:`encode_thickness`, in [0, 1]) spread over the surface as
+    light that crosses a thin part spreads sideways: the heat equation on the mesh run until a Gaussian of
+    standard deviation ``sigma_mm`` (mm, per surface axis; time t = sigma^2 / 2), explicit steps of
+    the graph Laplacian (Lf)_i = 4 / deg_i * sum_j (f_j - f_i) / l_ij^2 (l_ij the edge in mm: on a regular
+    2-D mesh of spacing h it is the Laplacian to O(h^2)).  ``vertices_mm`` (n, 3) in mm, ``triangles``
+    (m, 3).  The code is spread, not d: it averages as a transmittance does (THICKNESS_CODE_MM).
+
+    Vertices at the same position (split at UV seams or sharp edges) are one node, so the spread crosses
+    seams.  The step dt keeps 95 % of the nodes at dt x their rate <= 1/2; nodes with shorter edges are
+    slowed so that every node stays a convex combination of its neighbours (codes stay in [0, 1]; those
+    nodes spread less, through their neighbours); at most ``max_steps`` steps (the time is always t).  Triangles with a non-finite
+    corner and zero-length edges count for nothing; a vertex with no usable edge keeps its code.  A mesh
+    whose edges are all much longer than sigma (a slab of 30 mm triangles) is left nearly unchanged:
+    the spread is below its resolution.  Returns float64 (n,)."""
+    c = np.asarray(code, dtype=np.float64).reshape(-1).copy()
+    v = np.asarray(vertices_mm, dtype=np.float64).reshape(-1, 3)
+    f = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    if len(c) != len(v):
+        raise ValueError(f"{len(c)} codes for {len(v)} vertices")
+    sigma = float(sigma_mm)
+    if not (sigma > 0.0 and math.isfinite(sigma)) or not f.size or not len(v):
+        return c
+    finite = np.isfinite(v).all(axis=1)
+    # One node per position (to 1e-4 mm): the spread crosses UV seams and split normals.
+    key = np.round(np.where(finite[:, None], v, 0.0) / 1e-4)
+    key[~finite, 0] = -1e12 - np.flatnonzero(~finite)  # each its own node
+    key[~finite, 1:] = 0.0
+    _, node = np.unique(key, axis=0, return_inverse=True)
+    node = node.reshape(-1)
+    n_nodes = int(node.max()) + 1
+    position = np.zeros((n_nodes, 3))
+    position[node] = np.where(finite[:, None], v, 0.0)
+    value = np.bincount(node, c, n_nodes) / np.bincount(node, minlength=n_nodes)
+    fn = node[f]
+    ok_face = finite[f].all(axis=1)
+    a = np.concatenate([fn[ok_face, 0], fn[ok_face, 1], fn[ok_face, 2]])
+    b = np.concatenate([fn[ok_face, 1], fn[ok_face, 2], fn[ok_face, 0]])
+    pair = np.unique(np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1), axis=0)
+    pair = pair[pair[:, 0] != pair[:, 1]]
+    length2 = np.einsum("ij,ij->i", position[pair[:, 0]] - position[pair[:, 1]], position[pair[:, 0]] - position[pair[:, 1]])
+    pair, length2 = pair[length2 > 0], length2[length2 > 0]
+    if not len(pair):
+        return c
+    i, j = np.concatenate([pair[:, 0], pair[:, 1]]), np.concatenate([pair[:, 1], pair[:, 0]])
+    degree = np.bincount(i, minlength=n_nodes)
+    rate = 4.0 / (degree[i] * np.concatenate([length2, length2]))  # (L f)_i = sum rate (f_j - f_i)
+    out_rate = np.bincount(i, rate, n_nodes)
+    total = 0.5 * sigma * sigma  # heat kernel: variance 2t per axis
+    # Steps of dt with dt x out_rate <= 1/2 at 95 % of the nodes; the rest (the shortest edges) are slowed
+    # to 0.9 so that every node stays a convex combination of itself and its neighbours.
+    typical = float(np.percentile(out_rate[out_rate > 0], 95.0))
+    steps = min(max_steps, max(1, math.ceil(2.0 * total * typical)))
+    dt = total / steps
+    speed = dt * np.minimum(1.0, 0.9 / np.maximum(dt * out_rate, 1e-300))
+    for _ in range(steps):
+        value = value + speed * np.bincount(i, rate * (value[j] - value[i]), n_nodes)
+    return np.clip(value[node], 0.0, 1.0)
 
 
 def decode_thickness(code) -> np.ndarray:
