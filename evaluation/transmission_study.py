@@ -20,6 +20,12 @@
    degrees to its left; the ears' mean red in EEVEE with the transmission, forced off, and in
    Cycles (both radii); the forehead's, where the head is thick.  The ear region is defined from the
    baked thickness (``ear_mask``).
+4. **The back-lit ear close-up** (``ear_close_up``, the demo's camera): the map baked as before (mm over
+   the texels, then encoded) and as now (the per-vertex code spread sideways, ``core.thickness.
+   spread_code``), the earlier map read Closest and, without texels, through a vertex attribute; where the
+   transmitted red jumps between neighbouring pixels (``step_metric``: across triangle edges, texel lines
+   or neither), and Cycles beside them (``plot_ear``).  ``walk_lateral_spread``: how far the walk's light
+   travels sideways through a slab (what the spread stands for).
 
 Prints the tables and writes them, as Markdown, to ``DIR/transmission.md`` with the frames as PNGs
 (default ``renders/transmission``).  docs/transmission.md discusses a run.
@@ -350,6 +356,46 @@ def walk_transmission(thickness_mm: float, radius_factor: float = 1.0, *, walks:
     return out / setup.base_color
 
 
+def walk_lateral_spread(thickness_mm: float, radius_factor: float = 1.0, *, walks: int = 100000,
+                        seed: int = 5, profile=DEON_SKIN) -> np.ndarray:
+    """Per channel, the standard deviation (mm, along one surface axis) of where the weight that
+    ``walk_transmission``'s walker carries through the slab leaves the far face, from its entry point: the
+    same walk in 3-D (isotropic scattering, the azimuth uniform), the weight-weighted second moment of the
+    exit's x offset.  What core.thickness.LATERAL_SPREAD_MM stands for (the light through a part is the
+    far side's transmittance averaged over this spot)."""
+    from . import cycles_calibration as calibration
+
+    setup = calibration.recommended()
+    w = float(calibration.chiang_albedo(setup.base_color))
+    mfp = calibration.mean_free_path_factor(setup) * profile.mean_distance_mm() * radius_factor
+    rng = np.random.default_rng(seed)
+    out = np.zeros(3)
+    for channel in range(3):
+        depth = thickness_mm / mfp[channel]
+        mu = calibration.entry_cosines(np.ones(walks), setup, rng)
+        mu = mu[mu > 0]
+        z, x, weight = np.zeros(mu.size), np.zeros(mu.size), np.ones(mu.size)
+        sin_cos = np.sqrt(np.maximum(0.0, 1.0 - mu * mu)) * np.cos(rng.uniform(0, 2 * np.pi, mu.size))
+        total, moment = 0.0, 0.0
+        for _ in range(calibration.MAX_BOUNCES):
+            if z.size == 0:
+                break
+            step = -np.log1p(-rng.random(z.size))
+            # Where the flight crosses the far face, its x there (the flight cut at the face).
+            far = z + mu * step >= depth
+            cut = np.where(far, (depth - z) / np.where(mu > 0, mu, 1.0), step)
+            x_exit = x + sin_cos * cut
+            total += float(weight[far].sum())
+            moment += float((weight[far] * x_exit[far] ** 2).sum())
+            z, x = z + mu * step, x + sin_cos * step
+            keep = (z > 0.0) & ~far
+            z, x, weight = z[keep], x[keep], weight[keep] * w
+            mu = rng.uniform(-1.0, 1.0, z.size)
+            sin_cos = np.sqrt(1.0 - mu * mu) * np.cos(rng.uniform(0, 2 * np.pi, z.size))
+        out[channel] = math.sqrt(moment / total) * mfp[channel] if total > 0 else float("nan")
+    return out
+
+
 def fit_tail(albedos=tuple(0.5 + 0.025 * i for i in range(17)), *, walks: int = 200000, degree: int = 4) -> dict:
     """The model's constants again (``core.transmission.TAIL_FITS``), from ``cycles_calibration``: per
     base colour A, Random Walk (Skin) at IOR 1.4 with the radius mapped (x ``radius_factor_for``, so the
@@ -490,7 +536,7 @@ def plot_ear(frames, path, *, zoom: int = 3) -> None:
     import matplotlib.pyplot as plt
 
     panels = [("eevee_before", "EEVEE before: mm over the texels, encoded"),
-              ("eevee_after", "EEVEE after: the code spread 1.5 mm"), ("cycles", "Cycles Random Walk (Skin)")]
+              ("eevee_after", "EEVEE after: the code spread 2 mm"), ("cycles", "Cycles Random Walk (Skin)")]
     panels = [(k, t) for k, t in panels if k in frames]
     figure, axes = plt.subplots(1, len(panels), figsize=(2.6 * len(panels), 2.9), dpi=110)
     for axis, (key, title) in zip(np.atleast_1d(axes), panels):
@@ -788,16 +834,46 @@ STEP_JUMP = 0.25
 STEP_VISIBLE = 0.02
 
 
-def step_metric(term, face, uv, covered, bake_size: int) -> dict:
+def face_neighbours(obj) -> np.ndarray:
+    """Sorted int64 keys a * F + b (a < b, F faces) of the pairs of ``obj``'s faces that share a corner
+    position (welded to 1e-6 units, so across UV seams): a step between such faces is the surface's own
+    interpolation; between others, an occlusion or a fold the camera sees across."""
+    mesh = obj.data
+    n_faces = len(mesh.polygons)
+    co = np.empty(len(mesh.vertices) * 3)
+    mesh.vertices.foreach_get("co", co)
+    _, welded = np.unique(np.round(co.reshape(-1, 3) / 1e-6), axis=0, return_inverse=True)
+    loops = np.empty(len(mesh.loops), dtype=np.int64)
+    mesh.loops.foreach_get("vertex_index", loops)
+    totals = np.empty(n_faces, dtype=np.int64)
+    mesh.polygons.foreach_get("loop_total", totals)
+    corner_face = np.repeat(np.arange(n_faces), totals)
+    corner_vertex = welded.reshape(-1)[loops]
+    order = np.argsort(corner_vertex, kind="stable")
+    v, f = corner_vertex[order], corner_face[order]
+    keys = []
+    starts = np.flatnonzero(np.append(True, v[1:] != v[:-1]))
+    for a, b in zip(starts, np.append(starts[1:], len(v))):
+        around = np.unique(f[a:b])
+        if len(around) > 1:
+            i, j = np.triu_indices(len(around), 1)
+            keys.append(around[i] * n_faces + around[j])
+    return np.unique(np.concatenate(keys)) if keys else np.zeros(0, dtype=np.int64)
+
+
+def step_metric(term, face, uv, covered, bake_size: int, neighbours=None, n_mesh_faces=None) -> dict:
     """Where the transmitted red ``term`` (H, W) jumps between neighbouring pixels (right and up pairs, both
     ``covered``, the larger term above STEP_VISIBLE): "steps" the pairs whose change is over STEP_JUMP of the
     larger, split by what the pair crosses ("face": the two pixels see different triangles, from ``face``,
     the face index per pixel; "texel": the same triangle but different texels of a ``bake_size`` map, from
-    ``uv``; "inside": neither); and the energy of the change, mean (dt)^2 over pairs that cross a face edge
+    ``uv``; "inside": neither; with ``neighbours`` (:func:`face_neighbours`) "face" is split into "mesh",
+    faces that share a corner, and "occlusion", faces that do not; ``n_mesh_faces``: the F of its keys);
+    and the energy of the change, mean (dt)^2 over pairs that cross a face edge
     ("face_energy") and a texel line of one face ("texel_energy"), each over the mean inside both: about 1
     where the term ignores the mesh and the texels, large where its edges follow them."""
     texel = np.floor(np.asarray(uv)[..., :2] * bake_size).astype(np.int64)
-    out = {"pairs": 0, "steps": 0, "face": 0, "texel": 0, "inside": 0}
+    out = {"pairs": 0, "steps": 0, "face": 0, "texel": 0, "inside": 0, "mesh": 0, "occlusion": 0}
+    n_faces = n_mesh_faces if n_mesh_faces is not None else int(face.max()) + 1
     energy = {"face": [0.0, 0], "texel": [0.0, 0], "inside": [0.0, 0]}
     for a, b in (((slice(None), slice(None, -1)), (slice(None), slice(1, None))),
                  ((slice(None, -1), slice(None)), (slice(1, None), slice(None)))):
@@ -810,19 +886,27 @@ def step_metric(term, face, uv, covered, bake_size: int) -> dict:
         out["pairs"] += int(counted.sum())
         out["steps"] += int(step.sum())
         change = (ta - tb) ** 2
-        for key, where in (("face", ~same_face), ("texel", same_face & ~same_texel), ("inside", same_face & same_texel)):
+        classes = (("face", ~same_face), ("texel", same_face & ~same_texel), ("inside", same_face & same_texel))
+        for key, where in classes:
             out[key] += int((step & where).sum())
             energy[key][0] += float(change[counted & where].sum())
             energy[key][1] += int((counted & where).sum())
+        if neighbours is not None:
+            lo, hi = np.minimum(face[a], face[b]), np.maximum(face[a], face[b])
+            touching = np.isin(lo * n_faces + hi, neighbours)
+            out["mesh"] += int((step & ~same_face & touching).sum())
+            out["occlusion"] += int((step & ~same_face & ~touching).sum())
     inside = energy["inside"][0] / max(energy["inside"][1], 1)
     for key in ("face", "texel"):
-        out[f"{key}_energy"] = energy[key][0] / max(energy[key][1], 1) / inside if inside > 0 else float("nan")
+        mean = energy[key][0] / max(energy[key][1], 1)
+        out[f"{key}_energy"] = mean / inside if inside > 0 else float("nan")
     out["step_fraction"] = out["steps"] / max(out["pairs"], 1)
     return out
 
 
 def _vertex_mm_and_no_hit(obj):
-    """(mm per vertex of ``obj``'s mesh, no hit per vertex): the bake's rays again (``bake.vertex_thickness``)."""
+    """(mm per vertex of ``obj``'s mesh, no hit per vertex): the bake's rays again
+    (``bake.vertex_thickness``)."""
     arrays = bake.mesh_arrays(obj, bpy.context.evaluated_depsgraph_get(), demo_scene.HEAD_MM_PER_UNIT)
     if len(arrays.vertices_mm) != len(obj.data.vertices):
         raise ValueError("the evaluated mesh's vertices are not the object's: no per-vertex read")
@@ -832,27 +916,34 @@ def _vertex_mm_and_no_hit(obj):
 
 def _face_and_uv(scene, obj, uv_map) -> tuple:
     """(face index (H, W) int, the bake's UV (H, W, 2), covered (H, W)) per pixel, from one-sample Emission
-    frames: the face index through a float FACE attribute (exact below 2^24 faces)."""
+    frames: the face index through a FACE attribute (exact below 2^19 faces)."""
     mesh = obj.data
-    attribute = mesh.attributes.new("transmission_study_face", "FLOAT", "FACE")
-    attribute.data.foreach_set("value", np.arange(len(mesh.polygons), dtype=np.float32))
+    # The index as (i mod 256, i div 256, 0): the frames come back as half floats, exact only to 2048.
+    index = np.arange(len(mesh.polygons))
+    attribute = mesh.attributes.new("transmission_study_face", "FLOAT_VECTOR", "FACE")
+    split = np.stack([index % 256, index // 256, 0 * index], axis=1).astype(np.float32)
+    attribute.data.foreach_set("vector", split.ravel())
 
     def face_of(tree):
         node = tree.nodes.new("ShaderNodeAttribute")
         node.attribute_type, node.attribute_name = "GEOMETRY", "transmission_study_face"
-        return node.outputs["Fac"]
+        return node.outputs["Vector"]
 
     def uv_of(tree):
         node = tree.nodes.new("ShaderNodeUVMap")
         node.uv_map = uv_map
         return node.outputs["UV"]
 
+    # No reconstruction filter (EEVEE's 1.5 px would blend the indices of neighbouring faces at their edges).
+    kept, scene.render.filter_size = scene.render.filter_size, 0.0
     try:
         face = _emission_frame(scene, obj, face_of)
         uv = _emission_frame(scene, obj, uv_of)
     finally:
+        scene.render.filter_size = kept
         mesh.attributes.remove(mesh.attributes["transmission_study_face"])
-    return np.rint(face[..., 0]).astype(np.int64), uv[..., :2], face[..., 3] > 0.999
+    face_index = np.rint(face[..., 0]).astype(np.int64) + 256 * np.rint(face[..., 1]).astype(np.int64)
+    return face_index, uv[..., :2], face[..., 3] > 0.999
 
 
 def ear_close_up(folder: Path, *, size: int = 128, bake_size: int = 512, cycles_samples: int = 64,
@@ -890,7 +981,7 @@ def ear_close_up(folder: Path, *, size: int = 128, bake_size: int = 512, cycles_
             attribute = None
             if read == "Closest":  # the read: the texels themselves
                 tree.nodes["Skin Thickness"].interpolation = "Closest"
-            elif read == "VERTEX":  # no texels: the per-vertex code (of the mm, as that bake) interpolated by the GPU
+            elif read == "VERTEX":  # no texels: the per-vertex code (of the mm, as that bake), GPU-interpolated
                 codes = encode_thickness(*_vertex_mm_and_no_hit(head))
                 mesh_attribute = head.data.attributes.new("transmission_study_code", "FLOAT", "POINT")
                 mesh_attribute.data.foreach_set("value", codes.astype(np.float32))
@@ -905,13 +996,14 @@ def ear_close_up(folder: Path, *, size: int = 128, bake_size: int = 512, cycles_
                 bpy.data.materials.remove(result.material)  # its links are the attribute's no more
         if state:
             face, uv, covered = _face_and_uv(scene, head, bake.baked_record(head)["uv_map"])
+            neighbours = face_neighbours(head)
     if cycles:
         material = cycles_material("Ear Cycles", demo_scene.HEAD_MM_PER_UNIT, cycles_radius_factor())
         frames["cycles"], _ = cycles_frame(scene, head, material, cycles_samples)
         bpy.data.materials.remove(material)
     for name in ("eevee_before", "before_closest", "before_vertex", "eevee_after"):
         term = frames[name][..., 0] - frames["eevee_off"][..., 0]
-        steps[name] = step_metric(term, face, uv, covered, bake_size)
+        steps[name] = step_metric(term, face, uv, covered, bake_size, neighbours, len(head.data.polygons))
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         for name, pixels in frames.items():
@@ -924,10 +1016,12 @@ def ear_close_up(folder: Path, *, size: int = 128, bake_size: int = 512, cycles_
 
 def steps_table(steps: dict) -> str:
     """:func:`ear_close_up`'s "steps" as a Markdown table."""
-    rows = [[name, str(m["pairs"]), f"{m['steps']} ({m['step_fraction']:.1%})", str(m["face"]), str(m["texel"]),
-             str(m["inside"]), f"{m['face_energy']:.2f}", f"{m['texel_energy']:.2f}"] for name, m in steps.items()]
-    return _table(["frame", "lit pairs", f"steps (> {STEP_JUMP:.0%})", "across a face edge", "across a texel line",
-                   "inside both", "energy at face edges", "energy at texel lines"], rows)
+    rows = [[name, str(m["pairs"]), f"{m['steps']} ({m['step_fraction']:.1%})",
+             f"{m['mesh']} / {m['occlusion']}", str(m["texel"]), str(m["inside"]), f"{m['face_energy']:.2f}",
+             f"{m['texel_energy']:.2f}"] for name, m in steps.items()]
+    return _table(["frame", "lit pairs", f"steps (> {STEP_JUMP:.0%})",
+                   "across a face edge: joined / occluding", "across a texel line", "inside both",
+                   "energy at face edges", "energy at texel lines"], rows)
 
 
 # ------------------------------------------------------------------------------------------- the study

@@ -959,7 +959,7 @@ def test_a_thin_to_thick_step_fades_over_the_triangles_not_within_a_texel(scene,
     falls c(2) x 18 / 4 / (c(2) - c(20)) = 4.6 times steeper at the thin end, all of the light gone
     within a third of the band: the step the close-up showed, which fails here.  Also: the code keeps
     both levels away from the step (it reaches 90 % of the thin code and falls below 1.1 x the thick one
-    beyond the band): the spread is 1.5 mm, not the 9 mm to the next vertex."""
+    beyond the band): the spread is 2 mm, not the 9 mm to the next vertex."""
     from skin_shading.blender import bake
     from skin_shading.core.thickness import encode_thickness
 
@@ -981,3 +981,55 @@ def test_a_thin_to_thick_step_fades_over_the_triangles_not_within_a_texel(scene,
     assert drops.max() <= 1.05 * (thin - thick) * texel_mm / 6.0, (drops.max(), (thin - thick) * texel_mm / 6.0)
     assert row[(x > -9.0) & (x < -6.0)].min() >= 0.9 * thin
     assert row[(x > 6.0) & (x < 9.0)].max() <= 1.1 * thick + 0.05 * (thin - thick) and band.sum() >= 10
+
+
+def _grid_mesh(n=81, h=0.25, split_column=None):
+    """A flat n x n vertex grid (spacing ``h`` mm, in the x-z plane), each square cut by a diagonal; with
+    ``split_column`` the vertices of that column are doubled and the squares to its right use the copies
+    (a UV seam: same positions, separate vertices)."""
+    x, z = np.meshgrid(np.arange(n) * h, np.arange(n) * h)
+    vertices = np.stack([x.ravel(), np.zeros(n * n), z.ravel()], axis=1)
+    index = np.arange(n * n).reshape(n, n)
+    right = index.copy()
+    if split_column is not None:
+        copies = np.arange(n * n, n * n + n)
+        vertices = np.concatenate([vertices, vertices[index[:, split_column]]])
+        right[:, split_column] = copies
+    triangles = []
+    for i in range(n - 1):
+        for j in range(n - 1):
+            use = right if split_column is not None and j >= split_column else index
+            a, b, c, d = use[i, j], use[i, j + 1], use[i + 1, j], use[i + 1, j + 1]
+            triangles += [(a, b, d), (a, d, c)]
+    return vertices, np.array(triangles), index
+
+
+def test_spread_code_is_a_gaussian_of_the_stated_width_and_crosses_seams():
+    """core.thickness.spread_code is the heat flow to time sigma^2 / 2, whose kernel has variance sigma^2
+    per axis.  A unit code at one vertex of a regular grid (0.25 mm, triangulated) must come out with
+    total 1 and a standard deviation of 1.5 mm along x and along z: on this grid the graph Laplacian's
+    second moment is exact (4 / 6 x (2 h^2 / h^2 + 2 h^2 / 2 h^2) = 2 per unit time and axis), and
+    the grid's edge is 10 mm = 6.7 sigma away (mass beyond it ~1e-11); the sub-steps run in float64
+    (some 35 of them, each super step amplifying round-off by up to 1 / nu = 20: ~1e-13), so 1e-6,
+    also for the mass, which the clip to [0, 1] would raise if the super steps left negative lobes.  Fails with the time taken as sigma^2 (sigma x 1.41) or with a
+    rate that ignores the edge lengths (16 times slower at h = 0.25 mm: sigma 0.43 mm).  The same grid split along a column
+    (doubled vertices, as at a UV seam) must give the same codes there: fails if the spread stops at
+    the seam (a step in the map along every seam)."""
+    from skin_shading.core.thickness import LATERAL_SPREAD_MM, spread_code
+
+    assert LATERAL_SPREAD_MM == 2.0  # the bake default (the spread below is the argument)
+    vertices, triangles, index = _grid_mesh()
+    code = np.zeros(len(vertices))
+    code[index[40, 40]] = 1.0
+    out = spread_code(code, vertices, triangles, 1.5)
+    for axis in (0, 2):  # about the start, 10 mm (the mean by symmetry, checked after)
+        spread = math.sqrt((out * (vertices[:, axis] - 10.0) ** 2).sum() / out.sum())
+        assert spread == pytest.approx(1.5, rel=1e-6), axis
+        assert (out * vertices[:, axis]).sum() == pytest.approx(10.0, abs=1e-6)
+    assert out.sum() == pytest.approx(1.0, abs=1e-6)
+    split_vertices, split_triangles, _ = _grid_mesh(split_column=42)
+    split_code = np.zeros(len(split_vertices))
+    split_code[index[40, 40]] = 1.0
+    split = spread_code(split_code, split_vertices, split_triangles, 1.5)
+    assert np.allclose(split[: len(vertices)], out, atol=1e-9)
+    assert np.allclose(split[len(vertices):], out[index[:, 42]], atol=1e-9)  # the copies read as their twins

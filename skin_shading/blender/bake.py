@@ -461,7 +461,7 @@ def _bake_layout(obj, arrays: MeshArrays, size, result) -> BakeLayout:
 THICKNESS_DOC = (
     "thickness code exp(-d / 4 mm) (core.thickness.encode_thickness), d the mm through the mesh from the "
     "surface along the inward vertex normal to the first surface met (core.thickness.thickness), encoded per "
-    "vertex, spread sideways over 1.5 mm (core.thickness.spread_code) and interpolated over the texels; 0 = no "
+    "vertex, spread sideways over 2 mm (core.thickness.spread_code) and interpolated over the texels; 0 = no "
     "hit (the ray left the mesh) or 100 mm or more")
 
 
@@ -477,7 +477,7 @@ def thickness_code_per_vertex(thick, arrays: MeshArrays) -> np.ndarray:
     from ..core import thickness as thickness_core
 
     code = thickness_core.encode_thickness(thick.mm, ~thick.hit | (thick.mm >= thickness_core.NO_HIT_MM))
-    return thickness_core.spread_code(code, arrays.vertices_mm, arrays.triangles)
+    return thickness_core.spread_code(code, arrays.vertices_mm, arrays.triangles, thickness_core.LATERAL_SPREAD_MM)
 
 
 def vertex_thickness(obj, arrays: MeshArrays, adaptive: bool = True):

@@ -15,6 +15,11 @@ Two quantities, both per vertex and in millimetres:
   r (1 + cos cone_deg) = 2r (1 + cos cone_deg) / 2 (0.854 x 2r at 45 deg): a different number from the
   thickness, by design.  Rays that miss count as :data:`NO_HIT_MM` in the mean.
 
+The map.  The bakes store the code exp(-d / THICKNESS_CODE_MM) (:func:`encode_thickness`), computed per
+vertex and spread over the surface by :func:`spread_code` (LATERAL_SPREAD_MM, 2 mm: light crossing a part
+leaves spread around its entry) before it is interpolated over the texels; one ray per vertex
+interpolated as it is draws the lit region's edge along the triangles.
+
 Units.  ``vertices`` are in any length unit (Blender units in the add-on); ``mm_per_unit``
 converts the distances to mm.  Results are in mm, clamped to ``[0, NO_HIT_MM]``.
 
@@ -152,13 +157,14 @@ THICKNESS_ENCODING = "exp(-d/4mm)"
 #: Texel thresholds (mm) of the statistics' ``fraction_below_mm`` (the plan's thin-part test).
 FRACTION_THRESHOLDS_MM = (3.0, 5.0, 10.0, 20.0, 40.0)
 #: Standard deviation (mm, per surface axis) of the lateral spread the bake gives the per-vertex code before
-#: it is interpolated over the texels (:func:`spread_code`): light that crosses a part d thick leaves the
-#: near face spread over a spot of the order of d (the diffusion Green's function through a slab, d below
-#: the diffusion length), 2-5 mm on an ear, so the exit light is the far side's transmittance averaged
-#: over that spot, never a value per vertex.  1.5 mm: under the thinnest ear's half thickness, so a thin
-#: part keeps its own level, and wider than the scanned head's ear triangles (1.5-2.5 mm), whose
-#: vertex-to-vertex jumps are what the close-up showed (docs/transmission.md, section 3).
-LATERAL_SPREAD_MM = 1.5
+#: it is interpolated over the texels (:func:`spread_code`): light that crosses a part leaves the near face
+#: spread over a spot around where it entered, so the light out of a point is the far side's transmittance
+#: averaged over that spot, never one ray's value.  The calibrated walk in 3-D
+#: (``evaluation.transmission_study.walk_lateral_spread``, base 0.9, radius x 12.38, red) spreads it
+#: 1.35 / 1.97 / 2.5 / 3.3 mm through 2 / 3 / 4 / 6 mm (green and blue 0.6-1.1 mm).  2 mm: the spread
+#: through 3 mm, the thin end of an ear (2.8-5.8 mm on the scanned head), so thicker parts are spread less
+#: than the walk spreads them, never more; one value for the three channels (the map has one).
+LATERAL_SPREAD_MM = 2.0
 #: Local thickness: half-angle of the cone of rays around the inward normal (degrees), and its ray count.
 LOCAL_CONE_DEG = 45.0
 LOCAL_RAYS = 12
@@ -859,22 +865,57 @@ def encode_thickness(mm, no_hit=None) -> np.ndarray:
     return np.where(gone | np.isnan(d), d.dtype.type(0), code)
 
 
-def spread_code(code, vertices_mm, triangles, sigma_mm: float = LATERAL_SPREAD_MM, *,
-                max_steps: int = 400) -> np.ndarray:
+#: Super time-stepping of :func:`spread_code` (Alexiades, Amiez and Gremaud 1996): at most this many
+#: sub-steps a cycle, and the damping nu (larger: more stable against round-off, fewer time a cycle).
+_SPREAD_SUBSTEPS = 12
+_SPREAD_DAMPING = 0.05
+
+
+def _sts_reach(substeps: int, nu: float) -> float:
+    """The time (in explicit steps) that one super step of ``substeps`` sub-steps covers."""
+    root = math.sqrt(nu)
+    a, b = (1.0 + root) ** (2 * substeps), (1.0 - root) ** (2 * substeps)
+    return substeps / (2.0 * root) * (a - b) / (a + b)
+
+
+def _position_nodes(v, finite):
+    """One node per position (to 1e-4 mm; non-finite vertices each their own): (node per vertex, count)."""
+    q = np.round(np.where(finite[:, None], v, 0.0) / 1e-4).astype(np.int64)
+    ranks = [np.unique(q[:, k], return_inverse=True)[1].reshape(-1) for k in range(3)]
+    if len(v) < 2**21:  # three ranks of 21 bits in one int64 key
+        key = (ranks[0] << 42) | (ranks[1] << 21) | ranks[2]
+        key = np.where(finite, key, -1 - np.arange(len(v)))
+        _, node = np.unique(key, return_inverse=True)
+    else:
+        rows = np.stack(ranks, axis=1)
+        rows[~finite] = -1 - np.arange(len(v))[~finite, None]
+        _, node = np.unique(rows, axis=0, return_inverse=True)
+    node = node.reshape(-1)
+    return node, int(node.max()) + 1
+
+
+def spread_code(code, vertices_mm, triangles, sigma_mm: float = LATERAL_SPREAD_MM) -> np.ndarray:
     """Per-vertex thickness codes ``code`` (:func:`encode_thickness`, in [0, 1]) spread over the surface as
-    light that crosses a thin part spreads sideways: the heat equation on the mesh run until a Gaussian of
-    standard deviation ``sigma_mm`` (mm, per surface axis; time t = sigma^2 / 2), explicit steps of
-    the graph Laplacian (Lf)_i = 4 / deg_i * sum_j (f_j - f_i) / l_ij^2 (l_ij the edge in mm: on a regular
-    2-D mesh of spacing h it is the Laplacian to O(h^2)).  ``vertices_mm`` (n, 3) in mm, ``triangles``
-    (m, 3).  The code is spread, not d: it averages as a transmittance does (THICKNESS_CODE_MM).
+    light that crosses a thin part spreads sideways: the heat equation on the mesh to time t = sigma^2 / 2
+    (``sigma_mm``: mm, the standard deviation per surface axis of a point's spread), with the graph
+    Laplacian (Lf)_i = 4 / deg_i * sum_j (f_j - f_i) / l_ij^2 (l_ij the edge in mm: on a regular 2-D mesh
+    of spacing h the Laplacian to O(h^2); its second moment exact on a regular grid, so a point spreads to
+    variance sigma^2 there).  ``vertices_mm`` (n, 3) in mm, ``triangles`` (m, 3).  The code is spread, not
+    d: it averages as a transmittance does (THICKNESS_CODE_MM).
 
     Vertices at the same position (split at UV seams or sharp edges) are one node, so the spread crosses
-    seams.  The step dt keeps 95 % of the nodes at dt x their rate <= 1/2; nodes with shorter edges are
-    slowed so that every node stays a convex combination of its neighbours (codes stay in [0, 1]; those
-    nodes spread less, through their neighbours); at most ``max_steps`` steps (the time is always t).  Triangles with a non-finite
-    corner and zero-length edges count for nothing; a vertex with no usable edge keeps its code.  A mesh
-    whose edges are all much longer than sigma (a slab of 30 mm triangles) is left nearly unchanged:
-    the spread is below its resolution.  Returns float64 (n,)."""
+    seams; each connected part is spread on its own, so a part's codes do not depend on the others in
+    the object (a UDIM tile bakes as its island alone, tests/test_udim.py).  The time is covered by super
+    time-stepping (:data:`_SPREAD_SUBSTEPS` sub-steps a cycle: the cost grows as sigma / h, not
+    (sigma / h)^2 as plain explicit steps; a grid of 850k vertices 0.3 mm apart, sigma 2 mm: 3.3 s on
+    one core, 2026-12-25), each sub-step within the explicit limit of the nodes' rates (Gershgorin), the
+    5 % of nodes with the shortest edges slowed to the others' rate (they spread through their
+    neighbours).  Super steps need not keep every value inside its neighbours' range, so the result is
+    clipped to [0, 1]; at this damping a spike of 1 among 0s and a step from 1 to 0 come back without
+    any value outside it (checked on a 0.25 mm grid, sigma 1.5 and 2 mm).  Triangles with a non-finite
+    corner and zero-length edges count for nothing; a vertex with no usable edge keeps its code; a
+    mesh whose edges are all much longer than sigma (a slab of 30 mm triangles) is left nearly
+    unchanged.  Returns float64 (n,)."""
     c = np.asarray(code, dtype=np.float64).reshape(-1).copy()
     v = np.asarray(vertices_mm, dtype=np.float64).reshape(-1, 3)
     f = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
@@ -884,40 +925,88 @@ def spread_code(code, vertices_mm, triangles, sigma_mm: float = LATERAL_SPREAD_M
     if not (sigma > 0.0 and math.isfinite(sigma)) or not f.size or not len(v):
         return c
     finite = np.isfinite(v).all(axis=1)
-    # One node per position (to 1e-4 mm): the spread crosses UV seams and split normals.
-    key = np.round(np.where(finite[:, None], v, 0.0) / 1e-4)
-    key[~finite, 0] = -1e12 - np.flatnonzero(~finite)  # each its own node
-    key[~finite, 1:] = 0.0
-    _, node = np.unique(key, axis=0, return_inverse=True)
-    node = node.reshape(-1)
-    n_nodes = int(node.max()) + 1
+    node, n_nodes = _position_nodes(v, finite)
     position = np.zeros((n_nodes, 3))
     position[node] = np.where(finite[:, None], v, 0.0)
     value = np.bincount(node, c, n_nodes) / np.bincount(node, minlength=n_nodes)
-    fn = node[f]
-    ok_face = finite[f].all(axis=1)
-    a = np.concatenate([fn[ok_face, 0], fn[ok_face, 1], fn[ok_face, 2]])
-    b = np.concatenate([fn[ok_face, 1], fn[ok_face, 2], fn[ok_face, 0]])
-    pair = np.unique(np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1), axis=0)
-    pair = pair[pair[:, 0] != pair[:, 1]]
-    length2 = np.einsum("ij,ij->i", position[pair[:, 0]] - position[pair[:, 1]], position[pair[:, 0]] - position[pair[:, 1]])
-    pair, length2 = pair[length2 > 0], length2[length2 > 0]
-    if not len(pair):
+    fn = node[f[finite[f].all(axis=1)]]
+    a = np.concatenate([fn[:, 0], fn[:, 1], fn[:, 2]])
+    b = np.concatenate([fn[:, 1], fn[:, 2], fn[:, 0]])
+    key = np.sort(np.minimum(a, b) * n_nodes + np.maximum(a, b))  # each edge once (sorted, not hashed: faster)
+    key = key[np.append(True, key[1:] != key[:-1])]
+    lo, hi = key // n_nodes, key % n_nodes
+    keep = lo != hi
+    lo, hi = lo[keep], hi[keep]
+    length2 = np.einsum("ij,ij->i", position[lo] - position[hi], position[lo] - position[hi])
+    keep = length2 > 0
+    lo, hi, length2 = lo[keep], hi[keep], length2[keep]
+    if not len(lo):
         return c
-    i, j = np.concatenate([pair[:, 0], pair[:, 1]]), np.concatenate([pair[:, 1], pair[:, 0]])
+    # Each connected part on its own (its own time step): a part's map does not depend on what else the
+    # object holds (a UDIM tile bakes as its island alone).
+    component = _components(lo, hi, n_nodes)
+    order = np.argsort(component[lo], kind="stable")
+    lo, hi, length2 = lo[order], hi[order], length2[order]
+    edge_part = component[lo]
+    bounds = np.flatnonzero(np.append(True, edge_part[1:] != edge_part[:-1]))
+    out = value.copy()
+    for first, last in zip(bounds, np.append(bounds[1:], len(lo))):
+        members = np.sort(np.concatenate([lo[first:last], hi[first:last]]))  # sorted, not hashed: faster
+        members = members[np.append(True, members[1:] != members[:-1])]
+        local = np.searchsorted(members, lo[first:last]), np.searchsorted(members, hi[first:last])
+        out[members] = _spread_part(value[members], *local, length2[first:last], 0.5 * sigma * sigma)
+    return np.clip(out[node], 0.0, 1.0)
+
+
+def _components(lo, hi, n_nodes) -> np.ndarray:
+    """The connected component (its smallest node) of every node of the graph with edges ``lo``-``hi``:
+    hooking each edge's larger root under the smaller, then pointer jumping, until nothing changes."""
+    parent = np.arange(n_nodes)
+    while True:
+        a, b = parent[lo], parent[hi]
+        before = parent.copy()
+        np.minimum.at(parent, np.maximum(a, b), np.minimum(a, b))
+        while True:
+            jumped = parent[parent]
+            if np.array_equal(jumped, parent):
+                break
+            parent = jumped
+        if np.array_equal(parent, before):
+            return parent
+
+
+def _spread_part(value, lo, hi, length2, total) -> np.ndarray:
+    """:func:`spread_code`'s heat flow to time ``total`` (mm^2) on one connected part: node values
+    ``value``, edges ``lo``-``hi`` (local indices) of squared lengths ``length2`` (mm^2)."""
+    n_nodes = len(value)
+    # Both directions, sorted by the receiving node: each sub-step is a gather and a reduceat.
+    i, j = np.concatenate([lo, hi]), np.concatenate([hi, lo])
+    order = np.argsort(i, kind="stable")
+    i, j, length2 = i[order], j[order], np.concatenate([length2, length2])[order]
     degree = np.bincount(i, minlength=n_nodes)
-    rate = 4.0 / (degree[i] * np.concatenate([length2, length2]))  # (L f)_i = sum rate (f_j - f_i)
+    rate = 4.0 / (degree[i] * length2)  # (L f)_i = sum_j rate (f_j - f_i)
     out_rate = np.bincount(i, rate, n_nodes)
-    total = 0.5 * sigma * sigma  # heat kernel: variance 2t per axis
-    # Steps of dt with dt x out_rate <= 1/2 at 95 % of the nodes; the rest (the shortest edges) are slowed
-    # to 0.9 so that every node stays a convex combination of itself and its neighbours.
-    typical = float(np.percentile(out_rate[out_rate > 0], 95.0))
-    steps = min(max_steps, max(1, math.ceil(2.0 * total * typical)))
-    dt = total / steps
-    speed = dt * np.minimum(1.0, 0.9 / np.maximum(dt * out_rate, 1e-300))
-    for _ in range(steps):
-        value = value + speed * np.bincount(i, rate * (value[j] - value[i]), n_nodes)
-    return np.clip(value[node], 0.0, 1.0)
+    cap = float(np.percentile(out_rate[out_rate > 0], 95.0))
+    rate = rate * np.minimum(1.0, cap / np.maximum(out_rate, 1e-300))[i]
+    starts = np.flatnonzero(np.append(True, i[1:] != i[:-1]))
+    receiving = i[starts]
+    out_rate = np.zeros(n_nodes)
+    out_rate[receiving] = np.add.reduceat(rate, starts)
+    explicit = 1.0 / cap  # Gershgorin: every eigenvalue of -L within [0, 2 cap]; Euler is stable to 2 / (2 cap)
+    cycles = max(1, math.ceil(total / (explicit * _sts_reach(_SPREAD_SUBSTEPS, _SPREAD_DAMPING))))
+    substeps = next(n for n in range(1, _SPREAD_SUBSTEPS + 1)
+                    if explicit * _sts_reach(n, _SPREAD_DAMPING) >= total / cycles)
+    nu = _SPREAD_DAMPING
+    taus = np.array([1.0 / ((nu - 1.0) * math.cos(math.pi * (2 * k - 1) / (2 * substeps)) + 1.0 + nu)
+                     for k in range(1, substeps + 1)])
+    taus *= (total / cycles) / taus.sum()  # exactly t over the cycles (each cycle within its stable reach)
+    x = value
+    for _ in range(cycles):
+        for tau in taus:
+            flow = np.zeros(n_nodes)
+            flow[receiving] = np.add.reduceat(rate * x[j], starts)
+            x = x + tau * (flow - out_rate * x)
+    return x
 
 
 def decode_thickness(code) -> np.ndarray:
