@@ -913,3 +913,123 @@ def test_bench_thickness_bpy_runs(bpy_module, shared_assets):
     # The unsubdivided head is too coarse for the 4 mm seeds: every vertex is cast, as on the exact path.
     assert adaptive["rays"] == adaptive["vertices"] and adaptive["max_error_mm"] == 0.0
     assert adaptive["seconds"] > 0 and adaptive["longest_step_s"] <= adaptive["seconds"] + 1e-9
+
+
+def _stepped_sheet(bpy):
+    """A flat sheet (the front, at y = 0, facing -y; x, z in [-30, 30] mm, 1 unit = 1 mm) in front of two
+    back plates: 2 mm behind it for x < 0 and 20 mm behind it for x > 0.  The front's vertex columns sit
+    at x = -3 and +3 around the step, so one band of triangles 6 mm wide spans thin to thick; its UVs
+    map x and z linearly onto [0.05, 0.95] (the back plates into a corner the test does not read)."""
+    import bmesh
+
+    bm = bmesh.new()
+    xs = (-30.0, -21.0, -12.0, -3.0, 3.0, 12.0, 21.0, 30.0)
+    zs = tuple(-30.0 + 10.0 * k for k in range(7))
+    grid = [[bm.verts.new((x, 0.0, z)) for x in xs] for z in zs]
+    for i in range(len(zs) - 1):
+        for j in range(len(xs) - 1):
+            bm.faces.new((grid[i][j], grid[i][j + 1], grid[i + 1][j + 1], grid[i + 1][j]))  # x then z: normal -y
+    for x0, x1, depth in ((-40.0, 0.0, 2.0), (0.0, 40.0, 20.0)):
+        corners = [bm.verts.new(p) for p in ((x0, depth, -40.0), (x1, depth, -40.0), (x1, depth, 40.0), (x0, depth, 40.0))]
+        bm.faces.new(corners)
+    uv = bm.loops.layers.uv.new("UVMap")
+    for face in bm.faces:
+        for loop in face.loops:
+            x, y, z = loop.vert.co
+            loop[uv].uv = (0.05 + 0.9 * (x + 30.0) / 60.0, 0.05 + 0.9 * (z + 30.0) / 60.0) if y == 0.0 else (
+                0.97 + 0.0002 * x, 0.97 + 0.0002 * z)
+    mesh = bpy.data.meshes.new("Stepped Sheet")
+    bm.to_mesh(mesh)
+    bm.free()
+    obj = bpy.data.objects.new("Stepped Sheet", mesh)
+    bpy.context.scene.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+    return obj
+
+
+def test_a_thin_to_thick_step_fades_over_the_triangles_not_within_a_texel(scene, bpy_module):
+    """The ear close-up's stair-steps (docs/transmission.md, section 3): the baked code across a thin (2 mm)
+    to thick (20 mm) step, along a texel row through the 6 mm band of triangles that spans it.  The light
+    that leaves a point is the far side's transmittance averaged over the spot it spreads to, so the code
+    (which averages as T does) must fall at most linearly over the band: per texel at most
+    (c(2 mm) - c(20 mm)) x texel / 6 mm, texel = 60 mm / (0.9 x 128) = 0.52 mm; the lateral spread
+    (core.thickness.spread_code, a heat flow) can only lower the steepest slope.  Slack 5 %: the
+    texel centres sit anywhere in the band (the slope is constant in it, so only rounding moves it).
+    The bake before the fix interpolated the mm linearly and then encoded: exp(-d / 4 mm) of a linear d
+    falls c(2) x 18 / 4 / (c(2) - c(20)) = 4.6 times steeper at the thin end, all of the light gone
+    within a third of the band: the step the close-up showed, which fails here.  Also: the code keeps
+    both levels away from the step (it reaches 90 % of the thin code and falls below 1.1 x the thick one
+    beyond the band): the spread is 2 mm, not the 9 mm to the next vertex."""
+    from skin_shading.blender import bake
+    from skin_shading.core.thickness import encode_thickness
+
+    bpy = bpy_module
+    size = 128
+    obj = _stepped_sheet(bpy)
+    result = bake.bake(obj, _settings(size=size, mm_per_unit=1.0), scene)
+    image = bpy.data.images[result.thickness_image]
+    pixels = np.empty(size * size * 4, dtype=np.float32)
+    image.pixels.foreach_get(pixels)
+    code = pixels.reshape(size, size, 4)[..., 0]
+    row = code[size // 2 + 10]  # z = 2.6 mm: inside the sheet, away from its rim and the vertex rows
+    u = (np.arange(size) + 0.5) / size
+    x = (u - 0.05) / 0.9 * 60.0 - 30.0
+    thin, thick = float(encode_thickness(2.0)), float(encode_thickness(20.0))
+    band = np.abs(x) <= 3.0
+    texel_mm = 60.0 / (0.9 * size)
+    drops = -np.diff(row[(x > -9.0) & (x < 9.0)])
+    assert drops.max() <= 1.05 * (thin - thick) * texel_mm / 6.0, (drops.max(), (thin - thick) * texel_mm / 6.0)
+    assert row[(x > -9.0) & (x < -6.0)].min() >= 0.9 * thin
+    assert row[(x > 6.0) & (x < 9.0)].max() <= 1.1 * thick + 0.05 * (thin - thick) and band.sum() >= 10
+
+
+def _grid_mesh(n=81, h=0.25, split_column=None):
+    """A flat n x n vertex grid (spacing ``h`` mm, in the x-z plane), each square cut by a diagonal; with
+    ``split_column`` the vertices of that column are doubled and the squares to its right use the copies
+    (a UV seam: same positions, separate vertices)."""
+    x, z = np.meshgrid(np.arange(n) * h, np.arange(n) * h)
+    vertices = np.stack([x.ravel(), np.zeros(n * n), z.ravel()], axis=1)
+    index = np.arange(n * n).reshape(n, n)
+    right = index.copy()
+    if split_column is not None:
+        copies = np.arange(n * n, n * n + n)
+        vertices = np.concatenate([vertices, vertices[index[:, split_column]]])
+        right[:, split_column] = copies
+    triangles = []
+    for i in range(n - 1):
+        for j in range(n - 1):
+            use = right if split_column is not None and j >= split_column else index
+            a, b, c, d = use[i, j], use[i, j + 1], use[i + 1, j], use[i + 1, j + 1]
+            triangles += [(a, b, d), (a, d, c)]
+    return vertices, np.array(triangles), index
+
+
+def test_spread_code_is_a_gaussian_of_the_stated_width_and_crosses_seams():
+    """core.thickness.spread_code is the heat flow to time sigma^2 / 2, whose kernel has variance sigma^2
+    per axis.  A unit code at one vertex of a regular grid (0.25 mm, triangulated) must come out with
+    total 1 and a standard deviation of 1.5 mm along x and along z: on this grid the graph Laplacian's
+    second moment is exact (4 / 6 x (2 h^2 / h^2 + 2 h^2 / 2 h^2) = 2 per unit time and axis), and
+    the grid's edge is 10 mm = 6.7 sigma away (mass beyond it ~1e-11); the sub-steps run in float64
+    (some 35 of them, each super step amplifying round-off by up to 1 / nu = 20: ~1e-13), so 1e-6,
+    also for the mass, which the clip to [0, 1] would raise if the super steps left negative lobes.  Fails with the time taken as sigma^2 (sigma x 1.41) or with a
+    rate that ignores the edge lengths (16 times slower at h = 0.25 mm: sigma 0.43 mm).  The same grid split along a column
+    (doubled vertices, as at a UV seam) must give the same codes there: fails if the spread stops at
+    the seam (a step in the map along every seam)."""
+    from skin_shading.core.thickness import LATERAL_SPREAD_MM, spread_code
+
+    assert LATERAL_SPREAD_MM == 2.0  # the bake default (the spread below is the argument)
+    vertices, triangles, index = _grid_mesh()
+    code = np.zeros(len(vertices))
+    code[index[40, 40]] = 1.0
+    out = spread_code(code, vertices, triangles, 1.5)
+    for axis in (0, 2):  # about the start, 10 mm (the mean by symmetry, checked after)
+        spread = math.sqrt((out * (vertices[:, axis] - 10.0) ** 2).sum() / out.sum())
+        assert spread == pytest.approx(1.5, rel=1e-6), axis
+        assert (out * vertices[:, axis]).sum() == pytest.approx(10.0, abs=1e-6)
+    assert out.sum() == pytest.approx(1.0, abs=1e-6)
+    split_vertices, split_triangles, _ = _grid_mesh(split_column=42)
+    split_code = np.zeros(len(split_vertices))
+    split_code[index[40, 40]] = 1.0
+    split = spread_code(split_code, split_vertices, split_triangles, 1.5)
+    assert np.allclose(split[: len(vertices)], out, atol=1e-9)
+    assert np.allclose(split[len(vertices):], out[index[:, 42]], atol=1e-9)  # the copies read as their twins
