@@ -1033,3 +1033,32 @@ def test_spread_code_is_a_gaussian_of_the_stated_width_and_crosses_seams():
     split = spread_code(split_code, split_vertices, split_triangles, 1.5)
     assert np.allclose(split[: len(vertices)], out, atol=1e-9)
     assert np.allclose(split[len(vertices):], out[index[:, 42]], atol=1e-9)  # the copies read as their twins
+
+
+def test_a_mesh_above_the_spread_limit_keeps_its_code_unspread_and_says_so(bpy_module, monkeypatch):
+    """Above bake.SPREAD_MAX_TRIANGLES the code is encoded but not spread (spread_code's explicit flow
+    would be one step of tens of seconds), with a note; at or below it the code is spread (fails when the
+    limit is ignored either way, or when the note is dropped)."""
+    from types import SimpleNamespace
+
+    from skin_shading.blender import bake
+    from skin_shading.core import thickness as thickness_core
+
+    n = 12  # a 12 x 12 grid, 0.5 mm apart, thin (2 mm) on one half and thick (20 mm) on the other
+    x, y = np.meshgrid(np.arange(n) * 0.5, np.arange(n) * 0.5)
+    vertices = np.column_stack([x.ravel(), y.ravel(), np.zeros(n * n)])
+    quads = np.array([(r * n + c, r * n + c + 1, (r + 1) * n + c + 1, (r + 1) * n + c)
+                      for r in range(n - 1) for c in range(n - 1)])
+    triangles = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+    mm = np.where(vertices[:, 0] < 2.75, 2.0, 20.0)
+    thick = SimpleNamespace(mm=mm, hit=np.ones(n * n, dtype=bool))
+    arrays = SimpleNamespace(triangles=triangles, vertices_mm=vertices)
+    plain = thickness_core.encode_thickness(mm)
+    notes = []
+    monkeypatch.setattr(bake, "SPREAD_MAX_TRIANGLES", len(triangles))
+    spread = bake.thickness_code_per_vertex(thick, arrays, notes)
+    assert notes == [] and np.abs(spread - plain).max() > 0.05  # spread: the step is softened
+    monkeypatch.setattr(bake, "SPREAD_MAX_TRIANGLES", len(triangles) - 1)
+    kept = bake.thickness_code_per_vertex(thick, arrays, notes)
+    np.testing.assert_array_equal(kept, plain)
+    assert len(notes) == 1 and "not spread" in notes[0], notes

@@ -470,13 +470,26 @@ THICKNESS_DOC = (
 _THICKNESS_TEXELS_FROM_MM = False
 
 
-def thickness_code_per_vertex(thick, arrays: MeshArrays) -> np.ndarray:
+#: Meshes with more triangles than this get the thickness code unspread (with a note): spread_code's
+#: explicit heat flow costs about (sigma / h)^2 sub-steps over every edge, 23 s in one uninterrupted step
+#: on the scanned head subdivided three times (1.7M triangles, edges 0.1-0.5 mm), against 0.03 s at 17k;
+#: an implicit (multigrid) solve, as the curvature's smoothing has, is what would lift the limit.
+SPREAD_MAX_TRIANGLES = 300_000
+
+
+def thickness_code_per_vertex(thick, arrays: MeshArrays, notes=None) -> np.ndarray:
     """The thickness map's code per vertex of ``arrays``: core.thickness.encode_thickness of ``thick``
     (0 where the ray left the mesh), spread over the surface by core.thickness.spread_code
-    (LATERAL_SPREAD_MM, in the mesh's mm)."""
+    (LATERAL_SPREAD_MM, in the mesh's mm) on meshes of up to SPREAD_MAX_TRIANGLES triangles; above it the
+    code is not spread and ``notes`` (a list) says so."""
     from ..core import thickness as thickness_core
 
     code = thickness_core.encode_thickness(thick.mm, ~thick.hit | (thick.mm >= thickness_core.NO_HIT_MM))
+    if len(arrays.triangles) > SPREAD_MAX_TRIANGLES:
+        if notes is not None:
+            notes.append(f"thickness: {len(arrays.triangles):,} triangles, more than {SPREAD_MAX_TRIANGLES:,}: "
+                         "the code is not spread sideways (the light through thin parts may end along triangles)")
+        return code
     return thickness_core.spread_code(code, arrays.vertices_mm, arrays.triangles, thickness_core.LATERAL_SPREAD_MM)
 
 
@@ -810,7 +823,7 @@ def _vertex_texture_steps(obj, arrays: MeshArrays, layout: BakeLayout, settings:
         # The map: the code per vertex (0 where the ray left the mesh), spread sideways as the light that
         # crosses spreads, then interpolated over the texels.  Not the mm interpolated and then encoded:
         # T is steep in d, so that put the lit region's edge along the triangles (docs/transmission.md, 3).
-        per_uv["thickness_code"] = _per_uv(thickness_code_per_vertex(thick, arrays), arrays, layout)
+        per_uv["thickness_code"] = _per_uv(thickness_code_per_vertex(thick, arrays, result.notes), arrays, layout)
     size = (int(settings.size), int(settings.size))
     n_tiles = len(layout.tiles.faces)
     for k, (tile, faces) in enumerate(layout.tiles.faces.items()):
