@@ -381,7 +381,7 @@ def describe(material) -> SkinMaterialInfo | None:
     thickness_image = transmission_module.thickness_image(record)
     if thickness_image is not None:
         encoding = _thickness_encoding(record, thickness_image)
-        thickness = {"encoding": encoding, "code_mm": _code_length_mm(encoding), "no_hit_mm": NO_HIT_MM,
+        thickness = {"encoding": encoding, "code_mm": (thickness_core.THICKNESS_CODE_MM if encoding == thickness_core.THICKNESS_ENCODING else None), "no_hit_mm": NO_HIT_MM,
                      "decode": THICKNESS_DECODE.get("mm" if encoding == "mm" else "code",
                                                     "unknown encoding: see the bake that wrote it"),
                      "uv_map": record.get("uv_map"), "texCoord": _uv_index(material, record.get("uv_map")),
@@ -474,15 +474,6 @@ def _thickness_encoding(record, image) -> str:
     except SkinShadingError:
         stamped = image.get(transmission_module.THICKNESS_ENCODING_KEY) if image is not None else None
         return str(stamped if stamped is not None else (record or {}).get("thickness_encoding"))
-
-
-def _code_length_mm(encoding: str):
-    """d0 (mm) of a thickness code ``exp(-d/<d0>mm)``; None for "mm" or an encoding not of that form."""
-    found = re.fullmatch(r"exp\(-d/([0-9.]+)mm\)", encoding.replace(" ", ""))
-    try:
-        return float(found.group(1)) if found else None
-    except ValueError:
-        return None
 
 
 def thickness_mm(texels, encoding: str):
