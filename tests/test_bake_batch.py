@@ -430,6 +430,22 @@ def test_available_memory_is_read(monkeypatch):
     assert fallback is None or fallback > 0
 
 
+def test_the_estimate_reads_a_udim_normal_maps_largest_tile(bpy_module, tmp_path):
+    """A ``<UDIM>`` normal-map path is estimated from its tiles' files (the largest: tiles are softened
+    one at a time), not refused by OpenImageIO as a file name and so left out of the estimate (which
+    then had no normals at all); a path whose tiles are all missing gives None (the bake reports it)."""
+    from skin_shading.blender import bake, images, memory
+    from skin_shading.core import imagefile
+
+    images.expose_openimageio()
+    for number, size in ((1001, 16), (1002, 48), (1011, 32)):
+        imagefile.write_image(tmp_path / f"normal.{number}.exr", np.full((size, size, 3), 0.5, np.float32))
+    settings = bake.BakeSettings(size=64, maps=("normals",), normal_map_path=str(tmp_path / "normal.<UDIM>.exr"))
+    assert memory.normal_size(None, settings) == (48, 48)
+    missing = bake.BakeSettings(size=64, maps=("normals",), normal_map_path=str(tmp_path / "other.<UDIM>.exr"))
+    assert memory.normal_size(None, missing) is None
+
+
 def test_a_bake_too_big_for_the_memory_is_refused(bpy_module, tmp_path, monkeypatch):
     """With little memory available the bake is refused before it starts (the estimate and a size that
     fits in the message), the file and the folder unchanged; with the memory unknown it runs, with a note."""

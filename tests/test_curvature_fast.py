@@ -321,3 +321,24 @@ def test_the_bakes_curvature_is_fast_on_a_million_triangles():
     assert time.perf_counter() - t < 30.0
     assert result["seconds"] < 10.0, result
     assert result["max_rel_error"] < 1e-4
+
+
+def test_steps_put_their_note_in_a_given_list_instead_of_warning():
+    """``notes=`` (what a bake passes: warnings.catch_warnings is process-wide) gets the same text the
+    warning would carry, and nothing is warned."""
+    v, f = meshgen.uv_sphere(1.0, 16, 8)
+    f = np.concatenate([f, [[0, 0, 1]]])  # a repeated index: repaired, reported
+    for make in (cv.principal_curvatures_steps, cv.vertex_curvature_steps):
+        notes = []
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            list(_drive(make(v, f, smoothing_mm=0.1, notes=notes)))
+        assert len(notes) == 1 and "repaired its input: 1 faces with a repeated" in notes[0], notes
+
+
+def _drive(gen):
+    while True:
+        try:
+            yield next(gen)
+        except StopIteration:
+            return

@@ -693,36 +693,51 @@ def _caught_steps(steps, span, notes):
         yield low + (high - low) * min(max(float(fraction), 0.0), 1.0), message
 
 
-def _vertex_curvature(arrays: MeshArrays, settings: BakeSettings, smoothing_mm, result, computed):
+def _noted_steps(steps, span):
+    """Re-yield a core generator's ``(fraction, message)`` with the fraction mapped into ``span``; its value.
+    (The core appends its notes to a list it was given: nothing here touches the process-wide warnings
+    filters, which ``warnings.catch_warnings`` would.)"""
+    low, high = span
+    while True:
+        try:
+            fraction, message = next(steps)
+        except StopIteration as done:
+            return done.value
+        yield low + (high - low) * min(max(float(fraction), 0.0), 1.0), message
+
+
+def _vertex_curvature(arrays: MeshArrays, settings: BakeSettings, smoothing_mm, result, computed, notes):
     """Steps of the curvature per vertex, the measure the settings ask for; returns (curvature, principal
-    curvatures or None).  Its notes, stats and time go to ``result``, the per-vertex attribute to
+    curvatures or None).  Its notes go to ``notes`` (a list), its stats and time to ``result``, the per-vertex attribute to
     ``computed`` (when the vertex count allows)."""
     start = time.perf_counter()
     principal = None
     v, f, span = arrays.vertices_mm, arrays.triangles, (0.10, 0.30)
+    found = []
     if settings.smoothing is not None:  # deprecated iterations: the old bake, unchanged
-        kappa = yield from _caught_steps(curvature_core.vertex_curvature_steps(v, f, smoothing=settings.smoothing),
-                                         span, result.notes)
-        result.notes.append(
+        kappa = yield from _noted_steps(curvature_core.vertex_curvature_steps(v, f, smoothing=settings.smoothing,
+                                                                              notes=found), span)
+        found.append(
             f"curvature smoothing given as {settings.smoothing} 1-ring iterations (deprecated: their "
             "reach depends on the mesh's resolution); baked the mean curvature with them. Pass "
             f"smoothing_mm (default {DEFAULT_SMOOTHING_MM:g} mm) instead")
         if "curvature_direction" in settings.maps or settings.curvature_measure != "mean":
-            principal = yield from _caught_steps(
-                curvature_core.principal_curvatures_steps(v, f, smoothing_mm=smoothing_mm), span, result.notes)
+            principal = yield from _noted_steps(
+                curvature_core.principal_curvatures_steps(v, f, smoothing_mm=smoothing_mm, notes=found), span)
     elif settings.curvature_measure == "mean" and "curvature_direction" not in settings.maps:
-        kappa = yield from _caught_steps(curvature_core.vertex_curvature_steps(v, f, smoothing_mm=smoothing_mm),
-                                         span, result.notes)
+        kappa = yield from _noted_steps(curvature_core.vertex_curvature_steps(v, f, smoothing_mm=smoothing_mm,
+                                                                              notes=found), span)
     else:
-        principal = yield from _caught_steps(curvature_core.principal_curvatures_steps(v, f, smoothing_mm=smoothing_mm),
-                                             span, result.notes)
+        principal = yield from _noted_steps(
+            curvature_core.principal_curvatures_steps(v, f, smoothing_mm=smoothing_mm, notes=found), span)
         kappa = np.abs(principal.mean) if settings.curvature_measure == "mean" else principal.largest()
+    notes.extend(m for m in dict.fromkeys(found) if m not in notes)
     result.curvature_stats = curvature_core.curvature_stats(kappa)
     result.seconds["curvature"] = time.perf_counter() - start
     if len(kappa) == arrays.n_original_vertices:
         computed["attribute"] = kappa
     else:
-        result.notes.append("modifiers change the vertex count: no curvature attribute, texture only")
+        notes.append("modifiers change the vertex count: no curvature attribute, texture only")
     return kappa, principal
 
 
@@ -874,10 +889,10 @@ def _vertex_texture_steps(obj, arrays: MeshArrays, layout: BakeLayout, settings:
     result.seconds["textures"] = time.perf_counter() - start
 
 
-def _curvature_values(arrays: MeshArrays, settings: BakeSettings, smoothing_mm, result, computed):
+def _curvature_values(arrays: MeshArrays, settings: BakeSettings, smoothing_mm, result, computed, notes):
     """Steps of the curvature per vertex: returns (curvature, principal curvatures or None)."""
     yield 0.10, f"curvature of {len(arrays.triangles):,} triangles"
-    return (yield from _vertex_curvature(arrays, settings, smoothing_mm, result, computed))
+    return (yield from _vertex_curvature(arrays, settings, smoothing_mm, result, computed, notes))
 
 
 def _thickness_values(obj, arrays: MeshArrays, result):
@@ -1009,8 +1024,11 @@ def _compute_maps(obj, arrays: MeshArrays, settings: BakeSettings, smoothing_mm,
     yield 0.06, "memory check"
     memory.check_bake(obj, arrays, settings, result.notes)  # refuses what cannot fit in memory, before the work
     kappa = principal = thick = None
+    curvature_notes = []
     if "curvature" in settings.maps or "curvature_direction" in settings.maps:
-        kappa, principal = yield from _curvature_values(arrays, settings, smoothing_mm, result, computed)
+        kappa, principal = yield from _curvature_values(arrays, settings, smoothing_mm, result, computed,
+                                                        curvature_notes)
+        result.notes.extend(m for m in curvature_notes if m not in result.notes)
     if "thickness" in settings.maps:
         thick = yield from _thickness_values(obj, arrays, result)
     # The normals reuse the per-vertex maps' rasters when both go through one UV map (the same arrays).

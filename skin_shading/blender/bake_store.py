@@ -156,9 +156,20 @@ def image_tiles(image) -> dict:
     return {t.number: loader(t.number) for t in image.tiles}
 
 
+def tile_files(path: str) -> dict:
+    """{tile number: Path} of a normal map file: a path with a ``<UDIM>`` token names every
+    ``<stem>.<number>.<ext>`` beside it (none found: {}); any other path is tile 1001."""
+    if "<UDIM>" not in path:
+        return {udim.FIRST_TILE: Path(path)}
+    head, tail = path.split("<UDIM>", 1)
+    folder = Path(head).parent
+    prefix = Path(head).name
+    return {int(entry.name[len(prefix):len(prefix) + 4]): entry
+            for entry in sorted(folder.glob(f"{prefix}[0-9][0-9][0-9][0-9]{tail}"))}
+
+
 def file_tiles(path: str) -> dict:
-    """{tile number: loader} for a normal map file: a path with a ``<UDIM>`` token names every
-    ``<stem>.<number>.<ext>`` beside it; any other path is tile 1001."""
+    """{tile number: loader} for a normal map file (:func:`tile_files`)."""
     images.expose_openimageio()
 
     def loader(p):
@@ -169,15 +180,9 @@ def file_tiles(path: str) -> dict:
                 raise SkinShadingError(f"cannot read the normal map {p}: {ex}") from ex
         return load
 
-    if "<UDIM>" not in path:
-        return {udim.FIRST_TILE: loader(Path(path))}
-    head, tail = path.split("<UDIM>", 1)
-    folder = Path(head).parent
-    prefix = Path(head).name
-    found = {}
-    for entry in sorted(folder.glob(f"{prefix}[0-9][0-9][0-9][0-9]{tail}")):
-        number = int(entry.name[len(prefix):len(prefix) + 4])
-        found[number] = loader(entry)
+    found = {number: loader(entry) for number, entry in tile_files(path).items()}
     if not found:
+        head, tail = path.split("<UDIM>", 1)
+        prefix = Path(head).name
         raise SkinShadingError(f"no tiles of the normal map {path} found (expected {prefix}1001{tail} ...)")
     return found

@@ -24,17 +24,23 @@ def normal_size(obj, settings):
         try:
             from ..core import imagefile
             from . import images
+            from .bake_store import tile_files
 
             images.expose_openimageio()
             oiio = imagefile._oiio()
-            source = oiio.ImageInput.open(str(settings.normal_map_path))
-            if source is None:
-                return None
-            try:
-                spec = source.spec()
-                return (int(spec.width), int(spec.height))
-            finally:
-                source.close()
+            # A UDIM path (``<UDIM>``): its largest tile (the normals are softened a tile at a time).
+            sizes = []
+            for path in tile_files(str(settings.normal_map_path)).values():
+                source = oiio.ImageInput.open(str(path))
+                if source is None:
+                    oiio.geterror()  # (taken, so that OpenImageIO does not print it at exit: the bake reports it)
+                    continue
+                try:
+                    spec = source.spec()
+                    sizes.append((int(spec.width), int(spec.height)))
+                finally:
+                    source.close()
+            return max(sizes, key=lambda wh: wh[0] * wh[1]) if sizes else None
         except Exception:  # unreadable: the bake reports it
             return None
     image, _ = find_normal_map(obj)

@@ -1730,23 +1730,29 @@ def principal_curvatures(vertices, faces, *, smoothing_mm: float = 0.0, mm_per_u
     return pc
 
 
-def principal_curvatures_steps(vertices, faces, *, smoothing_mm: float = 0.0, mm_per_unit: float = 1.0):
+def principal_curvatures_steps(vertices, faces, *, smoothing_mm: float = 0.0, mm_per_unit: float = 1.0,
+                               notes: list | None = None):
     """:func:`principal_curvatures` in pieces, for a caller that stays responsive (a bake that
     redraws its progress, checks for a cancel): a generator yielding ``(fraction, message)`` between
     pieces (fraction of the work done, 0-1) and returning the :class:`PrincipalCurvatures`
     (``result = yield from principal_curvatures_steps(...)``, or the ``value`` of its
     StopIteration).  No piece takes much over a second at 1.7 million triangles (the longest:
     a pass over the faces, a level of the multigrid's setup, one of its iterations).  The input is
-    checked at the call (ValueError as principal_curvatures); the warning comes at the end."""
+    checked at the call (ValueError as principal_curvatures); the warning comes at the end, or with
+    ``notes`` (a list) its text is appended there instead: no ``warnings.catch_warnings`` is needed to
+    collect it, which is process-wide and not safe while the steps run in another thread."""
     s_mm, mpu = _check_smoothing_mm(smoothing_mm, mm_per_unit)
-    return _warned(_principal_steps(*_validate(vertices, faces), s_mm, mpu), "principal_curvatures")
+    return _warned(_principal_steps(*_validate(vertices, faces), s_mm, mpu), "principal_curvatures", notes)
 
 
-def _warned(gen, name):
-    """Run a generator of (result, prepared), re-yielding its pieces; warn (as ``name``) and return
-    the result."""
+def _warned(gen, name, notes=None):
+    """Run a generator of (result, prepared), re-yielding its pieces; warn (as ``name``), or append the
+    warning's text to ``notes`` when it is a list, and return the result."""
     result, p = yield from gen
-    _warn(p, name, stacklevel=2)
+    if notes is None:
+        _warn(p, name, stacklevel=2)
+    elif p.repairs:
+        notes.append(f"{name} repaired its input: " + "; ".join(p.repairs))
     return result
 
 
@@ -1860,12 +1866,13 @@ def vertex_curvature(vertices, faces, smoothing: int = 0, *, signed: bool = Fals
 
 
 def vertex_curvature_steps(vertices, faces, smoothing: int = 0, *, signed: bool = False, smoothing_mm=None,
-                           mm_per_unit: float = 1.0, measure: str = "mean"):
+                           mm_per_unit: float = 1.0, measure: str = "mean", notes: list | None = None):
     """:func:`vertex_curvature` in pieces, as :func:`principal_curvatures_steps`: a generator yielding
-    ``(fraction, message)`` and returning the curvature per vertex; arguments checked at the call."""
+    ``(fraction, message)`` and returning the curvature per vertex; arguments checked at the call;
+    ``notes`` as there."""
     smoothing, s_mm, mpu = _curvature_arguments(smoothing, smoothing_mm, mm_per_unit, measure)
     return _warned(_vertex_steps(*_validate(vertices, faces), smoothing, s_mm, mpu, signed, measure),
-                   "vertex_curvature")
+                   "vertex_curvature", notes)
 
 
 def _vertex_steps(v, f, smoothing, s_mm, mpu, signed, measure):
