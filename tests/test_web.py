@@ -72,8 +72,8 @@ def _render_jobs(served):
 def answers(served, tmp_path_factory):
     """Every page job of the module in one browser session (a launch and the check page's load cost
     seconds each on SwiftShader): the cases and breaks, the GLSL probes, the bad input.  name -> result."""
-    groups = {"render": _render_jobs(served), "lut": [_lut_job(served)], "twins": _twin_jobs(),
-              "bad_input": _bad_input_jobs(served), "lights": [_case(
+    groups = {"render": _render_jobs(served), "lut": _lut_jobs(served), "twins": _twin_jobs(),
+              "bad_input": _bad_input_jobs(served), "softened": [_softened_job(served)], "lights": [_case(
                   served, "specular", sun={**served["scene"]["sun"], "shadow": False, "split": 2}, zeroLights=True)]}
     jobs = [job for group in groups.values() for job in group]
     answer = _drive(served, jobs, tmp_path_factory.mktemp("web_drive"))
@@ -153,6 +153,51 @@ def test_the_comparison_catches_a_wrong_lut_and_a_wrong_red_normal(rendered):
     assert np.array_equal(rendered["frames"]["diffuse_again"][0], rendered["frames"]["diffuse"][0])
 
 
+def _softened_files(served):
+    """The export's softened normal maps as numpy reads them (OpenImageIO, top row first: texel row 0 of
+    the material's textures, glTF's v = 0), rgb in [0, 1]: red, green, blue."""
+    import OpenImageIO as oiio
+
+    files = served["scene"]["files"]
+    maps = []
+    for channel in ("red", "green", "blue"):
+        name = next(f for f in files if f.endswith(f"_normal_{channel}.png"))
+        maps.append(oiio.ImageBuf(str(served["out"] / name)).get_pixels(oiio.FLOAT)[..., :3].astype(np.float64))
+    return maps
+
+
+def _softened_job(served):
+    height, width = _softened_files(served)[0].shape[:2]
+    u, v = np.meshgrid((np.arange(width) + 0.5) / width, (np.arange(height) + 0.5) / height)
+    values = np.zeros((3, height * width, 4), dtype=np.float32)
+    for which in range(3):
+        values[which, :, 0], values[which, :, 1], values[which, :, 2] = u.ravel(), v.ravel(), which
+    return {"call": "probe", "args": {"mode": "softened", "model": "/out/scene.glb", "values": values.ravel().tolist()}}
+
+
+def test_packed_softened_normals_decode_to_the_files(served, answers):
+    """The three softened normal maps packed into two textures at load (SkinMaterial.js packSoftenedNormals:
+    red xy + green xy, blue xyz + green z; two fetches a pixel where three were) and decoded as the material
+    decodes them (skin_glsl.js skinSoftenedNormals), read at every texel's centre of level 0, against the
+    files: green and blue exactly (float32 texels fetched at their centres: 1e-6 allowed for rgb * 2 - 1
+    in float32), red's x and y too, and red's z as the formula sqrt(1 - x^2 - y^2) gives it from the file's
+    own x and y, in numpy (the file's z, not unit to 16 bits, is not what the shader can rebuild; how far
+    that is from the file's z is printed).  A channel taken from the wrong map or place shows here, where
+    the frames hardly move (green's z read from blue's: diffuse mean 0.107 -> 0.141 levels, inside the bound)."""
+    red, green, blue = (m * 2.0 - 1.0 for m in _softened_files(served))
+    answer = answers["softened"][0]
+    assert answer["values"] is not None, "the material did not pack the softened normals"
+    n = red.shape[0] * red.shape[1]
+    got = _floats(answer["values"], (3, n, 4))[..., :3].astype(np.float64)
+    rebuilt = red.reshape(n, 3).copy()
+    rebuilt[:, 2] = np.sqrt(np.maximum(1.0 - rebuilt[:, 0] ** 2 - rebuilt[:, 1] ** 2, 0.0))
+    errors = [float(np.abs(got[i] - want).max()) for i, want in
+              enumerate((rebuilt, green.reshape(n, 3), blue.reshape(n, 3)))]
+    print("packed softened normals vs the files: max |d| red, green, blue", errors,
+          "red's rebuilt z vs the file's z: max", float(np.abs(rebuilt[:, 2] - red.reshape(n, 3)[:, 2]).max()))
+    assert max(errors) <= 1e-6, errors
+
+
 def _lut_inputs(served):
     from skin_shading.core.lut import LutAxes
 
@@ -167,10 +212,11 @@ def _lut_inputs(served):
     return lut_name, data, axes, values
 
 
-def _lut_job(served):
+def _lut_jobs(served):
     lut_name, _, axes, values = _lut_inputs(served)
-    return {"call": "probe", "args": {"mode": "lut", "values": values.ravel().tolist(), "lutUrl": f"/out/{lut_name}",
-                                      "lutSize": [axes.width, axes.height], "lutMinRadiusMm": 1.0}}
+    return [{"call": "probe", "args": {"mode": mode, "values": values.ravel().tolist(), "lutUrl": f"/out/{lut_name}",
+                                       "lutSize": [axes.width, axes.height], "lutMinRadiusMm": 1.0}}
+            for mode in ("lut", "lut_filtered")]
 
 
 def test_glsl_lut_matches_numpy(served, answers):
@@ -186,6 +232,28 @@ def test_glsl_lut_matches_numpy(served, answers):
     error = np.abs(glsl - want).max()
     print("GLSL LUT vs numpy: max", error)
     assert error <= 1e-6, error
+
+
+def test_glsl_lut_read_by_the_sampler_matches_numpy(served, answers):
+    """The lookup the material uses where the device filters float32 textures (OES_texture_float_linear,
+    which SwiftShader has): one filtered fetch (skin_glsl.js skinLutFiltered) instead of four taps, against
+    the same numpy twin.  Its only difference is the sampler's sub-texel weights: with b bits a weight is
+    off by up to 2^-b, which moves a bilinear value by up to 2^-b x (the table's largest step between
+    neighbouring texels across + along its rows).  b = 8: Direct3D 11's required sub-texel precision, what
+    desktop GPUs filter with (OpenGL ES leaves it open, Vulkan asks for 4 bits and up); plus 1e-6 of float32
+    rounding as the taps'.  The table's steps are the exported file's (np.diff), not the code's."""
+    from skin_shading.core.lut import Lut
+
+    _, data, axes, values = _lut_inputs(served)
+    answer = answers["lut"][1]
+    assert answer["floatLinear"], "this browser cannot filter float32 textures: the material reads the LUT by taps"
+    glsl = _floats(answer["values"], (len(values), 4))[:, :3]
+    want = Lut(data=data, axes=axes).sample(values[:, 0].astype(np.float64), values[:, 1].astype(np.float64))
+    steps = float(np.abs(np.diff(data, axis=1)).max() + np.abs(np.diff(data, axis=0)).max())
+    bound = 2.0 ** -8 * steps + 1e-6
+    error = float(np.abs(glsl - want).max())
+    print("GLSL LUT by the sampler vs numpy: max", error, "bound", bound, "(steps", steps, ")")
+    assert error <= bound, (error, bound)
 
 
 def _twin_inputs():

@@ -107,16 +107,14 @@ function flipRows( { data, height } ) {
 }
 
 // The mip chain of float RGBA `pixels` (width x height), each level the 2 x 2 box average of the one above
-// (an odd edge repeats its last texel), as half floats: what EEVEE samples a minified map from (its GPU
-// textures are mipmapped and read trilinearly).  Made here, not by generateMipmap, which needs a half-float
+// (an odd edge repeats its last texel), in float32: what EEVEE samples a minified map from (its GPU
+// textures are mipmapped and read trilinearly).  Made here, not by generateMipmap, which needs a float
 // colour buffer that not every WebGL 2 device has.
-function halfFloatMipmaps( pixels, width, height ) {
+function floatMipmaps( pixels, width, height ) {
 	const levels = [];
 	let data = pixels, w = width, h = height;
 	for ( ;; ) {
-		const half = new Uint16Array( data.length );
-		for ( let i = 0; i < data.length; i ++ ) half[ i ] = THREE.DataUtils.toHalfFloat( data[ i ] );
-		levels.push( { data: half, width: w, height: h } );
+		levels.push( { data, width: w, height: h } );
 		if ( w === 1 && h === 1 ) return levels;
 		const nw = Math.max( w >> 1, 1 ), nh = Math.max( h >> 1, 1 );
 		const next = new Float32Array( nw * nh * 4 );
@@ -134,13 +132,83 @@ function halfFloatMipmaps( pixels, width, height ) {
 	}
 }
 
+// A float32 RGBA DataTexture of the mip chain `levels` (floatMipmaps'), read trilinearly (loadDataTexture sets
+// the rest).
+function mipmappedTexture( levels ) {
+	const texture = new THREE.DataTexture( levels[ 0 ].data, levels[ 0 ].width, levels[ 0 ].height, THREE.RGBAFormat, THREE.FloatType );
+	texture.mipmaps = levels;
+	texture.flipY = false;
+	texture.userData.skinMipmapped = true;
+	return texture;
+}
+
+// The three softened normal maps (mipmapped RGBA float32 textures of one size, rgb = n * 0.5 + 0.5) as two
+// textures, so that a pixel reads two where it read three (a trilinear fetch is most of what the skin costs
+// on SwiftShader: docs/web.md): (red xy, green xy) and (blue xyz, green z); red's z is rebuilt in the shader
+// as sqrt(1 - x^2 - y^2), exact for a unit normal with z >= 0.  Red is the most softened, the smoothest map,
+// and its z > 0 everywhere on the demo's head (measured: 0.76 and up), where green's and blue's reach below
+// 0 (-0.38, -0.59) and are kept.  Each level is packed from the maps' own levels: the box average
+// commutes with taking channels, so the chain equals one built from the packed level 0.
+// Null (the three kept apart) when their sizes or layouts differ.
+export function packSoftenedNormals( red, green, blue ) {
+	const maps = [ red, green, blue ];
+	const levels = maps.map( ( t ) => t.mipmaps );
+	const same = levels.every( ( l ) => l && l.length === levels[ 0 ].length && l.every( ( level, i ) =>
+		level.width === levels[ 0 ][ i ].width && level.height === levels[ 0 ][ i ].height && level.data.length === level.width * level.height * 4 ) );
+	if ( ! same ) return null;
+	const redGreen = [], blueAndGreenZ = [];
+	levels[ 0 ].forEach( ( { width, height }, i ) => {
+		const [ r, g, b ] = levels.map( ( l ) => l[ i ].data );
+		const first = new Float32Array( width * height * 4 ), second = new Float32Array( width * height * 4 );
+		for ( let p = 0; p < width * height * 4; p += 4 ) {
+			first[ p ] = r[ p ]; first[ p + 1 ] = r[ p + 1 ]; first[ p + 2 ] = g[ p ]; first[ p + 3 ] = g[ p + 1 ];
+			second[ p ] = b[ p ]; second[ p + 1 ] = b[ p + 1 ]; second[ p + 2 ] = b[ p + 2 ]; second[ p + 3 ] = g[ p + 2 ];
+		}
+		redGreen.push( { data: first, width, height } );
+		blueAndGreenZ.push( { data: second, width, height } );
+	} );
+	return [ redGreen, blueAndGreenZ ].map( ( chain ) => {
+		const texture = mipmappedTexture( chain );
+		for ( const key of [ 'colorSpace', 'premultiplyAlpha', 'generateMipmaps', 'wrapS', 'wrapT', 'minFilter', 'magFilter' ] ) texture[ key ] = red[ key ];
+		texture.needsUpdate = true;
+		return texture;
+	} );
+}
+
+// A float32 texture's levels as half floats, in place: for a device that cannot filter float32
+// (no OES_texture_float_linear) but must filter the map (WebGL 2 filters half floats everywhere).
+export function toHalfFloats( texture ) {
+	const half = ( { data, width, height } ) => {
+		const out = new Uint16Array( data.length );
+		for ( let i = 0; i < data.length; i ++ ) out[ i ] = THREE.DataUtils.toHalfFloat( data[ i ] );
+		return { data: out, width, height };
+	};
+	texture.mipmaps = texture.mipmaps.map( half );
+	texture.image = texture.mipmaps[ 0 ];
+	texture.type = THREE.HalfFloatType;
+	texture.needsUpdate = true;
+}
+
+// What a device without OES_texture_float_linear gets (useSkinMaterial, at the first frame): a float32 texture
+// with a linear filter is incomplete there (it reads as 0), so the mipmapped maps become half floats, still
+// filtered, and the tables and other float maps nearest, read by the shader's explicit bilinear (four
+// texelFetch, exact).
+function fitFloatTextures( material ) {
+	for ( const uniform of Object.values( material.uniforms ) ) {
+		const texture = uniform.value;
+		if ( ! texture || ! texture.isDataTexture || texture.type !== THREE.FloatType ) continue;
+		if ( texture.userData.skinMipmapped ) toHalfFloats( texture );
+		else { texture.minFilter = texture.magFilter = THREE.NearestFilter; texture.needsUpdate = true; }
+	}
+}
+
 // A data image (16-bit PNG or float EXR) as an RGBA32F texture: PNGs decoded here (png16.js) to keep
 // their 16 bits (three's default unsigned-byte textures keep 8, Chromium's <img> upload 11); no colour
-// conversion, no premultiplication.  `table`: a LUT, whose row 0 is the file's bottom row (flipY) and which
-// is read with texelFetch (nearest, no mipmaps).
-// `mipmapped`: a map in [0, 1] that is read minified as often as magnified (the softened normals, the
-// curvature): half floats (11 bits, 2.4e-4 at 0.5-1) with their mip chain, read trilinearly by the sampler
-// as EEVEE reads them; without it a 1024^2 map on 80 px of screen aliases into speckle (the head's p99).
+// conversion, no premultiplication.  `table`: a LUT, whose row 0 is the file's bottom row (flipY), no mipmaps.
+// `mipmapped`: a map that is read minified as often as magnified (the softened normals, the curvature): with
+// its mip chain (float32), read trilinearly by the sampler as EEVEE reads them; without it a 1024^2 map on
+// 80 px of screen aliases into speckle (the head's p99).  Every texture is made linearly filtered
+// (OES_texture_float_linear); useSkinMaterial refits them for a device without it (fitFloatTextures).
 export async function loadDataTexture( url, { table = false, mipmapped = false } = {} ) {
 	let texture;
 	if ( /\.exr$/i.test( url ) ) {
@@ -177,18 +245,15 @@ export async function loadDataTexture( url, { table = false, mipmapped = false }
 				for ( let c = 0; c < 4; c ++ ) rgba[ i * 4 + c ] = c < channels ? data[ i * channels + c ] : ( c === 3 ? 1 : data[ i * channels ] );
 			}
 		}
-		const mipmaps = halfFloatMipmaps( rgba, width, height );
-		texture = new THREE.DataTexture( mipmaps[ 0 ].data, width, height, THREE.RGBAFormat, THREE.HalfFloatType );
-		texture.mipmaps = mipmaps;
-		texture.flipY = false;
+		texture = mipmappedTexture( floatMipmaps( rgba, width, height ) );
 	}
 	texture.colorSpace = THREE.NoColorSpace;
 	texture.premultiplyAlpha = false;
 	texture.generateMipmaps = false;
 	texture.wrapS = texture.wrapT = table ? THREE.ClampToEdgeWrapping : THREE.RepeatWrapping;
 	// Maps are filtered (bilinear, like EEVEE's Linear image nodes when magnified; trilinear when mipmapped);
-	// tables are fetched.
-	texture.minFilter = texture.magFilter = table ? THREE.NearestFilter : THREE.LinearFilter;
+	// so are tables (one filtered fetch for the node group's explicit bilinear, skin_glsl.js skinLutFiltered).
+	texture.minFilter = texture.magFilter = THREE.LinearFilter;
 	if ( mipmapped && ! table ) texture.minFilter = THREE.LinearMipmapLinearFilter;
 	texture.needsUpdate = true;
 	return texture;
@@ -272,6 +337,8 @@ uniform float curvatureMinRadiusMm;
 uniform sampler2D softenedRed;
 uniform sampler2D softenedGreen;
 uniform sampler2D softenedBlue;
+uniform sampler2D softenedRedGreen;    // packed (packSoftenedNormals): red xy, green xy
+uniform sampler2D softenedBlueGreenZ;  // blue xyz, green z
 uniform sampler2D lut;
 uniform vec2 lutSize;
 uniform float lutMinRadiusMm;
@@ -288,12 +355,13 @@ vec2 skinUv( int index ) { return index == 1 ? vUv1 : vUv0; }
 
 // A tangent-space map (rgb = n * 0.5 + 0.5, OpenGL's +Y) in the mesh's tangent frame, as EEVEE's Normal Map
 // node: B = w cross(N, T), the interpolated T not renormalised.
-vec3 skinTangentNormal( vec3 rgb, vec3 n, vec4 tangent ) {
+// m: the tangent-space vector (rgb * 2 - 1).
+vec3 skinTangentToWorld( vec3 m, vec3 n, vec4 tangent ) {
 	vec3 t = tangent.xyz;
 	vec3 b = tangent.w * cross( n, t );
-	vec3 m = rgb * 2.0 - 1.0;
 	return normalize( m.x * t + m.y * b + m.z * n );
 }
+vec3 skinTangentNormal( vec3 rgb, vec3 n, vec4 tangent ) { return skinTangentToWorld( rgb * 2.0 - 1.0, n, tangent ); }
 
 
 void main() {
@@ -316,9 +384,18 @@ void main() {
 	#if defined( SKIN_SOFTENED_NORMALS )
 		vec2 softUv = skinUv( SKIN_SOFTENED_UV );
 		// Mipmapped half floats, filtered by the sampler (loadDataTexture's mipmapped option).
-		channelNormal[ 0 ] = skinTangentNormal( texture( softenedRed, softUv ).rgb, smoothNormal, tangent );
-		channelNormal[ 1 ] = skinTangentNormal( texture( softenedGreen, softUv ).rgb, smoothNormal, tangent );
-		channelNormal[ 2 ] = skinTangentNormal( texture( softenedBlue, softUv ).rgb, smoothNormal, tangent );
+		#ifdef SKIN_SOFTENED_PACKED
+			// Two fetches for the three maps (packSoftenedNormals); red's z rebuilt from its x and y.
+			vec3 red, green, blue;
+			skinSoftenedNormals( texture( softenedRedGreen, softUv ), texture( softenedBlueGreenZ, softUv ), red, green, blue );
+			channelNormal[ 0 ] = skinTangentToWorld( red, smoothNormal, tangent );
+			channelNormal[ 1 ] = skinTangentToWorld( green, smoothNormal, tangent );
+			channelNormal[ 2 ] = skinTangentToWorld( blue, smoothNormal, tangent );
+		#else
+			channelNormal[ 0 ] = skinTangentNormal( texture( softenedRed, softUv ).rgb, smoothNormal, tangent );
+			channelNormal[ 1 ] = skinTangentNormal( texture( softenedGreen, softUv ).rgb, smoothNormal, tangent );
+			channelNormal[ 2 ] = skinTangentNormal( texture( softenedBlue, softUv ).rgb, smoothNormal, tangent );
+		#endif
 		lambertNormal = channelNormal[ 1 ];
 	#elif defined( SKIN_NORMAL_MAP )
 		for ( int c = 0; c < 3; c ++ ) channelNormal[ c ] = normalize( mix( detailed, smoothNormal, softening[ c ] ) );
@@ -465,8 +542,8 @@ void main() {
 		} else {
 			// One LUT lookup a channel, each at its own normal's N.L (written out: no array indexed in a loop).
 			vec3 ndotl = vec3( dot( channelNormal[ 0 ], l ), dot( channelNormal[ 1 ], l ), dot( channelNormal[ 2 ], l ) );
-			d = debugBreak == 1 ? clamp( ndotl, 0.0, 1.0 ) : vec3( skinLutTaps( lut, lutSize, ndotl.r, lutRow ).r,
-				skinLutTaps( lut, lutSize, ndotl.g, lutRow ).g, skinLutTaps( lut, lutSize, ndotl.b, lutRow ).b );
+			d = debugBreak == 1 ? clamp( ndotl, 0.0, 1.0 ) : vec3( skinLut( lut, lutSize, ndotl.r, lutRow ).r,
+				skinLut( lut, lutSize, ndotl.g, lutRow ).g, skinLut( lut, lutSize, ndotl.b, lutRow ).b );
 			if ( physical ) {
 				spec = skinPhysicalSpecular( detailed, view, l, specularRoughness, lobeSplit, intensity, angularRadius[ i ] );
 				specColor = vec3( 1.0 );
@@ -550,7 +627,7 @@ function makeUniforms() {
 		shininessMap: { value: 1.0 / 128.0 }, angularRadius: { value: new Array( 8 ).fill( 0.5 * DEFAULT_SUN_ANGLE ) },
 		albedoMap: { value: null }, normalMap: { value: null }, curvatureMap: { value: null },
 		curvatureMinRadiusMm: { value: 1.0 }, softenedRed: { value: null }, softenedGreen: { value: null },
-		softenedBlue: { value: null }, lut: { value: null }, lutSize: { value: new THREE.Vector2( 2, 2 ) },
+		softenedBlue: { value: null }, softenedRedGreen: { value: null }, softenedBlueGreenZ: { value: null }, lut: { value: null }, lutSize: { value: new THREE.Vector2( 2, 2 ) },
 		lutMinRadiusMm: { value: 1.0 }, shadowLut: { value: null }, shadowLutSize: { value: new THREE.Vector2( 2, 2 ) },
 		shadowLutAxes: { value: new THREE.Vector2( 1, 100 ) }, thicknessMap: { value: null },
 		thicknessDecode: { value: new THREE.Vector3( 0, 0, 100 ) },
@@ -575,8 +652,9 @@ export class SkinMaterial extends THREE.ShaderMaterial {
 			shader.fragmentShader = shader.fragmentShader.replace( /SKIN_LIGHT_COUNT/g, String( lights ) )
 				.replace( /SKIN_LIGHT_SLOTS/g, String( Math.max( lights, 1 ) ) );
 		};
-		// Filtered float maps where the device can (WebGL 2's OES_texture_float_linear); set by useSkinMaterial.
-		this.floatLinear = false;
+		// Whether the device filters float32 textures (OES_texture_float_linear); null until useSkinMaterial's
+		// first frame sets it and fits the textures to it.
+		this.floatLinear = null;
 		this.type = 'SkinMaterial';
 		// What the page should say: missing sidecars, fallbacks (item 7 of issue 26).
 		this.notes = [];
@@ -703,10 +781,17 @@ export class SkinMaterial extends THREE.ShaderMaterial {
 		}
 		const softened = extras.softened_normals;
 		if ( softened && softened.red && softened.green && softened.blue ) {
+			material.userData.softenedUrls = [ 'red', 'green', 'blue' ].map( ( c ) => new URL( softened[ c ], new URL( baseUrl, location.href ) ).href );
 			jobs.push( Promise.all( [ 'red', 'green', 'blue' ].map( ( c ) => fetch( 'softened_normals', softened[ c ], false, true ) ) )
 				.then( ( [ r, g, b ] ) => {
 					if ( ! ( r && g && b ) ) { material.notes.push( 'softened normals: blended from the normal map by the Softening controls instead' ); return; }
-					uniforms.softenedRed.value = r; uniforms.softenedGreen.value = g; uniforms.softenedBlue.value = b;
+					const packed = packSoftenedNormals( r, g, b );
+					if ( packed ) {
+						[ uniforms.softenedRedGreen.value, uniforms.softenedBlueGreenZ.value ] = packed;
+						defines.SKIN_SOFTENED_PACKED = '';
+					} else {
+						uniforms.softenedRed.value = r; uniforms.softenedGreen.value = g; uniforms.softenedBlue.value = b;
+					}
 					defines.SKIN_SOFTENED_NORMALS = '';
 					defines.SKIN_SOFTENED_UV = String( softened.texCoord | 0 );
 				} ) );
@@ -775,8 +860,10 @@ export function useSkinMaterial( mesh, material ) {
 	mesh.onBeforeRender = ( renderer, scene, camera ) => {
 		if ( ! checked ) {
 			checked = true;
-			if ( renderer.extensions.has( 'OES_texture_float_linear' ) ) {
-				material.defines.SKIN_FLOAT_LINEAR = '';
+			if ( material.floatLinear === null ) { // once a material, however many meshes share it
+				material.floatLinear = renderer.extensions.has( 'OES_texture_float_linear' );
+				if ( material.floatLinear ) material.defines.SKIN_FLOAT_LINEAR = '';
+				else fitFloatTextures( material );
 				material.needsUpdate = true;
 			}
 		}

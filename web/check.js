@@ -5,7 +5,7 @@
 
 import * as THREE from 'three';
 import { loadSkinScene } from './skin_scene.js';
-import { blenderSun, blenderWorld, DEBUG_BREAKS } from './SkinMaterial.js';
+import { blenderSun, blenderWorld, DEBUG_BREAKS, loadDataTexture, toHalfFloats } from './SkinMaterial.js';
 import { SKIN_GLSL_FUNCTIONS } from './skin_glsl.js';
 
 const canvas = document.createElement( 'canvas' );
@@ -129,7 +129,7 @@ window.probe = async function ( { mode, values, extra, lutUrl, lutSize, lutMinRa
 	};
 	const inputs = texture( values ), extras = texture( extra );
 	let lut = null;
-	if ( mode === 'lut' ) {
+	if ( mode === 'lut' || mode === 'lut_filtered' ) {
 		const { loadDataTexture } = await import( './SkinMaterial.js' );
 		lut = await loadDataTexture( lutUrl, { table: true } );
 	}
@@ -158,12 +158,22 @@ window.probe = async function ( { mode, values, extra, lutUrl, lutSize, lutMinRa
 			model: tailModel.toArray(), meanDistanceMm: mean.toArray() };
 		if ( ! thickness ) return { values: null, ...report };
 	}
-	const modes = { lut: 0, specular: 1, wrap: 2, transmittance: 3, thickness: 4 };
+	// 'softened' (u, v, which normal 0-2) on the skin material `model`'s own packed softened normals, level 0
+	// -> the tangent-space normal (rgb * 2 - 1) as the material decodes it.
+	let redGreen = null, blueGreenZ = null;
+	if ( mode === 'softened' ) {
+		const { skinMeshes } = await loadSkinScene( model );
+		const u = skinMeshes[ 0 ].material.uniforms;
+		[ redGreen, blueGreenZ ] = [ u.softenedRedGreen.value, u.softenedBlueGreenZ.value ];
+		if ( ! redGreen ) return { values: null, packed: false };
+	}
+	const modes = { lut: 0, specular: 1, wrap: 2, transmittance: 3, thickness: 4, lut_filtered: 5, softened: 6 };
 	const material = new THREE.ShaderMaterial( {
 		glslVersion: THREE.GLSL3,
 		uniforms: { inputs: { value: inputs }, extras: { value: extras }, thicknessMap: { value: thickness },
 			thicknessDecode: { value: decode }, scatterScale: { value: scale }, lut: { value: lut }, lutSize: { value: new THREE.Vector2( ...( lutSize || [ 2, 2 ] ) ) },
 			lutMinRadiusMm: { value: lutMinRadiusMm || 1 }, mode: { value: modes[ mode ] },
+			redGreen: { value: redGreen }, blueGreenZ: { value: blueGreenZ },
 			transmissionTail: { value: tail }, transmissionModel: { value: tailModel }, meanDistanceMm: { value: mean } },
 		vertexShader: 'void main() { gl_Position = vec4( position.xy * 2.0, 0.0, 1.0 ); }',
 		fragmentShader: `precision highp float;
@@ -171,6 +181,7 @@ ${SKIN_GLSL_FUNCTIONS}
 uniform sampler2D inputs; uniform sampler2D extras; uniform sampler2D thicknessMap; uniform vec3 thicknessDecode;
 uniform float scatterScale; uniform sampler2D lut; uniform vec2 lutSize; uniform float lutMinRadiusMm; uniform int mode;
 uniform vec3 transmissionTail[ SKIN_TAIL_TERMS ]; uniform vec4 transmissionModel; uniform vec3 meanDistanceMm;
+uniform sampler2D redGreen; uniform sampler2D blueGreenZ;
 out vec4 result;
 void main() {
 	vec4 x = texelFetch( inputs, ivec2( gl_FragCoord.xy ), 0 );
@@ -178,6 +189,12 @@ void main() {
 	vec3 value = vec3( 0.0 );
 	if ( mode == 0 ) {
 		value = skinLutTaps( lut, lutSize, x.x, skinLutRow( x.y, lutMinRadiusMm, lutSize.y ) );
+	} else if ( mode == 6 ) {
+		vec3 normals[ 3 ];
+		skinSoftenedNormals( textureLod( redGreen, x.xy, 0.0 ), textureLod( blueGreenZ, x.xy, 0.0 ), normals[ 0 ], normals[ 1 ], normals[ 2 ] );
+		value = normals[ int( x.z ) ];
+	} else if ( mode == 5 ) { // the sampler's bilinear (the material's path where the device filters float32)
+		value = skinLutFiltered( lut, lutSize, x.x, skinLutRow( x.y, lutMinRadiusMm, lutSize.y ) );
 	} else if ( mode == 1 ) {
 		vec3 n = vec3( 0.0, 0.0, 1.0 );
 		value = vec3( skinPhysicalSpecular( n, e.xyz, x.xyz, x.w, 0.0, 1.0, 0.0 ), skinWorldSpecular( e.z, x.w, 0.0, 1.0 ), 0.0 );
@@ -207,7 +224,7 @@ void main() {
 	const out = readTarget( target, width, height );
 	renderer.setRenderTarget( null );
 	target.dispose();
-	return { values: toBase64( out.slice( 0, count * 4 ) ), ...report };
+	return { values: toBase64( out.slice( 0, count * 4 ) ), floatLinear: renderer.extensions.has( 'OES_texture_float_linear' ), ...report };
 };
 
 // Cost (issue 26, item 5), in one page and one run: frame times of the skin material against three's
@@ -258,6 +275,31 @@ window.benchCost = async function ( spec ) {
 		} ),
 		loader: skin.map( ( s ) => [ s.material.userData.loaderMaterial, () => {} ] ),
 	};
+	renderer.render( scene, camera ); // the skin's first frame fits its textures to the device (useSkinMaterial)
+	// `variants` {name: {defines: {define: value or null (removed)}, uniforms: {name: number}, softened: 'separate'
+	// | 'separate-half'}}: the skin material with its defines changed, some uniforms its own and, with
+	// `softened`, its three softened normal maps read as three textures (float32 or half floats, as before
+	// they were packed), timed in the same rounds; it shares the skin's other uniforms and its per-frame hook.
+	for ( const [ name, change ] of Object.entries( spec.variants || {} ) ) {
+		variants[ name ] = await Promise.all( skin.map( async ( s ) => {
+			const material = s.material.clone();
+			material.onBeforeCompile = s.material.onBeforeCompile;
+			material.uniforms = { ...s.material.uniforms };
+			material.defines = { ...s.material.defines };
+			for ( const [ key, value ] of Object.entries( change.defines || {} ) ) {
+				if ( value === null ) delete material.defines[ key ]; else material.defines[ key ] = value;
+			}
+			for ( const [ key, value ] of Object.entries( change.uniforms || {} ) ) material.uniforms[ key ] = { value };
+			if ( change.softened ) {
+				const urls = s.material.userData.softenedUrls;
+				const maps = await Promise.all( urls.map( ( url ) => loadDataTexture( url, { mipmapped: true } ) ) );
+				if ( change.softened === 'separate-half' ) maps.forEach( toHalfFloats );
+				[ 'softenedRed', 'softenedGreen', 'softenedBlue' ].forEach( ( key, i ) => { material.uniforms[ key ] = { value: maps[ i ] }; } );
+				delete material.defines.SKIN_SOFTENED_PACKED;
+			}
+			return [ material, s.hook ];
+		} ) );
+	}
 	const use = ( name ) => skin.forEach( ( s, i ) => { [ s.mesh.material, s.mesh.onBeforeRender ] = variants[ name ][ i ]; } );
 	const frame = () => {
 		const start = performance.now();

@@ -40,24 +40,48 @@ vec3 skinLutTaps( sampler2D lut, vec2 lutSize, float ndotl, vec2 row ) {
 	return mix( mix( t00, t10, column.y ), mix( t01, t11, column.y ), row.y );
 }
 
+// The same lookup read by the sampler's bilinear filter: one fetch where the four taps take four.  The LUT's
+// texel centres sit at (i + 0.5) / size, so grid position p = coord (size - 1) is texture coordinate
+// (p + 0.5) / size.  Exact but for the sampler's sub-texel weights (SKIN_FLOAT_LINEAR: a float32 table
+// filtered by the device, OES_texture_float_linear; without it a linear filter on it would give nothing).
+vec3 skinLutFiltered( sampler2D lut, vec2 lutSize, float ndotl, vec2 row ) {
+	float column = ( clamp( ndotl, -1.0, 1.0 ) * 0.5 + 0.5 ) * ( lutSize.x - 1.0 );
+	return textureLod( lut, ( vec2( column, row.x + row.y ) + 0.5 ) / lutSize, 0.0 ).rgb;
+}
+
+// The lookup the material uses: filtered by the sampler where the device filters float32, else the taps.
+vec3 skinLut( sampler2D lut, vec2 lutSize, float ndotl, vec2 row ) {
+	#ifdef SKIN_FLOAT_LINEAR
+		return skinLutFiltered( lut, lutSize, ndotl, row );
+	#else
+		return skinLutTaps( lut, lutSize, ndotl, row );
+	#endif
+}
+
 // The LUT's row (first row, weight) for a curvature (1/mm, Scatter Scale included): s = clamp(k r_min, 0, 1).
 vec2 skinLutRow( float curvaturePerMm, float minRadiusMm, float lutHeight ) {
 	return skinTexel( clamp( curvaturePerMm * minRadiusMm, 0.0, 1.0 ), lutHeight );
 }
 
-// The penumbra LUT: visibility column, log-width row (node_groups/skin_light_mix.py), explicit bilinear.
+// The penumbra LUT: visibility column, log-width row (node_groups/skin_light_mix.py), explicit bilinear, or
+// one filtered fetch as skinLutFiltered where the device filters float32 (SKIN_FLOAT_LINEAR).
 // axes: (min width mm, max width mm); size: (width, height) texels.
 vec3 skinShadowLut( sampler2D table, vec2 size, vec2 axes, float visibility, float penumbraMm ) {
 	float w = clamp( penumbraMm, axes.x, axes.y );
 	float rowCoord = clamp( log( w / axes.x ) / log( axes.y / axes.x ), 0.0, 1.0 );
-	vec2 row = skinTexel( rowCoord, size.y );
-	vec2 column = skinTexel( clamp( visibility, 0.0, 1.0 ), size.x );
-	ivec2 c0 = ivec2( int( column.x ), int( row.x ) );
-	vec3 t00 = texelFetch( table, c0, 0 ).rgb;
-	vec3 t10 = texelFetch( table, c0 + ivec2( 1, 0 ), 0 ).rgb;
-	vec3 t01 = texelFetch( table, c0 + ivec2( 0, 1 ), 0 ).rgb;
-	vec3 t11 = texelFetch( table, c0 + ivec2( 1, 1 ), 0 ).rgb;
-	return mix( mix( t00, t10, column.y ), mix( t01, t11, column.y ), row.y );
+	#ifdef SKIN_FLOAT_LINEAR
+		vec2 position = vec2( clamp( visibility, 0.0, 1.0 ), rowCoord ) * ( size - 1.0 );
+		return textureLod( table, ( position + 0.5 ) / size, 0.0 ).rgb;
+	#else
+		vec2 row = skinTexel( rowCoord, size.y );
+		vec2 column = skinTexel( clamp( visibility, 0.0, 1.0 ), size.x );
+		ivec2 c0 = ivec2( int( column.x ), int( row.x ) );
+		vec3 t00 = texelFetch( table, c0, 0 ).rgb;
+		vec3 t10 = texelFetch( table, c0 + ivec2( 1, 0 ), 0 ).rgb;
+		vec3 t01 = texelFetch( table, c0 + ivec2( 0, 1 ), 0 ).rgb;
+		vec3 t11 = texelFetch( table, c0 + ivec2( 1, 1 ), 0 ).rgb;
+		return mix( mix( t00, t10, column.y ), mix( t01, t11, column.y ), row.y );
+	#endif
 }
 
 // Algorithm 1 (Green's wrap lighting, node_groups/skin_wrap_lighting.py): the diffuse colour per unit light
@@ -102,7 +126,10 @@ float skinPhysicalSpecular( vec3 n, vec3 v, vec3 l, float roughness, float lobeS
 	vec3 h = normalize( v + l );
 	float nl = dot( n, l ), nv = dot( n, v ), nh = dot( n, h );
 	vec3 lobes = skinLobes( roughness, lobeSplit );
-	float mixed = mix( skinGgx( nl, nv, nh, lobes.x, angularRadius ), skinGgx( nl, nv, nh, lobes.y, angularRadius ), lobes.z );
+	// The second lobe only where it has a weight (Lobe Split > 0; the default 0 gives one lobe): mix(a, b, 0)
+	// is a, so skipping it changes no value.
+	float mixed = skinGgx( nl, nv, nh, lobes.x, angularRadius );
+	if ( lobes.z > 0.0 ) mixed = mix( mixed, skinGgx( nl, nv, nh, lobes.y, angularRadius ), lobes.z );
 	float fresnel = clamp( skinSchlick( dot( v, h ) ) * intensity, 0.0, 1.0 );
 	return mixed * fresnel;
 }
@@ -119,8 +146,12 @@ vec2 skinEnvironmentBrdf( float roughness, float nv ) {
 // A uniform world's reflection in the two lobes per unit world radiance (core.shading.world_specular).
 float skinWorldSpecular( float nv, float roughness, float lobeSplit, float intensity ) {
 	vec3 lobes = skinLobes( roughness, lobeSplit );
-	vec2 ab0 = skinEnvironmentBrdf( lobes.x, nv ), ab1 = skinEnvironmentBrdf( lobes.y, nv );
-	float mixed = mix( min( SKIN_F0 * ab0.x + ab0.y, 1.0 ), min( SKIN_F0 * ab1.x + ab1.y, 1.0 ), lobes.z );
+	vec2 ab0 = skinEnvironmentBrdf( lobes.x, nv );
+	float mixed = min( SKIN_F0 * ab0.x + ab0.y, 1.0 );
+	if ( lobes.z > 0.0 ) { // the second lobe, as skinPhysicalSpecular's
+		vec2 ab1 = skinEnvironmentBrdf( lobes.y, nv );
+		mixed = mix( mixed, min( SKIN_F0 * ab1.x + ab1.y, 1.0 ), lobes.z );
+	}
 	return mixed * intensity;
 }
 
@@ -170,7 +201,7 @@ float skinThicknessMm( float texel, vec3 decode ) {
 
 // A float map (the sidecars) read with bilinear filtering and repeat at uv (glTF's: v = 0 is the image's
 // top row, texel row 0).  Where the device cannot filter 32-bit float textures (OES_texture_float_linear;
-// SwiftShader cannot), a linear filter silently becomes nearest, so the four texels are fetched and blended.
+// SwiftShader can), the map is left unfiltered (useSkinMaterial) and its four texels fetched and blended.
 vec4 skinMap( sampler2D map, vec2 uv ) {
 	#ifdef SKIN_FLOAT_LINEAR
 		return texture( map, uv );
@@ -186,6 +217,17 @@ vec4 skinMap( sampler2D map, vec2 uv ) {
 		vec4 t01 = texelFetch( map, ivec2( a.x, b.y ), 0 ), t11 = texelFetch( map, ivec2( b.x, b.y ), 0 );
 		return mix( mix( t00, t10, f.x ), mix( t01, t11, f.x ), f.y );
 	#endif
+}
+
+// The three softened normals in tangent space (rgb * 2 - 1) from their two packed texels (SkinMaterial.js
+// packSoftenedNormals): redGreen = (red xy, green xy), blueGreenZ = (blue xyz, green z), as stored (in
+// [0, 1]); red's z rebuilt as sqrt(1 - x^2 - y^2), exact for a unit normal with z >= 0.
+void skinSoftenedNormals( vec4 redGreen, vec4 blueGreenZ, out vec3 red, out vec3 green, out vec3 blue ) {
+	vec4 rg = redGreen * 2.0 - 1.0;
+	vec4 bg = blueGreenZ * 2.0 - 1.0;
+	red = vec3( rg.xy, sqrt( max( 1.0 - dot( rg.xy, rg.xy ), 0.0 ) ) );
+	green = vec3( rg.zw, bg.w );
+	blue = bg.xyz;
 }
 
 float skinBackIrradiance( float ndotl, float wrap ) {
