@@ -14,8 +14,10 @@ say how the materials compare on this machine, not what a GPU takes.  Exit statu
 above 1.3.
 
 The translated source is, on ANGLE's Vulkan back end, the SPIR-V module the driver compiles; its
-instructions are counted (count_operations): static counts, a loop's body once however often it runs
-(three unrolls its light loops before ANGLE sees them; the skin's own loops stay loops).
+instructions are counted (count_operations) statically, a loop's body once however often it runs (three
+unrolls its light loops before ANGLE sees them; the skin's own loops stay loops), and inlined: each
+function call replaced by the callee's counts (the skin's LUT lookup is one function called three times).
+--steps also times the skin material with its cost changes undone one at a time (STEPS), in the same rounds.
 """
 
 from __future__ import annotations
