@@ -138,12 +138,12 @@ def run(args) -> int:
             [bench_scale.parse_case(c) for c in argv]
         except ValueError as ex:
             raise CommandError(str(ex)) from None
-        for flag in ("json", "plot"):
+        for flag in ("json", "plot", "repeats"):
             if getattr(args, flag, None) is not None:
                 argv += [f"--{flag}", str(getattr(args, flag))]
         return bench_scale.main(argv)
     _check_args(args)
-    repeats = max(1, args.repeats)
+    repeats = max(1, 3 if args.repeats is None else args.repeats)
     rows, ok = [], True
     for part_rows, part_ok in (_curvature_rows(args.triangles, repeats), _softening_rows(args.normal_size, repeats),
                                _head_rows(repeats)):

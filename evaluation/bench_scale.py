@@ -14,7 +14,9 @@ started (Linux: the peak counter reset through /proc/self/clear_refs, read from 
 process's peak, ru_maxrss, which includes the set-up).  Printed per case: each stage's seconds
 (``BakeResult.seconds``), the whole bake, the longest stretch between two progress steps (what
 Esc or Ctrl-C waits for at most), and the peak; then a growth table (seconds per million triangles and
-per million texels).  ``--json FILE`` keeps the rows; ``--plot FILE.png`` draws the growth.
+per million texels).  ``--repeats N`` runs every case N times in interleaved rounds and keeps its median
+run (the whole bake's range printed beside it); ``--json FILE`` keeps the rows; ``--plot FILE.png`` draws
+the growth.
 """
 
 from __future__ import annotations
@@ -144,20 +146,36 @@ def run_one(case: dict) -> dict:
             "peak_exact": exact_peak, "notes": result.notes}
 
 
-def run_cases(cases, python=sys.executable) -> list:
-    """Each case in a fresh process; a failed case gives a row with its error."""
-    rows = []
+def run_cases(cases, python=sys.executable, repeats: int = 1) -> list:
+    """Each case in a fresh process, ``repeats`` times in rounds (every case once a round, so that a
+    machine whose speed drifts, as this shared one's does by tens of per cent within an hour, moves every
+    case alike); a case's row is its median run by whole-bake time, with ``runs`` (every run's total).  A
+    failed run gives the case a row with its error."""
     root = Path(__file__).resolve().parents[1]
+    runs = {case["case"]: [] for case in cases}
+    for round_number in range(max(1, int(repeats))):
+        for case in cases:
+            if runs[case["case"]] and "error" in runs[case["case"]][-1]:
+                continue  # failed once: not run again
+            cmd = [python, "-m", "evaluation.bench_scale", "--one", case["case"]]
+            proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True)
+            line = next((l for l in reversed(proc.stdout.splitlines()) if l.startswith("{")), None)
+            if proc.returncode != 0 or line is None:
+                tail = (proc.stderr or proc.stdout).strip().splitlines()[-3:]
+                row = {**case, "error": " | ".join(tail) or f"exit {proc.returncode}"}
+            else:
+                row = json.loads(line)
+            runs[case["case"]].append(row)
+            print(("" if repeats == 1 else f"run {round_number + 1}: ") + _row_text(row), flush=True)
+    rows = []
     for case in cases:
-        cmd = [python, "-m", "evaluation.bench_scale", "--one", case["case"]]
-        proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True)
-        line = next((l for l in reversed(proc.stdout.splitlines()) if l.startswith("{")), None)
-        if proc.returncode != 0 or line is None:
-            tail = (proc.stderr or proc.stdout).strip().splitlines()[-3:]
-            rows.append({**case, "error": " | ".join(tail) or f"exit {proc.returncode}"})
-        else:
-            rows.append(json.loads(line))
-        print(_row_text(rows[-1]), flush=True)
+        done = runs[case["case"]]
+        failed = [r for r in done if "error" in r]
+        if failed:
+            rows.append(failed[-1])
+            continue
+        ordered = sorted(done, key=lambda r: r["total"])
+        rows.append({**ordered[(len(ordered) - 1) // 2], "runs": [r["total"] for r in done]})
     return rows
 
 
@@ -195,14 +213,20 @@ def print_tables(rows) -> None:
             continue
         sec = row["seconds"]
         cells = " | ".join(f"{sec[k]:.2f}" if k in sec else "-" for k in _STAGES)
-        print(f"| {row['case']} | {row['triangles']:,} | {row['size']}² × {row['tiles']} | {cells} | {row['total']:.2f} | "
+        total = f"{row['total']:.2f}"
+        if len(row.get("runs", ())) > 1:
+            total += f" ({min(row['runs']):.2f}–{max(row['runs']):.2f})"
+        print(f"| {row['case']} | {row['triangles']:,} | {row['size']}² × {row['tiles']} | {cells} | {total} | "
               f"{row['longest_step']:.2f} | {row['peak_mb']:.0f}{'' if row['peak_exact'] else ' (process peak)'} |")
     print()
     print("| case | s per M triangles | s per M texels |")
     print("| --- | ---: | ---: |")
     for case, _, _, _, per_tri, per_texel in growth_rows(rows):
         print(f"| {case} | {per_tri:.2f} | {per_texel:.2f} |")
-    print(f"\nthis machine: {os.cpu_count()} cores; one run a case, each in a fresh process")
+    repeats = max([len(r.get("runs", ())) for r in rows] + [1])
+    print(f"\nthis machine: {os.cpu_count()} cores; " + ("one run a case, each in a fresh process" if repeats == 1 else
+          f"{repeats} runs a case, each in a fresh process, in interleaved rounds: the median run's stages, the "
+          "whole bake's range in brackets"))
 
 
 def plot(rows, path) -> None:
@@ -234,12 +258,13 @@ def main(argv=None) -> int:
     parser.add_argument("cases", nargs="*", default=list(DEFAULT_CASES))
     parser.add_argument("--json", type=Path, help="write the rows here")
     parser.add_argument("--plot", type=Path, help="draw the growth plot here (PNG)")
+    parser.add_argument("--repeats", type=int, default=1, help="runs a case, in interleaved rounds (the median run)")
     args = parser.parse_args(argv)
     if args.one:
         print(json.dumps(run_one(parse_case(args.one))))
         return 0
     cases = [parse_case(c) for c in args.cases]
-    rows = run_cases(cases)
+    rows = run_cases(cases, repeats=args.repeats)
     print_tables(rows)
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))

@@ -217,7 +217,9 @@ def _add_bench(sub):
                         "../shared/assets).")
     b.add_argument("--triangles", type=int, default=1_000_000, help="triangles for the curvature benchmark")
     b.add_argument("--normal-size", type=int, default=2048, help="normal map size for the softening benchmark")
-    b.add_argument("--repeats", type=int, default=3, help="runs per measurement (median; default 3)")
+    b.add_argument("--repeats", type=int, default=None,
+                   help="runs per measurement (median; default 3, with --scale 1: each run a fresh process, the "
+                   "cases' runs interleaved, the median run's stages and the totals' range printed)")
     b.add_argument("--scale", nargs="*", metavar="CASE",
                    help="instead: the whole bake of the scanned head at scale, each case in a fresh process "
                    "(LEVELS@SIZE, LEVELS@SIZEx4 for four UDIM tiles, LEVELS@SIZE:normals; default "
