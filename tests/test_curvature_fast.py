@@ -342,3 +342,28 @@ def _drive(gen):
             yield next(gen)
         except StopIteration:
             return
+
+
+def test_the_cycles_hybrid_layout_multiplies_as_the_csr_matrix():
+    """Every level's single-precision product (``_Level.papply``: each row's first ``w`` entries as columns,
+    the longer rows' rest in CSR) against the level's double-precision CSR product, on a mesh whose rows
+    have from 4 to 13 entries (valences 3 to 12) and on its coarse levels.  The multigrid only
+    preconditions, so a wrong layout would still converge, slowly: this catches it directly.  Fails with
+    the longer rows' tails dropped or a short row's padding multiplied by its own value instead of 0.
+    Tolerance: float32 rounding of the entries and the sums, 1e-5 of each row's sum of |a_ij x_j|."""
+    v, f = sliver_sphere()
+    p = cv._prepare(v, f)
+    system = cv._HeatSystem(p, cv._smoothing_weights(p), math.ldexp(2.0, -p.exponent))  # sigma 2 mm
+    mg = cv._Multigrid(system.level())
+    rng = np.random.default_rng(7)
+    lengths = set()
+    for L in mg.levels:
+        if L.ell is None:
+            continue
+        lengths.update(np.unique(np.diff(np.append(L.starts, len(L.cols)))).tolist())
+        x = rng.standard_normal(L.n)
+        exact = L.apply(x)
+        scale = L.apply(np.abs(x), np.abs(L.coef))
+        got = L.papply(x.astype(np.float32)).astype(np.float64)
+        assert np.all(np.abs(got - exact) <= 1e-5 * scale), float(np.max(np.abs(got - exact) / scale))
+    assert min(lengths) <= 5 and max(lengths) >= 12, sorted(lengths)

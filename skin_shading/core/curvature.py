@@ -792,19 +792,28 @@ class _Level:
         reduceat, 2-2.5x faster than reduceat over all of the entries (the 1.7M-triangle head's levels)."""
         self.pcoef = self.coef.astype(np.complex64 if self.coef.dtype.kind == "c" else np.float32)
         self.psmooth = self.smooth.astype(np.float32)
-        counts = np.diff(np.append(self.starts, len(self.cols)))
-        if self.n == 0 or len(self.cols) == 0:
+        nnz = len(self.cols)
+        if self.n == 0 or nnz == 0:
             return
+        counts = np.diff(np.append(self.starts, nnz))
         width = int(np.median(counts))
-        rows = self.rows()
-        position = np.arange(len(self.cols)) - self.starts[rows]
-        head = position < width
-        cols = np.tile(np.arange(self.n, dtype=np.int64), (width, 1))  # padding: the row's own x, times 0
-        coef = np.zeros((width, self.n), dtype=self.pcoef.dtype)
-        cols[position[head], rows[head]] = self.cols[head]
-        coef[position[head], rows[head]] = self.pcoef[head]
-        tail = ~head
-        tail_rows, first = np.unique(rows[tail], return_index=True)
+        # Row j of the layout holds every row's (j+1)-th CSR entry, gathered (a row's entries are contiguous
+        # in CSR): 0.06 s at 852k unknowns against 0.16-0.77 s for scattering them by (position, row).  The
+        # padding of a shorter row is its own x, times 0.
+        entry = self.starts[None, :] + np.arange(width, dtype=np.int64)[:, None]
+        short = entry >= (self.starts + counts)[None, :]
+        np.minimum(entry, nnz - 1, out=entry)
+        cols = self.cols[entry]
+        coef = self.pcoef[entry]
+        del entry
+        np.copyto(cols, np.arange(self.n, dtype=np.int64)[None, :], where=short)
+        coef[short] = 0
+        del short
+        tail_rows = np.nonzero(counts > width)[0]
+        lengths = counts[tail_rows] - width
+        first = np.zeros(len(tail_rows), dtype=np.int64)  # where each tail row starts in the tail arrays
+        np.cumsum(lengths[:-1], out=first[1:])
+        tail = np.repeat(self.starts[tail_rows] + width - first, lengths) + np.arange(int(lengths.sum()))
         self.ell = (cols, coef, tail_rows, first, self.cols[tail], self.pcoef[tail])
 
     def _scatter(self, upper, lower, diag) -> np.ndarray:
