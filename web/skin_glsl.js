@@ -26,18 +26,22 @@ vec2 skinTexel( float coord, float size ) {
 	return vec2( first, position - first );
 }
 
+// A table's explicit bilinear filter: four texel fetches at (column, row), each (first texel, weight).
+vec3 skinBilinearTaps( sampler2D table, vec2 column, vec2 row ) {
+	ivec2 c0 = ivec2( int( column.x ), int( row.x ) );
+	vec3 t00 = texelFetch( table, c0, 0 ).rgb;
+	vec3 t10 = texelFetch( table, c0 + ivec2( 1, 0 ), 0 ).rgb;
+	vec3 t01 = texelFetch( table, c0 + ivec2( 0, 1 ), 0 ).rgb;
+	vec3 t11 = texelFetch( table, c0 + ivec2( 1, 1 ), 0 ).rgb;
+	return mix( mix( t00, t10, column.y ), mix( t01, t11, column.y ), row.y );
+}
+
 // The pre-integrated LUT (RGB D(N.L, curvature)) read at one channel's N.L, as the node group reads it: four
 // texel fetches and an explicit bilinear filter (no sampler filtering, so no filtering precision and no
 // mipmaps).  The table's row 0 (s = 0, flat) is texel row 0.  lutSize: (width, height) in texels.
 // row: (row0, row weight) from skinLutRow.
 vec3 skinLutTaps( sampler2D lut, vec2 lutSize, float ndotl, vec2 row ) {
-	vec2 column = skinTexel( clamp( ndotl, -1.0, 1.0 ) * 0.5 + 0.5, lutSize.x );
-	ivec2 c0 = ivec2( int( column.x ), int( row.x ) );
-	vec3 t00 = texelFetch( lut, c0, 0 ).rgb;
-	vec3 t10 = texelFetch( lut, c0 + ivec2( 1, 0 ), 0 ).rgb;
-	vec3 t01 = texelFetch( lut, c0 + ivec2( 0, 1 ), 0 ).rgb;
-	vec3 t11 = texelFetch( lut, c0 + ivec2( 1, 1 ), 0 ).rgb;
-	return mix( mix( t00, t10, column.y ), mix( t01, t11, column.y ), row.y );
+	return skinBilinearTaps( lut, skinTexel( clamp( ndotl, -1.0, 1.0 ) * 0.5 + 0.5, lutSize.x ), row );
 }
 
 // The same lookup read by the sampler's bilinear filter: one fetch where the four taps take four.  The LUT's
@@ -73,14 +77,7 @@ vec3 skinShadowLut( sampler2D table, vec2 size, vec2 axes, float visibility, flo
 		vec2 position = vec2( clamp( visibility, 0.0, 1.0 ), rowCoord ) * ( size - 1.0 );
 		return textureLod( table, ( position + 0.5 ) / size, 0.0 ).rgb;
 	#else
-		vec2 row = skinTexel( rowCoord, size.y );
-		vec2 column = skinTexel( clamp( visibility, 0.0, 1.0 ), size.x );
-		ivec2 c0 = ivec2( int( column.x ), int( row.x ) );
-		vec3 t00 = texelFetch( table, c0, 0 ).rgb;
-		vec3 t10 = texelFetch( table, c0 + ivec2( 1, 0 ), 0 ).rgb;
-		vec3 t01 = texelFetch( table, c0 + ivec2( 0, 1 ), 0 ).rgb;
-		vec3 t11 = texelFetch( table, c0 + ivec2( 1, 1 ), 0 ).rgb;
-		return mix( mix( t00, t10, column.y ), mix( t01, t11, column.y ), row.y );
+		return skinBilinearTaps( table, skinTexel( clamp( visibility, 0.0, 1.0 ), size.x ), skinTexel( rowCoord, size.y ) );
 	#endif
 }
 
