@@ -708,8 +708,8 @@ def _noted_steps(steps, span):
 
 def _vertex_curvature(arrays: MeshArrays, settings: BakeSettings, smoothing_mm, result, computed, notes):
     """Steps of the curvature per vertex, the measure the settings ask for; returns (curvature, principal
-    curvatures or None).  Its notes go to ``notes`` (a list), its stats and time to ``result``, the per-vertex attribute to
-    ``computed`` (when the vertex count allows)."""
+    curvatures or None).  Its notes go to ``notes`` (a list), its stats and time to ``result``, the
+    per-vertex attribute to ``computed`` (when the vertex count allows)."""
     start = time.perf_counter()
     principal = None
     v, f, span = arrays.vertices_mm, arrays.triangles, (0.10, 0.30)
@@ -1024,11 +1024,9 @@ def _compute_maps(obj, arrays: MeshArrays, settings: BakeSettings, smoothing_mm,
     yield 0.06, "memory check"
     memory.check_bake(obj, arrays, settings, result.notes)  # refuses what cannot fit in memory, before the work
     kappa = principal = thick = None
-    curvature_notes = []
     if "curvature" in settings.maps or "curvature_direction" in settings.maps:
         kappa, principal = yield from _curvature_values(arrays, settings, smoothing_mm, result, computed,
-                                                        curvature_notes)
-        result.notes.extend(m for m in curvature_notes if m not in result.notes)
+                                                        result.notes)
     if "thickness" in settings.maps:
         thick = yield from _thickness_values(obj, arrays, result)
     # The normals reuse the per-vertex maps' rasters when both go through one UV map (the same arrays).
