@@ -258,6 +258,24 @@ def test_object_scale_and_modifiers_are_included(scene, bpy_module):
     assert any("vertex count" in note for note in result.notes)
 
 
+def test_the_curvatures_repairs_and_deprecations_reach_the_bakes_notes(scene, bpy_module):
+    """What the curvature core reports (a loose vertex set to 0) and the deprecated iterations' advice
+    are in the bake's notes, once each: the core hands its note to the bake's list (no warnings filter).
+    Fails with the core's notes list dropped, or the deprecation note not forwarded."""
+    from skin_shading.blender import bake
+
+    bpy = bpy_module
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=1.0, segments=16, ring_count=8)
+    obj = bpy.context.active_object
+    obj.data.vertices.add(1)  # in no face
+    obj.data.vertices[-1].co = (5.0, 5.0, 5.0)
+    result = bake.bake(obj, _settings(maps=("curvature",)), scene)
+    repaired = [n for n in result.notes if "repaired its input" in n]
+    assert len(repaired) == 1 and "1 loose vertices" in repaired[0], result.notes
+    result = bake.bake(obj, _settings(maps=("curvature",), smoothing=2), scene)
+    assert sum("1-ring iterations" in n for n in result.notes) == 1, result.notes
+
+
 def _run_cli(args, cwd, env_extra=None):
     env = {**os.environ, **(env_extra or {})}
     return subprocess.run([sys.executable, "-m", "skin_shading", *args], cwd=cwd, env=env,
