@@ -344,13 +344,22 @@ def _drive(gen):
             return
 
 
-def test_the_cycles_hybrid_layout_multiplies_as_the_csr_matrix():
+def test_the_cycles_hybrid_layout_multiplies_as_the_csr_matrix(monkeypatch):
     """Every level's single-precision product (``_Level.papply``: each row's first ``w`` entries as columns,
-    the longer rows' rest in CSR) against the level's double-precision CSR product, on a mesh whose rows
-    have from 4 to 13 entries (valences 3 to 12) and on its coarse levels.  The multigrid only
-    preconditions, so a wrong layout would still converge, slowly: this catches it directly.  Fails with
-    the longer rows' tails dropped or a short row's padding multiplied by its own value instead of 0.
-    Tolerance: float32 rounding of the entries and the sums, 1e-5 of each row's sum of |a_ij x_j|."""
+    the longer rows' rest in CSR) against the level's double-precision CSR product (its entries as they
+    were when the layout was made: the coarse levels drop them after), on a mesh whose rows have from 4 to
+    13 entries (valences 3 to 12) and on its coarse levels.  The multigrid only preconditions, so a wrong
+    layout would still converge, slowly: this catches it directly.  Fails with the longer rows' tails
+    dropped or a short row's padding multiplied by its own value instead of 0.  Tolerance: float32
+    rounding of the entries and the sums, 1e-5 of each row's sum of |a_ij x_j|."""
+    entries = {}
+    single = cv._Level.single
+
+    def keeping_entries(level):
+        entries[id(level)] = level.coef.copy()
+        single(level)
+
+    monkeypatch.setattr(cv._Level, "single", keeping_entries)
     v, f = sliver_sphere()
     p = cv._prepare(v, f)
     system = cv._HeatSystem(p, cv._smoothing_weights(p), math.ldexp(2.0, -p.exponent))  # sigma 2 mm
@@ -360,10 +369,24 @@ def test_the_cycles_hybrid_layout_multiplies_as_the_csr_matrix():
     for L in mg.levels:
         if L.ell is None:
             continue
+        coef = entries[id(L)]
         lengths.update(np.unique(np.diff(np.append(L.starts, len(L.cols)))).tolist())
         x = rng.standard_normal(L.n)
-        exact = L.apply(x)
-        scale = L.apply(np.abs(x), np.abs(L.coef))
+        exact = L.apply(x, coef)
+        scale = L.apply(np.abs(x), np.abs(coef))
         got = L.papply(x.astype(np.float32)).astype(np.float64)
         assert np.all(np.abs(got - exact) <= 1e-5 * scale), float(np.max(np.abs(got - exact) / scale))
-    assert min(lengths) <= 5 and max(lengths) >= 12, sorted(lengths)
+    assert len(mg.levels) >= 3 and min(lengths) <= 5 and max(lengths) >= 12, (len(mg.levels), sorted(lengths))
+
+
+def test_the_cycle_keeps_only_what_the_solve_needs():
+    """Once the hierarchy is built, the coarse levels keep no double-precision entries and no level with
+    the hybrid layout keeps the single-precision CSR copy (the 1.7M-triangle head's smoothing peaked
+    1231 MiB above its input with them, 952 without); the finest keeps its entries for the conjugate
+    gradients.  Fails with either kept."""
+    v, f = sliver_sphere()
+    p = cv._prepare(v, f)
+    mg = cv._Multigrid(cv._HeatSystem(p, cv._smoothing_weights(p), math.ldexp(2.0, -p.exponent)).level())
+    assert mg.levels[0].coef is not None and len(mg.levels) >= 3
+    assert all(L.coef is None for L in mg.levels[1:])
+    assert all(L.pcoef is None for L in mg.levels if L.ell is not None)

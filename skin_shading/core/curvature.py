@@ -81,7 +81,8 @@ within 0.1 degree where the anisotropy exceeds 5 % of the largest |k|.  The bake
 cores: a UV sphere of radius 100 mm at 100k / 400k / 1M / 1.7M triangles in 0.11 / 0.60 / 1.1 / 2.4 s
 (before: 2.4 / 14 / 48 / 86 s), 0.31 / 0.46 GB above the input at 1M / 1.7M (before 0.91 / 1.44);
 the scanned head subdivided three times (849k vertices, 1.7M triangles) in 16 s, 0.73 GB (the two
-fields' 54 iterations take two thirds of it).  :func:`principal_curvatures_steps` and
+fields' 54 iterations take two thirds of it).  Its peak, measured alone in a process on 2026-12-25: 952 MiB above
+the input, 1231 MiB before the coarse levels dropped the entries only the building needs.  :func:`principal_curvatures_steps` and
 :func:`vertex_curvature_steps` give the same results in pieces (the longest 1.6 s there) for a
 caller that must stay responsive.  Failure modes: where the aggregation finds no strong couplings
 (sigma far below the edges) the hierarchy is shallow and the solver converges like Jacobi's, cheaply
@@ -1057,8 +1058,15 @@ class _Multigrid:
             nc = self.coarsenings[b - 1].nc
             self.maps.append((np.where(agg >= 0, agg, nc), nc, None if ph is None else ph.astype(np.complex64)))
         _dense_coarsest(self.levels[-1])
-        for L in self.levels:
+        for k, L in enumerate(self.levels):
             L.single()
+            # What the solve no longer needs: the cycle multiplies through the hybrid layout only, and only
+            # the finest level is multiplied in double precision (by the conjugate gradients).  A tenth to a
+            # fifth of the smoothing's peak memory on the 1.7M-triangle head.
+            if L.ell is not None:
+                L.pcoef = None
+            if k:
+                L.coef = None
 
     def for_operator(self, fine: _Level, consume: bool = False) -> "_Multigrid":
         """The hierarchy of another operator on the same graph with the same |entries| (the complex
