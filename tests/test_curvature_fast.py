@@ -390,3 +390,28 @@ def test_the_cycle_keeps_only_what_the_solve_needs():
     assert mg.levels[0].coef is not None and len(mg.levels) >= 3
     assert all(L.coef is None for L in mg.levels[1:])
     assert all(L.pcoef is None for L in mg.levels if L.ell is not None)
+
+
+def test_smooth_field_is_the_heat_kernel_in_mm_on_the_surface():
+    """core.curvature.smooth_field (the curvature's smoothing for any per-vertex field; the bake spreads large
+    meshes' thickness code with it).  On a sphere of radius R the field z is a first spherical harmonic
+    (eigenvalue 2 / R^2 of the Laplacian), so three implicit steps of t / 3 (t = sigma^2 / 2) scale it by
+    exactly (1 + sigma^2 / (3 R^2))^-3 in the continuum: an icosphere of radius 10 units at 0.5 mm a unit
+    (R = 5 mm), sigma 2 mm: 0.8559, within 0.1 % (the icosphere's 0.16 mm edges; fails with mm_per_unit
+    ignored: 0.961, or with the time taken as sigma^2: 0.74).  A constant stays that constant, and bad input
+    is refused at the call."""
+    v, f = meshgen.icosphere(10.0, 5)
+    z = v[:, 2] / 10.0
+    out = cv.smooth_field(v, f, z, sigma_mm=2.0, mm_per_unit=0.5)
+    expected = (1.0 + 4.0 / (3.0 * 25.0)) ** -3
+    ratio = float(out @ z / (z @ z))
+    assert ratio == pytest.approx(expected, rel=1e-3), ratio
+    assert np.abs(out - ratio * z).max() < 1e-2  # still the same harmonic
+    np.testing.assert_allclose(cv.smooth_field(v, f, np.full(len(v), 0.25), sigma_mm=2.0, mm_per_unit=0.5), 0.25,
+                               rtol=1e-12)
+    np.testing.assert_array_equal(cv.smooth_field(v, f, z, sigma_mm=0.0), z)
+    for bad, message in (({"values": z[:-1]}, "values for"), ({"values": np.where(z > 0.9, np.nan, z)}, "finite"),
+                         ({"sigma_mm": -1.0}, "smoothing_mm")):
+        arguments = {"values": z, "sigma_mm": 2.0, **bad}
+        with pytest.raises(ValueError, match=message):
+            cv.smooth_field_steps(v, f, arguments.pop("values"), **arguments)

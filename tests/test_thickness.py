@@ -1035,10 +1035,69 @@ def test_spread_code_is_a_gaussian_of_the_stated_width_and_crosses_seams():
     assert np.allclose(split[len(vertices):], out[index[:, 42]], atol=1e-9)  # the copies read as their twins
 
 
-def test_a_mesh_above_the_spread_limit_keeps_its_code_unspread_and_says_so(bpy_module, monkeypatch):
-    """Above bake.SPREAD_MAX_TRIANGLES the code is encoded but not spread (spread_code's explicit flow
-    would be one step of tens of seconds), with a note; at or below it the code is spread (fails when the
-    limit is ignored either way, or when the note is dropped)."""
+def _run_counting(steps):
+    """(the generator's value, how many steps it yielded)."""
+    count = 0
+    while True:
+        try:
+            next(steps)
+        except StopIteration as done:
+            return done.value, count
+        count += 1
+
+
+def test_a_large_mesh_is_spread_in_steps_by_a_heat_kernel_of_the_same_width(monkeypatch):
+    """Above SPREAD_EXPLICIT_MAX_TRIANGLES, spread_code_steps spreads with the curvature's implicit heat solve
+    (core.curvature.smooth_field_steps), in steps (the explicit spread_code is one call: fails when the limit
+    is ignored).  Its kernel has the same variance sigma^2 per axis (three implicit steps of t / 3 each add
+    2 t / 3; the 5-point stencil this grid's cotangent Laplacian is keeps second moments exactly), so a unit
+    code at a vertex comes out with a standard deviation of 1.5 mm and its total kept: 1 % (the solver stops
+    at a relative residual of 1e-4; fails with the time taken as sigma^2: sigma x 1.41).  The split grid
+    (a UV seam) gives the same codes (fails if the spread stops at seams).  A straight step from 1 to 0
+    comes out as the Gaussian's within the gap between the two kernels' step responses in the continuum
+    ((1 + sigma^2 xi^2 / 6)^-3 against exp(-sigma^2 xi^2 / 2), computed here: 0.022) plus 0.005 for the
+    grid and the solver (fails with one implicit step, whose exponential-tailed kernel is 0.04 off at
+    one sigma, or with a wrong width)."""
+    from skin_shading.core import thickness as thickness_core
+
+    monkeypatch.setattr(thickness_core, "SPREAD_EXPLICIT_MAX_TRIANGLES", 0)
+    vertices, triangles, index = _grid_mesh()
+    code = np.zeros(len(vertices))
+    code[index[40, 40]] = 1.0
+    out, steps = _run_counting(thickness_core.spread_code_steps(code, vertices, triangles, 1.5))
+    assert steps > 10
+    for axis in (0, 2):
+        spread = math.sqrt((out * (vertices[:, axis] - 10.0) ** 2).sum() / out.sum())
+        assert spread == pytest.approx(1.5, rel=1e-2), axis
+    assert out.sum() == pytest.approx(1.0, rel=1e-2)
+    split_vertices, split_triangles, _ = _grid_mesh(split_column=42)
+    split_code = np.zeros(len(split_vertices))
+    split_code[index[40, 40]] = 1.0
+    split, _ = _run_counting(thickness_core.spread_code_steps(split_code, split_vertices, split_triangles, 1.5))
+    assert np.allclose(split[: len(vertices)], out, atol=1e-9)
+    assert np.allclose(split[len(vertices):], out[index[:, 42]], atol=1e-9)
+
+    sigma = 2.0
+    edge = 9.875  # between the columns at 9.75 (code 1) and 10 mm (code 0)
+    step, _ = _run_counting(thickness_core.spread_code_steps(np.where(vertices[:, 0] < 10.0, 1.0, 0.0), vertices,
+                                                             triangles, sigma))
+    gaussian = np.array([0.5 * math.erfc((x - edge) / (sigma * math.sqrt(2.0))) for x in vertices[:, 0]])
+    n, length = 1 << 15, 200.0
+    x = (np.arange(n) - n // 2) * (length / n)
+    xi = 2.0 * np.pi * np.fft.fftfreq(n, length / n)
+    heaviside = np.fft.fft((x < 0).astype(np.float64))
+    rational = np.fft.ifft(heaviside * (1.0 + sigma**2 * xi**2 / 6.0) ** -3).real
+    normal = np.fft.ifft(heaviside * np.exp(-0.5 * sigma**2 * xi**2)).real
+    near = np.abs(x) < 8.0 * sigma
+    gap = float(np.abs(rational - normal)[near].max())
+    assert 0.015 < gap < 0.03  # the continuum kernels differ (a check of the reference itself)
+    assert np.abs(step - gaussian).max() <= gap + 0.005, (np.abs(step - gaussian).max(), gap)
+
+
+def test_the_bake_spreads_a_large_meshs_code_too(bpy_module, monkeypatch):
+    """The bake's code per vertex above the explicit spread's limit (issue 25 left meshes of over 300k
+    triangles unspread, with a note): spread (the thin-to-thick step softened), by the implicit path, with
+    no note (fails with the old limit back, or with the code left as encoded)."""
     from types import SimpleNamespace
 
     from skin_shading.blender import bake
@@ -1054,11 +1113,12 @@ def test_a_mesh_above_the_spread_limit_keeps_its_code_unspread_and_says_so(bpy_m
     thick = SimpleNamespace(mm=mm, hit=np.ones(n * n, dtype=bool))
     arrays = SimpleNamespace(triangles=triangles, vertices_mm=vertices)
     plain = thickness_core.encode_thickness(mm)
+    explicit = thickness_core.spread_code(plain, vertices, triangles, thickness_core.LATERAL_SPREAD_MM)
+    monkeypatch.setattr(thickness_core, "SPREAD_EXPLICIT_MAX_TRIANGLES", len(triangles) - 1)
     notes = []
-    monkeypatch.setattr(bake, "SPREAD_MAX_TRIANGLES", len(triangles))
     spread = bake.thickness_code_per_vertex(thick, arrays, notes)
     assert notes == [] and np.abs(spread - plain).max() > 0.05  # spread: the step is softened
-    monkeypatch.setattr(bake, "SPREAD_MAX_TRIANGLES", len(triangles) - 1)
-    kept = bake.thickness_code_per_vertex(thick, arrays, notes)
-    np.testing.assert_array_equal(kept, plain)
-    assert len(notes) == 1 and "not spread" in notes[0], notes
+    implicit, _ = _run_counting(thickness_core.spread_code_steps(plain, vertices, triangles,
+                                                                 thickness_core.LATERAL_SPREAD_MM))
+    np.testing.assert_allclose(spread, implicit, atol=1e-12)
+    assert np.abs(spread - explicit).max() > 1e-3  # (the implicit path, not the explicit one)

@@ -470,27 +470,21 @@ THICKNESS_DOC = (
 _THICKNESS_TEXELS_FROM_MM = False
 
 
-#: Meshes with more triangles than this get the thickness code unspread (with a note): spread_code's
-#: explicit heat flow costs about (sigma / h)^2 sub-steps over every edge, 23 s in one uninterrupted step
-#: on the scanned head subdivided three times (1.7M triangles, edges 0.1-0.5 mm), against 0.03 s at 17k;
-#: an implicit (multigrid) solve, as the curvature's smoothing has, is what would lift the limit.
-SPREAD_MAX_TRIANGLES = 300_000
-
-
 def thickness_code_per_vertex(thick, arrays: MeshArrays, notes=None) -> np.ndarray:
-    """The thickness map's code per vertex of ``arrays``: core.thickness.encode_thickness of ``thick``
-    (0 where the ray left the mesh), spread over the surface by core.thickness.spread_code
-    (LATERAL_SPREAD_MM, in the mesh's mm) on meshes of up to SPREAD_MAX_TRIANGLES triangles; above it the
-    code is not spread and ``notes`` (a list) says so."""
+    """:func:`thickness_code_per_vertex_steps` run to its end."""
+    return steps_core.run(thickness_code_per_vertex_steps(thick, arrays, notes))
+
+
+def thickness_code_per_vertex_steps(thick, arrays: MeshArrays, notes=None):
+    """Steps of the thickness map's code per vertex of ``arrays``: core.thickness.encode_thickness of
+    ``thick`` (0 where the ray left the mesh), spread over the surface by core.thickness.spread_code_steps
+    (LATERAL_SPREAD_MM, in the mesh's mm; an implicit solve in steps on large meshes); the spread's repairs
+    of the mesh go to ``notes`` (a list)."""
     from ..core import thickness as thickness_core
 
     code = thickness_core.encode_thickness(thick.mm, ~thick.hit | (thick.mm >= thickness_core.NO_HIT_MM))
-    if len(arrays.triangles) > SPREAD_MAX_TRIANGLES:
-        if notes is not None:
-            notes.append(f"thickness: {len(arrays.triangles):,} triangles, more than {SPREAD_MAX_TRIANGLES:,}: "
-                         "the code is not spread sideways (the light through thin parts may end along triangles)")
-        return code
-    return thickness_core.spread_code(code, arrays.vertices_mm, arrays.triangles, thickness_core.LATERAL_SPREAD_MM)
+    return (yield from thickness_core.spread_code_steps(code, arrays.vertices_mm, arrays.triangles,
+                                                        thickness_core.LATERAL_SPREAD_MM, notes))
 
 
 def vertex_thickness(obj, arrays: MeshArrays, adaptive: bool = True):
@@ -838,16 +832,18 @@ def _vertex_texture_steps(obj, arrays: MeshArrays, layout: BakeLayout, settings:
         # The map: the code per vertex (0 where the ray left the mesh), spread sideways as the light that
         # crosses spreads, then interpolated over the texels.  Not the mm interpolated and then encoded:
         # T is steep in d, so that put the lit region's edge along the triangles (docs/transmission.md, 3).
-        per_uv["thickness_code"] = _per_uv(thickness_code_per_vertex(thick, arrays, result.notes), arrays, layout)
+        code = yield from _noted_steps(thickness_code_per_vertex_steps(thick, arrays, result.notes), (0.40, 0.42))
+        per_uv["thickness_code"] = _per_uv(code, arrays, layout)
+        del code
     size = (int(settings.size), int(settings.size))
     n_tiles = len(layout.tiles.faces)
     for k, (tile, faces) in enumerate(layout.tiles.faces.items()):
         where = f" tile {tile}" if layout.tiles.is_udim else ""
-        fraction = 0.40 + 0.12 * k / n_tiles
+        fraction = 0.42 + 0.10 * k / n_tiles
         yield fraction, f"rasterising{where} {size[0]}x{size[1]} through '{layout.uv_name}'"
         raster = yield from _caught_steps(_tile_raster_steps(layout.uv, layout.tri_uv, tile, faces, size),
-                                          (fraction, fraction + 0.06 / n_tiles), result.notes)
-        fraction += 0.06 / n_tiles
+                                          (fraction, fraction + 0.05 / n_tiles), result.notes)
+        fraction += 0.05 / n_tiles
         yield fraction, f"interpolating the textures{where}"
         # Every map at once: the texels' corners and barycentrics are gathered once.
         arrays_uv = {**per_uv, **({"hit": hit_uv} if thick is not None else {})}

@@ -5,7 +5,8 @@ Pure numpy and the standard library (Blender's Python has numpy but no scipy); n
 Public API: :func:`vertex_curvature` (the mean curvature, or with ``measure="max"`` the largest
 principal curvature), :func:`principal_curvatures` (k1 >= k2 and the first principal direction),
 both also in pieces for a responsive caller (:func:`vertex_curvature_steps`,
-:func:`principal_curvatures_steps`: generators of (fraction, message)), smoothing as a length in mm
+:func:`principal_curvatures_steps`: generators of (fraction, message)), the same heat-kernel smoothing
+for any per-vertex field (:func:`smooth_field`, :func:`smooth_field_steps`), smoothing as a length in mm
 on the surface (``smoothing_mm``, a heat kernel; ``HEAT_SOLVER`` picks its solver), the doubled-angle
 direction encoding for a bake and a shader (:func:`encode_direction`, :func:`decode_direction`,
 :func:`light_doubled_angle`, :func:`principal_from_encoded`), the LUT's rule for negative
@@ -162,7 +163,8 @@ from .steps import run as _run
 __all__ = [
     "MEASURES", "SADDLE_RULES", "CurvatureWarning", "PrincipalCurvatures", "curvature_stats",
     "decode_direction", "encode_direction", "light_doubled_angle", "lut_curvature", "principal_curvatures",
-    "principal_curvatures_steps", "principal_from_encoded", "vertex_curvature", "vertex_curvature_steps",
+    "principal_curvatures_steps", "principal_from_encoded", "smooth_field", "smooth_field_steps", "vertex_curvature",
+    "vertex_curvature_steps",
 ]
 
 # A face is ignored when |(b - a) x (c - a)| <= _ZERO_AREA * (its longest edge)^2, i.e. when its
@@ -289,10 +291,11 @@ def _prepare(vertices, faces) -> _Prepared:
     return _run(_prepare_steps(*_validate(vertices, faces)))
 
 
-def _prepare_steps(v: np.ndarray, f: np.ndarray):
+def _prepare_steps(v: np.ndarray, f: np.ndarray, curvature: bool = True):
     """:func:`_prepare` of validated input as a generator: yields its progress (0-1) between the
     passes over the faces (none much over a second at 1.7 million triangles), returns the
-    :class:`_Prepared`."""
+    :class:`_Prepared`.  ``curvature=False``: only what the smoothing needs (the faces, areas and
+    cotangents; no mean curvature, ``p.h`` and ``p.density`` None)."""
     p = _Prepared()
     p.n = len(v)
     p.repairs = []
@@ -306,7 +309,7 @@ def _prepare_steps(v: np.ndarray, f: np.ndarray):
     yield 0.3
     keys, counts = _weld_seams(p)
     keys, counts = _drop_duplicate_faces(p, keys, counts)
-    unreliable = _unreliable_vertices(p, keys, counts)
+    unreliable = _unreliable_vertices(p, keys, counts) if curvature else None
     p.eu, p.ev = keys // p.n, keys % p.n  # unique undirected edges of the kept faces
     del keys, counts
     yield 0.5
@@ -314,6 +317,9 @@ def _prepare_steps(v: np.ndarray, f: np.ndarray):
     p.c0, p.c1, p.c2 = _cotangents(p)
     a_use = _vertex_areas(p)
     yield 0.7
+    if not curvature:
+        p.h = p.good = p.density = None
+        return p
     h, good, zero_normal = _mean_curvature(p, a_use, unreliable)
     p.e1 = None  # (what follows needs e0, e2, cr and the lengths)
     yield 0.9
@@ -1488,6 +1494,62 @@ def _heat(values, p: _Prepared, edges, sigma, transport=None, *, system=None, sc
         return values
     system = _HeatSystem(p, edges, sigma) if system is None else system
     return _run(_heat_steps(values, system, transport, scale, solver))
+
+
+def smooth_field(vertices, faces, values, *, sigma_mm: float, mm_per_unit: float = 1.0, notes: list | None = None
+                 ) -> np.ndarray:
+    """:func:`smooth_field_steps` run to its end."""
+    return _run(smooth_field_steps(vertices, faces, values, sigma_mm=sigma_mm, mm_per_unit=mm_per_unit,
+                                   notes=notes))
+
+
+def smooth_field_steps(vertices, faces, values, *, sigma_mm: float, mm_per_unit: float = 1.0,
+                       notes: list | None = None):
+    """A per-vertex scalar field ``values`` (n,) smoothed over the surface by the heat kernel of standard
+    deviation ``sigma_mm`` (mm on the surface, ``mm_per_unit`` mm per mesh unit): the curvature's own
+    smoothing (module docstring, "Smoothing": HEAT_STEPS implicit steps of (M + tau L), the clamped
+    cotangent Laplacian, the multigrid solver), so its cost grows linearly with the mesh, not as
+    (sigma / edge)^2 as explicit steps do.  The area integral of the field is kept (to rounding on each
+    connected mesh; a part's values do not depend on other parts beyond the solver's 1e-4 tolerance).
+    Boundary vertices at the same position (a UV seam) are one vertex, so the smoothing crosses seams;
+    they take their mean and give it back to each copy.  Vertices in no usable face (loose, non-finite,
+    only in zero-area faces) keep their value.
+
+    A generator of ``(fraction, message)`` between pieces of about a second at most on 1.7 million
+    triangles; returns the smoothed field, float64 (n,).  Repairs of the input go to ``notes`` (a list)
+    or, without it, a :class:`CurvatureWarning`.  ValueError at the call for bad input: faces as for
+    :func:`vertex_curvature`, ``values`` not one finite number per vertex, sigma_mm < 0 or not finite."""
+    v, f = _validate(vertices, faces)
+    u = np.asarray(values, dtype=np.float64).reshape(-1)
+    if len(u) != len(v):
+        raise ValueError(f"{len(u)} values for {len(v)} vertices")
+    if not np.isfinite(u).all():
+        raise ValueError(f"values must be finite: {int((~np.isfinite(u)).sum())} are not")
+    s_mm, mpu = _check_smoothing_mm(sigma_mm, mm_per_unit)
+    return _warned(_smooth_field_steps(v, f, u.copy(), s_mm, mpu), "smooth_field", notes)
+
+
+def _smooth_field_steps(v, f, u, s_mm: float, mpu: float):
+    message = f"smoothing over {s_mm:g} mm"
+    yield 0.0, message
+    p = yield from _within(_prepare_steps(v, f, curvature=False), 0.0, 0.3, message)
+    if p.remap is not None:  # seam copies: one value, the mean of the copies'
+        u = np.bincount(p.remap, u, p.n) / np.maximum(np.bincount(p.remap, minlength=p.n), 1)
+    sigma = math.ldexp(s_mm / mpu, -p.exponent)
+    edges = _smoothing_weights(p)
+    _drop_face_geometry(p)
+    if sigma > 0.0 and len(edges[0]):
+        del _UNCONVERGED[:]
+        system = _HeatSystem(p, edges, sigma)
+        system.drop_after_renumbering = True
+        p.eu = p.ev = edges = None
+        u = yield from _within(_heat_steps(u, system), 0.3, 1.0, message)
+        del system
+        _note_unconverged(p)
+    if p.remap is not None:
+        u = u[p.remap]
+    yield 1.0, message
+    return u, p
 
 
 # ---------------------------------------------------------------------------------------------

@@ -16,9 +16,10 @@ Two quantities, both per vertex and in millimetres:
   thickness, by design.  Rays that miss count as :data:`NO_HIT_MM` in the mean.
 
 The map.  The bakes store the code exp(-d / THICKNESS_CODE_MM) (:func:`encode_thickness`), computed per
-vertex and spread over the surface by :func:`spread_code` (LATERAL_SPREAD_MM, 2 mm: light crossing a part
-leaves spread around its entry) before it is interpolated over the texels; one ray per vertex
-interpolated as it is draws the lit region's edge along the triangles.
+vertex and spread over the surface (LATERAL_SPREAD_MM, 2 mm: light crossing a part leaves spread around its
+entry; :func:`spread_code_steps`: :func:`spread_code`'s explicit flow, or on large meshes the curvature's
+implicit heat solve) before it is interpolated over the texels; one ray per vertex interpolated as it is
+draws the lit region's edge along the triangles.
 
 Units.  ``vertices`` are in any length unit (Blender units in the add-on); ``mm_per_unit``
 converts the distances to mm.  Results are in mm, clamped to ``[0, NO_HIT_MM]``.
@@ -133,6 +134,7 @@ __all__ = [
     "local_thickness",
     "numpy_caster",
     "spread_code",
+    "spread_code_steps",
     "thickness",
     "thickness_stats",
     "thickness_steps",
@@ -956,6 +958,44 @@ def spread_code(code, vertices_mm, triangles, sigma_mm: float = LATERAL_SPREAD_M
         local = np.searchsorted(members, lo[first:last]), np.searchsorted(members, hi[first:last])
         out[members] = _spread_part(value[members], *local, length2[first:last], 0.5 * sigma * sigma)
     return np.clip(out[node], 0.0, 1.0)
+
+
+#: :func:`spread_code_steps` spreads meshes of more triangles than this with the implicit heat solve
+#: (core.curvature.smooth_field_steps: multigrid, linear in the mesh, in steps of a second at most) instead
+#: of :func:`spread_code` (exactly Gaussian, but its cost grows as n sigma / h in one uninterrupted call:
+#: 1.7 s at 424k triangles, some 20 s at 1.7M).  Near the switch both take a fraction of a second (the
+#: scanned head subdivided once, 106k triangles: 0.11 s explicit, 0.21 s implicit; twice, 424k: 1.68 /
+#: 1.18 s; this 2-core machine, 2026-12-25).
+SPREAD_EXPLICIT_MAX_TRIANGLES = 200_000
+
+
+def spread_code_steps(code, vertices_mm, triangles, sigma_mm: float = LATERAL_SPREAD_MM, notes: list | None = None):
+    """The thickness code per vertex spread sideways over ``sigma_mm`` (mm): :func:`spread_code` on meshes
+    of up to :data:`SPREAD_EXPLICIT_MAX_TRIANGLES` triangles, above it core.curvature.smooth_field_steps
+    (the heat kernel of the same variance sigma^2 per axis, the curvature's three implicit steps: a kernel
+    (1 + sigma^2 |xi|^2 / 6)^-3 in frequency, more peaked than the Gaussian; a straight step from 1 to 0
+    comes out within 0.03 of the Gaussian's, tests/test_thickness.py), clipped to [0, 1].  A generator of
+    ``(fraction, message)``; returns float64 (n,).  The implicit path's repairs of the mesh go to ``notes``
+    (a list; without it they are dropped: the curvature reports the same mesh's)."""
+    f = np.asarray(triangles).reshape(-1, 3)
+    if len(f) <= SPREAD_EXPLICIT_MAX_TRIANGLES or not (float(sigma_mm) > 0.0 and math.isfinite(float(sigma_mm))):
+        yield 0.0, "thickness: spreading the code sideways"
+        return spread_code(code, vertices_mm, triangles, sigma_mm)
+    from . import curvature
+
+    c = np.asarray(code, dtype=np.float64).reshape(-1)
+    found = []
+    steps = curvature.smooth_field_steps(vertices_mm, f, c, sigma_mm=float(sigma_mm), notes=found)
+    while True:
+        try:
+            fraction, _ = next(steps)
+        except StopIteration as done:
+            out = done.value
+            break
+        yield fraction, f"thickness: spreading the code sideways over {float(sigma_mm):g} mm"
+    if notes is not None:
+        notes.extend(f"thickness spread: {note}" for note in found)
+    return np.clip(out, 0.0, 1.0)
 
 
 def _components(lo, hi, n_nodes) -> np.ndarray:
