@@ -1096,8 +1096,8 @@ def test_a_large_mesh_is_spread_in_steps_by_a_heat_kernel_of_the_same_width(monk
 
 def test_the_bake_spreads_a_large_meshs_code_too(bpy_module, monkeypatch):
     """The bake's code per vertex above the explicit spread's limit (issue 25 left meshes of over 300k
-    triangles unspread, with a note): spread (the thin-to-thick step softened), by the implicit path, with
-    no note (fails with the old limit back, or with the code left as encoded)."""
+    triangles unspread, with a note): spread (the thin-to-thick step softened), by the implicit path
+    (fails with the old limit back, or with the code left as encoded)."""
     from types import SimpleNamespace
 
     from skin_shading.blender import bake
@@ -1115,9 +1115,8 @@ def test_the_bake_spreads_a_large_meshs_code_too(bpy_module, monkeypatch):
     plain = thickness_core.encode_thickness(mm)
     explicit = thickness_core.spread_code(plain, vertices, triangles, thickness_core.LATERAL_SPREAD_MM)
     monkeypatch.setattr(thickness_core, "SPREAD_EXPLICIT_MAX_TRIANGLES", len(triangles) - 1)
-    notes = []
-    spread = bake.thickness_code_per_vertex(thick, arrays, notes)
-    assert notes == [] and np.abs(spread - plain).max() > 0.05  # spread: the step is softened
+    spread = bake.thickness_code_per_vertex(thick, arrays)
+    assert np.abs(spread - plain).max() > 0.05  # spread: the step is softened
     implicit, _ = _run_counting(thickness_core.spread_code_steps(plain, vertices, triangles,
                                                                  thickness_core.LATERAL_SPREAD_MM))
     np.testing.assert_allclose(spread, implicit, atol=1e-12)

@@ -338,7 +338,7 @@ def test_rasterize_steps_yield_between_chunks_and_give_the_same_raster(monkeypat
     assert np.array_equal(raster.count, reference.count)
 
 
-def test_coverage_only_raster_and_sampling_many_maps_at_once():
+def test_coverage_only_raster_and_sampling_many_maps_at_once(monkeypatch):
     """``barycentrics=False`` (what the softened normals and the overlap check use) covers the same texels
     with the same faces and counts as the full raster, overlaps included; ``sample_many`` gives each
     array what ``sample`` gives it alone (a sample_many that shared one output, or mixed up the
@@ -361,6 +361,19 @@ def test_coverage_only_raster_and_sampling_many_maps_at_once():
     np.testing.assert_array_equal(many[2], full.sample(-scalar))
     with pytest.raises(ValueError, match="barycentrics"):
         cover.sample(scalar)
+    # In steps (a 4096^2 tile of several maps took 1.4-2.2 s in one piece): a raster of four bands yields
+    # four rising fractions and the same maps.
+    monkeypatch.setattr(U, "_CHUNK_TEXELS", 96 * 16)
+    steps, fractions = full.sample_many_steps([scalar, vector]), []
+    while True:
+        try:
+            fractions.append(next(steps))
+        except StopIteration as done:
+            stepped = done.value
+            break
+    assert fractions == [0.25, 0.5, 0.75, 1.0]
+    np.testing.assert_array_equal(stepped[0], many[0])
+    np.testing.assert_array_equal(stepped[1], many[1])
     # Two copies of a triangle and, as the highest index, a smaller one inside them (rasterised first: its
     # box is smaller): texels count the faces over them and keep the highest index (a count of the hits
     # a texel kept, or the last hit's face, fails).

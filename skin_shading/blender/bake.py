@@ -470,21 +470,20 @@ THICKNESS_DOC = (
 _THICKNESS_TEXELS_FROM_MM = False
 
 
-def thickness_code_per_vertex(thick, arrays: MeshArrays, notes=None) -> np.ndarray:
+def thickness_code_per_vertex(thick, arrays: MeshArrays) -> np.ndarray:
     """:func:`thickness_code_per_vertex_steps` run to its end."""
-    return steps_core.run(thickness_code_per_vertex_steps(thick, arrays, notes))
+    return steps_core.run(thickness_code_per_vertex_steps(thick, arrays))
 
 
-def thickness_code_per_vertex_steps(thick, arrays: MeshArrays, notes=None):
+def thickness_code_per_vertex_steps(thick, arrays: MeshArrays):
     """Steps of the thickness map's code per vertex of ``arrays``: core.thickness.encode_thickness of
     ``thick`` (0 where the ray left the mesh), spread over the surface by core.thickness.spread_code_steps
-    (LATERAL_SPREAD_MM, in the mesh's mm; an implicit solve in steps on large meshes); the spread's repairs
-    of the mesh go to ``notes`` (a list)."""
+    (LATERAL_SPREAD_MM, in the mesh's mm; an implicit solve in steps on large meshes)."""
     from ..core import thickness as thickness_core
 
     code = thickness_core.encode_thickness(thick.mm, ~thick.hit | (thick.mm >= thickness_core.NO_HIT_MM))
     return (yield from thickness_core.spread_code_steps(code, arrays.vertices_mm, arrays.triangles,
-                                                        thickness_core.LATERAL_SPREAD_MM, notes))
+                                                        thickness_core.LATERAL_SPREAD_MM))
 
 
 def vertex_thickness(obj, arrays: MeshArrays, adaptive: bool = True):
@@ -832,7 +831,7 @@ def _vertex_texture_steps(obj, arrays: MeshArrays, layout: BakeLayout, settings:
         # The map: the code per vertex (0 where the ray left the mesh), spread sideways as the light that
         # crosses spreads, then interpolated over the texels.  Not the mm interpolated and then encoded:
         # T is steep in d, so that put the lit region's edge along the triangles (docs/transmission.md, 3).
-        code = yield from _noted_steps(thickness_code_per_vertex_steps(thick, arrays, result.notes), (0.40, 0.42))
+        code = yield from _noted_steps(thickness_code_per_vertex_steps(thick, arrays), (0.40, 0.42))
         per_uv["thickness_code"] = _per_uv(code, arrays, layout)
         del code
     size = (int(settings.size), int(settings.size))
@@ -847,7 +846,8 @@ def _vertex_texture_steps(obj, arrays: MeshArrays, layout: BakeLayout, settings:
         yield fraction, f"interpolating the textures{where}"
         # Every map at once: the texels' corners and barycentrics are gathered once.
         arrays_uv = {**per_uv, **({"hit": hit_uv} if thick is not None else {})}
-        sampled = dict(zip(arrays_uv, raster.sample_many(list(arrays_uv.values()))))
+        sampled = dict(zip(arrays_uv, (yield from _as_steps(raster.sample_many_steps(list(arrays_uv.values())),
+                                                            fraction, f"interpolating the textures{where}"))))
         del arrays_uv
         for key in ("curvature", "curvature_direction"):
             if key in per_uv:

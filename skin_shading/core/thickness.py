@@ -969,14 +969,14 @@ def spread_code(code, vertices_mm, triangles, sigma_mm: float = LATERAL_SPREAD_M
 SPREAD_EXPLICIT_MAX_TRIANGLES = 200_000
 
 
-def spread_code_steps(code, vertices_mm, triangles, sigma_mm: float = LATERAL_SPREAD_MM, notes: list | None = None):
+def spread_code_steps(code, vertices_mm, triangles, sigma_mm: float = LATERAL_SPREAD_MM):
     """The thickness code per vertex spread sideways over ``sigma_mm`` (mm): :func:`spread_code` on meshes
     of up to :data:`SPREAD_EXPLICIT_MAX_TRIANGLES` triangles, above it core.curvature.smooth_field_steps
     (the heat kernel of the same variance sigma^2 per axis, the curvature's three implicit steps: a kernel
     (1 + sigma^2 |xi|^2 / 6)^-3 in frequency, more peaked than the Gaussian; a straight step from 1 to 0
     comes out within 0.03 of the Gaussian's, tests/test_thickness.py), clipped to [0, 1].  A generator of
-    ``(fraction, message)``; returns float64 (n,).  The implicit path's repairs of the mesh go to ``notes``
-    (a list; without it they are dropped: the curvature reports the same mesh's)."""
+    ``(fraction, message)``; returns float64 (n,).  The implicit path's notes on the mesh (its repairs) are
+    dropped: the curvature's smoothing of the same mesh reports the same."""
     f = np.asarray(triangles).reshape(-1, 3)
     if len(f) <= SPREAD_EXPLICIT_MAX_TRIANGLES or not (float(sigma_mm) > 0.0 and math.isfinite(float(sigma_mm))):
         yield 0.0, "thickness: spreading the code sideways"
@@ -984,8 +984,7 @@ def spread_code_steps(code, vertices_mm, triangles, sigma_mm: float = LATERAL_SP
     from . import curvature
 
     c = np.asarray(code, dtype=np.float64).reshape(-1)
-    found = []
-    steps = curvature.smooth_field_steps(vertices_mm, f, c, sigma_mm=float(sigma_mm), notes=found)
+    steps = curvature.smooth_field_steps(vertices_mm, f, c, sigma_mm=float(sigma_mm), notes=[])
     while True:
         try:
             fraction, _ = next(steps)
@@ -993,8 +992,6 @@ def spread_code_steps(code, vertices_mm, triangles, sigma_mm: float = LATERAL_SP
             out = done.value
             break
         yield fraction, f"thickness: spreading the code sideways over {float(sigma_mm):g} mm"
-    if notes is not None:
-        notes.extend(f"thickness spread: {note}" for note in found)
     return np.clip(out, 0.0, 1.0)
 
 

@@ -102,6 +102,11 @@ class Raster:
     def sample_many(self, arrays, fill=0.0) -> list:
         """:meth:`sample` of each per-UV-vertex array in ``arrays``, the texels' corners and
         barycentrics gathered once for all of them."""
+        return _run(self.sample_many_steps(arrays, fill))
+
+    def sample_many_steps(self, arrays, fill=0.0):
+        """:meth:`sample_many` as a generator yielding the fraction of the texels done after each band of
+        about ``_CHUNK_TEXELS`` (a 4096^2 tile of several maps takes seconds); returns the list."""
         if self.bary is None:
             raise ValueError("this raster holds no barycentrics (made with barycentrics=False)")
         n_uv = int(self.faces.max()) + 1 if self.faces.size else 0
@@ -128,6 +133,7 @@ class Raster:
                 bary = bary_img[idx].astype(np.float64)
                 for vals, flat_out in zip(columns, flat_outs):
                     flat_out[idx] = np.einsum("nk,nkc->nc", bary, vals[corners])
+            yield min(start + step, h * w) / (h * w)
         return [out[..., 0] if scalar else out for out, scalar in zip(outs, scalars)]
 
 
