@@ -420,3 +420,32 @@ def test_bench_render_runs(bpy_module, tmp_path, blender_user_dir):
                 "transmission forced on / off = ", "forced on (would be off"):
         assert row in out, out
     assert "on  shadows" in out and "on  shadow scatter (forced)" in out and "render method: BLENDED" in out
+
+
+def test_corners_are_one_uv_vertex_where_vertex_and_uv_agree(bpy_module):
+    """bake.dedupe_corners against np.unique over (vertex, UV to 7 decimals) rows: the same UV vertices in
+    the same order and the same index for every corner, on corners in a mesh's random order where a few
+    per cent of the vertices carry two or three UVs in any order (seams: A B A must be two UV vertices, not
+    three), UVs equal to within the rounding, a NaN UV, and vertex indices too large to pack (the lexsort
+    path).  Fails when corners that agree are split (an island cut at a seam vertex) or ones that differ are
+    joined."""
+    from skin_shading.blender.bake import dedupe_corners
+
+    rng = np.random.default_rng(5)
+    n_vertices = 5000
+    loop_vertex = rng.permutation(np.repeat(np.arange(n_vertices), 6))
+    loop_uv = rng.random((n_vertices, 2))[loop_vertex]
+    seam = rng.random(len(loop_vertex)) < 0.04
+    loop_uv[seam] += rng.integers(1, 3, int(seam.sum()))[:, None] * 0.125  # a second or third UV
+    loop_uv[::7] += 2e-9  # the same UV to 7 decimals
+    loop_uv[11] = np.nan
+    for vertices in (loop_vertex, loop_vertex + 2**59):
+        uv, index = dedupe_corners(vertices, loop_uv)
+        rounded = np.nan_to_num(np.round(loop_uv, 7), nan=-1.0)
+        rows = np.column_stack([(vertices - vertices.min()).astype(np.float64), rounded])
+        expected, expected_index = np.unique(rows, axis=0, return_inverse=True)
+        assert len(uv) == len(expected) < len(loop_vertex)
+        np.testing.assert_array_equal(np.nan_to_num(uv, nan=-1.0), expected[:, 1:])
+        np.testing.assert_array_equal(index, expected_index.reshape(-1))
+    empty_uv, empty_index = dedupe_corners(np.zeros(0, dtype=np.int64), np.zeros((0, 2)))
+    assert empty_uv.shape == (0, 2) and empty_index.shape == (0,)

@@ -168,18 +168,39 @@ class MeshArrays:
 
 def dedupe_corners(loop_vertex, loop_uv):
     """(uv (k, 2), index (n,) into it) of corners that are one UV vertex: the same mesh vertex and the
-    same UV to 7 decimals (as Blender's islands).  One sort on two integer keys (a 1.7M-triangle mesh's
-    5M corners in about a second; ``np.unique(axis=0)`` took several)."""
+    same UV to 7 decimals (as Blender's islands); the UV vertices ordered by (vertex, UV).  One sort of the
+    corners by vertex (each packed with its index into one int64), then the corners of the vertices that
+    carry more than one UV (seams: a few per cent) sorted by UV too: a 1.7M-triangle mesh's 4.5M corners
+    in about 0.7 s (a two-key lexsort of all of them took 1.1-1.9 s, ``np.unique(axis=0)`` several)."""
+    loop_vertex = np.asarray(loop_vertex, dtype=np.int64)
     rounded = np.round(loop_uv, 7)
     with np.errstate(invalid="ignore"):
         q = np.clip(np.rint(np.nan_to_num(rounded) * 1e7), -(2**31) + 1, 2**31 - 1).astype(np.int64)
-    key = (q[:, 0] << 32) | (q[:, 1] + 2**31)  # one integer per UV (|uv| < 214); a stable two-key sort
-    order = np.lexsort((key, loop_vertex))
-    sv, sk = loop_vertex[order], key[order]
-    new = np.empty(len(order), dtype=bool)
+    key = (q[:, 0] << 32) | (q[:, 1] + 2**31)  # one integer per UV (|uv| < 214)
+    del q
+    n = len(loop_vertex)
+    bits = max(int(n - 1).bit_length(), 1)
+    if n == 0 or int(loop_vertex.max()) >= 1 << (63 - bits) or int(loop_vertex.min()) < 0:
+        order = np.lexsort((key, loop_vertex))  # (vertex indices too large to pack with the corner's)
+        sv = loop_vertex[order]
+    else:
+        packed = np.sort((loop_vertex << bits) | np.arange(n, dtype=np.int64))  # stable: the index breaks ties
+        order, sv = packed & ((1 << bits) - 1), packed >> bits
+        del packed
+    sk = key[order]
+    same_vertex = sv[1:] == sv[:-1]
+    mixed = same_vertex & (sk[1:] != sk[:-1])
+    if mixed.any():
+        group = np.cumsum(np.append(True, ~same_vertex)) - 1
+        mixed_group = np.zeros(int(group[-1]) + 1, dtype=bool)
+        mixed_group[group[1:][mixed]] = True
+        sel = np.flatnonzero(mixed_group[group])
+        by_uv = sel[np.lexsort((sk[sel], sv[sel]))]
+        order[sel], sk[sel] = order[by_uv], sk[by_uv]
+    new = np.empty(n, dtype=bool)
     new[:1] = True
-    new[1:] = (sv[1:] != sv[:-1]) | (sk[1:] != sk[:-1])
-    inverse = np.empty(len(order), dtype=np.int64)
+    new[1:] = ~same_vertex | (sk[1:] != sk[:-1])
+    inverse = np.empty(n, dtype=np.int64)
     inverse[order] = np.cumsum(new) - 1
     return rounded[order[new]], inverse
 
