@@ -150,6 +150,8 @@ FAKES = {
     # Every system package of the EGL list is installed.
     "dpkg-query": '#!/bin/sh\ncase "$2" in *Status*) printf installed ;; *) printf 1.0 ;; esac\n',
     "id": '#!/bin/sh\ncat "$(dirname "$0")/uid"\n',
+    # Chromium is there (the host's own /usr/bin/chromium must not decide: see ``chromium=False``).
+    "chromium": '#!/bin/sh\necho Chromium 0-fake\n',
     # apt-get logs its arguments; installing nodejs gives node and npm.
     "apt-get": ('#!/bin/sh\nbin="$(dirname "$0")"\necho "apt-get $*" >>"$bin/apt.log"\n'
                 'case " $* " in *" nodejs "*) printf \'#!/bin/sh\\necho v0-fake\\n\' >"$bin/node"; '
@@ -172,14 +174,18 @@ def ci_tree(tmp_path):
     for tool in ("dirname", "cat", "cp", "chmod", "tr"):
         (bin_dir / tool).symlink_to(shutil.which(tool))
 
-    def run(uid=0, node=False):
+    def run(uid=0, node=False, chromium=True):
         (bin_dir / "uid").write_text(str(uid))
+        env = {"PATH": str(bin_dir), "HOME": str(tmp_path)}
+        if not chromium:
+            (bin_dir / "chromium").unlink(missing_ok=True)
+            env["SKIN_CHROMIUM"] = str(tmp_path / "no-chromium")
         if node:
             for name in ("node", "npm"):
                 (bin_dir / name).write_text("#!/bin/sh\necho v0-preinstalled\n")
                 (bin_dir / name).chmod(0o755)
         result = subprocess.run([shutil.which("bash"), str(tmp_path / ".ci" / "run"), "-x"], cwd=tmp_path,
-                                env={"PATH": str(bin_dir), "HOME": str(tmp_path)}, capture_output=True, text=True,
+                                env=env, capture_output=True, text=True,
                                 timeout=30)
         log = bin_dir / "apt.log"
         return result, log.read_text().splitlines() if log.exists() else []
@@ -193,6 +199,15 @@ def test_ci_installs_node_and_npm_from_debian_when_missing(ci_tree):
     assert apt == ["apt-get update", "apt-get install -y --no-install-recommends nodejs npm"]
     assert "RUN test -x" in result.stdout
     assert "==> node: v0-fake, npm: v0-fake" in result.stdout
+
+
+def test_ci_installs_chromium_from_debian_when_missing(ci_tree):
+    """The browser tests need Debian's Chromium: .ci/run installs it with the rest (fails when the check
+    looks only on PATH's or the host's own /usr/bin, or the package is left out)."""
+    result, apt = ci_tree(uid=0, node=True, chromium=False)
+    assert result.returncode == 0, result.stderr
+    assert apt == ["apt-get update", "apt-get install -y --no-install-recommends chromium"]
+    assert "chromium MISSING" in result.stdout and "RUN test -x" in result.stdout
 
 
 def test_ci_leaves_an_installed_node_alone(ci_tree):

@@ -15,3 +15,13 @@ def run(steps):
             next(steps)
         except StopIteration as done:
             return done.value
+
+
+def relabelled(steps, message):
+    """Re-yield a generator's ``(fraction, message)`` steps with ``message`` instead of its own; its value."""
+    while True:
+        try:
+            fraction, _ = next(steps)
+        except StopIteration as done:
+            return done.value
+        yield fraction, message

@@ -117,6 +117,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .steps import relabelled
 from .steps import run as _run
 
 __all__ = [
@@ -985,13 +986,7 @@ def spread_code_steps(code, vertices_mm, triangles, sigma_mm: float = LATERAL_SP
 
     c = np.asarray(code, dtype=np.float64).reshape(-1)
     steps = curvature.smooth_field_steps(vertices_mm, f, c, sigma_mm=float(sigma_mm), notes=[])
-    while True:
-        try:
-            fraction, _ = next(steps)
-        except StopIteration as done:
-            out = done.value
-            break
-        yield fraction, f"thickness: spreading the code sideways over {float(sigma_mm):g} mm"
+    out = yield from relabelled(steps, f"thickness: spreading the code sideways over {float(sigma_mm):g} mm")
     return np.clip(out, 0.0, 1.0)
 
 
