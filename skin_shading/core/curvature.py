@@ -1538,12 +1538,14 @@ def _smooth_field_steps(v, f, u, s_mm: float, mpu: float):
     sigma = math.ldexp(s_mm / mpu, -p.exponent)
     edges = _smoothing_weights(p)
     _drop_face_geometry(p)
+    yield 0.31, message
     if sigma > 0.0 and len(edges[0]):
         del _UNCONVERGED[:]
         system = _HeatSystem(p, edges, sigma)
         system.drop_after_renumbering = True
         p.eu = p.ev = edges = None
-        u = yield from _within(_heat_steps(u, system), 0.3, 1.0, message)
+        yield 0.32, message
+        u = yield from _within(_heat_steps(u, system), 0.32, 1.0, message)
         del system
         _note_unconverged(p)
     if p.remap is not None:
