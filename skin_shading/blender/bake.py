@@ -707,10 +707,10 @@ def _caught_steps(steps, span, notes):
         yield low + (high - low) * min(max(float(fraction), 0.0), 1.0), message
 
 
-def _noted_steps(steps, span):
+def _spanned_steps(steps, span):
     """Re-yield a core generator's ``(fraction, message)`` with the fraction mapped into ``span``; its value.
-    (The core appends its notes to a list it was given: nothing here touches the process-wide warnings
-    filters, which ``warnings.catch_warnings`` would.)"""
+    (The curvature's core appends its notes to a list it is given: nothing here touches the process-wide
+    warnings filters, which ``warnings.catch_warnings`` in :func:`_caught_steps` does.)"""
     low, high = span
     while True:
         try:
@@ -729,20 +729,20 @@ def _vertex_curvature(arrays: MeshArrays, settings: BakeSettings, smoothing_mm, 
     v, f, span = arrays.vertices_mm, arrays.triangles, (0.10, 0.30)
     found = []
     if settings.smoothing is not None:  # deprecated iterations: the old bake, unchanged
-        kappa = yield from _noted_steps(curvature_core.vertex_curvature_steps(v, f, smoothing=settings.smoothing,
-                                                                              notes=found), span)
+        kappa = yield from _spanned_steps(
+            curvature_core.vertex_curvature_steps(v, f, smoothing=settings.smoothing, notes=found), span)
         found.append(
             f"curvature smoothing given as {settings.smoothing} 1-ring iterations (deprecated: their "
             "reach depends on the mesh's resolution); baked the mean curvature with them. Pass "
             f"smoothing_mm (default {DEFAULT_SMOOTHING_MM:g} mm) instead")
         if "curvature_direction" in settings.maps or settings.curvature_measure != "mean":
-            principal = yield from _noted_steps(
+            principal = yield from _spanned_steps(
                 curvature_core.principal_curvatures_steps(v, f, smoothing_mm=smoothing_mm, notes=found), span)
     elif settings.curvature_measure == "mean" and "curvature_direction" not in settings.maps:
-        kappa = yield from _noted_steps(curvature_core.vertex_curvature_steps(v, f, smoothing_mm=smoothing_mm,
-                                                                              notes=found), span)
+        kappa = yield from _spanned_steps(
+            curvature_core.vertex_curvature_steps(v, f, smoothing_mm=smoothing_mm, notes=found), span)
     else:
-        principal = yield from _noted_steps(
+        principal = yield from _spanned_steps(
             curvature_core.principal_curvatures_steps(v, f, smoothing_mm=smoothing_mm, notes=found), span)
         kappa = np.abs(principal.mean) if settings.curvature_measure == "mean" else principal.largest()
     notes.extend(m for m in dict.fromkeys(found) if m not in notes)
@@ -852,7 +852,7 @@ def _vertex_texture_steps(obj, arrays: MeshArrays, layout: BakeLayout, settings:
         # The map: the code per vertex (0 where the ray left the mesh), spread sideways as the light that
         # crosses spreads, then interpolated over the texels.  Not the mm interpolated and then encoded:
         # T is steep in d, so that put the lit region's edge along the triangles (docs/transmission.md, 3).
-        code = yield from _noted_steps(thickness_code_per_vertex_steps(thick, arrays), (0.40, 0.42))
+        code = yield from _spanned_steps(thickness_code_per_vertex_steps(thick, arrays), (0.40, 0.42))
         per_uv["thickness_code"] = _per_uv(code, arrays, layout)
         del code
     size = (int(settings.size), int(settings.size))
