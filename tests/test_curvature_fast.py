@@ -415,3 +415,66 @@ def test_smooth_field_is_the_heat_kernel_in_mm_on_the_surface():
         arguments = {"values": z, "sigma_mm": 2.0, **bad}
         with pytest.raises(ValueError, match=message):
             cv.smooth_field_steps(v, f, arguments.pop("values"), **arguments)
+
+
+def _split_along_a_meridian(v, f):
+    """The mesh cut open where x changes sign at y > 0: the faces on the x > 0 side get their own copies of
+    the vertices they share with the others there (a UV seam: two boundaries at the same positions, which
+    the smoothing welds)."""
+    centre = v[f].mean(axis=1)
+    east = (centre[:, 0] > 0.0) & (centre[:, 1] > 0.0)
+    shared = np.intersect1d(np.unique(f[east]), np.unique(f[~east]))
+    shared = shared[v[shared, 1] > 0.0]
+    copy = np.full(len(v), -1)
+    copy[shared] = len(v) + np.arange(len(shared))
+    g = f.copy()
+    moved = east[:, None] & (copy[f] >= 0)
+    g[moved] = copy[f][moved]
+    return np.concatenate([v, v[shared]]), g, shared, copy[shared]
+
+
+def test_a_field_smoothed_with_the_curvatures_system_is_smooth_field():
+    """``also_smooth`` of principal_curvatures_steps (the bake spreads a large mesh's thickness code with the
+    curvature's heat system: its operator M + (sigma/sigma_c)^2 tau L from the system's own A, preconditioned
+    by its hierarchy).  On a sphere (R = 5 mm, curvature smoothed over 2.5 mm) the first harmonic z is scaled
+    by (1 + sigma^2 / 3R^2)^-3 within 0.1 % at both ends of the shared range (sigma 1.25 and 5 mm) and between
+    (fails with the curvature's own sigma used: 0.787 for 0.856 at 2 mm, or with the (1 - ratio) M term left
+    out).  On a mesh with a seam, a field that steps (the thickness code's thin-to-thick edges) with other
+    values at the seam's copies: as far from the converged solution (the multigrid to 1e-8) as smooth_field's
+    own solve, within a factor 2, the copies given their mean; the curvature itself unchanged (bitwise).
+    Sigmas outside the range are refused at the call."""
+    v, f = meshgen.icosphere(10.0, 5)
+    z = v[:, 2] / 10.0
+    fields = {f"{s}": (z, s) for s in (1.25, 2.0, 5.0)}
+    pc = cv._run(cv.principal_curvatures_steps(v, f, smoothing_mm=2.5, mm_per_unit=0.5, also_smooth=fields))
+    for name, (_, sigma) in fields.items():
+        ratio = float(pc.smoothed[name] @ z / (z @ z))
+        assert ratio == pytest.approx((1.0 + sigma**2 / 75.0) ** -3, rel=1e-3), (sigma, ratio)
+    plain = cv.principal_curvatures(v, f, smoothing_mm=2.5, mm_per_unit=0.5)
+    np.testing.assert_array_equal(pc.k1, plain.k1)
+    np.testing.assert_array_equal(pc.d1, plain.d1)
+
+    vs, fs, originals, copies = _split_along_a_meridian(*noisy(v, f, 0.002, 11))
+    assert len(copies) > 10
+    step = (vs[:, 0] + 0.3 * vs[:, 1] > 1.0).astype(float)
+    step[copies] = 1.0 - step[originals]  # the copies' mean is 1/2
+    notes = []
+    shared = cv._run(cv.principal_curvatures_steps(vs, fs, smoothing_mm=2.5, mm_per_unit=0.5, notes=notes,
+                                                   also_smooth={"step": (step, 2.0)})).smoothed["step"]
+    assert any("merged" in n for n in notes), notes  # (the seam was welded)
+    own = cv.smooth_field(vs, fs, step, sigma_mm=2.0, mm_per_unit=0.5, notes=[])
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(cv, "_MG_RTOL", 1e-8)
+        converged = cv.smooth_field(vs, fs, step, sigma_mm=2.0, mm_per_unit=0.5, notes=[])
+    np.testing.assert_array_equal(shared[copies], shared[originals])
+    own_error, shared_error = np.abs(own - converged).max(), np.abs(shared - converged).max()
+    assert shared_error <= 2.0 * own_error + 1e-9, (shared_error, own_error)
+    assert np.abs(shared - step).max() > 0.1  # (smoothed: the step is softened)
+
+    for sigma in (1.2, 5.1):
+        with pytest.raises(ValueError, match="sigma_mm"):
+            cv.principal_curvatures_steps(v, f, smoothing_mm=2.5, also_smooth={"z": (z, sigma)})
+    with pytest.raises(ValueError, match="sigma_mm"):
+        cv.principal_curvatures_steps(v, f, smoothing_mm=0.0, also_smooth={"z": (z, 2.0)})
+    with pytest.raises(ValueError, match="values for"):
+        cv.principal_curvatures_steps(v, f, smoothing_mm=2.5, also_smooth={"z": (z[:-1], 2.0)})

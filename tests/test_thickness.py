@@ -1121,3 +1121,54 @@ def test_the_bake_spreads_a_large_meshs_code_too(bpy_module, monkeypatch):
                                                                  thickness_core.LATERAL_SPREAD_MM))
     np.testing.assert_allclose(spread, implicit, atol=1e-12)
     assert np.abs(spread - explicit).max() > 1e-3  # (the implicit path, not the explicit one)
+
+
+def test_a_large_bake_spreads_the_code_with_the_curvatures_solve(scene, bpy_module, monkeypatch):
+    """Above the explicit spread's limit, a bake of curvature and thickness spreads the code with the
+    curvature's heat system (``also_smooth``: the mesh prepared and the multigrid built once; the rays
+    cast first).  A flattened sphere (6 mm through at the middle, thinning to the rim): the thickness map
+    as far from the converged spread (the multigrid to 1e-8) as the spread on its own gives, within a
+    factor 2; the curvature map bitwise the same; the progress still rising (fails with the curvature's
+    own sigma, 2.5 mm, used for the code: 9.2e-3 from the converged map against 2.2e-5 for the spread on its own,
+    3.5e-5 shared; the code spans 0.135 over the disc)."""
+    from skin_shading.blender import bake
+    from skin_shading.core import curvature as curvature_core
+
+    bpy = bpy_module
+    monkeypatch.setattr(th, "SPREAD_EXPLICIT_MAX_TRIANGLES", 0)
+    obj = _sphere(bpy, 2.0)
+    obj.scale = (1.0, 1.0, 0.15)
+    bpy.ops.object.transform_apply(scale=True)
+
+    def baked(name):
+        progress = []
+        result = bake.bake(obj, _settings(maps=("curvature", "thickness"), mm_per_unit=5.0), scene,
+                           progress=lambda f, m: progress.append((f, m)))
+        thickness = bpy.data.images[result.thickness_image]
+        curvature = bpy.data.images[result.curvature_image]
+        out = {}
+        for key, image in (("thickness", thickness), ("curvature", curvature)):
+            pixels = np.empty(SIZE * SIZE * 4, dtype=np.float32)
+            image.pixels.foreach_get(pixels)
+            out[key] = pixels.reshape(SIZE, SIZE, 4)[..., 0]
+        for image in (thickness, curvature):
+            bpy.data.images.remove(image)
+        out["uv_map"] = result.uv_map
+        return out, progress
+
+    shared, progress = baked("shared")
+    fractions = [f for f, _ in progress]
+    bad = [(progress[i], progress[i + 1]) for i in range(len(progress) - 1) if fractions[i + 1] < fractions[i]]
+    assert not bad, bad[:3]
+    assert any(m.startswith("curvature: smoothing the thickness code") for _, m in progress)
+    monkeypatch.setattr(bake, "_spread_with_curvature", lambda *a: False)
+    own, progress = baked("own")
+    assert not any(m.startswith("curvature: smoothing the thickness code") for _, m in progress)
+    monkeypatch.setattr(curvature_core, "_MG_RTOL", 1e-8)
+    converged, _ = baked("converged")
+    mask = _covered(bpy, obj, shared["uv_map"], SIZE)
+    np.testing.assert_array_equal(shared["curvature"], own["curvature"])
+    assert np.ptp(converged["thickness"][mask]) > 0.1  # (the code varies across the disc)
+    own_error = np.abs(own["thickness"] - converged["thickness"])[mask].max()
+    shared_error = np.abs(shared["thickness"] - converged["thickness"])[mask].max()
+    assert shared_error <= 2.0 * own_error + 1e-6, (shared_error, own_error)

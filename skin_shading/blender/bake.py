@@ -497,14 +497,42 @@ def thickness_code_per_vertex(thick, arrays: MeshArrays) -> np.ndarray:
 
 
 def thickness_code_per_vertex_steps(thick, arrays: MeshArrays):
-    """Steps of the thickness map's code per vertex of ``arrays``: core.thickness.encode_thickness of
-    ``thick`` (0 where the ray left the mesh), spread over the surface by core.thickness.spread_code_steps
-    (LATERAL_SPREAD_MM, in the mesh's mm; an implicit solve in steps on large meshes)."""
+    """Steps of the thickness map's code per vertex of ``arrays``: :func:`_unspread_code` of ``thick``,
+    spread over the surface by core.thickness.spread_code_steps (LATERAL_SPREAD_MM, in the mesh's mm; an
+    implicit solve in steps on large meshes)."""
     from ..core import thickness as thickness_core
 
-    code = thickness_core.encode_thickness(thick.mm, ~thick.hit | (thick.mm >= thickness_core.NO_HIT_MM))
-    return (yield from thickness_core.spread_code_steps(code, arrays.vertices_mm, arrays.triangles,
+    return (yield from thickness_core.spread_code_steps(_unspread_code(thick), arrays.vertices_mm, arrays.triangles,
                                                         thickness_core.LATERAL_SPREAD_MM))
+
+
+def _unspread_code(thick) -> np.ndarray:
+    """core.thickness.encode_thickness of ``thick`` per vertex (0 where the ray left the mesh)."""
+    from ..core import thickness as thickness_core
+
+    return thickness_core.encode_thickness(thick.mm, ~thick.hit | (thick.mm >= thickness_core.NO_HIT_MM))
+
+
+#: The name of the thickness code among the curvature's ``also_smooth`` fields (:func:`_spread_with_curvature`).
+_CODE_FIELD = "the thickness code"
+
+
+def _spread_with_curvature(arrays: MeshArrays, settings: BakeSettings, smoothing_mm) -> bool:
+    """Whether the thickness code is spread by the curvature's own heat solve (``also_smooth`` of
+    core.curvature.principal_curvatures_steps): the same implicit solve that core.thickness.spread_code_steps
+    runs on a mesh of over SPREAD_EXPLICIT_MAX_TRIANGLES triangles, with the mesh prepared and the multigrid
+    built once (the 1.7M-triangle head: about 1.5 s instead of 5).  Then the rays are cast before the
+    curvature.  Smaller meshes keep the explicit spread (exactly Gaussian); a bake that asks for the mean
+    curvature (its own solver) or with the deprecated iterations, or a smoothing too far from the spread's
+    2 mm, spreads on its own."""
+    from ..core import thickness as thickness_core
+
+    lo, hi = (ratio ** 0.5 for ratio in curvature_core.SHARED_RATIO)
+    return ("thickness" in settings.maps and ("curvature" in settings.maps or "curvature_direction" in settings.maps)
+            and settings.smoothing is None
+            and (settings.curvature_measure != "mean" or "curvature_direction" in settings.maps)
+            and len(arrays.triangles) > thickness_core.SPREAD_EXPLICIT_MAX_TRIANGLES
+            and smoothing_mm > 0.0 and lo * smoothing_mm <= thickness_core.LATERAL_SPREAD_MM <= hi * smoothing_mm)
 
 
 def vertex_thickness(obj, arrays: MeshArrays, adaptive: bool = True):
@@ -720,13 +748,15 @@ def _spanned_steps(steps, span):
         yield low + (high - low) * min(max(float(fraction), 0.0), 1.0), message
 
 
-def _vertex_curvature(arrays: MeshArrays, settings: BakeSettings, smoothing_mm, result, computed, notes):
+def _vertex_curvature(arrays: MeshArrays, settings: BakeSettings, smoothing_mm, result, computed, notes,
+                      span=(0.10, 0.30), also_smooth=None):
     """Steps of the curvature per vertex, the measure the settings ask for; returns (curvature, principal
     curvatures or None).  Its notes go to ``notes`` (a list), its stats and time to ``result``, the
-    per-vertex attribute to ``computed`` (when the vertex count allows)."""
+    per-vertex attribute to ``computed`` (when the vertex count allows).  ``also_smooth``: fields for
+    the principal curvatures' heat solve (:func:`_spread_with_curvature` says when it runs)."""
     start = time.perf_counter()
     principal = None
-    v, f, span = arrays.vertices_mm, arrays.triangles, (0.10, 0.30)
+    v, f = arrays.vertices_mm, arrays.triangles
     found = []
     if settings.smoothing is not None:  # deprecated iterations: the old bake, unchanged
         kappa = yield from _spanned_steps(
@@ -743,7 +773,8 @@ def _vertex_curvature(arrays: MeshArrays, settings: BakeSettings, smoothing_mm, 
             curvature_core.vertex_curvature_steps(v, f, smoothing_mm=smoothing_mm, notes=found), span)
     else:
         principal = yield from _spanned_steps(
-            curvature_core.principal_curvatures_steps(v, f, smoothing_mm=smoothing_mm, notes=found), span)
+            curvature_core.principal_curvatures_steps(v, f, smoothing_mm=smoothing_mm, notes=found,
+                                                      also_smooth=also_smooth), span)
         kappa = np.abs(principal.mean) if settings.curvature_measure == "mean" else principal.largest()
     notes.extend(m for m in dict.fromkeys(found) if m not in notes)
     result.curvature_stats = curvature_core.curvature_stats(kappa)
@@ -828,11 +859,12 @@ def _tile_raster_steps(uv, tri_uv, tile, faces, size):
 
 
 def _vertex_texture_steps(obj, arrays: MeshArrays, layout: BakeLayout, settings: BakeSettings, kappa,
-                          principal, thick, result, store, coverage=None):
+                          principal, thick, result, store, coverage=None, code=None):
     """Steps writing the per-vertex maps asked for (curvature, its direction, thickness) tile by tile
     through ``layout`` into ``store``; one raster a tile, dropped after it.  ``coverage``: a dict that
     gets each tile's face-per-texel image ``{tile: Raster without barycentrics}`` for the softened
-    normals, when they are baked through the same UV map at the same size (one rasterisation, not two)."""
+    normals, when they are baked through the same UV map at the same size (one rasterisation, not two).
+    ``code``: the thickness code per vertex, already spread (else it is spread here)."""
     from ..core import thickness as thickness_core
     from ..core import uvraster
 
@@ -852,7 +884,8 @@ def _vertex_texture_steps(obj, arrays: MeshArrays, layout: BakeLayout, settings:
         # The map: the code per vertex (0 where the ray left the mesh), spread sideways as the light that
         # crosses spreads, then interpolated over the texels.  Not the mm interpolated and then encoded:
         # T is steep in d, so that put the lit region's edge along the triangles (docs/transmission.md, 3).
-        code = yield from _spanned_steps(thickness_code_per_vertex_steps(thick, arrays), (0.40, 0.42))
+        if code is None:
+            code = yield from _spanned_steps(thickness_code_per_vertex_steps(thick, arrays), (0.40, 0.42))
         per_uv["thickness_code"] = _per_uv(code, arrays, layout)
         del code
     size = (int(settings.size), int(settings.size))
@@ -906,17 +939,19 @@ def _vertex_texture_steps(obj, arrays: MeshArrays, layout: BakeLayout, settings:
     result.seconds["textures"] = time.perf_counter() - start
 
 
-def _curvature_values(arrays: MeshArrays, settings: BakeSettings, smoothing_mm, result, computed, notes):
+def _curvature_values(arrays: MeshArrays, settings: BakeSettings, smoothing_mm, result, computed, notes,
+                      span=(0.10, 0.30), also_smooth=None):
     """Steps of the curvature per vertex: returns (curvature, principal curvatures or None)."""
-    yield 0.10, f"curvature of {len(arrays.triangles):,} triangles"
-    return (yield from _vertex_curvature(arrays, settings, smoothing_mm, result, computed, notes))
+    yield span[0], f"curvature of {len(arrays.triangles):,} triangles"
+    return (yield from _vertex_curvature(arrays, settings, smoothing_mm, result, computed, notes, span,
+                                         also_smooth))
 
 
-def _thickness_values(obj, arrays: MeshArrays, result):
+def _thickness_values(obj, arrays: MeshArrays, result, span=(0.30, 0.40)):
     """Steps of the thickness per vertex: returns the ThicknessResult."""
-    yield 0.30, f"thickness: {len(arrays.vertices_mm):,} rays through '{obj.name}'"
+    yield span[0], f"thickness: {len(arrays.vertices_mm):,} rays through '{obj.name}'"
     start = time.perf_counter()
-    thick = yield from vertex_thickness_steps(obj, arrays, span=(0.30, 0.40))
+    thick = yield from vertex_thickness_steps(obj, arrays, span=span)
     result.seconds["thickness"] = time.perf_counter() - start
     return thick
 
@@ -1040,19 +1075,28 @@ def _compute_maps(obj, arrays: MeshArrays, settings: BakeSettings, smoothing_mm,
     _check_outputs(settings, _file_names(stems, list(names), names, settings))
     yield 0.06, "memory check"
     memory.check_bake(obj, arrays, settings, result.notes)  # refuses what cannot fit in memory, before the work
-    kappa = principal = thick = None
-    if "curvature" in settings.maps or "curvature_direction" in settings.maps:
+    kappa = principal = thick = code = None
+    if _spread_with_curvature(arrays, settings, smoothing_mm):  # the rays first, their code spread with the curvature
+        from ..core import thickness as thickness_core
+
+        thick = yield from _thickness_values(obj, arrays, result, span=(0.10, 0.20))
+        also = {_CODE_FIELD: (_unspread_code(thick), thickness_core.LATERAL_SPREAD_MM)}
         kappa, principal = yield from _curvature_values(arrays, settings, smoothing_mm, result, computed,
-                                                        result.notes)
-    if "thickness" in settings.maps:
-        thick = yield from _thickness_values(obj, arrays, result)
+                                                        result.notes, (0.20, 0.40), also)
+        code = np.clip(principal.smoothed.pop(_CODE_FIELD), 0.0, 1.0)
+    else:
+        if "curvature" in settings.maps or "curvature_direction" in settings.maps:
+            kappa, principal = yield from _curvature_values(arrays, settings, smoothing_mm, result, computed,
+                                                            result.notes)
+        if "thickness" in settings.maps:
+            thick = yield from _thickness_values(obj, arrays, result)
     # The normals reuse the per-vertex maps' rasters when both go through one UV map (the same arrays).
     coverage = None
     if per_vertex and normal_source is not None and layout.new_uv is None and normal_source[1] == layout.uv_name:
         coverage = {}
     if per_vertex:
         yield from _vertex_texture_steps(obj, arrays, layout, settings, kappa, principal, thick, result, store,
-                                         coverage)
+                                         coverage, code)
     if normal_source is not None:
         yield from _normal_steps(arrays, normal_source, normal_layout, blur_profile, settings, result, store,
                                  coverage)

@@ -602,6 +602,9 @@ HEAT_STEPS = 3
 #: ``_CG_RTOL`` per solve: the reference the tests compare with; 33 s at a million triangles for the
 #: bake's 2.5 mm, against 1 s).  Both converge to the same solution.
 HEAT_SOLVER = "multigrid"
+#: The range of (sigma / the system's sigma)^2 over which a real field is smoothed with another field's
+#: heat system (``also_smooth`` of :func:`principal_curvatures_steps`): sigma within a factor 2.
+SHARED_RATIO = (0.25, 4.0)
 #: Jacobi path: relative residual at which each conjugate-gradient solve stops.
 _CG_RTOL = 1e-5
 #: Cotangents are capped at this (angles below about 5.7 degrees) in the smoothing operator: a sliver's
@@ -1185,16 +1188,17 @@ def _dense_coarsest(L: _Level) -> None:
             L.dense = None
 
 
-def _fcg_steps(mg: _Multigrid, b, x0, mass, rtol, floor=0.0, maxiter=_MG_MAXITER):
-    """Flexible conjugate gradients on mg's finest level, preconditioned by its cycle, from ``x0`` or 0
+def _fcg_steps(mg: _Multigrid, b, x0, mass, rtol, floor=0.0, maxiter=_MG_MAXITER, apply=None):
+    """Flexible conjugate gradients on mg's finest level (or the operator ``apply``, a function of a vector,
+    that mg's cycle preconditions), preconditioned by its cycle, from ``x0`` or 0
     (whichever leaves the smaller residual), until |r| <= rtol max(|M x|, floor): relative to the
     solution, not to b (smoothing shrinks a rough right-hand side many times: an impulse's 2-norm by
     the square root of the vertices it spreads over), ``floor`` for a field small beside another it
     is used with.  A generator yielding the iteration count after each iteration, returning the
     solution and its residual b - A x (recurred)."""
-    A = mg.levels[0]
+    apply = mg.levels[0].apply if apply is None else apply
     x = x0.copy()
-    r = b - A.apply(x)
+    r = b - apply(x)
     rn, bn = _norm(r), _norm(b)
     if bn < rn:
         x[:] = 0.0
@@ -1205,7 +1209,7 @@ def _fcg_steps(mg: _Multigrid, b, x0, mass, rtol, floor=0.0, maxiter=_MG_MAXITER
         if it:
             z -= (_dot(z, ad) / den) * d  # flexible: A-orthogonal to the last direction
         d = z
-        ad = A.apply(d)
+        ad = apply(d)
         den = _dot(d, ad)
         if not den > 0.0:
             break
@@ -1383,17 +1387,25 @@ class _HeatSystem:
         self.eu = self.ev = self.w = self.meu = self.mev = self.moff = self.edge_order = self.flip = None
 
 
-def _heat_steps(values, system: _HeatSystem, transport=None, scale=None, solver=None, numbered: bool = False):
+def _heat_steps(values, system: _HeatSystem, transport=None, scale=None, solver=None, numbered: bool = False,
+                ratio: float = 1.0):
     """:func:`_heat` as a generator: yields a fraction of the work done (0-1) between iterations,
     returns the smoothed field.  ``numbered``: ``transport`` is in the multigrid's edge order
-    (:meth:`_HeatSystem.multigrid_pairs`; the system is renumbered)."""
+    (:meth:`_HeatSystem.multigrid_pairs`; the system is renumbered).  ``ratio``: a real field smoothed
+    over sqrt(ratio) times the system's sigma, tau scaled by ``ratio``: (M + ratio tau L) u = ratio (A u)
+    + (1 - ratio) M u from the system's own operator A, the system's hierarchy the preconditioner (for A^-1
+    A_ratio the spectrum lies between ratio and 1: a few more iterations, no setup; :data:`SHARED_RATIO`)."""
     solver = HEAT_SOLVER if solver is None else solver
     complex_field = np.iscomplexobj(values) or transport is not None
+    if ratio != 1.0 and (complex_field or not SHARED_RATIO[0] <= ratio <= SHARED_RATIO[1]):
+        raise ValueError(f"a real field at a tau ratio in {SHARED_RATIO}, not {ratio!r}")
     u = np.array(values, dtype=np.complex128 if complex_field else np.float64)
     if system.n_edges == 0:
         return u
     if solver == "jacobi":
         eu, ev, w, n, tau, diag, mass = system.eu, system.ev, system.w, system.n, system.tau, system.diag, system.mass
+        if ratio != 1.0:
+            tau, diag = ratio * tau, mass + ratio * (diag - mass)
         apply = _jacobi_operator(eu, ev, w, n, tau, diag, transport, complex_field)
         for step in range(HEAT_STEPS):
             u = _pcg(apply, mass * u, diag, u)
@@ -1409,7 +1421,8 @@ def _heat_steps(values, system: _HeatSystem, transport=None, scale=None, solver=
         b = system.mmass * u
     else:
         b = system.mass * u
-    if min(_norm(system.residual(u, b, transport, numbered)), _norm(b)) <= _MG_RTOL * max(_norm(b), floor):
+    # (b = M u: the residual of A_ratio is ratio times A's)
+    if min(ratio * _norm(system.residual(u, b, transport, numbered)), _norm(b)) <= _MG_RTOL * max(_norm(b), floor):
         return u[system.inv] if numbered else u
     del b
     if complex_field:
@@ -1428,17 +1441,24 @@ def _heat_steps(values, system: _HeatSystem, transport=None, scale=None, solver=
             break
         yield 0.1 * done
     yield 0.1
+    apply = None
+    if ratio != 1.0:
+        def apply(x, fine=mg.levels[0], keep=1.0 - ratio):
+            y = fine.apply(x)
+            y *= ratio
+            y += keep * (mass * x)
+            return y
     for step in range(HEAT_STEPS):
-        u, r = yield from _fcg_progress(mg, mass * u, u, mass, floor, step)
+        u, r = yield from _fcg_progress(mg, mass * u, u, mass, floor, step, apply)
         if not complex_field:
             system.conserve(u, r)
     return u[system.inv]
 
 
-def _fcg_progress(mg, b, u, mass, floor, step):
+def _fcg_progress(mg, b, u, mass, floor, step, apply=None):
     """Runs :func:`_fcg_steps`, yielding the heat steps' progress after 0.1 for the setup (an
     iteration taken for a tenth of a step)."""
-    gen = _fcg_steps(mg, b, u, mass, _MG_RTOL, floor)
+    gen = _fcg_steps(mg, b, u, mass, _MG_RTOL, floor, apply=apply)
     while True:
         try:
             it = next(gen)
@@ -1745,10 +1765,12 @@ class PrincipalCurvatures:
     k1 == k2, it is arbitrary altogether), ``normal`` (n, 3) the unit vertex normal it is tangent
     to (zero where there is none).  ``mean`` = (k1 + k2) / 2, ``anisotropy`` = (k1 - k2) / 2 >= 0."""
 
-    __slots__ = ("k1", "k2", "d1", "normal")
+    __slots__ = ("k1", "k2", "d1", "normal", "smoothed")
 
-    def __init__(self, k1, k2, d1, normal):
+    def __init__(self, k1, k2, d1, normal, smoothed=None):
         self.k1, self.k2, self.d1, self.normal = k1, k2, d1, normal
+        #: {name: field}: the fields ``also_smooth`` of :func:`principal_curvatures_steps` asked for
+        self.smoothed = {} if smoothed is None else smoothed
 
     @property
     def mean(self) -> np.ndarray:
@@ -1812,7 +1834,7 @@ def principal_curvatures(vertices, faces, *, smoothing_mm: float = 0.0, mm_per_u
 
 
 def principal_curvatures_steps(vertices, faces, *, smoothing_mm: float = 0.0, mm_per_unit: float = 1.0,
-                               notes: list | None = None):
+                               notes: list | None = None, also_smooth: dict | None = None):
     """:func:`principal_curvatures` in pieces, for a caller that stays responsive (a bake that
     redraws its progress, checks for a cancel): a generator yielding ``(fraction, message)`` between
     pieces (fraction of the work done, 0-1) and returning the :class:`PrincipalCurvatures`
@@ -1821,9 +1843,40 @@ def principal_curvatures_steps(vertices, faces, *, smoothing_mm: float = 0.0, mm
     a pass over the faces, a level of the multigrid's setup, one of its iterations).  The input is
     checked at the call (ValueError as principal_curvatures); the warning comes at the end, or with
     ``notes`` (a list) its text is appended there instead: no ``warnings.catch_warnings`` is needed to
-    collect it, which is process-wide and not safe while the steps run in another thread."""
+    collect it, which is process-wide and not safe while the steps run in another thread.
+
+    ``also_smooth``: ``{name: (values, sigma_mm)}``, scalar fields (one finite value per vertex) smoothed
+    over the surface as :func:`smooth_field` smooths them (the same system, to the same tolerance), with the
+    curvature's heat system and hierarchy instead of their own: the mesh prepared and the multigrid built
+    once (at 1.7 million triangles a field then costs about a second instead of four).  Each sigma_mm lies
+    within a factor 2 of ``smoothing_mm`` (:data:`SHARED_RATIO`), which must be > 0; the results, float64
+    (n,), are ``PrincipalCurvatures.smoothed[name]``."""
     s_mm, mpu = _check_smoothing_mm(smoothing_mm, mm_per_unit)
-    return _warned(_principal_steps(*_validate(vertices, faces), s_mm, mpu), "principal_curvatures", notes)
+    v, f = _validate(vertices, faces)
+    extra = _check_also_smooth(also_smooth, len(v), s_mm)
+    return _warned(_principal_steps(v, f, s_mm, mpu, extra), "principal_curvatures", notes)
+
+
+def _check_also_smooth(also_smooth, n: int, s_mm: float) -> dict:
+    """``also_smooth`` checked (ValueError) and copied: {name: (float64 values, sigma_mm)}."""
+    out = {}
+    for name, item in (also_smooth or {}).items():
+        try:
+            values, sigma_mm = item
+            sigma_mm = float(sigma_mm)
+        except (TypeError, ValueError):
+            raise ValueError(f"also_smooth[{name!r}] must be (values, sigma_mm)") from None
+        u = np.array(values, dtype=np.float64).reshape(-1)
+        if len(u) != n:
+            raise ValueError(f"also_smooth[{name!r}]: {len(u)} values for {n} vertices")
+        if not np.isfinite(u).all():
+            raise ValueError(f"also_smooth[{name!r}]: values must be finite: {int((~np.isfinite(u)).sum())} are not")
+        lo, hi = (math.sqrt(r) for r in SHARED_RATIO)
+        if not (s_mm > 0.0 and lo * s_mm <= sigma_mm <= hi * s_mm):
+            raise ValueError(f"also_smooth[{name!r}]: sigma_mm {sigma_mm!r} must lie in [{lo:g}, {hi:g}] x "
+                             f"smoothing_mm ({s_mm:g} mm)")
+        out[name] = (u, sigma_mm)
+    return out
 
 
 def _warned(gen, name, notes=None):
@@ -1848,15 +1901,21 @@ def _within(gen, lo: float, hi: float, message: str):
         yield lo + (hi - lo) * min(max(float(done), 0.0), 1.0), message
 
 
-def _principal_steps(v, f, s_mm: float, mpu: float):
+def _principal_steps(v, f, s_mm: float, mpu: float, extra: dict | None = None):
     """The work of :func:`principal_curvatures` on validated input, as (fraction, message) pieces;
-    returns (PrincipalCurvatures, the prepared mesh) (the caller warns)."""
+    returns (PrincipalCurvatures, the prepared mesh) (the caller warns).  ``extra``: the checked
+    ``also_smooth`` fields (:func:`_check_also_smooth`)."""
+    extra = extra or {}
     yield 0.0, "curvature: the mesh"
     p = yield from _within(_prepare_steps(v, f), 0.0, 0.15, "curvature: the mesh")
     n = p.n
     if n == 0:
         e = np.zeros(0)
-        return PrincipalCurvatures(e, e, np.zeros((0, 3)), np.zeros((0, 3))), p
+        return PrincipalCurvatures(e, e, np.zeros((0, 3)), np.zeros((0, 3)), {name: e for name in extra}), p
+    fields = {}  # the also_smooth fields on the welded mesh: seam copies take their mean (as smooth_field)
+    for name, (u, _) in extra.items():
+        fields[name] = u if p.remap is None else (
+            np.bincount(p.remap, u, p.n) / np.maximum(np.bincount(p.remap, minlength=p.n), 1))
     normals = _max_normals(p)
     t, b = _frames(normals)
     yield 0.17, "curvature: principal directions"
@@ -1875,8 +1934,15 @@ def _principal_steps(v, f, s_mm: float, mpu: float):
             p.eu = p.ev = edges = None
             message = f"curvature: smoothing over {s_mm:g} mm"
             yield 0.32, message
-            h = yield from _within(_heat_steps(p.density, system), 0.32, 0.6, message)
-            yield 0.6, message
+            h = yield from _within(_heat_steps(p.density, system), 0.32, 0.55, message)
+            yield 0.55, message
+            for k, (name, (_, sigma_mm)) in enumerate(extra.items()):
+                label = f"curvature: smoothing {name} over {sigma_mm:g} mm"
+                lo, hi = 0.55 + 0.07 * k / len(extra), min(0.62, 0.55 + 0.07 * (k + 1) / len(extra))
+                # (renumbered by the first solve, the system has its edges only in the multigrid's order)
+                steps = _heat_steps(fields[name], system, numbered=system.renumbered, ratio=(sigma_mm / s_mm) ** 2)
+                fields[name] = yield from _within(steps, lo, hi, label)
+            yield 0.62, message
             # the anisotropy is solved to the accuracy of the curvature, not of itself (on a sphere it
             # is rounding noise)
             scale = _norm(system.mass * h)
@@ -1897,14 +1963,16 @@ def _principal_steps(v, f, s_mm: float, mpu: float):
     with np.errstate(over="ignore"):
         k1 = np.ldexp(h + a, -p.exponent)
         k2 = np.ldexp(h - a, -p.exponent)
+    smoothed = {name: np.asarray(u, dtype=np.float64) for name, u in fields.items()}
     if p.remap is not None:
         k1, k2, d1, normals = k1[p.remap], k2[p.remap], d1[p.remap], normals[p.remap]
+        smoothed = {name: u[p.remap] for name, u in smoothed.items()}
     bad = ~(np.isfinite(k1) & np.isfinite(k2))
     if bad.any():
         p.repairs.append(f"{int(bad.sum())} non-finite results (overflow) set to 0")
         k1[bad] = k2[bad] = 0.0
     yield 1.0, "curvature"
-    return PrincipalCurvatures(k1, k2, d1, normals), p
+    return PrincipalCurvatures(k1, k2, d1, normals, smoothed), p
 
 
 MEASURES = ("mean", "max")
