@@ -366,7 +366,27 @@ def test_uint16_output_is_the_float_output_quantised(convention):
         # Gutters are filled from the quantised island texels (rings from rings): a few units more.
         assert err[~on].max() <= 3.0 / 65535
     with pytest.raises(ValueError):
-        soften(px, island, density, out_dtype=np.float16)
+        soften(px, island, density, out_dtype=np.float64)
+
+
+@pytest.mark.parametrize("convention", ["OPENGL", "DIRECTX"])
+def test_float16_output_is_the_float_output_rounded_once(convention):
+    """``out_dtype=np.float16`` (what the bake asks for: its store keeps half floats): on island texels
+    exactly the float32 maps rounded to half (one rounding, no 16-bit integer step between; fails with the
+    maps quantised to uint16 first, or computed in half); gutter texels, filled from rounded neighbours,
+    within 4 half-float steps at 1 (2^-9 = 2e-3; measured up to 1.0e-3; one step, 2^-11, is what the store's half
+    floats hold)."""
+    px, island, density = synthetic_normal_map(192, layout="head")
+    if convention == "DIRECTX":
+        px = px.copy()
+        px[..., 1] = 1.0 - px[..., 1]
+    f = soften(px, island, density, convention=convention)
+    h = soften(px, island, density, convention=convention, out_dtype=np.float16)
+    on = island >= 0
+    for c in "RGB":
+        assert h[c].dtype == np.float16 and h[c].shape == f[c].shape
+        np.testing.assert_array_equal(h[c][on], f[c][on].astype(np.float16))
+        assert np.abs(h[c].astype(np.float32) - f[c])[~on].max() <= 2.0**-9
 
 
 def test_working_memory_is_a_fraction_of_the_map():

@@ -1022,9 +1022,9 @@ def _normal_steps(arrays: MeshArrays, normal_source, normal_layout, blur_profile
             density.reshape(-1)[piece][covered] = per_face[face]
             yield low + 0.2 * (high - low), f"texel density of the normal map{where}"
         del raster, per_face, face_islands
-        # 16-bit encoded maps out (half the memory of float32; finer than the half floats the store keeps).
+        # Half-float maps out: half the memory of float32, and what the store keeps (no conversion on the way).
         steps = normalmap.soften_steps(pixels, island_map, density, blur_profile, convention=settings.normal_convention,
-                                       mask=mask, kernel=settings.normal_kernel, out_dtype=np.uint16)
+                                       mask=mask, kernel=settings.normal_kernel, out_dtype=np.float16)
         softened = yield from _caught_steps(steps, (low + 0.2 * (high - low), low + 0.9 * (high - low)),
                                             result.notes)
         del pixels, island_map, density, mask

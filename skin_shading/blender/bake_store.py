@@ -47,7 +47,8 @@ class MapStore:
         self._tiles: dict = {}  # key -> {tile: (path, (W, H))}
 
     def put(self, key: str, tile: int, pixels) -> None:
-        """Keep ``pixels`` (H, W, C): float, or uint16 holding [0, 1] x 65535 (the softened normals)."""
+        """Keep ``pixels`` (H, W, C): float (the softened normals come as float16, kept as they are), or uint16
+        holding [0, 1] x 65535."""
         for _ in self.put_steps(key, tile, pixels):
             pass
 

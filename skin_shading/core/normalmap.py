@@ -57,7 +57,7 @@ density; a sinusoidal bump field keeps sum_i w_ci exp(-2 pi^2 v_i f^2) of its sl
 falling 4x across an island <= 3.4e-3 (0.19 degree; the coarse octaves' weights follow the density over
 a cell and the levels' two-term mixtures differ slightly from one Gaussian).
 
-Memory beyond the inputs and the outputs (3 maps, (H, W, 3) float32, or uint16 with ``out_dtype``): one
+Memory beyond the inputs and the outputs (3 maps, (H, W, 3) float32, or uint16 / float16 with ``out_dtype``): one
 island's octave arrays (1.7 floats per texel of its box), one tile's temporaries per thread, and for the
 gutters bool masks and one map's half-size pull-push pyramid: 172 MB at 4096^2, 680 MB at 8192^2.
 """
@@ -720,7 +720,7 @@ class _Job(NamedTuple):
     weights: np.ndarray  # (J, 3)
     max_sigma: object  # None: no clamp
     ratio: float
-    out: np.ndarray  # (3, H, W, 3) encoded, float32 or uint16
+    out: np.ndarray  # (3, H, W, 3) encoded, float32, uint16 or float16
     timing: dict
     report: dict
     pool: object  # a ThreadPoolExecutor, or None: everything in the calling thread
@@ -1390,7 +1390,7 @@ class _BlasThreads:
 
 # --- soften ------------------------------------------------------------------------------------------
 
-OUT_DTYPES = (np.float32, np.uint16)
+OUT_DTYPES = (np.float32, np.uint16, np.float16)
 
 
 def soften_steps(normal_pixels, island, mm_per_texel, profile: Profile = DEON_SKIN, convention="OPENGL", mask=None,
@@ -1415,7 +1415,7 @@ def soften_steps(normal_pixels, island, mm_per_texel, profile: Profile = DEON_SK
         raise ValueError(f"unsupported pixel dtype {px.dtype}")
     out_dtype = np.dtype(out_dtype)
     if out_dtype not in [np.dtype(d) for d in OUT_DTYPES]:
-        raise ValueError(f"out_dtype must be float32 or uint16, got {out_dtype}")
+        raise ValueError(f"out_dtype must be float32, uint16 or float16, got {out_dtype}")
     h, w, _ = px.shape
     lab, mask, density = _checked_inputs(island, mask, mm_per_texel, (h, w))
     spread, weights = _components(profile, kernel)
@@ -1566,9 +1566,11 @@ def soften(normal_pixels, island, mm_per_texel, profile: Profile = DEON_SKIN, co
       sigmas to it as the bakes before 2027 did (``MAX_SIGMA_TEXELS``), counting the texels clamped.
     - ``level_ratio``: ratio between a Gaussian's levels (accuracy against speed).
     - ``fill_gutters``, ``gutter_margin``: see below.
-    - ``out_dtype``: np.float32 (default) or np.uint16 (round(encoded x 65535), half the memory; on
+    - ``out_dtype``: np.float32 (default), np.uint16 (round(encoded x 65535), half the memory; on
       island texels within 0.5 / 65535 = 7.6e-6 of the float32 maps, the 16-bit PNG's own
-      quantisation; gutters, filled from quantised texels, within 2.3e-5).
+      quantisation; gutters, filled from quantised texels, within 2.3e-5) or np.float16 (half the memory
+      too, each value rounded once to what a half-float EXR holds: within 2^-12 = 2.4e-4 of the float32
+      maps on island texels; the bake's store keeps half floats, so it asks for these).
     - ``threads``: worker threads for the tiles (None: the machine's cores, at most 4); the maps do not
       depend on it.
 
