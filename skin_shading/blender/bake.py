@@ -502,8 +502,8 @@ def thickness_code_per_vertex_steps(thick, arrays: MeshArrays):
     implicit solve in steps on large meshes)."""
     from ..core import thickness as thickness_core
 
-    return (yield from thickness_core.spread_code_steps(_unspread_code(thick), arrays.vertices_mm, arrays.triangles,
-                                                        thickness_core.LATERAL_SPREAD_MM))
+    return (yield from thickness_core.spread_code_steps(_unspread_code(thick), arrays.vertices_mm,
+                                                        arrays.triangles, thickness_core.LATERAL_SPREAD_MM))
 
 
 def _unspread_code(thick) -> np.ndarray:
@@ -513,7 +513,7 @@ def _unspread_code(thick) -> np.ndarray:
     return thickness_core.encode_thickness(thick.mm, ~thick.hit | (thick.mm >= thickness_core.NO_HIT_MM))
 
 
-#: The name of the thickness code among the curvature's ``also_smooth`` fields (:func:`_spread_with_curvature`).
+#: The thickness code's name among the curvature's ``also_smooth`` fields (:func:`_spread_with_curvature`).
 _CODE_FIELD = "the thickness code"
 
 
@@ -521,16 +521,17 @@ def _spread_with_curvature(arrays: MeshArrays, settings: BakeSettings, smoothing
     """Whether the thickness code is spread by the curvature's own heat solve (``also_smooth`` of
     core.curvature.principal_curvatures_steps): the same implicit solve that core.thickness.spread_code_steps
     runs on a mesh of over SPREAD_EXPLICIT_MAX_TRIANGLES triangles, with the mesh prepared and the multigrid
-    built once (the 1.7M-triangle head: about 1.5 s instead of 5).  Then the rays are cast before the
+    built once (the 1.7M-triangle head: 1.5-2.6 s instead of 4.8-4.9 s).  Then the rays are cast before the
     curvature.  Smaller meshes keep the explicit spread (exactly Gaussian); a bake that asks for the mean
     curvature (its own solver) or with the deprecated iterations, or a smoothing too far from the spread's
     2 mm, spreads on its own."""
     from ..core import thickness as thickness_core
 
     lo, hi = (ratio ** 0.5 for ratio in curvature_core.SHARED_RATIO)
-    return ("thickness" in settings.maps and ("curvature" in settings.maps or "curvature_direction" in settings.maps)
+    maps = settings.maps
+    principal = settings.curvature_measure != "mean" or "curvature_direction" in maps
+    return ("thickness" in maps and ("curvature" in maps or "curvature_direction" in maps) and principal
             and settings.smoothing is None
-            and (settings.curvature_measure != "mean" or "curvature_direction" in settings.maps)
             and len(arrays.triangles) > thickness_core.SPREAD_EXPLICIT_MAX_TRIANGLES
             and smoothing_mm > 0.0 and lo * smoothing_mm <= thickness_core.LATERAL_SPREAD_MM <= hi * smoothing_mm)
 
@@ -1022,7 +1023,7 @@ def _normal_steps(arrays: MeshArrays, normal_source, normal_layout, blur_profile
             density.reshape(-1)[piece][covered] = per_face[face]
             yield low + 0.2 * (high - low), f"texel density of the normal map{where}"
         del raster, per_face, face_islands
-        # Half-float maps out: half the memory of float32, and what the store keeps (no conversion on the way).
+        # Half-float maps out: half the memory of float32, and what the store keeps (no conversion).
         steps = normalmap.soften_steps(pixels, island_map, density, blur_profile, convention=settings.normal_convention,
                                        mask=mask, kernel=settings.normal_kernel, out_dtype=np.float16)
         softened = yield from _caught_steps(steps, (low + 0.2 * (high - low), low + 0.9 * (high - low)),
@@ -1076,7 +1077,7 @@ def _compute_maps(obj, arrays: MeshArrays, settings: BakeSettings, smoothing_mm,
     yield 0.06, "memory check"
     memory.check_bake(obj, arrays, settings, result.notes)  # refuses what cannot fit in memory, before the work
     kappa = principal = thick = code = None
-    if _spread_with_curvature(arrays, settings, smoothing_mm):  # the rays first, their code spread with the curvature
+    if _spread_with_curvature(arrays, settings, smoothing_mm):  # the rays first: the curvature spreads their code
         from ..core import thickness as thickness_core
 
         thick = yield from _thickness_values(obj, arrays, result, span=(0.10, 0.20))
