@@ -346,19 +346,24 @@ def test_steps_are_short(monkeypatch):
     assert count > 100 and longest < 0.5, (count, longest)
 
 
+def _softened_as(convention, out_dtype):
+    """(the float32 maps, the maps as ``out_dtype``, the island texels, the inputs) of a 192^2 head-like map."""
+    px, island, density = synthetic_normal_map(192, layout="head")
+    if convention == "DIRECTX":
+        px = px.copy()
+        px[..., 1] = 1.0 - px[..., 1]
+    f = soften(px, island, density, convention=convention)
+    as_dtype = soften(px, island, density, convention=convention, out_dtype=out_dtype)
+    return f, as_dtype, island >= 0, (px, island, density)
+
+
 @pytest.mark.parametrize("convention", ["OPENGL", "DIRECTX"])
 def test_uint16_output_is_the_float_output_quantised(convention):
     """``out_dtype=np.uint16``: round(encoded x 65535), the 16-bit PNG's own quantisation, so on island
     texels the difference from the float32 maps is at most 0.5 / 65535 = 7.6e-6 (plus float32
     rounding).  Gutter texels are averaged from quantised neighbours (each ring from the last, then
     pull-push): measured up to 1.5 / 65535 = 2.3e-5, asserted <= 3 / 65535."""
-    px, island, density = synthetic_normal_map(192, layout="head")
-    if convention == "DIRECTX":
-        px = px.copy()
-        px[..., 1] = 1.0 - px[..., 1]
-    f = soften(px, island, density, convention=convention)
-    q = soften(px, island, density, convention=convention, out_dtype=np.uint16)
-    on = island >= 0
+    f, q, on, (px, island, density) = _softened_as(convention, np.uint16)
     for c in "RGB":
         assert q[c].dtype == np.uint16 and q[c].shape == f[c].shape
         err = np.abs(q[c] / 65535.0 - f[c])
@@ -376,13 +381,7 @@ def test_float16_output_is_the_float_output_rounded_once(convention):
     maps quantised to uint16 first, or computed in half); gutter texels, filled from rounded neighbours,
     within 4 half-float steps at 1 (2^-9 = 2e-3; measured up to 1.0e-3; one step, 2^-11, is what the store's half
     floats hold)."""
-    px, island, density = synthetic_normal_map(192, layout="head")
-    if convention == "DIRECTX":
-        px = px.copy()
-        px[..., 1] = 1.0 - px[..., 1]
-    f = soften(px, island, density, convention=convention)
-    h = soften(px, island, density, convention=convention, out_dtype=np.float16)
-    on = island >= 0
+    f, h, on, _ = _softened_as(convention, np.float16)
     for c in "RGB":
         assert h[c].dtype == np.float16 and h[c].shape == f[c].shape
         np.testing.assert_array_equal(h[c][on], f[c][on].astype(np.float16))
