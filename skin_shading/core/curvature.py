@@ -161,7 +161,7 @@ import numpy as np
 from .steps import run as _run
 
 __all__ = [
-    "MEASURES", "SADDLE_RULES", "CurvatureWarning", "PrincipalCurvatures", "curvature_stats",
+    "MEASURES", "SADDLE_RULES", "SHARED_RATIO", "CurvatureWarning", "PrincipalCurvatures", "curvature_stats",
     "decode_direction", "encode_direction", "light_doubled_angle", "lut_curvature", "principal_curvatures",
     "principal_curvatures_steps", "principal_from_encoded", "smooth_field", "smooth_field_steps", "vertex_curvature",
     "vertex_curvature_steps",
