@@ -1397,7 +1397,8 @@ def _heat_steps(values, system: _HeatSystem, transport=None, scale=None, solver=
     A_ratio the spectrum lies between ratio and 1: a few more iterations, no setup; :data:`SHARED_RATIO`)."""
     solver = HEAT_SOLVER if solver is None else solver
     complex_field = np.iscomplexobj(values) or transport is not None
-    if ratio != 1.0 and (complex_field or not SHARED_RATIO[0] <= ratio <= SHARED_RATIO[1]):
+    # (a relative 1e-12 of slack: a sigma that passed the range check in mm may square a rounding past its end)
+    if ratio != 1.0 and (complex_field or not SHARED_RATIO[0] * (1 - 1e-12) <= ratio <= SHARED_RATIO[1] * (1 + 1e-12)):
         raise ValueError(f"a real field at a tau ratio in {SHARED_RATIO}, not {ratio!r}")
     u = np.array(values, dtype=np.complex128 if complex_field else np.float64)
     if system.n_edges == 0:
@@ -1848,7 +1849,7 @@ def principal_curvatures_steps(vertices, faces, *, smoothing_mm: float = 0.0, mm
     ``also_smooth``: ``{name: (values, sigma_mm)}``, scalar fields (one finite value per vertex) smoothed
     over the surface as :func:`smooth_field` smooths them (the same system, to the same tolerance), with the
     curvature's heat system and hierarchy instead of their own: the mesh prepared and the multigrid built
-    once (at 1.7 million triangles a field then costs about a second instead of four).  Each sigma_mm lies
+    once (at 1.7 million triangles a field then costs 1.5-2.6 s instead of about 5).  Each sigma_mm lies
     within a factor 2 of ``smoothing_mm`` (:data:`SHARED_RATIO`), which must be > 0; the results, float64
     (n,), are ``PrincipalCurvatures.smoothed[name]``."""
     s_mm, mpu = _check_smoothing_mm(smoothing_mm, mm_per_unit)
