@@ -27,6 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 import pytest
+import stepping
 
 from evaluation import meshgen
 from skin_shading.core import curvature as cv
@@ -263,14 +264,7 @@ def test_smoothing_keeps_the_area_integral_exactly():
 def test_steps_generators_report_progress_and_give_the_same_result():
     v, f = meshgen.bumpy_sphere(20.0, 5, 0.08, 6.0)
     direct = quiet(cv.principal_curvatures, v, f, smoothing_mm=2.5)
-    gen = cv.principal_curvatures_steps(v, f, smoothing_mm=2.5)
-    pieces = []
-    while True:
-        try:
-            pieces.append(next(gen))
-        except StopIteration as stop:
-            result = stop.value
-            break
+    pieces, result = stepping.drain(cv.principal_curvatures_steps(v, f, smoothing_mm=2.5))
     fractions = [p[0] for p in pieces]
     assert all(isinstance(m, str) and m for _, m in pieces)
     assert fractions == sorted(fractions) and 0.0 <= fractions[0] and fractions[-1] == 1.0
@@ -278,14 +272,7 @@ def test_steps_generators_report_progress_and_give_the_same_result():
     for name in ("k1", "k2", "d1", "normal"):
         np.testing.assert_array_equal(getattr(result, name), getattr(direct, name))
     for kwargs in ({"smoothing_mm": 2.5}, {"smoothing_mm": 2.5, "measure": "max"}, {"smoothing": 3}):
-        steps = cv.vertex_curvature_steps(v, f, **kwargs)
-        out = None
-        while True:
-            try:
-                next(steps)
-            except StopIteration as stop:
-                out = stop.value
-                break
+        _, out = stepping.drain(cv.vertex_curvature_steps(v, f, **kwargs))
         np.testing.assert_array_equal(out, quiet(cv.vertex_curvature, v, f, **kwargs))
 
 

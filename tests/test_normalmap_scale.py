@@ -22,6 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 import pytest
+import stepping
 from scipy import ndimage
 
 from evaluation.bench_core import synthetic_normal_map
@@ -304,16 +305,9 @@ def test_soften_steps_returns_what_soften_returns():
     closed early it stops cleanly (its worker threads joined)."""
     px, island, density = synthetic_normal_map(256, layout="head")
     want = soften(px, island, density)
-    steps = soften_steps(px, island, density)
-    fractions = []
-    while True:
-        try:
-            fraction, message = next(steps)
-        except StopIteration as done:
-            got = done.value
-            break
-        assert isinstance(message, str) and message
-        fractions.append(fraction)
+    pieces, got = stepping.drain(soften_steps(px, island, density))
+    assert all(isinstance(message, str) and message for _, message in pieces)
+    fractions = [fraction for fraction, _ in pieces]
     assert all(0.0 <= f <= 1.0 for f in fractions) and fractions == sorted(fractions)
     for c in "RGB":
         np.testing.assert_array_equal(got[c], want[c])

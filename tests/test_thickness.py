@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 import pytest
+import stepping
 
 from evaluation import meshgen
 from evaluation.bench_core import bench_thickness
@@ -342,16 +343,9 @@ def test_thickness_steps_yield_progress_and_return_the_result(monkeypatch):
     v, f = meshgen.icosphere(10.0, 4)
     monkeypatch.setattr(th, "CAST_CHUNK", 100)  # a step between every 100 rays
     for adaptive in (False, True):
-        steps = th.thickness_steps(v, f, adaptive=adaptive)
-        fractions = []
-        while True:
-            try:
-                fraction, message = next(steps)
-            except StopIteration as stop:
-                result = stop.value
-                break
-            assert isinstance(message, str) and message.startswith("thickness")
-            fractions.append(fraction)
+        pieces, result = stepping.drain(th.thickness_steps(v, f, adaptive=adaptive))
+        assert all(isinstance(message, str) and message.startswith("thickness") for _, message in pieces)
+        fractions = [fraction for fraction, _ in pieces]
         assert fractions == sorted(fractions) and 0.0 <= fractions[0] and fractions[-1] <= 1.0
         assert len(fractions) > result.rays / 100 and fractions[-1] >= 0.99
         assert np.array_equal(result.mm, th.thickness(v, f, adaptive=adaptive).mm)
@@ -711,14 +705,8 @@ def test_vertex_thickness_steps(scene, bpy_module):
     obj = _sphere(bpy, 1.0)
     arrays = bake.mesh_arrays(obj, bpy.context.evaluated_depsgraph_get(), 10.0)
     try:
-        steps = bake.vertex_thickness_steps(obj, arrays, span=(0.2, 0.4))
-        fractions = []
-        while True:
-            try:
-                fractions.append(next(steps)[0])
-            except StopIteration as stop:
-                result = stop.value
-                break
+        pieces, result = stepping.drain(bake.vertex_thickness_steps(obj, arrays, span=(0.2, 0.4)))
+        fractions = [fraction for fraction, _ in pieces]
         assert fractions == sorted(fractions) and 0.2 <= fractions[0] and fractions[-1] <= 0.4 and len(fractions) > 2
         assert np.array_equal(result.mm, bake.vertex_thickness(obj, arrays).mm)
     finally:
@@ -1037,13 +1025,8 @@ def test_spread_code_is_a_gaussian_of_the_stated_width_and_crosses_seams():
 
 def _run_counting(steps):
     """(the generator's value, how many steps it yielded)."""
-    count = 0
-    while True:
-        try:
-            next(steps)
-        except StopIteration as done:
-            return done.value, count
-        count += 1
+    pieces, value = stepping.drain(steps)
+    return value, len(pieces)
 
 
 def test_a_large_mesh_is_spread_in_steps_by_a_heat_kernel_of_the_same_width(monkeypatch):

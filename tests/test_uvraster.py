@@ -9,6 +9,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 import pytest
+import stepping
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -324,14 +325,8 @@ def test_rasterize_steps_yield_between_chunks_and_give_the_same_raster(monkeypat
     faces = rng.integers(0, len(uv), (4000, 3))
     monkeypatch.setattr(U, "_CHUNK_TEXELS", 1 << 12)
     monkeypatch.setattr(U, "_STEP_SECONDS", 0.0)
-    steps = U.rasterize_steps(uv, faces, (128, 128))
-    fractions = []
-    while True:
-        try:
-            fractions.append(next(steps)[0])
-        except StopIteration as done:
-            raster = done.value
-            break
+    pieces, raster = stepping.drain(U.rasterize_steps(uv, faces, (128, 128)))
+    fractions = [fraction for fraction, _ in pieces]
     assert len(fractions) > 10 and fractions == sorted(fractions) and fractions[-1] == 1.0
     reference = U.rasterize(uv, faces, (128, 128))
     assert np.array_equal(raster.face, reference.face) and np.array_equal(raster.bary, reference.bary)
@@ -364,13 +359,7 @@ def test_coverage_only_raster_and_sampling_many_maps_at_once(monkeypatch):
     # In steps (a 4096^2 tile of several maps took 1.4-2.2 s in one piece): a raster of four bands yields
     # four rising fractions and the same maps.
     monkeypatch.setattr(U, "_CHUNK_TEXELS", 96 * 16)
-    steps, fractions = full.sample_many_steps([scalar, vector]), []
-    while True:
-        try:
-            fractions.append(next(steps))
-        except StopIteration as done:
-            stepped = done.value
-            break
+    fractions, stepped = stepping.drain(full.sample_many_steps([scalar, vector]))
     assert fractions == [0.25, 0.5, 0.75, 1.0]
     np.testing.assert_array_equal(stepped[0], many[0])
     np.testing.assert_array_equal(stepped[1], many[1])
